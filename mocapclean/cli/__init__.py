@@ -1,0 +1,83 @@
+"""The ``mocapclean`` command line.
+
+One module per command (``mocapclean.cli.<command>``), each exposing a click command named
+``command`` built over a frozen config dataclass. Commands are imported lazily so that
+``mocapclean --help`` and short commands do not pay for importing pxr, scipy or pymeshlab.
+Exceptions of :mod:`mocapclean.errors` are mapped to exit codes here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import importlib
+import click
+
+from mocapclean import __version__
+from mocapclean.errors import MocapCleanError
+
+#: command name -> (module, one-line help shown by ``mocapclean --help``)
+COMMANDS = {
+    "inspect": ("mocapclean.cli.inspect", "List animated meshes of a USD or Alembic cache and whether they can be cleaned."),
+    "prepare": ("mocapclean.cli.prepare", "Derive the PCA subspace and ghost mesh of an asset once, into an asset file."),
+    "clean": ("mocapclean.cli.clean", "Clean the motion of animated meshes; write a cleaned layer and a JSON report."),
+    "geodesic": ("mocapclean.cli.geodesic", "Compute a discrete geodesic (elastic in-between) between two poses."),
+    "bezier": ("mocapclean.cli.bezier", "Compute a Bezier curve in shape space through control poses (de Casteljau)."),
+}
+
+
+class LazyGroup(click.Group):
+    """A click group whose subcommands are imported only when they are run."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return [name for name, (module, _) in COMMANDS.items() if _module_exists(module)]
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name not in COMMANDS or not _module_exists(COMMANDS[name][0]):
+            return None
+        module = importlib.import_module(COMMANDS[name][0])
+        return module.command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        rows = [(name, COMMANDS[name][1]) for name in self.list_commands(ctx)]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+def _module_exists(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
+
+
+def exit_code_for(error: BaseException) -> int:
+    """The process exit code for an exception raised by a command (see :mod:`mocapclean.errors`)."""
+    if isinstance(error, MocapCleanError):
+        return error.exit_code
+    return 1
+
+
+class _Group(LazyGroup):
+    """The top-level group: maps library errors to one stderr line and an exit code, in one place."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except MocapCleanError as error:
+            click.echo(f"mocapclean: error: {error}", err=True)
+            ctx.exit(exit_code_for(error))
+        except KeyboardInterrupt:
+            click.echo("mocapclean: interrupted; no partial output was left", err=True)
+            ctx.exit(1)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="mocapclean")
+def cli() -> None:
+    """Clean the motion of deformable meshes (4D capture, animation caches) in USD and Alembic.
+
+    Exit codes: 0 success, 1 bad input or failure, 2 usage error,
+    3 outputs written but some frames did not converge or exceeded QA thresholds.
+    """
+
+
+def main() -> None:
+    """Console entry point."""
+    cli(prog_name="mocapclean")
