@@ -1,0 +1,373 @@
+r"""The Discrete Shells deformation energy (Grinspun et al. 2003) as the paper uses it.
+
+For a rest shape :math:`\tilde x` and a deformed shape :math:`x` of the same mesh,
+
+.. math::
+
+    E(\tilde x, x) = k_L \sum_e \frac{(|e| - |\tilde e|)^2}{|\tilde e|}
+                   + k_A \sum_t \frac{(A_t - \tilde A_t)^2}{\tilde A_t}
+                   + k_B \sum_{e\ \mathrm{interior}} (\theta_e - \tilde\theta_e)^2
+                     \frac{3 |\tilde e|^2}{\tilde A_1 + \tilde A_2}
+
+with :math:`k_B = 1`, :math:`k_L = k_A = 1/2` (Brandt et al. 2016, section 7), :math:`\tilde A_1,
+\tilde A_2` the rest areas of the edge's two triangles and :math:`\theta` the signed dihedral
+angle. The factor 3 is Grinspun's (:math:`h_e = (A_1 + A_2) / (3 |e|)`).
+
+The energy is quadratic in the deformed *features* (lengths, areas, angles) with stiffnesses and
+targets that depend on the rest shape only. We keep it in that form, :class:`ElasticTargets`:
+
+.. math::
+
+    E(x) = \sum_k a_k (f_k(x) - f^*_k)^2 + c.
+
+This shares the rest geometry between every energy a frame takes part in, and it collapses the
+weighted sum of energies of an elastic average (paper, eq. (10)) into one energy of the same form,
+since :math:`\sum_j w_j a_j (f - f_j)^2 = a (f - f^*)^2 + \mathrm{const}` with
+:math:`a = \sum_j w_j a_j` and :math:`f^* = \sum_j w_j a_j f_j / a` (:func:`combine_targets`):
+an average of four shapes costs one energy evaluation, not four.
+
+Rest lengths, areas and the hinge area sums are floored at ``material.floor`` times their mean
+over the mesh, so a triangle collapsed in some frame of a capture (a frame that serves as a rest
+shape for its neighbours) gives large but finite stiffnesses instead of inf or NaN; the number of
+floored rest quantities is returned in :attr:`ElasticTargets.floored` for the reports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from mocapclean.energy import geometry as geo
+from mocapclean.energy.topology import ElementSet
+
+__all__ = [
+    "ShellsMaterial",
+    "ElasticTargets",
+    "rest_targets",
+    "combine_targets",
+    "targets_energy",
+    "targets_gradient",
+    "targets_hessian",
+    "shells_energy",
+    "shells_gradient",
+    "shells_rest_gradient",
+    "shells_hessian",
+]
+
+
+@dataclass(frozen=True)
+class ShellsMaterial:
+    """Discrete Shells stiffnesses and the floor of degenerate rest quantities.
+
+    Attributes
+    ----------
+    k_length, k_area, k_bending : float
+        Membrane (length, area) and bending stiffness; the paper's values by default.
+    floor : float
+        Rest lengths, areas and hinge area sums below ``floor`` times their mean are raised to it.
+    """
+
+    k_length: float = 0.5
+    k_area: float = 0.5
+    k_bending: float = 1.0
+    floor: float = 1e-3
+
+
+DEFAULT_MATERIAL = ShellsMaterial()
+
+
+@dataclass(frozen=True, eq=False)
+class ElasticTargets:
+    """An energy ``sum_k a_k (f_k(x) - f*_k)^2 + c`` over the three feature kinds of an element set.
+
+    All arrays share leading batch axes ``(...)`` (frames, or frames and examples).
+
+    Attributes
+    ----------
+    length_stiffness, length_target : (..., ne) float64 arrays
+    area_stiffness, area_target : (..., nf) float64 arrays
+    bend_stiffness, bend_target : (..., nh) float64 arrays
+    constant : (...) float64 array
+        Value of the energy not carried by the quadratic terms (nonzero after combining).
+    floored : (...) int64 array
+        How many rest quantities were floored (see :class:`ShellsMaterial`).
+    """
+
+    length_stiffness: np.ndarray
+    length_target: np.ndarray
+    area_stiffness: np.ndarray
+    area_target: np.ndarray
+    bend_stiffness: np.ndarray
+    bend_target: np.ndarray
+    constant: np.ndarray
+    floored: np.ndarray = field(default=None)
+
+    @property
+    def batch_shape(self) -> tuple:
+        return self.constant.shape
+
+    def take(self, index) -> "ElasticTargets":
+        """Select along the leading batch axis (e.g. a subset of frames)."""
+        return ElasticTargets(*(getattr(self, name)[index] for name in _FIELDS))
+
+
+_FIELDS = (
+    "length_stiffness",
+    "length_target",
+    "area_stiffness",
+    "area_target",
+    "bend_stiffness",
+    "bend_target",
+    "constant",
+    "floored",
+)
+
+
+def _floored(values: np.ndarray, floor: float):
+    """``max(values, floor * mean)`` per batch entry, and the mask of raised entries."""
+    if values.shape[-1] == 0:
+        return values, np.zeros(values.shape, dtype=bool)
+    limit = floor * values.mean(axis=-1, keepdims=True)
+    low = values < limit
+    return np.where(low, limit, values), low
+
+
+def _hinge_rest(X: np.ndarray, hinges: np.ndarray):
+    """Rest edge lengths and area sums of hinges, from the hinges' own vertices."""
+    length = geo.edge_lengths(X, hinges[:, :2])
+    area_sum = geo.triangle_areas(X, hinges[:, [0, 1, 2]]) + geo.triangle_areas(X, hinges[:, [1, 0, 3]])
+    return length, area_sum
+
+
+def rest_targets(rest: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> ElasticTargets:
+    """The Discrete Shells energy with rest shape(s) ``rest``, in feature form.
+
+    Parameters
+    ----------
+    rest : (..., n, 3) float64 array
+        Rest shapes (any batch axes).
+    elements : ElementSet
+        Elements of the energy (a mesh's ``topology.elements`` or a cubature subset).
+    material : ShellsMaterial, optional
+
+    Returns
+    -------
+    ElasticTargets
+        With batch shape ``rest.shape[:-2]`` and zero constant.
+    """
+    rest = np.asarray(rest, dtype=np.float64)
+    # Targets are the rest quantities as they are; only the divisors are floored.
+    lengths, areas, theta = _features(rest, elements, gradients=False)
+    L_div, low_L = _floored(lengths, material.floor)
+    A_div, low_A = _floored(areas, material.floor)
+    hinge_length, area_sum = _hinge_rest(rest, elements.hinges)
+    area_sum, low_S = _floored(area_sum, material.floor)
+    floored = low_L.sum(-1) + low_A.sum(-1) + low_S.sum(-1)
+    return ElasticTargets(
+        length_stiffness=material.k_length * elements.edge_weights / L_div,
+        length_target=lengths,
+        area_stiffness=material.k_area * elements.face_weights / A_div,
+        area_target=areas,
+        bend_stiffness=material.k_bending * elements.hinge_weights * 3.0 * hinge_length**2 / area_sum,
+        bend_target=theta,
+        constant=np.zeros(rest.shape[:-2]),
+        floored=np.asarray(floored, dtype=np.int64),
+    )
+
+
+def combine_targets(targets: ElasticTargets, weights: np.ndarray) -> ElasticTargets:
+    """Collapse a weighted sum of energies over the last batch axis into one energy.
+
+    ``sum_j w_j E_j(x)`` for energies ``E_j`` of batch shape ``(..., J)`` and weights ``(..., J)``
+    is the energy of batch shape ``(...)`` returned (exactly, constant included).
+    """
+    w = np.asarray(weights, dtype=np.float64)
+
+    def collapse(stiffness, target):
+        ws = w[..., None] * stiffness
+        total = ws.sum(axis=-2)
+        moment = (ws * target).sum(axis=-2)
+        mean = moment / np.where(total > 0, total, 1.0)
+        leftover = (ws * target**2).sum(axis=-2) - total * mean**2
+        return total, mean, leftover.sum(axis=-1)
+
+    aL, tL, cL = collapse(targets.length_stiffness, targets.length_target)
+    aA, tA, cA = collapse(targets.area_stiffness, targets.area_target)
+    aB, tB, cB = collapse(targets.bend_stiffness, targets.bend_target)
+    constant = (w * targets.constant).sum(axis=-1) + cL + cA + cB
+    return ElasticTargets(aL, tL, aA, tA, aB, tB, constant, targets.floored.max(axis=-1))
+
+
+def _features(X: np.ndarray, elements: ElementSet, *, gradients: bool):
+    if gradients:
+        return (
+            geo.edge_length_gradients(X, elements.edges),
+            geo.triangle_area_gradients(X, elements.faces),
+            geo.dihedral_angle_gradients(X, elements.hinges),
+        )
+    return (
+        geo.edge_lengths(X, elements.edges),
+        geo.triangle_areas(X, elements.faces),
+        geo.dihedral_angles(X, elements.hinges),
+    )
+
+
+def targets_energy(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, constant: bool = True) -> np.ndarray:
+    """Energy ``(...)`` of shapes ``X`` ``(..., n, 3)`` under ``targets`` of the same batch shape.
+
+    ``constant=False`` leaves out the constant: differences of energies (line searches) are then
+    free of the cancellation between a large constant and the varying part.
+    """
+    L, A, theta = _features(X, elements, gradients=False)
+    value = (
+        (targets.length_stiffness * (L - targets.length_target) ** 2).sum(-1)
+        + (targets.area_stiffness * (A - targets.area_target) ** 2).sum(-1)
+        + (targets.bend_stiffness * (theta - targets.bend_target) ** 2).sum(-1)
+    )
+    return value + targets.constant if constant else value
+
+
+def targets_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, with_energy: bool = False):
+    """Gradient ``(..., n, 3)`` of :func:`targets_energy` by the shape (and the energy, if asked)."""
+    (L, dL), (A, dA), (theta, dtheta) = _features(X, elements, gradients=True)
+    rL = L - targets.length_target
+    rA = A - targets.area_target
+    rB = theta - targets.bend_target
+    grad = (
+        elements.scatter("edges", (2.0 * targets.length_stiffness * rL)[..., None, None] * dL)
+        + elements.scatter("faces", (2.0 * targets.area_stiffness * rA)[..., None, None] * dA)
+        + elements.scatter("hinges", (2.0 * targets.bend_stiffness * rB)[..., None, None] * dtheta)
+    )
+    if not with_energy:
+        return grad
+    energy = (
+        (targets.length_stiffness * rL**2).sum(-1)
+        + (targets.area_stiffness * rA**2).sum(-1)
+        + (targets.bend_stiffness * rB**2).sum(-1)
+        + targets.constant
+    )
+    return energy, grad
+
+
+@dataclass(frozen=True, eq=False)
+class _HessianPattern:
+    """CSR structure of the vertex-coordinate Hessian and where each local entry goes."""
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    slot: np.ndarray  # (total local entries,) position in CSR data
+    size: int
+
+
+def _hessian_pattern(elements: ElementSet) -> _HessianPattern:
+    cache = elements._scatter
+    if "hessian" not in cache:
+        rows, cols = [], []
+        for index in (elements.edges, elements.faces, elements.hinges):
+            p = index.shape[1]
+            dof = (3 * index[:, :, None] + np.arange(3)).reshape(len(index), 3 * p)
+            rows.append(np.repeat(dof, 3 * p, axis=1).ravel())
+            cols.append(np.tile(dof, (1, 3 * p)).ravel())
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        size = 3 * elements.n_vertices
+        keys, slot = np.unique(rows * size + cols, return_inverse=True)
+        indptr = np.searchsorted(keys // size, np.arange(size + 1))
+        cache["hessian"] = _HessianPattern(indptr, keys % size, slot.ravel(), size)
+    return cache["hessian"]
+
+
+def _outer(g: np.ndarray) -> np.ndarray:
+    flat = g.reshape(g.shape[:-2] + (-1,))
+    return flat[..., :, None] * flat[..., None, :]
+
+
+def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, gauss_newton: bool = False) -> sp.csr_matrix:
+    """Sparse Hessian of :func:`targets_energy` by the shape, for shapes ``(..., n, 3)``.
+
+    Returns a ``(3 n B, 3 n B)`` CSR matrix for ``B`` shapes in the batch (block diagonal, blocks
+    in batch order; coordinates ordered ``x0, y0, z0, x1, ...``). ``gauss_newton=True`` keeps only
+    the positive semi-definite part ``2 a grad f grad f^T``.
+    """
+    pattern = _hessian_pattern(elements)
+    (L, dL), (A, dA), (theta, dtheta) = _features(X, elements, gradients=True)
+    parts = []
+    for stiffness, value, target, grad, second, index in (
+        (targets.length_stiffness, L, targets.length_target, dL, geo.edge_length_hessians, elements.edges),
+        (targets.area_stiffness, A, targets.area_target, dA, geo.triangle_area_hessians, elements.faces),
+        (targets.bend_stiffness, theta, targets.bend_target, dtheta, geo.dihedral_angle_hessians, elements.hinges),
+    ):
+        local = _outer(grad)
+        if not gauss_newton:
+            local = local + (value - target)[..., None, None] * second(X, index)
+        parts.append(((2.0 * stiffness)[..., None, None] * local).reshape(stiffness.shape[:-1] + (-1,)))
+    values = np.concatenate(parts, axis=-1).reshape(-1, pattern.slot.size)
+    batch = values.shape[0]
+    nnz = pattern.indices.size
+    data = np.bincount(
+        (pattern.slot[None, :] + nnz * np.arange(batch)[:, None]).ravel(), weights=values.ravel(), minlength=nnz * batch
+    )
+    size = pattern.size
+    indptr = np.concatenate([pattern.indptr[:-1] + b * nnz for b in range(batch)] + [[batch * nnz]])
+    indices = (pattern.indices[None, :] + size * np.arange(batch)[:, None]).ravel()
+    return sp.csr_matrix((data, indices, indptr), shape=(size * batch, size * batch))
+
+
+def shells_energy(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+    """Discrete Shells energy ``E(rest, deformed)`` ``(...)`` for shapes ``(..., n, 3)`` (broadcast)."""
+    return targets_energy(np.asarray(deformed, dtype=np.float64), elements, rest_targets(rest, elements, material))
+
+
+def shells_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+    """Gradient ``d2 E(rest, deformed)`` ``(..., n, 3)`` by the deformed shape."""
+    return targets_gradient(np.asarray(deformed, dtype=np.float64), elements, rest_targets(rest, elements, material))
+
+
+def shells_hessian(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL, *, gauss_newton: bool = False) -> sp.csr_matrix:
+    """Sparse Hessian ``d2 d2 E(rest, deformed)`` (block diagonal over a batch), see :func:`targets_hessian`."""
+    return targets_hessian(np.asarray(deformed, dtype=np.float64), elements, rest_targets(rest, elements, material), gauss_newton=gauss_newton)
+
+
+def shells_rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+    """Gradient ``d1 E(rest, deformed)`` ``(..., n, 3)`` by the rest shape (needed by the symmetric average (1)).
+
+    Floored rest quantities have a constant stiffness, so they contribute only through their targets.
+    """
+    rest = np.asarray(rest, dtype=np.float64)
+    deformed = np.asarray(deformed, dtype=np.float64)
+    rest, deformed = np.broadcast_arrays(rest, deformed)
+    m = material
+    L_def, A_def, theta_def = _features(deformed, elements, gradients=False)
+
+    (L, dL) = geo.edge_length_gradients(rest, elements.edges)
+    L_div, low_L = _floored(L, m.floor)
+    r = L_def - L
+    # d/dL~ of k w (L - L~)^2 / max(L~, floor)
+    dE_dL = m.k_length * elements.edge_weights * (-2.0 * r / L_div - np.where(low_L, 0.0, r**2 / L_div**2))
+    grad = elements.scatter("edges", dE_dL[..., None, None] * dL)
+
+    (A, dA) = geo.triangle_area_gradients(rest, elements.faces)
+    A_div, low_A = _floored(A, m.floor)
+    r = A_def - A
+    dE_dA = m.k_area * elements.face_weights * (-2.0 * r / A_div - np.where(low_A, 0.0, r**2 / A_div**2))
+    grad = grad + elements.scatter("faces", dE_dA[..., None, None] * dA)
+
+    hinges = elements.hinges
+    theta, dtheta = geo.dihedral_angle_gradients(rest, hinges)
+    (hl, dhl) = geo.edge_length_gradients(rest, hinges[:, :2])
+    (a1, da1) = geo.triangle_area_gradients(rest, hinges[:, [0, 1, 2]])
+    (a2, da2) = geo.triangle_area_gradients(rest, hinges[:, [1, 0, 3]])
+    S_div, low_S = _floored(a1 + a2, m.floor)
+    r = theta_def - theta
+    kw = m.k_bending * elements.hinge_weights * 3.0
+    dE_dtheta = -2.0 * kw * hl**2 / S_div * r
+    dE_dl = 2.0 * kw * hl / S_div * r**2
+    dE_dS = np.where(low_S, 0.0, -kw * hl**2 / S_div**2 * r**2)
+    local = dE_dtheta[..., None, None] * dtheta
+    local[..., :2, :] += dE_dl[..., None, None] * dhl
+    dS = np.zeros_like(local)
+    dS[..., [0, 1, 2], :] += da1
+    dS[..., [1, 0, 3], :] += da2
+    local += dE_dS[..., None, None] * dS
+    return grad + elements.scatter("hinges", local)
