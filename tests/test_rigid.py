@@ -1,0 +1,168 @@
+"""Rigid channel: Kabsch split, recombination and smoothing on SO(3)."""
+
+import time
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mocapclean.flow.rigid import combine_rigid, smooth_rigid, split_rigid, vertex_masses
+
+
+def _angle_between(a, b):
+    """Geodesic angle (radians) between rotation stacks (T, 3, 3)."""
+    return np.linalg.norm((Rotation.from_matrix(a).inv() * Rotation.from_matrix(b)).as_rotvec(), axis=1)
+
+
+def _smooth_trajectory(n_frames):
+    t = np.linspace(0.0, 1.0, n_frames)
+    rotvecs = np.stack([0.8 * np.sin(2.0 * t), 0.5 * t**2, 0.3 * np.cos(1.5 * t)], axis=1)
+    translations = np.stack([t, 0.2 * np.sin(3.0 * t), t**2], axis=1)
+    return Rotation.from_rotvec(rotvecs).as_matrix(), translations
+
+
+@pytest.fixture
+def body():
+    rng = np.random.default_rng(1)
+    shape = rng.normal(size=(200, 3)) * [2.0, 1.0, 0.5]
+    masses = rng.uniform(0.5, 2.0, size=200)
+    return shape - masses @ shape / masses.sum(), masses
+
+
+def test_exact_recovery_of_a_known_rigid_trajectory(body):
+    shape, masses = body
+    rotations = Rotation.random(40, random_state=2).as_matrix()
+    translations = np.random.default_rng(3).normal(size=(40, 3))
+    points = combine_rigid(np.broadcast_to(shape, (40, *shape.shape)), rotations, translations)
+    split = split_rigid(points, masses=masses, reference=shape)
+    np.testing.assert_allclose(split.rotations, rotations, atol=1e-10)
+    np.testing.assert_allclose(split.translations, translations, atol=1e-10)
+    np.testing.assert_allclose(split.shapes, np.broadcast_to(shape, split.shapes.shape), atol=1e-10)
+
+
+def test_default_reference_is_the_first_frame(body):
+    shape, masses = body
+    rotations = Rotation.random(5, random_state=4).as_matrix()
+    points = combine_rigid(np.broadcast_to(shape, (5, *shape.shape)), rotations, np.zeros((5, 3)))
+    split = split_rigid(points, masses=masses)
+    np.testing.assert_allclose(split.rotations[0], np.eye(3), atol=1e-10)
+    np.testing.assert_allclose(split.rotations, rotations @ rotations[0].T, atol=1e-10)
+
+
+def test_round_trip_of_a_deforming_motion_is_identity(body):
+    shape, masses = body
+    rng = np.random.default_rng(5)
+    points = shape + rng.normal(scale=0.3, size=(30, *shape.shape)) + rng.normal(size=(30, 1, 3))
+    split = split_rigid(points, masses=masses)
+    np.testing.assert_allclose(combine_rigid(split.shapes, split.rotations, split.translations), points, atol=1e-12)
+    np.testing.assert_allclose(masses @ split.shapes / masses.sum(), 0.0, atol=1e-12)
+    np.testing.assert_allclose(masses @ split.reference / masses.sum(), 0.0, atol=1e-12)
+
+
+def test_rotations_are_proper_even_for_mirrored_frames(body):
+    shape, _ = body
+    mirrored = shape * [-1.0, 1.0, 1.0]
+    split = split_rigid(np.stack([shape, mirrored]), reference=shape)
+    np.testing.assert_allclose(np.linalg.det(split.rotations), 1.0, atol=1e-12)
+    np.testing.assert_allclose(split.rotations @ np.swapaxes(split.rotations, 1, 2), np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-12)
+
+
+def test_the_registered_shape_is_the_best_rigid_fit(body):
+    shape, masses = body
+    rng = np.random.default_rng(6)
+    frame = shape + rng.normal(scale=0.2, size=shape.shape)
+    split = split_rigid(frame[None], masses=masses, reference=shape)
+    best = masses @ np.sum((split.shapes[0] - split.reference) ** 2, axis=1)
+    for perturbation in Rotation.from_rotvec(rng.normal(scale=0.05, size=(20, 3))).as_matrix():
+        assert masses @ np.sum((split.shapes[0] @ perturbation - split.reference) ** 2, axis=1) > best
+
+
+def test_smoothing_reduces_rotation_and_translation_jitter():
+    rotations, translations = _smooth_trajectory(120)
+    rng = np.random.default_rng(7)
+    noisy_r = (Rotation.from_matrix(rotations) * Rotation.from_rotvec(rng.normal(scale=0.02, size=(120, 3)))).as_matrix()
+    noisy_t = translations + rng.normal(scale=0.02, size=(120, 3))
+    smooth_r, smooth_t = smooth_rigid(noisy_r, noisy_t, strength=3.0)
+    assert np.sqrt(np.mean(_angle_between(smooth_r, rotations) ** 2)) < 0.5 * np.sqrt(np.mean(_angle_between(noisy_r, rotations) ** 2))
+    assert np.sqrt(np.mean((smooth_t - translations) ** 2)) < 0.5 * np.sqrt(np.mean((noisy_t - translations) ** 2))
+    # No bias at the ends: the first and last frames improve too, on average over a few frames.
+    ends = np.r_[0:4, 116:120]
+    assert np.mean(_angle_between(smooth_r, rotations)[ends]) < np.mean(_angle_between(noisy_r, rotations)[ends])
+
+
+def test_smooth_trajectory_is_kept():
+    # Slow motion (0.8 rad over 120 frames) changes by the Gaussian bias sigma^2 / 2 * curvature only.
+    rotations, translations = _smooth_trajectory(120)
+    smooth_r, smooth_t = smooth_rigid(rotations, translations, strength=3.0)
+    assert np.max(_angle_between(smooth_r, rotations)) < 2e-3
+    assert np.max(np.abs(smooth_t - translations)) < 2e-3
+
+
+def test_constant_velocity_passes_exactly_including_the_ends():
+    frames = np.arange(60)[:, None]
+    axis = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    base = Rotation.from_rotvec([0.3, -1.0, 0.2])
+    rotations = (base * Rotation.from_rotvec(0.05 * frames * axis)).as_matrix()
+    translations = 0.1 * frames * [1.0, -2.0, 0.5] + 3.0
+    smooth_r, smooth_t = smooth_rigid(rotations, translations, strength=5.0)
+    assert np.max(_angle_between(smooth_r, rotations)) < 1e-9
+    np.testing.assert_allclose(smooth_t, translations, atol=1e-9)
+
+
+def test_smoothing_does_not_depend_on_the_reference_gauge():
+    rng = np.random.default_rng(8)
+    rotations = Rotation.from_rotvec(rng.normal(scale=0.1, size=(50, 3))).as_matrix()
+    gauge = Rotation.random(random_state=9).as_matrix()
+    plain, _ = smooth_rigid(rotations, np.zeros((50, 3)), strength=2.0)
+    gauged, _ = smooth_rigid(rotations @ gauge, np.zeros((50, 3)), strength=2.0)
+    np.testing.assert_allclose(gauged, plain @ gauge, atol=1e-9)
+
+
+def test_zero_strength_and_single_frame_are_identity():
+    rotations, translations = _smooth_trajectory(10)
+    for r, t, strength in [(rotations, translations, 0.0), (rotations[:1], translations[:1], 3.0)]:
+        out_r, out_t = smooth_rigid(r, t, strength=strength)
+        np.testing.assert_array_equal(out_r, r)
+        np.testing.assert_array_equal(out_t, t)
+
+
+def test_tiny_strength_is_finite_and_near_identity():
+    rotations, translations = _smooth_trajectory(10)
+    out_r, out_t = smooth_rigid(rotations, translations, strength=0.01)
+    np.testing.assert_allclose(out_r, rotations, atol=1e-12)
+    np.testing.assert_allclose(out_t, translations, atol=1e-12)
+
+
+def test_vertex_masses_are_lumped_barycentric_areas():
+    # Unit square split along a diagonal, plus an isolated vertex.
+    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [5, 5, 5]], dtype=float)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    np.testing.assert_allclose(vertex_masses(points, faces), [1 / 3, 1 / 6, 1 / 3, 1 / 6, 0.0])
+
+
+def test_split_is_vectorized_over_frames_and_vertices():
+    rng = np.random.default_rng(10)
+    points = rng.normal(size=(1000, 3000, 3))
+    start = time.perf_counter()
+    split = split_rigid(points)
+    smooth_rigid(split.rotations, split.translations, strength=2.0)
+    assert time.perf_counter() - start < 3.0
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda: split_rigid(np.zeros((4, 3))),
+        lambda: split_rigid(np.full((2, 4, 3), np.nan)),
+        lambda: split_rigid(np.zeros((2, 4, 3)), masses=np.zeros(4)),
+        lambda: split_rigid(np.zeros((2, 4, 3)), masses=-np.ones(4)),
+        lambda: split_rigid(np.zeros((2, 4, 3)), reference=np.zeros((5, 3))),
+        lambda: smooth_rigid(np.zeros((3, 3, 3)), np.zeros((2, 3)), strength=1.0),
+        lambda: smooth_rigid(np.broadcast_to(np.eye(3), (3, 3, 3)), np.zeros((3, 3)), strength=-1.0),
+        lambda: combine_rigid(np.zeros((2, 4, 3)), np.broadcast_to(np.eye(3), (3, 3, 3)), np.zeros((3, 3))),
+        lambda: vertex_masses(np.zeros((3, 3)), np.array([[0, 1, 3]])),
+    ],
+)
+def test_invalid_input_is_rejected(call):
+    with pytest.raises(ValueError):
+        call()
