@@ -1,0 +1,93 @@
+"""Mesh-cache I/O: one adapter per format, chosen by extension, with the same functions.
+
+``.usd .usda .usdc .usdz`` -> :mod:`mocapclean.io.usd`; ``.abc`` -> :mod:`mocapclean.io.alembic`
+(imported on first use, so alembic3d is needed only for Alembic files). Only this package
+touches cache files.
+
+Functions
+---------
+read_info(path) -> CacheInfo
+read_points(path, prim, times=None, *, n_vertices=None) -> ndarray float64 (T, n, 3)
+read_window(path, prim, start, end, *, n_vertices=None) -> (times (T,), points (T, n, 3))
+write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...)
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+from pathlib import Path
+from types import ModuleType
+
+from mocapclean.errors import InputError, MissingExtraError, OutputError
+from mocapclean.io.atomic import atomic_output
+from mocapclean.io.types import CacheInfo, MeshInfo
+
+__all__ = [
+    "CacheInfo",
+    "MeshInfo",
+    "adapter_for",
+    "atomic_output",
+    "read_info",
+    "read_points",
+    "read_window",
+    "write_cleaned",
+]
+
+_USD = (".usd", ".usda", ".usdc", ".usdz")
+_ALEMBIC = (".abc",)
+
+
+def adapter_for(path: str | os.PathLike) -> ModuleType:
+    """The adapter module for ``path``, chosen by its extension.
+
+    Raises
+    ------
+    InputError
+        An extension that is neither USD nor Alembic.
+    MissingExtraError
+        An ``.abc`` file when alembic3d is not installed.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix in _USD:
+        return importlib.import_module("mocapclean.io.usd")
+    if suffix in _ALEMBIC:
+        try:
+            importlib.import_module("alembic3d")
+        except ImportError:
+            raise MissingExtraError("reading and writing Alembic caches", "alembic", "alembic3d") from None
+        return importlib.import_module("mocapclean.io.alembic")
+    raise InputError(f"{path}: not a USD or Alembic file (expected {', '.join(_USD + _ALEMBIC)})")
+
+
+def read_info(path: str | os.PathLike) -> CacheInfo:
+    """Describe a cache: time metadata and animated meshes (see the adapters' ``read_info``)."""
+    return adapter_for(path).read_info(path)
+
+
+def read_points(path: str | os.PathLike, prim: str, times=None, *, n_vertices: int | None = None):
+    """Points of ``prim`` at ``times`` (default all samples), float64 (T, n, 3); see the adapters."""
+    return adapter_for(path).read_points(path, prim, times, n_vertices=n_vertices)
+
+
+def read_window(path: str | os.PathLike, prim: str, start: float, end: float, *, n_vertices: int | None = None):
+    """Time samples of ``prim`` in ``start..end`` and their points; see the adapters."""
+    return adapter_for(path).read_window(path, prim, start, end, n_vertices=n_vertices)
+
+
+def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublayer_source: bool = False, **options) -> None:
+    """Write cleaned points in the source's format, atomically; see the adapters.
+
+    The output's format must match the source's (a USD layer composes only over USD);
+    ``options`` go to the adapter (USD: ``fill_from_source``).
+
+    Raises
+    ------
+    OutputError
+        An output extension of another format than the source's.
+    """
+    adapter = adapter_for(source_path)
+    family = _USD if Path(source_path).suffix.lower() in _USD else _ALEMBIC
+    if Path(output_path).suffix.lower() not in family:
+        raise OutputError(f"{output_path}: the cleaned output of {source_path} must be one of {', '.join(family)}")
+    adapter.write_cleaned(source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source, **options)

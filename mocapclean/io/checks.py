@@ -1,0 +1,187 @@
+"""Validation shared by the cache adapters: files, topology, points and write requests.
+
+Every message is one line of the form ``FILE: PRIM: time T: what is wrong``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from mocapclean.errors import InputError, MeshError, OutputError
+
+_CHUNK = 1 << 20
+
+
+def require_input_file(path: str | os.PathLike) -> Path:
+    """Check that ``path`` is an existing, readable, non-empty regular file.
+
+    Raises
+    ------
+    InputError
+        Naming the file and what is wrong with it.
+    """
+    file = Path(path)
+    if not file.exists():
+        raise InputError(f"{file}: no such file")
+    if not file.is_file():
+        raise InputError(f"{file}: not a regular file")
+    try:
+        with open(file, "rb") as handle:
+            first = handle.read(1)
+    except OSError as error:
+        raise InputError(f"{file}: cannot be read: {error.strerror}") from None
+    if not first:
+        raise InputError(f"{file}: the file is empty")
+    return file
+
+
+def fingerprint(path: str | os.PathLike) -> str:
+    """sha256 hex digest of the file bytes, read in 1 MiB chunks (caches can be many GiB)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while chunk := handle.read(_CHUNK):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def refuse_overwrite(output: str | os.PathLike, inputs: list[str | os.PathLike]) -> None:
+    """Raise :class:`OutputError` when ``output`` is (the same file as) one of ``inputs``.
+
+    Paths are compared resolved, and with :func:`os.path.samefile` when both exist, so a
+    relative path, a symlink or a hard link to an input is refused too.
+    """
+    out = Path(output)
+    for source in inputs:
+        src = Path(source)
+        same = out.resolve() == src.resolve()
+        if not same and out.exists() and src.exists():
+            same = os.path.samefile(out, src)
+        if same:
+            raise OutputError(f"{out}: the output would overwrite the input {src}; choose another output path")
+
+
+def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) -> list[str]:
+    """Reasons why a face list cannot be cleaned; empty when it is sound.
+
+    Parameters
+    ----------
+    counts : numpy.ndarray
+        int, shape (n_faces,): vertices per face.
+    indices : numpy.ndarray
+        int, shape (sum(counts),): vertex indices, face after face.
+    n_vertices : int
+        Number of points.
+
+    Returns
+    -------
+    list of str
+        Messages such as ``"face 12 repeats vertex 7"`` (the first offender of each kind and
+        how many there are).
+    """
+    problems = []
+    if counts.size == 0:
+        return ["the mesh has no faces"]
+    small = np.flatnonzero(counts < 3)
+    if small.size:
+        problems.append(f"{small.size} faces have fewer than 3 vertices (first: face {small[0]}, {counts[small[0]]} vertices)")
+        return problems
+    if int(counts.sum()) != indices.size:
+        return [f"faceVertexCounts sum to {int(counts.sum())} but there are {indices.size} faceVertexIndices"]
+    face_of_corner = np.repeat(np.arange(counts.size), counts)
+    bad = np.flatnonzero((indices < 0) | (indices >= n_vertices))
+    if bad.size:
+        problems.append(
+            f"{np.unique(face_of_corner[bad]).size} faces use vertex indices outside 0..{n_vertices - 1} "
+            f"(first: face {face_of_corner[bad[0]]}, index {indices[bad[0]]})"
+        )
+    order = np.lexsort((indices, face_of_corner))
+    faces, verts = face_of_corner[order], indices[order]
+    dup = np.flatnonzero((faces[1:] == faces[:-1]) & (verts[1:] == verts[:-1]))
+    if dup.size:
+        problems.append(
+            f"{np.unique(faces[dup]).size} faces repeat a vertex (first: face {faces[dup[0]]}, vertex {verts[dup[0]]})"
+        )
+    return problems
+
+
+def check_points(points: np.ndarray, n_vertices: int, *, where: str) -> None:
+    """Raise :class:`MeshError` when a sample has the wrong vertex count or non-finite values.
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        float, shape (n, 3): one time sample.
+    n_vertices : int
+        Expected vertex count.
+    where : str
+        ``"FILE: PRIM: time T"``, the start of the message.
+    """
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise MeshError(f"{where}: points have shape {points.shape}, expected ({n_vertices}, 3)")
+    if points.shape[0] != n_vertices:
+        raise MeshError(f"{where}: the vertex count changes from {n_vertices} to {points.shape[0]}")
+    if np.isfinite(points.sum(dtype=np.float64)):
+        return
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        raise MeshError(f"{where}: {bad.size} points are NaN or infinite (first: vertex {bad[0]})")
+
+
+def check_write_request(
+    meshes: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    vertex_counts: Mapping[str, int],
+    *,
+    path: str,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Validate the ``meshes`` argument of ``write_cleaned`` against the source's meshes.
+
+    Parameters
+    ----------
+    meshes : mapping of str to (times, points)
+        times float (T,), strictly ascending and finite; points float (T, n, 3), finite.
+    vertex_counts : mapping of str to int
+        The source's animated meshes and their vertex counts.
+    path : str
+        The source file, for messages.
+
+    Returns
+    -------
+    dict of str to (numpy.ndarray, numpy.ndarray)
+        times as float64 and points as given (no copy), per prim.
+
+    Raises
+    ------
+    InputError
+        An empty request, or a prim that is not an animated mesh of the source.
+    MeshError
+        Shapes that do not match, unordered times, NaN or infinite points.
+    """
+    if not meshes:
+        raise InputError(f"{path}: nothing to write (no meshes given)")
+    checked = {}
+    for prim, (times, points) in meshes.items():
+        if prim not in vertex_counts:
+            known = ", ".join(vertex_counts) or "none"
+            raise InputError(f"{path}: no animated mesh at prim {prim} (animated meshes: {known})")
+        times = np.asarray(times, dtype=np.float64)
+        points = np.asarray(points)
+        n = vertex_counts[prim]
+        if times.ndim != 1 or times.size == 0:
+            raise MeshError(f"{path}: {prim}: times must be a non-empty 1-d array, got shape {times.shape}")
+        if points.shape != (times.size, n, 3):
+            raise MeshError(f"{path}: {prim}: points have shape {points.shape}, expected ({times.size}, {n}, 3)")
+        if not np.isfinite(times).all() or np.any(np.diff(times) <= 0):
+            raise MeshError(f"{path}: {prim}: times must be finite and strictly ascending")
+        # A float64 sum is finite exactly when every value is (barring overflow, which only
+        # errs on the safe side), and needs no (T, n, 3) boolean temporary.
+        finite = np.isfinite(points.sum(axis=(1, 2), dtype=np.float64))
+        if not finite.all():
+            raise MeshError(f"{path}: {prim}: time {times[~finite][0]:g}: cleaned points are NaN or infinite")
+        checked[prim] = (times, points)
+    return checked

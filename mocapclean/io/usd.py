@@ -1,0 +1,494 @@
+"""USD mesh caches: read animated ``UsdGeom.Mesh`` prims, write the cleaned motion as a layer.
+
+Reading goes through a composed :class:`pxr.Usd.Stage`, so references, payloads, layer offsets
+and time scaling apply and time codes are those of the stage. Writing goes straight to a new
+:class:`pxr.Sdf.Layer` holding only ``over`` specs: authoring through Sdf inside one
+``Sdf.ChangeBlock`` avoids a change notification per sample, which is what makes a long capture
+write in seconds.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import re
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+
+from mocapclean import __version__
+from mocapclean.errors import InputError, MeshError, OutputError
+from mocapclean.io import checks
+from mocapclean.io.atomic import atomic_output
+from mocapclean.io.types import CacheInfo, MeshInfo
+
+#: Extensions read as USD.
+EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
+#: Output extension -> Sdf file format of the written layer (``.usd`` is written as crate).
+_WRITE_FORMATS = {".usda": "usda", ".usdc": "usdc", ".usd": "usdc"}
+#: Attributes whose values follow from the points: recomputed or blocked where points change.
+_VELOCITY = "velocities"
+_BLOCKED = ("normals", "primvars:normals", "accelerations")
+
+
+def read_info(path: str | os.PathLike) -> CacheInfo:
+    """Describe a USD cache: its time metadata and its animated meshes.
+
+    Reads topology and one or two point samples per mesh, never the whole cache.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.usd``, ``.usda``, ``.usdc`` or ``.usdz`` file.
+
+    Returns
+    -------
+    CacheInfo
+        ``meshes`` lists every mesh whose points have more than one time sample, with its
+        problems (changing topology or vertex count, bad face indices); ``skipped`` notes the
+        static, instanced and UsdSkel-skinned meshes.
+
+    Raises
+    ------
+    InputError
+        A missing, unreadable or malformed file.
+    """
+    file = checks.require_input_file(path)
+    stage = _stage(file)
+    meshes, skipped = [], []
+    for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        note = _not_cleanable_note(prim)
+        if note:
+            skipped.append(f"{prim.GetPath()}: {note}")
+            continue
+        samples = prim.GetAttribute(UsdGeom.Tokens.points).GetTimeSamples()
+        if len(samples) < 2:
+            skipped.append(f"{prim.GetPath()}: static ({len(samples)} time samples of points), nothing to clean")
+            continue
+        meshes.append(_mesh_info(UsdGeom.Mesh(prim), np.asarray(samples, dtype=np.float64)))
+    times = [info.times for info in meshes]
+    if stage.HasAuthoredTimeCodeRange() or not times:
+        start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    else:
+        start, end = min(t[0] for t in times), max(t[-1] for t in times)
+    return CacheInfo(
+        path=str(path),
+        format="usd",
+        fingerprint=checks.fingerprint(file),
+        time_codes_per_second=float(stage.GetTimeCodesPerSecond()),
+        frames_per_second=float(stage.GetFramesPerSecond()),
+        start_time=float(start),
+        end_time=float(end),
+        up_axis=str(UsdGeom.GetStageUpAxis(stage)),
+        meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
+        meshes=tuple(meshes),
+        skipped=tuple(skipped),
+    )
+
+
+def read_points(
+    path: str | os.PathLike,
+    prim: str,
+    times: np.ndarray | None = None,
+    *,
+    n_vertices: int | None = None,
+) -> np.ndarray:
+    """Read the points of one mesh at some of its time samples.
+
+    Only the requested samples are read, so a long capture can be processed in windows.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The USD file.
+    prim : str
+        Path of an animated mesh prim (:attr:`MeshInfo.prim`).
+    times : numpy.ndarray, optional
+        float, shape (T,): time codes, each one a time sample of the points
+        (a subset of :attr:`MeshInfo.times`); default all of them.
+    n_vertices : int, optional
+        Expected vertex count (:attr:`MeshInfo.n_vertices`); default the count of the first
+        sample read. Pass it when reading in windows, so that a count that changes between
+        windows is caught.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64, shape (T, n, 3), in the stage's coordinates (the prim's local space).
+
+    Raises
+    ------
+    InputError
+        A bad file, a prim that is not a mesh, or a time that is not a time sample.
+    MeshError
+        A sample whose vertex count differs or that holds NaN or infinite points.
+    """
+    file = checks.require_input_file(path)
+    attr = _points_attr(_stage(file), file, prim)
+    wanted = _sample_times(attr, file, prim, times)
+    return _read_samples(attr, wanted, n_vertices, where=f"{file}: {prim}")
+
+
+def read_window(
+    path: str | os.PathLike, prim: str, start: float, end: float, *, n_vertices: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Read the samples of one mesh with ``start <= time <= end``.
+
+    Returns
+    -------
+    times : numpy.ndarray
+        float64, shape (T,): the time samples in the window.
+    points : numpy.ndarray
+        float64, shape (T, n, 3).
+
+    Raises
+    ------
+    InputError
+        A bad file or prim, or a window holding no sample.
+    MeshError
+        As :func:`read_points`.
+    """
+    file = checks.require_input_file(path)
+    attr = _points_attr(_stage(file), file, prim)
+    samples = np.asarray(attr.GetTimeSamples(), dtype=np.float64)
+    wanted = samples[(samples >= start) & (samples <= end)]
+    if wanted.size == 0:
+        raise InputError(f"{file}: {prim}: no time sample in {start:g}..{end:g} (samples {_span(samples)})")
+    return wanted, _read_samples(attr, wanted, n_vertices, where=f"{file}: {prim}")
+
+
+def write_cleaned(
+    source_path: str | os.PathLike,
+    output_path: str | os.PathLike,
+    meshes: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    *,
+    provenance: dict,
+    sublayer_source: bool = False,
+    fill_from_source: bool = False,
+) -> None:
+    """Write cleaned points as a USD layer of ``over`` specs that composes over the source.
+
+    For each mesh the layer holds new ``points`` samples at exactly the given times and a
+    matching ``extent`` per sample; authored ``velocities`` are recomputed from the new
+    points (units per second), authored ``normals``, ``primvars:normals`` and
+    ``accelerations`` are blocked at those times. Topology, primvars and everything else are
+    left to the source. Time metadata, ``upAxis``, ``metersPerUnit`` and ``defaultPrim`` are
+    copied from the source; provenance goes in ``customLayerData["mocapclean"]``.
+
+    USD holds the first and last sample of the strongest layer outside its range, so when the
+    times cover only part of a mesh's samples the composed stage shows the held cleaned frames
+    there, not the source's; ``fill_from_source=True`` also copies the source's samples at the
+    other times so that the composed stage plays the source motion outside the cleaned range.
+
+    Parameters
+    ----------
+    source_path : str or os.PathLike
+        The USD cache the points were read from.
+    output_path : str or os.PathLike
+        ``.usda``, ``.usdc`` or ``.usd`` (crate). Written atomically.
+    meshes : mapping of str to (times, points)
+        prim path -> (times float (T,) strictly ascending, points float (T, n, 3)).
+        Any subset of the animated meshes and of their samples.
+    provenance : dict
+        Parameters of the run (JSON-like values), stored with the tool version and the
+        source's path and sha256.
+    sublayer_source : bool
+        Add the source to the layer's ``subLayers`` (as a path relative to the output), so
+        that the layer opens on its own with the cleaned motion. Without it a pipeline
+        composes ``subLayers = [cleaned, source]``.
+    fill_from_source : bool
+        Also write the source's points (and its velocities and normals) at the mesh's other
+        time samples.
+
+    Raises
+    ------
+    OutputError
+        The output is an input file (the source or any layer it uses), has an extension other
+        than ``.usda``/``.usdc``/``.usd``, or cannot be written. No file is left behind.
+    InputError, MeshError
+        A bad source, a prim that is not an animated mesh of the source, shapes that do not
+        match, NaN or infinite points.
+    """
+    source = checks.require_input_file(source_path)
+    output = Path(output_path)
+    stage = _stage(source)
+    checks.refuse_overwrite(output, [source] + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath])
+    fmt = _WRITE_FORMATS.get(output.suffix.lower())
+    if fmt is None:
+        raise OutputError(f"{output}: a cleaned USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+    attrs = {prim: _points_attr(stage, source, prim) for prim in meshes}
+    counts = {prim: _vertex_count(attr, source, prim) for prim, attr in attrs.items()}
+    requests = checks.check_write_request(meshes, counts, path=str(source))
+    source_abs = source.resolve()
+    with atomic_output(output) as tmp:
+        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
+        if layer is None:
+            raise OutputError(f"{output}: cannot create a USD layer")
+        _copy_layer_metadata(stage, layer)
+        if sublayer_source:
+            layer.subLayerPaths.append(Path(os.path.relpath(source_abs, output.resolve().parent)).as_posix())
+        layer.customLayerData = {
+            "mocapclean": {
+                "version": __version__,
+                "parameters": _dictionary(provenance),
+                "source": {"path": str(source_abs), "sha256": checks.fingerprint(source)},
+                "meshes": {
+                    prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)}
+                    for prim, (t, _) in requests.items()
+                },
+            }
+        }
+        with Sdf.ChangeBlock():
+            for prim, (times, points) in requests.items():
+                _author_mesh(layer, stage, attrs[prim], times, points, fill_from_source=fill_from_source)
+        if not layer.Save():
+            raise OutputError(f"{output}: saving the USD layer failed")
+        del layer
+
+
+def _stage(file: Path) -> Usd.Stage:
+    stat = file.stat()
+    return _open_stage(str(file.resolve()), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=2)
+def _open_stage(path: str, mtime_ns: int, size: int) -> Usd.Stage:
+    # Keyed on mtime and size so that a rewritten file is reopened; reading windows of a long
+    # .usda capture would otherwise reparse it for every window.
+    if not path.lower().endswith(EXTENSIONS):
+        raise InputError(f"{path}: not a USD file (expected one of {', '.join(EXTENSIONS)})")
+    try:
+        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
+    except Tf.ErrorException as error:
+        raise InputError(f"{path}: not a readable USD file ({_first_line(error)})") from None
+    if stage is None:
+        raise InputError(f"{path}: not a readable USD file")
+    return stage
+
+
+def _first_line(error: Exception) -> str:
+    # Tf reports "Error in 'function' at line N in file F : 'reason'", the root cause first;
+    # keep that reason, on one line.
+    first = str(error.args[0]) if error.args else str(error)
+    match = re.search(r" : '(.*)'\s*$", first, flags=re.DOTALL)
+    return " ".join((match.group(1) if match else first).split())[:300]
+
+
+def _not_cleanable_note(prim: Usd.Prim) -> str:
+    if prim.IsInstanceProxy():
+        root = prim.GetParent()
+        while root and not root.IsInstance():
+            root = root.GetParent()
+        return (
+            f"instanced (under instanceable prim {root.GetPath()}); an instance cannot be overridden, "
+            "clean the prototype's source asset or make the prim non-instanceable"
+        )
+    binding = UsdSkel.BindingAPI(prim)
+    if prim.HasAPI(UsdSkel.BindingAPI) or binding.GetJointIndicesPrimvar().HasAuthoredValue():
+        skeleton = binding.GetInheritedSkeleton()
+        animation = binding.GetInheritedAnimationSource()
+        if not animation and skeleton:
+            animation = UsdSkel.BindingAPI(skeleton.GetPrim()).GetInheritedAnimationSource()
+        where = f"skeleton {skeleton.GetPath() if skeleton else 'unbound'}, animation {animation.GetPath() if animation else 'none'}"
+        return f"UsdSkel-skinned ({where}): its points are the rest pose and the motion is in the SkelAnimation; bake the skinning to points to clean it"
+    return ""
+
+
+def _mesh_info(mesh: UsdGeom.Mesh, times: np.ndarray) -> MeshInfo:
+    prim = str(mesh.GetPath())
+    points = mesh.GetPointsAttr()
+    counts_attr, indices_attr = mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
+    counts = np.asarray(counts_attr.Get(times[0]) or [], dtype=np.int32)
+    indices = np.asarray(indices_attr.Get(times[0]) or [], dtype=np.int32)
+    n_first = len(points.Get(times[0]))
+    n_last = len(points.Get(times[-1]))
+    problems = []
+    if n_last != n_first:
+        problems.append(f"time {times[-1]:g}: the vertex count changes from {n_first} to {n_last}")
+    changed = _topology_change(counts_attr, indices_attr, counts, indices)
+    if changed is not None:
+        problems.append(f"time {changed:g}: the topology (faceVertexCounts/Indices) changes")
+    problems += checks.topology_problems(counts, indices, n_first)
+    return MeshInfo(
+        prim=prim,
+        n_vertices=n_first,
+        n_faces=int(counts.size),
+        face_vertex_counts=counts,
+        face_vertex_indices=indices,
+        times=times,
+        polygon_sizes=tuple(int(s) for s in np.unique(counts)),
+        constant_topology=changed is None,
+        problems=tuple(problems),
+    )
+
+
+def _topology_change(counts_attr, indices_attr, counts: np.ndarray, indices: np.ndarray) -> float | None:
+    """The first time code at which faceVertexCounts or faceVertexIndices differ, or None."""
+    for attr, first in ((counts_attr, counts), (indices_attr, indices)):
+        for t in attr.GetTimeSamples():
+            value = np.asarray(attr.Get(t), dtype=np.int32)
+            if value.shape != first.shape or not np.array_equal(value, first):
+                return float(t)
+    return None
+
+
+def _points_attr(stage: Usd.Stage, file: Path, prim: str) -> Usd.Attribute:
+    if not Sdf.Path.IsValidPathString(prim) or not Sdf.Path(prim).IsAbsolutePath():
+        raise InputError(f"{file}: {prim!r} is not an absolute prim path")
+    usd_prim = stage.GetPrimAtPath(prim)
+    if not usd_prim:
+        raise InputError(f"{file}: no prim at {prim}")
+    if not usd_prim.IsA(UsdGeom.Mesh):
+        raise InputError(f"{file}: {prim} is a {usd_prim.GetTypeName() or 'typeless prim'}, not a Mesh")
+    note = _not_cleanable_note(usd_prim)
+    if note:
+        raise MeshError(f"{file}: {prim}: {note}")
+    return UsdGeom.Mesh(usd_prim).GetPointsAttr()
+
+
+def _vertex_count(attr: Usd.Attribute, file: Path, prim: str) -> int:
+    samples = attr.GetTimeSamples()
+    value = attr.Get(samples[0]) if samples else attr.Get()
+    if value is None:
+        raise MeshError(f"{file}: {prim}: the mesh has no points")
+    return len(value)
+
+
+def _sample_times(attr: Usd.Attribute, file: Path, prim: str, times: np.ndarray | None) -> np.ndarray:
+    samples = np.asarray(attr.GetTimeSamples(), dtype=np.float64)
+    if samples.size == 0:
+        raise MeshError(f"{file}: {prim}: the points have no time samples")
+    if times is None:
+        return samples
+    wanted = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    missing = ~np.isin(wanted, samples)
+    if missing.any():
+        raise InputError(
+            f"{file}: {prim}: time {wanted[missing][0]:g} is not a time sample of the points (samples {_span(samples)})"
+        )
+    return wanted
+
+
+def _span(samples: np.ndarray) -> str:
+    return f"{samples[0]:g}..{samples[-1]:g}, {samples.size} of them" if samples.size else "none"
+
+
+def _read_samples(attr: Usd.Attribute, times: np.ndarray, n_vertices: int | None, *, where: str) -> np.ndarray:
+    out = None
+    for i, t in enumerate(times):
+        sample = np.asarray(attr.Get(t))
+        if out is None:
+            n_vertices = sample.shape[0] if n_vertices is None else n_vertices
+            out = np.empty((times.size, n_vertices, 3), dtype=np.float64)
+        checks.check_points(sample, n_vertices, where=f"{where}: time {t:g}")
+        out[i] = sample
+    return out
+
+
+def _copy_layer_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
+    root = stage.GetRootLayer()
+    layer.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
+    layer.framesPerSecond = stage.GetFramesPerSecond()
+    if stage.HasAuthoredTimeCodeRange():
+        layer.startTimeCode = stage.GetStartTimeCode()
+        layer.endTimeCode = stage.GetEndTimeCode()
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.GetStageUpAxis(stage))
+    layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
+    if root.defaultPrim:
+        layer.defaultPrim = root.defaultPrim
+
+
+def _author_mesh(
+    layer: Sdf.Layer,
+    stage: Usd.Stage,
+    points_attr: Usd.Attribute,
+    times: np.ndarray,
+    points: np.ndarray,
+    *,
+    fill_from_source: bool,
+) -> None:
+    prim = points_attr.GetPrim()
+    spec = Sdf.CreatePrimInLayer(layer, prim.GetPath())
+    points_spec = _attribute_spec(spec, points_attr)
+    vec = points_spec.typeName.type.pythonClass
+    extent_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
+    extents = np.stack([points.min(axis=1), points.max(axis=1)], axis=1)
+    velocity = prim.GetAttribute(_VELOCITY)
+    velocity_spec = _attribute_spec(spec, velocity) if velocity.HasAuthoredValue() else None
+    blocked = [
+        (_attribute_spec(spec, attr), attr)
+        for attr in (prim.GetAttribute(name) for name in _BLOCKED)
+        if attr.HasAuthoredValue()
+    ]
+    tcps = stage.GetTimeCodesPerSecond()
+    for i, t in enumerate(times):
+        layer.SetTimeSample(points_spec.path, t, vec.FromNumpy(points[i]))
+        layer.SetTimeSample(extent_spec.path, t, Vt.Vec3fArray.FromNumpy(extents[i]))
+        if velocity_spec is not None:
+            value = _velocity(points, times, i, tcps)
+            layer.SetTimeSample(
+                velocity_spec.path, t, Sdf.ValueBlock() if value is None else velocity_spec.typeName.type.pythonClass.FromNumpy(value)
+            )
+        for blocked_spec, _ in blocked:
+            layer.SetTimeSample(blocked_spec.path, t, Sdf.ValueBlock())
+    if fill_from_source:
+        cleaned = set(times.tolist())
+        copied = [(points_spec, points_attr)] + ([(velocity_spec, velocity)] if velocity_spec is not None else []) + blocked
+        for t in points_attr.GetTimeSamples():
+            if t in cleaned:
+                continue
+            source_points = points_attr.Get(t)
+            array = np.asarray(source_points)
+            layer.SetTimeSample(extent_spec.path, t, Vt.Vec3fArray.FromNumpy(np.stack([array.min(axis=0), array.max(axis=0)])))
+            for attr_spec, attr in copied:
+                value = source_points if attr is points_attr else attr.Get(t)
+                layer.SetTimeSample(attr_spec.path, t, Sdf.ValueBlock() if value is None else value)
+
+
+def _attribute_spec(spec: Sdf.PrimSpec, attr: Usd.Attribute) -> Sdf.AttributeSpec:
+    # The source's value type, so that point3f stays point3f (and a point3d cache keeps doubles).
+    return Sdf.AttributeSpec(spec, attr.GetName(), attr.GetTypeName())
+
+
+def _velocity(points: np.ndarray, times: np.ndarray, i: int, tcps: float) -> np.ndarray | None:
+    """Velocity at sample ``i`` in units per second (second order, as numpy.gradient)."""
+    if times.size < 2:
+        return None
+    if i == 0 or i == times.size - 1:
+        j, k = (0, 1) if i == 0 else (i - 1, i)
+        return (points[k] - points[j]) * (tcps / (times[k] - times[j]))
+    back, ahead = times[i] - times[i - 1], times[i + 1] - times[i]
+    derivative = (
+        back**2 * points[i + 1] + (ahead**2 - back**2) * points[i] - ahead**2 * points[i - 1]
+    ) / (back * ahead * (back + ahead))
+    return derivative * tcps
+
+
+def _dictionary(value):
+    """``value`` as a VtDictionary tree: dicts, strings, numbers, bools and typed Vt arrays.
+
+    Lists become typed arrays (a VtDictionary cannot hold a Python list); anything else
+    (None, mixed lists, objects) is stored as its JSON text.
+    """
+    if isinstance(value, Mapping):
+        return {str(key): _dictionary(item) for key, item in value.items()}
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, os.PathLike):
+        value = os.fspath(value)
+    if isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, (list, tuple, np.ndarray)):
+        items = value.tolist() if isinstance(value, np.ndarray) else list(value)
+        kinds = {type(item) for item in items}
+        for kind, array in ((bool, Vt.BoolArray), (int, Vt.Int64Array), (str, Vt.StringArray)):
+            if items and kinds == {kind}:
+                return array(items)
+        if items and kinds <= {int, float}:
+            return Vt.DoubleArray(items)
+    return json.dumps(value, default=str)
