@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from mocapclean.flow.rigid import combine_rigid, smooth_rigid, split_rigid, vertex_masses
+from mocapclean.energy.geometry import vertex_masses
+from mocapclean.flow.rigid import combine_rigid, smooth_rigid, split_rigid
 
 
 def _angle_between(a, b):
@@ -133,11 +134,22 @@ def test_tiny_strength_is_finite_and_near_identity():
     np.testing.assert_allclose(out_t, translations, atol=1e-12)
 
 
-def test_vertex_masses_are_lumped_barycentric_areas():
-    # Unit square split along a diagonal, plus an isolated vertex.
-    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [5, 5, 5]], dtype=float)
-    faces = np.array([[0, 1, 2], [0, 2, 3]])
-    np.testing.assert_allclose(vertex_masses(points, faces), [1 / 3, 1 / 6, 1 / 3, 1 / 6, 0.0])
+def test_area_masses_weight_the_fit_toward_the_surface_that_carries_area():
+    # A plate (large area) and a far tiny triangle (little area) that moves: the fit follows the plate.
+    rng = np.random.default_rng(11)
+    grid = np.stack(np.meshgrid(np.arange(6.0), np.arange(6.0), indexing="ij"), -1).reshape(-1, 2)
+    points = np.c_[grid, np.zeros(36)]
+    quads = (np.arange(5)[:, None] * 6 + np.arange(5)[None, :]).ravel()
+    faces = np.r_[np.c_[quads, quads + 6, quads + 7], np.c_[quads, quads + 7, quads + 1]]
+    points = np.r_[points, [[20.0, 0.0, 0.0], [20.01, 0.0, 0.0], [20.0, 0.01, 0.0]]]
+    faces = np.r_[faces, [[36, 37, 38]]]
+    masses = vertex_masses(points, faces)
+    moved = points.copy()
+    moved[36:] += [0.0, 0.0, 5.0]
+    moved += rng.normal(scale=1e-6, size=moved.shape)
+    weighted = split_rigid(moved[None], masses=masses, reference=points)
+    uniform = split_rigid(moved[None], reference=points)
+    assert _angle_between(weighted.rotations, np.eye(3)[None])[0] < 0.01 * _angle_between(uniform.rotations, np.eye(3)[None])[0]
 
 
 def test_split_is_vectorized_over_frames_and_vertices():
@@ -160,7 +172,6 @@ def test_split_is_vectorized_over_frames_and_vertices():
         lambda: smooth_rigid(np.zeros((3, 3, 3)), np.zeros((2, 3)), strength=1.0),
         lambda: smooth_rigid(np.broadcast_to(np.eye(3), (3, 3, 3)), np.zeros((3, 3)), strength=-1.0),
         lambda: combine_rigid(np.zeros((2, 4, 3)), np.broadcast_to(np.eye(3), (3, 3, 3)), np.zeros((3, 3))),
-        lambda: vertex_masses(np.zeros((3, 3)), np.array([[0, 1, 3]])),
     ],
 )
 def test_invalid_input_is_rejected(call):

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["RigidSplit", "split_rigid", "smooth_rigid", "combine_rigid", "vertex_masses"]
+__all__ = ["RigidSplit", "split_rigid", "smooth_rigid", "combine_rigid"]
 
 #: Gaussian kernels are cut at this many standard deviations (weight < 1.2e-4 of the centre).
 _TRUNCATE = 4.0
@@ -53,38 +53,6 @@ class RigidSplit:
     reference: np.ndarray
 
 
-def vertex_masses(points, faces):
-    """Barycentric lumped vertex areas: each vertex gets a third of the area of its triangles.
-
-    Parameters
-    ----------
-    points : (n, 3) array_like of float
-        Vertex positions.
-    faces : (m, 3) array_like of int
-        Triangles as vertex indices into ``points``.
-
-    Returns
-    -------
-    masses : (n,) float64
-        Non-negative masses summing to the surface area; isolated vertices get 0.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    faces = np.asarray(faces)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"points must have shape (n, 3), got {points.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer):
-        raise ValueError(f"faces must be an integer array of shape (m, 3), got {faces.dtype} {faces.shape}")
-    if faces.size and (faces.min() < 0 or faces.max() >= len(points)):
-        raise ValueError(f"faces index vertices outside 0..{len(points) - 1}")
-    return _vertex_masses(points, faces)
-
-
-def _vertex_masses(points, faces):
-    corners = points[faces]
-    areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-    return np.bincount(faces.ravel(), weights=np.repeat(areas / 3.0, 3), minlength=len(points))
-
-
 def split_rigid(points, *, masses=None, reference=None):
     """Split every frame into its best-fit rigid transform and the registered shape.
 
@@ -97,7 +65,8 @@ def split_rigid(points, *, masses=None, reference=None):
     points : (T, n, 3) array_like of float
         The frames of the motion.
     masses : (n,) array_like of float, optional
-        Non-negative vertex weights with a positive sum, e.g. :func:`vertex_masses`.
+        Non-negative vertex weights with a positive sum, e.g. the lumped areas of
+        :func:`mocapclean.energy.geometry.vertex_masses`.
         Uniform weights when omitted.
     reference : (n, 3) array_like of float, optional
         The shape the frames are registered onto; the first frame when omitted.
