@@ -109,8 +109,13 @@ class ElasticTargets:
         return self.constant.shape
 
     def take(self, index) -> "ElasticTargets":
-        """Select along the leading batch axis (e.g. a subset of frames)."""
+        """Select along the leading batch axis (e.g. a subset of frames); ``index`` may be any integer array."""
         return ElasticTargets(*(getattr(self, name)[index] for name in _FIELDS))
+
+    @staticmethod
+    def concatenate(parts: "list[ElasticTargets]", *, axis: int) -> "ElasticTargets":
+        """Join energies along a batch axis (e.g. neighbours' and originals' targets of each frame)."""
+        return ElasticTargets(*(np.concatenate([getattr(p, name) for p in parts], axis=axis) for name in _FIELDS))
 
 
 _FIELDS = (
@@ -301,7 +306,9 @@ def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets
         local = _outer(grad)
         if not gauss_newton:
             local = local + (value - target)[..., None, None] * second(X, index)
-        parts.append(((2.0 * stiffness)[..., None, None] * local).reshape(stiffness.shape[:-1] + (-1,)))
+        # The batch shape is that of the product: targets of one rest shape broadcast over many shapes.
+        weighted = (2.0 * stiffness)[..., None, None] * local
+        parts.append(weighted.reshape(weighted.shape[:-3] + (-1,)))
     values = np.concatenate(parts, axis=-1).reshape(-1, pattern.slot.size)
     batch = values.shape[0]
     nnz = pattern.indices.size
@@ -329,10 +336,21 @@ def shells_hessian(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet,
     return targets_hessian(np.asarray(deformed, dtype=np.float64), elements, rest_targets(rest, elements, material), gauss_newton=gauss_newton)
 
 
+def _divisor_derivative(low: np.ndarray, dE_ddivisor: np.ndarray, floor: float) -> np.ndarray:
+    """Derivative of the energy by each rest quantity through the (floored) divisors.
+
+    An unfloored divisor is the quantity itself; a floored one is ``floor * mean``, whose
+    derivative by every quantity of the set is ``floor / count``.
+    """
+    through_mean = floor * np.where(low, dE_ddivisor, 0.0).sum(-1, keepdims=True) / max(low.shape[-1], 1)
+    return np.where(low, 0.0, dE_ddivisor) + through_mean
+
+
 def shells_rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
     """Gradient ``d1 E(rest, deformed)`` ``(..., n, 3)`` by the rest shape (needed by the symmetric average (1)).
 
-    Floored rest quantities have a constant stiffness, so they contribute only through their targets.
+    A floored divisor is ``floor`` times the mean of its rest quantities, so it depends on every
+    element's rest quantity through the mean, whichever elements were floored.
     """
     rest = np.asarray(rest, dtype=np.float64)
     deformed = np.asarray(deformed, dtype=np.float64)
@@ -344,13 +362,15 @@ def shells_rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: Eleme
     L_div, low_L = _floored(L, m.floor)
     r = L_def - L
     # d/dL~ of k w (L - L~)^2 / max(L~, floor)
-    dE_dL = m.k_length * elements.edge_weights * (-2.0 * r / L_div - np.where(low_L, 0.0, r**2 / L_div**2))
+    dE_ddiv = -m.k_length * elements.edge_weights * r**2 / L_div**2
+    dE_dL = -2.0 * m.k_length * elements.edge_weights * r / L_div + _divisor_derivative(low_L, dE_ddiv, m.floor)
     grad = elements.scatter("edges", dE_dL[..., None, None] * dL)
 
     (A, dA) = geo.triangle_area_gradients(rest, elements.faces)
     A_div, low_A = _floored(A, m.floor)
     r = A_def - A
-    dE_dA = m.k_area * elements.face_weights * (-2.0 * r / A_div - np.where(low_A, 0.0, r**2 / A_div**2))
+    dE_ddiv = -m.k_area * elements.face_weights * r**2 / A_div**2
+    dE_dA = -2.0 * m.k_area * elements.face_weights * r / A_div + _divisor_derivative(low_A, dE_ddiv, m.floor)
     grad = grad + elements.scatter("faces", dE_dA[..., None, None] * dA)
 
     hinges = elements.hinges
@@ -363,7 +383,7 @@ def shells_rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: Eleme
     kw = m.k_bending * elements.hinge_weights * 3.0
     dE_dtheta = -2.0 * kw * hl**2 / S_div * r
     dE_dl = 2.0 * kw * hl / S_div * r**2
-    dE_dS = np.where(low_S, 0.0, -kw * hl**2 / S_div**2 * r**2)
+    dE_dS = _divisor_derivative(low_S, -kw * hl**2 / S_div**2 * r**2, m.floor)
     local = dE_dtheta[..., None, None] * dtheta
     local[..., :2, :] += dE_dl[..., None, None] * dhl
     dS = np.zeros_like(local)
