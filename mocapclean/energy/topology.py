@@ -45,6 +45,14 @@ def triangulate_polygons(face_vertex_counts: np.ndarray, face_vertex_indices: np
         raise MeshError(
             f"face vertex counts sum to {int(counts.sum())} but there are {indices.size} face vertex indices"
         )
+    # A repeated vertex can land in different fan triangles (0,1,2,3,1 gives no degenerate
+    # triangle), so it is looked for in the polygon itself.
+    owner = np.repeat(np.arange(counts.size), counts)
+    order = np.lexsort((indices, owner))
+    repeated = (np.diff(indices[order]) == 0) & (np.diff(owner[order]) == 0)
+    if repeated.any():
+        bad = int(owner[order][np.flatnonzero(repeated)[0]])
+        raise MeshError(f"face {bad} repeats a vertex: {indices[owner == bad].tolist()}")
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     per_polygon = counts - 2
     polygon = np.repeat(np.arange(counts.size), per_polygon)
