@@ -1,0 +1,358 @@
+"""The parameters of ``mocapclean clean``: defaults, TOML config files and command-line overrides.
+
+Precedence: a command-line option overrides the config file, which overrides the defaults of
+:class:`CleanConfig`. A config file is flat TOML whose keys are the field names of
+:class:`CleanConfig` (see ``sample_configs/``); an unknown key or an out-of-range value is a
+:class:`~mocapclean.errors.ConfigError` that names the file (or option), the key, the value
+and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from mocapclean.errors import ConfigError
+
+__all__ = ["CleanConfig", "load_config", "resolve_config", "parse_frames", "parse_pin_frames"]
+
+
+@dataclass(frozen=True)
+class CleanConfig:
+    """Every knob of ``mocapclean clean``, validated.
+
+    Attributes
+    ----------
+    steps : int
+        Flow iterations (>= 0); more steps smooth more.
+    tau : float
+        Step size of the flow in (0, 1]: the weight moved from a shape to its two neighbours.
+    restore : float
+        Restoring force rho in [0, 1] pulling every frame toward its input (0 = free flow,
+        1 = no change).
+    pin_frames : tuple of int
+        Frame numbers (keyframes) whose restoring force is ``pin_restore`` instead.
+    pin_restore : float
+        Restoring force of pinned frames in [0, 1] (1 = kept exactly).
+    averaging : {'asymmetric', 'symmetric'}
+        Shape averaging with one energy term (paper eq. 10, faster) or both (eq. 1).
+    weights : {'uniform', 'length'}
+        Neighbour weights of the flow: equal, or proportional to segment lengths (keeps the
+        timing of the motion, paper section 4).
+    rigid : {'keep', 'smooth'}
+        Keep the rigid motion of every frame, or smooth the rigid trajectory separately.
+    rigid_strength : float
+        Standard deviation in frames (>= 0) of the Gaussian that smooths the rigid trajectory.
+    window, overlap : int
+        Frames per processing window (>= 4) and frames shared by consecutive windows
+        (3 <= overlap < window); see :mod:`mocapclean.flow.windows`.
+    jobs : int
+        Worker processes for windows (>= 1).
+    ghost_vertices : int
+        Vertices of the coarse (ghost) mesh used to evaluate the energy (>= 4).
+    subspace_min, subspace_max : int
+        Bounds on the PCA subspace dimension (1 <= min <= max).
+    subspace_variance : float
+        Fraction in (0, 1] of the variance of the capture the subspace must explain.
+    solver_tol : float
+        Convergence tolerance (> 0) on the squared reduced gradient norm per degree of freedom.
+    solver_max_iter : int
+        Iterations (>= 1) of the averaging solver before a frame counts as not converged.
+    qa_max_displacement : float
+        QA threshold (> 0): largest allowed displacement of a vertex, relative to the
+        bounding-box diagonal of the mesh.
+    qa_max_unconverged : int
+        QA threshold (>= 0): frames per mesh allowed not to converge.
+    frames : tuple of (float or None), or None
+        Inclusive range ``(start, end)`` of time codes to clean; None ends are open.
+    sublayer_source : bool
+        Whether the output layer sublayers the source.
+    """
+
+    steps: int = 25
+    tau: float = 0.8
+    restore: float = 0.4
+    pin_frames: tuple[int, ...] = ()
+    pin_restore: float = 1.0
+    averaging: str = "asymmetric"
+    weights: str = "uniform"
+    rigid: str = "smooth"
+    rigid_strength: float = 2.0
+    window: int = 240
+    overlap: int = 64
+    jobs: int = 1
+    ghost_vertices: int = 1250
+    subspace_min: int = 10
+    subspace_max: int = 30
+    subspace_variance: float = 0.999
+    solver_tol: float = 1e-8
+    solver_max_iter: int = 100
+    qa_max_displacement: float = 0.05
+    qa_max_unconverged: int = 0
+    frames: tuple[float | None, float | None] | None = None
+    sublayer_source: bool = False
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            # Normalise in place (lists to tuples, ints to floats) on the frozen instance.
+            object.__setattr__(self, field.name, _check(field.name, getattr(self, field.name)))
+        _check_together({field.name: getattr(self, field.name) for field in dataclasses.fields(self)})
+
+    def to_dict(self) -> dict:
+        """The parameters as JSON-ready plain types (lists for tuples), for reports and provenance."""
+        return {
+            name: list(value) if isinstance(value, tuple) else value
+            for name, value in dataclasses.asdict(self).items()
+        }
+
+    def qa_thresholds(self) -> dict:
+        """The QA thresholds in the form :func:`mocapclean.report.json.summarize_quality` takes."""
+        return {"max_displacement": self.qa_max_displacement, "max_unconverged": self.qa_max_unconverged}
+
+
+_FIELDS = {field.name: field for field in dataclasses.fields(CleanConfig)}
+
+_CHOICES = {
+    "averaging": ("asymmetric", "symmetric"),
+    "weights": ("uniform", "length"),
+    "rigid": ("keep", "smooth"),
+}
+
+#: key -> (lower, lower inclusive, upper, upper inclusive, description of the allowed range)
+_RANGES = {
+    "steps": (0, True, math.inf, False, "steps >= 0"),
+    "tau": (0.0, False, 1.0, True, "0 < tau <= 1"),
+    "restore": (0.0, True, 1.0, True, "0 <= restore <= 1"),
+    "pin_restore": (0.0, True, 1.0, True, "0 <= pin_restore <= 1"),
+    "rigid_strength": (0.0, True, math.inf, False, "rigid_strength >= 0 (frames)"),
+    "window": (4, True, math.inf, False, "window >= 4"),
+    # A discarded border frame on each side and at least one frame to cross-fade.
+    "overlap": (3, True, math.inf, False, "overlap >= 3"),
+    "jobs": (1, True, math.inf, False, "jobs >= 1"),
+    "ghost_vertices": (4, True, math.inf, False, "ghost_vertices >= 4"),
+    "subspace_min": (1, True, math.inf, False, "subspace_min >= 1"),
+    "subspace_max": (1, True, math.inf, False, "subspace_max >= 1"),
+    "subspace_variance": (0.0, False, 1.0, True, "0 < subspace_variance <= 1"),
+    "solver_tol": (0.0, False, math.inf, False, "solver_tol > 0"),
+    "solver_max_iter": (1, True, math.inf, False, "solver_max_iter >= 1"),
+    "qa_max_displacement": (0.0, False, math.inf, False, "qa_max_displacement > 0"),
+    "qa_max_unconverged": (0, True, math.inf, False, "qa_max_unconverged >= 0"),
+}
+
+
+def load_config(path) -> dict:
+    """Read a TOML config file into a dict of parameters.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A flat TOML file whose keys are :class:`CleanConfig` fields.
+
+    Returns
+    -------
+    dict
+        The key/value pairs as read (checked by :func:`resolve_config`).
+
+    Raises
+    ------
+    ConfigError
+        When the file cannot be read, is not valid TOML, has tables, or has an unknown key.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as file:
+            data = tomllib.load(file)
+    except OSError as error:
+        raise ConfigError(f"config file '{path}': cannot be read: {error.strerror}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"config file '{path}': not valid TOML: {error}") from None
+    _check_keys(data, f"config file '{path}'")
+    return data
+
+
+def resolve_config(defaults, toml_dict=None, cli_overrides=None, *, config_path=None) -> CleanConfig:
+    """Merge defaults, a config file and command-line options into a validated config.
+
+    Parameters
+    ----------
+    defaults : CleanConfig or Mapping
+        The base parameters (usually ``CleanConfig()``).
+    toml_dict : Mapping, optional
+        Parameters read by :func:`load_config`; they override ``defaults``.
+    cli_overrides : Mapping, optional
+        Parameters given on the command line; ``None`` values mean "not given". They
+        override the config file. ``frames`` and ``pin_frames`` may be the option strings.
+    config_path : str or os.PathLike, optional
+        The file ``toml_dict`` came from, named in error messages.
+
+    Returns
+    -------
+    CleanConfig
+
+    Raises
+    ------
+    ConfigError
+        Naming the source, key, value and allowed range of the first invalid parameter.
+    """
+    base = defaults.to_dict() if isinstance(defaults, CleanConfig) else dict(defaults)
+    file_source = f"config file '{config_path}'" if config_path is not None else "config file"
+    layers = [
+        ({name: field.default for name, field in _FIELDS.items()}, "built-in defaults"),
+        (base, "defaults"),
+        (dict(toml_dict or {}), file_source),
+        ({k: v for k, v in (cli_overrides or {}).items() if v is not None}, "command line"),
+    ]
+    merged, origin = {}, {}
+    for values, source in layers:
+        _check_keys(values, source)
+        for key, value in values.items():
+            merged[key] = _check(key, value, source)
+            origin[key] = source
+    _check_together(merged, origin)
+    return CleanConfig(**merged)
+
+
+def parse_frames(text):
+    """Parse ``--frames START:END`` (inclusive time codes; either end may be left open).
+
+    Parameters
+    ----------
+    text : str
+        E.g. ``"1001:1100"``, ``"1001:"``, ``":1100"``, ``"12.5:40"``.
+
+    Returns
+    -------
+    tuple of (float or None)
+        ``(start, end)``.
+    """
+    return _check_frames(text, "")
+
+
+def _parse_frames(text, where):
+    parts = str(text).split(":")
+    if len(parts) != 2:
+        raise ConfigError(f"frames '{text}'{where}: expected START:END, e.g. 1001:1100 (either end may be empty)")
+    try:
+        return tuple(float(part) if part.strip() else None for part in parts)
+    except ValueError:
+        raise ConfigError(f"frames '{text}'{where}: START and END must be numbers (time codes), e.g. 1001:1100") from None
+
+
+_PIN_ITEM = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+)\s*)?$")
+
+
+def parse_pin_frames(text):
+    """Parse ``--pin-frames 1,5,10-20`` (frame numbers and inclusive ranges).
+
+    Parameters
+    ----------
+    text : str
+        Comma-separated non-negative frame numbers or ``A-B`` ranges with ``A <= B``; empty
+        for none.
+
+    Returns
+    -------
+    tuple of int
+        Sorted, without duplicates.
+    """
+    return _check_pin_frames(str(text), "")
+
+
+def _parse_pin_frames(text, where):
+    if not text.strip():
+        return ()
+    frames = set()
+    for item in text.split(","):
+        match = _PIN_ITEM.match(item)
+        if match is None:
+            raise ConfigError(
+                f"pin_frames '{text}'{where}: '{item.strip()}' is not a frame number or a range A-B, e.g. 1,5,10-20"
+            )
+        first = int(match.group(1))
+        last = int(match.group(2)) if match.group(2) is not None else first
+        if last < first:
+            raise ConfigError(f"pin_frames '{text}'{where}: range '{item.strip()}' ends before it starts")
+        frames.update(range(first, last + 1))
+    return tuple(sorted(frames))
+
+
+def _check_keys(values, source):
+    for key in values:
+        if key not in _FIELDS:
+            close = difflib.get_close_matches(str(key), list(_FIELDS), n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else f"; valid keys: {', '.join(_FIELDS)}"
+            raise ConfigError(f"{source}: unknown key '{key}'{hint}")
+
+
+def _check(key, value, source=None):
+    """Validate and normalise one parameter; raise a ConfigError naming key, value and source."""
+    where = "" if source is None else f" (from {source})"
+    default = _FIELDS[key].default
+    if key == "frames":
+        return _check_frames(value, where)
+    if key == "pin_frames":
+        return _check_pin_frames(value, where)
+    if key in _CHOICES:
+        if value not in _CHOICES[key]:
+            raise ConfigError(f"{key} = {value!r}{where} is not allowed: choose one of {', '.join(_CHOICES[key])}")
+        return value
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}{where} must be true or false")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} = {value!r}{where} must be an integer")
+    elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{key} = {value!r}{where} must be a finite number")
+    low, low_closed, high, high_closed, allowed = _RANGES[key]
+    if (value < low or (value == low and not low_closed)) or (value > high or (value == high and not high_closed)):
+        raise ConfigError(f"{key} = {value!r}{where} is out of range: allowed {allowed}")
+    return value if isinstance(default, int) else float(value)
+
+
+def _check_frames(value, where):
+    if value is None:
+        return None
+    if isinstance(value, str):
+        value = _parse_frames(value, where)
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise ConfigError(f"frames = {value!r}{where} must be \"START:END\" or [START, END]")
+    ends = []
+    for end in value:
+        if end is not None and (isinstance(end, bool) or not isinstance(end, (int, float)) or not math.isfinite(end)):
+            raise ConfigError(f"frames = {value!r}{where}: START and END must be finite numbers")
+        ends.append(None if end is None else float(end))
+    if ends[0] is not None and ends[1] is not None and ends[0] > ends[1]:
+        raise ConfigError(f"frames = {value!r}{where} is out of range: allowed START <= END")
+    return tuple(ends)
+
+
+def _check_pin_frames(value, where):
+    if isinstance(value, str):
+        return _parse_pin_frames(value, where)
+    if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+        raise ConfigError(f"pin_frames = {value!r}{where} must be a list of frame numbers or a string like \"1,5,10-20\"")
+    if any(v < 0 for v in value):
+        raise ConfigError(f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0")
+    return tuple(sorted(set(value)))
+
+
+def _check_together(values, origin=None):
+    """Checks across parameters (window > overlap, subspace_min <= subspace_max)."""
+
+    def name(key):
+        return f"{key} = {values[key]!r}" + (f" (from {origin[key]})" if origin else "")
+
+    if values["overlap"] >= values["window"]:
+        raise ConfigError(f"{name('overlap')} is out of range for {name('window')}: allowed 3 <= overlap < window")
+    if values["subspace_min"] > values["subspace_max"]:
+        raise ConfigError(
+            f"{name('subspace_min')} is out of range for {name('subspace_max')}: allowed subspace_min <= subspace_max"
+        )
