@@ -35,9 +35,12 @@ class InspectConfig:
         Also read every point sample (the whole cache), checking vertex counts and NaN/inf.
     output : pathlib.Path or None
         Write the JSON document to this file (atomically) instead of printing.
+    prims : tuple of str
+        Only these meshes (prim paths or Alembic object names); default all.
     """
 
     path: Path
+    prims: tuple[str, ...] = ()
     as_json: bool = False
     verify: bool = False
     output: Path | None = None
@@ -45,6 +48,7 @@ class InspectConfig:
 
 @click.command(name="inspect")
 @click.argument("path", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--prim", "prims", multiple=True, metavar="PRIM", help="Only this mesh (repeatable); an unknown prim is an error.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON document instead of the listing.")
 @click.option(
     "--verify",
@@ -58,13 +62,13 @@ class InspectConfig:
     default=None,
     help="Write the JSON document to FILE (atomically) instead of printing it.",
 )
-def command(path: Path, as_json: bool, verify: bool, output: Path | None) -> None:
+def command(path: Path, prims: tuple[str, ...], as_json: bool, verify: bool, output: Path | None) -> None:
     """List every animated mesh of PATH (.usd/.usda/.usdc/.usdz/.abc): vertex and face counts,
     polygon sizes, frame range, fps, constant topology, and whether it can be cleaned.
 
     Exits 1 when no mesh can be cleaned.
     """
-    run(InspectConfig(path=path, as_json=as_json, verify=verify, output=output))
+    run(InspectConfig(path=path, prims=prims, as_json=as_json, verify=verify, output=output))
 
 
 def run(config: InspectConfig) -> dict:
@@ -83,6 +87,8 @@ def run(config: InspectConfig) -> dict:
     if config.output is not None:
         checks.refuse_overwrite(config.output, [config.path])
     info = io.read_info(config.path)
+    if config.prims:
+        info = dataclasses.replace(info, meshes=tuple(info.mesh(prim) for prim in config.prims))
     if config.verify:
         info = dataclasses.replace(info, meshes=tuple(_verified(config.path, mesh) for mesh in info.meshes))
     document = _document(info)
