@@ -39,6 +39,9 @@ __all__ = [
 # treated as a degenerate triangle, whose normal and angle derivatives are taken to be zero rather
 # than inf/NaN; the line searches of the solvers step back from such configurations.
 _TINY = 1e-300
+# Hessians take inverse powers up to 3/2 of squared norms, which overflow long before _TINY: below
+# this a squared norm counts as degenerate there, and its terms of the Hessian are zero.
+_HESSIAN_TINY = 1e-100
 
 
 def _gather(X: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -164,9 +167,12 @@ def dihedral_angle_gradients(X: np.ndarray, hinges: np.ndarray):
 def edge_length_hessians(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Hessians ``(..., k, 6, 6)`` of edge lengths by the edges' two vertices (``[x_i, x_j]`` order)."""
     d = X[..., edges[:, 1], :] - X[..., edges[:, 0], :]
-    L = np.maximum(np.sqrt(_dot(d, d)), _TINY)
+    dd = _dot(d, d)
+    degenerate = dd < _HESSIAN_TINY
+    L = np.sqrt(np.where(degenerate, 1.0, dd))
     unit = d / L[..., None]
     block = (np.eye(3) - unit[..., :, None] * unit[..., None, :]) / L[..., None, None]
+    block = np.where(degenerate[..., None, None], 0.0, block)
     top = np.concatenate([block, -block], axis=-1)
     return np.concatenate([top, -top], axis=-2)
 
@@ -227,6 +233,13 @@ def _sfun(s: _Dual, value: np.ndarray, derivative: np.ndarray) -> _Dual:
     return _Dual(value, derivative[..., None] * s.d)
 
 
+def _guarded_power(s: _Dual, power: float, scale: float = 1.0) -> _Dual:
+    """``scale * s ** power`` of a squared norm ``s``, zero (with its derivative) where it is degenerate."""
+    ok = s.v >= _HESSIAN_TINY
+    base = np.where(ok, s.v, 1.0)
+    return _sfun(s, np.where(ok, scale * base**power, 0.0), np.where(ok, scale * power * base ** (power - 1.0), 0.0))
+
+
 def _smulsc(a: _Dual, b: _Dual) -> _Dual:
     return _Dual(a.v * b.v, a.d * b.v[..., None] + a.v[..., None] * b.d)
 
@@ -241,10 +254,7 @@ def triangle_area_hessians(X: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Hessians ``(..., k, 9, 9)`` of triangle areas by their three vertices."""
     x0, x1, x2 = _seed([X[..., faces[:, c], :] for c in range(3)])
     n = _vcross(x1 - x0, x2 - x0)
-    nn = _vdot(n, n)
-    safe = np.maximum(nn.v, _TINY)
-    half_inv_norm = _sfun(nn, 0.5 / np.sqrt(safe), -0.25 * safe**-1.5)
-    nhat_half = _smul(half_inv_norm, n)
+    nhat_half = _smul(_guarded_power(_vdot(n, n), -0.5, 0.5), n)
     grads = [_vcross(nhat_half, x2 - x1), _vcross(nhat_half, x0 - x2), _vcross(nhat_half, x1 - x0)]
     return _stack_hessian(grads)
 
@@ -256,13 +266,10 @@ def dihedral_angle_hessians(X: np.ndarray, hinges: np.ndarray) -> np.ndarray:
     n1 = _vcross(e, x2 - x0)
     n2 = _vcross(x3 - x0, e)
     ee = _vdot(e, e)
-    ee_safe = np.maximum(ee.v, _TINY)
-    minus_length = _sfun(ee, -np.sqrt(ee_safe), -0.5 / np.sqrt(ee_safe))
-    inv_ee = _sfun(ee, 1.0 / ee_safe, -1.0 / ee_safe**2)
-    n1n1, n2n2 = _vdot(n1, n1), _vdot(n2, n2)
-    s1, s2 = np.maximum(n1n1.v, _TINY), np.maximum(n2n2.v, _TINY)
-    g2 = _smul(_smulsc(minus_length, _sfun(n1n1, 1.0 / s1, -1.0 / s1**2)), n1)
-    g3 = _smul(_smulsc(minus_length, _sfun(n2n2, 1.0 / s2, -1.0 / s2**2)), n2)
+    minus_length = _guarded_power(ee, 0.5, -1.0)
+    inv_ee = _guarded_power(ee, -1.0)
+    g2 = _smul(_smulsc(minus_length, _guarded_power(_vdot(n1, n1), -1.0)), n1)
+    g3 = _smul(_smulsc(minus_length, _guarded_power(_vdot(n2, n2), -1.0)), n2)
     t2 = _smulsc(_vdot(x2 - x0, e), inv_ee)
     t3 = _smulsc(_vdot(x3 - x0, e), inv_ee)
     share = _smul(t2, g2) + _smul(t3, g3)
