@@ -133,10 +133,14 @@ def _area(p, q, r):
 
 
 def _angle(xi, xj, xk, xl):
+    """Signed dihedral angle; zero for a hinge collapsed onto a point, which has no normals."""
     e = _sub(xj, xi)
+    length = _sqrt(_dot(e, e))
+    if length == 0:
+        return 0.0
     n1 = _cross(e, _sub(xk, xi))
     n2 = _cross(_sub(xl, xi), e)
-    return _atan2(_dot(_cross(n1, n2), e) / _sqrt(_dot(e, e)), _dot(n1, n2))
+    return _atan2(_dot(_cross(n1, n2), e) / length, _dot(n1, n2))
 
 
 @dataclass(frozen=True)
