@@ -120,3 +120,32 @@ def test_vertex_masses_share_each_area_in_thirds():
     np.testing.assert_allclose(masses.sum(-1), areas.sum(-1), rtol=1e-14)
     np.testing.assert_allclose(masses[:, 1], areas[:, 0] / 3, rtol=1e-14)
     np.testing.assert_allclose(masses[:, 2], areas.sum(-1) / 3, rtol=1e-14)
+
+
+def test_degenerate_elements_have_zero_not_infinite_derivatives():
+    """Collapsed elements (as in a frame of a capture) give zero gradients and Hessians, never inf/NaN."""
+    point = np.array([0.3, -0.2, 0.5])
+    X = np.array(
+        [
+            [point, point, point, point],  # everything at one point
+            [[0.0, 0, 0], [1, 0, 0], [0.5, 0, 0], [0.2, 1, 0]],  # k on the edge: first triangle flat
+            [[0.0, 0, 0], [0, 0, 0], [0.5, 1, 0], [0.2, -1, 0]],  # zero-length hinge edge
+        ]
+    )
+    edge, face, hinge = np.array([[0, 1]]), np.array([[0, 1, 2]]), np.array([[0, 1, 2, 3]])
+    with np.errstate(all="raise"):
+        results = [
+            geo.edge_length_gradients(X, edge)[1],
+            geo.edge_length_hessians(X, edge),
+            geo.triangle_area_gradients(X, face)[1],
+            geo.triangle_area_hessians(X, face),
+            geo.dihedral_angle_gradients(X, hinge)[1],
+            geo.dihedral_angle_hessians(X, hinge),
+        ]
+    for result in results:
+        assert np.isfinite(result).all()
+    # Where the element has collapsed entirely its derivatives are zero.
+    assert all(np.abs(result[0]).max() == 0.0 for result in results)
+    # A flat triangle's area has no curvature left (its normal is undefined).
+    assert np.abs(results[3][1]).max() == 0.0
+    np.testing.assert_array_equal(results[1][2], 0.0)
