@@ -1,0 +1,167 @@
+"""A deterministic sample capture for the demo, the tests and the benchmarks.
+
+The mesh is the cow that pymeshlab ships with its tests (2,904 vertices, 5,804 triangles). It is
+animated like a creature moving (a sideways bend of the body and a twist along its length, a
+gentle rigid sway and a slow walk forward, all smooth in time) and then corrupted the way a 4D
+capture is: spatially smooth per-frame surface jitter, a little white noise, whole-body jitter
+of the rigid placement, and a few spike frames with much stronger noise.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse
+from scipy.spatial.transform import Rotation
+
+from mocapclean.errors import MissingExtraError
+
+__all__ = ["SampleCapture", "sample_mesh", "sample_capture"]
+
+_COW = Path("tests", "sample_meshes", "cow.obj")
+
+
+@dataclass(frozen=True, eq=False)
+class SampleCapture:
+    """A synthetic capture and its ground truth.
+
+    Attributes
+    ----------
+    clean : (T, n, 3) float64
+        The smooth motion (ground truth).
+    noisy : (T, n, 3) float64
+        The same motion with capture-like noise: what a cleaner gets as input.
+    faces : (m, 3) int64
+        Triangles.
+    fps : float
+        Frames per second.
+    spike_frames : tuple of int
+        Frames (indices) with strong noise.
+    bbox_diagonal : float
+        Bounding-box diagonal of the rest mesh; the noise levels are fractions of it.
+    """
+
+    clean: np.ndarray
+    noisy: np.ndarray
+    faces: np.ndarray
+    fps: float
+    spike_frames: tuple[int, ...]
+    bbox_diagonal: float
+
+
+def sample_mesh():
+    """The cow mesh shipped with pymeshlab.
+
+    Returns
+    -------
+    points : (2904, 3) float64
+    faces : (5804, 3) int64
+    """
+    spec = importlib.util.find_spec("pymeshlab")
+    path = None if spec is None or not spec.submodule_search_locations else Path(spec.submodule_search_locations[0]) / _COW
+    if path is None or not path.is_file():
+        raise MissingExtraError("the sample capture (its cow mesh)", "dev", "pymeshlab")
+    return _read_obj(path.read_text())
+
+
+def _read_obj(text):
+    lines = text.splitlines()
+    points = np.array(" ".join(line[2:] for line in lines if line.startswith("v ")).split(), dtype=np.float64)
+    # OBJ corners may be v/vt/vn; only the vertex index matters, and OBJ counts from 1.
+    corners = " ".join(line[2:] for line in lines if line.startswith("f ")).split()
+    faces = np.array([corner.split("/")[0] for corner in corners], dtype=np.int64) - 1
+    return points.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def sample_capture(n_frames=96, *, seed=0, noise=0.004, rigid_noise=0.002, spikes=2, fps=24.0):
+    """Animate the sample mesh and corrupt it with capture-like noise.
+
+    Parameters
+    ----------
+    n_frames : int, optional
+        Number of frames (>= 1).
+    seed : int, optional
+        Seed of the noise; the same seed gives the same arrays.
+    noise : float, optional
+        RMS of the per-vertex surface jitter as a fraction of the bounding-box diagonal
+        (spatially smooth, plus white noise of a tenth of it).
+    rigid_noise : float, optional
+        Whole-body jitter: RMS translation as a fraction of the diagonal, and the same number
+        of radians of rotation.
+    spikes : int, optional
+        Number of interior frames with five times the surface jitter.
+    fps : float, optional
+        Frames per second of the motion.
+
+    Returns
+    -------
+    SampleCapture
+    """
+    n_frames, spikes = int(n_frames), int(spikes)
+    if n_frames < 1:
+        raise ValueError(f"n_frames must be >= 1, got {n_frames}")
+    if not 0 <= spikes <= max(0, n_frames - 2):
+        raise ValueError(f"spikes must be between 0 and n_frames - 2 = {max(0, n_frames - 2)}, got {spikes}")
+    if noise < 0 or rigid_noise < 0 or fps <= 0:
+        raise ValueError("noise and rigid_noise must be >= 0 and fps > 0")
+    points, faces = sample_mesh()
+    diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+    clean = _animate(points, np.arange(n_frames) / fps, diagonal)
+    rng = np.random.default_rng(seed)
+    spike_frames = tuple(sorted(rng.choice(np.arange(1, n_frames - 1), size=spikes, replace=False).tolist())) if spikes else ()
+    noisy = _corrupt(clean, faces, rng, noise * diagonal, rigid_noise, spike_frames, diagonal)
+    return SampleCapture(clean, noisy, faces, float(fps), spike_frames, diagonal)
+
+
+def _rotate_about(points, axis, angles):
+    """Rotate points (..., n, 3) about a unit axis through the origin, each by its angle (T, n)."""
+    cos, sin = np.cos(angles)[..., None], np.sin(angles)[..., None]
+    along = (points @ axis)[..., None] * axis
+    return points * cos + np.cross(axis, points) * sin + along * (1.0 - cos)
+
+
+def _animate(points, seconds, diagonal):
+    centre = points.mean(axis=0)
+    centred = points - centre
+    # Principal axes: length of the body, then height, then width (the cow's PCA order).
+    _, _, axes = np.linalg.svd(centred, full_matrices=False)
+    length, up = axes[0], axes[1]
+    s = centred @ length
+    s = s / np.abs(s).max()
+    t = seconds[:, None]
+    # A twist along the body and a sideways bend (head and tail swing to the same side).
+    frames = _rotate_about(centred, length, 0.25 * np.sin(2 * np.pi * 0.35 * t + 1.0) * s)
+    frames = _rotate_about(frames, up, 0.35 * np.sin(2 * np.pi * 0.5 * t) * s)
+    # Gentle rigid sway about the vertical, a slow walk forward and a little bob.
+    sway = Rotation.from_rotvec(0.08 * np.sin(2 * np.pi * 0.25 * seconds)[:, None] * up).as_matrix()
+    walk = 0.3 * diagonal * seconds / max(seconds[-1], 1.0)
+    bob = 0.01 * diagonal * np.sin(2 * np.pi * seconds)
+    travel = centre + walk[:, None] * length + bob[:, None] * up
+    return frames @ np.swapaxes(sway, 1, 2) + travel[:, None, :]
+
+
+def _corrupt(clean, faces, rng, amplitude, rigid_noise, spike_frames, diagonal):
+    n_frames, n, _ = clean.shape
+    # Spatially smooth jitter: white noise diffused over the mesh (capture noise is correlated
+    # over a patch of the surface), rescaled to the requested RMS.
+    rows = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
+    cols = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
+    adjacency = scipy.sparse.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+    adjacency.data[:] = 1.0
+    averaging = scipy.sparse.diags(1.0 / np.maximum(adjacency.sum(axis=1).A1, 1.0)) @ adjacency
+    field = rng.normal(size=(n, n_frames * 3))
+    for _ in range(8):
+        field = 0.5 * field + 0.5 * (averaging @ field)
+    field = field.reshape(n, n_frames, 3).transpose(1, 0, 2)
+    field *= amplitude / np.sqrt(np.mean(np.sum(field**2, axis=2)))
+    gain = np.ones(n_frames)
+    gain[list(spike_frames)] = 5.0
+    jitter = gain[:, None, None] * field + rng.normal(scale=0.1 * amplitude / np.sqrt(3.0), size=clean.shape)
+    # Whole-body jitter: a small random rotation about the centroid and a translation per frame.
+    centroids = clean.mean(axis=1, keepdims=True)
+    shake = Rotation.from_rotvec(rng.normal(scale=rigid_noise / np.sqrt(3.0), size=(n_frames, 3))).as_matrix()
+    shaken = (clean + jitter - centroids) @ np.swapaxes(shake, 1, 2) + centroids
+    return shaken + rng.normal(scale=rigid_noise * diagonal / np.sqrt(3.0), size=(n_frames, 1, 3))
