@@ -83,7 +83,7 @@ class CleanConfig:
     averaging: str = "asymmetric"
     weights: str = "uniform"
     rigid: str = "smooth"
-    rigid_strength: float = 2.0
+    rigid_strength: float = 1.5
     window: int = 240
     overlap: int = 64
     jobs: int = 1
