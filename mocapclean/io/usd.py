@@ -34,8 +34,6 @@ _VELOCITY = "velocities"
 _BLOCKED = ("normals", "primvars:normals", "accelerations")
 #: Vt array class of the points attribute -> numpy dtype of its elements.
 _PRECISION = {Vt.Vec3fArray: np.float32, Vt.Vec3dArray: np.float64, Vt.Vec3hArray: np.float16}
-#: Frames per chunk when computing extents (bounds the transposed copy to ~30 MB at 40k vertices).
-_EXTENT_CHUNK = 64
 
 
 def read_info(path: str | os.PathLike) -> CacheInfo:
@@ -422,7 +420,6 @@ def _author_mesh(
     vec = points_spec.typeName.type.pythonClass
     dtype = _PRECISION.get(vec, np.float64)
     extent_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
-    extents = _extents(points)
     velocity = prim.GetAttribute(_VELOCITY)
     velocity_spec = _attribute_spec(spec, velocity) if velocity.HasAuthoredValue() else None
     blocked = [
@@ -433,8 +430,11 @@ def _author_mesh(
     tcps = stage.GetTimeCodesPerSecond()
     for i, t in enumerate(times):
         # Converting to the attribute's precision in numpy first is faster than in FromNumpy.
-        layer.SetTimeSample(points_spec.path, t, vec.FromNumpy(np.asarray(points[i], dtype=dtype)))
-        layer.SetTimeSample(extent_spec.path, t, Vt.Vec3fArray.FromNumpy(extents[i]))
+        value = vec.FromNumpy(np.asarray(points[i], dtype=dtype))
+        layer.SetTimeSample(points_spec.path, t, value)
+        # The extent of the array just built, in C++: two to three times faster than a numpy
+        # min/max over the vertex axis of all frames (numpy reduces an (n, 3) axis slowly).
+        layer.SetTimeSample(extent_spec.path, t, UsdGeom.PointBased.ComputeExtent(value))
         if velocity_spec is not None:
             value = _velocity(points, times, i, tcps)
             layer.SetTimeSample(
@@ -449,25 +449,10 @@ def _author_mesh(
             if t in cleaned:
                 continue
             source_points = points_attr.Get(t)
-            array = np.asarray(source_points)
-            layer.SetTimeSample(extent_spec.path, t, Vt.Vec3fArray.FromNumpy(np.stack([array.min(axis=0), array.max(axis=0)])))
+            layer.SetTimeSample(extent_spec.path, t, UsdGeom.PointBased.ComputeExtent(source_points))
             for attr_spec, attr in copied:
                 value = source_points if attr is points_attr else attr.Get(t)
                 layer.SetTimeSample(attr_spec.path, t, Sdf.ValueBlock() if value is None else value)
-
-
-def _extents(points: np.ndarray) -> np.ndarray:
-    """Per-frame bounds, float32 (T, 2, 3) [[min], [max]], of points (T, n, 3).
-
-    numpy reduces over the vertex axis of an (n, 3) layout at a fraction of its speed over a
-    contiguous axis, so each chunk of frames is transposed to (frames, 3, n) first.
-    """
-    extents = np.empty((points.shape[0], 2, 3), dtype=np.float32)
-    for start in range(0, points.shape[0], _EXTENT_CHUNK):
-        chunk = np.ascontiguousarray(points[start : start + _EXTENT_CHUNK].transpose(0, 2, 1))
-        extents[start : start + _EXTENT_CHUNK, 0] = chunk.min(axis=2)
-        extents[start : start + _EXTENT_CHUNK, 1] = chunk.max(axis=2)
-    return extents
 
 
 def _attribute_spec(spec: Sdf.PrimSpec, attr: Usd.Attribute) -> Sdf.AttributeSpec:
