@@ -50,7 +50,14 @@ def _gather(X: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,...i->...", a, b)
+    return (a * b).sum(axis=-1)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (broadcasting), several times faster than ``np.cross``."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def edge_lengths(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -74,21 +81,21 @@ def edge_lengths(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
 def triangle_areas(X: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Areas of triangles ``(..., k)`` from positions ``(..., n, 3)`` and ``faces`` ``(k, 3)``."""
     x0, x1, x2 = (X[..., faces[:, c], :] for c in range(3))
-    n = np.cross(x1 - x0, x2 - x0)
+    n = _cross(x1 - x0, x2 - x0)
     return 0.5 * np.sqrt(_dot(n, n))
 
 
 def _hinge_frame(X: np.ndarray, hinges: np.ndarray):
     x0, x1, x2, x3 = (X[..., hinges[:, c], :] for c in range(4))
     e = x1 - x0
-    n1 = np.cross(e, x2 - x0)
-    n2 = np.cross(x3 - x0, e)
+    n1 = _cross(e, x2 - x0)
+    n2 = _cross(x3 - x0, e)
     return x0, x1, x2, x3, e, n1, n2
 
 
 def _angle(e: np.ndarray, n1: np.ndarray, n2: np.ndarray) -> np.ndarray:
     length = np.sqrt(_dot(e, e))
-    sine = _dot(np.cross(n1, n2), e) / np.maximum(length, _TINY)
+    sine = _dot(_cross(n1, n2), e) / np.maximum(length, _TINY)
     return np.arctan2(sine, _dot(n1, n2))
 
 
@@ -127,11 +134,11 @@ def triangle_area_gradients(X: np.ndarray, faces: np.ndarray):
         ``dA[..., t, c, :] = 0.5 * nhat x (x_{c+2} - x_{c+1})`` (indices mod 3).
     """
     x0, x1, x2 = (X[..., faces[:, c], :] for c in range(3))
-    n = np.cross(x1 - x0, x2 - x0)
+    n = _cross(x1 - x0, x2 - x0)
     twice_area = np.sqrt(_dot(n, n))
     nhat = n / np.maximum(twice_area, _TINY)[..., None]
     grads = np.stack(
-        [np.cross(nhat, x2 - x1), np.cross(nhat, x0 - x2), np.cross(nhat, x1 - x0)], axis=-2
+        [_cross(nhat, x2 - x1), _cross(nhat, x0 - x2), _cross(nhat, x1 - x0)], axis=-2
     )
     return 0.5 * twice_area, 0.5 * grads
 
@@ -211,8 +218,8 @@ def _seed(points: list[np.ndarray]) -> list[_Dual]:
 
 def _vcross(a: _Dual, b: _Dual) -> _Dual:
     return _Dual(
-        np.cross(a.v, b.v),
-        np.cross(a.d, b.v[..., None, :]) + np.cross(a.v[..., None, :], b.d),
+        _cross(a.v, b.v),
+        _cross(a.d, b.v[..., None, :]) + _cross(a.v[..., None, :], b.d),
     )
 
 

@@ -1,0 +1,233 @@
+r"""The smoothing flow of curves in shape space, with the restoring force.
+
+Every step replaces each frame by an elastic weighted average of itself and its neighbours
+(Brandt et al. 2016, eq. (2)),
+
+.. math::
+
+    x_i^{k+1} = A(\tfrac{\tau}{2}, x_{i-1}^k,\; 1 - \tau, x_i^k,\; \tfrac{\tau}{2}, x_{i+1}^k),
+
+or, with the restoring force of section 7 and a per-frame strength :math:`\rho_i \in [0, 1]`,
+
+.. math::
+
+    y_i^{k+1} = A((1-\rho_i)\tfrac{\tau}{2}, y_{i-1}^k,\; (1-\rho_i)(1-\tau), y_i^k,\;
+                  (1-\rho_i)\tfrac{\tau}{2}, y_{i+1}^k,\; \rho_i, x_i).
+
+With ``weights='length'`` the neighbour weights are :math:`\tau l_{i-1} / (l_{i-1} + l_i)` and
+:math:`\tau l_i / (l_{i-1} + l_i)`, :math:`l_i = \sqrt{E(x_i, x_{i+1})}` (section 4), which keeps
+the proportions of the energy between frames instead of equalizing them. Open curves keep their
+end frames fixed (or, with ``free_ends``, average them with their one neighbour); closed curves
+read indices modulo the number of frames. For small enough :math:`\tau` every step decreases the
+geodesic energy (4) (Lemma 2), and the limits are discrete geodesics.
+
+All averages of a step are independent (each uses the previous iterate), so a solver
+(:mod:`mocapclean.flow.solver`) solves them together.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from mocapclean.energy import ElasticTargets, MeshTopology, combine_targets, rest_targets, targets_energy
+from mocapclean.flow.solver import AveragingSolver, SymmetricTerms
+
+__all__ = ["FlowResult", "smoothing_flow", "flow_weights"]
+
+
+@dataclass(frozen=True)
+class FlowResult:
+    """Result of :func:`smoothing_flow`.
+
+    Attributes
+    ----------
+    points : (T, n, 3) float64 array
+        The flowed curve at full resolution.
+    states : array
+        The solver's final states.
+    converged : (T,) bool array
+        Whether every averaging problem of the frame converged in every step (fixed ends: True).
+    history : dict of str to array
+        Per step: ``geodesic_energy`` (energy (4) on the solver's evaluation mesh, before the step
+        and after the last, ``steps + 1`` values) and ``iterations`` (``(steps, T)`` solver
+        iterations per frame).
+    """
+
+    points: np.ndarray
+    states: np.ndarray
+    converged: np.ndarray
+    history: dict = field(default_factory=dict)
+
+
+def flow_weights(segment_lengths: np.ndarray | None, n_frames: int, *, tau: float, restore: np.ndarray,
+                 closed: bool, free_ends: bool, length_weights: bool):
+    """Weights of one step's averages: previous, self, next, original; and the frames updated.
+
+    Parameters
+    ----------
+    segment_lengths : (T-1,) or (T,) float64 array or None
+        ``l_i = sqrt(E(x_i, x_{i+1}))`` (needed for ``length_weights``; ``(T,)`` when closed).
+    n_frames : int
+    tau : float
+    restore : (T,) float64 array
+    closed, free_ends, length_weights : bool
+
+    Returns
+    -------
+    neighbours : (B, 3) int64 array
+        Frame indices ``(i - 1, i, i + 1)`` of each updated frame ``i`` (ends of a free open curve
+        use themselves in place of the missing neighbour, with weight zero).
+    weights : (B, 4) float64 array
+        Weights of ``(previous, self, next, original)``.
+    frames : (B,) int64 array
+        Frames updated by the step.
+    """
+    T = n_frames
+    frames = np.arange(T) if closed or free_ends else np.arange(1, T - 1)
+    prev = (frames - 1) % T
+    nxt = (frames + 1) % T
+    if length_weights:
+        lengths = np.asarray(segment_lengths, dtype=np.float64)
+        if not closed:
+            # Missing segments of the ends of an open curve have zero length.
+            lengths = np.concatenate([lengths, [0.0]])
+        before = lengths[prev]
+        after = lengths[frames]
+        total = before + after
+        even = total <= 0
+        w_prev = np.where(even, 0.5, before / np.where(even, 1.0, total))
+        w_next = 1.0 - w_prev
+    else:
+        w_prev = np.full(frames.size, 0.5)
+        w_next = np.full(frames.size, 0.5)
+    if not closed:
+        first, last = frames == 0, frames == T - 1
+        # A free end has a single neighbour: it takes the whole neighbour weight tau/2.
+        w_prev = np.where(first, 0.0, np.where(last, 0.5, w_prev))
+        w_next = np.where(last, 0.0, np.where(first, 0.5, w_next))
+        prev = np.where(first, frames, prev)
+        nxt = np.where(last, frames, nxt)
+    w_self = 1.0 - tau * (w_prev + w_next)
+    keep = 1.0 - restore[frames]
+    weights = np.stack([keep * tau * w_prev, keep * w_self, keep * tau * w_next, restore[frames]], axis=1)
+    return np.stack([prev, frames, nxt], axis=1), weights, frames
+
+
+def _validate(points, tau, restore, steps, averaging, weights):
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 3 or points.shape[-1] != 3:
+        raise ValueError(f"points must have shape (T, n, 3), got {points.shape}")
+    if points.shape[0] < 3:
+        raise ValueError(f"the flow needs at least 3 frames, got {points.shape[0]}")
+    if not np.isfinite(points).all():
+        raise ValueError("points contain NaN or infinite values")
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"tau must lie in (0, 1], got {tau}")
+    restore = np.broadcast_to(np.asarray(restore, dtype=np.float64), (points.shape[0],)).copy()
+    if np.any((restore < 0) | (restore > 1)):
+        raise ValueError("restore (rho) must lie in [0, 1] for every frame")
+    if steps < 0:
+        raise ValueError(f"steps must be non-negative, got {steps}")
+    if averaging not in ("asymmetric", "symmetric"):
+        raise ValueError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
+    if weights not in ("uniform", "length"):
+        raise ValueError(f"weights must be 'uniform' or 'length', not {weights!r}")
+    return points, restore
+
+
+def smoothing_flow(
+    points: np.ndarray,
+    *,
+    topology: MeshTopology,
+    steps: int,
+    solver: AveragingSolver | None = None,
+    tau: float = 0.5,
+    restore: float | np.ndarray = 0.0,
+    averaging: str = "asymmetric",
+    weights: str = "uniform",
+    closed: bool = False,
+    free_ends: bool = False,
+    callback: Callable[[int, np.ndarray], None] | None = None,
+) -> FlowResult:
+    """Run ``steps`` steps of the (restoring-force) smoothing flow on a curve of shapes.
+
+    Parameters
+    ----------
+    points : (T, n, 3) float64 array
+        The curve (a mesh animation); also the original frames of the restoring force.
+    topology : MeshTopology
+        Connectivity of the mesh.
+    steps : int
+    solver : AveragingSolver, optional
+        Solver of the averaging problems; default the full-order
+        :class:`~mocapclean.flow.averaging.FullOrderSolver`.
+    tau : float in (0, 1]
+        Step size of (2).
+    restore : float or (T,) float64 array in [0, 1]
+        Strength rho of the restoring force, per frame (1 pins a frame to its original).
+    averaging : {'asymmetric', 'symmetric'}
+        Elastic averaging (10) or (1).
+    weights : {'uniform', 'length'}
+        Neighbour weights of (2), or the length-preserving weights of section 4.
+    closed : bool
+        Closed curve (indices modulo T).
+    free_ends : bool
+        For open curves: update the end frames too (averaged with their one neighbour).
+    callback : callable, optional
+        Called as ``callback(step, states)`` after every step (progress reporting).
+
+    Returns
+    -------
+    FlowResult
+    """
+    points, restore = _validate(points, tau, restore, steps, averaging, weights)
+    if solver is None:
+        from mocapclean.flow.averaging import FullOrderSolver
+
+        solver = FullOrderSolver(topology)
+    T = points.shape[0]
+    elements, material = solver.elements, solver.material
+    states = solver.encode(points)
+    original = rest_targets(solver.positions(states), elements, material)
+    original_positions = solver.positions(states)
+    converged = np.ones(T, dtype=bool)
+    energies, iterations = [], []
+
+    for step in range(steps + 1):
+        positions = solver.positions(states)
+        current = rest_targets(positions, elements, material)
+        following = np.roll(np.arange(T), -1) if closed else np.arange(1, T)
+        segments = targets_energy(positions[following], elements, current.take(np.arange(following.size)))
+        backwards = targets_energy(positions[: following.size], elements, current.take(following))
+        energies.append(float(segments.sum() + backwards.sum()))
+        if step == steps:
+            break
+        neighbours, w, frames = flow_weights(
+            np.sqrt(np.maximum(segments, 0.0)), T, tau=tau, restore=restore,
+            closed=closed, free_ends=free_ends, length_weights=weights == "length",
+        )
+        stacked = ElasticTargets.concatenate([current.take(neighbours), original.take(frames[:, None])], axis=1)
+        combined = combine_targets(stacked, w)
+        symmetric = None
+        if averaging == "symmetric":
+            examples = np.concatenate([positions[neighbours], original_positions[frames][:, None]], axis=1)
+            symmetric = SymmetricTerms(examples, w)
+        result = solver.minimize(combined, states[frames], frames=frames, symmetric=symmetric)
+        states = states.copy()
+        states[frames] = result.states
+        converged[frames] &= result.converged
+        its = np.zeros(T, dtype=np.int64)
+        its[frames] = result.iterations
+        iterations.append(its)
+        if callback is not None:
+            callback(step, states)
+
+    history = {
+        "geodesic_energy": np.asarray(energies),
+        "iterations": np.asarray(iterations, dtype=np.int64).reshape(steps, T),
+    }
+    return FlowResult(solver.decode(states), states, converged, history)
+
