@@ -14,9 +14,11 @@ or, with the restoring force of section 7 and a per-frame strength :math:`\rho_i
     y_i^{k+1} = A((1-\rho_i)\tfrac{\tau}{2}, y_{i-1}^k,\; (1-\rho_i)(1-\tau), y_i^k,\;
                   (1-\rho_i)\tfrac{\tau}{2}, y_{i+1}^k,\; \rho_i, x_i).
 
-With ``weights='length'`` the neighbour weights are :math:`\tau l_{i-1} / (l_{i-1} + l_i)` and
-:math:`\tau l_i / (l_{i-1} + l_i)`, :math:`l_i = \sqrt{E(x_i, x_{i+1})}` (section 4), which keeps
-the proportions of the energy between frames instead of equalizing them. Open curves keep their
+With ``weights='length'`` the neighbour weights are :math:`\tau l_i / (l_{i-1} + l_i)` for
+:math:`x_{i-1}` and :math:`\tau l_{i-1} / (l_{i-1} + l_i)` for :math:`x_{i+1}`,
+:math:`l_i = \sqrt{E(x_i, x_{i+1})}` (section 4), which keeps the proportions of the energy between
+frames instead of equalizing them. (Paired the other way round, as a literal reading of section 4
+suggests, they would re-time an unevenly spaced straight curve even faster than uniform weights.) Open curves keep their
 end frames fixed (or, with ``free_ends``, average them with their one neighbour); closed curves
 read indices modulo the number of frames. For small enough :math:`\tau` every step decreases the
 geodesic energy (4) (Lemma 2), and the limits are discrete geodesics.
@@ -83,10 +85,12 @@ def flow_weights(segment_lengths: np.ndarray | None, n_frames: int, *, tau: floa
     weights : (B, 4) float64 array
         Weights of ``(previous, self, next, original)``.
     frames : (B,) int64 array
-        Frames updated by the step.
+        Frames updated by the step: not the fixed ends of an open curve, nor frames pinned by a
+        restoring force of 1 (whose average is exactly their original).
     """
     T = n_frames
     frames = np.arange(T) if closed or free_ends else np.arange(1, T - 1)
+    frames = frames[restore[frames] < 1.0]
     prev = (frames - 1) % T
     nxt = (frames + 1) % T
     if length_weights:
@@ -98,7 +102,10 @@ def flow_weights(segment_lengths: np.ndarray | None, n_frames: int, *, tau: floa
         after = lengths[frames]
         total = before + after
         even = total <= 0
-        w_prev = np.where(even, 0.5, before / np.where(even, 1.0, total))
+        # Each neighbour is weighted by the length of the segment on the *other* side, so that (as
+        # for points on a line) an unevenly timed curve is not re-timed: the section 4 weights
+        # tau l_{i-1} / (l_{i-1} + l_i) and tau l_i / (l_{i-1} + l_i), paired to keep proportions.
+        w_prev = np.where(even, 0.5, after / np.where(even, 1.0, total))
         w_next = 1.0 - w_prev
     else:
         w_prev = np.full(frames.size, 0.5)
