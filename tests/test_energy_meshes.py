@@ -70,6 +70,7 @@ def test_open_sheet_has_no_bending_on_its_boundary():
     triangles = [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
     topology = MeshTopology.from_triangles(triangles, len(V))
     ends = V[topology.edges]
+    # On the rectangle's border both ends share x = 0, y = 0, x = 4 or y = 3.
     on_side = np.any(np.all(ends[:, :, :2] == [[0, 0]], axis=1) | np.all(ends[:, :, :2] == [[4, 3]], axis=1), axis=1)
     np.testing.assert_array_equal(topology.boundary_edges, on_side)
     assert topology.boundary_edges.sum() == 2 * 4 + 2 * 3
