@@ -1,0 +1,227 @@
+"""Reduced spaces of a curve in shape space (Brandt et al. 2016, section 6, "Dimensional reduction").
+
+Every frame varies in an affine space ``x_sigma + span(U, e_t)``: ``x_sigma`` is a reference frame
+of the curve, ``U`` an orthonormal basis ``(3n, d)`` of the principal components of the
+displacements of all frames to it, and ``e_t`` the part of frame ``t``'s own displacement that
+``U`` misses, orthonormalized against ``U`` (the per-frame *augmentation*), so every input frame is
+exactly representable. Coordinates are flattened ``x0, y0, z0, x1, ...``, as in the rest of
+mocapclean.
+
+Everything is computed from thin decompositions of ``(T, 3n)`` matrices: no ``3n x 3n`` matrix is
+ever formed, and the cost is linear in the number of vertices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets
+from mocapclean.energy import shells
+from mocapclean.errors import InputError
+
+__all__ = ["Subspace", "reference_frame", "pca_subspace", "augmentation", "flow_tangents"]
+
+#: Residuals of a frame smaller than this fraction of the largest displacement of the curve are
+#: already represented by ``U``: the frame gets no augmentation vector (a zero column).
+_AUGMENT_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class Subspace:
+    """A reference shape and an orthonormal basis of displacements from it.
+
+    Attributes
+    ----------
+    reference : (n, 3) float64 array
+        ``x_sigma``.
+    basis : (3n, d) float64 array
+        Orthonormal columns ``U``.
+    singular_values : (d,) float64 array
+        Of the displacement matrix, per column of ``basis`` (zero for added tangent directions).
+    explained : float
+        Fraction of the squared norm of all displacements captured by ``basis``.
+    """
+
+    reference: np.ndarray
+    basis: np.ndarray
+    singular_values: np.ndarray
+    explained: float
+
+    @property
+    def dim(self) -> int:
+        return self.basis.shape[1]
+
+
+def _check_points(points: np.ndarray) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 3 or points.shape[-1] != 3 or points.shape[0] < 1:
+        raise InputError(f"frames must have shape (T, n, 3) with T >= 1, got {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise InputError("frames contain NaN or infinite coordinates")
+    return points
+
+
+def reference_frame(points: np.ndarray) -> int:
+    """Index of the frame nearest (in the Euclidean norm) the mean shape of ``points`` ``(T, n, 3)``."""
+    points = _check_points(points)
+    mean = points.mean(axis=0)
+    return int(np.argmin(((points - mean) ** 2).sum(axis=(1, 2))))
+
+
+def pca_subspace(
+    points: np.ndarray,
+    *,
+    reference: np.ndarray | None = None,
+    basis_size: int | None = None,
+    variance: float = 0.9999,
+    size_range: tuple[int, int] = (10, 30),
+    extra: np.ndarray | None = None,
+) -> Subspace:
+    """Principal components of the displacements of frames to a reference shape.
+
+    Parameters
+    ----------
+    points : (T, n, 3) float array
+        Frames (of one or several captures of the same mesh).
+    reference : (n, 3) float array, optional
+        ``x_sigma``; default the frame nearest the mean (:func:`reference_frame`).
+    basis_size : int, optional
+        Number ``d`` of components; default the fewest that explain ``variance`` of the squared
+        displacements, clamped to ``size_range``. Never more than the rank of the displacements.
+    variance : float
+        Explained fraction used when ``basis_size`` is None.
+    size_range : (int, int)
+        Clamp of the automatic size.
+    extra : (k, n, 3) float array, optional
+        Further directions orthonormalized against the components and appended to the basis
+        (e.g. the flow tangents of a coarse curve, :func:`flow_tangents`); dependent ones are dropped.
+
+    Returns
+    -------
+    Subspace
+    """
+    points = _check_points(points)
+    if reference is None:
+        reference = points[reference_frame(points)]
+    reference = np.asarray(reference, dtype=np.float64)
+    if reference.shape != points.shape[1:]:
+        raise InputError(f"reference shape {reference.shape} does not match frames of shape {points.shape[1:]}")
+    if not 0.0 < variance <= 1.0:
+        raise InputError(f"explained variance must be in (0, 1], got {variance}")
+    D = (points - reference).reshape(len(points), -1)
+    # Thin SVD through the small Gram matrix: D D^T is (T, T) whatever the mesh size.
+    gram = D @ D.T
+    eigenvalues, vectors = np.linalg.eigh(gram)
+    eigenvalues, vectors = eigenvalues[::-1], vectors[:, ::-1]
+    total = max(float(eigenvalues.sum()), np.finfo(float).tiny)
+    rank = int(np.sum(eigenvalues > eigenvalues[0] * 1e-20)) if eigenvalues[0] > 0 else 0
+    if basis_size is None:
+        cumulative = np.cumsum(eigenvalues) / total
+        basis_size = int(np.searchsorted(cumulative, variance) + 1)
+        basis_size = int(np.clip(basis_size, *size_range))
+    elif basis_size < 1:
+        raise InputError(f"basis size must be at least 1, got {basis_size}")
+    d = min(basis_size, rank)
+    sigma = np.sqrt(np.maximum(eigenvalues[:d], 0.0))
+    U = (D.T @ vectors[:, :d]) / sigma
+    # One re-orthonormalization removes the loss of orthogonality of the Gram route for small sigma.
+    U, _ = np.linalg.qr(U)
+    explained = float(eigenvalues[:d].sum() / total) if d else 1.0
+    if extra is not None:
+        U, added = _append_orthonormal(U, np.asarray(extra, dtype=np.float64).reshape(len(extra), -1).T)
+        sigma = np.concatenate([sigma, np.zeros(added)])
+    return Subspace(reference=reference, basis=U, singular_values=sigma, explained=explained)
+
+
+def _append_orthonormal(U: np.ndarray, V: np.ndarray, tol: float = 1e-8):
+    """``[U, W]`` with ``W`` an orthonormal basis of the part of ``V`` ``(3n, k)`` orthogonal to ``U``."""
+    if V.shape[1] == 0:
+        return U, 0
+    R = V - U @ (U.T @ V)
+    R = R - U @ (U.T @ R)
+    Q, s, _ = np.linalg.svd(R, full_matrices=False)
+    scale = np.linalg.norm(V, axis=0).max()
+    keep = s > tol * max(scale, np.finfo(float).tiny)
+    return np.concatenate([U, Q[:, keep]], axis=1), int(keep.sum())
+
+
+def augmentation(subspace: Subspace, points: np.ndarray) -> np.ndarray:
+    """Per-frame augmentation vectors: the unit residuals of the displacements outside ``U``.
+
+    Parameters
+    ----------
+    subspace : Subspace
+    points : (T, n, 3) float array
+
+    Returns
+    -------
+    (T, n, 3) float64 array
+        ``e_t`` orthonormal to ``U`` with ``x_t - x_sigma`` in ``span(U, e_t)``; zero for a frame
+        already in ``span(U)``.
+    """
+    points = _check_points(points)
+    if points.shape[1:] != subspace.reference.shape:
+        raise InputError(f"frames of shape {points.shape[1:]} do not match the subspace's mesh {subspace.reference.shape}")
+    U = subspace.basis
+    D = (points - subspace.reference).reshape(len(points), -1)
+    R = D - (D @ U) @ U.T
+    R = R - (R @ U) @ U.T  # second Gram-Schmidt pass: residuals are small differences of large terms
+    norm = np.linalg.norm(R, axis=1)
+    scale = max(float(np.linalg.norm(D, axis=1).max()), np.finfo(float).tiny)
+    keep = norm > _AUGMENT_TOL * scale
+    R = np.where(keep[:, None], R / np.where(keep, norm, 1.0)[:, None], 0.0)
+    return R.reshape(points.shape)
+
+
+def flow_tangents(
+    points: np.ndarray,
+    topology: MeshTopology,
+    *,
+    closed: bool = False,
+    material: ShellsMaterial = DEFAULT_MATERIAL,
+) -> np.ndarray:
+    """Flow tangent directions ``d/dtau x_i^+(0)`` of eq. (9) for every interior frame.
+
+    Solves ``(d1d1 E(x_i, x_i) + d2d2 E(x_i, x_i)) v_i = 1/2 (d1 E(x_i, x_{i-1}) + d2 E(x_{i-1}, x_i)
+    + d1 E(x_i, x_{i+1}) + d2 E(x_{i+1}, x_i))`` on the fine mesh. At coinciding arguments both
+    second derivatives equal the Gauss-Newton Hessian ``2 sum_k a_k grad f_k grad f_k^T`` of the
+    energy with rest shape ``x_i``; its rigid null space is lifted by a tiny multiple of the identity.
+    Meant for coarse curves (a few sparse solves per frame).
+
+    Parameters
+    ----------
+    points : (T, n, 3) float array, T >= 2
+    topology : MeshTopology
+    closed : bool
+        Whether the curve is closed (indices modulo T); otherwise the end frames are fixed and get
+        no tangent.
+
+    Returns
+    -------
+    (k, n, 3) float64 array
+        ``k = T`` for a closed curve, ``T - 2`` otherwise (up to sign).
+    """
+    points = _check_points(points)
+    T, n, _ = points.shape
+    if T < 2 or (not closed and T < 3):
+        return np.zeros((0, n, 3))
+    elements = topology.elements
+    frames = np.arange(T) if closed else np.arange(1, T - 1)
+    x, prev, nxt = points[frames], points[(frames - 1) % T], points[(frames + 1) % T]
+    # d1 E(x_i, x_j): rest shape x_i; d2 E(x_j, x_i): deformed x_i under rest x_j.
+    rhs = 0.5 * (
+        shells.shells_rest_gradient(x, prev, elements, material)
+        + shells.shells_gradient(prev, x, elements, material)
+        + shells.shells_rest_gradient(x, nxt, elements, material)
+        + shells.shells_gradient(nxt, x, elements, material)
+    )
+    own = rest_targets(x, elements, material)
+    H = 2.0 * shells.targets_hessian(x, elements, own, gauss_newton=True)
+    shift = 1e-8 * H.diagonal().mean()
+    # Only the span of the tangents is used, so their sign convention does not matter.
+    solution = spla.spsolve((H + shift * sp.identity(H.shape[0], format="csr")).tocsc(), rhs.reshape(-1))
+    return solution.reshape(len(frames), n, 3)
