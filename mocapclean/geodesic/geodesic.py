@@ -1,0 +1,337 @@
+r"""Discrete geodesics in shape space by the smoothing flow, coarse to fine in time (Brandt et al. 2016, sections 5-6).
+
+A discrete geodesic :math:`(x_0, \dots, x_m)` between fixed ends minimizes the energy (4),
+:math:`\sum_i E(x_{i-1}, x_i) + E(x_i, x_{i-1})`; its interior shapes are stationary points of the
+smoothing flow (2) (Lemma 1). Following section 6 the flow starts from the two end shapes and
+alternates two steps until the curve has the requested number of shapes:
+
+1. refine: insert two or three shapes between every pair of successive shapes (fewer at the
+   coarsest level, so that any count is reached exactly), initialized by linear interpolation;
+2. run the flow until the squared norm of the reduced *stationarity residual* is below
+   ``tolerance`` (1e-8) times the degrees of freedom (reduced coordinates times interior shapes).
+
+The residual is the left-hand side of the flow's fixed-point equation: for the symmetric
+averaging (1) it is the gradient (3) of (4); for the asymmetric averaging (10) it is
+:math:`\partial_2 E(x_{i-1}, x_i) + \partial_2 E(x_{i+1}, x_i)`, whose zeros are the limits of that
+flow (the (10)-geodesics of Table 2; the gradient of (4) itself does not vanish there).
+
+Shapes vary in one shared reduced space (:mod:`mocapclean.geodesic.subspace`; no per-frame
+augmentation, since the shapes change with every refinement), solved by
+:class:`~mocapclean.reduce.solver.ReducedSolver` on the full mesh's elements, or at full order.
+Several geodesics of the same mesh are computed together (:func:`geodesics`): their curves are
+concatenated into one curve of the flow, with the end shapes pinned by a restoring force of 1, so
+every flow step solves the averages of all of them in one batch; a curve that has converged is
+pinned as a whole and costs nothing further.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocapclean.energy import (
+    DEFAULT_MATERIAL,
+    MeshTopology,
+    ShellsMaterial,
+    combine_targets,
+    rest_targets,
+    shells_energy,
+    shells_rest_gradient,
+    targets_gradient,
+)
+from mocapclean.errors import InputError
+
+__all__ = ["GeodesicResult", "geodesic", "geodesics", "refinement_levels", "curve_length", "registered_error"]
+
+
+@dataclass(frozen=True)
+class GeodesicResult:
+    r"""Discrete geodesics and how they were computed.
+
+    Attributes
+    ----------
+    points : (G, N, n, 3) float64 array
+        The geodesics, N shapes each (end shapes exactly the inputs).
+    energy : (G,) float64 array
+        Energy (4) of each geodesic on the full mesh.
+    length : (G,) float64 array
+        Length :math:`\sum_i \sqrt{E(x_{i-1}, x_i) + E(x_i, x_{i-1})}` (:func:`curve_length`).
+    levels : tuple of int
+        Shapes per curve at each refinement level (the last is N).
+    steps : tuple of int
+        Flow steps run at each level.
+    energy_history : list of (s + 1,) float64 arrays
+        Per level, the summed energy (4) of all curves on the solver's evaluation mesh before the
+        level's first step and after every step.
+    residual_history : list of (s + 1,) float64 arrays
+        Per level, the largest ratio over the curves of the squared residual norm to the degrees
+        of freedom, before the first step and after every step.
+    converged : (G,) bool array
+        Whether each curve met the stopping rule at every level.
+    dim : int
+        Reduced dimension (``3 n`` at full order).
+    """
+
+    points: np.ndarray
+    energy: np.ndarray
+    length: np.ndarray
+    levels: tuple
+    steps: tuple
+    energy_history: list
+    residual_history: list
+    converged: np.ndarray
+    dim: int
+
+
+def refinement_levels(shapes: int, *, insert: int = 3) -> list:
+    """Splits of every segment at each refinement level, coarse to fine.
+
+    Parameters
+    ----------
+    shapes : int
+        Shapes of the final curve, at least 2.
+    insert : int
+        Most shapes inserted between two successive shapes per level (the paper: two or three).
+
+    Returns
+    -------
+    list of (S,) int64 arrays
+        For each level, into how many segments each segment of the previous level is split (1 to
+        ``insert + 1``, as even as possible); the first level refines the single segment between
+        the ends. Empty for ``shapes == 2``.
+    """
+    if shapes < 2:
+        raise InputError(f"a geodesic needs at least 2 shapes, got {shapes}")
+    if insert < 1:
+        raise InputError(f"insert at least 1 shape per level, got {insert}")
+    counts = [shapes - 1]
+    while counts[-1] > 1:
+        counts.append(-(-counts[-1] // (insert + 1)))
+    counts = counts[::-1]
+    splits = []
+    for coarse, fine in zip(counts[:-1], counts[1:]):
+        base, extra = divmod(fine, coarse)
+        # Segments of the middle get the extra split: symmetric in time.
+        order = np.argsort(np.abs(np.arange(coarse) - (coarse - 1) / 2), kind="stable")
+        split = np.full(coarse, base, dtype=np.int64)
+        split[order[:extra]] += 1
+        splits.append(split)
+    return splits
+
+
+def _refine(states: np.ndarray, split: np.ndarray) -> np.ndarray:
+    """Linear interpolation of states ``(G, S + 1, ...)``, splitting segment ``j`` into ``split[j]``."""
+    segment = np.repeat(np.arange(len(split)), split)
+    fraction = (np.arange(segment.size) - np.repeat(np.cumsum(split) - split, split)) / np.repeat(split, split)
+    fraction = fraction.reshape((1, -1) + (1,) * (states.ndim - 2))
+    inner = (1.0 - fraction) * states[:, segment] + fraction * states[:, segment + 1]
+    return np.concatenate([inner, states[:, -1:]], axis=1)
+
+
+def curve_length(points: np.ndarray, topology: MeshTopology, *, material: ShellsMaterial = DEFAULT_MATERIAL):
+    r"""Energy (4) and length of curves ``(..., N, n, 3)``.
+
+    The length is :math:`\sum_i \sqrt{E(x_{i-1}, x_i) + E(x_i, x_{i-1})}`: ``E(x, y)`` is a
+    second-order approximation of half the squared Riemannian distance, so the summands
+    approximate the segments' lengths and the sum converges as the curve is refined (Figure 6),
+    while the energy (4) of a geodesic falls like ``length^2 / (N - 1)``.
+
+    Returns
+    -------
+    energy, length : (...) float64 arrays
+    """
+    points = np.asarray(points, dtype=np.float64)
+    a, b = points[..., :-1, :, :], points[..., 1:, :, :]
+    both = shells_energy(a, b, topology.elements, material) + shells_energy(b, a, topology.elements, material)
+    return both.sum(-1), np.sqrt(np.maximum(both, 0.0)).sum(-1)
+
+
+def registered_error(points: np.ndarray, reference: np.ndarray, masses: np.ndarray) -> float:
+    """Relative L2 difference of two curves ``(N, n, 3)`` after a best rigid fit of each shape (Table 2).
+
+    Each shape of ``points`` is rigidly fitted (mass-weighted) to its counterpart in ``reference``;
+    the result is ``|points - reference| / |reference|`` over all shapes as one vector.
+    """
+    from mocapclean.geodesic.subspace import rigid_fit
+
+    points = np.asarray(points, dtype=np.float64)
+    reference = np.asarray(reference, dtype=np.float64)
+    if points.shape != reference.shape or points.ndim != 3:
+        raise InputError(f"curves must have the same shape (N, n, 3), got {points.shape} and {reference.shape}")
+    R, t = rigid_fit(points, reference, masses)
+    fitted = np.einsum("tab,tnb->tna", R, points) + t[:, None, :]
+    return float(np.linalg.norm(fitted - reference) / np.linalg.norm(reference))
+
+
+def _residuals(positions, interior, elements, material, symmetric):
+    """Fixed-point residuals ``(B, m, 3)`` of the flow at frames ``interior`` of a concatenated curve."""
+    neighbours = np.stack([interior - 1, interior + 1], axis=1)
+    # sum_j d2 E(x_j, x_i) over both neighbours j: one combined energy of x_i.
+    targets = combine_targets(rest_targets(positions[neighbours], elements, material), np.ones(neighbours.shape))
+    grad = targets_gradient(positions[interior], elements, targets)
+    if symmetric:
+        grad = grad + shells_rest_gradient(positions[interior][:, None], positions[neighbours], elements, material).sum(1)
+    return grad
+
+
+def geodesics(
+    firsts: np.ndarray,
+    lasts: np.ndarray,
+    *,
+    topology: MeshTopology,
+    shapes: int,
+    basis=None,
+    full_order: bool = False,
+    averaging: str = "asymmetric",
+    insert: int = 3,
+    tau: float = 1.0,
+    tolerance: float = 1e-8,
+    max_steps: int = 500,
+    newton_iterations: int = 4,
+    material: ShellsMaterial = DEFAULT_MATERIAL,
+) -> GeodesicResult:
+    """Discrete geodesics from ``firsts[g]`` to ``lasts[g]``, all with ``shapes`` shapes.
+
+    Parameters
+    ----------
+    firsts, lasts : (G, n, 3) float64 arrays
+        End shapes of the G geodesics (one mesh).
+    topology : MeshTopology
+    shapes : int
+        Shapes per geodesic, ends included (at least 2).
+    basis : GeodesicSubspace, optional
+        Shared reduced space; every end shape must lie in it (default: built from ``firsts[0]``
+        and ``lasts[0]`` when G is 1). Ignored with ``full_order``.
+    full_order : bool
+        Solve the averages on the full mesh coordinates (the oracle; slow).
+    averaging : {'asymmetric', 'symmetric'}
+        Elastic averaging (10) or (1) in the flow.
+    insert : int
+        Most shapes inserted between successive shapes per refinement level.
+    tau : float in (0, 1]
+        Step size of the flow (2).
+    tolerance : float
+        Stopping rule: squared residual norm below ``tolerance`` times the degrees of freedom.
+    max_steps : int
+        Most flow steps per level; curves not converged by then are reported in ``converged``.
+    newton_iterations : int
+        Most (Gauss-)Newton iterations per average and flow step. The averages need not be solved
+        exactly: the flow's fixed points are the same, and with large differences between
+        neighbours the reduced Gauss-Newton iteration converges only linearly.
+    material : ShellsMaterial, optional
+
+    Returns
+    -------
+    GeodesicResult
+    """
+    from mocapclean.flow.flow import smoothing_flow
+
+    firsts = np.asarray(firsts, dtype=np.float64)
+    lasts = np.asarray(lasts, dtype=np.float64)
+    n = topology.n_vertices
+    if firsts.ndim != 3 or firsts.shape[1:] != (n, 3) or lasts.shape != firsts.shape:
+        raise InputError(f"end shapes must be (G, {n}, 3) arrays of equal shape, got {firsts.shape} and {lasts.shape}")
+    if not (np.isfinite(firsts).all() and np.isfinite(lasts).all()):
+        raise InputError("end shapes contain NaN or infinite coordinates")
+    if averaging not in ("asymmetric", "symmetric"):
+        raise InputError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
+    if not 0.0 < tau <= 1.0:
+        raise InputError(f"tau must lie in (0, 1], got {tau}")
+    if newton_iterations < 1:
+        raise InputError(f"newton_iterations must be at least 1, got {newton_iterations}")
+    if tolerance <= 0 or max_steps < 1:
+        raise InputError(f"tolerance must be positive and max_steps at least 1, got {tolerance} and {max_steps}")
+    splits = refinement_levels(shapes, insert=insert)
+    G = len(firsts)
+    elements = topology.elements
+    if full_order:
+        from mocapclean.flow.averaging import FullOrderSolver
+
+        solver = FullOrderSolver(topology, material=material, max_iterations=newton_iterations)
+        dim = 3 * n
+        states = np.stack([firsts, lasts], axis=1)
+        project = lambda grad: grad.reshape(len(grad), -1)  # noqa: E731 - the identity on flattened gradients
+    else:
+        from mocapclean.reduce.solver import ReducedSolver
+
+        if basis is None:
+            if G != 1:
+                raise InputError("several geodesics need a shared basis that holds all their end shapes")
+            from mocapclean.geodesic.subspace import geodesic_subspace
+
+            basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, material=material)
+        solver = ReducedSolver(elements, np.arange(n), basis.reference, basis.basis, None, material=material,
+                               max_iterations=newton_iterations)
+        dim = basis.dim
+        ends = solver.encode(np.concatenate([firsts, lasts]))
+        miss = np.linalg.norm(solver.decode(ends) - np.concatenate([firsts, lasts]), axis=(1, 2))
+        scale = np.linalg.norm(np.ptp(basis.reference, axis=0)) * np.sqrt(n)
+        if miss.max() > 1e-8 * scale:
+            raise InputError(f"an end shape lies outside the reduced space (distance {miss.max():.3g})")
+        states = np.stack([ends[:G], ends[G:]], axis=1)
+        project = lambda grad: grad.reshape(len(grad), -1) @ basis.basis  # noqa: E731 - reduced gradient
+    symmetric = averaging == "symmetric"
+    converged = np.ones(G, dtype=bool)
+    levels, steps, energy_history, residual_history = [], [], [], []
+    for split in splits:
+        states = _refine(states, split)
+        T = states.shape[1]
+        levels.append(T)
+        frames = np.arange(G * T).reshape(G, T)
+        interior = frames[:, 1:-1].ravel()
+        dofs = dim * (T - 2)
+        done = np.zeros(G, dtype=bool)
+        level_energy, level_residual = [], []
+        for step in range(max_steps + 1):
+            flat_states = states.reshape((G * T,) + states.shape[2:])
+            positions = solver.positions(flat_states)
+            grad = project(_residuals(positions, interior, elements, material, symmetric))
+            ratio = (grad**2).reshape(G, -1).sum(1) / dofs
+            done |= ratio < tolerance
+            level_residual.append(float(ratio.max()))
+            if done.all() or step == max_steps:
+                break
+            # Pin the ends of every curve and every converged curve (restoring force 1).
+            restore = np.zeros((G, T))
+            restore[:, [0, -1]] = 1.0
+            restore[done] = 1.0
+            result = smoothing_flow(
+                solver.decode(flat_states), topology=topology, steps=1, solver=solver, tau=tau,
+                restore=restore.ravel(), averaging=averaging,
+            )
+            if step == 0:
+                level_energy.append(result.history["geodesic_energy"][0])
+            level_energy.append(result.history["geodesic_energy"][1])
+            states = result.states.reshape(states.shape)
+        converged &= done
+        steps.append(step)
+        # The concatenated curve's energy includes the jumps between curves: keep the curves' own.
+        junctions = _junction_energy(positions, frames, elements, material)
+        energy_history.append(np.asarray(level_energy) - junctions)
+        residual_history.append(np.asarray(level_residual))
+    points = solver.decode(states.reshape((-1,) + states.shape[2:])).reshape(G, -1, n, 3)
+    # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
+    points[:, 0], points[:, -1] = firsts, lasts
+    energy, length = curve_length(points, topology, material=material)
+    return GeodesicResult(points, energy, length, tuple(levels), tuple(steps), energy_history, residual_history, converged, dim)
+
+
+def _junction_energy(positions, frames, elements, material):
+    """Energy (4) of the segments joining successive curves of a concatenated curve (constant: pinned ends)."""
+    if len(frames) < 2:
+        return 0.0
+    a, b = positions[frames[:-1, -1]], positions[frames[1:, 0]]
+    return float(shells_energy(a, b, elements, material).sum() + shells_energy(b, a, elements, material).sum())
+
+
+def geodesic(first: np.ndarray, last: np.ndarray, *, topology: MeshTopology, shapes: int, **options) -> GeodesicResult:
+    """The discrete geodesic from ``first`` to ``last`` ``(n, 3)`` with ``shapes`` shapes.
+
+    Options are those of :func:`geodesics`; the result holds one curve (``points[0]``).
+    """
+    first = np.asarray(first, dtype=np.float64)
+    last = np.asarray(last, dtype=np.float64)
+    if first.ndim != 2 or last.ndim != 2:
+        raise InputError(f"end shapes must be (n, 3) arrays, got {first.shape} and {last.shape}")
+    return geodesics(first[None], last[None], topology=topology, shapes=shapes, **options)

@@ -1,0 +1,35 @@
+"""Bezier curves in shape space by de Casteljau's algorithm with geodesics."""
+
+import numpy as np
+
+from mocapclean.energy import MeshTopology
+from mocapclean.geodesic.bezier import bezier_curve
+from mocapclean.geodesic.geodesic import geodesic
+from tests.shapes import bend, box_mesh
+
+
+def _block():
+    V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 3.0))
+    return V, MeshTopology.from_triangles(F, len(V))
+
+
+def test_two_controls_give_the_geodesic():
+    V, topology = _block()
+    controls = bend(V, [np.pi / 4, -np.pi / 8], direction=0)
+    curve = bezier_curve(controls, topology=topology, shapes=5, size=14)
+    line = geodesic(controls[0], controls[1], topology=topology, shapes=5, basis=None)
+    assert curve.converged and curve.geodesics == 1
+    assert np.allclose(curve.points[[0, -1]], controls)
+    # Same ends, same basis (built from the two controls), same flow: the same curve (up to rounding of t (M - 1)).
+    assert np.abs(curve.points - line.points[0]).max() < 1e-6 * np.ptp(V)
+
+
+def test_cubic_interpolates_the_ends_and_is_smooth():
+    V, topology = _block()
+    controls = bend(V, [0.0, np.pi / 3, np.pi / 3, 0.0], direction=np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]]))
+    curve = bezier_curve(controls, topology=topology, shapes=5, auxiliary_shapes=3, size=12)
+    assert curve.geodesics == 3 + 3 * 5
+    assert np.allclose(curve.points[[0, -1]], controls[[0, -1]])
+    # The curve is pulled towards the inner controls but does not reach them (a Bezier curve's hull).
+    tip = curve.points[:, :, :2].reshape(5, -1, 2)[:, V[:, 2].argmax()]
+    assert np.linalg.norm(tip[2]) > 0.1 and np.linalg.norm(tip[2]) < np.linalg.norm(controls[1, V[:, 2].argmax(), :2])
