@@ -253,6 +253,97 @@ def write_cleaned(
         del layer
 
 
+def write_animation(
+    path: str | os.PathLike,
+    points: np.ndarray,
+    face_vertex_counts: np.ndarray,
+    face_vertex_indices: np.ndarray,
+    *,
+    fps: float,
+    times: np.ndarray | None = None,
+    provenance: dict,
+    prim: str = "/World/mesh",
+) -> None:
+    """Write a new stage holding one animated mesh (a computed curve of shapes), atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.usda``, ``.usdc`` or ``.usd`` (crate).
+    points : (T, n, 3) float array
+        One sample per time; written as ``point3f`` with an ``extent`` per sample.
+    face_vertex_counts, face_vertex_indices : int arrays
+        The mesh's polygons (constant).
+    fps : float
+        Frames (and time codes) per second.
+    times : (T,) float array, optional
+        Time codes of the samples (strictly ascending); default ``1, 2, ..., T``.
+    provenance : dict
+        Parameters of the run, stored with the tool version in ``customLayerData["mocapclean"]``.
+    prim : str
+        Path of the mesh; its root prim becomes the default prim.
+
+    Raises
+    ------
+    OutputError
+        An extension other than ``.usda``/``.usdc``/``.usd``, or a failed write (no file is left).
+    InputError, MeshError
+        Bad shapes, NaN points, bad polygons or times.
+    """
+    output = Path(path)
+    fmt = _WRITE_FORMATS.get(output.suffix.lower())
+    if fmt is None:
+        raise OutputError(f"{output}: an animation is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 3 or points.shape[-1] != 3 or len(points) == 0:
+        raise InputError(f"{output}: points must have shape (T >= 1, n, 3), got {points.shape}")
+    if not np.isfinite(points).all():
+        raise MeshError(f"{output}: NaN or infinite points")
+    counts = np.asarray(face_vertex_counts, dtype=np.int64)
+    indices = np.asarray(face_vertex_indices, dtype=np.int64)
+    problems = checks.topology_problems(counts, indices, points.shape[1])
+    if problems:
+        raise MeshError(f"{output}: {problems[0]}")
+    times = np.arange(1.0, len(points) + 1.0) if times is None else np.asarray(times, dtype=np.float64)
+    if times.shape != (len(points),) or np.any(np.diff(times) <= 0) or not np.isfinite(times).all():
+        raise InputError(f"{output}: {len(points)} strictly ascending finite times needed, got {times.shape}")
+    if not fps > 0:
+        raise InputError(f"{output}: fps must be positive, got {fps}")
+    mesh_path = Sdf.Path(prim)
+    with atomic_output(output) as tmp:
+        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
+        if layer is None:
+            raise OutputError(f"{output}: cannot create a USD layer")
+        layer.timeCodesPerSecond = fps
+        layer.framesPerSecond = fps
+        layer.startTimeCode, layer.endTimeCode = float(times[0]), float(times[-1])
+        layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y)
+        layer.defaultPrim = mesh_path.GetPrefixes()[0].name
+        layer.customLayerData = {"mocapclean": {"version": __version__, "parameters": _dictionary(provenance)}}
+        with Sdf.ChangeBlock():
+            for parent in mesh_path.GetPrefixes()[:-1]:
+                Sdf.CreatePrimInLayer(layer, parent).specifier = Sdf.SpecifierDef
+                layer.GetPrimAtPath(parent).typeName = "Xform"
+            spec = Sdf.CreatePrimInLayer(layer, mesh_path)
+            spec.specifier = Sdf.SpecifierDef
+            spec.typeName = "Mesh"
+            for name, type_name, value in (
+                (UsdGeom.Tokens.faceVertexCounts, Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(counts.astype(np.int32))),
+                (UsdGeom.Tokens.faceVertexIndices, Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(indices.astype(np.int32))),
+            ):
+                Sdf.AttributeSpec(spec, name, type_name).default = value
+            Sdf.AttributeSpec(spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform).default = UsdGeom.Tokens.none
+            points_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
+            extent_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
+            for t, frame in zip(times, points):
+                value = Vt.Vec3fArray.FromNumpy(frame.astype(np.float32))
+                layer.SetTimeSample(points_spec.path, float(t), value)
+                layer.SetTimeSample(extent_spec.path, float(t), UsdGeom.PointBased.ComputeExtent(value))
+        if not layer.Save():
+            raise OutputError(f"{output}: saving the USD layer failed")
+        del layer
+
+
 def _stage(file: Path) -> Usd.Stage:
     stat = file.stat()
     return _open_stage(str(file.resolve()), stat.st_mtime_ns, stat.st_size)
