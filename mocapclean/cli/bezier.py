@@ -1,0 +1,105 @@
+"""``mocapclean bezier``: a Bezier curve in shape space through control poses (de Casteljau with geodesics)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+
+from mocapclean.errors import InputError, QualityWarning
+
+
+@dataclass(frozen=True)
+class BezierConfig:
+    """Options of ``mocapclean bezier``.
+
+    Attributes
+    ----------
+    input : pathlib.Path
+        The cache holding the control poses.
+    output : pathlib.Path
+    controls : tuple of float
+        Time codes of the control poses (at least two; four for a cubic).
+    shapes : int
+    auxiliary_shapes : int or None
+        Shapes of the auxiliary geodesics (default ``shapes``).
+    prim : str or None
+    averaging : {'asymmetric', 'symmetric'}
+    basis_size : int
+    layer : bool
+        Write a layer over the source frames first..last control instead of a new animation.
+    fps : float
+    """
+
+    input: Path
+    output: Path
+    controls: tuple
+    shapes: int
+    auxiliary_shapes: int | None = None
+    prim: str | None = None
+    averaging: str = "asymmetric"
+    basis_size: int = 20
+    layer: bool = False
+    fps: float = 24.0
+
+
+def _frames(ctx, param, value: str) -> tuple:
+    try:
+        frames = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated time codes, got {value!r}") from None
+    if len(frames) < 2:
+        raise click.BadParameter("at least two control frames")
+    return frames
+
+
+@click.command(name="bezier")
+@click.argument("input", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("--control", "controls", required=True, callback=_frames, metavar="FRAME,FRAME,...",
+              help="Time codes of the control poses (four for a cubic).")
+@click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the curve.")
+@click.option("--auxiliary-shapes", type=click.IntRange(min=2), default=None,
+              help="Shapes of every auxiliary geodesic (default --shapes; fewer is faster).")
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True, help="USD file to write.")
+@click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
+@click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True)
+@click.option("--basis-size", type=click.IntRange(min=1), default=20, show_default=True, help="Dimension of the shared reduced space.")
+@click.option("--layer", is_flag=True, help="Write a layer over the source's frames first..last control instead of a new animation.")
+@click.option("--fps", type=float, default=24.0, show_default=True)
+def command(input, controls, shapes, auxiliary_shapes, output, prim, averaging, basis_size, layer, fps) -> None:
+    """Compute the Bezier curve in shape space of the control poses of INPUT and write it.
+
+    Exits 3 (after writing) when a geodesic did not meet its stopping rule.
+    """
+    run(BezierConfig(input=input, output=output, controls=controls, shapes=shapes, auxiliary_shapes=auxiliary_shapes,
+                     prim=prim, averaging=averaging, basis_size=basis_size, layer=layer, fps=fps))
+
+
+def run(config: BezierConfig):
+    """Compute and write the curve of ``config``; return the :class:`BezierResult`."""
+    import numpy as np
+
+    from mocapclean.cli.geodesic import load_pose, topology_of, write
+    from mocapclean.io import checks
+
+    checks.refuse_overwrite(config.output, [config.input])
+    if Path(config.input).suffix.lower() in (".ply", ".obj", ".off"):
+        raise InputError(f"{config.input}: control poses are frames of a cache")
+    poses = [load_pose(config.input, frame, config.prim) for frame in config.controls]
+    polygons, prim = poses[0][1], poses[0][2]
+    controls = np.stack([pose[0] for pose in poses])
+    from mocapclean.geodesic.bezier import bezier_curve
+
+    result = bezier_curve(controls, topology=topology_of(polygons, controls.shape[1]), shapes=config.shapes,
+                          auxiliary_shapes=config.auxiliary_shapes, size=config.basis_size, averaging=config.averaging)
+    provenance = {"command": "bezier", "input": str(config.input), "controls": list(config.controls), "shapes": config.shapes,
+                  "auxiliary_shapes": config.auxiliary_shapes or config.shapes, "averaging": config.averaging,
+                  "basis_size": result.dim, "geodesics": result.geodesics, "converged": result.converged}
+    write(config.output, result.points, polygons, provenance=provenance, fps=config.fps,
+          layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None)
+    click.echo(f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "
+               f"{result.geodesics} geodesics, reduced dimension {result.dim}")
+    if not result.converged:
+        raise QualityWarning(f"{config.output}: written, but a geodesic did not meet its stopping rule")
+    return result
