@@ -1,0 +1,33 @@
+"""mocapclean geodesic from two OBJ poses to a new animated USD mesh."""
+
+import numpy as np
+from click.testing import CliRunner
+
+from mocapclean import io
+from mocapclean.cli import cli
+from tests.shapes import bend, box_mesh
+
+
+def _write_obj(path, X, F):
+    path.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in X) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+
+
+def test_geodesic_from_two_mesh_files(tmp_path):
+    V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 3.0))
+    poses = bend(V, [np.pi / 4, 0.0], direction=0)
+    _write_obj(tmp_path / "a.obj", poses[0], F)
+    _write_obj(tmp_path / "b.obj", poses[1], F)
+    out = tmp_path / "g.usda"
+    result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--to-file", str(tmp_path / "b.obj"), "--shapes", "5", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    (mesh,) = io.read_info(out).meshes
+    assert mesh.n_vertices == len(V) and mesh.times.size == 5
+    points = io.read_points(out, mesh.prim)
+    assert np.allclose(points[[0, -1]], poses, atol=1e-6)
+
+
+def test_geodesic_needs_a_second_pose(tmp_path):
+    V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 3.0))
+    _write_obj(tmp_path / "a.obj", V, F)
+    result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--shapes", "5", "-o", str(tmp_path / "g.usda")])
+    assert result.exit_code == 1 and "second pose" in result.output
