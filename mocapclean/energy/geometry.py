@@ -42,22 +42,74 @@ _TINY = 1e-300
 # Hessians take inverse powers up to 3/2 of squared norms, which overflow long before _TINY: below
 # this a squared norm counts as degenerate there, and its terms of the Hessian are zero.
 _HESSIAN_TINY = 1e-100
+# Elements per chunk of the forward-mode Hessians, whose dual temporaries hold 3p values per element.
+_HESSIAN_CHUNK = 2048
 
 
-def _gather(X: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """Positions of the vertices of each element: ``(..., k, p, 3)`` from ``(..., n, 3)`` and ``(k, p)``."""
-    return X[..., index, :]
+def _coordinates(X: np.ndarray) -> np.ndarray:
+    """Components-first copy ``(3, ..., n)`` of positions ``(..., n, 3)``.
+
+    Each coordinate is then one contiguous array, so that gathers and every later operation stream
+    unit-stride ``(..., k)`` arrays instead of stride-3 views of ``(..., k, 3)`` temporaries.
+    """
+    return np.ascontiguousarray(np.moveaxis(X, -1, 0))
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a * b).sum(axis=-1)
+def _corners(C: np.ndarray, index: np.ndarray) -> list[tuple]:
+    """Per vertex slot of ``index`` ``(k, p)``, its coordinates: ``p`` tuples of three ``(..., k)`` arrays."""
+    return [tuple(C[..., index[:, a]]) for a in range(index.shape[1])]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (broadcasting), several times faster than ``np.cross``."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+def _element_corners(X: np.ndarray, index: np.ndarray) -> list[tuple]:
+    """:func:`_corners` of positions ``(..., n, 3)``, transposing whichever is smaller."""
+    if index.size >= X.shape[-2]:
+        return _corners(_coordinates(X), index)
+    # Few elements of a large mesh: gather their vertices first and transpose only those.
+    C = np.ascontiguousarray(np.moveaxis(X[..., index.T, :], -1, 0))  # (3, ..., p, k)
+    return [tuple(C[..., a, :]) for a in range(index.shape[1])]
+
+
+def _stack(rows: list[tuple]) -> np.ndarray:
+    """Local gradients ``(..., k, p, 3)`` from ``p`` tuples of three ``(..., k)`` arrays, in one stack."""
+    flat = np.stack([c for row in rows for c in row], axis=-1)
+    return flat.reshape(flat.shape[:-1] + (len(rows), 3))
+
+
+# Vector arithmetic on coordinate tuples ``(x, y, z)`` of arrays, which broadcast.
+
+
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _scale(s, a):
+    return (s * a[0], s * a[1], s * a[2])
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _normal(x0, x1, x2):
+    """Normal of a triangle, of length twice its area."""
+    return _cross(_sub(x1, x0), _sub(x2, x0))
+
+
+def _hinge_frame(corners):
+    x0, x1, x2, x3 = corners
+    e = _sub(x1, x0)
+    n1 = _cross(e, _sub(x2, x0))
+    n2 = _cross(_sub(x3, x0), e)
+    return x0, x2, x3, e, n1, n2
+
+
+def _angle(e, n1, n2, length: np.ndarray) -> np.ndarray:
+    sine = _dot(_cross(n1, n2), e) / np.maximum(length, _TINY)
+    return np.arctan2(sine, _dot(n1, n2))
 
 
 def edge_lengths(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -74,29 +126,12 @@ def edge_lengths(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
     -------
     (..., k) float64 array
     """
-    d = X[..., edges[:, 1], :] - X[..., edges[:, 0], :]
-    return np.sqrt(_dot(d, d))
+    return _lengths(_element_corners(X, edges))
 
 
 def triangle_areas(X: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Areas of triangles ``(..., k)`` from positions ``(..., n, 3)`` and ``faces`` ``(k, 3)``."""
-    x0, x1, x2 = (X[..., faces[:, c], :] for c in range(3))
-    n = _cross(x1 - x0, x2 - x0)
-    return 0.5 * np.sqrt(_dot(n, n))
-
-
-def _hinge_frame(X: np.ndarray, hinges: np.ndarray):
-    x0, x1, x2, x3 = (X[..., hinges[:, c], :] for c in range(4))
-    e = x1 - x0
-    n1 = _cross(e, x2 - x0)
-    n2 = _cross(x3 - x0, e)
-    return x0, x1, x2, x3, e, n1, n2
-
-
-def _angle(e: np.ndarray, n1: np.ndarray, n2: np.ndarray) -> np.ndarray:
-    length = np.sqrt(_dot(e, e))
-    sine = _dot(_cross(n1, n2), e) / np.maximum(length, _TINY)
-    return np.arctan2(sine, _dot(n1, n2))
+    return _areas(_element_corners(X, faces))
 
 
 def dihedral_angles(X: np.ndarray, hinges: np.ndarray) -> np.ndarray:
@@ -105,8 +140,80 @@ def dihedral_angles(X: np.ndarray, hinges: np.ndarray) -> np.ndarray:
     The angle is between the normals of the triangles ``(i, j, k)`` and ``(j, i, l)``, measured
     about the edge direction ``x_j - x_i``; zero when the hinge is flat.
     """
-    _, _, _, _, e, n1, n2 = _hinge_frame(X, hinges)
-    return _angle(e, n1, n2)
+    return _angles(_element_corners(X, hinges))
+
+
+# Values and gradients of elements given by their corners (see _corners), for callers that gather
+# several kinds of elements from one components-first copy of the positions.
+
+
+def _lengths(corners) -> np.ndarray:
+    x0, x1 = corners
+    d = _sub(x1, x0)
+    return np.sqrt(_dot(d, d))
+
+
+def _areas(corners) -> np.ndarray:
+    n = _normal(*corners)
+    return 0.5 * np.sqrt(_dot(n, n))
+
+
+def _angles(corners) -> np.ndarray:
+    _, _, _, e, n1, n2 = _hinge_frame(corners)
+    return _angle(e, n1, n2, np.sqrt(_dot(e, e)))
+
+
+def _hinge_rest(corners):
+    """Angles, edge lengths and sums of the two triangle areas of hinges, from one gather."""
+    _, _, _, e, n1, n2 = _hinge_frame(corners)
+    length = np.sqrt(_dot(e, e))
+    # The hinge normals are the triangles' normals, of lengths twice their areas.
+    area_sum = 0.5 * (np.sqrt(_dot(n1, n1)) + np.sqrt(_dot(n2, n2)))
+    return _angle(e, n1, n2, length), length, area_sum
+
+
+def _edge_length_rows(corners):
+    """Lengths and their gradients as coordinate tuples per vertex slot (see :func:`_stack`)."""
+    x0, x1 = corners
+    d = _sub(x1, x0)
+    L = np.sqrt(_dot(d, d))
+    unit = _scale(1.0 / np.maximum(L, _TINY), d)
+    return L, [(-unit[0], -unit[1], -unit[2]), unit]
+
+
+def _triangle_area_rows(corners):
+    """Areas and their gradients as coordinate tuples per vertex slot (see :func:`_stack`)."""
+    x0, x1, x2 = corners
+    n = _normal(x0, x1, x2)
+    twice_area = np.sqrt(_dot(n, n))
+    # The half of dA = 0.5 * nhat x (opposite edge) is folded into the normal.
+    half_nhat = _scale(0.5 / np.maximum(twice_area, _TINY), n)
+    rows = [_cross(half_nhat, _sub(x2, x1)), _cross(half_nhat, _sub(x0, x2)), _cross(half_nhat, _sub(x1, x0))]
+    return 0.5 * twice_area, rows
+
+
+def _dihedral_angle_rows(corners):
+    """Angles and their closed-form gradients (Wardetzky et al. 2007; Tamstorf & Grinspun 2013)
+    as coordinate tuples per vertex slot (see :func:`_stack`)."""
+    x0, x2, x3, e, n1, n2 = _hinge_frame(corners)
+    ee = _dot(e, e)
+    length = np.sqrt(ee)
+    theta = _angle(e, n1, n2, length)
+    inv_ee = 1.0 / np.maximum(ee, _TINY)
+    s2 = -length / np.maximum(_dot(n1, n1), _TINY)
+    s3 = -length / np.maximum(_dot(n2, n2), _TINY)
+    # Each opposite vertex's gradient is shared between the edge's ends by where it projects onto the edge.
+    t2 = _dot(_sub(x2, x0), e) * inv_ee
+    t3 = _dot(_sub(x3, x0), e) * inv_ee
+    a2, a3 = (t2 - 1.0) * s2, (t3 - 1.0) * s3
+    b2, b3 = -t2 * s2, -t3 * s3
+    rows = [
+        tuple(a2 * n1[c] + a3 * n2[c] for c in range(3)),
+        tuple(b2 * n1[c] + b3 * n2[c] for c in range(3)),
+        _scale(s2, n1),
+        _scale(s3, n2),
+    ]
+    return theta, rows
 
 
 def edge_length_gradients(X: np.ndarray, edges: np.ndarray):
@@ -118,10 +225,8 @@ def edge_length_gradients(X: np.ndarray, edges: np.ndarray):
     dL : (..., k, 2, 3) float64 array
         ``dL[..., e, a, :]`` is the derivative of ``L[..., e]`` by the position of ``edges[e, a]``.
     """
-    d = X[..., edges[:, 1], :] - X[..., edges[:, 0], :]
-    L = np.sqrt(_dot(d, d))
-    unit = d / np.maximum(L, _TINY)[..., None]
-    return L, np.stack([-unit, unit], axis=-2)
+    L, rows = _edge_length_rows(_element_corners(X, edges))
+    return L, _stack(rows)
 
 
 def triangle_area_gradients(X: np.ndarray, faces: np.ndarray):
@@ -133,29 +238,8 @@ def triangle_area_gradients(X: np.ndarray, faces: np.ndarray):
     dA : (..., k, 3, 3) float64 array
         ``dA[..., t, c, :] = 0.5 * nhat x (x_{c+2} - x_{c+1})`` (indices mod 3).
     """
-    x0, x1, x2 = (X[..., faces[:, c], :] for c in range(3))
-    n = _cross(x1 - x0, x2 - x0)
-    twice_area = np.sqrt(_dot(n, n))
-    nhat = n / np.maximum(twice_area, _TINY)[..., None]
-    grads = np.stack(
-        [_cross(nhat, x2 - x1), _cross(nhat, x0 - x2), _cross(nhat, x1 - x0)], axis=-2
-    )
-    return 0.5 * twice_area, 0.5 * grads
-
-
-def _angle_gradient(x0, x1, x2, x3, e, n1, n2):
-    """Closed-form gradient of the dihedral angle (Wardetzky et al. 2007; Tamstorf & Grinspun 2013)."""
-    ee = _dot(e, e)
-    length = np.sqrt(ee)
-    inv_ee = 1.0 / np.maximum(ee, _TINY)
-    g2 = (-length / np.maximum(_dot(n1, n1), _TINY))[..., None] * n1
-    g3 = (-length / np.maximum(_dot(n2, n2), _TINY))[..., None] * n2
-    # Each opposite vertex's gradient is shared between the edge's ends by where it projects onto the edge.
-    t2 = (_dot(x2 - x0, e) * inv_ee)[..., None]
-    t3 = (_dot(x3 - x0, e) * inv_ee)[..., None]
-    g0 = (t2 - 1.0) * g2 + (t3 - 1.0) * g3
-    g1 = -t2 * g2 - t3 * g3
-    return np.stack([g0, g1, g2, g3], axis=-2)
+    A, rows = _triangle_area_rows(_element_corners(X, faces))
+    return A, _stack(rows)
 
 
 def dihedral_angle_gradients(X: np.ndarray, hinges: np.ndarray):
@@ -167,19 +251,20 @@ def dihedral_angle_gradients(X: np.ndarray, hinges: np.ndarray):
     dtheta : (..., k, 4, 3) float64 array
         Rows in the order of the hinge's vertices ``(i, j, k, l)``.
     """
-    x0, x1, x2, x3, e, n1, n2 = _hinge_frame(X, hinges)
-    return _angle(e, n1, n2), _angle_gradient(x0, x1, x2, x3, e, n1, n2)
+    theta, rows = _dihedral_angle_rows(_element_corners(X, hinges))
+    return theta, _stack(rows)
 
 
 def edge_length_hessians(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Hessians ``(..., k, 6, 6)`` of edge lengths by the edges' two vertices (``[x_i, x_j]`` order)."""
-    d = X[..., edges[:, 1], :] - X[..., edges[:, 0], :]
+    x0, x1 = _element_corners(X, edges)
+    d = _sub(x1, x0)
     dd = _dot(d, d)
     degenerate = dd < _HESSIAN_TINY
-    L = np.sqrt(np.where(degenerate, 1.0, dd))
-    unit = d / L[..., None]
-    block = (np.eye(3) - unit[..., :, None] * unit[..., None, :]) / L[..., None, None]
-    block = np.where(degenerate[..., None, None], 0.0, block)
+    inv_L = np.where(degenerate, 0.0, 1.0 / np.sqrt(np.where(degenerate, 1.0, dd)))
+    unit = _scale(inv_L, d)
+    block = np.stack([float(a == b) * inv_L - unit[a] * unit[b] * inv_L for a in range(3) for b in range(3)], axis=-1)
+    block = block.reshape(block.shape[:-1] + (3, 3))
     top = np.concatenate([block, -block], axis=-1)
     return np.concatenate([top, -top], axis=-2)
 
@@ -187,57 +272,53 @@ def edge_length_hessians(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
 # Second derivatives of areas and angles are obtained by forward-mode differentiation of the
 # closed-form gradients: each intermediate carries its value and its derivatives in the 3p
 # directions of the element's vertex coordinates, which is exact and avoids transcribing the long
-# closed-form hinge Hessian.
+# closed-form hinge Hessian. Like the gradients they work on coordinate tuples: a vector's value is
+# three ``(..., k)`` arrays and its derivative three ``(3p, ..., k)`` arrays (a scalar's: one each).
+# The seeds' derivatives are constants ``(3p, 1, ..., 1)`` that broadcast, so differences of
+# positions cost nothing until the first product.
 
 
 class _Dual:
-    """A value ``(..., 3)`` or ``(...)`` with its derivatives ``(..., D, 3)`` or ``(..., D)``."""
+    """A value (vector: a coordinate tuple; scalar: an array) with its derivatives along a leading axis."""
 
     __slots__ = ("v", "d")
 
-    def __init__(self, v: np.ndarray, d: np.ndarray):
+    def __init__(self, v, d):
         self.v = v
         self.d = d
 
     def __sub__(self, other: "_Dual") -> "_Dual":
-        return _Dual(self.v - other.v, self.d - other.d)
+        return _Dual(_sub(self.v, other.v), _sub(self.d, other.d))
 
     def __add__(self, other: "_Dual") -> "_Dual":
-        return _Dual(self.v + other.v, self.d + other.d)
+        return _Dual(tuple(a + b for a, b in zip(self.v, other.v)), tuple(a + b for a, b in zip(self.d, other.d)))
 
     def __neg__(self) -> "_Dual":
-        return _Dual(-self.v, -self.d)
+        return _Dual(tuple(-a for a in self.v), tuple(-a for a in self.d))
 
 
-def _seed(points: list[np.ndarray]) -> list[_Dual]:
+def _seed(points: list[tuple]) -> list[_Dual]:
     p = len(points)
-    eye = np.eye(3 * p).reshape(3 * p, p, 3)
-    shape = points[0].shape[:-1] + (3 * p, 3)
-    return [_Dual(x, np.broadcast_to(eye[:, a, :], shape)) for a, x in enumerate(points)]
+    eye = np.eye(3 * p).reshape((3 * p, p, 3) + (1,) * points[0][0].ndim)
+    return [_Dual(x, tuple(eye[:, a, c] for c in range(3))) for a, x in enumerate(points)]
 
 
 def _vcross(a: _Dual, b: _Dual) -> _Dual:
-    return _Dual(
-        _cross(a.v, b.v),
-        _cross(a.d, b.v[..., None, :]) + _cross(a.v[..., None, :], b.d),
-    )
+    return _Dual(_cross(a.v, b.v), tuple(u + w for u, w in zip(_cross(a.d, b.v), _cross(a.v, b.d))))
 
 
 def _vdot(a: _Dual, b: _Dual) -> _Dual:
-    return _Dual(
-        _dot(a.v, b.v),
-        np.einsum("...di,...i->...d", a.d, b.v) + np.einsum("...i,...di->...d", a.v, b.d),
-    )
+    return _Dual(_dot(a.v, b.v), _dot(a.d, b.v) + _dot(a.v, b.d))
 
 
 def _smul(s: _Dual, a: _Dual) -> _Dual:
     """Scalar times vector."""
-    return _Dual(s.v[..., None] * a.v, s.d[..., None] * a.v[..., None, :] + s.v[..., None, None] * a.d)
+    return _Dual(_scale(s.v, a.v), tuple(s.d * x + s.v * dx for x, dx in zip(a.v, a.d)))
 
 
 def _sfun(s: _Dual, value: np.ndarray, derivative: np.ndarray) -> _Dual:
     """A function of a scalar, given its value and derivative at ``s.v``."""
-    return _Dual(value, derivative[..., None] * s.d)
+    return _Dual(value, derivative * s.d)
 
 
 def _guarded_power(s: _Dual, power: float, scale: float = 1.0) -> _Dual:
@@ -248,18 +329,34 @@ def _guarded_power(s: _Dual, power: float, scale: float = 1.0) -> _Dual:
 
 
 def _smulsc(a: _Dual, b: _Dual) -> _Dual:
-    return _Dual(a.v * b.v, a.d * b.v[..., None] + a.v[..., None] * b.d)
+    return _Dual(a.v * b.v, a.d * b.v + a.v * b.d)
 
 
 def _stack_hessian(grads: list[_Dual]) -> np.ndarray:
-    """Hessian ``(..., 3p, 3p)`` from the duals of the ``p`` vertex gradients."""
-    H = np.concatenate([g.d for g in grads], axis=-1)  # (..., D, 3p)
-    return 0.5 * (H + np.swapaxes(H, -1, -2))
+    """Hessian ``(..., k, 3p, 3p)`` from the duals of the ``p`` vertex gradients."""
+    H = np.stack([d for g in grads for d in g.d], axis=-1)  # (D, ..., k, 3p)
+    H = np.moveaxis(H, 0, -2)  # (..., k, D, 3p)
+    out = np.add(H, np.swapaxes(H, -1, -2), out=np.empty(H.shape))
+    out *= 0.5
+    return out
+
+
+def _by_element_chunks(hessians, X: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``hessians(X, index)`` over chunks of elements: the duals' temporaries of a chunk stay in cache."""
+    if len(index) <= _HESSIAN_CHUNK:
+        return hessians(X, index)
+    return np.concatenate(
+        [hessians(X, index[start : start + _HESSIAN_CHUNK]) for start in range(0, len(index), _HESSIAN_CHUNK)], axis=-3
+    )
 
 
 def triangle_area_hessians(X: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Hessians ``(..., k, 9, 9)`` of triangle areas by their three vertices."""
-    x0, x1, x2 = _seed([X[..., faces[:, c], :] for c in range(3)])
+    return _by_element_chunks(_triangle_area_hessians, X, faces)
+
+
+def _triangle_area_hessians(X: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    x0, x1, x2 = _seed(_element_corners(X, faces))
     n = _vcross(x1 - x0, x2 - x0)
     nhat_half = _smul(_guarded_power(_vdot(n, n), -0.5, 0.5), n)
     grads = [_vcross(nhat_half, x2 - x1), _vcross(nhat_half, x0 - x2), _vcross(nhat_half, x1 - x0)]
@@ -268,7 +365,11 @@ def triangle_area_hessians(X: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def dihedral_angle_hessians(X: np.ndarray, hinges: np.ndarray) -> np.ndarray:
     """Hessians ``(..., k, 12, 12)`` of dihedral angles by the hinges' four vertices."""
-    x0, x1, x2, x3 = _seed([X[..., hinges[:, c], :] for c in range(4)])
+    return _by_element_chunks(_dihedral_angle_hessians, X, hinges)
+
+
+def _dihedral_angle_hessians(X: np.ndarray, hinges: np.ndarray) -> np.ndarray:
+    x0, x1, x2, x3 = _seed(_element_corners(X, hinges))
     e = x1 - x0
     n1 = _vcross(e, x2 - x0)
     n2 = _vcross(x3 - x0, e)
