@@ -17,6 +17,10 @@ from mocapclean.errors import MeshError
 
 __all__ = ["ElementSet", "MeshTopology", "triangulate_polygons"]
 
+# Values (local gradient coordinates) per sparse product of ElementSet.scatter: a group's
+# transposed copy of 2 MB stays in cache.
+_SCATTER_GROUP = 1 << 18
+
 
 def triangulate_polygons(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray):
     """Fan-triangulate polygons (for the energy only; the cache keeps its polygons).
@@ -141,9 +145,18 @@ class ElementSet:
         """Sum local gradients ``(..., k, p, 3)`` of elements of ``kind`` into ``(..., n, 3)``."""
         k_p = local.shape[-3] * local.shape[-2]
         batch = local.shape[:-3]
-        flat = np.moveaxis(local.reshape(batch + (k_p, 3)), -2, 0).reshape(k_p, -1)
-        summed = self.scatter_matrix(kind) @ flat
-        return np.moveaxis(summed.reshape((self.n_vertices,) + batch + (3,)), 0, -2)
+        flat = local.reshape((-1, k_p, 3))
+        out = np.empty((flat.shape[0], self.n_vertices, 3))
+        matrix = self.scatter_matrix(kind)
+        # One product per group of frames, with the group's coordinates side by side as columns:
+        # moving the frame axis inward is a transposing copy, which stays in cache only for small
+        # groups (a large frame is a group of its own and needs no copy).
+        group = max(1, _SCATTER_GROUP // max(3 * k_p, 1))
+        for start in range(0, flat.shape[0], group):
+            part = flat[start : start + group]
+            columns = np.moveaxis(part, 0, 1).reshape(k_p, -1)
+            out[start : start + group] = np.moveaxis((matrix @ columns).reshape(self.n_vertices, -1, 3), 1, 0)
+        return out.reshape(batch + (self.n_vertices, 3))
 
 
 @dataclass(frozen=True, eq=False)
