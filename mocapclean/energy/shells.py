@@ -139,11 +139,33 @@ def _floored(values: np.ndarray, floor: float):
     return np.where(low, limit, values), low
 
 
-def _hinge_rest(X: np.ndarray, hinges: np.ndarray):
-    """Rest edge lengths and area sums of hinges, from the hinges' own vertices."""
-    length = geo.edge_lengths(X, hinges[:, :2])
-    area_sum = geo.triangle_areas(X, hinges[:, [0, 1, 2]]) + geo.triangle_areas(X, hinges[:, [1, 0, 3]])
-    return length, area_sum
+# Frames per chunk of a batch are chosen so that a chunk evaluates about this many elements: its
+# temporaries (tens of arrays of one value per element) then stay in cache, where a whole batch's
+# run at memory speed.
+_CHUNK_ELEMENTS = 1 << 16
+
+
+def _chunks(elements: ElementSet, batch_shape: tuple) -> list:
+    """Slices of the first batch axis for chunks of about ``_CHUNK_ELEMENTS`` element evaluations."""
+    if len(batch_shape) == 0:
+        return [slice(None)]
+    per_entry = (len(elements.edges) + len(elements.faces) + len(elements.hinges)) * int(np.prod(batch_shape[1:]))
+    step = max(1, _CHUNK_ELEMENTS // max(per_entry, 1))
+    return [slice(start, start + step) for start in range(0, batch_shape[0], step)]
+
+
+def _part(array: np.ndarray, ndim: int, chunk: slice) -> np.ndarray:
+    """The chunk of an array that broadcasts against a batch: its own part if it has the batch's first
+    axis (``ndim`` axes in all, not broadcast along the first), else the whole array."""
+    return array[chunk] if array.ndim == ndim and array.shape[0] > 1 else array
+
+
+def _targets_part(targets: "ElasticTargets", batch_ndim: int, chunk: slice) -> "ElasticTargets":
+    return ElasticTargets(
+        *(_part(getattr(targets, name), batch_ndim + 1, chunk) for name in _FIELDS[:6]),
+        _part(targets.constant, batch_ndim, chunk),
+        targets.floored,
+    )
 
 
 def rest_targets(rest: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> ElasticTargets:
@@ -163,11 +185,19 @@ def rest_targets(rest: np.ndarray, elements: ElementSet, material: ShellsMateria
         With batch shape ``rest.shape[:-2]`` and zero constant.
     """
     rest = np.asarray(rest, dtype=np.float64)
+    batch = rest.shape[:-2]
+    parts = [_rest_targets(rest[chunk], elements, material) for chunk in _chunks(elements, batch)]
+    return parts[0] if len(parts) == 1 else ElasticTargets.concatenate(parts, axis=0)
+
+
+def _rest_targets(rest: np.ndarray, elements: ElementSet, material: ShellsMaterial) -> ElasticTargets:
+    C = geo._coordinates(rest)
+    lengths = geo._lengths(geo._corners(C, elements.edges))
+    areas = geo._areas(geo._corners(C, elements.faces))
+    theta, hinge_length, area_sum = geo._hinge_rest(geo._corners(C, elements.hinges))
     # Targets are the rest quantities as they are; only the divisors are floored.
-    lengths, areas, theta = _features(rest, elements, gradients=False)
     L_div, low_L = _floored(lengths, material.floor)
     A_div, low_A = _floored(areas, material.floor)
-    hinge_length, area_sum = _hinge_rest(rest, elements.hinges)
     area_sum, low_S = _floored(area_sum, material.floor)
     floored = low_L.sum(-1) + low_A.sum(-1) + low_S.sum(-1)
     return ElasticTargets(
@@ -205,17 +235,44 @@ def combine_targets(targets: ElasticTargets, weights: np.ndarray) -> ElasticTarg
     return ElasticTargets(aL, tL, aA, tA, aB, tB, constant, targets.floored.max(axis=-1))
 
 
-def _features(X: np.ndarray, elements: ElementSet, *, gradients: bool):
-    if gradients:
-        return (
-            geo.edge_length_gradients(X, elements.edges),
-            geo.triangle_area_gradients(X, elements.faces),
-            geo.dihedral_angle_gradients(X, elements.hinges),
-        )
+def _features(X: np.ndarray, elements: ElementSet):
+    """Lengths, areas and angles of shapes ``(..., n, 3)``, from one components-first copy."""
+    C = geo._coordinates(X)
     return (
-        geo.edge_lengths(X, elements.edges),
-        geo.triangle_areas(X, elements.faces),
-        geo.dihedral_angles(X, elements.hinges),
+        geo._lengths(geo._corners(C, elements.edges)),
+        geo._areas(geo._corners(C, elements.faces)),
+        geo._angles(geo._corners(C, elements.hinges)),
+    )
+
+
+def _feature_rows(X: np.ndarray, elements: ElementSet):
+    """``(value, rows)`` of lengths, areas and angles (see :func:`geometry._stack`), from one copy."""
+    C = geo._coordinates(X)
+    return (
+        geo._edge_length_rows(geo._corners(C, elements.edges)),
+        geo._triangle_area_rows(geo._corners(C, elements.faces)),
+        geo._dihedral_angle_rows(geo._corners(C, elements.hinges)),
+    )
+
+
+def _by_chunks(evaluate, X: np.ndarray, elements: ElementSet, targets: "ElasticTargets"):
+    """``evaluate(X, targets)`` over chunks of the batch (see :data:`_CHUNK_ELEMENTS`), concatenated."""
+    batch = np.broadcast_shapes(X.shape[:-2], targets.batch_shape)
+    chunks = _chunks(elements, batch)
+    if len(chunks) == 1:
+        return evaluate(X, targets)
+    ndim = len(batch)
+    parts = [evaluate(_part(X, ndim + 2, chunk), _targets_part(targets, ndim, chunk)) for chunk in chunks]
+    if isinstance(parts[0], tuple):
+        return tuple(np.concatenate(values, axis=0) for values in zip(*parts))
+    return np.concatenate(parts, axis=0)
+
+
+def _energy(L, A, theta, targets: ElasticTargets) -> np.ndarray:
+    return (
+        (targets.length_stiffness * (L - targets.length_target) ** 2).sum(-1)
+        + (targets.area_stiffness * (A - targets.area_target) ** 2).sum(-1)
+        + (targets.bend_stiffness * (theta - targets.bend_target) ** 2).sum(-1)
     )
 
 
@@ -225,34 +282,35 @@ def targets_energy(X: np.ndarray, elements: ElementSet, targets: ElasticTargets,
     ``constant=False`` leaves out the constant: differences of energies (line searches) are then
     free of the cancellation between a large constant and the varying part.
     """
-    L, A, theta = _features(X, elements, gradients=False)
-    value = (
-        (targets.length_stiffness * (L - targets.length_target) ** 2).sum(-1)
-        + (targets.area_stiffness * (A - targets.area_target) ** 2).sum(-1)
-        + (targets.bend_stiffness * (theta - targets.bend_target) ** 2).sum(-1)
-    )
+    X = np.asarray(X, dtype=np.float64)
+    value = _by_chunks(lambda x, t: _energy(*_features(x, elements), t), X, elements, targets)
     return value + targets.constant if constant else value
 
 
 def targets_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, with_energy: bool = False):
     """Gradient ``(..., n, 3)`` of :func:`targets_energy` by the shape (and the energy, if asked)."""
-    (L, dL), (A, dA), (theta, dtheta) = _features(X, elements, gradients=True)
-    rL = L - targets.length_target
-    rA = A - targets.area_target
-    rB = theta - targets.bend_target
-    grad = (
-        elements.scatter("edges", (2.0 * targets.length_stiffness * rL)[..., None, None] * dL)
-        + elements.scatter("faces", (2.0 * targets.area_stiffness * rA)[..., None, None] * dA)
-        + elements.scatter("hinges", (2.0 * targets.bend_stiffness * rB)[..., None, None] * dtheta)
-    )
-    if not with_energy:
-        return grad
-    energy = (
-        (targets.length_stiffness * rL**2).sum(-1)
-        + (targets.area_stiffness * rA**2).sum(-1)
-        + (targets.bend_stiffness * rB**2).sum(-1)
-        + targets.constant
-    )
+    X = np.asarray(X, dtype=np.float64)
+    energy, grad = _by_chunks(lambda x, t: _energy_gradient(x, elements, t), X, elements, targets)
+    return (energy + targets.constant, grad) if with_energy else grad
+
+
+def _energy_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTargets):
+    """Energy without its constant, and gradient, of one chunk."""
+    energy = 0.0
+    grad = None
+    for kind, (value, rows), stiffness, target in zip(
+        ("edges", "faces", "hinges"),
+        _feature_rows(X, elements),
+        (targets.length_stiffness, targets.area_stiffness, targets.bend_stiffness),
+        (targets.length_target, targets.area_target, targets.bend_target),
+    ):
+        residual = value - target
+        weighted = stiffness * residual
+        energy = energy + (weighted * residual).sum(-1)
+        local = geo._stack(rows)
+        local *= (2.0 * weighted)[..., None, None]
+        part = elements.scatter(kind, local)
+        grad = part if grad is None else grad + part
     return energy, grad
 
 
@@ -295,15 +353,17 @@ def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets
     in batch order; coordinates ordered ``x0, y0, z0, x1, ...``). ``gauss_newton=True`` keeps only
     the positive semi-definite part ``2 a grad f grad f^T``.
     """
+    X = np.asarray(X, dtype=np.float64)
     pattern = _hessian_pattern(elements)
-    (L, dL), (A, dA), (theta, dtheta) = _features(X, elements, gradients=True)
     parts = []
-    for stiffness, value, target, grad, second, index in (
-        (targets.length_stiffness, L, targets.length_target, dL, geo.edge_length_hessians, elements.edges),
-        (targets.area_stiffness, A, targets.area_target, dA, geo.triangle_area_hessians, elements.faces),
-        (targets.bend_stiffness, theta, targets.bend_target, dtheta, geo.dihedral_angle_hessians, elements.hinges),
+    for stiffness, (value, rows), target, second, index in zip(
+        (targets.length_stiffness, targets.area_stiffness, targets.bend_stiffness),
+        _feature_rows(X, elements),
+        (targets.length_target, targets.area_target, targets.bend_target),
+        (geo.edge_length_hessians, geo.triangle_area_hessians, geo.dihedral_angle_hessians),
+        (elements.edges, elements.faces, elements.hinges),
     ):
-        local = _outer(grad)
+        local = _outer(geo._stack(rows))
         if not gauss_newton:
             local = local + (value - target)[..., None, None] * second(X, index)
         # The batch shape is that of the product: targets of one rest shape broadcast over many shapes.
@@ -355,39 +415,50 @@ def shells_rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: Eleme
     rest = np.asarray(rest, dtype=np.float64)
     deformed = np.asarray(deformed, dtype=np.float64)
     rest, deformed = np.broadcast_arrays(rest, deformed)
-    m = material
-    L_def, A_def, theta_def = _features(deformed, elements, gradients=False)
+    chunks = _chunks(elements, rest.shape[:-2])
+    parts = [_rest_gradient(rest[chunk], deformed[chunk], elements, material) for chunk in chunks]
+    return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=0)
 
-    (L, dL) = geo.edge_length_gradients(rest, elements.edges)
+
+def _rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, m: ShellsMaterial) -> np.ndarray:
+    """:func:`shells_rest_gradient` of one chunk."""
+    L_def, A_def, theta_def = _features(deformed, elements)
+    C = geo._coordinates(rest)
+    L, dL = geo._edge_length_rows(geo._corners(C, elements.edges))
+    A, dA = geo._triangle_area_rows(geo._corners(C, elements.faces))
+    x0, x1, x2, x3 = geo._corners(C, elements.hinges)
+    theta, dtheta = geo._dihedral_angle_rows([x0, x1, x2, x3])
+
     L_div, low_L = _floored(L, m.floor)
     r = L_def - L
     # d/dL~ of k w (L - L~)^2 / max(L~, floor)
     dE_ddiv = -m.k_length * elements.edge_weights * r**2 / L_div**2
     dE_dL = -2.0 * m.k_length * elements.edge_weights * r / L_div + _divisor_derivative(low_L, dE_ddiv, m.floor)
-    grad = elements.scatter("edges", dE_dL[..., None, None] * dL)
+    local = geo._stack(dL)
+    local *= dE_dL[..., None, None]
+    grad = elements.scatter("edges", local)
 
-    (A, dA) = geo.triangle_area_gradients(rest, elements.faces)
     A_div, low_A = _floored(A, m.floor)
     r = A_def - A
     dE_ddiv = -m.k_area * elements.face_weights * r**2 / A_div**2
     dE_dA = -2.0 * m.k_area * elements.face_weights * r / A_div + _divisor_derivative(low_A, dE_ddiv, m.floor)
-    grad = grad + elements.scatter("faces", dE_dA[..., None, None] * dA)
+    local = geo._stack(dA)
+    local *= dE_dA[..., None, None]
+    grad += elements.scatter("faces", local)
 
-    hinges = elements.hinges
-    theta, dtheta = geo.dihedral_angle_gradients(rest, hinges)
-    (hl, dhl) = geo.edge_length_gradients(rest, hinges[:, :2])
-    (a1, da1) = geo.triangle_area_gradients(rest, hinges[:, [0, 1, 2]])
-    (a2, da2) = geo.triangle_area_gradients(rest, hinges[:, [1, 0, 3]])
+    # The hinges' edge lengths and triangle areas, by the hinges' own corners.
+    hl, dhl = geo._edge_length_rows([x0, x1])
+    a1, da1 = geo._triangle_area_rows([x0, x1, x2])
+    a2, da2 = geo._triangle_area_rows([x1, x0, x3])
     S_div, low_S = _floored(a1 + a2, m.floor)
     r = theta_def - theta
     kw = m.k_bending * elements.hinge_weights * 3.0
     dE_dtheta = -2.0 * kw * hl**2 / S_div * r
     dE_dl = 2.0 * kw * hl / S_div * r**2
     dE_dS = _divisor_derivative(low_S, -kw * hl**2 / S_div**2 * r**2, m.floor)
-    local = dE_dtheta[..., None, None] * dtheta
-    local[..., :2, :] += dE_dl[..., None, None] * dhl
-    dS = np.zeros_like(local)
-    dS[..., [0, 1, 2], :] += da1
-    dS[..., [1, 0, 3], :] += da2
-    local += dE_dS[..., None, None] * dS
-    return grad + elements.scatter("hinges", local)
+    rows = [list(geo._scale(dE_dtheta, row)) for row in dtheta]
+    # Rows of the hinge's vertices (i, j, k, l) that the edge (i, j) and the triangles (i, j, k) and (j, i, l) move.
+    for slots, part, coefficient in (((0, 1), dhl, dE_dl), ((0, 1, 2), da1, dE_dS), ((1, 0, 3), da2, dE_dS)):
+        for slot, row in zip(slots, part):
+            rows[slot] = [total + coefficient * c for total, c in zip(rows[slot], row)]
+    return grad + elements.scatter("hinges", geo._stack(rows))
