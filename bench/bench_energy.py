@@ -6,20 +6,29 @@ contains one of them run. Each case is a function in :data:`CASES` that prints o
 The baseline of the vectorized Discrete Shells code is the per-element loop of
 :mod:`mocapclean.energy.reference` (plain Python, complex-step derivatives). It is far too slow for
 the full problem, so it runs on a patch of the same mesh and its time is extrapolated per element:
-``patch time / patch elements * mesh elements * frames``.
+``patch time / patch elements * mesh elements * frames``; for a flow step it is extrapolated per
+evaluation: the reference's time for one frame times the number of frame evaluations the step made.
 """
 
 from __future__ import annotations
 
 import functools
+import pathlib
 import sys
 import time
+from unittest import mock
 
 import numpy as np
 import pymeshlab
 
 from mocapclean.energy import MeshTopology, rest_targets, shells_hessian, targets_gradient
-from mocapclean.energy.reference import reference_gradient, reference_hessian, reference_mesh
+from mocapclean.energy.reference import reference_energy, reference_gradient, reference_hessian, reference_mesh
+from mocapclean.flow import averaging
+from mocapclean.flow.flow import smoothing_flow
+
+# The test shapes' smooth bend animates the flow's mesh.
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+from shapes import bent_mesh_sequence  # noqa: E402
 
 FRAMES = 64
 SPHERE_SUBDIV = 6  # 40,962 vertices, 81,920 triangles
@@ -98,7 +107,49 @@ def hessian():
     )
 
 
-CASES = [energy_gradient, hessian]
+FLOW_FRAMES = 32
+
+
+def flow_step():
+    """One full-order flow step (tau 0.5) of a smoothly bent 2,000-vertex torus over 32 frames.
+
+    The per-element loop is extrapolated per evaluation: the reference's energy+gradient time for one
+    frame times the frame evaluations of energy+gradient the solver made, plus its energy time times
+    the energy-only evaluations (line searches, the flow's geodesic energy). The loop's sparse
+    Hessians are left out, so the ratio is a lower bound.
+    """
+    ms = pymeshlab.MeshSet()
+    ms.create_torus(hsubdiv=50, vsubdiv=40)  # 2,000 vertices, 4,000 triangles
+    mesh = ms.current_mesh()
+    V, F = mesh.vertex_matrix().copy(), mesh.face_matrix().astype(np.int64)
+    points, topology = bent_mesh_sequence(V, F, FLOW_FRAMES)
+    counts = {"gradient": 0, "energy": 0}
+
+    def counting(module, name, kind):
+        original = getattr(module, name)
+
+        def counted(X, *args, **kwargs):
+            counts[kind] += int(np.prod(np.shape(X)[:-2]))
+            return original(X, *args, **kwargs)
+
+        return mock.patch.object(module, name, counted)
+
+    from mocapclean.flow import flow as flow_module
+
+    with counting(averaging, "targets_gradient", "gradient"), counting(averaging, "targets_energy", "energy"), \
+            counting(flow_module, "targets_energy", "energy"):
+        step = seconds(lambda: smoothing_flow(points, topology=topology, steps=1, tau=0.5))
+    gradient_frame = seconds(lambda: reference_gradient(points[0], points[1], F))
+    energy_frame = seconds(lambda: reference_energy(points[0], points[1], F))
+    loop = counts["gradient"] * gradient_frame + counts["energy"] * energy_frame
+    print(
+        f"flow step        {len(V)} vertices x {FLOW_FRAMES} frames: {step:.2f} s, per-element loop {loop:.0f} s "
+        f"(extrapolated: {counts['gradient']} energy+gradient x {gradient_frame:.2f} s + {counts['energy']} energy "
+        f"x {energy_frame:.2f} s per frame, Hessians not counted) -> {loop / step:.0f}x"
+    )
+
+
+CASES = [energy_gradient, hessian, flow_step]
 
 
 def main(names: list[str]) -> None:
