@@ -1,0 +1,78 @@
+"""Library orchestration of ``mocapclean clean`` on small meshes (full-order solver, few frames)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import grid_mesh
+
+from mocapclean.clean import clean_curve, jitter
+from mocapclean.config import CleanConfig
+from mocapclean.energy import MeshTopology
+
+
+def _noisy_wave(n_frames=14, seed=0):
+    rest, faces = grid_mesh(5, 4, quads=False)
+    t = np.arange(n_frames)[:, None]
+    clean = np.repeat(rest[None], n_frames, axis=0)
+    clean[:, :, 1] = 0.4 * np.sin(0.25 * t + 0.6 * rest[None, :, 0])
+    noise = 0.02 * np.random.default_rng(seed).standard_normal(clean.shape)
+    return clean, clean + noise, MeshTopology.from_triangles(faces, len(rest))
+
+
+CONFIG = dict(steps=6, tau=0.8, restore=0.2, rigid="keep", solver_tol=1e-6, solver_max_iter=30)
+
+
+def test_restore_one_returns_the_input():
+    _, noisy, topology = _noisy_wave()
+    result = clean_curve(noisy, topology, CleanConfig(**{**CONFIG, "restore": 1.0}), solver="full")
+    np.testing.assert_allclose(result.points, noisy, atol=1e-12)
+    assert result.converged.all()
+    np.testing.assert_allclose(result.metrics_out.gradient_norm, result.metrics_in.gradient_norm, equal_nan=True)
+
+
+def test_cleaning_denoises_within_the_noise():
+    clean, noisy, topology = _noisy_wave()
+    result = clean_curve(noisy, topology, CleanConfig(**CONFIG), solver="full")
+    diagonal = result.bbox_diagonal
+
+    def error(points):
+        return np.sqrt(np.mean(np.sum((points - clean) ** 2, axis=2)))
+
+    assert result.converged.all()
+    assert error(result.points) < 0.8 * error(noisy)
+    assert jitter(result.points, diagonal) < 0.5 * jitter(noisy, diagonal)
+    assert np.nansum(result.metrics_out.gradient_norm) < np.nansum(result.metrics_in.gradient_norm) / 3
+    # No vertex moves further than the noise (plus the motion's own curvature) could explain.
+    assert result.displacement_max.max() < 5 * 0.02 * np.sqrt(3)
+    assert np.isnan(result.metrics_in.gradient_norm[[0, -1]]).all()
+    assert np.isnan(result.metrics_in.energy[-1]) and np.isfinite(result.metrics_in.energy[:-1]).all()
+
+
+def test_windowed_and_parallel_equal_whole():
+    _, noisy, topology = _noisy_wave(n_frames=34)
+    whole = clean_curve(noisy, topology, CleanConfig(**CONFIG), solver="full")
+    windowed = clean_curve(noisy, topology, CleanConfig(**CONFIG, window=22, overlap=18), solver="full")
+    parallel = clean_curve(noisy, topology, CleanConfig(**CONFIG, window=22, overlap=18), solver="full", jobs=2)
+    assert windowed.n_windows == 4
+    tolerance = 1e-3 * whole.bbox_diagonal
+    assert np.abs(windowed.points - whole.points).max() < tolerance
+    np.testing.assert_array_equal(parallel.points, windowed.points)
+    # No extra jitter at the window border.
+    assert jitter(windowed.points, whole.bbox_diagonal) <= jitter(whole.points, whole.bbox_diagonal) * 1.01
+
+
+def test_rigid_channel_smooths_whole_body_shake():
+    clean, _, topology = _noisy_wave()
+    shake = 0.05 * np.random.default_rng(3).standard_normal((len(clean), 1, 3))
+    shaken = clean + shake
+    result = clean_curve(shaken, topology, CleanConfig(**{**CONFIG, "rigid": "smooth", "restore": 0.99}), solver="full")
+    # A restoring force near 1 keeps the shapes; the rigid channel alone removes most of the shake
+    # (frames held exactly, restore 1, keep their rigid placement too).
+    assert np.abs(result.points - clean).mean() < 0.75 * np.abs(shake).mean()
+
+
+def test_too_short_overlap_is_refused():
+    _, noisy, topology = _noisy_wave(n_frames=26)
+    with pytest.raises(Exception, match="overlap"):
+        clean_curve(noisy, topology, CleanConfig(**{**CONFIG, "restore": 0.0, "steps": 20}, window=16, overlap=4), solver="full")
