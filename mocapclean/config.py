@@ -61,7 +61,8 @@ class CleanConfig:
     subspace_variance : float
         Fraction in (0, 1] of the variance of the capture the subspace must explain.
     solver_tol : float
-        Convergence tolerance (> 0) on the squared reduced gradient norm per degree of freedom.
+        Convergence tolerance (> 0) of the averaging solvers: a frame has converged when its
+        Newton step moves no vertex further than ``solver_tol`` times the bounding-box diagonal.
     solver_max_iter : int
         Iterations (>= 1) of the averaging solver before a frame counts as not converged.
     qa_max_displacement : float
