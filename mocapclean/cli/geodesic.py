@@ -40,6 +40,8 @@ class GeodesicConfig:
     basis_size : int
     insert : int
     full_order : bool
+    method : {'newton', 'flow'}
+        Solve each level's fixed point directly (default) or run the flow to it.
     layer : bool
         Write a layer over the source frame range instead of a new animation.
     fps : float
@@ -57,6 +59,7 @@ class GeodesicConfig:
     basis_size: int = 14
     insert: int = 3
     full_order: bool = False
+    method: str = "newton"
     layer: bool = False
     fps: float = 24.0
 
@@ -116,15 +119,17 @@ def same_mesh(polygons, other, n_a: int, n_b: int, where: str) -> None:
 @click.option("--basis-size", type=click.IntRange(min=1), default=14, show_default=True, help="Dimension of the reduced space.")
 @click.option("--insert", type=click.IntRange(min=1), default=3, show_default=True, help="Most shapes inserted per pair and level.")
 @click.option("--full-order", is_flag=True, help="Solve on all vertex coordinates (slow; the reference).")
+@click.option("--method", type=click.Choice(["newton", "flow"]), default="newton", show_default=True,
+              help="Solve for the flow's limit directly (Gauss-Newton) or run the flow to it.")
 @click.option("--layer", is_flag=True, help="Write a layer over the source's frames --from..--to instead of a new animation.")
 @click.option("--fps", type=float, default=24.0, show_default=True, help="Frame rate of a new animation.")
-def command(input, start, end, to_file, shapes, output, prim, averaging, basis_size, insert, full_order, layer, fps) -> None:
+def command(input, start, end, to_file, shapes, output, prim, averaging, basis_size, insert, full_order, method, layer, fps) -> None:
     """Compute the discrete geodesic with SHAPES shapes from one pose of INPUT to another and write it.
 
     Exits 3 (after writing) when the flow did not meet its stopping rule.
     """
     run(GeodesicConfig(input=input, output=output, shapes=shapes, start=start, end=end, to_file=to_file, prim=prim,
-                       averaging=averaging, basis_size=basis_size, insert=insert, full_order=full_order, layer=layer, fps=fps))
+                       averaging=averaging, basis_size=basis_size, insert=insert, full_order=full_order, method=method, layer=layer, fps=fps))
 
 
 def run(config: GeodesicConfig):
@@ -151,17 +156,17 @@ def run(config: GeodesicConfig):
     topology = topology_of(polygons, len(first))
     basis = None if config.full_order else geodesic_subspace(np.stack([first, last]), topology, size=config.basis_size)
     result = geodesic(first, last, topology=topology, shapes=config.shapes, basis=basis, full_order=config.full_order,
-                      averaging=config.averaging, insert=config.insert)
+                      method=config.method, averaging=config.averaging, insert=config.insert)
     provenance = {"command": "geodesic", "input": str(config.input), "to_file": str(config.to_file or ""),
                   "from": config.start, "to": config.end, "shapes": config.shapes, "averaging": config.averaging,
-                  "basis_size": result.dim, "insert": config.insert, "full_order": config.full_order,
+                  "basis_size": result.dim, "insert": config.insert, "full_order": config.full_order, "method": config.method,
                   "energy": float(result.energy[0]), "length": float(result.length[0]), "converged": bool(result.converged[0])}
     write(config.output, result.points[0], polygons, provenance=provenance, fps=config.fps,
           layer=(config.input, prim, config.start, config.end) if config.layer else None)
     click.echo(f"{config.output}: geodesic of {config.shapes} shapes, energy (4) {result.energy[0]:.6g}, "
-               f"length {result.length[0]:.6g}, {sum(result.steps)} flow steps, reduced dimension {result.dim}")
+               f"length {result.length[0]:.6g}, {sum(result.steps)} {'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}")
     if not result.converged.all():
-        raise QualityWarning(f"{config.output}: written, but the flow did not meet its stopping rule")
+        raise QualityWarning(f"{config.output}: written, but the geodesic did not meet its stopping rule")
     return result
 
 

@@ -1,27 +1,32 @@
-r"""Discrete geodesics in shape space by the smoothing flow, coarse to fine in time (Brandt et al. 2016, sections 5-6).
+r"""Discrete geodesics in shape space, the limits of the smoothing flow, coarse to fine in time (Brandt et al. 2016, sections 5-6).
 
 A discrete geodesic :math:`(x_0, \dots, x_m)` between fixed ends minimizes the energy (4),
 :math:`\sum_i E(x_{i-1}, x_i) + E(x_i, x_{i-1})`; its interior shapes are stationary points of the
-smoothing flow (2) (Lemma 1). Following section 6 the flow starts from the two end shapes and
-alternates two steps until the curve has the requested number of shapes:
+smoothing flow (2) (Lemma 1). Following section 6, starting from the two end shapes, two steps
+alternate until the curve has the requested number of shapes:
 
 1. refine: insert two or three shapes between every pair of successive shapes (fewer at the
    coarsest level, so that any count is reached exactly), initialized by linear interpolation;
-2. run the flow until the squared norm of the reduced *stationarity residual* is below
-   ``tolerance`` (1e-8) times the degrees of freedom (reduced coordinates times interior shapes).
+2. solve for the flow's fixed point until the squared norm of the reduced *stationarity
+   residual* is below ``tolerance`` (1e-8) times the degrees of freedom (reduced coordinates
+   times interior shapes).
 
 The residual is the left-hand side of the flow's fixed-point equation: for the symmetric
 averaging (1) it is the gradient (3) of (4); for the asymmetric averaging (10) it is
 :math:`\partial_2 E(x_{i-1}, x_i) + \partial_2 E(x_{i+1}, x_i)`, whose zeros are the limits of that
 flow (the (10)-geodesics of Table 2; the gradient of (4) itself does not vanish there).
 
+Step 2 is, by default (``method='newton'``), a curve-wide Gauss-Newton iteration on that residual
+(:mod:`mocapclean.geodesic.newton`): the flow is a Jacobi-like iteration (each step averages every
+shape from its neighbours' previous positions) and needs tens to hundreds of steps per level,
+where the coupled iteration needs tens of cheap ones. ``method='flow'`` runs the flow itself: the
+reference that the tests compare the Newton iteration's limit with. There several geodesics of
+the same mesh (:func:`geodesics`) are concatenated into one curve of the flow, with the end shapes
+pinned by a restoring force of 1, and a converged curve is pinned as a whole.
+
 Shapes vary in one shared reduced space (:mod:`mocapclean.geodesic.subspace`; no per-frame
-augmentation, since the shapes change with every refinement), solved by
-:class:`~mocapclean.reduce.solver.ReducedSolver` on the full mesh's elements, or at full order.
-Several geodesics of the same mesh are computed together (:func:`geodesics`): their curves are
-concatenated into one curve of the flow, with the end shapes pinned by a restoring force of 1, so
-every flow step solves the averages of all of them in one batch; a curve that has converged is
-pinned as a whole and costs nothing further.
+augmentation, since the shapes change with every refinement), on the full mesh's elements, or at
+full order.
 """
 
 from __future__ import annotations
@@ -183,10 +188,12 @@ def geodesics(
     shapes: int,
     basis=None,
     full_order: bool = False,
+    method: str = "newton",
     averaging: str = "asymmetric",
     insert: int = 3,
-    tau: float = 1.0,
     tolerance: float = 1e-8,
+    max_iterations: int = 50,
+    tau: float = 1.0,
     max_steps: int = 500,
     newton_iterations: int = 4,
     material: ShellsMaterial = DEFAULT_MATERIAL,
@@ -204,29 +211,36 @@ def geodesics(
         Shared reduced space; every end shape must lie in it (default: built from ``firsts[0]``
         and ``lasts[0]`` when G is 1). Ignored with ``full_order``.
     full_order : bool
-        Solve the averages on the full mesh coordinates (the oracle; slow).
+        Solve on the full mesh coordinates (the oracle).
+    method : {'newton', 'flow'}
+        ``'newton'``: solve each level's fixed-point equations of the flow directly, by the
+        curve-wide Gauss-Newton iteration of :mod:`mocapclean.geodesic.newton` (default; a few
+        iterations per level). ``'flow'``: run the smoothing flow (2) itself until the stopping
+        rule holds (tens to hundreds of steps per level; kept as the reference the Newton
+        iteration is tested against).
     averaging : {'asymmetric', 'symmetric'}
-        Elastic averaging (10) or (1) in the flow.
+        Elastic averaging (10) or (1): which fixed points (geodesics) are computed.
     insert : int
         Most shapes inserted between successive shapes per refinement level.
-    tau : float in (0, 1]
-        Step size of the flow (2).
     tolerance : float
-        Stopping rule: squared residual norm below ``tolerance`` times the degrees of freedom.
+        Stopping rule at every level: squared residual norm below ``tolerance`` times the degrees
+        of freedom, the reduced coordinates (all coordinates at full order) of the interior shapes.
+    max_iterations : int
+        ``'newton'``: most iterations per level.
+    tau : float in (0, 1]
+        ``'flow'``: step size of the flow (2).
     max_steps : int
-        Most flow steps per level; curves not converged by then are reported in ``converged``.
+        ``'flow'``: most flow steps per level; curves not converged by then are reported in
+        ``converged``.
     newton_iterations : int
-        Most (Gauss-)Newton iterations per average and flow step. The averages need not be solved
-        exactly: the flow's fixed points are the same, and with large differences between
-        neighbours the reduced Gauss-Newton iteration converges only linearly.
+        ``'flow'``: most (Gauss-)Newton iterations per average and flow step. The averages need
+        not be solved exactly: the flow's fixed points are the same.
     material : ShellsMaterial, optional
 
     Returns
     -------
     GeodesicResult
     """
-    from mocapclean.flow.flow import smoothing_flow
-
     firsts = np.asarray(firsts, dtype=np.float64)
     lasts = np.asarray(lasts, dtype=np.float64)
     n = topology.n_vertices
@@ -236,41 +250,88 @@ def geodesics(
         raise InputError("end shapes contain NaN or infinite coordinates")
     if averaging not in ("asymmetric", "symmetric"):
         raise InputError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
+    if method not in ("newton", "flow"):
+        raise InputError(f"method must be 'newton' or 'flow', not {method!r}")
     if not 0.0 < tau <= 1.0:
         raise InputError(f"tau must lie in (0, 1], got {tau}")
-    if newton_iterations < 1:
-        raise InputError(f"newton_iterations must be at least 1, got {newton_iterations}")
+    if newton_iterations < 1 or max_iterations < 1:
+        raise InputError(f"newton_iterations and max_iterations must be at least 1, got {newton_iterations} and {max_iterations}")
     if tolerance <= 0 or max_steps < 1:
         raise InputError(f"tolerance must be positive and max_steps at least 1, got {tolerance} and {max_steps}")
     splits = refinement_levels(shapes, insert=insert)
     G = len(firsts)
-    elements = topology.elements
+    if not full_order and basis is None:
+        if G != 1:
+            raise InputError("several geodesics need a shared basis that holds all their end shapes")
+        from mocapclean.geodesic.subspace import geodesic_subspace
+
+        basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, material=material)
     if full_order:
-        from mocapclean.flow.averaging import FullOrderSolver
-
-        solver = FullOrderSolver(topology, material=material, max_iterations=newton_iterations)
+        states = np.stack([firsts, lasts], axis=1).reshape(G, 2, -1)
+        decode = lambda s: s.reshape(len(s), n, 3)  # noqa: E731 - states are the flattened coordinates
         dim = 3 * n
-        states = np.stack([firsts, lasts], axis=1)
-        project = lambda grad: grad.reshape(len(grad), -1)  # noqa: E731 - the identity on flattened gradients
     else:
-        from mocapclean.reduce.solver import ReducedSolver
-
-        if basis is None:
-            if G != 1:
-                raise InputError("several geodesics need a shared basis that holds all their end shapes")
-            from mocapclean.geodesic.subspace import geodesic_subspace
-
-            basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, material=material)
-        solver = ReducedSolver(elements, np.arange(n), basis.reference, basis.basis, None, material=material,
-                               max_iterations=newton_iterations)
-        dim = basis.dim
-        ends = solver.encode(np.concatenate([firsts, lasts]))
-        miss = np.linalg.norm(solver.decode(ends) - np.concatenate([firsts, lasts]), axis=(1, 2))
+        ends = (np.concatenate([firsts, lasts]) - basis.reference).reshape(2 * G, -1) @ basis.basis
+        decode = lambda s: basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)  # noqa: E731
+        miss = np.linalg.norm(decode(ends) - np.concatenate([firsts, lasts]), axis=(1, 2))
         scale = np.linalg.norm(np.ptp(basis.reference, axis=0)) * np.sqrt(n)
         if miss.max() > 1e-8 * scale:
             raise InputError(f"an end shape lies outside the reduced space (distance {miss.max():.3g})")
         states = np.stack([ends[:G], ends[G:]], axis=1)
+        dim = basis.dim
+    run = _newton_levels if method == "newton" else _flow_levels
+    states, converged, levels, steps, energy_history, residual_history = run(
+        states, splits, topology=topology, basis=None if full_order else basis, averaging=averaging, tolerance=tolerance,
+        max_iterations=max_iterations, tau=tau, max_steps=max_steps, newton_iterations=newton_iterations, material=material)
+    points = decode(states.reshape((-1,) + states.shape[2:])).reshape(G, -1, n, 3)
+    # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
+    points[:, 0], points[:, -1] = firsts, lasts
+    energy, length = curve_length(points, topology, material=material)
+    return GeodesicResult(points, energy, length, tuple(levels), tuple(steps), energy_history, residual_history, converged, dim)
+
+
+def _newton_levels(states, splits, *, topology, basis, averaging, tolerance, max_iterations, material, **_):
+    """Coarse to fine, each level solved by :func:`~mocapclean.geodesic.newton.solve_curves`."""
+    from mocapclean.geodesic.newton import CurveSpace, solve_curves
+
+    n = topology.n_vertices
+    space = CurveSpace(topology.elements, np.arange(n), np.zeros((n, 3)) if basis is None else basis.reference,
+                       None if basis is None else basis.basis, material=material)
+    converged = np.ones(len(states), dtype=bool)
+    levels, steps, energy_history, residual_history = [], [], [], []
+    for split in splits:
+        states = _refine(states, split)
+        result = solve_curves(space, states, symmetric=averaging == "symmetric", tolerance=tolerance,
+                              max_iterations=max_iterations)
+        states = result.states
+        converged &= result.converged
+        levels.append(states.shape[1])
+        steps.append(result.iterations)
+        energy_history.append(result.energy_history)
+        residual_history.append(result.residual_history)
+    return states, converged, levels, steps, energy_history, residual_history
+
+
+def _flow_levels(states, splits, *, topology, basis, averaging, tolerance, tau, max_steps, newton_iterations, material, **_):
+    """Coarse to fine, each level by the smoothing flow on the concatenated curves (see the module docstring)."""
+    from mocapclean.flow.flow import smoothing_flow
+
+    G, n = len(states), topology.n_vertices
+    elements = topology.elements
+    if basis is None:
+        from mocapclean.flow.averaging import FullOrderSolver
+
+        solver = FullOrderSolver(topology, material=material, max_iterations=newton_iterations)
+        project = lambda grad: grad.reshape(len(grad), -1)  # noqa: E731 - the identity on flattened gradients
+        dim = 3 * n
+        states = states.reshape(G, states.shape[1], n, 3)
+    else:
+        from mocapclean.reduce.solver import ReducedSolver
+
+        solver = ReducedSolver(elements, np.arange(n), basis.reference, basis.basis, None, material=material,
+                               max_iterations=newton_iterations)
         project = lambda grad: grad.reshape(len(grad), -1) @ basis.basis  # noqa: E731 - reduced gradient
+        dim = basis.dim
     symmetric = averaging == "symmetric"
     converged = np.ones(G, dtype=bool)
     levels, steps, energy_history, residual_history = [], [], [], []
@@ -310,11 +371,9 @@ def geodesics(
         junctions = _junction_energy(positions, frames, elements, material)
         energy_history.append(np.asarray(level_energy) - junctions)
         residual_history.append(np.asarray(level_residual))
-    points = solver.decode(states.reshape((-1,) + states.shape[2:])).reshape(G, -1, n, 3)
-    # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
-    points[:, 0], points[:, -1] = firsts, lasts
-    energy, length = curve_length(points, topology, material=material)
-    return GeodesicResult(points, energy, length, tuple(levels), tuple(steps), energy_history, residual_history, converged, dim)
+    if basis is None:
+        states = states.reshape(G, states.shape[1], -1)
+    return states, converged, levels, steps, energy_history, residual_history
 
 
 def _junction_energy(positions, frames, elements, material):

@@ -1,0 +1,424 @@
+r"""The limit of the smoothing flow, computed directly: a curve-wide Gauss-Newton iteration.
+
+The flow (2) converges to a discrete geodesic (Lemmas 1-2), but it behaves like a Jacobi
+iteration: every step averages each shape from its neighbours' previous positions, so a curve of
+``N`` shapes needs of the order of ``N^2`` steps to move its middle. Here all interior shapes of a
+curve are unknowns of one nonlinear system, solved by Newton-type iterations whose Jacobian couples
+neighbours; a handful of iterations per refinement level reach the flow's fixed point.
+
+Unknowns are the reduced coordinates ``q_i`` (``r`` each) of the interior shapes
+:math:`x_i = x_\sigma + U q_i` (or all ``3 n`` coordinates at full order). Two fixed-point
+equations, one per averaging of the flow:
+
+* symmetric (1): the gradient of the energy (4), :math:`g_i = U^T [\partial_1 E(x_i, x_{i-1}) +
+  \partial_2 E(x_{i-1}, x_i) + \partial_1 E(x_i, x_{i+1}) + \partial_2 E(x_{i+1}, x_i)]`, the
+  left-hand side of (3); its zeros are the minimizers of (4), so a backtracking line search on
+  (4) safeguards each step;
+* asymmetric (10): :math:`F_i = U^T [\partial_2 E(x_{i-1}, x_i) + \partial_2 E(x_{i+1}, x_i)]`,
+  whose zeros are that flow's fixed points (not minimizers of anything); the line search
+  backtracks on the merit :math:`|F|^2`.
+
+Approximate Jacobian. With :math:`M_s = 2 \sum_k a_k(x_s)\, (U^T \nabla f_k(x_s))(U^T \nabla
+f_k(x_s))^T` the reduced Gauss-Newton Hessian :math:`\partial_2\partial_2 E(x_s, x_s)` (the metric
+at :math:`x_s`) and :math:`K_s = (M_s + M_{s+1}) / 2` that of segment ``s``, and since at
+coincident shapes :math:`\partial_2\partial_2 E = \partial_1\partial_1 E = -\partial_1\partial_2
+E`, the Hessian of (4) is approximated by the block-tridiagonal "second difference times metric"
+matrix with diagonal blocks :math:`2 (K_{i-1} + K_i)` and off-diagonal blocks :math:`-2 K_i`; the
+Jacobian of ``F`` by half of it. The neglected terms are weighted by the residuals of the
+features between neighbours, which vanish as the curve is refined: on the finger the iteration
+converges linearly at a rate of about 0.1 per iteration (see the README for measured counts). The
+matrix is symmetric positive semi-definite; a Levenberg-Marquardt shift of its diagonal blocks
+removes the (near) null directions of the rigid motions of single shapes. The reduced system is
+solved by block Cholesky (block Thomas) on ``(N - 2)`` blocks of ``r x r``, batched over curves; at
+full order by a sparse LU of the assembled matrix.
+
+The metric only preconditions: on large meshes it is evaluated on a strided subset of at most
+:data:`METRIC_ELEMENTS` elements of each kind, weighted by the stride, while energies and
+residuals use all elements of the evaluation mesh (the fine mesh, or a ghost mesh).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocapclean.energy import (
+    DEFAULT_MATERIAL,
+    ElementSet,
+    ShellsMaterial,
+    combine_targets,
+    rest_targets,
+    shells_rest_gradient,
+    targets_energy,
+    targets_gradient,
+    targets_hessian,
+)
+from mocapclean.energy import geometry as geo
+
+__all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
+
+#: The accelerated iteration takes over once the residual ratio is below this fraction of the level's first.
+_HANDOVER = 1e-4
+
+#: Most elements of each kind on which the metric (the preconditioner) is evaluated.
+METRIC_ELEMENTS = 1 << 14
+
+_FEATURES = (
+    ("edges", geo.edge_length_gradients, "length"),
+    ("faces", geo.triangle_area_gradients, "area"),
+    ("hinges", geo.dihedral_angle_gradients, "bend"),
+)
+_WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}
+
+
+def _strided(elements: ElementSet, budget: int) -> ElementSet:
+    """At most ``budget`` elements of each kind, every ``s``-th, weighted by ``s`` (the mesh itself when small)."""
+    counts = [len(getattr(elements, kind)) for kind, _, _ in _FEATURES]
+    if max(counts) <= budget:
+        return elements
+    picks, weights = [], []
+    for (kind, _, _), count in zip(_FEATURES, counts):
+        step = -(-count // budget)
+        pick = np.arange(0, count, step)
+        picks.append(pick)
+        # Weighted so that the subset's sum estimates the whole set's.
+        weights.append(getattr(elements, _WEIGHTS[kind])[pick] * (count / len(pick)))
+    return elements.subset(picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2])
+
+
+class CurveSpace:
+    """Shapes of curves as reduced coordinates (or all coordinates), evaluated on a mesh's elements.
+
+    Parameters
+    ----------
+    elements : ElementSet
+        Elements of the evaluation mesh over ``m`` vertices (the fine mesh or a ghost mesh).
+    vertices : (m,) int array
+        Fine index of every evaluation vertex.
+    reference : (n, 3) float64 array
+        ``x_sigma`` on the fine mesh (unused at full order).
+    basis : (3n, r) float64 array or None
+        Orthonormal basis ``U``; None for full order (states are the ``3 n`` coordinates, and the
+        evaluation mesh must be the fine mesh).
+    material : ShellsMaterial, optional
+    """
+
+    def __init__(self, elements: ElementSet, vertices: np.ndarray, reference: np.ndarray, basis: np.ndarray | None,
+                 *, material: ShellsMaterial = DEFAULT_MATERIAL):
+        self.elements = elements
+        self.material = material
+        self.full_order = basis is None
+        n = reference.shape[0]
+        vertices = np.asarray(vertices, dtype=np.int64)
+        self.dim = 3 * n if basis is None else basis.shape[1]
+        self.scale = float(np.linalg.norm(np.ptp(reference, axis=0)))
+        if basis is None:
+            return
+        d = basis.shape[1]
+        U = basis.reshape(n, 3, d)[vertices]  # (m, 3, d)
+        self._reference = reference[vertices]
+        self._basis = U.reshape(-1, d)
+        self.metric_elements = _strided(elements, METRIC_ELEMENTS)
+        # Element Jacobians of the metric elements by the reduced coordinates, (k, 3p, d).
+        self._jacobian = {kind: U[getattr(self.metric_elements, kind)].reshape(len(getattr(self.metric_elements, kind)), -1, d)
+                          for kind, _, _ in _FEATURES}
+
+    def positions(self, states: np.ndarray) -> np.ndarray:
+        """Evaluation-mesh positions ``(..., m, 3)`` of states ``(..., r)``."""
+        if self.full_order:
+            return states.reshape(states.shape[:-1] + (-1, 3))
+        flat = states.reshape(-1, states.shape[-1])
+        X = self._reference + (flat @ self._basis.T).reshape(len(flat), -1, 3)
+        return X.reshape(states.shape[:-1] + X.shape[1:])
+
+    def project(self, gradient: np.ndarray) -> np.ndarray:
+        """Reduced gradient ``(..., r)`` of a vertex gradient ``(..., m, 3)``."""
+        flat = gradient.reshape(gradient.shape[:-2] + (-1,))
+        return flat if self.full_order else flat @ self._basis
+
+    # -- residuals and merit --------------------------------------------------------------
+
+    def evaluate(self, states: np.ndarray, symmetric: bool):
+        """Merit and residual of curves ``(G, T, r)`` (ends included, fixed).
+
+        Returns
+        -------
+        merit : (G,) float64 array
+            The energy (4) (symmetric) or the squared residual norm (asymmetric).
+        energy : (G,) float64 array
+            The energy (4) on the evaluation mesh.
+        residual : (G, T - 2, r) float64 array
+            ``g`` (symmetric) or ``F`` (asymmetric) of the module docstring.
+        """
+        G, T = states.shape[:2]
+        X = self.positions(states)
+        own = rest_targets(X, self.elements, self.material)  # batch (G, T)
+        before, after = own.take((slice(None), slice(None, -1))), own.take((slice(None), slice(1, None)))
+        energy = (targets_energy(X[:, 1:], self.elements, before) + targets_energy(X[:, :-1], self.elements, after)).sum(-1)
+        # sum_j d2 E(x_j, x_i) over both neighbours j: one combined energy of x_i.
+        neighbours = own.take((slice(None), np.stack([np.arange(T - 2), np.arange(2, T)], axis=1)))  # (G, T - 2, 2)
+        combined = combine_targets(neighbours, np.ones((G, T - 2, 2)))
+        interior = X[:, 1:-1]
+        grad = targets_gradient(interior, self.elements, combined)
+        if symmetric:
+            pair = np.stack([X[:, :-2], X[:, 2:]], axis=2)  # (G, T - 2, 2, m, 3)
+            grad = grad + shells_rest_gradient(interior[:, :, None], pair, self.elements, self.material).sum(2)
+        residual = self.project(grad)
+        merit = energy if symmetric else np.einsum("gir,gir->g", residual, residual)
+        return merit, energy, residual
+
+    # -- approximate Jacobian -------------------------------------------------------------
+
+    def metrics(self, states: np.ndarray) -> np.ndarray:
+        """Reduced Gauss-Newton Hessians ``d2 d2 E(x, x)`` ``(..., r, r)`` of states ``(..., r)``."""
+        shape = states.shape[:-1]
+        X = self.positions(states.reshape(-1, states.shape[-1]))
+        B, r = len(X), self.dim
+        targets = rest_targets(X, self.metric_elements, self.material)
+        M = np.zeros((B, r, r))
+        for kind, features, name in _FEATURES:
+            index = getattr(self.metric_elements, kind)
+            if len(index) == 0:
+                continue
+            _, local = features(X, index)
+            # (k, B, 3p) @ (k, 3p, r): the reduced feature gradients, one small product per element.
+            Gk = np.matmul(local.reshape(B, len(index), -1).transpose(1, 0, 2), self._jacobian[kind]).transpose(1, 0, 2)
+            weighted = (2.0 * getattr(targets, f"{name}_stiffness"))[..., None] * Gk
+            M += np.matmul(weighted.transpose(0, 2, 1), Gk)
+        return M.reshape(shape + (r, r))
+
+    def sparse_metrics(self, states: np.ndarray):
+        """Full order: the block-diagonal sparse Gauss-Newton Hessians ``d2 d2 E(x_t, x_t)`` of states ``(T, 3n)``."""
+        X = self.positions(states)
+        return targets_hessian(X, self.elements, rest_targets(X, self.elements, self.material), gauss_newton=True)
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """Curves at the end of :func:`solve_curves`.
+
+    Attributes
+    ----------
+    states : (G, T, r) float64 array
+    converged : (G,) bool array
+        Whether each curve met the stopping rule.
+    iterations : int
+        Iterations run (the most over the curves).
+    energy_history : (s + 1,) float64 array
+        Summed energy (4) of the curves on the evaluation mesh before the first iteration and after each.
+    residual_history : (s + 1,) float64 array
+        Largest ratio over the curves of the squared residual norm to the degrees of freedom.
+    """
+
+    states: np.ndarray
+    converged: np.ndarray
+    iterations: int
+    energy_history: np.ndarray
+    residual_history: np.ndarray
+
+
+def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tolerance: float = 1e-8,
+                 max_iterations: int = 60, memory: int = 8) -> SolveResult:
+    """Solve the fixed-point equations of the flow for curves ``(G, T, r)`` with fixed ends (module docstring).
+
+    Parameters
+    ----------
+    space : CurveSpace
+    states : (G, T, r) float64 array
+        Initial curves; the first and last states of each stay as they are.
+    symmetric : bool
+        The symmetric averaging (1) (the gradient of (4)) or the asymmetric one (10).
+    tolerance : float
+        Stopping rule: the squared norm of the curve's residual (reduced, or full at full order)
+        below ``tolerance`` times its degrees of freedom, ``r (T - 2)``: the coordinates of its
+        interior shapes (the paper's rule, section 6).
+    max_iterations : int
+        Most iterations; curves not converged by then are reported in ``converged``.
+    memory : int
+        Steps kept by the Anderson acceleration.
+
+    Returns
+    -------
+    SolveResult
+    """
+    states = np.array(states, dtype=np.float64)
+    G, T, r = states.shape
+    dofs = r * max(T - 2, 1)
+    if T <= 2:
+        return SolveResult(states, np.ones(G, dtype=bool), 0, np.zeros(1), np.zeros(1))
+    _, energy, residual = space.evaluate(states, symmetric)
+    ratio = np.einsum("gir,gir->g", residual, residual) / dofs
+    done = ratio < tolerance
+    energy_history, residual_history = [energy.sum()], [ratio.max()]
+    iterations = _descend(space, states, energy, residual, done, symmetric=symmetric, dofs=dofs, tolerance=tolerance,
+                          max_iterations=max_iterations, energy_history=energy_history, residual_history=residual_history)
+    ratio = np.einsum("gir,gir->g", residual, residual) / dofs
+    # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
+    # approximation changes little there, and a fixed one keeps the Anderson history consistent).
+    solve = (_sparse_preconditioner if space.full_order else _preconditioner)(space, states, symmetric)
+    x = states[:, 1:-1].reshape(G, -1)
+    f = -solve(residual, np.arange(G)).reshape(G, -1)
+    best_x, best_ratio = x.copy(), ratio.copy()
+    dX = np.zeros((G, memory, x.shape[1]))
+    dF = np.zeros_like(dX)
+    while iterations < max_iterations and not done.all():
+        active = np.flatnonzero(~done)
+        # Anderson (type II) over the preconditioned residual: the step mixes the last steps so as
+        # to minimize the linearized next residual, a GMRES-like acceleration of x <- x + f.
+        A = dF[active]
+        normal = A @ A.transpose(0, 2, 1)
+        normal += (1e-10 * np.einsum("gii->g", normal)[:, None, None] + np.finfo(float).tiny) * np.eye(memory)
+        gamma = np.linalg.solve(normal, (A @ f[active][..., None]))[..., 0]
+        step = f[active] - np.einsum("gm,gmd->gd", gamma, dX[active] + A)
+        trial = states[active].copy()
+        trial[:, 1:-1] = (x[active] + step).reshape(len(active), T - 2, r)
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            _, e_t, r_t = space.evaluate(trial, symmetric)
+        ratio_t = np.einsum("gir,gir->g", r_t, r_t) / dofs
+        # A step into a degenerate shape or far uphill restarts the history from the best curve.
+        bad = ~np.isfinite(ratio_t) | (ratio_t > 1e2 * best_ratio[active])
+        if bad.any():
+            back = active[bad]
+            dX[back], dF[back] = 0.0, 0.0
+            trial[bad, 1:-1] = best_x[back].reshape(len(back), T - 2, r)
+            _, e_t[bad], r_t[bad] = space.evaluate(trial[bad], symmetric)
+            ratio_t[bad] = np.einsum("gir,gir->g", r_t[bad], r_t[bad]) / dofs
+        f_t = -solve(r_t, active).reshape(len(active), -1)
+        x_t = trial[:, 1:-1].reshape(len(active), -1)
+        slot = iterations % memory
+        dX[active, slot] = np.where(bad[:, None], 0.0, x_t - x[active])
+        dF[active, slot] = np.where(bad[:, None], 0.0, f_t - f[active])
+        states[active], x[active], f[active] = trial, x_t, f_t
+        energy[active], residual[active], ratio[active] = e_t, r_t, ratio_t
+        better = active[ratio_t < best_ratio[active]]
+        best_x[better], best_ratio[better] = x[better], ratio[better]
+        done |= ratio < tolerance
+        iterations += 1
+        energy_history.append(energy.sum())
+        residual_history.append(ratio.max())
+    return SolveResult(states, done, iterations, np.asarray(energy_history), np.asarray(residual_history))
+
+
+def _descend(space, states, energy, residual, done, *, symmetric, dofs, tolerance, max_iterations, energy_history,
+             residual_history) -> int:
+    """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
+
+    Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
+    accelerated iteration can wander; here each step of the approximate Jacobian, recomputed at
+    every iterate, is cut back until the merit decreases: the energy (4) for the symmetric
+    residual (a descent direction: the matrix is positive definite), ``|F|^2`` for the asymmetric
+    one (a descent direction as far as the matrix approximates the Jacobian of ``F``).
+    Updates ``states``, ``energy``, ``residual`` and ``done`` in place; returns the iterations run.
+    """
+    iterations = 0
+    searching = ~done
+    start = np.einsum("gir,gir->g", residual, residual) / dofs
+    while iterations < max_iterations and searching.any():
+        active = np.flatnonzero(searching)
+        qa = states[active]
+        direction = (_sparse_preconditioner if space.full_order else _preconditioner)(space, qa, symmetric)(
+            -residual[active], np.arange(len(active)))
+        # Merit: (4), or |F|^2 (whose derivative along a Newton step is -2 |F|^2).
+        merit = energy[active] if symmetric else np.einsum("gir,gir->g", residual[active], residual[active])
+        slope = np.einsum("gir,gir->g", residual[active], direction) if symmetric else -2.0 * merit
+        slack = 1e-12 * np.abs(merit)
+        alpha = np.ones(len(active))
+        accepted = np.zeros(len(active), dtype=bool)
+        for _ in range(30):
+            todo = np.flatnonzero(~accepted)
+            if todo.size == 0:
+                break
+            trial = qa[todo].copy()
+            trial[:, 1:-1] += alpha[todo, None, None] * direction[todo]
+            with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+                m_t, e_t, r_t = space.evaluate(trial, symmetric)
+                ok = np.isfinite(m_t) & np.isfinite(r_t).all(axis=(1, 2))
+                ok &= m_t <= merit[todo] + 1e-4 * alpha[todo] * np.minimum(slope[todo], 0.0) + slack[todo]
+            take = active[todo[ok]]
+            states[take], energy[take], residual[take] = trial[ok], e_t[ok], r_t[ok]
+            accepted[todo[ok]] = True
+            alpha[todo[~ok]] *= 0.5
+        iterations += 1
+        ratio = np.einsum("gir,gir->g", residual, residual) / dofs
+        done |= ratio < tolerance
+        # Full steps and a residual well below the level's first show the local model is good:
+        # hand over to the accelerated iteration.
+        near = (alpha == 1.0) & (ratio[active] < _HANDOVER * start[active])
+        searching[active[near | ~accepted]] = False
+        searching &= ~done
+        energy_history.append(energy.sum())
+        residual_history.append(ratio.max())
+    return iterations
+
+
+def _shift(D: np.ndarray) -> np.ndarray:
+    """Levenberg-Marquardt shift of diagonal blocks ``(G, J, r, r)``: relative, plus a per-curve floor for flat directions."""
+    diagonal = np.einsum("...ii->...i", D)
+    shift = 1e-8 * diagonal + 1e-10 * diagonal.max(axis=(-2, -1), keepdims=True) + np.finfo(float).tiny
+    return D + shift[..., :, None] * np.eye(D.shape[-1])
+
+
+def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool):
+    """``solve(residual, curves)``: the block-tridiagonal approximate Jacobian at ``states`` ``(G, T, r)`` applied inverse."""
+    M = space.metrics(states)  # (G, T, r, r)
+    K2 = M[:, :-1] + M[:, 1:]  # twice the segments' metrics
+    diagonal, upper = K2[:, :-1] + K2[:, 1:], -K2[:, 1:-1]
+    if not symmetric:
+        # F is half the gradient's d2 terms: half the Hessian's approximation.
+        diagonal, upper = 0.5 * diagonal, 0.5 * upper
+    diagonal = _shift(diagonal)
+    return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], upper[curves], residual)
+
+
+def block_tridiagonal_solve(diagonal: np.ndarray, upper: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve symmetric block-tridiagonal systems by block elimination (block Thomas), batched.
+
+    Parameters
+    ----------
+    diagonal : (G, J, r, r) float64 array
+        Diagonal blocks (symmetric positive definite systems: no pivoting between blocks).
+    upper : (G, J - 1, r, r) float64 array
+        Block ``(j, j + 1)``; block ``(j + 1, j)`` is its transpose.
+    rhs : (G, J, r) float64 array
+
+    Returns
+    -------
+    (G, J, r) float64 array
+    """
+    J, r = diagonal.shape[1], diagonal.shape[-1]
+    S = diagonal.copy()
+    y = rhs.copy()
+    lower = np.swapaxes(upper, -1, -2)
+    for j in range(1, J):
+        Z = np.linalg.solve(S[:, j - 1], np.concatenate([upper[:, j - 1], y[:, j - 1, :, None]], axis=-1))
+        S[:, j] -= lower[:, j - 1] @ Z[..., :r]
+        y[:, j] -= (lower[:, j - 1] @ Z[..., r:])[..., 0]
+    x = np.empty_like(y)
+    x[:, -1] = np.linalg.solve(S[:, -1], y[:, -1, :, None])[..., 0]
+    for j in range(J - 2, -1, -1):
+        x[:, j] = np.linalg.solve(S[:, j], (y[:, j] - (upper[:, j] @ x[:, j + 1, :, None])[..., 0])[..., None])[..., 0]
+    return x
+
+
+def _sparse_preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool):
+    """Full order: the same matrix at ``states`` ``(G, T, 3n)``, assembled sparse and factorized per curve."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    G, T, dof = states.shape
+    difference = sp.diags([-np.ones(T - 1), np.ones(T - 1)], [0, 1], shape=(T - 1, T), format="csr")[:, 1:-1]
+    step = sp.kron(difference, sp.identity(dof, format="csr"), format="csr")
+    factors = []
+    for g in range(G):
+        M = space.sparse_metrics(states[g])
+        K2 = (M[: dof * (T - 1), : dof * (T - 1)] + M[dof:, dof:]).tocsr()
+        H = (step.T @ K2 @ step) * (1.0 if symmetric else 0.5)
+        diagonal = H.diagonal()
+        H = H + sp.diags(1e-8 * diagonal + 1e-10 * diagonal.max() + np.finfo(float).tiny)
+        factors.append(spla.splu(H.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}))
+
+    def solve(residual, curves):
+        return np.stack([factors[g].solve(res.ravel()).reshape(T - 2, dof) for g, res in zip(curves, residual)])
+
+    return solve
