@@ -21,10 +21,13 @@ _FACE_ANY = re.compile(rb"^f[ \t]", re.MULTILINE)
 
 
 def read_mesh_file(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Read a triangle mesh from a ``.ply``, ``.obj`` or ``.off`` file (through pymeshlab).
+    """Read a triangle mesh from a ``.ply``, ``.obj`` or ``.off`` file.
 
-    Vertices come in file order (the loader neither merges nor cleans them), so two poses of
-    one asset keep their correspondence.
+    PLY files with ``x, y, z`` vertex properties and a face list property (``vertex_indices`` or
+    ``vertex_index``), ascii or binary, are parsed with numpy (:func:`read_ply`: no pymeshlab
+    import, which costs more than the parse); other PLY layouts and the other formats go
+    through pymeshlab. Vertices come in file order (neither loader merges nor cleans them), so
+    two poses of one asset keep their correspondence.
 
     Returns
     -------
@@ -40,11 +43,16 @@ def read_mesh_file(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     MeshError
         NaN or infinite points, or bad face indices.
     """
-    import pymeshlab
-
     file = checks.require_input_file(path)
     if file.suffix.lower() not in MESH_EXTENSIONS:
         raise InputError(f"{file}: not a mesh file (expected {', '.join(MESH_EXTENSIONS)})")
+    if file.suffix.lower() == ".ply":
+        parsed = read_ply(file)
+        if parsed is not None:
+            _check_mesh(*parsed, where=str(file))
+            return parsed
+    import pymeshlab
+
     meshes = pymeshlab.MeshSet()
     try:
         meshes.load_new_mesh(str(file))
@@ -55,6 +63,80 @@ def read_mesh_file(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     faces = np.array(mesh.face_matrix(), dtype=np.int64)
     _check_mesh(points, faces, where=str(file))
     return points, faces
+
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2", "ushort": "u2",
+    "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4",
+    "double": "f8", "float64": "f8",
+}
+
+
+def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray] | None:
+    """Parse a PLY triangle mesh with numpy, or return None for a layout it does not handle.
+
+    Handled: ascii, binary little- and big-endian; a ``vertex`` element with ``x, y, z`` among
+    scalar properties, then a ``face`` element whose only property is the vertex list, all faces
+    triangles; no other elements. Anything else (other elements, extra face properties, polygons)
+    returns None so that the caller falls back to a general loader.
+
+    Returns
+    -------
+    (points, faces) : float64 (n, 3) and int64 (m, 3) arrays, or None
+    """
+    data = Path(path).read_bytes()
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise InputError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
+    body = data[data.index(b"\n", end) + 1 :]
+    fmt, elements = None, []
+    for line in data[:end].decode("ascii", "replace").splitlines()[1:]:
+        words = line.split()
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        if words[0] == "format":
+            fmt = words[1]
+        elif words[0] == "element":
+            elements.append((words[1], int(words[2]), []))
+        elif words[0] == "property" and elements:
+            elements[-1][2].append(words[1:])
+    names = [name for name, _, _ in elements]
+    if names != ["vertex", "face"] or fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        return None
+    (_, n, vprops), (_, m, fprops) = elements
+    if any(p[0] == "list" or p[0] not in _PLY_TYPES for p in vprops) or len(fprops) != 1 or fprops[0][0] != "list":
+        return None
+    columns = [p[1] for p in vprops]
+    if not {"x", "y", "z"} <= set(columns) or fprops[0][3] not in ("vertex_indices", "vertex_index"):
+        return None
+    xyz = [columns.index(c) for c in "xyz"]
+    count_type, index_type = _PLY_TYPES.get(fprops[0][1]), _PLY_TYPES.get(fprops[0][2])
+    if count_type is None or index_type is None:
+        return None
+    if fmt == "ascii":
+        try:
+            values = np.array(body.split(), dtype=np.float64)
+        except ValueError:
+            return None  # not numbers: the general loader reports the file
+        width = len(columns)
+        if values.size != n * width + 4 * m:
+            return None  # polygons, or a short file: let the general loader say which
+        points = values[: n * width].reshape(n, width)[:, xyz]
+        faces = values[n * width :].reshape(m, 4)
+        if not np.all(faces[:, 0] == 3):
+            return None
+        return np.ascontiguousarray(points), faces[:, 1:].astype(np.int64)
+    order = "<" if fmt == "binary_little_endian" else ">"
+    vertex = np.dtype([(f"p{i}", order + _PLY_TYPES[p[0]]) for i, p in enumerate(vprops)])
+    face = np.dtype([("count", order + count_type), ("index", order + index_type, 3)])
+    if len(body) < n * vertex.itemsize + m * face.itemsize:
+        return None
+    records = np.frombuffer(body, dtype=vertex, count=n)
+    points = np.stack([records[f"p{i}"].astype(np.float64) for i in xyz], axis=1)
+    triangles = np.frombuffer(body, dtype=face, count=m, offset=n * vertex.itemsize)
+    if not np.all(triangles["count"] == 3):
+        return None
+    return points, triangles["index"].astype(np.int64)
 
 
 def read_obj_sequence(paths: Sequence[str | os.PathLike]) -> tuple[np.ndarray, np.ndarray]:
