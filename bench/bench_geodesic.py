@@ -1,0 +1,136 @@
+"""Geodesic and Bezier benchmarks beside the paper's figures (Brandt et al. 2016, section 7).
+
+    python bench/bench_geodesic.py [finger] [inprocess] [bezier] [large] [figure6]
+
+``finger``: the whole ``mocapclean geodesic`` command, finger0.ply -> finger1.ply, 8 shapes, as a
+subprocess (start-up included), 3 runs, median. ``inprocess``: the same 8-shape geodesic and a
+64-shape one in process, Newton vs the flow (capped at ``FLOW_CAP`` steps per level: the flow's
+time is a lower bound). ``bezier``: 32 shapes from four bending-block poses, auxiliary geodesics
+of 32 shapes (the paper's Figure 10 setting). ``large``: 256 shapes on a bent box of 42,114 vertices
+(``tests.shapes.box_mesh((56, 56, 160))`` bent by 60 degrees; the elephant of the paper is not available).
+``figure6``: geodesic length vs number of shapes, bending block bent-over -> upright, PNG in
+bench/output/. The finger data is read from /work/shared/data/raw when present (never copied).
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+FINGER = Path("/work/shared/data/raw/goast_finger")
+FLOW_CAP = 30
+
+
+def _load():
+    return os.getloadavg()[0]
+
+
+def finger_command():
+    times = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(3):
+            out = Path(tmp) / f"f{k}.usda"
+            start = time.perf_counter()
+            subprocess.run([str(ROOT / ".venv/bin/mocapclean"), "geodesic", str(FINGER / "finger0.ply"), "--to-file",
+                            str(FINGER / "finger1.ply"), "--shapes", "8", "-o", str(out)], check=True, capture_output=True)
+            times.append(time.perf_counter() - start)
+    print(f"finger 8 shapes, whole command: median {statistics.median(times):.2f} s of {[round(t, 2) for t in times]} "
+          f"(paper 6.42 s, target 1.5 s; load {_load():.1f})")
+
+
+def _finger():
+    from mocapclean.energy import MeshTopology
+    from mocapclean.io.mesh_files import read_mesh_file
+
+    a, F = read_mesh_file(FINGER / "finger0.ply")
+    b, _ = read_mesh_file(FINGER / "finger1.ply")
+    return a, b, MeshTopology.from_triangles(F, len(a))
+
+
+def inprocess():
+    from mocapclean.geodesic.geodesic import geodesic
+    from mocapclean.geodesic.subspace import geodesic_subspace
+
+    a, b, topology = _finger()
+    start = time.perf_counter()
+    basis = geodesic_subspace(np.stack([a, b]), topology, size=14)
+    print(f"subspace (14 vectors): {time.perf_counter() - start:.2f} s")
+    for shapes, paper in ((8, 6.42), (64, 19.55)):
+        start = time.perf_counter()
+        newton = geodesic(a, b, topology=topology, shapes=shapes, basis=basis)
+        t_newton = time.perf_counter() - start
+        start = time.perf_counter()
+        flow = geodesic(a, b, topology=topology, shapes=shapes, basis=basis, method="flow", max_steps=FLOW_CAP)
+        t_flow = time.perf_counter() - start
+        print(f"finger {shapes} shapes in process: newton {t_newton:.2f} s ({sum(newton.steps)} iterations, converged "
+              f"{bool(newton.converged.all())}), flow capped at {FLOW_CAP} steps/level {t_flow:.2f} s (converged "
+              f"{bool(flow.converged.all())}): ratio >= {t_flow / t_newton:.1f}x (paper {paper} s; load {_load():.1f})")
+
+
+def bezier():
+    from mocapclean.energy import MeshTopology
+    from mocapclean.geodesic.bezier import bezier_curve
+    from tests.shapes import bend, box_mesh
+
+    V, F = box_mesh()
+    directions = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]])
+    controls = bend(V, [np.pi / 3, 0.0, np.pi / 4, np.pi / 3], direction=directions)
+    start = time.perf_counter()
+    curve = bezier_curve(controls, topology=MeshTopology.from_triangles(F, len(V)), shapes=32, size=20)
+    print(f"Bezier 32 shapes, 4 block poses ({len(V)} vertices), {curve.geodesics} geodesics of 32 shapes: "
+          f"{time.perf_counter() - start:.2f} s, converged {curve.converged} (paper 241 s, target 20 s; load {_load():.1f})")
+
+
+def large():
+    from mocapclean.energy import MeshTopology
+    from mocapclean.geodesic.geodesic import geodesic
+    from tests.shapes import bend, box_mesh
+
+    V, F = box_mesh(segments=(56, 56, 160), size=(1.0, 1.0, 3.0))
+    poses = bend(V, [np.pi / 3, 0.0], direction=0)
+    start = time.perf_counter()
+    result = geodesic(poses[0], poses[1], topology=MeshTopology.from_triangles(F, len(V)), shapes=256)
+    print(f"256 shapes, bent box of {len(V)} vertices: {time.perf_counter() - start:.2f} s, {result.steps} iterations "
+          f"(paper 376 s for the 40k elephant, target 30 s; load {_load():.1f})")
+
+
+def figure6():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mocapclean.energy import MeshTopology
+    from mocapclean.geodesic.geodesic import geodesic
+    from mocapclean.geodesic.subspace import geodesic_subspace
+    from tests.shapes import bend, box_mesh
+
+    V, F = box_mesh()
+    topology = MeshTopology.from_triangles(F, len(V))
+    poses = bend(V, [np.pi / 3, 0.0], direction=0)
+    basis = geodesic_subspace(poses, topology, size=20)
+    counts = [3, 5, 10, 20, 40, 70, 100]
+    lengths = [geodesic(poses[0], poses[1], topology=topology, shapes=N, basis=basis).length[0] for N in counts]
+    out = ROOT / "bench" / "output"
+    out.mkdir(parents=True, exist_ok=True)
+    plt.plot(counts, lengths, "o-")
+    plt.xlabel("shapes")
+    plt.ylabel("geodesic length")
+    plt.title("Bending block, bent over -> upright (Figure 6)")
+    plt.savefig(out / "figure6.png", dpi=120)
+    print("figure 6:", dict(zip(counts, np.round(lengths, 5))), "->", out / "figure6.png")
+
+
+if __name__ == "__main__":
+    chosen = sys.argv[1:] or ["finger", "inprocess", "bezier", "figure6", "large"]
+    for name in chosen:
+        globals()[{"finger": "finger_command"}.get(name, name)]()
