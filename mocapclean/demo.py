@@ -25,7 +25,7 @@ DEMO_FRAMES = 32
 DEMO_OVERRIDES = {"ghost_vertices": 400, "steps": 8, "restore": 0.25, "solver_tol": 1e-5, "solver_max_iter": 30, "sublayer_source": True}
 
 
-def main(argv=None, *, directory=Path("demo_output"), stream=None) -> int:
+def main(argv=None, *, directory=Path("demo_output"), stream=None, n_frames: int = DEMO_FRAMES) -> int:
     """Run the demo; return the exit code of the clean run (0, or 3 on QA warnings).
 
     Parameters
@@ -36,6 +36,9 @@ def main(argv=None, *, directory=Path("demo_output"), stream=None) -> int:
         Where the sample capture, the cleaned layer, the report and the plots go.
     stream : text stream, optional
         Where the summary is printed (stdout).
+    n_frames : int
+        Frames of the sample capture (at least 4, for its two interior spike frames; fewer than the
+        default make a quick check).
     """
     import json
 
@@ -51,14 +54,14 @@ def main(argv=None, *, directory=Path("demo_output"), stream=None) -> int:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    capture = sample_capture(DEMO_FRAMES)
+    capture = sample_capture(n_frames)
     source = directory / "sample_capture.usdc"
     prim = "/World/cow"
-    times = np.arange(1001, 1001 + DEMO_FRAMES, dtype=np.float64)
+    times = np.arange(1001, 1001 + n_frames, dtype=np.float64)
     faces = capture.faces
     io.adapter_for(source).write_animation(
         source, capture.noisy, np.full(len(faces), 3, dtype=np.int32), faces.reshape(-1).astype(np.int32),
-        fps=capture.fps, times=times, provenance={"demo_data.sample_capture": {"n_frames": DEMO_FRAMES, "seed": 0}}, prim=prim,
+        fps=capture.fps, times=times, provenance={"demo_data.sample_capture": {"n_frames": n_frames, "seed": 0}}, prim=prim,
     )
     config_path = Path(__file__).resolve().parent.parent / "sample_configs" / "mocap_denoise.toml"
     toml = load_config(config_path) if config_path.is_file() else {}
@@ -93,7 +96,12 @@ def main(argv=None, *, directory=Path("demo_output"), stream=None) -> int:
             print(f"QA plot:       {path}", file=out)
     except MissingExtraError as error:
         print(f"(no QA plots: {error})", file=out)
-    print(f"frames: {DEMO_FRAMES} ({times[0]:g}..{times[-1]:g}), {capture.noisy.shape[1]} vertices", file=out)
+    summary = report["meshes"][0]["summary"]
+    # Frames that did not converge kept their input: the jitter line below includes them as they are.
+    unconverged = summary["not_converged_times"]
+    print(f"frames: {n_frames} ({times[0]:g}..{times[-1]:g}), {capture.noisy.shape[1]} vertices, "
+          f"{n_frames - len(unconverged)} converged"
+          + (f" (kept their input: times {', '.join(f'{t:g}' for t in unconverged)})" if unconverged else ""), file=out)
     print(f"jitter: {jitter(before, diagonal):.5f} -> {jitter(after, diagonal):.5f} of the bbox diagonal "
           f"(clean animation {jitter(capture.clean, diagonal):.5f}); RMS error to the clean animation "
           f"{error_to_clean(before):.5f} -> {error_to_clean(after):.5f}", file=out)
