@@ -1,0 +1,167 @@
+"""Optimized cubature of the reduced Discrete Shells forces (An et al. 2008; von Tycowicz et al. 2013).
+
+In a subspace the per-element forces are strongly correlated, so a few hundred elements with
+non-negative weights reproduce the reduced force of all of them. The weights are fitted, per
+element kind (edges, triangles, hinges), to the reduced forces of training energies: greedy NNLS
+(An et al.) adds the elements whose normalized force columns best match the residual, a batch at
+a time, and re-solves a small non-negative least-squares problem on the chosen columns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import nnls
+
+from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial, rest_targets
+from mocapclean.energy import geometry as geo
+from mocapclean.errors import InputError
+
+__all__ = ["Cubature", "reduced_force_columns", "fit_cubature"]
+
+_KINDS = (("edges", geo.edge_length_gradients, "length"), ("faces", geo.triangle_area_gradients, "area"),
+          ("hinges", geo.dihedral_angle_gradients, "bend"))
+
+
+@dataclass(frozen=True, eq=False)
+class Cubature:
+    """Chosen elements (positions in a mesh's element lists) and their weights, per kind.
+
+    Attributes
+    ----------
+    edges, faces, hinges : int64 arrays
+    edge_weights, face_weights, hinge_weights : float64 arrays
+    errors : dict of str to float
+        Relative residual of the fit (training forces) per kind.
+    """
+
+    edges: np.ndarray
+    faces: np.ndarray
+    hinges: np.ndarray
+    edge_weights: np.ndarray
+    face_weights: np.ndarray
+    hinge_weights: np.ndarray
+    errors: dict
+
+    def elements(self, elements: ElementSet) -> tuple[ElementSet, np.ndarray]:
+        """The weighted cubature elements of ``elements``, re-indexed onto the vertices they use.
+
+        Returns
+        -------
+        subset : ElementSet
+            Over ``len(used)`` vertices.
+        used : (u,) int64 array
+            Vertex of ``elements`` behind every vertex of ``subset``.
+        """
+        chosen = elements.subset(self.edges, self.faces, self.hinges, edge_weights=self.edge_weights,
+                                 face_weights=self.face_weights, hinge_weights=self.hinge_weights)
+        used = np.unique(np.concatenate([chosen.edges.ravel(), chosen.faces.ravel(), chosen.hinges.ravel()]))
+        local = np.full(elements.n_vertices, -1, dtype=np.int64)
+        local[used] = np.arange(len(used))
+        subset = ElementSet.create(len(used), local[chosen.edges], local[chosen.faces], local[chosen.hinges],
+                                   chosen.edge_weights, chosen.face_weights, chosen.hinge_weights)
+        return subset, used
+
+
+def reduced_force_columns(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, basis: np.ndarray,
+                          augmentation: np.ndarray | None = None, material: ShellsMaterial = DEFAULT_MATERIAL) -> dict:
+    """Per-element reduced forces of the energies ``E(rest_s, deformed_s)``.
+
+    Parameters
+    ----------
+    rest, deformed : (S, m, 3) float64 arrays
+        Training pairs on the mesh of ``elements``.
+    basis : (3m, d) float64 array
+        Shared reduced basis on that mesh.
+    augmentation : (S, m, 3) float64 array, optional
+        A further basis vector per sample (its frame's augmentation).
+    material : ShellsMaterial, optional
+
+    Returns
+    -------
+    dict of kind -> (S * r, k) float64 array
+        Column ``e`` holds element ``e``'s contribution (at unit weight) to the reduced gradients
+        of all samples; ``r = d`` (+1 with augmentation).
+    """
+    targets = rest_targets(rest, elements, material)
+    S, m = deformed.shape[:2]
+    U = basis.reshape(m, 3, -1)
+    columns = {}
+    for kind, features, name in _KINDS:
+        index = getattr(elements, kind)
+        value, local = features(deformed, index)
+        weights = getattr(elements, {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}[kind])
+        # Unit element weights: divide out the weights already folded into the stiffness.
+        stiffness = getattr(targets, f"{name}_stiffness") / np.where(weights > 0, weights, 1.0)
+        coefficient = 2.0 * stiffness * (value - getattr(targets, f"{name}_target"))  # (S, k)
+        force = (coefficient[..., None, None] * local).reshape(S, len(index), -1)  # (S, k, 3p)
+        J = U[index].reshape(len(index), -1, U.shape[-1])  # (k, 3p, d)
+        reduced = np.matmul(force.transpose(1, 0, 2), J).transpose(1, 2, 0)  # (S, d, k)
+        if augmentation is not None:
+            aug = np.einsum("skc,skc->sk", force, augmentation[:, index].reshape(S, len(index), -1))
+            reduced = np.concatenate([reduced, aug[:, None, :]], axis=1)
+        columns[kind] = reduced.reshape(-1, len(index))
+    return columns
+
+
+def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: int):
+    b = A.sum(axis=1)
+    norm_b = np.linalg.norm(b)
+    if norm_b == 0.0 or A.shape[1] == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), 0.0
+    column_norms = np.linalg.norm(A, axis=0)
+    usable = column_norms > 0
+    normalized = A / np.where(usable, column_norms, 1.0)
+    selected = np.zeros(0, dtype=np.int64)
+    weights = np.zeros(0)
+    residual = b
+    error = 1.0
+    while selected.size < max_elements:
+        scores = normalized.T @ residual
+        scores[~usable] = -np.inf
+        scores[selected] = -np.inf
+        candidates = np.argsort(scores)[::-1][:batch]
+        candidates = candidates[scores[candidates] > 0]
+        if candidates.size == 0:
+            break
+        selected = np.concatenate([selected, candidates])
+        # NNLS on unit-norm columns, then back to element weights.
+        w, _ = nnls(normalized[:, selected], b, maxiter=50 * selected.size)
+        keep = w > 0
+        selected, weights = selected[keep], w[keep] / column_norms[selected[keep]]
+        residual = b - A[:, selected] @ weights
+        error = float(np.linalg.norm(residual) / norm_b)
+        if error <= tolerance:
+            break
+    return selected, weights, error
+
+
+def fit_cubature(columns: dict, *, tolerance: float = 1e-3, max_elements: int = 400, batch: int = 20) -> Cubature:
+    """Fit non-negative cubature weights per element kind to training force columns.
+
+    Parameters
+    ----------
+    columns : dict of kind -> (rows, k) float64 array
+        From :func:`reduced_force_columns`; the target is the sum of all columns (unit weights).
+    tolerance : float
+        Relative residual of the training forces at which a kind stops adding elements.
+    max_elements : int
+        Cap per kind.
+    batch : int
+        Elements added per greedy round.
+
+    Returns
+    -------
+    Cubature
+    """
+    if not 0 < tolerance < 1:
+        raise InputError(f"cubature tolerance must be in (0, 1), got {tolerance}")
+    if max_elements < 1 or batch < 1:
+        raise InputError("cubature sizes must be positive")
+    fitted, errors = {}, {}
+    for kind, _, _ in _KINDS:
+        fitted[kind] = _greedy_nnls(columns[kind], tolerance=tolerance, max_elements=max_elements, batch=batch)
+        errors[kind] = fitted[kind][2]
+    return Cubature(fitted["edges"][0], fitted["faces"][0], fitted["hinges"][0],
+                    fitted["edges"][1], fitted["faces"][1], fitted["hinges"][1], errors)

@@ -1,0 +1,194 @@
+"""Reduced-order flow (paper, section 6) against the full-order flow, and its building blocks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from shapes import bending_block, bent_mesh_sequence, sample_mesh
+
+from mocapclean.energy import MeshTopology, combine_targets, rest_targets
+from mocapclean.errors import InputError
+from mocapclean.flow.curve import segment_energies
+from mocapclean.flow.flow import smoothing_flow
+from mocapclean.flow.solver import SymmetricTerms
+from mocapclean.reduce.ghost import ghost_mesh
+from mocapclean.reduce.model import ReducedModel
+from mocapclean.reduce.subspace import augmentation, pca_subspace
+
+
+def _diagonal(points):
+    return float(np.linalg.norm(np.ptp(points[0], axis=0)))
+
+
+def _registered_error(a, b):
+    """Largest vertex distance per frame after the best rigid fit (the energy is rigid-invariant,
+    so the averages are defined up to a rigid motion; the paper registers shapes the same way)."""
+    a = a - a.mean(axis=1, keepdims=True)
+    b = b - b.mean(axis=1, keepdims=True)
+    U, _, Vt = np.linalg.svd(np.einsum("tni,tnj->tij", a, b))
+    U[:, :, -1] *= np.sign(np.linalg.det(U @ Vt))[:, None]
+    return np.linalg.norm(a @ (U @ Vt) - b, axis=2).max(axis=1)
+
+
+def _length(points, topology):
+    return float(np.sqrt(segment_energies(points, topology.elements)).sum())
+
+
+@pytest.fixture(scope="module")
+def block():
+    return bending_block(31)
+
+
+@pytest.fixture(scope="module")
+def cow():
+    V, F = sample_mesh()
+    return bent_mesh_sequence(V, F, 22)
+
+
+@pytest.fixture(scope="module")
+def small_cow():
+    """The scanned cow coarsened to ~700 vertices, so the full-order oracle stays affordable."""
+    V, F = sample_mesh()
+    coarse = ghost_mesh(V, MeshTopology.from_triangles(F, len(V)), target_vertices=700)
+    return bent_mesh_sequence(V[coarse.vertices], coarse.topology.faces, 20)
+
+
+def test_subspace_represents_every_frame_exactly(block):
+    points, _ = block
+    subspace = pca_subspace(points)
+    assert 10 <= subspace.dim <= 30
+    U = subspace.basis
+    assert np.allclose(U.T @ U, np.eye(subspace.dim), atol=1e-12)
+    e = augmentation(subspace, points).reshape(len(points), -1)
+    assert np.abs(e @ U).max() < 1e-12
+    model = ReducedModel(topology=block[1], subspace=subspace, ghost=ghost_mesh(subspace.reference, block[1]), cubature=None)
+    solver = model.solver_for(points)
+    assert solver.dim == subspace.dim + 1
+    assert np.abs(solver.decode(solver.encode(points)) - points).max() < 1e-9 * _diagonal(points)
+    shared = ReducedModel(block[1], subspace, model.ghost, None, augment=False).solver_for(points)
+    assert shared.dim == subspace.dim
+
+
+def test_ghost_is_a_subset_and_the_restricted_basis_matches(cow):
+    points, topology = cow
+    model = ReducedModel.from_curve(points, topology, ghost_vertices=1000)
+    ghost = model.ghost
+    assert 900 <= ghost.n_vertices <= 1100 and ghost.n_vertices < topology.n_vertices
+    assert np.all(np.diff(ghost.vertices) > 0) and ghost.vertices[-1] < topology.n_vertices
+    assert len(ghost.topology.nonmanifold_edges) == 0
+    assert np.array_equal(np.unique(ghost.topology.faces), np.arange(ghost.n_vertices))
+    solver = model.solver_for(points)
+    # Same reduced coordinates on both meshes: the ghost positions are the fine ones at its vertices.
+    states = solver.encode(points) + 0.01 * np.random.default_rng(1).standard_normal((len(points), solver.dim))
+    assert np.abs(solver.positions(states) - solver.decode(states)[:, ghost.vertices]).max() < 1e-12
+
+
+def test_small_meshes_are_their_own_ghost(block):
+    points, topology = block
+    ghost = ghost_mesh(points[0], topology, target_vertices=1250)
+    assert ghost.topology is topology and np.array_equal(ghost.vertices, np.arange(topology.n_vertices))
+
+
+def _compare(points, topology, model, steps):
+    reduced = smoothing_flow(points, topology=topology, solver=model.solver_for(points), steps=steps, tau=0.5)
+    full = smoothing_flow(points, topology=topology, steps=steps, tau=0.5)
+    assert reduced.converged.all() and full.converged.all()
+    length_full = _length(full.points, topology)
+    # The flow must have moved the curve, or the comparison says nothing.
+    assert _length(points, topology) - length_full > 1e-3 * length_full
+    assert abs(_length(reduced.points, topology) - length_full) < 1e-3 * length_full
+    assert _registered_error(reduced.points, full.points).max() < 1e-3 * _diagonal(points)
+
+
+def test_reduced_flow_matches_full_order_on_the_bending_block(block):
+    points, topology = block
+    _compare(points, topology, ReducedModel.from_curve(points, topology), steps=2)
+
+
+@pytest.mark.slow
+def test_reduced_flow_on_a_ghost_matches_full_order_on_a_scanned_mesh(small_cow):
+    points, topology = small_cow
+    model = ReducedModel.from_curve(points, topology, ghost_vertices=300)
+    assert model.ghost.n_vertices < 0.5 * topology.n_vertices
+    _compare(points, topology, model, steps=1)
+
+
+def test_geodesic_energy_decreases_monotonically(block):
+    points, topology = block
+    solver = ReducedModel.from_curve(points, topology).solver_for(points)
+    result = smoothing_flow(points, topology=topology, solver=solver, steps=5, tau=0.2)
+    energy = result.history["geodesic_energy"]
+    assert np.all(np.diff(energy) < 0)
+
+
+def test_symmetric_average_is_stationary(block):
+    points, topology = block
+    solver = ReducedModel.from_curve(points, topology).solver_for(points)
+    states = solver.encode(points)
+    X = solver.positions(states)
+    frames = np.arange(1, len(points) - 1)
+    neighbours = np.stack([frames - 1, frames, frames + 1], axis=1)
+    weights = np.tile([0.25, 0.5, 0.25], (frames.size, 1))
+    targets = combine_targets(rest_targets(X, solver.elements).take(neighbours), weights)
+    symmetric = SymmetricTerms(X[neighbours], weights)
+    result = solver.minimize(targets, states[frames], frames=frames, symmetric=symmetric)
+    assert result.converged.all()
+    # Central differences of the objective in reduced coordinates vanish at the solution.
+    h = 1e-6
+    energy = lambda q: solver._energy(solver.positions(q, frames), targets, symmetric)  # noqa: E731
+    slopes = np.stack([(energy(result.states + h * np.eye(solver.dim)[i]) - energy(result.states - h * np.eye(solver.dim)[i])) / (2 * h)
+                       for i in range(solver.dim)], axis=1)
+    start = np.stack([(energy(states[frames] + h * np.eye(solver.dim)[i]) - energy(states[frames] - h * np.eye(solver.dim)[i])) / (2 * h)
+                      for i in range(solver.dim)], axis=1)
+    assert np.abs(slopes).max() < 1e-4 * np.abs(start).max()
+    assert np.all(energy(result.states) < energy(states[frames]))
+
+
+def test_bfgs_reaches_the_newton_solution(block):
+    points, topology = block
+    model = ReducedModel.from_curve(points, topology)
+    newton = smoothing_flow(points, topology=topology, solver=model.solver_for(points), steps=1)
+    bfgs = smoothing_flow(points, topology=topology, solver=model.solver_for(points, method="bfgs"), steps=1)
+    assert bfgs.converged.all()
+    assert np.abs(bfgs.points - newton.points).max() < 1e-5 * _diagonal(points)
+
+
+def test_cubature_flow_is_close_to_the_ghost_flow(block):
+    points, topology = block
+    ghost = ReducedModel.from_curve(points, topology)
+    cubature = ReducedModel.from_curve(points, topology, energy="cubature")
+    elements, vertices = cubature.evaluation
+    assert len(elements.hinges) < len(topology.hinges) and max(cubature.cubature.errors.values()) < 0.05
+    assert np.all(elements.hinge_weights > 0) and len(vertices) == elements.n_vertices
+    a = smoothing_flow(points, topology=topology, solver=ghost.solver_for(points), steps=2)
+    b = smoothing_flow(points, topology=topology, solver=cubature.solver_for(points), steps=2)
+    assert _registered_error(a.points, b.points).max() < 1e-2 * _diagonal(points)
+
+
+def test_asset_round_trip_and_topology_check(block, tmp_path):
+    points, topology = block
+    model = ReducedModel.from_curve(points, topology, energy="cubature")
+    path = tmp_path / "asset.npz"
+    model.save_asset(path)
+    loaded = ReducedModel.load_asset(path, topology)
+    assert np.array_equal(loaded.subspace.basis, model.subspace.basis)
+    assert np.array_equal(loaded.evaluation[1], model.evaluation[1])
+    assert loaded.parameters["energy"] == "cubature"
+    a = model.solver_for(points[:5])
+    b = loaded.solver_for(points[:5])
+    assert np.array_equal(a.encode(points[:5]), b.encode(points[:5]))
+    other = MeshTopology.from_triangles(topology.faces[:-2], topology.n_vertices)
+    with pytest.raises(InputError, match="prepared for another mesh"):
+        ReducedModel.load_asset(path, other)
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="not a readable"):
+        ReducedModel.load_asset(tmp_path / "bad.npz", topology)
+
+
+def test_solver_rejects_wrong_state_shapes(block):
+    points, topology = block
+    solver = ReducedModel.from_curve(points, topology).solver_for(points)
+    with pytest.raises(InputError):
+        solver.decode(np.zeros((3, solver.dim)))
+    with pytest.raises(InputError):
+        ReducedModel.from_curve(points, topology, energy="exact")
