@@ -5,12 +5,13 @@ A capture of ``T`` frames is cleaned in two passes over its frames, window by wi
 bounded by the window (plus the output buffer, which the writer needs whole):
 
 1. **Rigid pass.** Every frame is split into its mass-weighted best-fit rigid transform onto one
-   reference shape (the first frame) and the registered shape (:mod:`mocapclean.flow.rigid`). The
-   whole rigid trajectory (``T x 12`` numbers) is smoothed at once with ``rigid_strength``
-   (``rigid='smooth'``) or kept (``rigid='keep'``); frames held exactly by a restoring force of 1
-   keep their rigid placement too. The reduced model (a PCA subspace of the registered shapes and
-   a ghost mesh, :mod:`mocapclean.reduce`) is built once from an even sample of the frames, so all
-   windows share it.
+   reference shape (the first frame, or an asset file's reference shape) and the registered shape
+   (:mod:`mocapclean.flow.rigid`). The whole rigid trajectory (``T x 12`` numbers) is smoothed at
+   once with ``rigid_strength`` (``rigid='smooth'``) or kept (``rigid='keep'``); frames held
+   exactly by a restoring force of 1 keep their rigid placement too. The reduced model (a PCA
+   subspace of the registered shapes and a ghost mesh, :mod:`mocapclean.reduce`) is built once
+   from an even sample of the frames, or read from the asset file of ``mocapclean prepare``, so
+   all windows share it.
 2. **Flow pass.** Each window's registered shapes run through the restoring-force flow
    (:func:`mocapclean.flow.flow.smoothing_flow`), are recombined with the rigid trajectory and
    cross-faded into the output (:mod:`mocapclean.flow.windows`). A frame whose averaging problem did
@@ -30,6 +31,7 @@ displacement of the output from the input, and the convergence flag.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -79,10 +81,9 @@ class CleanModel:
     reference : (n, 3) float64
         The rigid reference shape (first frame).
     solver : {'reduced', 'full'}
-    subspace : mocapclean.reduce.subspace.Subspace or None
-        Shared PCA basis of the registered shapes (reduced solver).
-    ghost : mocapclean.reduce.ghost.GhostMesh or None
-        Evaluation mesh of the reduced solver.
+    reduced : mocapclean.reduce.model.ReducedModel or None
+        Shared PCA basis of the registered shapes and evaluation (ghost) mesh of the reduced
+        solver, built from the capture or read from an asset file; None at full order.
     tolerance : float
         Solver convergence tolerance (relative step, ``CleanConfig.solver_tol``).
     max_iterations : int
@@ -92,10 +93,19 @@ class CleanModel:
     masses: np.ndarray
     reference: np.ndarray
     solver: str
-    subspace: object = None
-    ghost: object = None
+    reduced: object = None
     tolerance: float = 1e-8
     max_iterations: int = 100
+
+    @property
+    def subspace(self):
+        """The shared basis (:class:`mocapclean.reduce.subspace.Subspace`), or None at full order."""
+        return None if self.reduced is None else self.reduced.subspace
+
+    @property
+    def ghost(self):
+        """The evaluation mesh (:class:`mocapclean.reduce.ghost.GhostMesh`), or None at full order."""
+        return None if self.reduced is None else self.reduced.ghost
 
     @property
     def n_ghost_vertices(self) -> int | None:
@@ -113,20 +123,9 @@ class CleanModel:
             from mocapclean.flow.averaging import FullOrderSolver
 
             return FullOrderSolver(self.topology, tolerance=self.tolerance, max_iterations=self.max_iterations)
-        from mocapclean.reduce.solver import ReducedSolver
-        from mocapclean.reduce.subspace import augmentation
-
         # Augmentation vectors are per frame (each frame's own residual outside the shared
         # basis), so a window's solver equals the rows of a whole-capture solver.
-        return ReducedSolver(
-            self.ghost.topology.elements,
-            self.ghost.vertices,
-            self.subspace.reference,
-            self.subspace.basis,
-            augmentation(self.subspace, shapes),
-            tolerance=self.tolerance,
-            max_iterations=self.max_iterations,
-        )
+        return self.reduced.solver_for(shapes, tolerance=self.tolerance, max_iterations=self.max_iterations)
 
 
 @dataclass(frozen=True, eq=False)
@@ -275,32 +274,66 @@ def curve_metrics(points: np.ndarray, topology: MeshTopology, *, first: int, sto
     return FrameMetrics(energy, energy_back, gradient)
 
 
-def build_model(sample_shapes: np.ndarray, topology: MeshTopology, config: CleanConfig, *, reference: np.ndarray,
-                masses: np.ndarray, solver: str = "reduced") -> CleanModel:
-    """The model all windows share, from registered shapes sampled over the capture.
+def build_model(sample_shapes: np.ndarray | None, topology: MeshTopology, config: CleanConfig, *,
+                reference: np.ndarray | None = None, masses: np.ndarray | None = None, solver: str = "reduced",
+                asset=None, label: str = "") -> CleanModel:
+    """The model all windows share: from registered shapes sampled over the capture, or an asset file.
 
     Parameters
     ----------
-    sample_shapes : (S, n, 3) float array
-        Registered (rigidly aligned) shapes of an even sample of the capture's frames.
+    sample_shapes : (S, n, 3) float array or None
+        Registered (rigidly aligned) shapes of an even sample of the capture's frames (reduced
+        solver without ``asset``; unused otherwise).
     topology : MeshTopology
     config : CleanConfig
         ``subspace_variance``, ``subspace_min/max``, ``ghost_vertices``, ``solver_tol``, ``solver_max_iter``.
-    reference : (n, 3) float array
-        Rigid reference shape.
-    masses : (n,) float array
+    reference : (n, 3) float array, optional
+        Rigid reference shape (required without ``asset``).
+    masses : (n,) float array, optional
+        Lumped vertex masses of ``reference`` (required without ``asset``).
     solver : {'reduced', 'full'}
+    asset : path-like, optional
+        An asset file written by ``mocapclean prepare`` for this mesh: its subspace and ghost mesh
+        are reused (the sample and the config's subspace and ghost sizes are not). Its reference
+        shape becomes the rigid reference, so that the capture is registered into the frame its
+        basis was built in; per-frame augmentation keeps every frame exactly representable.
+    label : str
+        Prefix of messages (the prim).
 
     Returns
     -------
     CleanModel
+
+    Raises
+    ------
+    InputError
+        An unknown solver; an asset with the full-order solver, unreadable, prepared for another
+        mesh (topology fingerprint) or without per-frame augmentation.
     """
     if solver not in SOLVERS:
         raise InputError(f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
-    common = dict(topology=topology, masses=masses, reference=reference, solver=solver,
-                  tolerance=config.solver_tol, max_iterations=config.solver_max_iter)
+    prefix = f"{label}: " if label else ""
+    if asset is not None and solver != "reduced":
+        raise InputError(f"{prefix}{asset}: an asset file holds a reduced model; it cannot be used with the {solver} solver")
+    if asset is None and (reference is None or masses is None):
+        raise ValueError("reference and masses are required without an asset")
+    common = dict(topology=topology, solver=solver, tolerance=config.solver_tol, max_iterations=config.solver_max_iter)
     if solver == "full":
-        return CleanModel(**common)
+        return CleanModel(**common, masses=masses, reference=reference)
+    from mocapclean.reduce.model import ReducedModel
+
+    if asset is not None:
+        try:
+            reduced = ReducedModel.load_asset(asset, topology)
+        except InputError as error:
+            raise InputError(f"{prefix}{error}") from None
+        if not reduced.augment:
+            raise InputError(f"{prefix}{asset}: prepared without per-frame augmentation, which cleaning needs so that "
+                             "every frame stays exactly representable")
+        reference = reduced.subspace.reference
+        masses = vertex_masses(reference, topology.faces)
+        reduced = dataclasses.replace(reduced, subspace=_without_rigid_modes(reduced.subspace, masses))
+        return CleanModel(**common, masses=masses, reference=reference, reduced=reduced)
     from mocapclean.reduce.ghost import ghost_mesh
     from mocapclean.reduce.subspace import pca_subspace
 
@@ -308,7 +341,33 @@ def build_model(sample_shapes: np.ndarray, topology: MeshTopology, config: Clean
         sample_shapes, variance=config.subspace_variance, size_range=(config.subspace_min, config.subspace_max)
     )
     ghost = ghost_mesh(subspace.reference, topology, target_vertices=config.ghost_vertices)
-    return CleanModel(**common, subspace=subspace, ghost=ghost)
+    parameters = dict(ghost_vertices=config.ghost_vertices, variance=config.subspace_variance, energy="ghost", augment=True,
+                      frames=int(len(sample_shapes)))
+    return CleanModel(**common, masses=masses, reference=reference,
+                      reduced=ReducedModel(topology, subspace, ghost, None, augment=True, parameters=parameters))
+
+
+def _without_rigid_modes(subspace, masses: np.ndarray):
+    """The subspace with the infinitesimal rigid motions of its reference projected out of the basis.
+
+    The flow runs on registered shapes, and the energy is blind to rigid motion: basis directions
+    that move the reference rigidly (an asset prepared from unregistered captures, or the flow
+    tangents of a coarse curve, has them) are null directions of every reduced Hessian, in which
+    the Newton steps do not shrink. Per-frame augmentation keeps every frame exactly representable.
+    """
+    from mocapclean.reduce.subspace import Subspace
+
+    centred = subspace.reference - masses @ subspace.reference / masses.sum()
+    axes = np.eye(3)
+    rigid_modes = np.concatenate([np.broadcast_to(axes[:, None, :], (3, *centred.shape)),
+                                  np.cross(axes[:, None, :], centred[None])]).reshape(6, -1).T
+    modes, _ = np.linalg.qr(rigid_modes)
+    U = subspace.basis - modes @ (modes.T @ subspace.basis)
+    Q, strength, W = np.linalg.svd(U, full_matrices=False)
+    keep = strength > 1e-6
+    # Each new column carries a mix of the old ones: its singular value is their RMS in that mix.
+    sigma = np.sqrt((subspace.singular_values[:, None] ** 2 * W[keep].T ** 2).sum(axis=0))
+    return Subspace(subspace.reference, Q[:, keep], sigma, subspace.explained)
 
 
 @dataclass(frozen=True, eq=False)
@@ -382,6 +441,7 @@ def clean_frames(
     out_dtype=np.float64,
     progress=None,
     label: str = "",
+    asset=None,
 ) -> CleanResult:
     """Clean an animation whose frames are read by ranges, window by window.
 
@@ -403,7 +463,10 @@ def clean_frames(
         With ``advance(amount, message, seconds=None)`` and ``log(message)`` (e.g.
         :class:`mocapclean.cli.progress.Progress` over the frames of all meshes).
     label : str
-        Prefix of progress messages (the prim).
+        Prefix of progress and error messages (the prim).
+    asset : path-like, optional
+        Asset file of the mesh (``mocapclean prepare``): the reduced model and rigid reference are
+        read from it (:func:`build_model`), before any frame is read, instead of derived from the capture.
 
     Returns
     -------
@@ -428,15 +491,20 @@ def clean_frames(
         timings["read_s"] += time.perf_counter() - clock
         return frames
 
+    # An asset is checked against the mesh before the capture is read, and fixes the reference.
+    clock = time.perf_counter()
+    model = None if asset is None else build_model(None, topology, config, solver=solver, asset=asset, label=label)
+    timings["prepare_s"] += time.perf_counter() - clock
+
     # Pass 1: rigid trajectory and subspace sample over the whole capture, window by window.
     restore = restore_per_frame(times, config)
     restore[[0, -1]] = np.where(restore[[0, -1]] > 0.0, restore[[0, -1]], 1.0)
     sample = np.unique(np.linspace(0, T - 1, min(T, SUBSPACE_SAMPLES)).round().astype(np.int64))
     rotations, translations = np.empty((T, 3, 3)), np.empty((T, 3))
-    sample_shapes = np.empty((sample.size, n, 3)) if solver == "reduced" else None
+    sample_shapes = np.empty((sample.size, n, 3)) if solver == "reduced" and model is None else None
     low, high = np.full(3, np.inf), np.full(3, -np.inf)
     kept = None
-    reference = masses = None
+    reference, masses = (None, None) if model is None else (model.reference, model.masses)
     for w in plan:
         frames = timed_read(*w.read)
         clock = time.perf_counter()
@@ -464,7 +532,8 @@ def clean_frames(
     held = restore >= 1.0
     held[[0, -1]] = restore_per_frame(times[[0, -1]], config) >= 1.0
     smooth_r[held], smooth_t[held] = rotations[held], translations[held]
-    model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
+    if model is None:
+        model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
     timings["prepare_s"] += time.perf_counter() - clock
     if progress is not None:
         progress.log(f"{prefix}{T} frames, {len(plan)} windows, {solver} solver"
@@ -569,7 +638,7 @@ def clean_frames(
 
 
 def clean_curve(points: np.ndarray, topology: MeshTopology, config: CleanConfig, *, times: np.ndarray | None = None,
-                solver: str = "reduced", jobs: int | None = None, progress=None) -> CleanResult:
+                solver: str = "reduced", jobs: int | None = None, progress=None, asset=None) -> CleanResult:
     """Clean a mesh animation held in memory (same computation as the CLI's windowed run).
 
     Parameters
@@ -585,6 +654,8 @@ def clean_curve(points: np.ndarray, topology: MeshTopology, config: CleanConfig,
         Worker processes; default ``config.jobs``.
     progress : object, optional
         See :func:`clean_frames`.
+    asset : path-like, optional
+        See :func:`clean_frames`.
 
     Returns
     -------
@@ -598,4 +669,5 @@ def clean_curve(points: np.ndarray, topology: MeshTopology, config: CleanConfig,
     times = np.arange(points.shape[0], dtype=np.float64) if times is None else np.asarray(times, dtype=np.float64)
     if times.shape != points.shape[:1]:
         raise InputError(f"times must have shape ({points.shape[0]},), got {times.shape}")
-    return clean_frames(lambda a, b: points[a:b], times, topology, config, solver=solver, jobs=jobs, progress=progress)
+    return clean_frames(lambda a, b: points[a:b], times, topology, config, solver=solver, jobs=jobs, progress=progress,
+                        asset=asset)

@@ -17,7 +17,7 @@ from conftest import grid_mesh, make_abc_cache, make_usd_cache, wave_motion
 from shapes import bend, box_mesh
 
 from mocapclean import io
-from mocapclean.clean import clean_curve
+from mocapclean.clean import build_model, clean_curve, jitter
 from mocapclean.cli import cli
 from mocapclean.config import CleanConfig
 from mocapclean.energy import MeshTopology
@@ -264,3 +264,70 @@ def test_transition_smoothing_removes_the_velocity_corner_between_two_clips(tmp_
     # restore = 0: the ends of the frame range stay fixed.
     displacement = values("displacement_max_rel")
     assert displacement[[0, -1]].max() < 1e-9 < displacement[1:-1].min()
+
+
+def _prepare(cache, asset):
+    result = CliRunner().invoke(cli, ["prepare", str(cache), "--prim", "/World/mesh", "-o", str(asset)])
+    assert result.exit_code == 0, result.output
+    return asset
+
+
+def test_clean_with_a_prepared_asset_reuses_its_model(shot, tmp_path):
+    from mocapclean.reduce.model import ReducedModel
+
+    path, points = shot
+    asset = _prepare(path, tmp_path / "mesh.npz")
+    # The reduced solver's relative-step criterion does not reach the default 1e-8 on every frame of
+    # this 20-vertex mesh (the demo uses 1e-5 for the same reason).
+    config = tmp_path / "tolerance.toml"
+    config.write_text("solver_tol = 1e-6\n")
+    output = tmp_path / "clean.usda"
+    result = _invoke(path, "-o", output, "--asset", asset, "--config", config, "--steps", "3", "--restore", "0.3",
+                     "--rigid", "keep", "--sublayer-source", "--quiet")
+    assert result.exit_code == 0, result.output
+    summary = json.loads(output.with_suffix(".report.json").read_text())["meshes"][0]["summary"]
+    mesh = io.read_info(path).mesh("/World/mesh")
+    topology = MeshTopology.from_polygons(mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.n_vertices)
+    model = ReducedModel.load_asset(asset, topology)
+    assert summary["parameters"]["asset"] == str(asset.resolve())
+    assert summary["subspace_size"] == model.subspace.dim + 1 and summary["n_ghost_vertices"] == model.ghost.n_vertices
+    cleaned = io.read_points(output, "/World/mesh")
+    diagonal = summary["bbox_diagonal"]
+    assert jitter(cleaned, diagonal) < 0.8 * jitter(points, diagonal)
+
+
+def test_asset_keeps_every_frame_exactly_representable(shot, tmp_path):
+    from mocapclean.flow import rigid
+
+    path, points = shot
+    asset = _prepare(path, tmp_path / "mesh.npz")
+    mesh = io.read_info(path).mesh("/World/mesh")
+    topology = MeshTopology.from_polygons(mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.n_vertices)
+    model = build_model(None, topology, CleanConfig(), asset=asset)
+    # Registered onto the asset's reference shape, the frame its basis was built in.
+    np.testing.assert_array_equal(model.reference, model.subspace.reference)
+    # The flow runs on registered shapes: no basis direction translates or rotates the reference.
+    centred = model.reference - model.reference.mean(axis=0)
+    for axis in np.eye(3):
+        for motion in (np.broadcast_to(axis, centred.shape), np.cross(axis, centred)):
+            assert np.abs(model.subspace.basis.T @ motion.reshape(-1)).max() < 1e-9 * np.linalg.norm(motion)
+    shapes = rigid.split_rigid(points, masses=model.masses, reference=model.reference).shapes
+    solver = model.window_solver(shapes)
+    np.testing.assert_allclose(solver.decode(solver.encode(shapes)), shapes, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("case", ["another mesh", "full solver"])
+def test_unusable_asset_is_refused_and_nothing_is_written(shot, tmp_path, case):
+    path, _ = shot
+    if case == "another mesh":
+        rest, faces = grid_mesh(5, 3, quads=False)
+        other = make_usd_cache(tmp_path, wave_motion(rest, 6), faces, name="other.usda")
+        asset, args, message = _prepare(other, tmp_path / "other.npz"), [], "the asset was prepared for another mesh"
+    else:
+        asset, args, message = _prepare(path, tmp_path / "mesh.npz"), ["--solver", "full"], "cannot be used with the full solver"
+    output = tmp_path / "out.usda"
+    result = CliRunner().invoke(cli, ["clean", str(path), "-o", str(output), "--asset", str(asset), "--quiet", *args])
+    assert result.exit_code == 1, result.output
+    (line,) = result.stderr.splitlines()
+    assert line.startswith(f"mocapclean: error: /World/mesh: {asset}: ") and message in line
+    assert not output.exists() and not output.with_suffix(".report.json").exists()

@@ -39,6 +39,9 @@ class CleanCommand:
     report : pathlib.Path or None
         The JSON report; default next to the output (``OUTPUT`` with ``.report.json``).
     solver : {'reduced', 'full'}
+    asset : pathlib.Path or None
+        Asset file of ``mocapclean prepare`` whose reduced model every mesh uses (its topology
+        must match each cleaned mesh's: name the mesh with ``prims`` in a cache of several).
     quiet : bool
         No progress on stderr.
     command_line : tuple of str
@@ -51,6 +54,7 @@ class CleanCommand:
     prims: tuple[str, ...] = ()
     report: Path | None = None
     solver: str = "reduced"
+    asset: Path | None = None
     quiet: bool = False
     command_line: tuple[str, ...] = ()
 
@@ -77,6 +81,8 @@ class CleanCommand:
 @click.option("--rigid", type=click.Choice(["keep", "smooth"]), default=None, help="Keep or smooth the rigid (whole-body) motion.")
 @click.option("--solver", type=click.Choice(["reduced", "full"]), default="reduced", show_default=True,
               help="Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).")
+@click.option("--asset", "asset", type=click.Path(path_type=Path, dir_okay=False), default=None,
+              help="Reuse the subspace and ghost mesh of this asset file (mocapclean prepare) instead of deriving them.")
 @click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="JSON QA report; default OUTPUT with .report.json.")
 @click.option("--sublayer-source", "sublayer_source", is_flag=True, default=None,
@@ -84,7 +90,7 @@ class CleanCommand:
 @click.option("--jobs", type=int, default=None, metavar="N", help="Worker processes for windows.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def command(input_path: Path, output: Path, prims, config_path, frames, steps, tau, restore, pin_frames, window, overlap,
-            rigid, solver, report_path, sublayer_source, jobs, quiet) -> None:
+            rigid, solver, asset, report_path, sublayer_source, jobs, quiet) -> None:
     """Clean the motion of the animated meshes of INPUT and write the cleaned layer to OUTPUT.
 
     Exit codes: 0 success, 1 bad input or failure (nothing written), 2 usage error,
@@ -95,7 +101,7 @@ def command(input_path: Path, output: Path, prims, config_path, frames, steps, t
     toml = load_config(config_path) if config_path is not None else None
     config = resolve_config(CleanConfig(), toml, options, config_path=config_path)
     run(CleanCommand(input=input_path, output=output, config=config, prims=tuple(prims), report=report_path,
-                     solver=solver, quiet=quiet, command_line=("mocapclean", *sys.argv[1:])))
+                     solver=solver, asset=asset, quiet=quiet, command_line=("mocapclean", *sys.argv[1:])))
 
 
 def run(job: CleanCommand, *, progress_stream=None) -> dict:
@@ -141,17 +147,17 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
             def read(start, stop, mesh=mesh, times=times):
                 return io.read_points(job.input, mesh.prim, times[start:stop], n_vertices=mesh.n_vertices)
 
-            results[mesh.prim] = (times, clean_frames(read, times, topology, config, solver=job.solver,
+            results[mesh.prim] = (times, clean_frames(read, times, topology, config, solver=job.solver, asset=job.asset,
                                                       out_dtype=np.float32, progress=progress, label=mesh.prim))
         clock = time.perf_counter()
-        provenance = {**config.to_dict(), "solver": job.solver}
+        provenance = _parameters(job)
         io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},
                          provenance=provenance, sublayer_source=config.sublayer_source,
                          **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
         write_s = time.perf_counter() - clock
         progress.log(f"wrote {job.output} in {write_s:.1f}s")
 
-    parameters = {**config.to_dict(), "solver": job.solver}
+    parameters = _parameters(job)
     mesh_reports = [_mesh_report(prim, times, result, parameters, write_s / len(results)) for prim, (times, result) in results.items()]
     report = report_json.build_report(
         meshes=mesh_reports, command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
@@ -162,6 +168,12 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
     if violations:
         raise QualityWarning(f"outputs written ({job.output}, {report_path}), but: " + "; ".join(violations))
     return report
+
+
+def _parameters(job: CleanCommand) -> dict:
+    """The effective parameters echoed in the layer and the report: config, solver, asset file."""
+    asset = {} if job.asset is None else {"asset": str(job.asset.resolve())}
+    return {**job.config.to_dict(), "solver": job.solver, **asset}
 
 
 def _selected_times(mesh, config: CleanConfig, path: Path) -> np.ndarray:
