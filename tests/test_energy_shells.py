@@ -235,7 +235,7 @@ def _hinge(rest_angle, angle):
     return shape(rest_angle), shape(angle), np.array([[0, 1, 2], [1, 0, 3]])
 
 
-@pytest.mark.parametrize("rest_angle, angle", [(0.0, 0.4), (0.0, -0.4), (0.5, 1.7), (-1.0, 2.5)])
+@pytest.mark.parametrize("rest_angle, angle", [(0.0, 0.4), (0.0, -0.4), (0.5, 1.7), (-1.0, 2.0)])
 def test_folding_a_hinge_gives_exactly_the_bending_term(rest_angle, angle):
     rest, deformed, F = _hinge(rest_angle, angle)
     elements = MeshTopology.from_triangles(F).elements

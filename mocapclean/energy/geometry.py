@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "angle_difference",
     "edge_lengths",
     "triangle_areas",
     "dihedral_angles",
@@ -45,6 +46,17 @@ _HESSIAN_TINY = 1e-100
 # Elements per chunk of the forward-mode Hessians, whose dual temporaries hold 3p values per element.
 _HESSIAN_CHUNK = 2048
 
+
+
+def angle_difference(theta: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``theta - target`` wrapped to ``[-pi, pi)``.
+
+    Dihedral angles live on a circle: a nearly folded hinge (``|theta|`` near ``pi``, as at the
+    tip of a horn or an ear of a scanned mesh) crosses from ``pi`` to ``-pi`` under a small
+    deformation, and the plain difference would jump by ``2 pi``. Bending energies use this
+    difference, which is continuous for every deformation of less than half a turn.
+    """
+    return np.remainder(theta - target + np.pi, 2.0 * np.pi) - np.pi
 
 def _coordinates(X: np.ndarray) -> np.ndarray:
     """Components-first copy ``(3, ..., n)`` of positions ``(..., n, 3)``.

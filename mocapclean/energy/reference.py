@@ -177,7 +177,12 @@ _FEATURE = {2: _length, 3: _area, 4: _angle}
 
 
 def _element_energy(points, stiffness, target):
-    return stiffness * (_FEATURE[len(points)](*points) - target) ** 2
+    difference = _FEATURE[len(points)](*points) - target
+    if len(points) == 4:
+        # Angles differ modulo a full turn: take the difference nearest zero (a real shift, so
+        # complex steps pass through).
+        difference = difference - 2.0 * math.pi * math.floor(difference.real / (2.0 * math.pi) + 0.5)
+    return stiffness * difference**2
 
 
 def _points(X):

@@ -230,7 +230,9 @@ def combine_targets(targets: ElasticTargets, weights: np.ndarray) -> ElasticTarg
 
     aL, tL, cL = collapse(targets.length_stiffness, targets.length_target)
     aA, tA, cA = collapse(targets.area_stiffness, targets.area_target)
-    aB, tB, cB = collapse(targets.bend_stiffness, targets.bend_target)
+    # Angles are averaged on the circle's cover nearest the first example's (see angle_difference).
+    first = targets.bend_target[..., :1, :]
+    aB, tB, cB = collapse(targets.bend_stiffness, first + geo.angle_difference(targets.bend_target, first))
     constant = (w * targets.constant).sum(axis=-1) + cL + cA + cB
     return ElasticTargets(aL, tL, aA, tA, aB, tB, constant, targets.floored.max(axis=-1))
 
@@ -272,7 +274,7 @@ def _energy(L, A, theta, targets: ElasticTargets) -> np.ndarray:
     return (
         (targets.length_stiffness * (L - targets.length_target) ** 2).sum(-1)
         + (targets.area_stiffness * (A - targets.area_target) ** 2).sum(-1)
-        + (targets.bend_stiffness * (theta - targets.bend_target) ** 2).sum(-1)
+        + (targets.bend_stiffness * geo.angle_difference(theta, targets.bend_target) ** 2).sum(-1)
     )
 
 
@@ -304,7 +306,7 @@ def _energy_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTarget
         (targets.length_stiffness, targets.area_stiffness, targets.bend_stiffness),
         (targets.length_target, targets.area_target, targets.bend_target),
     ):
-        residual = value - target
+        residual = geo.angle_difference(value, target) if kind == "hinges" else value - target
         weighted = stiffness * residual
         energy = energy + (weighted * residual).sum(-1)
         local = geo._stack(rows)
@@ -346,12 +348,15 @@ def _outer(g: np.ndarray) -> np.ndarray:
     return flat[..., :, None] * flat[..., None, :]
 
 
-def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, gauss_newton: bool = False) -> sp.csr_matrix:
+def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, gauss_newton: bool = False,
+                    projected: bool = False) -> sp.csr_matrix:
     """Sparse Hessian of :func:`targets_energy` by the shape, for shapes ``(..., n, 3)``.
 
     Returns a ``(3 n B, 3 n B)`` CSR matrix for ``B`` shapes in the batch (block diagonal, blocks
     in batch order; coordinates ordered ``x0, y0, z0, x1, ...``). ``gauss_newton=True`` keeps only
-    the positive semi-definite part ``2 a grad f grad f^T``.
+    the positive semi-definite part ``2 a grad f grad f^T``; ``projected=True`` keeps the exact
+    Hessian of every element but clamps its negative eigenvalues to zero (a positive semi-definite
+    matrix that equals the Hessian wherever the elements are convex, as near a minimum).
     """
     X = np.asarray(X, dtype=np.float64)
     pattern = _hessian_pattern(elements)
@@ -365,7 +370,11 @@ def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets
     ):
         local = _outer(geo._stack(rows))
         if not gauss_newton:
-            local = local + (value - target)[..., None, None] * second(X, index)
+            residual = geo.angle_difference(value, target) if index is elements.hinges else value - target
+            local = local + residual[..., None, None] * second(X, index)
+            if projected:
+                eigenvalues, vectors = np.linalg.eigh(local)
+                local = (vectors * np.maximum(eigenvalues, 0.0)[..., None, :]) @ np.swapaxes(vectors, -1, -2)
         # The batch shape is that of the product: targets of one rest shape broadcast over many shapes.
         weighted = (2.0 * stiffness)[..., None, None] * local
         parts.append(weighted.reshape(weighted.shape[:-3] + (-1,)))
@@ -451,7 +460,7 @@ def _rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet,
     a1, da1 = geo._triangle_area_rows([x0, x1, x2])
     a2, da2 = geo._triangle_area_rows([x1, x0, x3])
     S_div, low_S = _floored(a1 + a2, m.floor)
-    r = theta_def - theta
+    r = geo.angle_difference(theta_def, theta)
     kw = m.k_bending * elements.hinge_weights * 3.0
     dE_dtheta = -2.0 * kw * hl**2 / S_div * r
     dE_dl = 2.0 * kw * hl / S_div * r**2

@@ -14,8 +14,10 @@ or, symmetrically, :math:`\operatorname{argmin}_y \sum_j w_j (E(y_j, y) + E(y, y
 Newton steps on the block-diagonal sparse Hessian, a backtracking line search per problem that
 treats non-finite energies (steps into inverted or collapsed triangles) as too long, and a small
 Levenberg-Marquardt shift that removes the six rigid motions, along which the objective is flat
-(the gradient has no rigid component, so the shift only makes the system definite). Where the
-exact Hessian is indefinite and gives no descent direction, the Gauss-Newton Hessian is used. For
+(the gradient has no rigid component, so the shift only makes the system definite). Far from the
+minimum (noisy examples, large deformations) the exact Hessian is indefinite, so every element's
+Hessian is clamped to its positive semi-definite part ("projected Newton"): the direction is always
+one of descent and of sensible length, and near the minimum it is Newton's. For
 the symmetric terms, whose unknown is the rest shape, the Hessian is approximated by that of the
 asymmetric terms (they agree where the examples meet, see the proof of Lemma 2).
 """
@@ -100,6 +102,7 @@ class FullOrderSolver:
         stalled = np.zeros(batch, dtype=bool)
         iterations = np.zeros(batch, dtype=np.int64)
         hessian_factor = 2.0 if symmetric is not None else 1.0
+        damping = np.full(batch, 1e-8)
         for _ in range(self.max_iterations):
             active = np.flatnonzero(~converged & ~stalled)
             if active.size == 0:
@@ -108,7 +111,11 @@ class FullOrderSolver:
             sub_sym = None if symmetric is None else SymmetricTerms(symmetric.positions[active], symmetric.weights[active])
             Ya = Y[active]
             energy, grad = self._objective(Ya, sub_targets, sub_sym, gradient=True)
-            step = self._newton_step(Ya, sub_targets, grad, hessian_factor)
+            step = self._newton_step(Ya, sub_targets, grad, hessian_factor, damping[active])
+            # A step never moves a vertex by more than a tenth of the shape's size: beyond that the
+            # quadratic model says nothing (noisy examples have nearly flat directions).
+            longest = np.abs(step).max(axis=(1, 2))
+            step *= np.minimum(1.0, 0.1 * scale[active] / np.maximum(longest, np.finfo(float).tiny))[:, None, None]
             slope = np.einsum("bnc,bnc->b", grad, step)
             alpha = np.ones(active.size)
             accepted = np.zeros(active.size, dtype=bool)
@@ -123,6 +130,8 @@ class FullOrderSolver:
                     break
                 alpha = np.where(accepted, alpha, 0.5 * alpha)
             iterations[active] += 1
+            # Levenberg-Marquardt: more damping after a shortened step, less after a full one.
+            damping[active] = np.clip(np.where(alpha < 1.0, damping[active] * 10.0, damping[active] * 0.1), 1e-10, 1e2)
             moved = np.abs(step).max(axis=(1, 2)) <= self.tolerance * scale[active]
             # A problem whose full Newton step is below tolerance has converged; one whose line search
             # failed cannot improve further and is left as not converged.
@@ -130,26 +139,14 @@ class FullOrderSolver:
             stalled[active] = ~accepted & ~converged[active]
         return AverageResult(Y, converged, iterations)
 
-    def _newton_step(self, Y, targets, grad, hessian_factor):
-        """Newton directions ``(B, n, 3)``; Gauss-Newton where the exact Hessian gives no descent."""
+    def _newton_step(self, Y, targets, grad, hessian_factor, damping):
+        """Projected-Newton directions ``(B, n, 3)``: element Hessians clamped to be positive semi-definite,
+        the diagonal shifted by ``damping`` ``(B,)`` times its mean."""
         batch = Y.shape[0]
-        rhs = -grad.reshape(-1)
-        step = None
-        for gauss_newton in (False, True):
-            H = hessian_factor * targets_hessian(Y, self.elements, targets, gauss_newton=gauss_newton)
-            diagonal = H.diagonal()
-            shift = 1e-8 * np.abs(diagonal).reshape(batch, -1).mean(axis=1)
-            H = H + sp.diags(np.repeat(shift, Y.shape[1] * 3))
-            candidate = spla.spsolve(H.tocsc(), rhs).reshape(Y.shape)
-            if step is None:
-                step = candidate
-            else:
-                step = np.where(bad[:, None, None], candidate, step)
-            bad = ~(np.einsum("bnc,bnc->b", grad, step) < 0) & (np.abs(grad).max(axis=(1, 2)) > 0)
-            if not bad.any():
-                break
-        return step
-
+        H = hessian_factor * targets_hessian(Y, self.elements, targets, projected=True)
+        shift = damping * np.abs(H.diagonal()).reshape(batch, -1).mean(axis=1)
+        H = H + sp.diags(np.repeat(shift, Y.shape[1] * 3))
+        return spla.spsolve(H.tocsc(), -grad.reshape(-1)).reshape(Y.shape)
 
 def elastic_average(examples: np.ndarray, weights: np.ndarray, *, topology: MeshTopology, init: np.ndarray | None = None,
                     averaging: str = "asymmetric", material: ShellsMaterial = DEFAULT_MATERIAL,
