@@ -13,15 +13,14 @@ reduced gradient and the Gauss-Newton reduced Hessian come from the per-element 
     g = \sum_k 2 a_k (f_k - f^*_k) J_k^T \nabla f_k, \qquad
     H = \sum_k 2 a_k (J_k^T \nabla f_k)(J_k^T \nabla f_k)^T,
 
-batched over all frames of a step: a ``(T, r, r)`` stack of small dense systems. The averaging
-problems of a step are independent (each frame is averaged from the previous iterate), so Newton
-runs on all frames at once, with a per-frame backtracking line search that treats a non-finite
-energy (a step into a degenerate triangle) as too long, and a Levenberg-Marquardt shift for the
-directions along which the reduced energy is flat (rigid motions inside the subspace, frames with
-no augmentation vector).
+batched over all frames of a step: a ``(T, r, r)`` stack of small dense systems (the hinges' term
+exact, see :meth:`ReducedSolver._derivatives`). The averaging problems of a step are independent
+(each frame is averaged from the previous iterate), so Levenberg-Marquardt runs on all frames at
+once, each with its own damping (see :meth:`ReducedSolver.minimize`); a non-finite trial energy (a
+step into a degenerate triangle) counts as a rejected step.
 
 ``method='bfgs'`` is the paper's scheme: BFGS on the reduced gradient, warm-started with the
-inverse Gauss-Newton Hessian at the initial state. It needs no Hessian after the first iteration
+Hessian at the initial state. It needs no Hessian after the first iteration
 but more iterations; see the README for the measured comparison.
 """
 
@@ -43,6 +42,13 @@ _FEATURES = {
     "faces": (geo.triangle_area_gradients, "area"),
     "hinges": (geo.dihedral_angle_gradients, "bend"),
 }
+_VALUES = {"edges": geo.edge_lengths, "faces": geo.triangle_areas, "hinges": geo.dihedral_angles}
+#: Trial steps per iteration before a frame is reported as stalled.
+_TRIALS = 40
+#: Initial (and least after a rejection) Levenberg-Marquardt parameter, relative to the largest curvature.
+_DAMPING_START = 1e-6
+#: Hinges times frames per chunk of the hinge Hessians (about 80 MB of 12 x 12 blocks).
+_HINGE_CHUNK = 1 << 16
 
 
 
@@ -157,8 +163,13 @@ class ReducedSolver:
     # -- energy -------------------------------------------------------------------------------
 
     def _energy(self, X, targets, symmetric):
-        """Objective ``(B,)`` without the targets' constant (for line searches)."""
-        energy = targets_energy(X, self.elements, targets, constant=False)
+        """Objective ``(B,)`` without the targets' constant (for the step tests)."""
+        energy = 0.0
+        for kind in _KINDS:
+            index = getattr(self.elements, kind)
+            name = _FEATURES[kind][1]
+            residual = _residual(kind, _VALUES[kind](X, index), getattr(targets, f"{name}_target"))
+            energy = energy + (getattr(targets, f"{name}_stiffness") * residual**2).sum(axis=-1)
         if symmetric is not None:
             energy = energy + self._symmetric_energy(X, symmetric)
         return energy
@@ -178,9 +189,17 @@ class ReducedSolver:
         return np.concatenate([g, np.einsum("bi,bi->b", flat, aug)[:, None]], axis=1)
 
     def _derivatives(self, X, targets, symmetric, frames, *, hessian: bool):
-        """Objective ``(B,)`` (no constant), reduced gradient ``(B, r)`` and Gauss-Newton Hessian ``(B, r, r)``."""
+        """Objective ``(B,)`` (no constant), its rounding level ``(B,)``, reduced gradient ``(B, r)``
+        and reduced Hessian ``(B, r, r)`` (or None).
+
+        The Hessian is Gauss-Newton for edges and triangles and exact for hinges: on noisy frames
+        the angle residuals reach radians, where the dropped term ``r_k J^T (d2 theta_k) J``
+        is as large as the Gauss-Newton one and Gauss-Newton converges only linearly (measured on
+        the demo capture: rate 0.76 per iteration, 30 iterations short of 1e-5).
+        """
         B, r = len(X), self.dim
         energy = np.zeros(B)
+        magnitude = np.zeros(B)
         grad = np.zeros((B, r))
         H = np.zeros((B, r, r)) if hessian else None
         for kind in _KINDS:
@@ -190,17 +209,21 @@ class ReducedSolver:
             features, name = _FEATURES[kind]
             value, local = features(X, index)
             stiffness = getattr(targets, f"{name}_stiffness")
-            residual = value - getattr(targets, f"{name}_target")
+            residual = _residual(kind, value, getattr(targets, f"{name}_target"))
             energy += (stiffness * residual**2).sum(axis=-1)
+            magnitude += (stiffness * value**2).sum(axis=-1)
             local = local.reshape(B, len(index), -1)  # (B, k, 3p)
             # (k, B, 3p) @ (k, 3p, d): one small product per element, batched over frames.
             G = np.matmul(local.transpose(1, 0, 2), self._jacobian[kind]).transpose(1, 0, 2)  # (B, k, d)
             if self._augmentation is not None:
                 aug = np.einsum("bkc,bkc->bk", local, self._aug_jacobian[kind][frames])
                 G = np.concatenate([G, aug[..., None]], axis=-1)
-            grad += np.einsum("bk,bkr->br", 2.0 * stiffness * residual, G)
+            coefficient = 2.0 * stiffness * residual
+            grad += np.matmul(coefficient[:, None, :], G)[:, 0]
             if hessian:
-                H += np.einsum("bkr,bks->brs", (2.0 * stiffness)[..., None] * G, G, optimize=True)
+                H += np.matmul(((2.0 * stiffness)[..., None] * G).transpose(0, 2, 1), G)
+                if kind == "hinges":
+                    H += self._hinge_curvature(X, index, coefficient, frames)
         if symmetric is not None:
             energy += self._symmetric_energy(X, symmetric)
             rest_grad = shells_rest_gradient(X[:, None], symmetric.positions, self.elements, self.material)
@@ -209,7 +232,36 @@ class ReducedSolver:
                 # d1d1 E(y, y_j) ~ d2d2 E(y_j, y) where y ~ y_j (proof of Lemma 2): the symmetric
                 # terms double the Hessian of the asymmetric ones, whose examples they share.
                 H *= 2.0
-        return energy, grad, H
+        # Every feature carries a relative rounding error ~eps, so the objective is known to about
+        # eps * sum 2 a |r| |f| <= 2 eps sqrt(E * sum a f^2) (Cauchy-Schwarz); a factor for the
+        # several operations behind each feature.
+        rounding = 64.0 * np.finfo(float).eps * (np.sqrt(energy * magnitude) + np.abs(energy))
+        return energy, rounding, grad, H
+
+    def _hinge_curvature(self, X, index, coefficient, frames):
+        """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)``, in chunks of frames (bounded memory)."""
+        B, k, r = len(X), len(index), self.dim
+        J = self._jacobian["hinges"]  # (k, 12, d)
+        d = J.shape[-1]
+        out = np.zeros((B, r, r))
+        size = max(1, _HINGE_CHUNK // k)
+        for start in range(0, B, size):
+            part = slice(start, start + size)
+            hess = geo.dihedral_angle_hessians(X[part], index)  # (b, k, 12, 12)
+            hess *= coefficient[part, :, None, None]
+            b = len(hess)
+            # Per hinge (b * 12, 12) @ (12, d), then per frame (d, 12 k) @ (12 k, d): two BLAS products.
+            HJ = np.matmul(hess.transpose(1, 0, 2, 3).reshape(k, b * 12, 12), J)
+            HJ = HJ.reshape(k, b, 12, d).transpose(1, 0, 2, 3).reshape(b, k * 12, d)
+            out[part, :d, :d] = np.matmul(J.reshape(k * 12, d).T, HJ)
+            if self._augmentation is not None:
+                a = self._aug_jacobian["hinges"][frames[part]]  # (b, k, 12)
+                Ha = np.matmul(hess, a[..., None])[..., 0]
+                cross = np.matmul(Ha.reshape(b, 1, k * 12), J.reshape(k * 12, d))[:, 0]
+                out[part, :d, -1] = cross
+                out[part, -1, :d] = cross
+                out[part, -1, -1] = np.einsum("bkc,bkc->b", a, Ha)
+        return out
 
     # -- minimization -------------------------------------------------------------------------
 
@@ -222,6 +274,16 @@ class ReducedSolver:
         symmetric: SymmetricTerms | None = None,
     ) -> AverageResult:
         """Minimize the energy ``targets[b]`` (+ symmetric terms) of frame ``frames[b]`` from ``init[b]``.
+
+        Levenberg-Marquardt on the model Hessian (Newton: :meth:`_derivatives`; BFGS: Gauss-Newton
+        at the start, then BFGS updates), per frame: the step solves ``(H + mu I) d = -g`` through
+        one eigendecomposition of ``H`` per iteration (trial steps for other ``mu`` are free), with
+        ``mu`` at least the shift that makes ``H + mu I`` positive definite. A trial is accepted
+        when the energy falls by a fraction of the model's prediction; ``mu`` follows Nielsen's
+        rule (down on good agreement, doubling factors on rejection). A frame has converged when
+        its Newton step is below the tolerance or its predicted decrease is below the objective's
+        rounding level (the iterate is optimal to working precision); a frame whose trials all
+        fail, or that runs out of iterations, is reported as not converged.
 
         Parameters
         ----------
@@ -238,19 +300,21 @@ class ReducedSolver:
         AverageResult
         """
         q = np.array(init, dtype=np.float64)
-        B = len(q)
-        if q.shape != (B, self.dim):
-            raise InputError(f"initial states must have shape (B, {self.dim}), got {q.shape}")
+        B, r = len(q), self.dim
+        if q.shape != (B, r):
+            raise InputError(f"initial states must have shape (B, {r}), got {q.shape}")
         if frames is None:
             frames = np.arange(B)
         frames = np.asarray(frames, dtype=np.int64)
         converged = np.zeros(B, dtype=bool)
         stalled = np.zeros(B, dtype=bool)
         iterations = np.zeros(B, dtype=np.int64)
-        inverse = None  # BFGS inverse Hessians (B, r, r)
-        previous_grad = np.zeros((B, self.dim))
-        step_taken = np.zeros((B, self.dim))
-        for _ in range(self.max_iterations):
+        damping = np.full(B, _DAMPING_START)  # mu relative to the largest curvature
+        growth = np.full(B, 2.0)
+        model = np.zeros((B, r, r))  # BFGS Hessians
+        previous_grad = np.zeros((B, r))
+        step_taken = np.zeros((B, r))
+        for iteration in range(self.max_iterations):
             active = np.flatnonzero(~converged & ~stalled)
             if active.size == 0:
                 break
@@ -258,49 +322,46 @@ class ReducedSolver:
             sub_sym = None if symmetric is None else SymmetricTerms(symmetric.positions[active], symmetric.weights[active])
             sub_frames = frames[active]
             qa = q[active]
-            X = self.positions(qa, sub_frames)
-            newton = self.method == "newton" or inverse is None
-            energy, grad, H = self._derivatives(X, sub_targets, sub_sym, sub_frames, hessian=newton)
-            if newton:
-                damped = _damped(H)
-                if self.method == "bfgs":
-                    inverse = np.zeros((B, self.dim, self.dim))
-                    inverse[active] = np.linalg.inv(damped)
-                    direction = -np.einsum("brs,bs->br", inverse[active], grad)
-                else:
-                    direction = -np.linalg.solve(damped, grad[..., None])[..., 0]
-            else:
-                s, y = step_taken[active], grad - previous_grad[active]
-                inverse[active] = _bfgs_update(inverse[active], s, y)
-                direction = -np.einsum("brs,bs->br", inverse[active], grad)
-            slope = np.einsum("br,br->b", grad, direction)
-            # A direction that is no descent (BFGS after a bad update) restarts from steepest descent.
-            bad = ~(slope < 0)
-            if bad.any() and self.method == "bfgs":
-                direction[bad] = -grad[bad] * (np.linalg.norm(direction[bad], axis=1) / np.maximum(np.linalg.norm(grad[bad], axis=1), np.finfo(float).tiny))[:, None]
-                slope = np.einsum("br,br->b", grad, direction)
-            # A step below tolerance has converged; its energy change is lost in rounding (the
-            # energy's rounding error is ~ eps * sqrt(E * stiffness), far above eps * E), so it is
-            # taken without a line search.
-            small = np.linalg.norm(direction, axis=1) <= self.tolerance * self._scale
-            small |= ~np.any(grad != 0.0, axis=1)
-            q[active[small]] = qa[small] + direction[small]
-            alpha = np.ones(active.size)
+            exact = self.method == "newton" or iteration == 0
+            energy, rounding, grad, H = self._derivatives(self.positions(qa, sub_frames), sub_targets, sub_sym,
+                                                          sub_frames, hessian=exact)
+            if self.method == "bfgs":
+                model[active] = H if exact else _bfgs_update(model[active], step_taken[active], grad - previous_grad[active])
+                H = model[active]
+            curvature, vectors = np.linalg.eigh(H)
+            along = np.matmul(grad[:, None, :], vectors)[:, 0]  # V^T g
+            top = np.maximum(curvature[:, -1], np.finfo(float).tiny)
+            # The least shift making H + mu I positive definite, with a floor for the directions with
+            # no curvature at all (rigid motions inside the subspace, a frame without augmentation).
+            floor = np.maximum(-curvature[:, 0], 0.0) + 1e-10 * top + np.finfo(float).tiny
+            newton, predicted = _trial(vectors, curvature, along, floor)
+            small = np.linalg.norm(newton, axis=1) <= self.tolerance * self._scale
+            q[active[small]] = qa[small] + newton[small]
+            small |= (predicted <= rounding) | ~np.any(grad != 0.0, axis=1)
             accepted = small.copy()
-            for _ in range(40):
+            for _ in range(_TRIALS):
                 todo = np.flatnonzero(~accepted)
                 if todo.size == 0:
                     break
-                trial = qa[todo] + alpha[todo, None] * direction[todo]
+                rows = active[todo]
+                step, predicted = _trial(vectors[todo], curvature[todo], along[todo], floor[todo] + damping[rows] * top[todo])
+                trial = qa[todo] + step
+                sym = None if sub_sym is None else SymmetricTerms(sub_sym.positions[todo], sub_sym.weights[todo])
                 with np.errstate(invalid="ignore", over="ignore"):
-                    sym = None if sub_sym is None else SymmetricTerms(sub_sym.positions[todo], sub_sym.weights[todo])
-                    trial_energy = self._energy(self.positions(trial, sub_frames[todo]), sub_targets.take(todo), sym)
-                    ok = np.isfinite(trial_energy) & (trial_energy <= energy[todo] + 1e-4 * alpha[todo] * slope[todo])
-                q[active[todo[ok]]] = trial[ok]
+                    decrease = energy[todo] - self._energy(self.positions(trial, sub_frames[todo]), sub_targets.take(todo), sym)
+                    ratio = decrease / np.maximum(predicted, np.finfo(float).tiny)
+                # Where the model predicts a change below the rounding level, any step that does not
+                # raise the energy beyond it is as good as the model can tell.
+                ok = np.isfinite(decrease) & ((ratio > 1e-4) | ((predicted <= 8.0 * rounding[todo]) & (decrease >= -rounding[todo])))
+                good, bad = rows[ok], rows[~ok]
+                q[good] = trial[ok]
+                step_taken[good] = step[ok]
+                damping[good] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.minimum(ratio[ok], 1.0) - 1.0) ** 3)
+                growth[good] = 2.0
+                damping[bad] = np.maximum(damping[bad], _DAMPING_START) * growth[bad]
+                growth[bad] *= 2.0
                 accepted[todo[ok]] = True
-                alpha[todo[~ok]] *= 0.5
             iterations[active] += 1
-            step_taken[active] = np.where(accepted[:, None], alpha[:, None] * direction, 0.0)
             previous_grad[active] = grad
             converged[active] = small
             stalled[active] = ~accepted
@@ -319,26 +380,34 @@ _TARGET_FIELDS = (
 )
 
 
-def _damped(H: np.ndarray) -> np.ndarray:
-    """Levenberg-Marquardt shift of Hessians ``(B, r, r)``.
+def _residual(kind: str, value: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Feature residuals; angle residuals wrapped into ``[-pi, pi)``.
 
-    A relative shift of the diagonal, plus an absolute floor for directions with no curvature at
-    all (a frame without augmentation vector, rigid motions inside the subspace).
+    A dihedral angle lives on the circle (``arctan2`` jumps by ``2 pi`` where a hinge folds flat
+    onto itself), so the plain difference makes the energy discontinuous there; on noisy frames
+    Newton is drawn onto that jump and stalls in its line search with a large gradient (demo
+    capture, frame 1021). The wrapped residual is the same energy away from it, and continuous.
     """
-    diagonal = np.einsum("bii->bi", H)
-    shift = 1e-8 * diagonal + 1e-12 * diagonal.max(axis=1, keepdims=True) + np.finfo(float).tiny
-    return H + shift[:, :, None] * np.eye(H.shape[-1])
+    residual = value - target
+    if kind == "hinges":
+        residual = np.remainder(residual + np.pi, 2.0 * np.pi) - np.pi
+    return residual
 
 
-def _bfgs_update(inverse: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """BFGS update of inverse Hessians ``(B, r, r)``; skipped where the curvature ``s.y`` is not positive."""
+def _trial(vectors: np.ndarray, curvature: np.ndarray, along: np.ndarray, shift: np.ndarray):
+    """Steps ``-(H + shift I)^{-1} g`` ``(B, r)`` and their model decreases ``-(g.d + d.H d / 2)`` ``(B,)``,
+    from the eigendecomposition ``H = V diag(curvature) V^T`` and ``along = V^T g``."""
+    coefficient = -along / (curvature + shift[:, None])
+    predicted = -(along * coefficient + 0.5 * curvature * coefficient**2).sum(axis=1)
+    return np.matmul(vectors, coefficient[..., None])[..., 0], predicted
+
+
+def _bfgs_update(hessian: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """BFGS update of Hessians ``(B, r, r)``; skipped where the curvature ``s.y`` is not positive."""
     sy = np.einsum("br,br->b", s, y)
-    ok = sy > 1e-12 * np.linalg.norm(s, axis=1) * np.linalg.norm(y, axis=1)
-    rho = np.where(ok, 1.0 / np.where(ok, sy, 1.0), 0.0)
-    Hy = np.einsum("brs,bs->br", inverse, y)
-    yHy = np.einsum("br,br->b", y, Hy)
-    update = (
-        ((1.0 + rho * yHy) * rho)[:, None, None] * s[:, :, None] * s[:, None, :]
-        - rho[:, None, None] * (Hy[:, :, None] * s[:, None, :] + s[:, :, None] * Hy[:, None, :])
-    )
-    return inverse + update
+    Hs = np.matmul(hessian, s[..., None])[..., 0]
+    sHs = np.einsum("br,br->b", s, Hs)
+    ok = (sy > 1e-12 * np.linalg.norm(s, axis=1) * np.linalg.norm(y, axis=1)) & (sHs > 0)
+    a = np.where(ok, 1.0 / np.where(ok, sy, 1.0), 0.0)
+    b = np.where(ok, 1.0 / np.where(ok, sHs, 1.0), 0.0)
+    return hessian + a[:, None, None] * y[:, :, None] * y[:, None, :] - b[:, None, None] * Hs[:, :, None] * Hs[:, None, :]
