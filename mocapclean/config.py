@@ -76,15 +76,17 @@ class CleanConfig:
         Whether the output layer sublayers the source.
     """
 
-    steps: int = 25
-    tau: float = 0.8
-    restore: float = 0.4
+    # Defaults = sample_configs/mocap_denoise.toml, the best setting measured by
+    # bench/bench_quality.py (a flow like a Gaussian of sigma ~2 frames, a weak restoring force).
+    steps: int = 8
+    tau: float = 0.5
+    restore: float = 0.05
     pin_frames: tuple[int, ...] = ()
     pin_restore: float = 1.0
     averaging: str = "asymmetric"
     weights: str = "uniform"
     rigid: str = "smooth"
-    rigid_strength: float = 1.5
+    rigid_strength: float = 2.0
     window: int = 240
     overlap: int = 64
     jobs: int = 1
