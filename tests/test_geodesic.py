@@ -86,8 +86,45 @@ def test_newton_iteration_computes_the_limit_of_the_flow(block, block_geodesics)
     # own side of the fixed point: measured 8.6e-6 apart; a different curve would be ~1e-3 away
     # (the symmetric geodesic) or ~1e-1 (the interpolation).
     assert registered_error(newton.points[0], flow.points[0], geo.vertex_masses(flow.points[0, 0], F)) < 1e-4
-    # The flow needs many more evaluations than the Newton iteration's few per level.
-    assert sum(newton.steps) < sum(flow.steps) + 10
+    # The flow needs many more evaluations than the Newton iteration's few per level (measured 4:
+    # the Jacobian of F is computed, not approximated by the metric, which took 13-25).
+    assert sum(newton.steps) <= 8 and sum(newton.steps) < sum(flow.steps)
+
+
+def test_jacobian_of_the_asymmetric_residual_matches_finite_differences(block, block_geodesics):
+    from mocapclean.geodesic.newton import CurveSpace
+
+    poses, topology, _ = block
+    basis = geodesic_subspace(poses, topology, size=14)
+    n, d = topology.n_vertices, basis.dim
+    space = CurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
+    q = (block_geodesics["asymmetric"].points[0] - basis.reference).reshape(5, -1) @ basis.basis
+    rng = np.random.default_rng(0)
+    q[1:-1] += 1e-3 * rng.normal(size=(3, d))  # off the solution
+    diagonal, lower, upper = (block[0] for block in space.jacobian(q[None]))
+    eps = 1e-6
+    base = space.evaluate(q[None], False)[2][0]
+    for j in range(3):
+        shifted = np.repeat(q[None], d, axis=0)
+        shifted[:, j + 1] += eps * np.eye(d)
+        columns = (space.evaluate(shifted, False)[2] - base) / eps  # (d, 3, d): by direction, shape, row
+        for i, exact in ((j, diagonal[j]), (j + 1, lower[j + 1] if j < 2 else None), (j - 1, upper[j - 1] if j > 0 else None)):
+            if exact is not None:
+                numeric = columns[:, i].T
+                assert np.linalg.norm(exact - numeric) < 1e-4 * np.linalg.norm(numeric), (i, j)
+
+
+def test_cubature_energy_gives_the_same_geodesic(block, block_geodesics):
+    poses, topology, F = block
+    basis = geodesic_subspace(poses, topology, size=14)
+    cubature = geodesic(poses[0], poses[1], topology=topology, shapes=5, basis=basis, energy="cubature")
+    full = block_geodesics["asymmetric"]
+    chosen = len(cubature.cubature.edges) + len(cubature.cubature.faces) + len(cubature.cubature.hinges)
+    assert cubature.converged.all() and chosen < len(topology.edges) + len(topology.faces) + len(topology.hinges)
+    # Measured 2.7e-5 in length and 3.6e-5 relative L2 on this small block (the fit keeps most of
+    # its elements; on the finger it keeps 871 of 16,000 and the length is 1% off, see the README).
+    assert abs(cubature.length[0] - full.length[0]) < 1e-3 * full.length[0]
+    assert registered_error(cubature.points[0], full.points[0], geo.vertex_masses(full.points[0, 0], F)) < 1e-3
 
 
 def test_symmetric_geodesic_decreases_the_energy_of_interpolation_monotonically(block_geodesics):
@@ -125,19 +162,24 @@ def test_bad_input_is_refused(block):
         geodesic(poses[0], poses[1], topology=topology, shapes=1)
     with pytest.raises(InputError):
         geodesic(poses[0], poses[1], topology=topology, shapes=4, averaging="mean")
+    with pytest.raises(InputError):
+        geodesic(poses[0], poses[1], topology=topology, shapes=4, energy="ghost")
 
 
-def test_block_tridiagonal_solve_matches_a_dense_solve():
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_block_tridiagonal_solve_matches_a_dense_solve(symmetric):
     from mocapclean.geodesic.newton import block_tridiagonal_solve
 
     rng = np.random.default_rng(3)
     G, J, r = 2, 5, 3
     A = rng.normal(size=(G, J * r, J * r))
     band = np.abs(np.subtract.outer(np.arange(J * r) // r, np.arange(J * r) // r)) <= 1
-    A = A @ np.swapaxes(A, 1, 2) * band + J * r * np.eye(J * r)  # SPD, block tridiagonal
+    # SPD or, for the general solve, non-symmetric and diagonally dominant; block tridiagonal.
+    A = (A @ np.swapaxes(A, 1, 2) if symmetric else A) * band + J * r * np.eye(J * r)
     blocks = A.reshape(G, J, r, J, r).transpose(0, 1, 3, 2, 4)
     diagonal = blocks[:, np.arange(J), np.arange(J)]
     upper = blocks[:, np.arange(J - 1), np.arange(1, J)]
+    lower = None if symmetric else blocks[:, np.arange(1, J), np.arange(J - 1)]
     b = rng.normal(size=(G, J, r))
-    x = block_tridiagonal_solve(diagonal, upper, b)
+    x = block_tridiagonal_solve(diagonal, upper, b, lower=lower)
     assert np.allclose(x.reshape(G, -1), np.linalg.solve(A, b.reshape(G, -1, 1))[..., 0], rtol=1e-10, atol=1e-12)

@@ -76,6 +76,8 @@ class GeodesicResult:
         Whether each curve met the stopping rule at every level.
     dim : int
         Reduced dimension (``3 n`` at full order).
+    cubature : Cubature or None
+        The cubature elements the solver evaluated (``energy='cubature'``), or None (all elements).
     """
 
     points: np.ndarray
@@ -87,6 +89,7 @@ class GeodesicResult:
     residual_history: list
     converged: np.ndarray
     dim: int
+    cubature: object = None
 
 
 def refinement_levels(shapes: int, *, insert: int = 3) -> list:
@@ -196,6 +199,8 @@ def geodesics(
     tau: float = 1.0,
     max_steps: int = 500,
     newton_iterations: int = 4,
+    energy: str = "full",
+    cubature=None,
     material: ShellsMaterial = DEFAULT_MATERIAL,
 ) -> GeodesicResult:
     """Discrete geodesics from ``firsts[g]`` to ``lasts[g]``, all with ``shapes`` shapes.
@@ -235,6 +240,14 @@ def geodesics(
     newton_iterations : int
         ``'flow'``: most (Gauss-)Newton iterations per average and flow step. The averages need
         not be solved exactly: the flow's fixed points are the same.
+    energy : {'full', 'cubature'}
+        Reduced solves: evaluate energies, residuals and metrics on cubature elements fitted to
+        these geodesics (:mod:`mocapclean.geodesic.cubature`; a few hundred elements) or on all
+        elements of the mesh. Ignored with ``full_order``; the reported energy and length are
+        always those of the full mesh.
+    cubature : Cubature, optional
+        With ``energy='cubature'``, elements fitted before (e.g. to the control shapes of a
+        Bezier curve) instead of a fit to ``firsts`` and ``lasts``.
     material : ShellsMaterial, optional
 
     Returns
@@ -252,6 +265,8 @@ def geodesics(
         raise InputError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
     if method not in ("newton", "flow"):
         raise InputError(f"method must be 'newton' or 'flow', not {method!r}")
+    if energy not in ("cubature", "full"):
+        raise InputError(f"energy must be 'cubature' or 'full', not {energy!r}")
     if not 0.0 < tau <= 1.0:
         raise InputError(f"tau must lie in (0, 1], got {tau}")
     if newton_iterations < 1 or max_iterations < 1:
@@ -279,23 +294,36 @@ def geodesics(
             raise InputError(f"an end shape lies outside the reduced space (distance {miss.max():.3g})")
         states = np.stack([ends[:G], ends[G:]], axis=1)
         dim = basis.dim
+    elements, vertices = topology.elements, np.arange(n)
+    if full_order or energy == "full":
+        cubature = None
+    else:
+        if cubature is None:
+            from mocapclean.geodesic.cubature import geodesic_cubature
+
+            # Segments of every level, as fractions of the curve.
+            spacings = 1.0 / np.array([split.sum() for split in splits], dtype=np.float64)
+            cubature = geodesic_cubature(firsts, lasts, basis, topology, spacings=spacings, material=material)
+        elements, vertices = cubature.elements(topology.elements)
     run = _newton_levels if method == "newton" else _flow_levels
     states, converged, levels, steps, energy_history, residual_history = run(
-        states, splits, topology=topology, basis=None if full_order else basis, averaging=averaging, tolerance=tolerance,
-        max_iterations=max_iterations, tau=tau, max_steps=max_steps, newton_iterations=newton_iterations, material=material)
+        states, splits, elements=elements, vertices=vertices, basis=None if full_order else basis, averaging=averaging,
+        tolerance=tolerance, max_iterations=max_iterations, tau=tau, max_steps=max_steps,
+        newton_iterations=newton_iterations, topology=topology, material=material)
     points = decode(states.reshape((-1,) + states.shape[2:])).reshape(G, -1, n, 3)
     # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
     points[:, 0], points[:, -1] = firsts, lasts
     energy, length = curve_length(points, topology, material=material)
-    return GeodesicResult(points, energy, length, tuple(levels), tuple(steps), energy_history, residual_history, converged, dim)
+    return GeodesicResult(points, energy, length, tuple(levels), tuple(steps), energy_history, residual_history, converged, dim,
+                          cubature)
 
 
-def _newton_levels(states, splits, *, topology, basis, averaging, tolerance, max_iterations, material, **_):
+def _newton_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material, **_):
     """Coarse to fine, each level solved by :func:`~mocapclean.geodesic.newton.solve_curves`."""
     from mocapclean.geodesic.newton import CurveSpace, solve_curves
 
     n = topology.n_vertices
-    space = CurveSpace(topology.elements, np.arange(n), np.zeros((n, 3)) if basis is None else basis.reference,
+    space = CurveSpace(elements, vertices, np.zeros((n, 3)) if basis is None else basis.reference,
                        None if basis is None else basis.basis, material=material)
     converged = np.ones(len(states), dtype=bool)
     levels, steps, energy_history, residual_history = [], [], [], []
@@ -312,12 +340,12 @@ def _newton_levels(states, splits, *, topology, basis, averaging, tolerance, max
     return states, converged, levels, steps, energy_history, residual_history
 
 
-def _flow_levels(states, splits, *, topology, basis, averaging, tolerance, tau, max_steps, newton_iterations, material, **_):
+def _flow_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, tau, max_steps,
+                 newton_iterations, material, **_):
     """Coarse to fine, each level by the smoothing flow on the concatenated curves (see the module docstring)."""
     from mocapclean.flow.flow import smoothing_flow
 
     G, n = len(states), topology.n_vertices
-    elements = topology.elements
     if basis is None:
         from mocapclean.flow.averaging import FullOrderSolver
 
@@ -328,9 +356,11 @@ def _flow_levels(states, splits, *, topology, basis, averaging, tolerance, tau, 
     else:
         from mocapclean.reduce.solver import ReducedSolver
 
-        solver = ReducedSolver(elements, np.arange(n), basis.reference, basis.basis, None, material=material,
+        solver = ReducedSolver(elements, vertices, basis.reference, basis.basis, None, material=material,
                                max_iterations=newton_iterations)
-        project = lambda grad: grad.reshape(len(grad), -1) @ basis.basis  # noqa: E731 - reduced gradient
+        # The basis on the evaluation vertices (all, or the cubature's) projects their gradients.
+        U = basis.basis.reshape(n, 3, -1)[vertices].reshape(-1, basis.dim)
+        project = lambda grad: grad.reshape(len(grad), -1) @ U  # noqa: E731 - reduced gradient
         dim = basis.dim
     symmetric = averaging == "symmetric"
     converged = np.ones(G, dtype=bool)

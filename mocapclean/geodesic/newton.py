@@ -18,23 +18,25 @@ equations, one per averaging of the flow:
   whose zeros are that flow's fixed points (not minimizers of anything); the line search
   backtracks on the merit :math:`|F|^2`.
 
-Approximate Jacobian. With :math:`M_s = 2 \sum_k a_k(x_s)\, (U^T \nabla f_k(x_s))(U^T \nabla
-f_k(x_s))^T` the reduced Gauss-Newton Hessian :math:`\partial_2\partial_2 E(x_s, x_s)` (the metric
-at :math:`x_s`) and :math:`K_s = (M_s + M_{s+1}) / 2` that of segment ``s``, and since at
-coincident shapes :math:`\partial_2\partial_2 E = \partial_1\partial_1 E = -\partial_1\partial_2
-E`, the Hessian of (4) is approximated by the block-tridiagonal "second difference times metric"
-matrix with diagonal blocks :math:`2 (K_{i-1} + K_i)` and off-diagonal blocks :math:`-2 K_i`; the
-Jacobian of ``F`` by half of it. The neglected terms are weighted by the residuals of the
-features between neighbours, which vanish as the curve is refined: on the finger the iteration
-converges linearly at a rate of about 0.1 per iteration (see the README for measured counts). The
-matrix is symmetric positive semi-definite; a Levenberg-Marquardt shift of its diagonal blocks
-removes the (near) null directions of the rigid motions of single shapes. The reduced system is
-solved by block Cholesky (block Thomas) on ``(N - 2)`` blocks of ``r x r``, batched over curves; at
-full order by a sparse LU of the assembled matrix.
+Jacobians. For the asymmetric residual ``F`` the block-tridiagonal Jacobian is computed in the
+reduced coordinates, per element (:meth:`CurveSpace.jacobian`): exact off-diagonal blocks (they
+pair feature gradients at neighbouring shapes, which differ by the curve's rotation, and include
+the derivatives of the rest shape's stiffnesses) and diagonal blocks with the residual-weighted
+feature curvatures where those blocks stay positive definite. On the finger and the bending block
+it agrees with finite differences to about 1e-7 near the solution. The Newton system is solved by
+block elimination (block Thomas) on ``(N - 2)`` blocks of ``r x r``, batched over curves. For the
+symmetric residual (the gradient of (4)) the Hessian is approximated by the "second difference
+times metric" matrix: with :math:`M_s = 2 \sum_k a_k(x_s)\, (U^T \nabla f_k(x_s))(U^T \nabla
+f_k(x_s))^T` the reduced Gauss-Newton Hessian :math:`\partial_2\partial_2 E(x_s, x_s)` and
+:math:`K_s = (M_s + M_{s+1}) / 2`, diagonal blocks :math:`2 (K_{i-1} + K_i)` and off-diagonal
+blocks :math:`-2 K_i` (at coincident shapes :math:`\partial_2\partial_2 E = \partial_1\partial_1 E
+= -\partial_1\partial_2 E`). A Levenberg-Marquardt shift of the diagonal blocks removes (near)
+null directions. At full order the metric matrix is assembled sparse and factorized by LU.
 
-The metric only preconditions: on large meshes it is evaluated on a strided subset of at most
-:data:`METRIC_ELEMENTS` elements of each kind, weighted by the stride, while energies and
-residuals use all elements of the evaluation mesh (the fine mesh, or a ghost mesh).
+Jacobians and metrics only precondition: on large meshes they are evaluated on a strided subset
+of at most :data:`METRIC_ELEMENTS` elements of each kind, weighted by the stride, while energies
+and residuals use all elements of the evaluation mesh (the fine mesh, a ghost mesh or cubature
+elements).
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ _FEATURES = (
     ("faces", geo.triangle_area_gradients, "area"),
     ("hinges", geo.dihedral_angle_gradients, "bend"),
 )
+_HESSIANS = {"edges": geo.edge_length_hessians, "faces": geo.triangle_area_hessians, "hinges": geo.dihedral_angle_hessians}
 _WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}
 
 
@@ -85,6 +88,11 @@ def _strided(elements: ElementSet, budget: int) -> ElementSet:
         # Weighted so that the subset's sum estimates the whole set's.
         weights.append(getattr(elements, _WEIGHTS[kind])[pick] * (count / len(pick)))
     return elements.subset(picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2])
+
+
+def _positive(values: np.ndarray) -> np.ndarray:
+    """``values`` with non-positive entries (degenerate elements) replaced by inf, as divisors."""
+    return np.where(values > 0.0, values, np.inf)
 
 
 class CurveSpace:
@@ -187,6 +195,87 @@ class CurveSpace:
             weighted = (2.0 * getattr(targets, f"{name}_stiffness"))[..., None] * Gk
             M += np.matmul(weighted.transpose(0, 2, 1), Gk)
         return M.reshape(shape + (r, r))
+
+    def _reduced(self, local: np.ndarray, kind: str) -> np.ndarray:
+        """Reduced gradients ``(B, k, r)`` of local element gradients ``(B, k, p, 3)`` of the metric elements."""
+        B, k = local.shape[:2]
+        return np.matmul(local.reshape(B, k, -1).transpose(1, 0, 2), self._jacobian[kind]).transpose(1, 0, 2)
+
+    def jacobian(self, states: np.ndarray, *, curvature: bool = True):
+        r"""Blocks of the Jacobian of the asymmetric residual ``F`` of curves ``(G, T, r)`` at their interior shapes.
+
+        With :math:`E(\tilde x, x) = \sum_k a_k(\tilde x) (f_k(x) - f_k(\tilde x))^2` and ``g_k``
+        the reduced feature gradients, :math:`F_i = \sum_{j = i \pm 1} \sum_k 2 a_k(x_j)
+        (f_k(x_i) - f_k(x_j)) g_k(x_i)`, so
+
+        * :math:`\partial F_i / \partial q_i = \sum_j \sum_k 2 a_k(x_j) [g_k(x_i) g_k(x_i)^T +
+          (f_k(x_i) - f_k(x_j)) U^T \nabla^2 f_k(x_i) U]`. The curvature terms, weighted by the
+          residuals of the features, nearly cancel between the two neighbours, but not along the
+          rotations of single shapes, where the Gauss-Newton part is nearly singular (without them
+          steps along those directions overshoot several times and the iteration stalls).
+          ``curvature=False`` leaves them out: positive semi-definite diagonal blocks, for steps
+          far from the solution;
+        * :math:`\partial F_i / \partial q_j = \sum_k 2 g_k(x_i) [(f_k(x_i) - f_k(x_j)) \nabla a_k(x_j)
+          - a_k(x_j) g_k(x_j)]^T` exactly (up to floored rest quantities, taken as constants).
+
+        The neighbour blocks pair gradients at *different* shapes: along a large rotation of the
+        curve they differ by the rotation, which the metric of one shape misses. On the metric
+        elements (all of a small mesh's).
+
+        Returns
+        -------
+        diagonal, lower, upper : (G, T - 2, r, r) float64 arrays
+            :math:`\partial F_i / \partial q_i`, :math:`\partial F_i / \partial q_{i-1}` and
+            :math:`\partial F_i / \partial q_{i+1}`.
+        """
+        G, T, r = states.shape
+        X = self.positions(states.reshape(-1, r))
+        elements = self.metric_elements
+        targets = rest_targets(X, elements, self.material)
+        i = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
+        diagonal = np.zeros((len(i), r, r))
+        lower, upper, bent = np.zeros_like(diagonal), np.zeros_like(diagonal), np.zeros_like(diagonal)
+        for kind, features, name in _FEATURES:
+            index = getattr(elements, kind)
+            if len(index) == 0:
+                continue
+            value, local = features(X, index)
+            g = self._reduced(local, kind)  # (B, k, r)
+            a = getattr(targets, f"{name}_stiffness")
+            if kind == "hinges":
+                # a = 3 k w l^2 / S: by the hinge edge's length l and its triangles' area sum S.
+                length, d_length = geo.edge_length_gradients(X, index[:, :2])
+                a1, d_a1 = geo.triangle_area_gradients(X, index[:, [0, 1, 2]])
+                a2, d_a2 = geo.triangle_area_gradients(X, index[:, [1, 0, 3]])
+                rows = np.zeros(local.shape)
+                rows[..., [0, 1], :] += 2.0 * d_length / _positive(length)[..., None, None]
+                area_sum = _positive(a1 + a2)[..., None, None]
+                rows[..., [0, 1, 2], :] -= d_a1 / area_sum
+                rows[..., [1, 0, 3], :] -= d_a2 / area_sum
+                da = a[..., None] * self._reduced(rows, kind)
+                residual = lambda j: geo.angle_difference(value[i], value[j])  # noqa: E731
+            else:
+                # a = k w / L (or / A): the feature is its own rest quantity.
+                da = -(a / _positive(value))[..., None] * g
+                residual = lambda j: value[i] - value[j]  # noqa: E731
+            twice = 2.0 * g[i]
+            weight = 0.0
+            for j, block in ((i - 1, lower), (i + 1, upper)):
+                diagonal += np.matmul((a[j][..., None] * twice).transpose(0, 2, 1), g[i])
+                block += np.matmul(twice.transpose(0, 2, 1), residual(j)[..., None] * da[j] - a[j][..., None] * g[j])
+                weight = weight + 2.0 * a[j] * residual(j)
+            if curvature:
+                # sum_k c_k J_k^T H_k J_k, one small product per element.
+                J = self._jacobian[kind]
+                HJ = np.matmul(_HESSIANS[kind](X[i], index) * weight[..., None, None], J)  # (b, k, 3p, r)
+                bent = bent + np.matmul(np.swapaxes(J, 1, 2)[None], HJ).sum(axis=1)
+        if curvature:
+            # Only where the blocks stay positive definite: an indefinite block (far from the
+            # solution) steers the iteration toward other zeros of F.
+            definite = np.linalg.eigvalsh(diagonal + bent)[:, 0] > 0.0
+            diagonal = diagonal + np.where(definite[:, None, None], bent, 0.0)
+        shape = (G, T - 2, r, r)
+        return diagonal.reshape(shape), lower.reshape(shape), upper.reshape(shape)
 
     def sparse_metrics(self, states: np.ndarray):
         """Full order: the block-diagonal sparse Gauss-Newton Hessians ``d2 d2 E(x_t, x_t)`` of states ``(T, 3n)``."""
@@ -359,28 +448,37 @@ def _shift(D: np.ndarray) -> np.ndarray:
     return D + shift[..., :, None] * np.eye(D.shape[-1])
 
 
-def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool):
-    """``solve(residual, curves)``: the block-tridiagonal approximate Jacobian at ``states`` ``(G, T, r)`` applied inverse."""
+def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, curvature: bool = True):
+    """``solve(residual, curves)``: the block-tridiagonal approximate Jacobian at ``states`` ``(G, T, r)`` applied inverse.
+
+    The asymmetric residual's Jacobian is :meth:`CurveSpace.jacobian`; the symmetric one's (the
+    Hessian of (4)) the "second difference times metric" matrix of the module docstring.
+    """
+    if not symmetric:
+        diagonal, lower, upper = space.jacobian(states, curvature=curvature)
+        diagonal = _shift(diagonal)
+        return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], upper[curves, :-1], residual,
+                                                                lower=lower[curves, 1:])
     M = space.metrics(states)  # (G, T, r, r)
     K2 = M[:, :-1] + M[:, 1:]  # twice the segments' metrics
     diagonal, upper = K2[:, :-1] + K2[:, 1:], -K2[:, 1:-1]
-    if not symmetric:
-        # F is half the gradient's d2 terms: half the Hessian's approximation.
-        diagonal, upper = 0.5 * diagonal, 0.5 * upper
     diagonal = _shift(diagonal)
     return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], upper[curves], residual)
 
 
-def block_tridiagonal_solve(diagonal: np.ndarray, upper: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Solve symmetric block-tridiagonal systems by block elimination (block Thomas), batched.
+def block_tridiagonal_solve(diagonal: np.ndarray, upper: np.ndarray, rhs: np.ndarray, *, lower: np.ndarray | None = None) -> np.ndarray:
+    """Solve block-tridiagonal systems by block elimination (block Thomas), batched.
 
     Parameters
     ----------
     diagonal : (G, J, r, r) float64 array
-        Diagonal blocks (symmetric positive definite systems: no pivoting between blocks).
+        Diagonal blocks (no pivoting between blocks: for positive definite or block diagonally
+        dominant systems).
     upper : (G, J - 1, r, r) float64 array
-        Block ``(j, j + 1)``; block ``(j + 1, j)`` is its transpose.
+        Block ``(j, j + 1)``.
     rhs : (G, J, r) float64 array
+    lower : (G, J - 1, r, r) float64 array, optional
+        Block ``(j + 1, j)``; default the transpose of ``upper`` (a symmetric system).
 
     Returns
     -------
@@ -389,7 +487,8 @@ def block_tridiagonal_solve(diagonal: np.ndarray, upper: np.ndarray, rhs: np.nda
     J, r = diagonal.shape[1], diagonal.shape[-1]
     S = diagonal.copy()
     y = rhs.copy()
-    lower = np.swapaxes(upper, -1, -2)
+    if lower is None:
+        lower = np.swapaxes(upper, -1, -2)
     for j in range(1, J):
         Z = np.linalg.solve(S[:, j - 1], np.concatenate([upper[:, j - 1], y[:, j - 1, :, None]], axis=-1))
         S[:, j] -= lower[:, j - 1] @ Z[..., :r]

@@ -38,7 +38,7 @@ from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, re
 from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
 
-__all__ = ["GeodesicSubspace", "geodesic_subspace", "rigid_fit"]
+__all__ = ["GeodesicSubspace", "geodesic_subspace", "rigid_fit", "rotation_vector"]
 
 #: Columns whose residual after orthogonalization is below this fraction of their norm are dropped.
 _DEPENDENT = 1e-8
@@ -93,7 +93,7 @@ def rigid_fit(source: np.ndarray, target: np.ndarray, masses: np.ndarray):
     return R, ct - np.einsum("...ab,...b->...a", R, cs)
 
 
-def _rotation_vector(R: np.ndarray) -> np.ndarray:
+def rotation_vector(R: np.ndarray) -> np.ndarray:
     """Axis times angle of a rotation matrix ``(3, 3)``."""
     angle = np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
     axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
@@ -210,7 +210,7 @@ def geodesic_subspace(
     sources = ["span"] * (K - 1)
     R, _ = rigid_fit(shapes[:-1], shapes[1:], masses[0])
     for k in range(K - 1):
-        omega = _rotation_vector(R[k])
+        omega = rotation_vector(R[k])
         if np.any(omega != 0.0):
             for X, m in zip(shapes[k : k + 2], masses[k : k + 2]):
                 vectors.append(np.cross(omega, X - (m @ X) / m.sum()).ravel())
