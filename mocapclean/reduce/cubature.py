@@ -94,7 +94,9 @@ def reduced_force_columns(rest: np.ndarray, deformed: np.ndarray, elements: Elem
         weights = getattr(elements, {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}[kind])
         # Unit element weights: divide out the weights already folded into the stiffness.
         stiffness = getattr(targets, f"{name}_stiffness") / np.where(weights > 0, weights, 1.0)
-        coefficient = 2.0 * stiffness * (value - getattr(targets, f"{name}_target"))  # (S, k)
+        target = getattr(targets, f"{name}_target")
+        residual = geo.angle_difference(value, target) if kind == "hinges" else value - target
+        coefficient = 2.0 * stiffness * residual  # (S, k)
         force = (coefficient[..., None, None] * local).reshape(S, len(index), -1)  # (S, k, 3p)
         J = U[index].reshape(len(index), -1, U.shape[-1])  # (k, 3p, d)
         reduced = np.matmul(force.transpose(1, 0, 2), J).transpose(1, 2, 0)  # (S, d, k)

@@ -388,10 +388,7 @@ def _residual(kind: str, value: np.ndarray, target: np.ndarray) -> np.ndarray:
     Newton is drawn onto that jump and stalls in its line search with a large gradient (demo
     capture, frame 1021). The wrapped residual is the same energy away from it, and continuous.
     """
-    residual = value - target
-    if kind == "hinges":
-        residual = np.remainder(residual + np.pi, 2.0 * np.pi) - np.pi
-    return residual
+    return geo.angle_difference(value, target) if kind == "hinges" else value - target
 
 
 def _trial(vectors: np.ndarray, curvature: np.ndarray, along: np.ndarray, shift: np.ndarray):
