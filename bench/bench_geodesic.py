@@ -5,7 +5,7 @@
 ``finger``: the whole ``mocapclean geodesic`` command, finger0.ply -> finger1.ply, 8 shapes, as a
 subprocess (start-up included), 3 runs, median. ``inprocess``: the same 8-shape geodesic and a
 64-shape one in process, Newton vs the flow (capped at ``FLOW_CAP`` steps per level: the flow's
-time is a lower bound). ``bezier``: 32 shapes from four bending-block poses, auxiliary geodesics
+time is a lower bound) and Newton on cubature elements (time with the fit, length vs all elements). ``bezier``: 32 shapes from four bending-block poses, auxiliary geodesics
 of 32 shapes (the paper's Figure 10 setting). ``large``: 256 shapes on a bent box of 42,114 vertices
 (``tests.shapes.box_mesh((56, 56, 160))`` bent by 60 degrees; the elephant of the paper is not available).
 ``figure6``: geodesic length vs number of shapes, bending block bent-over -> upright, PNG in
@@ -74,6 +74,12 @@ def inprocess():
         print(f"finger {shapes} shapes in process: newton {t_newton:.2f} s ({sum(newton.steps)} iterations, converged "
               f"{bool(newton.converged.all())}), flow capped at {FLOW_CAP} steps/level {t_flow:.2f} s (converged "
               f"{bool(flow.converged.all())}): ratio >= {t_flow / t_newton:.1f}x (paper {paper} s; load {_load():.1f})")
+        start = time.perf_counter()
+        cubature = geodesic(a, b, topology=topology, shapes=shapes, basis=basis, energy="cubature")
+        c = cubature.cubature
+        print(f"  --energy cubature: {time.perf_counter() - start:.2f} s with the fit ({len(c.edges) + len(c.faces) + len(c.hinges)} "
+              f"elements, {sum(cubature.steps)} iterations, converged {bool(cubature.converged.all())}), length "
+              f"{cubature.length[0] / newton.length[0] - 1:+.2e} relative to all elements (load {_load():.1f})")
 
 
 def bezier():

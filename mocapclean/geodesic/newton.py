@@ -22,8 +22,8 @@ Jacobians. For the asymmetric residual ``F`` the block-tridiagonal Jacobian is c
 reduced coordinates, per element (:meth:`CurveSpace.jacobian`): exact off-diagonal blocks (they
 pair feature gradients at neighbouring shapes, which differ by the curve's rotation, and include
 the derivatives of the rest shape's stiffnesses) and diagonal blocks with the residual-weighted
-feature curvatures where those blocks stay positive definite. On the finger and the bending block
-it agrees with finite differences to about 1e-7 near the solution. The Newton system is solved by
+feature curvatures where those blocks stay positive definite. Near the solution of a bending
+block it agrees with finite differences to 2e-7. The Newton system is solved by
 block elimination (block Thomas) on ``(N - 2)`` blocks of ``r x r``, batched over curves. For the
 symmetric residual (the gradient of (4)) the Hessian is approximated by the "second difference
 times metric" matrix: with :math:`M_s = 2 \sum_k a_k(x_s)\, (U^T \nabla f_k(x_s))(U^T \nabla
