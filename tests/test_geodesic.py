@@ -122,7 +122,7 @@ def test_cubature_energy_gives_the_same_geodesic(block, block_geodesics):
     chosen = len(cubature.cubature.edges) + len(cubature.cubature.faces) + len(cubature.cubature.hinges)
     assert cubature.converged.all() and chosen < len(topology.edges) + len(topology.faces) + len(topology.hinges)
     # Measured 2.7e-5 in length and 3.6e-5 relative L2 on this small block (the fit keeps most of
-    # its elements; on the finger it keeps 871 of 16,000 and the length is 1% off, see the README).
+    # its elements; on the finger it keeps 871 of 16,000 and the length is 1.6% off, see the README).
     assert abs(cubature.length[0] - full.length[0]) < 1e-3 * full.length[0]
     assert registered_error(cubature.points[0], full.points[0], geo.vertex_masses(full.points[0, 0], F)) < 1e-3
 
