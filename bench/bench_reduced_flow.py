@@ -17,6 +17,7 @@ import pathlib
 import sys
 import time
 
+import mocapclean  # noqa: F401  (first: it sets the BLAS threads before numpy loads)
 import numpy as np
 
 from mocapclean.energy import MeshTopology

@@ -48,6 +48,8 @@ _TRIALS = 40
 #: Initial (and least after a rejection) Levenberg-Marquardt parameter, relative to the largest curvature.
 _DAMPING_START = 1e-6
 #: Hinges times frames per chunk of the hinge Hessians (about 80 MB of 12 x 12 blocks).
+#: Angle residual (radians) above which a hinge's second-order term enters the reduced Hessian.
+_CURVATURE_RESIDUAL = 0.01
 _HINGE_CHUNK = 1 << 16
 
 
@@ -223,7 +225,7 @@ class ReducedSolver:
             if hessian:
                 H += np.matmul(((2.0 * stiffness)[..., None] * G).transpose(0, 2, 1), G)
                 if kind == "hinges":
-                    H += self._hinge_curvature(X, index, coefficient, frames)
+                    H += self._hinge_curvature(X, index, coefficient, residual, frames)
         if symmetric is not None:
             energy += self._symmetric_energy(X, symmetric)
             rest_grad = shells_rest_gradient(X[:, None], symmetric.positions, self.elements, self.material)
@@ -238,12 +240,21 @@ class ReducedSolver:
         rounding = 64.0 * np.finfo(float).eps * (np.sqrt(energy * magnitude) + np.abs(energy))
         return energy, rounding, grad, H
 
-    def _hinge_curvature(self, X, index, coefficient, frames):
-        """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)``, in chunks of frames (bounded memory)."""
-        B, k, r = len(X), len(index), self.dim
-        J = self._jacobian["hinges"]  # (k, 12, d)
-        d = J.shape[-1]
+    def _hinge_curvature(self, X, index, coefficient, residual, frames):
+        """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)``, in chunks of frames (bounded memory).
+
+        Only hinges whose angle residual exceeds :data:`_CURVATURE_RESIDUAL` in some frame take
+        part: relative to the Gauss-Newton term the dropped one is of the order of the residual,
+        so elsewhere it changes nothing but the cost (on smooth motion no hinge qualifies).
+        """
+        strong = np.flatnonzero((np.abs(residual) > _CURVATURE_RESIDUAL).any(axis=0))
+        B, k, r = len(X), strong.size, self.dim
         out = np.zeros((B, r, r))
+        if k == 0:
+            return out
+        index, coefficient = index[strong], coefficient[:, strong]
+        J = self._jacobian["hinges"][strong]  # (k, 12, d)
+        d = J.shape[-1]
         size = max(1, _HINGE_CHUNK // k)
         for start in range(0, B, size):
             part = slice(start, start + size)
@@ -255,7 +266,7 @@ class ReducedSolver:
             HJ = HJ.reshape(k, b, 12, d).transpose(1, 0, 2, 3).reshape(b, k * 12, d)
             out[part, :d, :d] = np.matmul(J.reshape(k * 12, d).T, HJ)
             if self._augmentation is not None:
-                a = self._aug_jacobian["hinges"][frames[part]]  # (b, k, 12)
+                a = self._aug_jacobian["hinges"][frames[part]][:, strong]  # (b, k, 12)
                 Ha = np.matmul(hess, a[..., None])[..., 0]
                 cross = np.matmul(Ha.reshape(b, 1, k * 12), J.reshape(k * 12, d))[:, 0]
                 out[part, :d, -1] = cross
