@@ -42,7 +42,7 @@ def test_cleaning_denoises_within_the_noise():
     assert result.converged.all()
     assert error(result.points) < 0.8 * error(noisy)
     assert jitter(result.points, diagonal) < 0.5 * jitter(noisy, diagonal)
-    assert np.nansum(result.metrics_out.gradient_norm) < np.nansum(result.metrics_in.gradient_norm) / 3
+    assert np.nansum(result.metrics_out.gradient_norm) < np.nansum(result.metrics_in.gradient_norm) / 5
     # No vertex moves further than the noise (plus the motion's own curvature) could explain.
     assert result.displacement_max.max() < 5 * 0.02 * np.sqrt(3)
     assert np.isnan(result.metrics_in.gradient_norm[[0, -1]]).all()
