@@ -94,7 +94,7 @@ class CleanConfig:
     subspace_min: int = 10
     subspace_max: int = 30
     subspace_variance: float = 0.999
-    solver_tol: float = 1e-8
+    solver_tol: float = 1e-5
     solver_max_iter: int = 100
     qa_max_displacement: float = 0.05
     qa_max_unconverged: int = 0

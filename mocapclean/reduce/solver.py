@@ -26,6 +26,8 @@ but more iterations; see the README for the measured comparison.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, ElasticTargets, ElementSet, ShellsMaterial, rest_targets, targets_energy
@@ -379,16 +381,7 @@ class ReducedSolver:
         return AverageResult(q, converged, iterations)
 
 
-_TARGET_FIELDS = (
-    "length_stiffness",
-    "length_target",
-    "area_stiffness",
-    "area_target",
-    "bend_stiffness",
-    "bend_target",
-    "constant",
-    "floored",
-)
+_TARGET_FIELDS = tuple(field.name for field in dataclasses.fields(ElasticTargets))
 
 
 def _residual(kind: str, value: np.ndarray, target: np.ndarray) -> np.ndarray:
