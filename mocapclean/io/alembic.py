@@ -276,23 +276,9 @@ def _mesh_info(name: str, schema, fps: float) -> MeshInfo:
     indices = np.array(indices_prop.getValue(0), dtype=np.int32)
     n_first = len(positions.getValue(0))
     n_last = len(positions.getValue(len(times) - 1))
-    problems = []
-    if n_last != n_first:
-        problems.append(f"time {times[-1]:g}: the vertex count changes from {n_first} to {n_last}")
-    changed = _topology_change(counts_prop, indices_prop, counts, indices, times)
-    if changed is not None:
-        problems.append(f"time {changed:g}: the topology (face counts/indices) changes")
-    problems += checks.topology_problems(counts, indices, n_first)
-    return MeshInfo(
-        prim=name,
-        n_vertices=n_first,
-        n_faces=int(counts.size),
-        face_vertex_counts=counts,
-        face_vertex_indices=indices,
-        times=times,
-        polygon_sizes=tuple(int(s) for s in np.unique(counts)),
-        constant_topology=changed is None,
-        problems=tuple(problems),
+    return checks.mesh_info(
+        name, counts, indices, times, n_first=n_first, n_last=n_last,
+        topology_changed_at=_topology_change(counts_prop, indices_prop, counts, indices, times), topology_names="face counts/indices",
     )
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from mocapclean.errors import InputError, MeshError, OutputError
+from mocapclean.io.types import MeshInfo
 
 _CHUNK = 1 << 20
 
@@ -107,6 +108,33 @@ def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) 
             f"{np.unique(faces[dup]).size} faces repeat a vertex (first: face {faces[dup[0]]}, vertex {verts[dup[0]]})"
         )
     return problems
+
+
+def mesh_info(prim: str, counts: np.ndarray, indices: np.ndarray, times: np.ndarray, *, n_first: int, n_last: int,
+              topology_changed_at: float | None, topology_names: str) -> MeshInfo:
+    """The :class:`~mocapclean.io.types.MeshInfo` of a mesh read by an adapter, with its problems.
+
+    ``n_first``/``n_last``: vertex counts of the first and last point samples; ``topology_changed_at``:
+    the first time whose topology differs from the first sample's (None if constant);
+    ``topology_names``: the format's names of the topology arrays, for the message.
+    """
+    problems = []
+    if n_last != n_first:
+        problems.append(f"time {times[-1]:g}: the vertex count changes from {n_first} to {n_last}")
+    if topology_changed_at is not None:
+        problems.append(f"time {topology_changed_at:g}: the topology ({topology_names}) changes")
+    problems += topology_problems(counts, indices, n_first)
+    return MeshInfo(
+        prim=prim,
+        n_vertices=n_first,
+        n_faces=int(counts.size),
+        face_vertex_counts=counts,
+        face_vertex_indices=indices,
+        times=times,
+        polygon_sizes=tuple(int(s) for s in np.unique(counts)),
+        constant_topology=topology_changed_at is None,
+        problems=tuple(problems),
+    )
 
 
 def check_points(points: np.ndarray, n_vertices: int, *, where: str) -> None:

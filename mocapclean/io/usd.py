@@ -400,23 +400,9 @@ def _mesh_info(mesh: UsdGeom.Mesh, times: np.ndarray) -> MeshInfo:
     indices = np.asarray(indices_attr.Get(times[0]) or [], dtype=np.int32)
     n_first = len(points.Get(times[0]))
     n_last = len(points.Get(times[-1]))
-    problems = []
-    if n_last != n_first:
-        problems.append(f"time {times[-1]:g}: the vertex count changes from {n_first} to {n_last}")
-    changed = _topology_change(counts_attr, indices_attr, counts, indices)
-    if changed is not None:
-        problems.append(f"time {changed:g}: the topology (faceVertexCounts/Indices) changes")
-    problems += checks.topology_problems(counts, indices, n_first)
-    return MeshInfo(
-        prim=prim,
-        n_vertices=n_first,
-        n_faces=int(counts.size),
-        face_vertex_counts=counts,
-        face_vertex_indices=indices,
-        times=times,
-        polygon_sizes=tuple(int(s) for s in np.unique(counts)),
-        constant_topology=changed is None,
-        problems=tuple(problems),
+    return checks.mesh_info(
+        prim, counts, indices, times, n_first=n_first, n_last=n_last,
+        topology_changed_at=_topology_change(counts_attr, indices_attr, counts, indices), topology_names="faceVertexCounts/Indices",
     )
 
 
