@@ -1,0 +1,1 @@
+"""QA reports of a cleaned shot: the JSON report and its schema, and plots."""
