@@ -385,7 +385,7 @@ def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets
         (pattern.slot[None, :] + nnz * np.arange(batch)[:, None]).ravel(), weights=values.ravel(), minlength=nnz * batch
     )
     size = pattern.size
-    indptr = np.concatenate([pattern.indptr[:-1] + b * nnz for b in range(batch)] + [[batch * nnz]])
+    indptr = np.append((pattern.indptr[:-1][None, :] + nnz * np.arange(batch)[:, None]).ravel(), batch * nnz)
     indices = (pattern.indices[None, :] + size * np.arange(batch)[:, None]).ravel()
     return sp.csr_matrix((data, indices, indptr), shape=(size * batch, size * batch))
 
