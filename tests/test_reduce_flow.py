@@ -153,16 +153,59 @@ def test_bfgs_reaches_the_newton_solution(block):
     assert np.abs(bfgs.points - newton.points).max() < 1e-5 * _diagonal(points)
 
 
-def test_cubature_flow_is_close_to_the_ghost_flow(block):
+def test_cubature_is_a_weighted_subset_of_the_ghost_elements(block):
     points, topology = block
-    ghost = ReducedModel.from_curve(points, topology)
     cubature = ReducedModel.from_curve(points, topology, energy="cubature")
     elements, vertices = cubature.evaluation
-    assert len(elements.hinges) < len(topology.hinges) and max(cubature.cubature.errors.values()) < 0.05
+    assert len(elements.hinges) < len(topology.hinges) and max(cubature.cubature.errors.values()) < 2e-3
     assert np.all(elements.hinge_weights > 0) and len(vertices) == elements.n_vertices
-    a = smoothing_flow(points, topology=topology, solver=ghost.solver_for(points), steps=2)
-    b = smoothing_flow(points, topology=topology, solver=cubature.solver_for(points), steps=2)
-    assert _registered_error(a.points, b.points).max() < 1e-2 * _diagonal(points)
+    # A chosen element stands in for others, never for more elements than the kind has (flat
+    # hinges' noise-level force columns once came out with weights near 1e16).
+    for kind in ("edges", "faces", "hinges"):
+        weights = getattr(cubature.cubature, {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}[kind])
+        assert weights.max() < len(getattr(topology, kind))
+
+
+def test_cubature_flow_matches_full_order_on_the_bending_block(block):
+    points, topology = block
+    _compare(points, topology, ReducedModel.from_curve(points, topology, energy="cubature"), steps=2)
+
+
+@pytest.mark.slow
+def test_cubature_flow_matches_full_order_on_a_scanned_mesh(small_cow):
+    points, topology = small_cow
+    model = ReducedModel.from_curve(points, topology, ghost_vertices=300, energy="cubature")
+    elements, _ = model.evaluation
+    assert len(elements.hinges) < 0.5 * len(model.ghost.topology.hinges)
+    _compare(points, topology, model, steps=1)
+
+
+def _reduced_objective(solver, targets, frames):
+    return lambda q: solver._energy(solver.positions(q, frames), targets, None)
+
+
+@pytest.mark.parametrize("energy", ["ghost", "cubature"])
+def test_reduced_gradient_and_hessian_match_finite_differences(block, energy):
+    points, topology = block
+    solver = ReducedModel.from_curve(points, topology, energy=energy).solver_for(points)
+    states = solver.encode(points)
+    X = solver.positions(states)
+    frames = np.arange(1, len(points) - 1)
+    neighbours = np.stack([frames - 1, frames, frames + 1], axis=1)
+    averages = combine_targets(rest_targets(X, solver.elements).take(neighbours), np.tile([0.25, 0.5, 0.25], (frames.size, 1)))
+    q = states[frames] + 1e-3 * np.random.default_rng(0).standard_normal((frames.size, solver.dim))
+    _, _, gradient, _ = solver._derivatives(solver.positions(q, frames), averages, None, frames, hessian=False)
+    energy_of = _reduced_objective(solver, averages, frames)
+    h = 1e-6
+    basis = np.eye(solver.dim)
+    slopes = np.stack([(energy_of(q + h * e) - energy_of(q - h * e)) / (2 * h) for e in basis], axis=1)
+    assert np.abs(slopes - gradient).max() < 1e-6 * np.abs(gradient).max()
+    # At zero residual (each frame its own rest shape) Gauss-Newton is the exact Hessian.
+    own = rest_targets(X[frames], solver.elements)
+    _, _, _, hessian = solver._derivatives(X[frames], own, None, frames, hessian=True)
+    grad_at = lambda s: solver._derivatives(solver.positions(s, frames), own, None, frames, hessian=False)[2]  # noqa: E731
+    columns = np.stack([(grad_at(states[frames] + h * e) - grad_at(states[frames] - h * e)) / (2 * h) for e in basis], axis=2)
+    assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
 
 
 def test_asset_round_trip_and_topology_check(block, tmp_path):

@@ -4,7 +4,9 @@ In a subspace the per-element forces are strongly correlated, so a few hundred e
 non-negative weights reproduce the reduced force of all of them. The weights are fitted, per
 element kind (edges, triangles, hinges), to the reduced forces of training energies: greedy NNLS
 (An et al.) adds the elements whose normalized force columns best match the residual, a batch at
-a time, and re-solves a small non-negative least-squares problem on the chosen columns.
+a time, and re-solves a small non-negative least-squares problem on the chosen columns. A soft
+extra row asks the weights of a kind to sum to its element count (the cubature of a constant), so
+that no element with a small training force stands in for many others at a huge weight.
 """
 
 from __future__ import annotations
@@ -19,6 +21,11 @@ from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
 
 __all__ = ["Cubature", "reduced_force_columns", "fit_cubature"]
+
+#: Force columns below this fraction of the largest are noise, never chosen.
+_NEGLIGIBLE_COLUMN = 1e-8
+#: Weight of the constant-integration row of the fit, relative to the training forces.
+_CONSTANT_ROW = 0.1
 
 _KINDS = (("edges", geo.edge_length_gradients, "length"), ("faces", geo.triangle_area_gradients, "area"),
           ("hinges", geo.dihedral_angle_gradients, "bend"))
@@ -108,12 +115,21 @@ def reduced_force_columns(rest: np.ndarray, deformed: np.ndarray, elements: Elem
 
 
 def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: int):
+    k = A.shape[1]
     b = A.sum(axis=1)
-    norm_b = np.linalg.norm(b)
-    if norm_b == 0.0 or A.shape[1] == 0:
+    if k == 0 or not np.any(b):
         return np.zeros(0, dtype=np.int64), np.zeros(0), 0.0
+    force_norms = np.linalg.norm(A, axis=0)
+    # Columns at rounding level (flat hinges of flat training shapes: their forces are noise) must
+    # not be chosen: normalized, they look like any other, and their weights come out near 1e16.
+    usable = force_norms > _NEGLIGIBLE_COLUMN * force_norms.max()
+    # The weights also integrate the constant (sum w = k), softly: a row that keeps a few elements
+    # with small training forces from standing in, at huge weights, for many others.
+    scale = _CONSTANT_ROW * np.linalg.norm(b) / k
+    A = np.vstack([A, np.full((1, k), scale)])
+    b = np.append(b, scale * k)
+    norm_b = np.linalg.norm(b)
     column_norms = np.linalg.norm(A, axis=0)
-    usable = column_norms > 0
     normalized = A / np.where(usable, column_norms, 1.0)
     selected = np.zeros(0, dtype=np.int64)
     weights = np.zeros(0)
