@@ -311,3 +311,15 @@ def test_one_rest_shape_broadcasts_over_frames():
         np.testing.assert_allclose(rest_grads[f], shells_rest_gradient(V, xs[f], elements), rtol=1e-13, atol=1e-13)
         block = H[f * size : (f + 1) * size, f * size : (f + 1) * size]
         assert abs(block - shells_hessian(V, xs[f], elements)).max() <= 1e-13 * abs(block).max()
+
+
+def test_features_energy_is_the_energy_between_the_shapes():
+    from shapes import bending_block
+
+    from mocapclean.energy import features_energy
+
+    points, topology = bending_block(5)
+    targets = rest_targets(points, topology.elements)
+    expected = targets_energy(points[1:], topology.elements, targets.take(np.arange(4)))
+    assert np.allclose(features_energy(targets.take(np.arange(4)), targets.take(np.arange(1, 5))), expected, rtol=1e-12, atol=0)
+    assert expected.min() > 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from shapes import bending_block, bent_mesh_sequence, sample_mesh
@@ -135,7 +137,7 @@ def test_symmetric_average_is_stationary(block):
     assert result.converged.all()
     # Central differences of the objective in reduced coordinates vanish at the solution.
     h = 1e-6
-    energy = lambda q: solver._energy(solver.positions(q, frames), targets, symmetric)  # noqa: E731
+    energy = lambda q: solver._energy(q, frames, targets, symmetric)  # noqa: E731
     slopes = np.stack([(energy(result.states + h * np.eye(solver.dim)[i]) - energy(result.states - h * np.eye(solver.dim)[i])) / (2 * h)
                        for i in range(solver.dim)], axis=1)
     start = np.stack([(energy(states[frames] + h * np.eye(solver.dim)[i]) - energy(states[frames] - h * np.eye(solver.dim)[i])) / (2 * h)
@@ -180,10 +182,6 @@ def test_cubature_flow_matches_full_order_on_a_scanned_mesh(small_cow):
     _compare(points, topology, model, steps=1)
 
 
-def _reduced_objective(solver, targets, frames):
-    return lambda q: solver._energy(solver.positions(q, frames), targets, None)
-
-
 @pytest.mark.parametrize("energy", ["ghost", "cubature"])
 def test_reduced_gradient_and_hessian_match_finite_differences(block, energy):
     points, topology = block
@@ -194,16 +192,16 @@ def test_reduced_gradient_and_hessian_match_finite_differences(block, energy):
     neighbours = np.stack([frames - 1, frames, frames + 1], axis=1)
     averages = combine_targets(rest_targets(X, solver.elements).take(neighbours), np.tile([0.25, 0.5, 0.25], (frames.size, 1)))
     q = states[frames] + 1e-3 * np.random.default_rng(0).standard_normal((frames.size, solver.dim))
-    _, _, gradient, _ = solver._derivatives(solver.positions(q, frames), averages, None, frames, hessian=False)
-    energy_of = _reduced_objective(solver, averages, frames)
+    _, _, gradient, _ = solver._derivatives(q, frames, averages, None, hessian=False)
+    energy_of = lambda s: solver._energy(s, frames, averages, None)  # noqa: E731
     h = 1e-6
     basis = np.eye(solver.dim)
     slopes = np.stack([(energy_of(q + h * e) - energy_of(q - h * e)) / (2 * h) for e in basis], axis=1)
     assert np.abs(slopes - gradient).max() < 1e-6 * np.abs(gradient).max()
     # At zero residual (each frame its own rest shape) Gauss-Newton is the exact Hessian.
     own = rest_targets(X[frames], solver.elements)
-    _, _, _, hessian = solver._derivatives(X[frames], own, None, frames, hessian=True)
-    grad_at = lambda s: solver._derivatives(solver.positions(s, frames), own, None, frames, hessian=False)[2]  # noqa: E731
+    _, _, _, hessian = solver._derivatives(states[frames], frames, own, None, hessian=True)
+    grad_at = lambda s: solver._derivatives(s, frames, own, None, hessian=False)[2]  # noqa: E731
     columns = np.stack([(grad_at(states[frames] + h * e) - grad_at(states[frames] - h * e)) / (2 * h) for e in basis], axis=2)
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
 
@@ -235,3 +233,20 @@ def test_solver_rejects_wrong_state_shapes(block):
         solver.decode(np.zeros((3, solver.dim)))
     with pytest.raises(InputError):
         ReducedModel.from_curve(points, topology, energy="exact")
+
+
+@pytest.mark.parametrize("energy", ["ghost", "cubature"])
+def test_reduced_hessian_is_exact_for_strongly_bent_hinges(block, energy):
+    """Angle residuals above 0.01 rad bring the hinges' second-order term into the Hessian."""
+    points, topology = block
+    solver = ReducedModel.from_curve(points, topology, energy=energy).solver_for(points)
+    frames = np.arange(1, len(points) - 1)
+    states = solver.encode(points)[frames]
+    own = rest_targets(solver.positions(states, frames), solver.elements)
+    bent = dataclasses.replace(own, length_stiffness=0 * own.length_stiffness, area_stiffness=0 * own.area_stiffness,
+                               bend_target=own.bend_target + 0.05)
+    _, _, _, hessian = solver._derivatives(states, frames, bent, None, hessian=True)
+    h = 1e-6
+    grad_at = lambda s: solver._derivatives(s, frames, bent, None, hessian=False)[2]  # noqa: E731
+    columns = np.stack([(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2)
+    assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()

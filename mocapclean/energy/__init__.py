@@ -15,6 +15,7 @@ from mocapclean.energy.shells import (
     shells_hessian,
     shells_rest_gradient,
     targets_energy,
+    features_energy,
     targets_gradient,
     targets_hessian,
 )
@@ -33,6 +34,7 @@ __all__ = [
     "shells_hessian",
     "shells_rest_gradient",
     "targets_energy",
+    "features_energy",
     "targets_gradient",
     "targets_hessian",
     "triangulate_polygons",

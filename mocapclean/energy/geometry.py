@@ -56,7 +56,13 @@ def angle_difference(theta: np.ndarray, target: np.ndarray) -> np.ndarray:
     deformation, and the plain difference would jump by ``2 pi``. Bending energies use this
     difference, which is continuous for every deformation of less than half a turn.
     """
-    return np.remainder(theta - target + np.pi, 2.0 * np.pi) - np.pi
+    difference = np.asarray(np.subtract(theta, target))
+    # Almost every difference is already in range; wrap only those that are not (np.remainder
+    # over all of them cost as much as the rest of an energy evaluation).
+    outside = (difference < -np.pi) | (difference >= np.pi)
+    if outside.any():
+        difference[outside] = np.remainder(difference[outside] + np.pi, 2.0 * np.pi) - np.pi
+    return difference
 
 def _coordinates(X: np.ndarray) -> np.ndarray:
     """Components-first copy ``(3, ..., n)`` of positions ``(..., n, 3)``.

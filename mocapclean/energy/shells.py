@@ -48,6 +48,7 @@ __all__ = [
     "rest_targets",
     "combine_targets",
     "targets_energy",
+    "features_energy",
     "targets_gradient",
     "targets_hessian",
     "shells_energy",
@@ -287,6 +288,15 @@ def targets_energy(X: np.ndarray, elements: ElementSet, targets: ElasticTargets,
     X = np.asarray(X, dtype=np.float64)
     value = _by_chunks(lambda x, t: _energy(*_features(x, elements), t), X, elements, targets)
     return value + targets.constant if constant else value
+
+
+def features_energy(targets: ElasticTargets, shapes: ElasticTargets) -> np.ndarray:
+    """Energy ``(...)`` under ``targets`` of the shapes whose :func:`rest_targets` are ``shapes``.
+
+    A shape's rest targets hold its own lengths, areas and angles, so the energy between two
+    frames whose rest targets are known needs no geometry (the flow's curve energy (4), every step).
+    """
+    return _energy(shapes.length_target, shapes.area_target, shapes.bend_target, targets) + targets.constant
 
 
 def targets_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, with_energy: bool = False):

@@ -34,7 +34,7 @@ from typing import Callable
 
 import numpy as np
 
-from mocapclean.energy import ElasticTargets, MeshTopology, combine_targets, rest_targets, targets_energy
+from mocapclean.energy import ElasticTargets, MeshTopology, combine_targets, features_energy, rest_targets
 from mocapclean.flow.solver import AveragingSolver, SymmetricTerms
 
 __all__ = ["FlowResult", "smoothing_flow", "flow_weights"]
@@ -207,8 +207,8 @@ def smoothing_flow(
         positions = solver.positions(states)
         current = rest_targets(positions, elements, material)
         following = np.roll(np.arange(T), -1) if closed else np.arange(1, T)
-        segments = targets_energy(positions[following], elements, current.take(np.arange(following.size)))
-        backwards = targets_energy(positions[: following.size], elements, current.take(following))
+        segments = features_energy(current.take(np.arange(following.size)), current.take(following))
+        backwards = features_energy(current.take(following), current.take(np.arange(following.size)))
         energies.append(float(segments.sum() + backwards.sum()))
         if step == steps:
             break

@@ -14,7 +14,9 @@ reduced gradient and the Gauss-Newton reduced Hessian come from the per-element 
     H = \sum_k 2 a_k (J_k^T \nabla f_k)(J_k^T \nabla f_k)^T,
 
 batched over all frames of a step: a ``(T, r, r)`` stack of small dense systems (the hinges' term
-exact, see :meth:`ReducedSolver._derivatives`). The averaging problems of a step are independent
+exact, see :meth:`ReducedSolver._derivatives`). The elements' corner coordinates come straight
+from the states, ``corners = c_0 + C q``, one matrix product for all elements and frames (``C``
+holds the basis rows of every corner, element-major), so no positions are formed or gathered. The averaging problems of a step are independent
 (each frame is averaged from the previous iterate), so Levenberg-Marquardt runs on all frames at
 once, each with its own damping (see :meth:`ReducedSolver.minimize`); a non-finite trial energy (a
 step into a degenerate triangle) counts as a rejected step.
@@ -44,7 +46,8 @@ _FEATURES = {
     "faces": (geo.triangle_area_gradients, "area"),
     "hinges": (geo.dihedral_angle_gradients, "bend"),
 }
-_VALUES = {"edges": geo.edge_lengths, "faces": geo.triangle_areas, "hinges": geo.dihedral_angles}
+_ROWS = {"edges": geo._edge_length_rows, "faces": geo._triangle_area_rows, "hinges": geo._dihedral_angle_rows}
+_VALUES = {"edges": geo._lengths, "faces": geo._areas, "hinges": geo._angles}
 #: Trial steps per iteration before a frame is reported as stalled.
 _TRIALS = 40
 #: Initial (and least after a rejection) Levenberg-Marquardt parameter, relative to the largest curvature.
@@ -117,14 +120,30 @@ class ReducedSolver:
         self._eval_reference = reference[vertices]
         self._eval_basis = U.reshape(-1, d)
         self._eval_augmentation = None if augmentation is None else augmentation[:, vertices]
-        # Element Jacobians by the shared coordinates, (k, 3p, d), and by the augmentation, (T, k, 3p).
+        # Element Jacobians by the shared coordinates, (k, 3p, d), and by the augmentation, (k, T, 3p).
         self._jacobian = {kind: U[getattr(elements, kind)].reshape(len(getattr(elements, kind)), -1, d) for kind in _KINDS}
         self._aug_jacobian = {
             kind: None
             if augmentation is None
-            else self._eval_augmentation[:, getattr(elements, kind)].reshape(len(augmentation), len(getattr(elements, kind)), -1)
+            else np.ascontiguousarray(self._eval_augmentation[:, getattr(elements, kind)].reshape(
+                len(augmentation), len(getattr(elements, kind)), -1).transpose(1, 0, 2))
             for kind in _KINDS
         }
+        # Corner coordinates of every element, rows (kind, slot, coordinate, element): reference
+        # (R,), shared basis (R, d) and augmentation (R, T).
+        self._blocks = {}
+        rows, start = [], 0
+        for kind in _KINDS:
+            index = getattr(elements, kind)
+            k, p = index.shape
+            self._blocks[kind] = (slice(start, start + 3 * p * k), p, k)
+            start += 3 * p * k
+            rows.append(index.T[:, None, :] * 3 + np.arange(3)[None, :, None])  # (p, 3, k) flat rows of (m*3)
+        rows = np.concatenate([r.ravel() for r in rows]) if start else np.zeros(0, dtype=np.int64)
+        self._corner_reference = self._eval_reference.reshape(-1)[rows]
+        self._corner_basis = np.ascontiguousarray(self._eval_basis[rows])
+        self._corner_augmentation = (None if augmentation is None
+                                     else np.ascontiguousarray(self._eval_augmentation.reshape(len(augmentation), -1)[:, rows].T))
 
     # -- states -------------------------------------------------------------------------------
 
@@ -164,18 +183,33 @@ class ReducedSolver:
         if count != len(self._augmentation):
             raise InputError(f"{count} states for a solver built for {len(self._augmentation)} frames")
 
+    def _corners(self, states: np.ndarray, frames) -> dict:
+        """Per kind, the elements' corners: ``p`` tuples of three ``(k, B)`` arrays (see :mod:`~mocapclean.energy.geometry`)."""
+        d = self._basis.shape[1]
+        flat = self._corner_basis @ states[:, :d].T
+        flat += self._corner_reference[:, None]
+        if self._augmentation is not None:
+            flat += self._corner_augmentation[:, frames] * states[:, -1]
+        corners = {}
+        for kind, (block, p, k) in self._blocks.items():
+            C = flat[block].reshape(p, 3, k, len(states))
+            corners[kind] = [tuple(C[a]) for a in range(p)]
+        return corners
+
     # -- energy -------------------------------------------------------------------------------
 
-    def _energy(self, X, targets, symmetric):
+    def _energy(self, states, frames, targets, symmetric):
         """Objective ``(B,)`` without the targets' constant (for the step tests)."""
-        energy = 0.0
+        corners = self._corners(states, _as_slice(frames))
+        energy = np.zeros(len(states))
         for kind in _KINDS:
-            index = getattr(self.elements, kind)
+            if len(getattr(self.elements, kind)) == 0:
+                continue
             name = _FEATURES[kind][1]
-            residual = _residual(kind, _VALUES[kind](X, index), getattr(targets, f"{name}_target"))
-            energy = energy + (getattr(targets, f"{name}_stiffness") * residual**2).sum(axis=-1)
+            residual = _residual(kind, _VALUES[kind](corners[kind]), getattr(targets, f"{name}_target").T)
+            energy += np.einsum("kb,kb->b", getattr(targets, f"{name}_stiffness").T * residual, residual)
         if symmetric is not None:
-            energy = energy + self._symmetric_energy(X, symmetric)
+            energy = energy + self._symmetric_energy(self.positions(states, frames), symmetric)
         return energy
 
     def _symmetric_energy(self, X, symmetric):
@@ -192,43 +226,61 @@ class ReducedSolver:
         aug = self._eval_augmentation[frames].reshape(len(frames), -1)
         return np.concatenate([g, np.einsum("bi,bi->b", flat, aug)[:, None]], axis=1)
 
-    def _derivatives(self, X, targets, symmetric, frames, *, hessian: bool):
+    def _derivatives(self, states, frames, targets, symmetric, *, hessian: bool):
         """Objective ``(B,)`` (no constant), its rounding level ``(B,)``, reduced gradient ``(B, r)``
-        and reduced Hessian ``(B, r, r)`` (or None).
+        and reduced Hessian ``(B, r, r)`` (or None) at ``states`` ``(B, r)`` of ``frames``.
 
         The Hessian is Gauss-Newton for edges and triangles and exact for hinges: on noisy frames
         the angle residuals reach radians, where the dropped term ``r_k J^T (d2 theta_k) J``
         is as large as the Gauss-Newton one and Gauss-Newton converges only linearly (measured on
         the demo capture: rate 0.76 per iteration, 30 iterations short of 1e-5).
         """
-        B, r = len(X), self.dim
+        B, r = len(states), self.dim
+        d = self._basis.shape[1]
+        rows_of_frames = _as_slice(frames)
+        corners = self._corners(states, rows_of_frames)
         energy = np.zeros(B)
         magnitude = np.zeros(B)
-        grad = np.zeros((B, r))
-        H = np.zeros((B, r, r)) if hessian else None
+        total = sum(len(getattr(self.elements, kind)) for kind in _KINDS)
+        # Reduced feature gradients J^T grad f of all elements, (K, B, r), and their coefficients.
+        G = np.empty((total, B, r))
+        coefficient = np.empty((total, B))
+        curvature = np.empty((total, B))
+        start = 0
+        strong = None
         for kind in _KINDS:
             index = getattr(self.elements, kind)
-            if len(index) == 0:
+            k = len(index)
+            if k == 0:
                 continue
-            features, name = _FEATURES[kind]
-            value, local = features(X, index)
-            stiffness = getattr(targets, f"{name}_stiffness")
-            residual = _residual(kind, value, getattr(targets, f"{name}_target"))
-            energy += (stiffness * residual**2).sum(axis=-1)
-            magnitude += (stiffness * value**2).sum(axis=-1)
-            local = local.reshape(B, len(index), -1)  # (B, k, 3p)
+            name = _FEATURES[kind][1]
+            value, rows = _ROWS[kind](corners[kind])  # (k, B)
+            stiffness = getattr(targets, f"{name}_stiffness").T
+            residual = _residual(kind, value, getattr(targets, f"{name}_target").T)
+            weighted = stiffness * residual
+            energy += np.einsum("kb,kb->b", weighted, residual)
+            magnitude += np.einsum("kb,kb->b", stiffness * value, value)
+            local = np.stack([c for row in rows for c in row], axis=-1)  # (k, B, 3p)
+            part = slice(start, start + k)
             # (k, B, 3p) @ (k, 3p, d): one small product per element, batched over frames.
-            G = np.matmul(local.transpose(1, 0, 2), self._jacobian[kind]).transpose(1, 0, 2)  # (B, k, d)
+            np.matmul(local, self._jacobian[kind], out=G[part, :, :d])
             if self._augmentation is not None:
-                aug = np.einsum("bkc,bkc->bk", local, self._aug_jacobian[kind][frames])
-                G = np.concatenate([G, aug[..., None]], axis=-1)
-            coefficient = 2.0 * stiffness * residual
-            grad += np.matmul(coefficient[:, None, :], G)[:, 0]
-            if hessian:
-                H += np.matmul(((2.0 * stiffness)[..., None] * G).transpose(0, 2, 1), G)
-                if kind == "hinges":
-                    H += self._hinge_curvature(X, index, coefficient, residual, frames)
+                G[part, :, d] = np.einsum("kbc,kbc->kb", local, self._aug_jacobian[kind][:, rows_of_frames])
+            coefficient[part] = 2.0 * weighted
+            curvature[part] = 2.0 * stiffness
+            if kind == "hinges" and hessian:
+                strong = (residual, coefficient[part])
+            start += k
+        # Frame-major for the per-frame sums: g = sum_k c_k G_k, H = sum_k 2 a_k G_k G_k^T.
+        G = np.ascontiguousarray(G.transpose(1, 0, 2))  # (B, K, r)
+        grad = np.matmul(coefficient.T[:, None, :], G)[:, 0]
+        H = None
+        if hessian:
+            H = np.matmul((G * curvature.T[..., None]).transpose(0, 2, 1), G)
+            if strong is not None:
+                H += self._hinge_curvature(states, frames, strong[1].T, strong[0].T)
         if symmetric is not None:
+            X = self.positions(states, frames)
             energy += self._symmetric_energy(X, symmetric)
             rest_grad = shells_rest_gradient(X[:, None], symmetric.positions, self.elements, self.material)
             grad += self._project(np.einsum("bj,bjmc->bmc", symmetric.weights, rest_grad), frames)
@@ -242,7 +294,7 @@ class ReducedSolver:
         rounding = 64.0 * np.finfo(float).eps * (np.sqrt(energy * magnitude) + np.abs(energy))
         return energy, rounding, grad, H
 
-    def _hinge_curvature(self, X, index, coefficient, residual, frames):
+    def _hinge_curvature(self, states, frames, coefficient, residual):
         """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)``, in chunks of frames (bounded memory).
 
         Only hinges whose angle residual exceeds :data:`_CURVATURE_RESIDUAL` in some frame take
@@ -250,11 +302,12 @@ class ReducedSolver:
         so elsewhere it changes nothing but the cost (on smooth motion no hinge qualifies).
         """
         strong = np.flatnonzero((np.abs(residual) > _CURVATURE_RESIDUAL).any(axis=0))
-        B, k, r = len(X), strong.size, self.dim
+        B, k, r = len(states), strong.size, self.dim
         out = np.zeros((B, r, r))
         if k == 0:
             return out
-        index, coefficient = index[strong], coefficient[:, strong]
+        X = self.positions(states, frames)
+        index, coefficient = self.elements.hinges[strong], coefficient[:, strong]
         J = self._jacobian["hinges"][strong]  # (k, 12, d)
         d = J.shape[-1]
         size = max(1, _HINGE_CHUNK // k)
@@ -268,7 +321,7 @@ class ReducedSolver:
             HJ = HJ.reshape(k, b, 12, d).transpose(1, 0, 2, 3).reshape(b, k * 12, d)
             out[part, :d, :d] = np.matmul(J.reshape(k * 12, d).T, HJ)
             if self._augmentation is not None:
-                a = self._aug_jacobian["hinges"][frames[part]][:, strong]  # (b, k, 12)
+                a = self._aug_jacobian["hinges"][strong][:, frames[part]].transpose(1, 0, 2)  # (b, k, 12)
                 Ha = np.matmul(hess, a[..., None])[..., 0]
                 cross = np.matmul(Ha.reshape(b, 1, k * 12), J.reshape(k * 12, d))[:, 0]
                 out[part, :d, -1] = cross
@@ -336,8 +389,7 @@ class ReducedSolver:
             sub_frames = frames[active]
             qa = q[active]
             exact = self.method == "newton" or iteration == 0
-            energy, rounding, grad, H = self._derivatives(self.positions(qa, sub_frames), sub_targets, sub_sym,
-                                                          sub_frames, hessian=exact)
+            energy, rounding, grad, H = self._derivatives(qa, sub_frames, sub_targets, sub_sym, hessian=exact)
             if self.method == "bfgs":
                 model[active] = H if exact else _bfgs_update(model[active], step_taken[active], grad - previous_grad[active])
                 H = model[active]
@@ -361,7 +413,7 @@ class ReducedSolver:
                 trial = qa[todo] + step
                 sym = None if sub_sym is None else SymmetricTerms(sub_sym.positions[todo], sub_sym.weights[todo])
                 with np.errstate(invalid="ignore", over="ignore"):
-                    decrease = energy[todo] - self._energy(self.positions(trial, sub_frames[todo]), sub_targets.take(todo), sym)
+                    decrease = energy[todo] - self._energy(trial, sub_frames[todo], sub_targets.take(todo), sym)
                     ratio = decrease / np.maximum(predicted, np.finfo(float).tiny)
                 # Where the model predicts a change below the rounding level, any step that does not
                 # raise the energy beyond it is as good as the model can tell.
@@ -382,6 +434,17 @@ class ReducedSolver:
 
 
 _TARGET_FIELDS = tuple(field.name for field in dataclasses.fields(ElasticTargets))
+
+
+def _as_slice(frames: np.ndarray):
+    """``frames`` as a slice where they are a contiguous ascending run (a view of the per-frame
+    arrays instead of a gather; the frames of a flow step usually are), else as they are."""
+    if isinstance(frames, slice) or len(frames) == 0:
+        return frames
+    first, last = int(frames[0]), int(frames[-1])
+    if last - first + 1 == len(frames) and np.all(np.diff(frames) == 1):
+        return slice(first, last + 1)
+    return frames
 
 
 def _residual(kind: str, value: np.ndarray, target: np.ndarray) -> np.ndarray:
