@@ -4,15 +4,19 @@
 
 ``centaur``: a Centaur-sized case, pymeshlab's scanned bunny coarsened to 15,768 vertices and
 animated by a smooth bend over 138 frames, ghost ~1,250 vertices; precomputation (subspace, ghost,
-cubature) and seconds per flow step for the ghost and the cubature energy. ``scaling``: step time
+cubature, and the window's solver with its per-frame augmentation) and the time of a flow step for
+the cubature energy (the default) and the whole ghost (the paper's scheme). ``scaling``: step time
 at the same ghost size for 7,022 and 28,088 vertices (4x). ``solvers``: reduced Newton
 (Gauss-Newton Hessian) against the paper's warm-started BFGS, iterations and time per step.
-Without names, all cases run. Timings are of this machine (2 cores), one run each, after one
-warm-up step; a step's time is the difference of flows of 1 and 1 + STEPS steps.
+Without names, all cases run. The solver runs with the product's defaults (``CleanConfig``:
+``solver_tol`` 1e-5 of the diagonal, ``solver_max_iter`` 100). Timings are of this machine (2
+cores, shared: the load is printed), after one warm-up step; a step's time is the difference of
+flows of 1 and 1 + STEPS steps, the median (and least) of REPEATS runs.
 """
 
 from __future__ import annotations
 
+import os
 import pathlib
 import sys
 import time
@@ -20,6 +24,7 @@ import time
 import mocapclean  # noqa: F401  (first: it sets the BLAS threads before numpy loads)
 import numpy as np
 
+from mocapclean.config import CleanConfig
 from mocapclean.energy import MeshTopology
 from mocapclean.flow.flow import smoothing_flow
 from mocapclean.reduce.ghost import ghost_mesh
@@ -30,6 +35,8 @@ from shapes import bent_mesh_sequence, sample_mesh  # noqa: E402
 
 PAPER = {"centaur": (15768, 1252, 138, 15, 2.13, 12.08), "elephant": (39969, 1246, 256, 14, 1.09, 82.18)}
 STEPS = 2
+REPEATS = 5
+SOLVER = dict(tolerance=CleanConfig().solver_tol, max_iterations=CleanConfig().solver_max_iter)
 
 
 def _mesh(n_vertices):
@@ -37,54 +44,66 @@ def _mesh(n_vertices):
     if n_vertices < len(V):
         coarse = ghost_mesh(V, MeshTopology.from_triangles(F, len(V)), target_vertices=n_vertices)
         V, F = V[coarse.vertices], coarse.topology.faces
-    return bent_mesh_sequence(V, F, 138)
+    points, topology = bent_mesh_sequence(V, F, 138)
+    return np.ascontiguousarray(points), topology  # as a cache reader returns them
 
 
-def _step_time(points, topology, model, method="newton"):
-    """Seconds per flow step (the window's encode/decode, once per window, left out) and iterations."""
-    solver = model.solver_for(points)
+def _load():
+    return os.getloadavg()[0]
+
+
+def _step_time(points, topology, solver, repeats=REPEATS):
+    """Seconds per flow step (median and least of ``repeats``; the window's encode/decode, once
+    per window, left out), iterations per frame and whether every frame converged."""
     smoothing_flow(points, topology=topology, solver=solver, steps=1)  # warm-up (caches, allocation)
-    start = time.perf_counter()
-    smoothing_flow(points, topology=topology, solver=solver, steps=1)
-    one = time.perf_counter() - start
-    start = time.perf_counter()
-    result = smoothing_flow(points, topology=topology, solver=solver, steps=1 + STEPS)
-    more = time.perf_counter() - start
-    return (more - one) / STEPS, result.history["iterations"][:, 1:-1].mean(), result.converged.all()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        smoothing_flow(points, topology=topology, solver=solver, steps=1)
+        one = time.perf_counter() - start
+        start = time.perf_counter()
+        result = smoothing_flow(points, topology=topology, solver=solver, steps=1 + STEPS)
+        times.append((time.perf_counter() - start - one) / STEPS)
+    return float(np.median(times)), min(times), result.history["iterations"][:, 1:-1].mean(), result.converged.all()
 
 
 def centaur():
     points, topology = _mesh(15768)
     n, ghost_n, frames, dim, paper_step, paper_pre = PAPER["centaur"]
     print(f"centaur-sized: {topology.n_vertices} vertices, {len(points)} frames (paper: {n}, ghost {ghost_n}, {frames} shapes, |V|={dim})")
-    for energy in ("ghost", "cubature"):
-        start = time.perf_counter()
-        model = ReducedModel.from_curve(points, topology, energy=energy)
-        pre = time.perf_counter() - start
+    for energy in ("cubature", "ghost"):
+        pre = []
+        for _ in range(3 if energy == "cubature" else 1):
+            start = time.perf_counter()
+            model = ReducedModel.from_curve(points, topology, energy=energy)
+            solver = model.solver_for(points, **SOLVER)
+            pre.append(time.perf_counter() - start)
         elements, vertices = model.evaluation
-        step, iterations, ok = _step_time(points, topology, model)
+        step, least, iterations, ok = _step_time(points, topology, solver, REPEATS if energy == "cubature" else 1)
         count = len(elements.edges) + len(elements.faces) + len(elements.hinges)
         print(f"  {energy:8s} basis {model.subspace.dim}+1, ghost {model.ghost.n_vertices} v, {count} elements on {len(vertices)} v: "
-              f"precompute {pre:6.2f} s (paper {paper_pre} s, target 2 s), step {1000 * step:7.1f} ms "
-              f"(paper {1000 * paper_step:.0f} ms, target 50 ms), {iterations:.2f} iterations/frame, converged {ok}")
+              f"precompute {np.median(pre):5.2f} s (least {min(pre):.2f}; paper {paper_pre} s, target 2 s), step {1000 * step:7.1f} ms "
+              f"(least {1000 * least:.1f}; paper {1000 * paper_step:.0f} ms, target 50 ms), {iterations:.2f} iterations/frame, "
+              f"converged {ok}, load {_load():.1f}")
 
 
 def scaling():
     times = {}
     for n in (7022, 28088):
         points, topology = _mesh(n)
-        model = ReducedModel.from_curve(points, topology, energy="cubature")
-        times[n] = _step_time(points, topology, model)[0]
+        model = ReducedModel.from_curve(points, topology)
+        times[n] = _step_time(points, topology, model.solver_for(points, **SOLVER))[0]
         print(f"  {topology.n_vertices:6d} vertices, ghost {model.ghost.n_vertices}: step {1000 * times[n]:7.1f} ms")
-    print(f"  ratio 4x vertices: {times[28088] / times[7022]:.2f} (target <= 1.3)")
+    print(f"  ratio 4x vertices: {times[28088] / times[7022]:.2f} (target <= 1.3; load {_load():.1f})")
 
 
 def solvers():
     points, topology = _mesh(15768)
-    model = ReducedModel.from_curve(points, topology, energy="cubature")
+    model = ReducedModel.from_curve(points, topology)
     for method in ("newton", "bfgs"):
-        step, iterations, ok = _step_time(points, topology, model, method)
-        print(f"  {method:6s}: {iterations:.2f} iterations/frame, step {1000 * step:7.1f} ms, converged {ok}")
+        step, least, iterations, ok = _step_time(points, topology, model.solver_for(points, method=method, **SOLVER))
+        print(f"  {method:6s}: {iterations:.2f} iterations/frame, step {1000 * step:7.1f} ms (least {1000 * least:.1f}), "
+              f"converged {ok}, load {_load():.1f}")
 
 
 CASES = {"centaur": centaur, "scaling": scaling, "solvers": solvers}

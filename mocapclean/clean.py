@@ -343,8 +343,10 @@ def build_model(sample_shapes: np.ndarray | None, topology: MeshTopology, config
     ghost = ghost_mesh(subspace.reference, topology, target_vertices=config.ghost_vertices)
     parameters = dict(ghost_vertices=config.ghost_vertices, variance=config.subspace_variance, energy="ghost", augment=True,
                       frames=int(len(sample_shapes)))
-    return CleanModel(**common, masses=masses, reference=reference,
-                      reduced=ReducedModel(topology, subspace, ghost, None, augment=True, parameters=parameters))
+    reduced = ReducedModel(topology, subspace, ghost, None, augment=True, parameters=parameters)
+    if config.reduced_energy == "cubature":
+        reduced = reduced.with_cubature(sample_shapes)
+    return CleanModel(**common, masses=masses, reference=reference, reduced=reduced)
 
 
 def _without_rigid_modes(subspace, masses: np.ndarray):

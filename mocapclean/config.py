@@ -56,6 +56,9 @@ class CleanConfig:
         Worker processes for windows (>= 1).
     ghost_vertices : int
         Vertices of the coarse (ghost) mesh used to evaluate the energy (>= 4).
+    reduced_energy : {'cubature', 'ghost'}
+        Evaluate the reduced energy on cubature elements fitted to the ghost mesh (fast) or on
+        the whole ghost mesh (the paper's scheme).
     subspace_min, subspace_max : int
         Bounds on the PCA subspace dimension (1 <= min <= max).
     subspace_variance : float
@@ -91,6 +94,7 @@ class CleanConfig:
     overlap: int = 64
     jobs: int = 1
     ghost_vertices: int = 1250
+    reduced_energy: str = "cubature"
     subspace_min: int = 10
     subspace_max: int = 30
     subspace_variance: float = 0.999
@@ -125,6 +129,7 @@ _CHOICES = {
     "averaging": ("asymmetric", "symmetric"),
     "weights": ("uniform", "length"),
     "rigid": ("keep", "smooth"),
+    "reduced_energy": ("cubature", "ghost"),
 }
 
 #: key -> (lower, lower inclusive, upper, upper inclusive, description of the allowed range)

@@ -49,6 +49,24 @@ def test_cleaning_denoises_within_the_noise():
     assert np.isnan(result.metrics_in.energy[-1]) and np.isfinite(result.metrics_in.energy[:-1]).all()
 
 
+@pytest.mark.parametrize("energy", ["cubature", "ghost"])
+def test_reduced_cleaning_denoises_with_either_energy(energy):
+    """The reduced solver on cubature elements (default) or the whole ghost denoises like full order."""
+    clean, noisy, topology = _noisy_wave()
+    config = CleanConfig(**CONFIG, reduced_energy=energy)
+    result = clean_curve(noisy, topology, config, solver="reduced")
+    assert result.model.reduced.parameters["energy"] == energy
+    assert (result.model.reduced.cubature is not None) == (energy == "cubature")
+    full = clean_curve(noisy, topology, CleanConfig(**CONFIG), solver="full")
+
+    def error(points):
+        return np.sqrt(np.mean(np.sum((points - clean) ** 2, axis=2)))
+
+    assert result.converged.all()
+    assert error(result.points) < 0.8 * error(noisy)
+    assert abs(error(result.points) - error(full.points)) < 0.1 * error(full.points)
+
+
 def test_windowed_and_parallel_equal_whole():
     _, noisy, topology = _noisy_wave(n_frames=34)
     whole = clean_curve(noisy, topology, CleanConfig(**CONFIG), solver="full")

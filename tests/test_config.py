@@ -112,6 +112,7 @@ def test_out_of_range_values_name_key_value_source_and_range(key, value, allowed
         ("averaging", "mean", "choose one of asymmetric, symmetric"),
         ("weights", "equal", "choose one of uniform, length"),
         ("rigid", "remove", "choose one of keep, smooth"),
+        ("reduced_energy", "exact", "choose one of cubature, ghost"),
         ("frames", [1, 2, 3], "must be \"START:END\" or \\[START, END\\]"),
         ("frames", [1, "b"], "must be finite numbers"),
         ("pin_frames", [1, 2.5], "must be a list of frame numbers"),

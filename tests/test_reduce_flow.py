@@ -73,7 +73,7 @@ def test_subspace_represents_every_frame_exactly(block):
 
 def test_ghost_is_a_subset_and_the_restricted_basis_matches(cow):
     points, topology = cow
-    model = ReducedModel.from_curve(points, topology, ghost_vertices=1000)
+    model = ReducedModel.from_curve(points, topology, ghost_vertices=1000, energy="ghost")
     ghost = model.ghost
     assert 900 <= ghost.n_vertices <= 1100 and ghost.n_vertices < topology.n_vertices
     assert np.all(np.diff(ghost.vertices) > 0) and ghost.vertices[-1] < topology.n_vertices
@@ -104,13 +104,13 @@ def _compare(points, topology, model, steps):
 
 def test_reduced_flow_matches_full_order_on_the_bending_block(block):
     points, topology = block
-    _compare(points, topology, ReducedModel.from_curve(points, topology), steps=2)
+    _compare(points, topology, ReducedModel.from_curve(points, topology, energy="ghost"), steps=2)
 
 
 @pytest.mark.slow
 def test_reduced_flow_on_a_ghost_matches_full_order_on_a_scanned_mesh(small_cow):
     points, topology = small_cow
-    model = ReducedModel.from_curve(points, topology, ghost_vertices=300)
+    model = ReducedModel.from_curve(points, topology, ghost_vertices=300, energy="ghost")
     assert model.ghost.n_vertices < 0.5 * topology.n_vertices
     _compare(points, topology, model, steps=1)
 
@@ -159,7 +159,8 @@ def test_cubature_is_a_weighted_subset_of_the_ghost_elements(block):
     points, topology = block
     cubature = ReducedModel.from_curve(points, topology, energy="cubature")
     elements, vertices = cubature.evaluation
-    assert len(elements.hinges) < len(topology.hinges) and max(cubature.cubature.errors.values()) < 2e-3
+    assert len(elements.hinges) < len(topology.hinges)
+    assert max(cubature.cubature.errors.values()) <= cubature.parameters["cubature_tolerance"]
     assert np.all(elements.hinge_weights > 0) and len(vertices) == elements.n_vertices
     # A chosen element stands in for others, never for more elements than the kind has (flat
     # hinges' noise-level force columns once came out with weights near 1e16).

@@ -41,7 +41,7 @@ class PrepareConfig:
     output: Path
     ghost_vertices: int = 1250
     basis_size: int | None = None
-    energy: str = "ghost"
+    energy: str = "cubature"
 
 
 @click.command(name="prepare")
@@ -50,8 +50,8 @@ class PrepareConfig:
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path, dir_okay=False), help="Asset file to write (.npz).")
 @click.option("--ghost-vertices", type=click.IntRange(min=4), default=1250, show_default=True, help="Target size of the ghost mesh.")
 @click.option("--basis-size", type=click.IntRange(min=1), default=None, help="Shared basis size (default: from explained variance, 10..30).")
-@click.option("--energy", type=click.Choice(["ghost", "cubature"]), default="ghost", show_default=True,
-              help="Evaluate the reduced energy on the whole ghost mesh or on fitted cubature elements of it.")
+@click.option("--energy", type=click.Choice(["cubature", "ghost"]), default="cubature", show_default=True,
+              help="Evaluate the reduced energy on fitted cubature elements of the ghost mesh, or on the whole ghost mesh.")
 def command(inputs, prim, output, ghost_vertices, basis_size, energy) -> None:
     """Derive the PCA subspace and ghost mesh of an asset from INPUT captures of it, into an asset file."""
     model = run(PrepareConfig(tuple(inputs), prim, output, ghost_vertices, basis_size, energy))

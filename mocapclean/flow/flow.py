@@ -124,7 +124,7 @@ def flow_weights(segment_lengths: np.ndarray | None, n_frames: int, *, tau: floa
 
 
 def _validate(points, tau, restore, steps, averaging, weights):
-    points = np.asarray(points, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
     if points.ndim != 3 or points.shape[-1] != 3:
         raise ValueError(f"points must have shape (T, n, 3), got {points.shape}")
     if points.shape[0] < 3:

@@ -14,9 +14,10 @@ reduced gradient and the Gauss-Newton reduced Hessian come from the per-element 
     H = \sum_k 2 a_k (J_k^T \nabla f_k)(J_k^T \nabla f_k)^T,
 
 batched over all frames of a step: a ``(T, r, r)`` stack of small dense systems (the hinges' term
-exact, see :meth:`ReducedSolver._derivatives`). The elements' corner coordinates come straight
-from the states, ``corners = c_0 + C q``, one matrix product for all elements and frames (``C``
-holds the basis rows of every corner, element-major), so no positions are formed or gathered. The averaging problems of a step are independent
+exact, see :meth:`ReducedSolver._derivatives`). The evaluation mesh's positions of all frames
+of a step are one matrix product, components first ``(3, m, B)``, so every corner coordinate of
+the elements is a row gather of a contiguous ``(k, B)`` array, element-major, ready for the
+per-element products with the Jacobians. The averaging problems of a step are independent
 (each frame is averaged from the previous iterate), so Levenberg-Marquardt runs on all frames at
 once, each with its own damping (see :meth:`ReducedSolver.minimize`); a non-finite trial energy (a
 step into a degenerate triangle) counts as a rejected step.
@@ -129,27 +130,20 @@ class ReducedSolver:
                 len(augmentation), len(getattr(elements, kind)), -1).transpose(1, 0, 2))
             for kind in _KINDS
         }
-        # Corner coordinates of every element, rows (kind, slot, coordinate, element): reference
-        # (R,), shared basis (R, d) and augmentation (R, T).
-        self._blocks = {}
-        rows, start = [], 0
-        for kind in _KINDS:
-            index = getattr(elements, kind)
-            k, p = index.shape
-            self._blocks[kind] = (slice(start, start + 3 * p * k), p, k)
-            start += 3 * p * k
-            rows.append(index.T[:, None, :] * 3 + np.arange(3)[None, :, None])  # (p, 3, k) flat rows of (m*3)
-        rows = np.concatenate([r.ravel() for r in rows]) if start else np.zeros(0, dtype=np.int64)
-        self._corner_reference = self._eval_reference.reshape(-1)[rows]
-        self._corner_basis = np.ascontiguousarray(self._eval_basis[rows])
-        self._corner_augmentation = (None if augmentation is None
-                                     else np.ascontiguousarray(self._eval_augmentation.reshape(len(augmentation), -1)[:, rows].T))
+        # Components-first copies of the evaluation mesh's reference (3m,), basis (3m, d) and
+        # augmentation (3m, T), rows (coordinate, vertex): positions of all frames are then one
+        # product (3m, B), and each element corner coordinate a row gather of (k, B).
+        m = len(vertices)
+        self._cf_reference = np.ascontiguousarray(self._eval_reference.T).reshape(-1)
+        self._cf_basis = np.ascontiguousarray(U.transpose(1, 0, 2)).reshape(3 * m, d)
+        self._cf_augmentation = (None if augmentation is None
+                                 else np.ascontiguousarray(self._eval_augmentation.transpose(2, 1, 0)).reshape(3 * m, -1))
 
     # -- states -------------------------------------------------------------------------------
 
     def encode(self, points: np.ndarray) -> np.ndarray:
         """Reduced coordinates ``(T, r)`` of frames ``(T, n, 3)`` (orthogonal projection; exact for the curve's frames)."""
-        points = np.asarray(points, dtype=np.float64)
+        points = np.ascontiguousarray(points, dtype=np.float64)
         D = (points - self._reference).reshape(len(points), -1)
         q = D @ self._basis
         if self._augmentation is None:
@@ -186,15 +180,13 @@ class ReducedSolver:
     def _corners(self, states: np.ndarray, frames) -> dict:
         """Per kind, the elements' corners: ``p`` tuples of three ``(k, B)`` arrays (see :mod:`~mocapclean.energy.geometry`)."""
         d = self._basis.shape[1]
-        flat = self._corner_basis @ states[:, :d].T
-        flat += self._corner_reference[:, None]
+        P = self._cf_basis @ states[:, :d].T
+        P += self._cf_reference[:, None]
         if self._augmentation is not None:
-            flat += self._corner_augmentation[:, frames] * states[:, -1]
-        corners = {}
-        for kind, (block, p, k) in self._blocks.items():
-            C = flat[block].reshape(p, 3, k, len(states))
-            corners[kind] = [tuple(C[a]) for a in range(p)]
-        return corners
+            P += self._cf_augmentation[:, frames] * states[:, -1]
+        P = P.reshape(3, self.elements.n_vertices, len(states))
+        return {kind: [tuple(P[c][index[:, a]] for c in range(3)) for a in range(index.shape[1])]
+                for kind in _KINDS for index in (getattr(self.elements, kind),)}
 
     # -- energy -------------------------------------------------------------------------------
 

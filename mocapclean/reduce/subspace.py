@@ -57,7 +57,7 @@ class Subspace:
 
 
 def _check_points(points: np.ndarray) -> np.ndarray:
-    points = np.asarray(points, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
     if points.ndim != 3 or points.shape[-1] != 3 or points.shape[0] < 1:
         raise InputError(f"frames must have shape (T, n, 3) with T >= 1, got {points.shape}")
     if not np.all(np.isfinite(points)):
@@ -105,16 +105,26 @@ def pca_subspace(
     Subspace
     """
     points = _check_points(points)
-    if reference is None:
-        reference = points[reference_frame(points)]
-    reference = np.asarray(reference, dtype=np.float64)
-    if reference.shape != points.shape[1:]:
-        raise InputError(f"reference shape {reference.shape} does not match frames of shape {points.shape[1:]}")
     if not 0.0 < variance <= 1.0:
         raise InputError(f"explained variance must be in (0, 1], got {variance}")
-    D = (points - reference).reshape(len(points), -1)
-    # Thin SVD through the small Gram matrix: D D^T is (T, T) whatever the mesh size.
-    gram = D @ D.T
+    # Everything comes from the Gram matrix of the frames centred on their mean, C C^T, (T, T)
+    # whatever the mesh size: the distances to the mean (the default reference), and the Gram
+    # matrix of the displacements D = C - c_sigma, D D^T = G - G_sigma - G_sigma^T + G_sigma,sigma
+    # (all of the displacements' magnitude, so no cancellation of large positions).
+    mean = points.mean(axis=0)
+    C = (points - mean).reshape(len(points), -1)
+    G = C @ C.T
+    if reference is None:
+        sigma_frame = int(np.argmin(np.diag(G)))
+        reference = points[sigma_frame]
+        offset = C[sigma_frame]
+    else:
+        reference = np.asarray(reference, dtype=np.float64)
+        if reference.shape != points.shape[1:]:
+            raise InputError(f"reference shape {reference.shape} does not match frames of shape {points.shape[1:]}")
+        offset = (reference - mean).reshape(-1)
+    to_reference = C @ offset
+    gram = G - to_reference[:, None] - to_reference[None, :] + offset @ offset
     eigenvalues, vectors = np.linalg.eigh(gram)
     eigenvalues, vectors = eigenvalues[::-1], vectors[:, ::-1]
     total = max(float(eigenvalues.sum()), np.finfo(float).tiny)
@@ -127,7 +137,9 @@ def pca_subspace(
         raise InputError(f"basis size must be at least 1, got {basis_size}")
     d = min(basis_size, rank)
     sigma = np.sqrt(np.maximum(eigenvalues[:d], 0.0))
-    U = (D.T @ vectors[:, :d]) / sigma
+    # U = D^T V / sigma with D = C - 1 offset^T.
+    V = vectors[:, :d]
+    U = (C.T @ V - np.outer(offset, V.sum(axis=0))) / sigma
     # One re-orthonormalization removes the loss of orthogonality of the Gram route for small sigma.
     U, _ = np.linalg.qr(U)
     explained = float(eigenvalues[:d].sum() / total) if d else 1.0
