@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.linalg.blas import dgemm
 
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets
 from mocapclean.energy import shells
@@ -179,14 +180,23 @@ def augmentation(subspace: Subspace, points: np.ndarray) -> np.ndarray:
     if points.shape[1:] != subspace.reference.shape:
         raise InputError(f"frames of shape {points.shape[1:]} do not match the subspace's mesh {subspace.reference.shape}")
     U = subspace.basis
-    D = (points - subspace.reference).reshape(len(points), -1)
-    R = D - (D @ U) @ U.T
-    R = R - (R @ U) @ U.T  # second Gram-Schmidt pass: residuals are small differences of large terms
-    norm = np.linalg.norm(R, axis=1)
-    scale = max(float(np.linalg.norm(D, axis=1).max()), np.finfo(float).tiny)
+    R = (points - subspace.reference).reshape(len(points), -1)
+    scale = max(float(np.sqrt(np.einsum("ti,ti->t", R, R).max())), np.finfo(float).tiny)
+    # Two Gram-Schmidt passes (residuals are small differences of large terms), in place: the
+    # frames of a window are the largest arrays of a step, and every pass over them counts.
+    for _ in range(2):
+        _subtract_product(R, R @ U, U)
+    norm = np.sqrt(np.einsum("ti,ti->t", R, R))
     keep = norm > _AUGMENT_TOL * scale
-    R = np.where(keep[:, None], R / np.where(keep, norm, 1.0)[:, None], 0.0)
+    R *= np.where(keep, 1.0 / np.where(keep, norm, 1.0), 0.0)[:, None]
     return R.reshape(points.shape)
+
+
+def _subtract_product(R: np.ndarray, A: np.ndarray, U: np.ndarray) -> None:
+    """``R -= A @ U.T`` in place, ``R`` ``(T, N)`` C-contiguous (one BLAS call on ``R.T``, no temporary)."""
+    out = dgemm(alpha=-1.0, a=U, b=A, trans_b=True, beta=1.0, c=R.T, overwrite_c=True)
+    if not np.shares_memory(out, R):
+        R[...] = out.T
 
 
 def flow_tangents(
