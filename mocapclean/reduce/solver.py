@@ -335,8 +335,8 @@ class ReducedSolver:
 
         Levenberg-Marquardt on the model Hessian (Newton: :meth:`_derivatives`; BFGS: Gauss-Newton
         at the start, then BFGS updates), per frame: the step solves ``(H + mu I) d = -g`` through
-        one eigendecomposition of ``H`` per iteration (trial steps for other ``mu`` are free), with
-        ``mu`` at least the shift that makes ``H + mu I`` positive definite. A trial is accepted
+        one batched solve (see :class:`_LocalModel`), with ``mu`` at least the shift that makes
+        ``H + mu I`` positive definite. A trial is accepted
         when the energy falls by a fraction of the model's prediction; ``mu`` follows Nielsen's
         rule (down on good agreement, doubling factors on rejection). A frame has converged when
         its Newton step is below the tolerance or its predicted decrease is below the objective's
@@ -385,13 +385,8 @@ class ReducedSolver:
             if self.method == "bfgs":
                 model[active] = H if exact else _bfgs_update(model[active], step_taken[active], grad - previous_grad[active])
                 H = model[active]
-            curvature, vectors = np.linalg.eigh(H)
-            along = np.matmul(grad[:, None, :], vectors)[:, 0]  # V^T g
-            top = np.maximum(curvature[:, -1], np.finfo(float).tiny)
-            # The least shift making H + mu I positive definite, with a floor for the directions with
-            # no curvature at all (rigid motions inside the subspace, a frame without augmentation).
-            floor = np.maximum(-curvature[:, 0], 0.0) + 1e-10 * top + np.finfo(float).tiny
-            newton, predicted = _trial(vectors, curvature, along, floor)
+            local = _LocalModel(H, grad)
+            newton, predicted = local.step(slice(None), local.floor)
             small = np.linalg.norm(newton, axis=1) <= self.tolerance * self._scale
             q[active[small]] = qa[small] + newton[small]
             small |= (predicted <= rounding) | ~np.any(grad != 0.0, axis=1)
@@ -401,7 +396,7 @@ class ReducedSolver:
                 if todo.size == 0:
                     break
                 rows = active[todo]
-                step, predicted = _trial(vectors[todo], curvature[todo], along[todo], floor[todo] + damping[rows] * top[todo])
+                step, predicted = local.step(todo, local.floor[todo] + damping[rows] * local.top[todo])
                 trial = qa[todo] + step
                 sym = None if sub_sym is None else SymmetricTerms(sub_sym.positions[todo], sub_sym.weights[todo])
                 with np.errstate(invalid="ignore", over="ignore"):
@@ -450,12 +445,45 @@ def _residual(kind: str, value: np.ndarray, target: np.ndarray) -> np.ndarray:
     return geo.angle_difference(value, target) if kind == "hinges" else value - target
 
 
-def _trial(vectors: np.ndarray, curvature: np.ndarray, along: np.ndarray, shift: np.ndarray):
-    """Steps ``-(H + shift I)^{-1} g`` ``(B, r)`` and their model decreases ``-(g.d + d.H d / 2)`` ``(B,)``,
-    from the eigendecomposition ``H = V diag(curvature) V^T`` and ``along = V^T g``."""
-    coefficient = -along / (curvature + shift[:, None])
-    predicted = -(along * coefficient + 0.5 * curvature * coefficient**2).sum(axis=1)
-    return np.matmul(vectors, coefficient[..., None])[..., 0], predicted
+class _LocalModel:
+    """The quadratic model ``g.d + d.H d / 2`` of a batch of frames, and its damped steps.
+
+    ``floor`` is the least shift making ``H + mu I`` positive definite, with a floor for the
+    directions with no curvature at all (rigid motions inside the subspace, a frame without
+    augmentation); ``top`` the scale of the largest curvature, to which damping is relative.
+    Gauss-Newton Hessians are positive semi-definite, so ``H + floor I`` is positive definite and
+    a step is one batched solve (checked by a Cholesky factorization of the batch); otherwise (the
+    exact hinge terms of noisy frames, BFGS) the batch is diagonalized once, ``H = V diag(l) V^T``,
+    which makes the least shift exact and the steps for any shift free.
+    """
+
+    def __init__(self, H: np.ndarray, grad: np.ndarray):
+        self.H, self.grad = H, grad
+        tiny = np.finfo(float).tiny
+        diagonal = np.diagonal(H, axis1=1, axis2=2)
+        self.top = np.maximum(diagonal.max(axis=1), tiny)
+        self.floor = 1e-10 * self.top + tiny
+        self.spectral = False
+        try:
+            np.linalg.cholesky(H + self.floor[:, None, None] * np.eye(H.shape[-1]))
+        except np.linalg.LinAlgError:
+            self.spectral = True
+            self.curvature, self.vectors = np.linalg.eigh(H)
+            self.along = np.matmul(grad[:, None, :], self.vectors)[:, 0]  # V^T g
+            self.top = np.maximum(self.curvature[:, -1], tiny)
+            self.floor = np.maximum(-self.curvature[:, 0], 0.0) + 1e-10 * self.top + tiny
+
+    def step(self, rows, shift: np.ndarray):
+        """Steps ``-(H + shift I)^{-1} g`` ``(b, r)`` of frames ``rows`` and their model decreases ``(b,)``."""
+        if self.spectral:
+            curvature, along = self.curvature[rows], self.along[rows]
+            coefficient = -along / (curvature + shift[:, None])
+            predicted = -(along * coefficient + 0.5 * curvature * coefficient**2).sum(axis=1)
+            return np.matmul(self.vectors[rows], coefficient[..., None])[..., 0], predicted
+        H, grad = self.H[rows], self.grad[rows]
+        d = np.linalg.solve(H + shift[:, None, None] * np.eye(H.shape[-1]), -grad[..., None])[..., 0]
+        predicted = -(np.einsum("br,br->b", grad, d) + 0.5 * np.einsum("br,brs,bs->b", d, H, d))
+        return d, predicted
 
 
 def _bfgs_update(hessian: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
