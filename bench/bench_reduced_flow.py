@@ -10,8 +10,8 @@ at the same ghost size for 7,022 and 28,088 vertices (4x). ``solvers``: reduced 
 (Gauss-Newton Hessian) against the paper's warm-started BFGS, iterations and time per step.
 Without names, all cases run. The solver runs with the product's defaults (``CleanConfig``:
 ``solver_tol`` 1e-5 of the diagonal, ``solver_max_iter`` 100). Timings are of this machine (2
-cores, shared: the load is printed), after one warm-up step; a step's time is the difference of
-flows of 1 and 1 + STEPS steps, the median (and least) of REPEATS runs.
+cores, shared: the load is printed), after a warm-up flow; a step's time is the median (and the
+least) of the times between the flow's callbacks over STEPS steps.
 """
 
 from __future__ import annotations
@@ -34,8 +34,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 from shapes import bent_mesh_sequence, sample_mesh  # noqa: E402
 
 PAPER = {"centaur": (15768, 1252, 138, 15, 2.13, 12.08), "elephant": (39969, 1246, 256, 14, 1.09, 82.18)}
-STEPS = 2
-REPEATS = 5
+STEPS = 10
 SOLVER = dict(tolerance=CleanConfig().solver_tol, max_iterations=CleanConfig().solver_max_iter)
 
 
@@ -52,19 +51,16 @@ def _load():
     return os.getloadavg()[0]
 
 
-def _step_time(points, topology, solver, repeats=REPEATS):
-    """Seconds per flow step (median and least of ``repeats``; the window's encode/decode, once
-    per window, left out), iterations per frame and whether every frame converged."""
+def _step_time(points, topology, solver, steps=STEPS):
+    """Seconds per flow step, median and least over ``steps`` steps (the times between the flow's
+    per-step callbacks: the window's encode/decode, once per window, left out), iterations per
+    frame and whether every frame converged."""
     smoothing_flow(points, topology=topology, solver=solver, steps=1)  # warm-up (caches, allocation)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        smoothing_flow(points, topology=topology, solver=solver, steps=1)
-        one = time.perf_counter() - start
-        start = time.perf_counter()
-        result = smoothing_flow(points, topology=topology, solver=solver, steps=1 + STEPS)
-        times.append((time.perf_counter() - start - one) / STEPS)
-    return float(np.median(times)), min(times), result.history["iterations"][:, 1:-1].mean(), result.converged.all()
+    stamps = []
+    result = smoothing_flow(points, topology=topology, solver=solver, steps=steps + 1,
+                            callback=lambda step, states: stamps.append(time.perf_counter()))
+    times = np.diff(stamps)
+    return float(np.median(times)), float(times.min()), result.history["iterations"][:, 1:-1].mean(), result.converged.all()
 
 
 def centaur():
@@ -79,7 +75,7 @@ def centaur():
             solver = model.solver_for(points, **SOLVER)
             pre.append(time.perf_counter() - start)
         elements, vertices = model.evaluation
-        step, least, iterations, ok = _step_time(points, topology, solver, REPEATS if energy == "cubature" else 1)
+        step, least, iterations, ok = _step_time(points, topology, solver, STEPS if energy == "cubature" else 2)
         count = len(elements.edges) + len(elements.faces) + len(elements.hinges)
         print(f"  {energy:8s} basis {model.subspace.dim}+1, ghost {model.ghost.n_vertices} v, {count} elements on {len(vertices)} v: "
               f"precompute {np.median(pre):5.2f} s (least {min(pre):.2f}; paper {paper_pre} s, target 2 s), step {1000 * step:7.1f} ms "

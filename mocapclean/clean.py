@@ -113,6 +113,14 @@ class CleanModel:
         return None if self.ghost is None else int(self.ghost.n_vertices)
 
     @property
+    def n_cubature_elements(self) -> int | None:
+        """Cubature elements the reduced energy is evaluated on, or None (whole ghost, full order)."""
+        if self.reduced is None or self.reduced.cubature is None:
+            return None
+        elements, _ = self.reduced.evaluation
+        return int(len(elements.edges) + len(elements.faces) + len(elements.hinges))
+
+    @property
     def subspace_size(self) -> int | None:
         """Dimension of the shared basis (plus one per-frame augmentation vector), or None."""
         return None if self.subspace is None else int(self.subspace.dim) + 1
@@ -539,7 +547,9 @@ def clean_frames(
     timings["prepare_s"] += time.perf_counter() - clock
     if progress is not None:
         progress.log(f"{prefix}{T} frames, {len(plan)} windows, {solver} solver"
-                     + (f" ({model.n_ghost_vertices} ghost vertices, subspace {model.subspace_size})" if model.ghost else ""))
+                     + (f" ({model.n_ghost_vertices} ghost vertices, "
+                        + (f"{model.n_cubature_elements} cubature elements, " if model.n_cubature_elements else "")
+                        + f"subspace {model.subspace_size})" if model.ghost else ""))
 
     # Pass 2: flow per window; stitch the final (emitted) frames as soon as they are complete.
     out = np.empty((T, n, 3), dtype=out_dtype)
