@@ -318,17 +318,59 @@ def geodesics(
                           cubature)
 
 
-def _newton_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material, **_):
+def _blend_refine(states, split, decode, encode, masses):
+    """:func:`_refine` with the rotation-aware blend of each segment's ends (:func:`~mocapclean.geodesic.cubature.blend_path`).
+
+    A bending motion rotates the shapes: the chord between two of them shrinks the shape in
+    between (its membrane far from rest, a residual of the order of 1e4 per degree of freedom on
+    the finger), the blend rotates both ends towards each other about their best-fit rotation
+    axis. The blended shapes are projected onto the reduced space (``encode``).
+    """
+    from mocapclean.geodesic.cubature import blend_path
+
+    G, S = states.shape[0], len(split)
+    points = decode(states.reshape((-1,) + states.shape[2:])).reshape((G, S + 1) + masses.shape + (3,))
+    out = []
+    for g in range(G):
+        parts = []
+        for j, m in enumerate(split):
+            t = np.arange(m) / m
+            parts.append(blend_path(points[g, j], points[g, j + 1], t, masses))
+        parts.append(points[g, -1:])
+        inner = encode(np.concatenate(parts))
+        inner[0], inner[-1] = states[g, 0], states[g, -1]
+        # Keep the solved shapes exactly: only the inserted ones are blended.
+        starts = np.concatenate([[0], np.cumsum(split)])
+        inner[starts] = states[g]
+        out.append(inner)
+    return np.stack(out)
+
+
+def _newton_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material,
+                   firsts=None, **_):
     """Coarse to fine, each level solved by :func:`~mocapclean.geodesic.newton.solve_curves`."""
+    from mocapclean.energy import geometry as geo
     from mocapclean.geodesic.newton import CurveSpace, solve_curves
 
     n = topology.n_vertices
-    space = CurveSpace(elements, vertices, np.zeros((n, 3)) if basis is None else basis.reference,
-                       None if basis is None else basis.basis, material=material)
+    if basis is not None and averaging == "asymmetric":
+        from mocapclean.geodesic.reduced import ReducedCurveSpace
+
+        space = ReducedCurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
+    else:
+        space = CurveSpace(elements, vertices, np.zeros((n, 3)) if basis is None else basis.reference,
+                           None if basis is None else basis.basis, material=material)
+    if basis is None:
+        decode = lambda s: s.reshape(len(s), n, 3)  # noqa: E731
+        encode = lambda X: X.reshape(len(X), -1)  # noqa: E731
+    else:
+        decode = lambda s: basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)  # noqa: E731
+        encode = lambda X: (X - basis.reference).reshape(len(X), -1) @ basis.basis  # noqa: E731
+    masses = geo.vertex_masses(decode(states[:1, 0])[0], topology.faces)
     converged = np.ones(len(states), dtype=bool)
     levels, steps, energy_history, residual_history = [], [], [], []
     for split in splits:
-        states = _refine(states, split)
+        states = _blend_refine(states, split, decode, encode, masses)
         result = solve_curves(space, states, symmetric=averaging == "symmetric", tolerance=tolerance,
                               max_iterations=max_iterations)
         states = result.states

@@ -1,0 +1,466 @@
+r"""Curves of shapes in a reduced space: residual and exact Jacobian of the asymmetric flow's fixed point, fast.
+
+Shapes are :math:`x = x_\sigma + U q` (``r`` reduced coordinates). Every feature of the Discrete
+Shells energy depends on a shape only through a few *edge vectors* of its element: an edge's
+``x_j - x_i``, a triangle's two sides from its first corner, a hinge's edge and its two
+opposite corners from the edge's first vertex. Each is affine in ``q``,
+:math:`v = v_\sigma + D_v q` with a constant ``3 x r`` matrix :math:`D_v` (the difference of the
+basis rows of the two vertices), so
+
+* all edge vectors of all shapes are one matrix product ``q @ D^T`` (no positions are formed);
+* a reduced force :math:`\sum_k w_k \nabla_q f_k` is one product of the weighted feature
+  derivatives by the edge vectors with ``D`` (no scatter to vertices);
+* per-element reduced gradients :math:`D_v^T u` are batched ``r x 3`` products.
+
+The asymmetric residual (the fixed-point equation of the flow with the averaging (10)) of interior
+shape ``i`` is :math:`F_i = \sum_{j = i \pm 1} \partial_2 E(x_j, x_i) = \sum_k c_{ik} \nabla_q f_k(x_i)`
+with :math:`c_{ik} = \sum_j 2 a_k(x_j) (f_k(x_i) - f_k(x_j))` (``a`` the rest shape's stiffness,
+``f`` the length, area or dihedral angle). Its Jacobian is block tridiagonal:
+
+* :math:`\partial F_i / \partial q_i = \sum_k A_{ik} g_k g_k^T + c_{ik} H_k` with
+  :math:`A_{ik} = \sum_j 2 a_k(x_j)`, ``g_k`` the reduced feature gradient and ``H_k`` the
+  reduced feature Hessian at :math:`x_i`;
+* :math:`\partial F_i / \partial q_j = \sum_k g_k(x_i) [2 (f_k(x_i) - f_k(x_j)) \nabla a_k(x_j) - 2 a_k(x_j) g_k(x_j)]^T`.
+
+The reduced Hessians are exact and never form the ``3p x 3p`` element Hessians. With the edge
+vectors affine in ``q``, each ``H_k`` is a sum of outer products of per-element reduced vectors
+(``D_v^T u`` for current vectors ``u``) and of linear combinations, with current coefficients, of
+constant per-element symmetric matrices (Gram matrices :math:`D_u^T D_v` and the cross-product
+tensors :math:`\mathrm{sym}(D_{u,a} \times D_{v,b})`), precomputed once per basis. The weighted
+sums over elements are then matrix products:
+
+* edge length :math:`L = |e|`: :math:`H = (D_e^T D_e - g g^T) / L`;
+* triangle area :math:`A = |n| / 2`, :math:`n = e_1 \times e_2`, :math:`N = \partial n / \partial q`:
+  :math:`H = (N^T N - 4 g g^T) / (2 |n|) + \hat n \cdot \mathrm{sym}(D_1 \times D_2)`, with
+  :math:`N^T N` expanded by :math:`(a \times b) \cdot (c \times d) = (a \cdot c)(b \cdot d) - (a \cdot d)(b \cdot c)`;
+* dihedral angle: its gradient is :math:`(b_2 n_1 + b_3 n_2)` at the edge's second vertex,
+  :math:`s_2 n_1` and :math:`s_3 n_2` at the opposite ones (Wardetzky et al. 2007), so
+  :math:`g = (b_2 D_e + s_2 D_2)^T n_1 + (b_3 D_e + s_3 D_3)^T n_2`; its derivative is four
+  outer products with the reduced gradients of the scalars ``b, s`` and two cross-product terms
+  :math:`-(b_2 e + s_2 d_2) \cdot \mathrm{sym}(D_e \times D_2) + (b_3 e + s_3 d_3) \cdot \mathrm{sym}(D_e \times D_3)`
+  (the antisymmetric parts cancel in the symmetric Hessian).
+
+Rest quantities below ``material.floor`` times their mean are floored as in
+:mod:`mocapclean.energy.shells`; the Jacobian takes floored stiffnesses as constants.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
+
+__all__ = ["ReducedCurveSpace"]
+
+_TINY = 1e-300
+#: Elements per kind on which the Jacobian is evaluated (a strided, reweighted subset beyond).
+JACOBIAN_ELEMENTS = 1 << 14
+_GROUPS = ("edge", "side1", "side2", "hinge", "opposite2", "opposite3")
+#: Element kind of each geometry entry and edge-vector group.
+_KIND_OF = dict(edge="edges", side1="faces", side2="faces", hinge="hinges", opposite2="hinges", opposite3="hinges",
+                L="edges", aL="edges", L_div="edges", L_low="edges", n="faces", nn="faces", A="faces", aA="faces",
+                A_div="faces", A_low="faces", **{key: "hinges" for key in (
+                    "theta", "aB", "n1", "n2", "l", "ll", "m1", "m2", "r1", "r2", "S_div", "S_low", "s2", "s3", "t2",
+                    "t3", "b2", "b3", "inv_ll")})
+#: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian.
+_JACOBIAN_CHUNK = 1 << 17
+
+
+def _wrap(difference: np.ndarray) -> np.ndarray:
+    """Angle differences wrapped to ``[-pi, pi)`` (in place where needed)."""
+    outside = (difference < -np.pi) | (difference >= np.pi)
+    if outside.any():
+        difference[outside] = np.remainder(difference[outside] + np.pi, 2.0 * np.pi) - np.pi
+    return difference
+
+
+def _cross(a, b):
+    """Cross products of component-first vectors ``(3, ...)`` (or tuples of components), broadcast."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _floored(values: np.ndarray, floor: float):
+    """``max(values, floor * mean)`` per shape (last axis: elements), and the mask of raised entries."""
+    if values.shape[-1] == 0:
+        return values, np.zeros(values.shape, dtype=bool)
+    limit = floor * values.mean(axis=-1, keepdims=True)
+    low = values < limit
+    return np.where(low, limit, values), low
+
+
+def _sym_pack(d: int):
+    rows, cols = np.triu_indices(d)
+    return rows, cols
+
+
+class _Kernel:
+    """Precomputed edge-vector maps of one element set and the per-shape geometry on it."""
+
+    def __init__(self, elements: ElementSet, U: np.ndarray, X0: np.ndarray, material: ShellsMaterial):
+        self.material = material
+        self.d = d = U.shape[-1]
+        E, F, H = elements.edges, elements.faces, elements.hinges
+        self.counts = {"edges": len(E), "faces": len(F), "hinges": len(H)}
+        self.weights = {"edges": elements.edge_weights, "faces": elements.face_weights, "hinges": elements.hinge_weights}
+        pairs = [(E[:, 0], E[:, 1]), (F[:, 0], F[:, 1]), (F[:, 0], F[:, 2]), (H[:, 0], H[:, 1]), (H[:, 0], H[:, 2]),
+                 (H[:, 0], H[:, 3])]
+        self.D = {}
+        blocks, bases = [], []
+        self.slices = {}
+        offset = 0
+        for name, (i, j) in zip(_GROUPS, pairs):
+            D = U[j] - U[i]  # (k, 3, d)
+            self.D[name] = D
+            blocks.append(D.transpose(1, 0, 2).reshape(-1, d))
+            bases.append((X0[j] - X0[i]).T.reshape(-1))
+            self.slices[name] = (offset, len(i))
+            offset += 3 * len(i)
+        # Rows ordered (group, component, element): every group's components are contiguous.
+        self.M = np.ascontiguousarray(np.concatenate(blocks)) if blocks else np.zeros((0, d))
+        self.MT = np.ascontiguousarray(self.M.T)
+        self.base = np.concatenate(bases)
+        self._constants = None
+
+    # -- geometry -------------------------------------------------------------------------
+
+    def vectors(self, q: np.ndarray) -> dict:
+        """Edge vectors ``(3, B, k)`` (components first) of every group for states ``q`` ``(B, r)``."""
+        V = q @ self.MT
+        V += self.base
+        return {name: V[:, start : start + 3 * k].reshape(len(q), 3, k).transpose(1, 0, 2)
+                for name, (start, k) in self.slices.items()}
+
+    def geometry(self, q: np.ndarray) -> dict:
+        """Features (lengths, areas, angles), stiffnesses and derivative ingredients of states ``(B, r)``."""
+        m = self.material
+        V = self.vectors(q)
+        g = {"V": V}
+        e = V["edge"]
+        L = np.sqrt(_dot(e, e))
+        g["L"] = L
+        L_div, low = _floored(L, m.floor)
+        g["aL"], g["L_div"], g["L_low"] = m.k_length * self.weights["edges"] / L_div, L_div, low
+        e1, e2 = V["side1"], V["side2"]
+        n = np.stack(_cross(e1, e2))
+        nn = np.sqrt(_dot(n, n))
+        g["n"], g["nn"] = n, nn
+        A = 0.5 * nn
+        g["A"] = A
+        A_div, low = _floored(A, m.floor)
+        g["aA"], g["A_div"], g["A_low"] = m.k_area * self.weights["faces"] / A_div, A_div, low
+        he, d2, d3 = V["hinge"], V["opposite2"], V["opposite3"]
+        n1 = np.stack(_cross(he, d2))
+        n2 = np.stack(_cross(d3, he))
+        ll = _dot(he, he)
+        l = np.sqrt(ll)
+        m1, m2 = _dot(n1, n1), _dot(n2, n2)
+        sine = _dot(_cross(n1, n2), he) / np.maximum(l, _TINY)
+        g["theta"] = np.arctan2(sine, _dot(n1, n2))
+        r1, r2 = np.sqrt(m1), np.sqrt(m2)
+        S = 0.5 * (r1 + r2)
+        S_div, low = _floored(S, m.floor)
+        g["aB"] = m.k_bending * self.weights["hinges"] * 3.0 * ll / S_div
+        g.update(n1=n1, n2=n2, l=l, ll=ll, m1=m1, m2=m2, r1=r1, r2=r2, S_div=S_div, S_low=low)
+        inv_ll = 1.0 / np.maximum(ll, _TINY)
+        s2 = -l / np.maximum(m1, _TINY)
+        s3 = -l / np.maximum(m2, _TINY)
+        t2 = _dot(d2, he) * inv_ll
+        t3 = _dot(d3, he) * inv_ll
+        g.update(s2=s2, s3=s3, t2=t2, t3=t3, b2=-t2 * s2, b3=-t3 * s3, inv_ll=inv_ll)
+        return g
+
+    def forces(self, geometry: dict, take, c: dict) -> np.ndarray:
+        r"""Reduced forces :math:`\sum_k c_k \nabla_q f_k` ``(b, r)`` of shapes ``take`` of a geometry, weights ``c`` ``(b, k)``."""
+        V = geometry["V"]
+        b = len(c["edges"])
+        W = np.empty((b, self.M.shape[0]))
+
+        def put(name, value):
+            start, k = self.slices[name]
+            W[:, start : start + 3 * k].reshape(b, 3, k)[...] = value.transpose(1, 0, 2)
+
+        L = geometry["L"][take]
+        put("edge", V["edge"][:, take] * (c["edges"] / np.maximum(L, _TINY)))
+        # dA = (e2 x nhat) . de1 / 2 + (nhat x e1) . de2 / 2
+        n = geometry["n"][:, take]
+        nh = n * (0.5 * c["faces"] / np.maximum(geometry["nn"][take], _TINY))
+        put("side1", np.stack(_cross(V["side2"][:, take], nh)))
+        put("side2", np.stack(_cross(nh, V["side1"][:, take])))
+        ch = c["hinges"]
+        n1, n2 = geometry["n1"][:, take], geometry["n2"][:, take]
+        put("hinge", (ch * geometry["b2"][take]) * n1 + (ch * geometry["b3"][take]) * n2)
+        put("opposite2", (ch * geometry["s2"][take]) * n1)
+        put("opposite3", (ch * geometry["s3"][take]) * n2)
+        return W @ self.M
+
+    # -- Jacobian -------------------------------------------------------------------------
+
+    def constants(self):
+        """Per-element packed symmetric matrices of the reduced Hessians (computed on first use)."""
+        if self._constants is None:
+            d = self.d
+            rows, cols = _sym_pack(d)
+
+            def gram(A, B):  # sym(A^T B) packed, (k, P)
+                G = np.einsum("kca,kcb->kab", A, B)
+                return 0.5 * (G[:, rows, cols] + G[:, cols, rows])
+
+            def cross(A, B):  # sym(A_a x B_b) packed, components first: (3, k, P)
+                A = np.ascontiguousarray(A.transpose(1, 0, 2))
+                B = np.ascontiguousarray(B.transpose(1, 0, 2))
+                one = _cross(A[:, :, rows], B[:, :, cols])
+                two = _cross(A[:, :, cols], B[:, :, rows])
+                out = np.stack([x + y for x, y in zip(one, two)])
+                out *= 0.5
+                return out
+
+            D = self.D
+            self._constants = {
+                "edge_gram": gram(D["edge"], D["edge"]),
+                "face_grams": np.stack([gram(D["side1"], D["side1"]), gram(D["side2"], D["side2"]),
+                                        2.0 * gram(D["side1"], D["side2"])]),
+                "face_cross": cross(D["side1"], D["side2"]),
+                "hinge_cross": np.stack([cross(D["hinge"], D["opposite2"]), cross(D["hinge"], D["opposite3"])]),
+                "unpack": (rows, cols),
+            }
+        return self._constants
+
+def _reduced(D: np.ndarray, vectors: list) -> list:
+    """Per-element reduced vectors ``D_v^T u`` ``(k, B, r)`` for constant ``D`` ``(k, 3, r)`` and vectors ``u`` ``(3, B, k)``.
+
+    Element-major, so that the products with ``D`` are one batched ``(m B, 3) x (3, r)`` product
+    per element and every result is a contiguous ``(B, r)`` block per element.
+    """
+    B, k = vectors[0].shape[1:]
+    m = len(vectors)
+    columns = np.empty((k, m, B, 3))
+    for j, v in enumerate(vectors):
+        columns[:, j] = v.transpose(2, 1, 0)
+    out = np.matmul(columns.reshape(k, m * B, 3), D)  # (k, m B, r)
+    return [out[:, j * B : (j + 1) * B] for j in range(m)]
+
+
+def _outer_sum(left: list, right: list) -> np.ndarray:
+    """``sum over pairs and elements of left[p][k, b] right[p][k, b]^T`` ``(b, r, r)`` of element-major arrays."""
+    total = 0.0
+    for L, R in zip(left, right):
+        total = total + np.matmul(L.transpose(1, 2, 0), R.transpose(1, 0, 2))
+    return total
+
+
+class ReducedCurveSpace:
+    """Curves ``(G, T, r)`` of reduced states on an element set: energy (4), asymmetric residual, exact Jacobian.
+
+    Parameters
+    ----------
+    elements : ElementSet
+        Elements over ``m`` evaluation vertices (all of a mesh's, or a cubature subset).
+    vertices : (m,) int array
+        Fine index of every evaluation vertex.
+    reference : (n, 3) float64 array
+        ``x_sigma``.
+    basis : (3n, r) float64 array
+        The basis ``U`` (columns need not be orthonormal).
+    material : ShellsMaterial, optional
+    jacobian_elements : int
+        Most elements per kind for the Jacobian (a strided subset, reweighted, beyond; the
+        residual always uses all).
+    """
+
+    full_order = False
+
+    def __init__(self, elements: ElementSet, vertices: np.ndarray, reference: np.ndarray, basis: np.ndarray, *,
+                 material: ShellsMaterial = DEFAULT_MATERIAL, jacobian_elements: int = JACOBIAN_ELEMENTS):
+        from mocapclean.geodesic.newton import _strided
+
+        n, d = reference.shape[0], basis.shape[1]
+        vertices = np.asarray(vertices, dtype=np.int64)
+        U = basis.reshape(n, 3, d)[vertices]
+        X0 = reference[vertices]
+        self.dim = d
+        self.material = material
+        self.kernel = _Kernel(elements, U, X0, material)
+        metric = _strided(elements, jacobian_elements)
+        self.metric = self.kernel if metric is elements else _Kernel(metric, U, X0, material)
+
+    # -- residual -------------------------------------------------------------------------
+
+    def _curve_terms(self, geometry: dict, G: int, T: int):
+        """Energy (4) per curve and the residual weights ``c`` of the interior shapes."""
+        energy = np.zeros(G)
+        weights = {}
+        for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
+            value = geometry[f].reshape(G, T, -1)
+            stiff = geometry[a].reshape(G, T, -1)
+            step = np.diff(value, axis=1)
+            if kind == "hinges":
+                step = _wrap(step)
+            # E(x_t, x_{t+1}) + E(x_{t+1}, x_t) = (a_t + a_{t+1}) (f_{t+1} - f_t)^2
+            energy += ((stiff[:, :-1] + stiff[:, 1:]) * step**2).sum(axis=(1, 2))
+            # c_i = 2 a_{i-1} (f_i - f_{i-1}) - 2 a_{i+1} (f_{i+1} - f_i)
+            weights[kind] = (2.0 * (stiff[:, :-2] * step[:, :-1] - stiff[:, 2:] * step[:, 1:])).reshape(G * (T - 2), -1)
+        return energy, weights
+
+    def evaluate(self, states: np.ndarray, symmetric: bool = False):
+        """Merit ``|F|^2``, energy (4) and asymmetric residual ``F`` ``(G, T - 2, r)`` of curves ``(G, T, r)``."""
+        if symmetric:
+            raise NotImplementedError("the reduced fast path computes the asymmetric residual only")
+        G, T, r = states.shape
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            geometry = self.kernel.geometry(states.reshape(G * T, r))
+            energy, weights = self._curve_terms(geometry, G, T)
+            take = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
+            F = self.kernel.forces(geometry, take, weights).reshape(G, T - 2, r)
+        merit = np.einsum("gir,gir->g", F, F)
+        return merit, energy, F
+
+    # -- Jacobian -------------------------------------------------------------------------
+
+    def jacobian(self, states: np.ndarray, *, curvature: bool = True, definite: bool = True):
+        """Blocks ``(diagonal, lower, upper)`` ``(G, T - 2, r, r)`` of the Jacobian of ``F`` (module docstring).
+
+        Exact with ``curvature`` and ``definite=False``. ``definite=True`` keeps a diagonal block's
+        curvature terms only where the block stays positive definite with them (far from the
+        solution an indefinite block steers the iteration toward other zeros of ``|F|^2``);
+        ``curvature=False`` leaves them out (Gauss-Newton diagonal blocks).
+        """
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            return self._jacobian(states, curvature, definite)
+
+    def _jacobian(self, states, use_curvature=True, definite=True):
+        G, T, r = states.shape
+        K = self.metric
+        C = K.constants()
+        rows, cols = C["unpack"]
+        geometry = K.geometry(states.reshape(G * T, r))
+        _, weights = self._curve_terms(geometry, G, T)
+        # The blocks are sums over elements: chunks of elements keep the (k, B, r) temporaries in cache.
+        chunks = max(1, -(-max(K.counts.values()) * G * T * r // _JACOBIAN_CHUNK))
+        total = None
+        for chunk in range(chunks):
+            parts = {kind: slice(chunk * count // chunks, (chunk + 1) * count // chunks) for kind, count in K.counts.items()}
+            geo = {key: value[..., parts[_KIND_OF[key]]] for key, value in geometry.items() if key != "V"}
+            geo["V"] = {name: value[..., parts[_KIND_OF[name]]] for name, value in geometry["V"].items()}
+            c = {kind: value[..., parts[kind]] for kind, value in weights.items()}
+            D = {name: K.D[name][parts[_KIND_OF[name]]] for name in _GROUPS}
+            constants = {"edge_gram": C["edge_gram"][parts["edges"]], "face_grams": C["face_grams"][:, parts["faces"]],
+                         "face_cross": C["face_cross"][:, parts["faces"]],
+                         "hinge_cross": C["hinge_cross"][:, :, parts["hinges"]]}
+            blocks = self._jacobian_part(geo, c, D, constants, G, T, r, use_curvature)
+            total = blocks if total is None else tuple(x + y for x, y in zip(total, blocks))
+        diagonal, lower, upper, curvature = total
+        shape = (G, T - 2, r, r)
+        if use_curvature:
+            curvature = 0.5 * (curvature + curvature.transpose(0, 2, 1))
+            if definite:
+                keep = np.linalg.eigvalsh(diagonal + curvature)[:, 0] > 0.0
+                curvature = np.where(keep[:, None, None], curvature, 0.0)
+            diagonal = diagonal + curvature
+        return diagonal.reshape(shape), lower.reshape(shape), upper.reshape(shape)
+
+    def _jacobian_part(self, geo, c, Dm, C, G, T, r, use_curvature):
+        """Gauss-Newton diagonal, neighbour blocks and (unsymmetrized) curvature of one chunk of elements."""
+        V = geo["V"]
+        i = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
+        # Per-element scalars of every shape, element-major (k, B, 1), against the reduced vectors.
+        x = lambda name: geo[name].T[:, :, None]  # noqa: E731
+        e = V["edge"]
+        L = np.maximum(geo["L"], _TINY)
+        (gL,) = _reduced(Dm["edge"], [e / L])  # (k, B, r)
+        e1, e2, n, nn = V["side1"], V["side2"], geo["n"], np.maximum(geo["nn"], _TINY)
+        nhat = n / nn
+        a1, p1, p2 = _reduced(Dm["side1"], [np.stack(_cross(e2, nhat)), e1, e2])
+        a2, p3, p4 = _reduced(Dm["side2"], [np.stack(_cross(nhat, e1)), e1, e2])
+        gA = 0.5 * (a1 + a2)
+        he, d2, d3, n1, n2 = V["hinge"], V["opposite2"], V["opposite3"], geo["n1"], geo["n2"]
+        En1, En2, Ee, Ed2, Ed3, Ed2n1, En2d3 = _reduced(
+            Dm["hinge"], [n1, n2, he, d2, d3, np.stack(_cross(d2, n1)), np.stack(_cross(n2, d3))])
+        Dn1, De2, Dn1e = _reduced(Dm["opposite2"], [n1, he, np.stack(_cross(n1, he))])
+        Fn2, De3, Fen2 = _reduced(Dm["opposite3"], [n2, he, np.stack(_cross(he, n2))])
+        gB = x("b2") * En1 + x("s2") * Dn1 + x("b3") * En2 + x("s3") * Fn2
+        l = np.maximum(geo["l"], _TINY).T[:, :, None]
+        m1 = np.maximum(geo["m1"], _TINY).T[:, :, None]
+        m2 = np.maximum(geo["m2"], _TINY).T[:, :, None]
+        dl = Ee / l
+        dm1 = 2.0 * (Ed2n1 + Dn1e)
+        dm2 = 2.0 * (Fen2 + En2d3)
+        # Stiffness gradients (floored divisors: constant).
+        daL = -(geo["aL"] / L).T[:, :, None] * gL
+        daA = -(geo["aA"] / np.maximum(geo["A_div"], _TINY)).T[:, :, None] * gA
+        inv_r1 = (1.0 / np.maximum(geo["r1"], _TINY)).T[:, :, None]
+        inv_r2 = (1.0 / np.maximum(geo["r2"], _TINY)).T[:, :, None]
+        aB = x("aB")
+        daB = (2.0 * aB / l) * dl - (0.25 * aB / np.maximum(geo["S_div"], _TINY).T[:, :, None]) * (dm1 * inv_r1 + dm2 * inv_r2)
+        for da, low in ((daL, "L_low"), (daA, "A_low"), (daB, "S_low")):
+            if geo[low].any():
+                da[geo[low].T] = 0.0
+        # Gauss-Newton part of the diagonal blocks and the neighbour blocks, on (k, G, T, r) views:
+        # a curve's interior shapes and their neighbours are slices, not gathers.
+        mid, prev, succ = slice(1, -1), slice(None, -2), slice(2, None)
+        k_of = lambda a: a.reshape((a.shape[0], G, T) + a.shape[2:])  # noqa: E731 - element-major, by curve
+        col = lambda a, part: a.reshape(G, T, -1)[:, part].transpose(2, 0, 1)[..., None]  # noqa: E731 - scalars
+        flat4 = lambda a: a.reshape(a.shape[0], -1, a.shape[-1])  # noqa: E731
+        left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
+        for g, da, f, a, wrap in ((gL, daL, "L", "aL", False), (gA, daA, "A", "aA", False),
+                                  (gB, daB, "theta", "aB", True)):
+            f, a = geo[f], geo[a]
+            g4, da4 = k_of(g), k_of(da)
+            gi = np.ascontiguousarray(g4[:, :, mid])
+            left.append(flat4((2.0 * (col(a, prev) + col(a, succ))) * gi))
+            right.append(flat4(gi))
+            fv = f.reshape(G, T, -1)
+            for part, (L_, R_) in ((prev, (lower_l, lower_r)), (succ, (upper_l, upper_r))):
+                diff = fv[:, mid] - fv[:, part]
+                if wrap:
+                    diff = _wrap(diff)
+                h = (2.0 * diff).transpose(2, 0, 1)[..., None] * da4[:, :, part] - (2.0 * col(a, part)) * g4[:, :, part]
+                L_.append(flat4(gi))
+                R_.append(flat4(h))
+        diagonal = _outer_sum(left, right)
+        lower = _outer_sum(lower_l, lower_r)
+        upper = _outer_sum(upper_l, upper_r)
+        if not use_curvature:
+            return diagonal, lower, upper, 0.0
+        # Curvature: sum_k c_k H_k at the interior shapes.
+        ce, cf, ch = c["edges"], c["faces"], c["hinges"]
+        Li = L[i]
+        packed = (ce / Li) @ C["edge_gram"]
+        beta = cf / (2.0 * nn[i])
+        e1i, e2i = e1[:, i], e2[:, i]
+        coefficients = np.concatenate([beta * _dot(e2i, e2i), beta * _dot(e1i, e1i), -beta * _dot(e1i, e2i)], axis=1)
+        P = C["edge_gram"].shape[-1]
+        packed += coefficients @ C["face_grams"].reshape(-1, P)
+        flat = lambda v: v.transpose(1, 0, 2).reshape(len(i), -1)  # noqa: E731 - (3, b, k) -> (b, 3k)
+        packed += flat(cf * nhat[:, i]) @ C["face_cross"].reshape(-1, P)
+        w2 = -(geo["b2"][i] * he[:, i] + geo["s2"][i] * d2[:, i])
+        w3 = geo["b3"][i] * he[:, i] + geo["s3"][i] * d3[:, i]
+        packed += np.concatenate([flat(ch * w2), flat(ch * w3)], axis=1) @ C["hinge_cross"].reshape(-1, P)
+        # Hinge scalars' gradients at the interior shapes only.
+        I = lambda a: flat4(k_of(a)[:, :, mid])  # noqa: E731 - interior shapes of element-major arrays
+        y = lambda name: I(geo[name].T[:, :, None])  # noqa: E731
+        li, dli, m1i, m2i = I(l), I(dl), I(m1), I(m2)
+        ds2 = -dli / m1i + (li / m1i**2) * I(dm1)
+        ds3 = -dli / m2i + (li / m2i**2) * I(dm2)
+        inv_ll = y("inv_ll")
+        t2, t3, s2, s3 = y("t2"), y("t3"), y("s2"), y("s3")
+        dt2 = (I(De2) + I(Ed2)) * inv_ll - (2.0 * t2 / li) * dli
+        dt3 = (I(De3) + I(Ed3)) * inv_ll - (2.0 * t3 / li) * dli
+        db2 = -s2 * dt2 - t2 * ds2
+        db3 = -s3 * dt3 - t3 * ds3
+        bf = beta.T[:, :, None]
+        cl = (ce / Li).T[:, :, None]
+        chh = ch.T[:, :, None]
+        gLi, gAi = I(gL), I(gA)
+        P1, P2, P3, P4 = I(p1), I(p2), I(p3), I(p4)
+        curvature = _outer_sum(
+            [-cl * gLi, -bf * P2, -bf * P3, bf * P1, bf * P4, (-4.0 * bf) * gAi,
+             chh * I(En1), chh * I(En2), chh * I(Dn1), chh * I(Fn2)],
+            [gLi, P2, P3, P4, P1, gAi, db2, db3, ds2, ds3])
+        rows, cols = np.triu_indices(r)
+        curvature[:, rows, cols] += packed
+        curvature[:, cols, rows] += np.where(rows == cols, 0.0, packed)
+        return diagonal, lower, upper, curvature

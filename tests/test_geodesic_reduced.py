@@ -1,0 +1,75 @@
+"""The fast reduced-coordinate curve evaluation: residual against the general one, exact Jacobian against finite differences."""
+
+import numpy as np
+import pytest
+
+from mocapclean.energy import MeshTopology
+from mocapclean.geodesic.newton import CurveSpace
+from mocapclean.geodesic.reduced import ReducedCurveSpace
+from mocapclean.geodesic.subspace import geodesic_subspace
+from tests.shapes import bend, box_mesh
+
+
+@pytest.fixture(scope="module")
+def curves():
+    V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 4.0))
+    poses = bend(V, [np.pi / 3, 0.0], direction=0)
+    topology = MeshTopology.from_triangles(F, len(V))
+    basis = geodesic_subspace(poses, topology, size=14)
+    t = np.array([0.0, 0.5, 0.7, 1.0])[:, None, None]
+    q = ((1 - t) * poses[0] + t * poses[1] - basis.reference).reshape(4, -1) @ basis.basis
+    rng = np.random.default_rng(0)
+    q[1:-1] += 1e-2 * rng.normal(size=(2, basis.dim))  # off the chord and off any solution
+    q = np.stack([q, q + 1e-3 * rng.normal(size=q.shape)])  # two curves in one batch
+    n = topology.n_vertices
+    fast = ReducedCurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
+    general = CurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
+    return q, fast, general
+
+
+def test_energy_and_residual_match_the_general_evaluation(curves):
+    q, fast, general = curves
+    _, e_general, F_general = general.evaluate(q, False)
+    merit, e_fast, F_fast = fast.evaluate(q)
+    assert np.allclose(e_fast, e_general, rtol=1e-12)
+    assert np.abs(F_fast - F_general).max() < 1e-10 * np.abs(F_general).max()
+    assert np.allclose(merit, (F_fast**2).sum(axis=(1, 2)))
+
+
+def test_jacobian_is_exact(curves):
+    q, fast, _ = curves
+    diagonal, lower, upper = fast.jacobian(q, definite=False)
+    G, T, d = q.shape
+    eps = 1e-6
+    for g in range(G):
+        for j in range(1, T - 1):
+            columns = []
+            for a in range(d):
+                plus, minus = q.copy(), q.copy()
+                plus[g, j, a] += eps
+                minus[g, j, a] -= eps
+                columns.append((fast.evaluate(plus)[2][g] - fast.evaluate(minus)[2][g]) / (2 * eps))
+            numeric = np.stack(columns, axis=-1)  # (T - 2, d, d): dF_i / dq_j
+            i = j - 1
+            blocks = [(numeric[i], diagonal[g, i])]
+            if i + 1 < T - 2:
+                blocks.append((numeric[i + 1], lower[g, i + 1]))
+            if i > 0:
+                blocks.append((numeric[i - 1], upper[g, i - 1]))
+            for expected, exact in blocks:
+                # Measured 1e-10 (central differences); the general Jacobian's diagonal is 1-2% off.
+                assert np.linalg.norm(exact - expected) < 1e-7 * np.linalg.norm(expected)
+
+
+def test_definite_guard_and_gauss_newton_blocks(curves):
+    q, fast, _ = curves
+    exact = fast.jacobian(q, definite=False)
+    guarded = fast.jacobian(q)
+    plain = fast.jacobian(q, curvature=False)
+    # The neighbour blocks never change; kept diagonal blocks are the exact ones, dropped ones Gauss-Newton.
+    for k in (1, 2):
+        assert np.array_equal(exact[k], guarded[k]) and np.array_equal(exact[k], plain[k])
+    for d_exact, d_guard, d_plain in zip(exact[0].reshape(-1, 14, 14), guarded[0].reshape(-1, 14, 14),
+                                         plain[0].reshape(-1, 14, 14)):
+        assert np.allclose(d_guard, d_exact) or np.allclose(d_guard, d_plain)
+        assert np.linalg.eigvalsh(0.5 * (d_plain + d_plain.T))[0] > -1e-9 * np.abs(d_plain).max()
