@@ -63,6 +63,9 @@ __all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
 #: The accelerated iteration takes over once the residual ratio is below this fraction of the level's first.
 _HANDOVER = 1e-4
 
+#: A descent step that cuts ``|F|^2`` below this fraction keeps its matrix for one more (chord) step.
+_REUSE = 0.25
+
 #: Most elements of each kind on which the metric (the preconditioner) is evaluated.
 METRIC_ELEMENTS = 1 << 14
 
@@ -403,11 +406,16 @@ def _descend(space, states, energy, residual, done, *, symmetric, dofs, toleranc
     iterations = 0
     searching = ~done
     start = np.einsum("gir,gir->g", residual, residual) / dofs
+    reuse, reused = None, False
     while iterations < max_iterations and searching.any():
         active = np.flatnonzero(searching)
         qa = states[active]
-        direction = (_sparse_preconditioner if space.full_order else _preconditioner)(space, qa, symmetric)(
-            -residual[active], np.arange(len(active)))
+        before = np.einsum("gir,gir->g", residual[active], residual[active])
+        if reuse is not None and np.array_equal(reuse[0], active):
+            solve, reused = reuse[1], True
+        else:
+            solve, reused = (_sparse_preconditioner if space.full_order else _preconditioner)(space, qa, symmetric), False
+        direction = solve(-residual[active], np.arange(len(active)))
         # Merit: (4), or |F|^2 (whose derivative along a Newton step is -2 |F|^2).
         merit = energy[active] if symmetric else np.einsum("gir,gir->g", residual[active], residual[active])
         slope = np.einsum("gir,gir->g", residual[active], direction) if symmetric else -2.0 * merit
@@ -431,6 +439,11 @@ def _descend(space, states, energy, residual, done, *, symmetric, dofs, toleranc
         iterations += 1
         ratio = np.einsum("gir,gir->g", residual, residual) / dofs
         done |= ratio < tolerance
+        # A full step that cut |F|^2 at least 4x: the matrix is still good, use it once more
+        # (a chord step, one evaluation instead of a Jacobian and an evaluation).
+        after = np.einsum("gir,gir->g", residual[active], residual[active])
+        good = bool(np.all(alpha == 1.0) and np.all(after < _REUSE * before))
+        reuse = (active, solve) if good and not reused else None
         # Full steps and a residual well below the level's first show the local model is good:
         # hand over to the accelerated iteration.
         near = (alpha == 1.0) & (ratio[active] < _HANDOVER * start[active])
