@@ -144,6 +144,24 @@ def test_symmetric_and_asymmetric_geodesics_agree(block, block_geodesics):
     assert registered_error(a, s, masses) < 5e-3
 
 
+def test_symmetric_and_asymmetric_geodesics_approach_each_other_on_finer_meshes(block, block_geodesics):
+    # A discretization difference shrinks as the mesh is refined. Measured on this block bent by
+    # 60 degrees, 5 shapes, 14 vectors: 2.9e-3 (58 vertices), 2.2e-3 (128), 1.8e-3 (226), 1.45e-3
+    # (506): slowly, far from Table 2's 1.4e-5 to 5.2e-5 (see the README).
+    _, _, F = block
+    coarse = registered_error(block_geodesics["asymmetric"].points[0], block_geodesics["symmetric"].points[0],
+                              geo.vertex_masses(block_geodesics["symmetric"].points[0, 0], F))
+    V, F = box_mesh(segments=(3, 3, 9), size=(1.0, 1.0, 4.0))
+    poses = bend(V, [np.pi / 3, 0.0], direction=0)
+    topology = MeshTopology.from_triangles(F, len(V))
+    common = dict(topology=topology, shapes=5, basis=geodesic_subspace(poses, topology, size=14))
+    a = geodesic(poses[0], poses[1], averaging="asymmetric", **common)
+    s = geodesic(poses[0], poses[1], averaging="symmetric", **common)
+    assert a.converged.all() and s.converged.all()
+    fine = registered_error(a.points[0], s.points[0], geo.vertex_masses(s.points[0, 0], F))
+    assert fine < 0.85 * coarse
+
+
 def test_reduced_and_full_order_lengths_agree(block_geodesics):
     reduced, full = block_geodesics["asymmetric"].length[0], block_geodesics["full"].length[0]
     # Measured 2.1% with 14 vectors on this coarse block, at any tolerance: the subspace limits it
