@@ -48,15 +48,15 @@ FILTER_SETTINGS = (
     + [("savitzky_golay", dict(window=w, order=o)) for o in (2, 3, 4) for w in (5, 7, 9, 11, 13, 15, 19, 25, 31, 41)
        if w > o]
 )
-#: Solver settings of every mocapclean run (the demo's): speed on this machine, not accuracy.
-SOLVER = dict(ghost_vertices=400, solver_tol=1e-5, solver_max_iter=30)
+#: Solver settings of every mocapclean run: the demo's small ghost mesh, the product's tolerance.
+SOLVER = dict(ghost_vertices=400, solver_tol=1e-5, solver_max_iter=100)
 #: mocapclean settings swept (on top of CleanConfig() and SOLVER).
 #: A flow of k steps of tau with no restoring force acts on slow motion like a Gaussian of
 #: sigma sqrt(k tau) frames; the restoring force caps it. Three settings: one run costs minutes here.
 CLEAN_SETTINGS = (
-    dict(steps=4, tau=0.5, restore=0.0, rigid_strength=1.5),
-    dict(steps=8, tau=0.5, restore=0.05, rigid_strength=2.0),
-    dict(steps=8, tau=0.8, restore=0.25, rigid_strength=1.5),
+    dict(steps=8, tau=0.5, restore=0.05, rigid_strength=2.0, weights="uniform"),
+    dict(steps=8, tau=0.5, restore=0.05, rigid_strength=2.0, weights="length"),
+    dict(steps=16, tau=0.5, restore=0.02, rigid_strength=1.0, weights="length"),
 )
 
 

@@ -87,7 +87,7 @@ class CleanConfig:
     pin_frames: tuple[int, ...] = ()
     pin_restore: float = 1.0
     averaging: str = "asymmetric"
-    weights: str = "uniform"
+    weights: str = "length"
     rigid: str = "smooth"
     rigid_strength: float = 2.0
     window: int = 240
