@@ -58,11 +58,12 @@ def test_rigid_copy_has_zero_energy(block):
 def block_geodesics(block):
     poses, topology, _ = block
     basis = geodesic_subspace(poses, topology, size=14)
-    common = dict(topology=topology, shapes=5, basis=basis)
+    # insert=3: one level of 5 shapes (the default, 2, refines 3 -> 5).
+    common = dict(topology=topology, shapes=5, basis=basis, insert=3)
     return {
         "asymmetric": geodesic(poses[0], poses[1], averaging="asymmetric", **common),
         "symmetric": geodesic(poses[0], poses[1], averaging="symmetric", **common),
-        "full": geodesic(poses[0], poses[1], averaging="asymmetric", full_order=True, topology=topology, shapes=5),
+        "full": geodesic(poses[0], poses[1], averaging="asymmetric", full_order=True, topology=topology, shapes=5, insert=3),
         "flow": geodesic(poses[0], poses[1], averaging="asymmetric", method="flow", **common),
     }
 

@@ -60,7 +60,7 @@ class GeodesicConfig:
     prim: str | None = None
     averaging: str = "asymmetric"
     basis_size: int = 14
-    insert: int = 3
+    insert: int = 2
     full_order: bool = False
     method: str = "newton"
     energy: str = "full"
@@ -121,7 +121,7 @@ def same_mesh(polygons, other, n_a: int, n_b: int, where: str) -> None:
 @click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True,
               help="Elastic averaging (10) or (1) of the flow.")
 @click.option("--basis-size", type=click.IntRange(min=1), default=14, show_default=True, help="Dimension of the reduced space.")
-@click.option("--insert", type=click.IntRange(min=1), default=3, show_default=True, help="Most shapes inserted per pair and level.")
+@click.option("--insert", type=click.IntRange(min=1), default=2, show_default=True, help="Most shapes inserted per pair and level.")
 @click.option("--full-order", is_flag=True, help="Solve on all vertex coordinates (slow; the reference).")
 @click.option("--method", type=click.Choice(["newton", "flow"]), default="newton", show_default=True,
               help="Solve for the flow's limit directly (Gauss-Newton) or run the flow to it.")

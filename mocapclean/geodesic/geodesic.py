@@ -193,7 +193,7 @@ def geodesics(
     full_order: bool = False,
     method: str = "newton",
     averaging: str = "asymmetric",
-    insert: int = 3,
+    insert: int = 2,
     tolerance: float = 1e-8,
     max_iterations: int = 50,
     tau: float = 1.0,
