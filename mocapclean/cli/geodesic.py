@@ -44,7 +44,7 @@ class GeodesicConfig:
         Solve each level's fixed point directly (default) or run the flow to it.
     energy : {'full', 'cubature'}
         Evaluate the reduced solver on all elements (default) or on cubature elements fitted to
-        this geodesic (2.4x less CPU on the finger, but a 1.6% longer geodesic).
+        this geodesic (2.4x less CPU on the finger with the previous solver, but a 1.6% longer geodesic).
     layer : bool
         Write a layer over the source frame range instead of a new animation.
     fps : float

@@ -5,8 +5,9 @@ A discrete geodesic :math:`(x_0, \dots, x_m)` between fixed ends minimizes the e
 smoothing flow (2) (Lemma 1). Following section 6, starting from the two end shapes, two steps
 alternate until the curve has the requested number of shapes:
 
-1. refine: insert two or three shapes between every pair of successive shapes (fewer at the
-   coarsest level, so that any count is reached exactly), initialized by linear interpolation;
+1. refine: insert two (``insert``, default 2) or three shapes between every pair of successive
+   shapes (fewer at the coarsest level, so that any count is reached exactly), initialized by the
+   rotation-aware blend of the pair (:func:`_blend_refine`);
 2. solve for the flow's fixed point until the squared norm of the reduced *stationarity
    residual* is below ``tolerance`` (1e-8) times the degrees of freedom (reduced coordinates
    times interior shapes).
@@ -16,8 +17,9 @@ averaging (1) it is the gradient (3) of (4); for the asymmetric averaging (10) i
 :math:`\partial_2 E(x_{i-1}, x_i) + \partial_2 E(x_{i+1}, x_i)`, whose zeros are the limits of that
 flow (the (10)-geodesics of Table 2; the gradient of (4) itself does not vanish there).
 
-Step 2 is, by default (``method='newton'``), a curve-wide Gauss-Newton iteration on that residual
-(:mod:`mocapclean.geodesic.newton`): the flow is a Jacobi-like iteration (each step averages every
+Step 2 is, by default (``method='newton'``), a curve-wide Newton iteration on that residual
+(:mod:`mocapclean.geodesic.newton`; the asymmetric residual of a reduced solve and its exact Jacobian
+are evaluated by :mod:`mocapclean.geodesic.reduced`): the flow is a Jacobi-like iteration (each step averages every
 shape from its neighbours' previous positions) and needs tens to hundreds of steps per level,
 where the coupled iteration needs tens of cheap ones. ``method='flow'`` runs the flow itself: the
 reference that the tests compare the Newton iteration's limit with. There several geodesics of
