@@ -320,6 +320,10 @@ def geodesics(
                           cubature)
 
 
+#: Most edge-vector coordinates (shapes x 3 x edge vectors) of a reduced solve on the fast path.
+FAST_PATH_VALUES = 60_000_000
+
+
 def _blend_refine(states, split, decode, encode, masses):
     """:func:`_refine` with the rotation-aware blend of each segment's ends (:func:`~mocapclean.geodesic.cubature.blend_path`).
 
@@ -355,7 +359,11 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     from mocapclean.geodesic.newton import CurveSpace, solve_curves
 
     n = topology.n_vertices
-    if basis is not None and averaging == "asymmetric":
+    # The fast path holds every shape's edge vectors at once (no chunking over shapes): beyond
+    # FAST_PATH_VALUES of them the general evaluation, chunked over shapes, takes over.
+    shapes = len(states) * (1 + sum(int(split.sum()) for split in splits[-1:]))
+    values = 3 * shapes * (len(elements.edges) + 2 * len(elements.faces) + 3 * len(elements.hinges))
+    if basis is not None and averaging == "asymmetric" and values <= FAST_PATH_VALUES:
         from mocapclean.geodesic.reduced import ReducedCurveSpace
 
         space = ReducedCurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
