@@ -25,32 +25,11 @@ import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
 from mocapclean.energy import geometry as geo
-from mocapclean.geodesic.subspace import GeodesicSubspace, rigid_fit, rotation_vector
+from mocapclean.geodesic.blend import blend_path
+from mocapclean.geodesic.subspace import GeodesicSubspace
 from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
 
 __all__ = ["geodesic_cubature", "blend_path"]
-
-
-def _rotation(omega: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``(..., 3)`` (Rodrigues)."""
-    angle = np.linalg.norm(omega, axis=-1)[..., None, None]
-    axis = omega / np.where(angle[..., 0] > 0, angle[..., 0], 1.0)
-    K = np.zeros(omega.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
-    K = K - np.swapaxes(K, -1, -2)
-    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
-
-
-def blend_path(first: np.ndarray, last: np.ndarray, t: np.ndarray, masses: np.ndarray) -> np.ndarray:
-    """Shapes ``(len(t), n, 3)`` of the rotation-aware blend from ``first`` to ``last`` (module docstring)."""
-    R, _ = rigid_fit(first, last, masses)
-    omega = rotation_vector(R)
-    w = masses / masses.sum()
-    c0, c1 = w @ first, w @ last
-    t = np.asarray(t, dtype=np.float64)[:, None, None]
-    from_first = (_rotation(t[:, 0] * omega) @ (first - c0).T).transpose(0, 2, 1)
-    from_last = (_rotation((t[:, 0] - 1.0) * omega) @ (last - c1).T).transpose(0, 2, 1)
-    return (1.0 - t) * (c0 + from_first) + t * (c1 + from_last)
 
 
 def geodesic_cubature(

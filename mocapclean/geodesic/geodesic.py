@@ -325,14 +325,14 @@ FAST_PATH_VALUES = 60_000_000
 
 
 def _blend_refine(states, split, decode, encode, masses):
-    """:func:`_refine` with the rotation-aware blend of each segment's ends (:func:`~mocapclean.geodesic.cubature.blend_path`).
+    """:func:`_refine` with the rotation-aware blend of each segment's ends (:func:`~mocapclean.geodesic.blend.blend_path`).
 
     A bending motion rotates the shapes: the chord between two of them shrinks the shape in
     between (its membrane far from rest, a residual of the order of 1e4 per degree of freedom on
     the finger), the blend rotates both ends towards each other about their best-fit rotation
     axis. The blended shapes are projected onto the reduced space (``encode``).
     """
-    from mocapclean.geodesic.cubature import blend_path
+    from mocapclean.geodesic.blend import blend_path
 
     G, S = states.shape[0], len(split)
     points = decode(states.reshape((-1,) + states.shape[2:])).reshape((G, S + 1) + masses.shape + (3,))
