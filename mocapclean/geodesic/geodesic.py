@@ -383,12 +383,23 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
         states = _blend_refine(states, split, decode, encode, masses)
         result = solve_curves(space, states, symmetric=averaging == "symmetric", tolerance=tolerance,
                               max_iterations=max_iterations)
+        iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
+        if not result.converged.all() and not isinstance(space, CurveSpace):
+            # The exact Jacobian stalls at another minimum of |F|^2 on some levels (the finger's
+            # 22- and 64-shape levels of a 64-shape geodesic): go on from there with the general
+            # evaluation and its approximate Jacobian.
+            general = CurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
+            result = solve_curves(general, result.states, symmetric=False, tolerance=tolerance,
+                                  max_iterations=max_iterations)
+            iterations += result.iterations
+            energies.append(result.energy_history[1:])
+            residuals.append(result.residual_history[1:])
         states = result.states
         converged &= result.converged
         levels.append(states.shape[1])
-        steps.append(result.iterations)
-        energy_history.append(result.energy_history)
-        residual_history.append(result.residual_history)
+        steps.append(iterations)
+        energy_history.append(np.concatenate(energies))
+        residual_history.append(np.concatenate(residuals))
     return states, converged, levels, steps, energy_history, residual_history
 
 
