@@ -63,6 +63,9 @@ __all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
 #: The accelerated iteration takes over once the residual ratio is below this fraction of the level's first.
 _HANDOVER = 1e-4
 
+#: Accelerated iterations without halving a curve's best residual after which it stops, unconverged.
+_STALL = 12
+
 #: A descent step that cuts ``|F|^2`` below this fraction keeps its matrix for one more (chord) step.
 _REUSE = 0.25
 
@@ -354,8 +357,10 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     best_x, best_ratio = x.copy(), ratio.copy()
     dX = np.zeros((G, memory, x.shape[1]))
     dF = np.zeros_like(dX)
-    while iterations < max_iterations and not done.all():
-        active = np.flatnonzero(~done)
+    # Curves whose best residual has not halved in _STALL iterations stop (not converged).
+    mark, last, stalled = best_ratio.copy(), np.full(G, iterations), np.zeros(G, dtype=bool)
+    while iterations < max_iterations and not (done | stalled).all():
+        active = np.flatnonzero(~(done | stalled))
         # Anderson (type II) over the preconditioned residual: the step mixes the last steps so as
         # to minimize the linearized next residual, a GMRES-like acceleration of x <- x + f.
         A = dF[active]
@@ -387,6 +392,9 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         best_x[better], best_ratio[better] = x[better], ratio[better]
         done |= ratio < tolerance
         iterations += 1
+        halved = best_ratio < 0.5 * mark
+        mark[halved], last[halved] = best_ratio[halved], iterations
+        stalled |= iterations - last >= _STALL
         energy_history.append(energy.sum())
         residual_history.append(ratio.max())
     return SolveResult(states, done, iterations, np.asarray(energy_history), np.asarray(residual_history))
