@@ -335,7 +335,6 @@ class ReducedCurveSpace:
         G, T, r = states.shape
         K = self.metric
         C = K.constants()
-        rows, cols = C["unpack"]
         geometry = K.geometry(states.reshape(G * T, r))
         _, weights = self._curve_terms(geometry, G, T)
         # The blocks are sums over elements: chunks of elements keep the (k, B, r) temporaries in cache.
