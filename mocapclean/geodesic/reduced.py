@@ -49,6 +49,8 @@ from __future__ import annotations
 import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
+from mocapclean.energy.geometry import _cross, _dot, angle_difference
+from mocapclean.energy.shells import _floored
 
 __all__ = ["ReducedCurveSpace"]
 
@@ -64,32 +66,6 @@ _KIND_OF = dict(edge="edges", side1="faces", side2="faces", hinge="hinges", oppo
                     "t3", "b2", "b3", "inv_ll")})
 #: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian.
 _JACOBIAN_CHUNK = 1 << 17
-
-
-def _wrap(difference: np.ndarray) -> np.ndarray:
-    """Angle differences wrapped to ``[-pi, pi)`` (in place where needed)."""
-    outside = (difference < -np.pi) | (difference >= np.pi)
-    if outside.any():
-        difference[outside] = np.remainder(difference[outside] + np.pi, 2.0 * np.pi) - np.pi
-    return difference
-
-
-def _cross(a, b):
-    """Cross products of component-first vectors ``(3, ...)`` (or tuples of components), broadcast."""
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _floored(values: np.ndarray, floor: float):
-    """``max(values, floor * mean)`` per shape (last axis: elements), and the mask of raised entries."""
-    if values.shape[-1] == 0:
-        return values, np.zeros(values.shape, dtype=bool)
-    limit = floor * values.mean(axis=-1, keepdims=True)
-    low = values < limit
-    return np.where(low, limit, values), low
 
 
 def _sym_pack(d: int):
@@ -296,9 +272,7 @@ class ReducedCurveSpace:
         for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
             value = geometry[f].reshape(G, T, -1)
             stiff = geometry[a].reshape(G, T, -1)
-            step = np.diff(value, axis=1)
-            if kind == "hinges":
-                step = _wrap(step)
+            step = angle_difference(value[:, 1:], value[:, :-1]) if kind == "hinges" else np.diff(value, axis=1)
             # E(x_t, x_{t+1}) + E(x_{t+1}, x_t) = (a_t + a_{t+1}) (f_{t+1} - f_t)^2
             energy += ((stiff[:, :-1] + stiff[:, 1:]) * step**2).sum(axis=(1, 2))
             # c_i = 2 a_{i-1} (f_i - f_{i-1}) - 2 a_{i+1} (f_{i+1} - f_i)
@@ -413,9 +387,7 @@ class ReducedCurveSpace:
             right.append(flat4(gi))
             fv = f.reshape(G, T, -1)
             for part, (L_, R_) in ((prev, (lower_l, lower_r)), (succ, (upper_l, upper_r))):
-                diff = fv[:, mid] - fv[:, part]
-                if wrap:
-                    diff = _wrap(diff)
+                diff = angle_difference(fv[:, mid], fv[:, part]) if wrap else fv[:, mid] - fv[:, part]
                 h = (2.0 * diff).transpose(2, 0, 1)[..., None] * da4[:, :, part] - (2.0 * col(a, part)) * g4[:, :, part]
                 L_.append(flat4(gi))
                 R_.append(flat4(h))
