@@ -251,3 +251,22 @@ def test_reduced_hessian_is_exact_for_strongly_bent_hinges(block, energy):
     grad_at = lambda s: solver._derivatives(s, frames, bent, None, hessian=False)[2]  # noqa: E731
     columns = np.stack([(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2)
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
+
+
+def test_reduced_hessian_takes_the_hinge_term_per_frame_and_hinge(block):
+    """Hinges bent beyond 0.01 rad in some frames only: each frame's Hessian is still exact."""
+    points, topology = block
+    solver = ReducedModel.from_curve(points, topology).solver_for(points)
+    frames = np.arange(1, len(points) - 1)
+    states = solver.encode(points)[frames]
+    own = rest_targets(solver.positions(states, frames), solver.elements)
+    k = own.bend_target.shape[1]
+    # Zero residual (no second-order term needed) except on a random third of the pairs.
+    offset = 0.05 * (np.random.default_rng(2).random((frames.size, k)) < 1 / 3)
+    bent = dataclasses.replace(own, length_stiffness=0 * own.length_stiffness, area_stiffness=0 * own.area_stiffness,
+                               bend_target=own.bend_target + offset)
+    _, _, _, hessian = solver._derivatives(states, frames, bent, None, hessian=True)
+    h = 1e-6
+    grad_at = lambda s: solver._derivatives(s, frames, bent, None, hessian=False)[2]  # noqa: E731
+    columns = np.stack([(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2)
+    assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()

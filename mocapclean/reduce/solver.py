@@ -57,6 +57,8 @@ _DAMPING_START = 1e-6
 #: Angle residual (radians) above which a hinge's second-order term enters the reduced Hessian.
 _CURVATURE_RESIDUAL = 0.01
 _HINGE_CHUNK = 1 << 16
+#: One hinge's four corners, in order: the index of a hinge gathered on its own.
+_HINGE_SLOTS = np.arange(4)[None, :]
 
 
 
@@ -289,25 +291,31 @@ class ReducedSolver:
     def _hinge_curvature(self, states, frames, coefficient, residual):
         """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)``, in chunks of frames (bounded memory).
 
-        Only hinges whose angle residual exceeds :data:`_CURVATURE_RESIDUAL` in some frame take
+        Only (frame, hinge) pairs whose angle residual exceeds :data:`_CURVATURE_RESIDUAL` take
         part: relative to the Gauss-Newton term the dropped one is of the order of the residual,
         so elsewhere it changes nothing but the cost (on smooth motion no hinge qualifies).
         """
-        strong = np.flatnonzero((np.abs(residual) > _CURVATURE_RESIDUAL).any(axis=0))
+        bent = np.abs(residual) > _CURVATURE_RESIDUAL  # (B, k) pairs of frame and hinge
+        strong = np.flatnonzero(bent.any(axis=0))
         B, k, r = len(states), strong.size, self.dim
         out = np.zeros((B, r, r))
         if k == 0:
             return out
         X = self.positions(states, frames)
-        index, coefficient = self.elements.hinges[strong], coefficient[:, strong]
+        index, coefficient, bent = self.elements.hinges[strong], coefficient[:, strong], bent[:, strong]
         J = self._jacobian["hinges"][strong]  # (k, 12, d)
         d = J.shape[-1]
         size = max(1, _HINGE_CHUNK // k)
         for start in range(0, B, size):
             part = slice(start, start + size)
-            hess = geo.dihedral_angle_hessians(X[part], index)  # (b, k, 12, 12)
+            # Element Hessians (the costly part) only of the pairs that qualify, each from its
+            # hinge's four corners; the others' blocks stay zero.
+            pair_frame, pair_hinge = np.nonzero(bent[part])
+            corners = X[part][pair_frame[:, None], index[pair_hinge]]  # (P, 4, 3)
+            b = len(X[part])
+            hess = np.zeros((b, k, 12, 12))
+            hess[pair_frame, pair_hinge] = geo.dihedral_angle_hessians(corners, _HINGE_SLOTS)[:, 0]
             hess *= coefficient[part, :, None, None]
-            b = len(hess)
             # Per hinge (b * 12, 12) @ (12, d), then per frame (d, 12 k) @ (12 k, d): two BLAS products.
             HJ = np.matmul(hess.transpose(1, 0, 2, 3).reshape(k, b * 12, 12), J)
             HJ = HJ.reshape(k, b, 12, d).transpose(1, 0, 2, 3).reshape(b, k * 12, d)
