@@ -36,6 +36,12 @@ def test_energy_and_residual_match_the_general_evaluation(curves):
     assert np.allclose(merit, (F_fast**2).sum(axis=(1, 2)))
 
 
+def test_symmetric_averaging_is_refused(curves):
+    q, fast, _ = curves
+    with pytest.raises(ValueError, match="asymmetric residual"):
+        fast.evaluate(q, True)
+
+
 def test_jacobian_is_exact(curves):
     q, fast, _ = curves
     diagonal, lower, upper = fast.jacobian(q, definite=False)

@@ -282,7 +282,9 @@ class ReducedCurveSpace:
     def evaluate(self, states: np.ndarray, symmetric: bool = False):
         """Merit ``|F|^2``, energy (4) and asymmetric residual ``F`` ``(G, T - 2, r)`` of curves ``(G, T, r)``."""
         if symmetric:
-            raise NotImplementedError("the reduced fast path computes the asymmetric residual only")
+            # The symmetric averaging (1) is solved on the general CurveSpace (geodesic._newton_levels
+            # chooses); this space has the asymmetric residual and its exact Jacobian only.
+            raise ValueError("ReducedCurveSpace evaluates the asymmetric residual (10) only; use CurveSpace for the symmetric averaging (1)")
         G, T, r = states.shape
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             geometry = self.kernel.geometry(states.reshape(G * T, r))

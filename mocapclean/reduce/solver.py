@@ -42,11 +42,8 @@ from mocapclean.flow.solver import AverageResult, SymmetricTerms
 __all__ = ["ReducedSolver"]
 
 _KINDS = ("edges", "faces", "hinges")
-_FEATURES = {
-    "edges": (geo.edge_length_gradients, "length"),
-    "faces": (geo.triangle_area_gradients, "area"),
-    "hinges": (geo.dihedral_angle_gradients, "bend"),
-}
+#: Name of each kind's feature in :class:`ElasticTargets` (``{name}_stiffness``, ``{name}_target``).
+_NAMES = {"edges": "length", "faces": "area", "hinges": "bend"}
 _ROWS = {"edges": geo._edge_length_rows, "faces": geo._triangle_area_rows, "hinges": geo._dihedral_angle_rows}
 _VALUES = {"edges": geo._lengths, "faces": geo._areas, "hinges": geo._angles}
 #: Trial steps per iteration before a frame is reported as stalled.
@@ -120,7 +117,6 @@ class ReducedSolver:
         self.dim = d + (augmentation is not None)
         self._scale = float(np.linalg.norm(np.ptp(reference, axis=0)))
         U = basis.reshape(n, 3, d)[vertices]  # (m, 3, d)
-        self._eval_reference = reference[vertices]
         self._eval_basis = U.reshape(-1, d)
         self._eval_augmentation = None if augmentation is None else augmentation[:, vertices]
         # Element Jacobians by the shared coordinates, (k, 3p, d), and by the augmentation, (k, T, 3p).
@@ -136,7 +132,7 @@ class ReducedSolver:
         # augmentation (3m, T), rows (coordinate, vertex): positions of all frames are then one
         # product (3m, B), and each element corner coordinate a row gather of (k, B).
         m = len(vertices)
-        self._cf_reference = np.ascontiguousarray(self._eval_reference.T).reshape(-1)
+        self._cf_reference = np.ascontiguousarray(reference[vertices].T).reshape(-1)
         self._cf_basis = np.ascontiguousarray(U.transpose(1, 0, 2)).reshape(3 * m, d)
         self._cf_augmentation = (None if augmentation is None
                                  else np.ascontiguousarray(self._eval_augmentation.transpose(2, 1, 0)).reshape(3 * m, -1))
@@ -166,29 +162,33 @@ class ReducedSolver:
     def positions(self, states: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
         """Positions ``(T, m, 3)`` on the evaluation mesh; ``frames`` picks the augmentation rows (default all)."""
         states = np.asarray(states, dtype=np.float64)
-        d = self._basis.shape[1]
-        X = self._eval_reference + (states[:, :d] @ self._eval_basis.T).reshape(len(states), -1, 3)
-        if self._augmentation is not None:
-            aug = self._eval_augmentation if frames is None else self._eval_augmentation[frames]
-            if frames is None:
+        if frames is None:
+            if self._augmentation is not None:
                 self._check_frames(len(states))
-            X += states[:, -1, None, None] * aug
-        return X
+            frames = slice(None)
+        return np.ascontiguousarray(self._components_first(states, frames).transpose(2, 1, 0))
 
     def _check_frames(self, count: int) -> None:
         if count != len(self._augmentation):
             raise InputError(f"{count} states for a solver built for {len(self._augmentation)} frames")
 
-    def _corners(self, states: np.ndarray, frames) -> dict:
-        """Per kind, the elements' corners: ``p`` tuples of three ``(k, B)`` arrays (see :mod:`~mocapclean.energy.geometry`)."""
+    def _components_first(self, states: np.ndarray, frames) -> np.ndarray:
+        """Positions ``(3, m, B)`` on the evaluation mesh: one matrix product for all frames."""
         d = self._basis.shape[1]
         P = self._cf_basis @ states[:, :d].T
         P += self._cf_reference[:, None]
         if self._augmentation is not None:
             P += self._cf_augmentation[:, frames] * states[:, -1]
-        P = P.reshape(3, self.elements.n_vertices, len(states))
-        return {kind: [tuple(P[c][index[:, a]] for c in range(3)) for a in range(index.shape[1])]
-                for kind in _KINDS for index in (getattr(self.elements, kind),)}
+        return P.reshape(3, self.elements.n_vertices, len(states))
+
+    def _corners(self, states: np.ndarray, frames) -> dict:
+        """Per kind, the elements' corners: ``p`` tuples of three ``(k, B)`` arrays (see :mod:`~mocapclean.energy.geometry`)."""
+        P = self._components_first(states, frames)
+        corners = {}
+        for kind in _KINDS:
+            index = getattr(self.elements, kind)
+            corners[kind] = [tuple(P[c][index[:, a]] for c in range(3)) for a in range(index.shape[1])]
+        return corners
 
     # -- energy -------------------------------------------------------------------------------
 
@@ -199,7 +199,7 @@ class ReducedSolver:
         for kind in _KINDS:
             if len(getattr(self.elements, kind)) == 0:
                 continue
-            name = _FEATURES[kind][1]
+            name = _NAMES[kind]
             residual = _residual(kind, _VALUES[kind](corners[kind]), getattr(targets, f"{name}_target").T)
             energy += np.einsum("kb,kb->b", getattr(targets, f"{name}_stiffness").T * residual, residual)
         if symmetric is not None:
@@ -247,7 +247,7 @@ class ReducedSolver:
             k = len(index)
             if k == 0:
                 continue
-            name = _FEATURES[kind][1]
+            name = _NAMES[kind]
             value, rows = _ROWS[kind](corners[kind])  # (k, B)
             stiffness = getattr(targets, f"{name}_stiffness").T
             residual = _residual(kind, value, getattr(targets, f"{name}_target").T)
