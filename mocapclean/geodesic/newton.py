@@ -61,7 +61,7 @@ from mocapclean.energy import geometry as geo
 __all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
 
 #: The accelerated iteration takes over once the residual ratio is below this fraction of the level's first.
-_HANDOVER = 1e-4
+_HANDOVER = 1e-2
 
 #: Accelerated iterations without halving a curve's best residual after which it stops, unconverged.
 _STALL = 12

@@ -51,6 +51,7 @@ import numpy as np
 from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
 from mocapclean.energy.geometry import _cross, _dot, angle_difference
 from mocapclean.energy.shells import _floored
+from mocapclean.parallel import thread_map
 
 __all__ = ["ReducedCurveSpace"]
 
@@ -175,14 +176,14 @@ class _Kernel:
 
     # -- Jacobian -------------------------------------------------------------------------
 
-    def constants(self):
-        """Per-element packed symmetric matrices of the reduced Hessians (computed on first use)."""
+    def constants(self, threads: int | None = None):
+        """Per-element packed symmetric matrices of the reduced Hessians (computed on first use, on ``threads``)."""
         if self._constants is None:
             d = self.d
             rows, cols = _sym_pack(d)
 
             def gram(A, B):  # sym(A^T B) packed, (k, P)
-                G = np.einsum("kca,kcb->kab", A, B)
+                G = np.matmul(A.transpose(0, 2, 1), B)
                 return 0.5 * (G[:, rows, cols] + G[:, cols, rows])
 
             def cross(A, B):  # sym(A_a x B_b) packed, components first: (3, k, P)
@@ -195,12 +196,15 @@ class _Kernel:
                 return out
 
             D = self.D
+            tasks = [(gram, "edge", "edge"), (gram, "side1", "side1"), (gram, "side2", "side2"), (gram, "side1", "side2"),
+                     (cross, "side1", "side2"), (cross, "hinge", "opposite2"), (cross, "hinge", "opposite3")]
+            values = thread_map(lambda task: task[0](D[task[1]], D[task[2]]), tasks, threads=threads)
+            edge, side1, side2, sides, face_cross, hinge2, hinge3 = values
             self._constants = {
-                "edge_gram": gram(D["edge"], D["edge"]),
-                "face_grams": np.stack([gram(D["side1"], D["side1"]), gram(D["side2"], D["side2"]),
-                                        2.0 * gram(D["side1"], D["side2"])]),
-                "face_cross": cross(D["side1"], D["side2"]),
-                "hinge_cross": np.stack([cross(D["hinge"], D["opposite2"]), cross(D["hinge"], D["opposite3"])]),
+                "edge_gram": edge,
+                "face_grams": np.stack([side1, side2, 2.0 * sides]),
+                "face_cross": face_cross,
+                "hinge_cross": np.stack([hinge2, hinge3]),
                 "unpack": (rows, cols),
             }
         return self._constants
@@ -245,12 +249,15 @@ class ReducedCurveSpace:
     jacobian_elements : int
         Most elements per kind for the Jacobian (a strided subset, reweighted, beyond; the
         residual always uses all).
+    threads : int, optional
+        Threads over chunks of elements for the Jacobian (default: one per CPU).
     """
 
     full_order = False
 
     def __init__(self, elements: ElementSet, vertices: np.ndarray, reference: np.ndarray, basis: np.ndarray, *,
-                 material: ShellsMaterial = DEFAULT_MATERIAL, jacobian_elements: int = JACOBIAN_ELEMENTS):
+                 material: ShellsMaterial = DEFAULT_MATERIAL, jacobian_elements: int = JACOBIAN_ELEMENTS,
+                 threads: int | None = None):
         from mocapclean.geodesic.newton import _strided
 
         n, d = reference.shape[0], basis.shape[1]
@@ -260,6 +267,7 @@ class ReducedCurveSpace:
         self.dim = d
         self.material = material
         self.kernel = _Kernel(elements, U, X0, material)
+        self.threads = threads
         metric = _strided(elements, jacobian_elements)
         self.metric = self.kernel if metric is elements else _Kernel(metric, U, X0, material)
 
@@ -299,6 +307,8 @@ class ReducedCurveSpace:
     def jacobian(self, states: np.ndarray, *, curvature: bool = True, definite: bool = True):
         """Blocks ``(diagonal, lower, upper)`` ``(G, T - 2, r, r)`` of the Jacobian of ``F`` (module docstring).
 
+        ``lower[:, 0]`` and ``upper[:, -1]``, the derivatives by the fixed ends, are zero.
+
         Exact with ``curvature`` and ``definite=False``. ``definite=True`` keeps a diagonal block's
         curvature terms only where the block stays positive definite with them (far from the
         solution an indefinite block steers the iteration toward other zeros of ``|F|^2``);
@@ -310,13 +320,13 @@ class ReducedCurveSpace:
     def _jacobian(self, states, use_curvature=True, definite=True):
         G, T, r = states.shape
         K = self.metric
-        C = K.constants()
+        C = K.constants(self.threads)
         geometry = K.geometry(states.reshape(G * T, r))
         _, weights = self._curve_terms(geometry, G, T)
         # The blocks are sums over elements: chunks of elements keep the (k, B, r) temporaries in cache.
-        chunks = max(1, -(-max(K.counts.values()) * G * T * r // _JACOBIAN_CHUNK))
-        total = None
-        for chunk in range(chunks):
+        chunks = max(1, -(-max(K.counts.values()) * G * (T - 2) * r // _JACOBIAN_CHUNK))
+
+        def part(chunk):
             parts = {kind: slice(chunk * count // chunks, (chunk + 1) * count // chunks) for kind, count in K.counts.items()}
             geo = {key: value[..., parts[_KIND_OF[key]]] for key, value in geometry.items() if key != "V"}
             geo["V"] = {name: value[..., parts[_KIND_OF[name]]] for name, value in geometry["V"].items()}
@@ -325,27 +335,44 @@ class ReducedCurveSpace:
             constants = {"edge_gram": C["edge_gram"][parts["edges"]], "face_grams": C["face_grams"][:, parts["faces"]],
                          "face_cross": C["face_cross"][:, parts["faces"]],
                          "hinge_cross": C["hinge_cross"][:, :, parts["hinges"]]}
-            blocks = self._jacobian_part(geo, c, D, constants, G, T, r, use_curvature)
-            total = blocks if total is None else tuple(x + y for x, y in zip(total, blocks))
-        diagonal, lower, upper, curvature = total
+            return self._jacobian_part(geo, c, D, constants, G, T, r, use_curvature)
+
+        results = thread_map(part, range(chunks), threads=self.threads)
+        total = results[0]
+        for blocks in results[1:]:
+            total = tuple(x + y for x, y in zip(total, blocks))
+        diagonal, coupled_lower, coupled_upper, curvature = total
         shape = (G, T - 2, r, r)
+        # The blocks by the fixed ends stay zero.
+        lower, upper = np.zeros(shape), np.zeros(shape)
+        if T >= 4:
+            lower[:, 1:] = np.reshape(coupled_lower, (G, T - 3, r, r))
+            upper[:, :-1] = np.reshape(coupled_upper, (G, T - 3, r, r))
         if use_curvature:
             curvature = 0.5 * (curvature + curvature.transpose(0, 2, 1))
             if definite:
                 keep = np.linalg.eigvalsh(diagonal + curvature)[:, 0] > 0.0
                 curvature = np.where(keep[:, None, None], curvature, 0.0)
             diagonal = diagonal + curvature
-        return diagonal.reshape(shape), lower.reshape(shape), upper.reshape(shape)
+        return diagonal.reshape(shape), lower, upper
 
     def _jacobian_part(self, geo, c, Dm, C, G, T, r, use_curvature):
-        """Gauss-Newton diagonal, neighbour blocks and (unsymmetrized) curvature of one chunk of elements."""
-        V = geo["V"]
+        """Gauss-Newton diagonal, neighbour blocks and (unsymmetrized) curvature of one chunk of elements.
+
+        Per-element reduced vectors are formed at the interior shapes only: the blocks by the fixed
+        ends are not needed (the ends are no unknowns), so the neighbour blocks couple interior
+        shapes, ``G (T - 3)`` of each.
+        """
         i = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
-        # Per-element scalars of every shape, element-major (k, B, 1), against the reduced vectors.
+        full = geo
+        # Scalars are (B, k), vectors (3, B, k).
+        geo = {key: value[:, i] if value.ndim == 3 else value[i] for key, value in full.items() if key != "V"}
+        V = {name: value[:, i] for name, value in full["V"].items()}
+        # Per-element scalars of the interior shapes, element-major (k, b, 1), against the reduced vectors.
         x = lambda name: geo[name].T[:, :, None]  # noqa: E731
         e = V["edge"]
         L = np.maximum(geo["L"], _TINY)
-        (gL,) = _reduced(Dm["edge"], [e / L])  # (k, B, r)
+        (gL,) = _reduced(Dm["edge"], [e / L])  # (k, b, r)
         e1, e2, n, nn = V["side1"], V["side2"], geo["n"], np.maximum(geo["nn"], _TINY)
         nhat = n / nn
         a1, p1, p2 = _reduced(Dm["side1"], [np.stack(_cross(e2, nhat)), e1, e2])
@@ -373,66 +400,64 @@ class ReducedCurveSpace:
         for da, low in ((daL, "L_low"), (daA, "A_low"), (daB, "S_low")):
             if geo[low].any():
                 da[geo[low].T] = 0.0
-        # Gauss-Newton part of the diagonal blocks and the neighbour blocks, on (k, G, T, r) views:
-        # a curve's interior shapes and their neighbours are slices, not gathers.
-        mid, prev, succ = slice(1, -1), slice(None, -2), slice(2, None)
-        k_of = lambda a: a.reshape((a.shape[0], G, T) + a.shape[2:])  # noqa: E731 - element-major, by curve
+        # Gauss-Newton part of the diagonal blocks and the neighbour blocks, on (k, G, T - 2, r)
+        # views of the interior shapes: neighbours are slices, not gathers. Shape j of a curve is
+        # interior position j - 1; `before`/`after` pair interior shapes with their interior
+        # predecessors/successors.
+        k_of = lambda a: a.reshape((a.shape[0], G, T - 2) + a.shape[2:])  # noqa: E731 - element-major, by curve
         col = lambda a, part: a.reshape(G, T, -1)[:, part].transpose(2, 0, 1)[..., None]  # noqa: E731 - scalars
         flat4 = lambda a: a.reshape(a.shape[0], -1, a.shape[-1])  # noqa: E731
         left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
+        later, earlier = slice(2, -1), slice(1, -2)  # shapes 2..T-2 and 1..T-3
         for g, da, f, a, wrap in ((gL, daL, "L", "aL", False), (gA, daA, "A", "aA", False),
                                   (gB, daB, "theta", "aB", True)):
-            f, a = geo[f], geo[a]
+            f, a = full[f], full[a]
             g4, da4 = k_of(g), k_of(da)
-            gi = np.ascontiguousarray(g4[:, :, mid])
-            left.append(flat4((2.0 * (col(a, prev) + col(a, succ))) * gi))
-            right.append(flat4(gi))
+            left.append(flat4((2.0 * (col(a, slice(None, -2)) + col(a, slice(2, None)))) * g4))
+            right.append(flat4(g4))
+            if T < 4:
+                continue
             fv = f.reshape(G, T, -1)
-            for part, (L_, R_) in ((prev, (lower_l, lower_r)), (succ, (upper_l, upper_r))):
-                diff = angle_difference(fv[:, mid], fv[:, part]) if wrap else fv[:, mid] - fv[:, part]
-                h = (2.0 * diff).transpose(2, 0, 1)[..., None] * da4[:, :, part] - (2.0 * col(a, part)) * g4[:, :, part]
-                L_.append(flat4(gi))
-                R_.append(flat4(h))
+            step = angle_difference(fv[:, later], fv[:, earlier]) if wrap else fv[:, later] - fv[:, earlier]
+            twice = (2.0 * step).transpose(2, 0, 1)[..., None]
+            # dF_i / dq_{i-1} (i = 2..T-2) and dF_i / dq_{i+1} (i = 1..T-3).
+            lower_l.append(flat4(g4[:, :, 1:]))
+            lower_r.append(flat4(twice * da4[:, :, :-1] - (2.0 * col(a, earlier)) * g4[:, :, :-1]))
+            upper_l.append(flat4(g4[:, :, :-1]))
+            upper_r.append(flat4(-twice * da4[:, :, 1:] - (2.0 * col(a, later)) * g4[:, :, 1:]))
         diagonal = _outer_sum(left, right)
-        lower = _outer_sum(lower_l, lower_r)
-        upper = _outer_sum(upper_l, upper_r)
+        lower = _outer_sum(lower_l, lower_r) if T >= 4 else 0.0
+        upper = _outer_sum(upper_l, upper_r) if T >= 4 else 0.0
         if not use_curvature:
             return diagonal, lower, upper, 0.0
         # Curvature: sum_k c_k H_k at the interior shapes.
         ce, cf, ch = c["edges"], c["faces"], c["hinges"]
-        Li = L[i]
-        packed = (ce / Li) @ C["edge_gram"]
-        beta = cf / (2.0 * nn[i])
-        e1i, e2i = e1[:, i], e2[:, i]
-        coefficients = np.concatenate([beta * _dot(e2i, e2i), beta * _dot(e1i, e1i), -beta * _dot(e1i, e2i)], axis=1)
+        packed = (ce / L) @ C["edge_gram"]
+        beta = cf / (2.0 * nn)
+        coefficients = np.concatenate([beta * _dot(e2, e2), beta * _dot(e1, e1), -beta * _dot(e1, e2)], axis=1)
         P = C["edge_gram"].shape[-1]
         packed += coefficients @ C["face_grams"].reshape(-1, P)
         flat = lambda v: v.transpose(1, 0, 2).reshape(len(i), -1)  # noqa: E731 - (3, b, k) -> (b, 3k)
-        packed += flat(cf * nhat[:, i]) @ C["face_cross"].reshape(-1, P)
-        w2 = -(geo["b2"][i] * he[:, i] + geo["s2"][i] * d2[:, i])
-        w3 = geo["b3"][i] * he[:, i] + geo["s3"][i] * d3[:, i]
+        packed += flat(cf * nhat) @ C["face_cross"].reshape(-1, P)
+        w2 = -(geo["b2"] * he + geo["s2"] * d2)
+        w3 = geo["b3"] * he + geo["s3"] * d3
         packed += np.concatenate([flat(ch * w2), flat(ch * w3)], axis=1) @ C["hinge_cross"].reshape(-1, P)
-        # Hinge scalars' gradients at the interior shapes only.
-        I = lambda a: flat4(k_of(a)[:, :, mid])  # noqa: E731 - interior shapes of element-major arrays
-        y = lambda name: I(geo[name].T[:, :, None])  # noqa: E731
-        li, dli, m1i, m2i = I(l), I(dl), I(m1), I(m2)
-        ds2 = -dli / m1i + (li / m1i**2) * I(dm1)
-        ds3 = -dli / m2i + (li / m2i**2) * I(dm2)
-        inv_ll = y("inv_ll")
-        t2, t3, s2, s3 = y("t2"), y("t3"), y("s2"), y("s3")
-        dt2 = (I(De2) + I(Ed2)) * inv_ll - (2.0 * t2 / li) * dli
-        dt3 = (I(De3) + I(Ed3)) * inv_ll - (2.0 * t3 / li) * dli
+        # Gradients of the hinge scalars.
+        ds2 = -dl / m1 + (l / m1**2) * dm1
+        ds3 = -dl / m2 + (l / m2**2) * dm2
+        inv_ll = x("inv_ll")
+        t2, t3, s2, s3 = x("t2"), x("t3"), x("s2"), x("s3")
+        dt2 = (De2 + Ed2) * inv_ll - (2.0 * t2 / l) * dl
+        dt3 = (De3 + Ed3) * inv_ll - (2.0 * t3 / l) * dl
         db2 = -s2 * dt2 - t2 * ds2
         db3 = -s3 * dt3 - t3 * ds3
         bf = beta.T[:, :, None]
-        cl = (ce / Li).T[:, :, None]
+        cl = (ce / L).T[:, :, None]
         chh = ch.T[:, :, None]
-        gLi, gAi = I(gL), I(gA)
-        P1, P2, P3, P4 = I(p1), I(p2), I(p3), I(p4)
         curvature = _outer_sum(
-            [-cl * gLi, -bf * P2, -bf * P3, bf * P1, bf * P4, (-4.0 * bf) * gAi,
-             chh * I(En1), chh * I(En2), chh * I(Dn1), chh * I(Fn2)],
-            [gLi, P2, P3, P4, P1, gAi, db2, db3, ds2, ds3])
+            [-cl * gL, -bf * p2, -bf * p3, bf * p1, bf * p4, (-4.0 * bf) * gA,
+             chh * En1, chh * En2, chh * Dn1, chh * Fn2],
+            [gL, p2, p3, p4, p1, gA, db2, db3, ds2, ds3])
         rows, cols = np.triu_indices(r)
         curvature[:, rows, cols] += packed
         curvature[:, cols, rows] += np.where(rows == cols, 0.0, packed)

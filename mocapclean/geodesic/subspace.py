@@ -37,6 +37,7 @@ import numpy as np
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets, shells_gradient
 from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
+from mocapclean.parallel import thread_map
 
 __all__ = ["GeodesicSubspace", "geodesic_subspace", "rigid_fit", "rotation_vector"]
 
@@ -246,7 +247,8 @@ def geodesic_subspace(
     moving = np.any(shapes[1:] != shapes[:-1], axis=(1, 2))
     if len(basis) < size and moving.any():
         used = np.unique(np.concatenate([np.flatnonzero(moving), np.flatnonzero(moving) + 1]))
-        operators = {a: _RestOperator(_rest_hessian(shapes[a], elements, material), shapes[a], masses[a]) for a in used}
+        operators = dict(zip(used, thread_map(lambda a: _RestOperator(_rest_hessian(shapes[a], elements, material), shapes[a],
+                                                                     masses[a]), used)))
         pairs = np.flatnonzero(moving)
         # d2 E(x_a, x_b) for rest a and deformed b, both ways for every moving pair.
         rest = np.concatenate([shapes[pairs], shapes[pairs + 1]])
