@@ -383,19 +383,31 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
         states = _blend_refine(states, split, decode, encode, masses)
         result = solve_curves(space, states, symmetric=averaging == "symmetric", tolerance=tolerance,
                               max_iterations=max_iterations)
+        states, done = result.states, result.converged
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
-        if not result.converged.all() and not isinstance(space, CurveSpace):
-            # The exact Jacobian stalls at another minimum of |F|^2 on some levels (the finger's
-            # 22- and 64-shape levels of a 64-shape geodesic): go on from there with the general
-            # evaluation and its approximate Jacobian.
+        if not done.all() and not isinstance(space, CurveSpace):
+            # The guarded Jacobian stalls near some solutions (curves of a Bezier level, the
+            # finger's 22- and 64-shape levels): the curves that stalled go on from there with the
+            # exact Jacobian, then any still stalled with the general evaluation and its
+            # approximate Jacobian (several times slower).
             general = CurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
-            result = solve_curves(general, result.states, symmetric=False, tolerance=tolerance,
-                                  max_iterations=max_iterations)
-            iterations += result.iterations
-            energies.append(result.energy_history[1:])
-            residuals.append(result.residual_history[1:])
-        states = result.states
-        converged &= result.converged
+            for rescuer, definite in ((space, False), (general, True)):
+                stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
+                if stalled.size == 0:
+                    break
+                rescue = solve_curves(rescuer, states[stalled], symmetric=False, tolerance=tolerance,
+                                      max_iterations=max_iterations, definite=definite)
+                # The level's histories go on over all curves; the converged ones' terms stay fixed.
+                kept_energy, kept_ratio = 0.0, 0.0
+                if kept.size:
+                    _, energy, residual = space.evaluate(states[kept])
+                    kept_energy, kept_ratio = energy.sum(), (residual**2).sum(axis=(1, 2)).max() / residual[0].size
+                states, done = states.copy(), done.copy()
+                states[stalled], done[stalled] = rescue.states, rescue.converged
+                iterations += rescue.iterations
+                energies.append(rescue.energy_history[1:] + kept_energy)
+                residuals.append(np.maximum(rescue.residual_history[1:], kept_ratio))
+        converged &= done
         levels.append(states.shape[1])
         steps.append(iterations)
         energy_history.append(np.concatenate(energies))

@@ -207,7 +207,7 @@ class CurveSpace:
         B, k = local.shape[:2]
         return np.matmul(local.reshape(B, k, -1).transpose(1, 0, 2), self._jacobian[kind]).transpose(1, 0, 2)
 
-    def jacobian(self, states: np.ndarray, *, curvature: bool = True):
+    def jacobian(self, states: np.ndarray, *, curvature: bool = True, definite: bool = True):
         r"""Blocks of the Jacobian of the asymmetric residual ``F`` of curves ``(G, T, r)`` at their interior shapes.
 
         With :math:`E(\tilde x, x) = \sum_k a_k(\tilde x) (f_k(x) - f_k(\tilde x))^2` and ``g_k``
@@ -219,7 +219,8 @@ class CurveSpace:
           residuals of the features, nearly cancel between the two neighbours, but not along the
           rotations of single shapes, where the Gauss-Newton part is nearly singular (without them
           steps along those directions overshoot several times and the iteration stalls).
-          ``curvature=False`` leaves them out: positive semi-definite diagonal blocks, for steps
+          ``definite=False`` keeps them everywhere. ``curvature=False`` leaves them out: positive
+          semi-definite diagonal blocks, for steps
           far from the solution;
         * :math:`\partial F_i / \partial q_j = \sum_k 2 g_k(x_i) [(f_k(x_i) - f_k(x_j)) \nabla a_k(x_j)
           - a_k(x_j) g_k(x_j)]^T` exactly (up to floored rest quantities, taken as constants).
@@ -276,10 +277,10 @@ class CurveSpace:
                 HJ = np.matmul(_HESSIANS[kind](X[i], index) * weight[..., None, None], J)  # (b, k, 3p, r)
                 bent = bent + np.matmul(np.swapaxes(J, 1, 2)[None], HJ).sum(axis=1)
         if curvature:
-            # Only where the blocks stay positive definite: an indefinite block (far from the
-            # solution) steers the iteration toward other zeros of F.
-            definite = np.linalg.eigvalsh(diagonal + bent)[:, 0] > 0.0
-            diagonal = diagonal + np.where(definite[:, None, None], bent, 0.0)
+            # With `definite`, only where the blocks stay positive definite: an indefinite block
+            # (far from the solution) steers the iteration toward other zeros of F.
+            keep = np.linalg.eigvalsh(diagonal + bent)[:, 0] > 0.0 if definite else np.ones(len(bent), dtype=bool)
+            diagonal = diagonal + np.where(keep[:, None, None], bent, 0.0)
         shape = (G, T - 2, r, r)
         return diagonal.reshape(shape), lower.reshape(shape), upper.reshape(shape)
 
@@ -314,7 +315,7 @@ class SolveResult:
 
 
 def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tolerance: float = 1e-8,
-                 max_iterations: int = 60, memory: int = 8) -> SolveResult:
+                 max_iterations: int = 60, memory: int = 8, definite: bool = True) -> SolveResult:
     """Solve the fixed-point equations of the flow for curves ``(G, T, r)`` with fixed ends (module docstring).
 
     Parameters
@@ -332,6 +333,12 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         Most iterations; curves not converged by then are reported in ``converged``.
     memory : int
         Steps kept by the Anderson acceleration.
+    definite : bool
+        Asymmetric residual: keep the curvature terms of a diagonal block of the Jacobian only
+        where the block stays positive definite with them (far from the solution an indefinite
+        block steers the iteration toward other zeros of ``|F|^2``); False: the Jacobian as it
+        is (exact on :class:`~mocapclean.geodesic.reduced.ReducedCurveSpace`), for curves that
+        stalled near a solution.
 
     Returns
     -------
@@ -347,11 +354,12 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     done = ratio < tolerance
     energy_history, residual_history = [energy.sum()], [ratio.max()]
     iterations = _descend(space, states, energy, residual, done, symmetric=symmetric, dofs=dofs, tolerance=tolerance,
-                          max_iterations=max_iterations, energy_history=energy_history, residual_history=residual_history)
+                          max_iterations=max_iterations, definite=definite, energy_history=energy_history,
+                          residual_history=residual_history)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
     # approximation changes little there, and a fixed one keeps the Anderson history consistent).
-    solve = (_sparse_preconditioner if space.full_order else _preconditioner)(space, states, symmetric)
+    solve = _matrix(space, states, symmetric, definite)
     x = states[:, 1:-1].reshape(G, -1)
     f = -solve(residual, np.arange(G)).reshape(G, -1)
     best_x, best_ratio = x.copy(), ratio.copy()
@@ -400,8 +408,8 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     return SolveResult(states, done, iterations, np.asarray(energy_history), np.asarray(residual_history))
 
 
-def _descend(space, states, energy, residual, done, *, symmetric, dofs, tolerance, max_iterations, energy_history,
-             residual_history) -> int:
+def _descend(space, states, energy, residual, done, *, symmetric, dofs, tolerance, max_iterations, definite,
+             energy_history, residual_history) -> int:
     """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
 
     Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
@@ -422,7 +430,7 @@ def _descend(space, states, energy, residual, done, *, symmetric, dofs, toleranc
         if reuse is not None and np.array_equal(reuse[0], active):
             solve, reused = reuse[1], True
         else:
-            solve, reused = (_sparse_preconditioner if space.full_order else _preconditioner)(space, qa, symmetric), False
+            solve, reused = _matrix(space, qa, symmetric, definite), False
         direction = solve(-residual[active], np.arange(len(active)))
         # Merit: (4), or |F|^2 (whose derivative along a Newton step is -2 |F|^2).
         merit = energy[active] if symmetric else np.einsum("gir,gir->g", residual[active], residual[active])
@@ -469,14 +477,21 @@ def _shift(D: np.ndarray) -> np.ndarray:
     return D + shift[..., :, None] * np.eye(D.shape[-1])
 
 
-def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, curvature: bool = True):
+def _matrix(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bool):
+    """The preconditioner of the space: sparse at full order, block tridiagonal reduced."""
+    if space.full_order:
+        return _sparse_preconditioner(space, states, symmetric)
+    return _preconditioner(space, states, symmetric, definite=definite)
+
+
+def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, curvature: bool = True, definite: bool = True):
     """``solve(residual, curves)``: the block-tridiagonal approximate Jacobian at ``states`` ``(G, T, r)`` applied inverse.
 
     The asymmetric residual's Jacobian is :meth:`CurveSpace.jacobian`; the symmetric one's (the
     Hessian of (4)) the "second difference times metric" matrix of the module docstring.
     """
     if not symmetric:
-        diagonal, lower, upper = space.jacobian(states, curvature=curvature)
+        diagonal, lower, upper = space.jacobian(states, curvature=curvature, definite=definite)
         diagonal = _shift(diagonal)
         return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], upper[curves, :-1], residual,
                                                                 lower=lower[curves, 1:])
