@@ -42,9 +42,13 @@ class GeodesicConfig:
     full_order : bool
     method : {'newton', 'flow'}
         Solve each level's fixed point directly (default) or run the flow to it.
-    energy : {'full', 'cubature'}
-        Evaluate the reduced solver on all elements (default) or on cubature elements fitted to
-        this geodesic (2.4x less CPU on the finger with the previous solver, but a 1.6% longer geodesic).
+    energy : {'auto', 'full', 'ghost', 'cubature'}
+        Evaluate the reduced solver on all elements, on a ghost mesh of ``ghost_vertices``
+        vertices, or on cubature elements fitted to this geodesic (faster, but a 1.6% longer
+        geodesic on the finger); ``auto`` (default): the ghost mesh above 5,000 vertices, all
+        elements below.
+    ghost_vertices : int
+        Wanted vertices of the ghost mesh.
     layer : bool
         Write a layer over the source frame range instead of a new animation.
     fps : float
@@ -63,7 +67,8 @@ class GeodesicConfig:
     insert: int = 2
     full_order: bool = False
     method: str = "newton"
-    energy: str = "full"
+    energy: str = "auto"
+    ghost_vertices: int = 1250
     layer: bool = False
     fps: float = 24.0
 
@@ -125,19 +130,22 @@ def same_mesh(polygons, other, n_a: int, n_b: int, where: str) -> None:
 @click.option("--full-order", is_flag=True, help="Solve on all vertex coordinates (slow; the reference).")
 @click.option("--method", type=click.Choice(["newton", "flow"]), default="newton", show_default=True,
               help="Solve for the flow's limit directly (Gauss-Newton) or run the flow to it.")
-@click.option("--energy", type=click.Choice(["full", "cubature"]), default="full", show_default=True,
-              help="Reduced solves on all mesh elements or on cubature elements fitted to this geodesic (approximate).")
+@click.option("--energy", type=click.Choice(["auto", "full", "ghost", "cubature"]), default="auto", show_default=True,
+              help="Reduced solves on all mesh elements, a ghost mesh, or cubature elements fitted to this geodesic "
+                   "(approximate); auto: the ghost mesh above 5,000 vertices.")
+@click.option("--ghost-vertices", type=click.IntRange(min=4), default=1250, show_default=True,
+              help="Wanted vertices of the ghost mesh.")
 @click.option("--layer", is_flag=True, help="Write a layer over the source's frames --from..--to instead of a new animation.")
 @click.option("--fps", type=float, default=24.0, show_default=True, help="Frame rate of a new animation.")
-def command(input, start, end, to_file, shapes, output, prim, averaging, basis_size, insert, full_order, method, energy, layer,
-            fps) -> None:
+def command(input, start, end, to_file, shapes, output, prim, averaging, basis_size, insert, full_order, method, energy,
+            ghost_vertices, layer, fps) -> None:
     """Compute the discrete geodesic with SHAPES shapes from one pose of INPUT to another and write it.
 
     Exits 3 (after writing) when the flow did not meet its stopping rule.
     """
     run(GeodesicConfig(input=input, output=output, shapes=shapes, start=start, end=end, to_file=to_file, prim=prim,
                        averaging=averaging, basis_size=basis_size, insert=insert, full_order=full_order, method=method, energy=energy,
-                       layer=layer, fps=fps))
+                       ghost_vertices=ghost_vertices, layer=layer, fps=fps))
 
 
 def run(config: GeodesicConfig):
@@ -164,11 +172,12 @@ def run(config: GeodesicConfig):
     topology = topology_of(polygons, len(first))
     basis = None if config.full_order else geodesic_subspace(np.stack([first, last]), topology, size=config.basis_size)
     result = geodesic(first, last, topology=topology, shapes=config.shapes, basis=basis, full_order=config.full_order,
-                      method=config.method, averaging=config.averaging, insert=config.insert, energy=config.energy)
+                      method=config.method, averaging=config.averaging, insert=config.insert, energy=config.energy,
+                      ghost_vertices=config.ghost_vertices)
     provenance = {"command": "geodesic", "input": str(config.input), "to_file": str(config.to_file or ""),
                   "from": config.start, "to": config.end, "shapes": config.shapes, "averaging": config.averaging,
                   "basis_size": result.dim, "insert": config.insert, "full_order": config.full_order, "method": config.method,
-                  "energy_elements": "full" if result.cubature is None else "cubature",
+                  "energy_elements": result.evaluation,
                   "energy": float(result.energy[0]), "length": float(result.length[0]), "converged": bool(result.converged[0])}
     write(config.output, result.points[0], polygons, provenance=provenance, fps=config.fps,
           layer=(config.input, prim, config.start, config.end) if config.layer else None)

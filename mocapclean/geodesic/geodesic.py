@@ -48,6 +48,12 @@ from mocapclean.energy import (
     targets_gradient,
 )
 from mocapclean.errors import InputError
+from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES
+
+#: Energies a reduced solve can be evaluated on (see :func:`geodesics`).
+ENERGIES = ("auto", "full", "ghost", "cubature")
+#: With ``energy='auto'``, meshes of more vertices are solved on a ghost mesh.
+GHOST_ABOVE = 5000
 
 __all__ = ["GeodesicResult", "geodesic", "geodesics", "refinement_levels", "curve_length", "registered_error"]
 
@@ -79,7 +85,9 @@ class GeodesicResult:
     dim : int
         Reduced dimension (``3 n`` at full order).
     cubature : Cubature or None
-        The cubature elements the solver evaluated (``energy='cubature'``), or None (all elements).
+        The cubature elements the solver evaluated (``energy='cubature'``), or None.
+    ghost : GhostMesh or None
+        The ghost mesh the solver evaluated (``energy='ghost'``), or None.
     """
 
     points: np.ndarray
@@ -92,6 +100,12 @@ class GeodesicResult:
     converged: np.ndarray
     dim: int
     cubature: object = None
+    ghost: object = None
+
+    @property
+    def evaluation(self) -> str:
+        """The elements the solver evaluated: ``'full'``, ``'ghost'`` or ``'cubature'``."""
+        return "cubature" if self.cubature is not None else "ghost" if self.ghost is not None else "full"
 
 
 def refinement_levels(shapes: int, *, insert: int = 3) -> list:
@@ -139,6 +153,10 @@ def _refine(states: np.ndarray, split: np.ndarray) -> np.ndarray:
     return np.concatenate([inner, states[:, -1:]], axis=1)
 
 
+#: Vertex positions per chunk of :func:`curve_length`.
+_LENGTH_CHUNK = 1 << 20
+
+
 def curve_length(points: np.ndarray, topology: MeshTopology, *, material: ShellsMaterial = DEFAULT_MATERIAL):
     r"""Energy (4) and length of curves ``(..., N, n, 3)``.
 
@@ -152,8 +170,15 @@ def curve_length(points: np.ndarray, topology: MeshTopology, *, material: Shells
     energy, length : (...) float64 arrays
     """
     points = np.asarray(points, dtype=np.float64)
-    a, b = points[..., :-1, :, :], points[..., 1:, :, :]
-    both = shells_energy(a, b, topology.elements, material) + shells_energy(b, a, topology.elements, material)
+    shape = points.shape[:-3]
+    curves = points.reshape((-1,) + points.shape[-3:])
+    a, b = curves[:, :-1].reshape((-1,) + points.shape[-2:]), curves[:, 1:].reshape((-1,) + points.shape[-2:])
+    # Segments in chunks of about _LENGTH_CHUNK vertex positions: the features of all segments of
+    # a long curve on a large mesh would not fit in memory.
+    step = max(1, _LENGTH_CHUNK // max(points.shape[-2], 1))
+    both = np.concatenate([shells_energy(a[s : s + step], b[s : s + step], topology.elements, material)
+                           + shells_energy(b[s : s + step], a[s : s + step], topology.elements, material)
+                           for s in range(0, len(a), step)]).reshape(shape + (-1,))
     return both.sum(-1), np.sqrt(np.maximum(both, 0.0)).sum(-1)
 
 
@@ -201,8 +226,9 @@ def geodesics(
     tau: float = 1.0,
     max_steps: int = 500,
     newton_iterations: int = 4,
-    energy: str = "full",
+    energy: str = "auto",
     cubature=None,
+    ghost_vertices: int = DEFAULT_GHOST_VERTICES,
     material: ShellsMaterial = DEFAULT_MATERIAL,
 ) -> GeodesicResult:
     """Discrete geodesics from ``firsts[g]`` to ``lasts[g]``, all with ``shapes`` shapes.
@@ -242,14 +268,20 @@ def geodesics(
     newton_iterations : int
         ``'flow'``: most (Gauss-)Newton iterations per average and flow step. The averages need
         not be solved exactly: the flow's fixed points are the same.
-    energy : {'full', 'cubature'}
-        Reduced solves: evaluate energies, residuals and metrics on cubature elements fitted to
-        these geodesics (:mod:`mocapclean.geodesic.cubature`; a few hundred elements) or on all
-        elements of the mesh. Ignored with ``full_order``; the reported energy and length are
-        always those of the full mesh.
+    energy : {'auto', 'full', 'ghost', 'cubature'}
+        Reduced solves: evaluate energies, residuals and Jacobians on all elements of the mesh
+        (``'full'``), on a ghost mesh of about ``ghost_vertices`` vertices
+        (:mod:`mocapclean.reduce.ghost`: a coarse mesh on a subset of the fine vertices, where a
+        reduced state means the same coefficients; the paper's scheme for the 40k-vertex
+        elephant, section 6), or on cubature elements fitted to these geodesics
+        (:mod:`mocapclean.geodesic.cubature`). ``'auto'``: the ghost mesh for meshes of more than
+        :data:`GHOST_ABOVE` vertices, all elements otherwise. Ignored with ``full_order``; the
+        reported energy and length are always those of the full mesh.
     cubature : Cubature, optional
         With ``energy='cubature'``, elements fitted before (e.g. to the control shapes of a
         Bezier curve) instead of a fit to ``firsts`` and ``lasts``.
+    ghost_vertices : int
+        With the ghost mesh, its wanted number of vertices (the paper's 1,250 by default).
     material : ShellsMaterial, optional
 
     Returns
@@ -267,8 +299,10 @@ def geodesics(
         raise InputError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
     if method not in ("newton", "flow"):
         raise InputError(f"method must be 'newton' or 'flow', not {method!r}")
-    if energy not in ("cubature", "full"):
-        raise InputError(f"energy must be 'cubature' or 'full', not {energy!r}")
+    if energy not in ENERGIES:
+        raise InputError(f"energy must be one of {', '.join(ENERGIES)}, not {energy!r}")
+    if ghost_vertices < 4:
+        raise InputError(f"a ghost mesh needs at least 4 vertices, got {ghost_vertices}")
     if not 0.0 < tau <= 1.0:
         raise InputError(f"tau must lie in (0, 1], got {tau}")
     if newton_iterations < 1 or max_iterations < 1:
@@ -297,9 +331,17 @@ def geodesics(
         states = np.stack([ends[:G], ends[G:]], axis=1)
         dim = basis.dim
     elements, vertices = topology.elements, np.arange(n)
-    if full_order or energy == "full":
+    if energy == "auto":
+        energy = "ghost" if n > GHOST_ABOVE else "full"
+    ghost = None
+    if full_order or energy in ("full", "ghost"):
         cubature = None
-    else:
+    if not full_order and energy == "ghost":
+        from mocapclean.reduce.ghost import ghost_mesh
+
+        ghost = ghost_mesh(basis.reference, topology, target_vertices=ghost_vertices)
+        elements, vertices = ghost.topology.elements, ghost.vertices
+    elif not full_order and energy == "cubature":
         if cubature is None:
             from mocapclean.geodesic.cubature import geodesic_cubature
 
@@ -317,7 +359,7 @@ def geodesics(
     points[:, 0], points[:, -1] = firsts, lasts
     energy, length = curve_length(points, topology, material=material)
     return GeodesicResult(points, energy, length, tuple(levels), tuple(steps), energy_history, residual_history, converged, dim,
-                          cubature)
+                          cubature, ghost)
 
 
 #: Most edge-vector coordinates (shapes x 3 x edge vectors) of a reduced solve on the fast path.
@@ -380,33 +422,33 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     converged = np.ones(len(states), dtype=bool)
     levels, steps, energy_history, residual_history = [], [], [], []
     for split in splits:
-        states = _blend_refine(states, split, decode, encode, masses)
-        result = solve_curves(space, states, symmetric=averaging == "symmetric", tolerance=tolerance,
+        initial = _blend_refine(states, split, decode, encode, masses)
+        result = solve_curves(space, initial, symmetric=averaging == "symmetric", tolerance=tolerance,
                               max_iterations=max_iterations)
         states, done = result.states, result.converged
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
         if not done.all() and not isinstance(space, CurveSpace):
-            # The guarded Jacobian stalls near some solutions (curves of a Bezier level, the
-            # finger's 22- and 64-shape levels): the curves that stalled go on from there with the
-            # exact Jacobian, then any still stalled with the general evaluation and its
-            # approximate Jacobian (several times slower).
-            general = CurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
-            for rescuer, definite in ((space, False), (general, True)):
-                stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
-                if stalled.size == 0:
-                    break
-                rescue = solve_curves(rescuer, states[stalled], symmetric=False, tolerance=tolerance,
-                                      max_iterations=max_iterations, definite=definite)
-                # The level's histories go on over all curves; the converged ones' terms stay fixed.
-                kept_energy, kept_ratio = 0.0, 0.0
-                if kept.size:
-                    _, energy, residual = space.evaluate(states[kept])
-                    kept_energy, kept_ratio = energy.sum(), (residual**2).sum(axis=(1, 2)).max() / residual[0].size
-                states, done = states.copy(), done.copy()
-                states[stalled], done[stalled] = rescue.states, rescue.converged
-                iterations += rescue.iterations
-                energies.append(rescue.energy_history[1:] + kept_energy)
-                residuals.append(np.maximum(rescue.residual_history[1:], kept_ratio))
+            # The guarded Jacobian stalls at other minima of |F|^2 on some curves (of a Bezier
+            # level, the finger's 22-shape level), where the exact one is nearly singular: those
+            # curves start the level again with Newton's steps on the exact Jacobian (each a
+            # descent direction of |F|^2), to the end.
+            stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
+            rescue = solve_curves(space, initial[stalled], symmetric=False, tolerance=tolerance,
+                                  max_iterations=max_iterations, definite=False, handover=0.0)
+            # The level's histories go on over all curves; the converged ones' terms stay fixed.
+            kept_energy, kept_ratio = 0.0, 0.0
+            if kept.size:
+                _, energy, residual = space.evaluate(states[kept])
+                kept_energy, kept_ratio = energy.sum(), (residual**2).sum(axis=(1, 2)).max() / residual[0].size
+            # A rescue that did not converge either keeps the curve with the smaller residual.
+            _, _, before = space.evaluate(states[stalled])
+            _, _, after = space.evaluate(rescue.states)
+            better = rescue.converged | ((after**2).sum(axis=(1, 2)) < (before**2).sum(axis=(1, 2)))
+            states, done = states.copy(), done.copy()
+            states[stalled[better]], done[stalled] = rescue.states[better], rescue.converged
+            iterations += rescue.iterations
+            energies.append(rescue.energy_history + kept_energy)
+            residuals.append(np.maximum(rescue.residual_history, kept_ratio))
         converged &= done
         levels.append(states.shape[1])
         steps.append(iterations)

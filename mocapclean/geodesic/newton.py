@@ -61,7 +61,7 @@ from mocapclean.energy import geometry as geo
 __all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
 
 #: The accelerated iteration takes over once the residual ratio is below this fraction of the level's first.
-_HANDOVER = 1e-2
+HANDOVER = 1e-2
 
 #: Accelerated iterations without halving a curve's best residual after which it stops, unconverged.
 _STALL = 12
@@ -315,7 +315,8 @@ class SolveResult:
 
 
 def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tolerance: float = 1e-8,
-                 max_iterations: int = 60, memory: int = 8, definite: bool = True) -> SolveResult:
+                 max_iterations: int = 60, memory: int = 8, definite: bool = True,
+                 handover: float = HANDOVER) -> SolveResult:
     """Solve the fixed-point equations of the flow for curves ``(G, T, r)`` with fixed ends (module docstring).
 
     Parameters
@@ -337,8 +338,11 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         Asymmetric residual: keep the curvature terms of a diagonal block of the Jacobian only
         where the block stays positive definite with them (far from the solution an indefinite
         block steers the iteration toward other zeros of ``|F|^2``); False: the Jacobian as it
-        is (exact on :class:`~mocapclean.geodesic.reduced.ReducedCurveSpace`), for curves that
-        stalled near a solution.
+        is (exact on :class:`~mocapclean.geodesic.reduced.ReducedCurveSpace`): Newton's
+        direction, always a descent direction of ``|F|^2``, for curves that stalled.
+    handover : float
+        The accelerated iteration (the Jacobian fixed) takes over once a curve's residual ratio is
+        below ``handover`` times its first; 0: Newton steps (a Jacobian each) to the end.
 
     Returns
     -------
@@ -354,7 +358,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     done = ratio < tolerance
     energy_history, residual_history = [energy.sum()], [ratio.max()]
     iterations = _descend(space, states, energy, residual, done, symmetric=symmetric, dofs=dofs, tolerance=tolerance,
-                          max_iterations=max_iterations, definite=definite, energy_history=energy_history,
+                          max_iterations=max_iterations, definite=definite, handover=handover, energy_history=energy_history,
                           residual_history=residual_history)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
@@ -408,7 +412,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     return SolveResult(states, done, iterations, np.asarray(energy_history), np.asarray(residual_history))
 
 
-def _descend(space, states, energy, residual, done, *, symmetric, dofs, tolerance, max_iterations, definite,
+def _descend(space, states, energy, residual, done, *, symmetric, dofs, tolerance, max_iterations, definite, handover,
              energy_history, residual_history) -> int:
     """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
 
@@ -462,7 +466,7 @@ def _descend(space, states, energy, residual, done, *, symmetric, dofs, toleranc
         reuse = (active, solve) if good and not reused else None
         # Full steps and a residual well below the level's first show the local model is good:
         # hand over to the accelerated iteration.
-        near = (alpha == 1.0) & (ratio[active] < _HANDOVER * start[active])
+        near = (alpha == 1.0) & (ratio[active] < handover * start[active])
         searching[active[near | ~accepted]] = False
         searching &= ~done
         energy_history.append(energy.sum())

@@ -90,6 +90,11 @@ def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=max(4, int(round(target_vertices * faces_per_vertex))),
         optimalplacement=False,
+        # Flat regions have zero quadric error for any collapse: without the planar term and a
+        # stricter quality threshold they end as slivers (a bent box's ghost: a triangle of
+        # 1e-4 times the mean area, and geodesics on it that never converge).
+        planarquadric=True,
+        qualitythr=0.5,
         preservetopology=True,
         preserveboundary=True,
         autoclean=True,
