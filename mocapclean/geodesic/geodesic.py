@@ -42,6 +42,7 @@ from mocapclean.energy import (
     MeshTopology,
     ShellsMaterial,
     combine_targets,
+    features_energy,
     rest_targets,
     shells_energy,
     shells_rest_gradient,
@@ -170,15 +171,18 @@ def curve_length(points: np.ndarray, topology: MeshTopology, *, material: Shells
     energy, length : (...) float64 arrays
     """
     points = np.asarray(points, dtype=np.float64)
-    shape = points.shape[:-3]
+    shape, N = points.shape[:-3], points.shape[-3]
     curves = points.reshape((-1,) + points.shape[-3:])
-    a, b = curves[:, :-1].reshape((-1,) + points.shape[-2:]), curves[:, 1:].reshape((-1,) + points.shape[-2:])
-    # Segments in chunks of about _LENGTH_CHUNK vertex positions: the features of all segments of
-    # a long curve on a large mesh would not fit in memory.
+    # Every shape's features once (E(x, y) needs only those of x and y), in chunks of about
+    # _LENGTH_CHUNK vertex positions: those of a long curve on a large mesh would not fit in memory.
     step = max(1, _LENGTH_CHUNK // max(points.shape[-2], 1))
-    both = np.concatenate([shells_energy(a[s : s + step], b[s : s + step], topology.elements, material)
-                           + shells_energy(b[s : s + step], a[s : s + step], topology.elements, material)
-                           for s in range(0, len(a), step)]).reshape(shape + (-1,))
+    both = np.empty((len(curves), N - 1))
+    for curve, out in zip(curves, both):
+        for s in range(0, N - 1, step):
+            own = rest_targets(curve[s : s + step + 1], topology.elements, material)
+            before, after = own.take(slice(None, -1)), own.take(slice(1, None))
+            out[s : s + step] = features_energy(before, after) + features_energy(after, before)
+    both = both.reshape(shape + (N - 1,))
     return both.sum(-1), np.sqrt(np.maximum(both, 0.0)).sum(-1)
 
 

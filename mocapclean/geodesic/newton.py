@@ -361,6 +361,8 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
                           max_iterations=max_iterations, definite=definite, handover=handover, energy_history=energy_history,
                           residual_history=residual_history)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
+    if done.all() or iterations >= max_iterations:
+        return SolveResult(states, done, iterations, np.asarray(energy_history), np.asarray(residual_history))
     # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
     # approximation changes little there, and a fixed one keeps the Anderson history consistent).
     solve = _matrix(space, states, symmetric, definite)
