@@ -31,3 +31,20 @@ def test_geodesic_needs_a_second_pose(tmp_path):
     _write_obj(tmp_path / "a.obj", V, F)
     result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--shapes", "5", "-o", str(tmp_path / "g.usda")])
     assert result.exit_code == 1 and "second pose" in result.output
+
+
+def test_geodesic_on_a_ghost_mesh(tmp_path):
+    from pxr import Sdf
+
+    V, F = box_mesh(segments=(4, 4, 12), size=(1.0, 1.0, 3.0))
+    poses = bend(V, [np.pi / 4, 0.0], direction=0)
+    _write_obj(tmp_path / "a.obj", poses[0], F)
+    _write_obj(tmp_path / "b.obj", poses[1], F)
+    out = tmp_path / "g.usda"
+    result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--to-file", str(tmp_path / "b.obj"), "--shapes", "5",
+                                      "--energy", "ghost", "--ghost-vertices", "100", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    parameters = Sdf.Layer.FindOrOpen(str(out)).customLayerData["mocapclean"]["parameters"]
+    assert parameters["energy_elements"] == "ghost" and parameters["converged"]
+    points = io.read_points(out, io.read_info(out).meshes[0].prim)
+    assert points.shape == (5, len(V), 3) and np.allclose(points[[0, -1]], poses, atol=1e-6)

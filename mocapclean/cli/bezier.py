@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli.geodesic import energy_option, ghost_option
 from mocapclean.errors import InputError, QualityWarning
 
 
@@ -27,6 +28,9 @@ class BezierConfig:
     prim : str or None
     averaging : {'asymmetric', 'symmetric'}
     basis_size : int
+    energy : {'auto', 'full', 'ghost', 'cubature'}
+        Elements of the reduced solves (as ``mocapclean geodesic``).
+    ghost_vertices : int
     layer : bool
         Write a layer over the source frames first..last control instead of a new animation.
     fps : float
@@ -40,6 +44,8 @@ class BezierConfig:
     prim: str | None = None
     averaging: str = "asymmetric"
     basis_size: int = 20
+    energy: str = "auto"
+    ghost_vertices: int = 1250
     layer: bool = False
     fps: float = 24.0
 
@@ -65,15 +71,19 @@ def _frames(ctx, param, value: str) -> tuple:
 @click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
 @click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True)
 @click.option("--basis-size", type=click.IntRange(min=1), default=20, show_default=True, help="Dimension of the shared reduced space.")
+@energy_option
+@ghost_option
 @click.option("--layer", is_flag=True, help="Write a layer over the source's frames first..last control instead of a new animation.")
 @click.option("--fps", type=float, default=24.0, show_default=True)
-def command(input, controls, shapes, auxiliary_shapes, output, prim, averaging, basis_size, layer, fps) -> None:
+def command(input, controls, shapes, auxiliary_shapes, output, prim, averaging, basis_size, energy, ghost_vertices, layer,
+            fps) -> None:
     """Compute the Bezier curve in shape space of the control poses of INPUT and write it.
 
     Exits 3 (after writing) when a geodesic did not meet its stopping rule.
     """
     run(BezierConfig(input=input, output=output, controls=controls, shapes=shapes, auxiliary_shapes=auxiliary_shapes,
-                     prim=prim, averaging=averaging, basis_size=basis_size, layer=layer, fps=fps))
+                     prim=prim, averaging=averaging, basis_size=basis_size, energy=energy, ghost_vertices=ghost_vertices,
+                     layer=layer, fps=fps))
 
 
 def run(config: BezierConfig):
@@ -90,12 +100,14 @@ def run(config: BezierConfig):
     polygons, prim = poses[0][1], poses[0][2]
     controls = np.stack([pose[0] for pose in poses])
     from mocapclean.geodesic.bezier import bezier_curve
+    from mocapclean.geodesic.geodesic import resolved_energy
 
     result = bezier_curve(controls, topology=topology_of(polygons, controls.shape[1]), shapes=config.shapes,
-                          auxiliary_shapes=config.auxiliary_shapes, size=config.basis_size, averaging=config.averaging)
+                          auxiliary_shapes=config.auxiliary_shapes, size=config.basis_size, averaging=config.averaging,
+                          energy=config.energy, ghost_vertices=config.ghost_vertices)
     provenance = {"command": "bezier", "input": str(config.input), "controls": list(config.controls), "shapes": config.shapes,
                   "auxiliary_shapes": config.auxiliary_shapes or config.shapes, "averaging": config.averaging,
-                  "basis_size": result.dim, "geodesics": result.geodesics, "converged": result.converged}
+                  "energy_elements": resolved_energy(config.energy, controls.shape[1]), "basis_size": result.dim, "geodesics": result.geodesics, "converged": result.converged}
     write(config.output, result.points, polygons, provenance=provenance, fps=config.fps,
           layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None)
     click.echo(f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "

@@ -115,6 +115,15 @@ def same_mesh(polygons, other, n_a: int, n_b: int, where: str) -> None:
         raise InputError(f"{where}: the poses do not share one mesh ({n_a} and {n_b} vertices, or other polygons)")
 
 
+#: The elements the reduced solves evaluate (shared with ``mocapclean bezier``).
+energy_option = click.option(
+    "--energy", type=click.Choice(["auto", "full", "ghost", "cubature"]), default="auto", show_default=True,
+    help="Reduced solves on all mesh elements, a ghost mesh, or cubature elements fitted to the geodesic "
+         "(approximate); auto: the ghost mesh above 5,000 vertices.")
+ghost_option = click.option("--ghost-vertices", type=click.IntRange(min=4), default=1250, show_default=True,
+                            help="Wanted vertices of the ghost mesh.")
+
+
 @click.command(name="geodesic")
 @click.argument("input", type=click.Path(path_type=Path, dir_okay=False))
 @click.option("--from", "start", type=float, default=None, help="Time code of the first pose in a cache.")
@@ -130,11 +139,8 @@ def same_mesh(polygons, other, n_a: int, n_b: int, where: str) -> None:
 @click.option("--full-order", is_flag=True, help="Solve on all vertex coordinates (slow; the reference).")
 @click.option("--method", type=click.Choice(["newton", "flow"]), default="newton", show_default=True,
               help="Solve for the flow's limit directly (Gauss-Newton) or run the flow to it.")
-@click.option("--energy", type=click.Choice(["auto", "full", "ghost", "cubature"]), default="auto", show_default=True,
-              help="Reduced solves on all mesh elements, a ghost mesh, or cubature elements fitted to this geodesic "
-                   "(approximate); auto: the ghost mesh above 5,000 vertices.")
-@click.option("--ghost-vertices", type=click.IntRange(min=4), default=1250, show_default=True,
-              help="Wanted vertices of the ghost mesh.")
+@energy_option
+@ghost_option
 @click.option("--layer", is_flag=True, help="Write a layer over the source's frames --from..--to instead of a new animation.")
 @click.option("--fps", type=float, default=24.0, show_default=True, help="Frame rate of a new animation.")
 def command(input, start, end, to_file, shapes, output, prim, averaging, basis_size, insert, full_order, method, energy,

@@ -85,13 +85,13 @@ def bezier_curve(
     material : ShellsMaterial, optional
     **options
         Passed to :func:`~mocapclean.geodesic.geodesic.geodesics` (``averaging``, ``insert``,
-        ``tau``, ``tolerance``, ``max_steps``, ``newton_iterations``).
+        ``tau``, ``tolerance``, ``max_steps``, ``newton_iterations``, ``energy``, ``ghost_vertices``).
 
     Returns
     -------
     BezierResult
     """
-    from mocapclean.geodesic.geodesic import geodesics
+    from mocapclean.geodesic.geodesic import geodesics, resolved_energy
     from mocapclean.geodesic.subspace import geodesic_subspace
 
     controls = np.asarray(controls, dtype=np.float64)
@@ -103,6 +103,13 @@ def bezier_curve(
     if M < 2:
         raise InputError(f"auxiliary geodesics need at least 2 shapes, got {M}")
     basis = geodesic_subspace(controls, topology, size=size, material=material)
+    # One ghost mesh (when the solves use one) for all levels.
+    options["energy"] = resolved_energy(options.get("energy", "auto"), topology.n_vertices)
+    if options["energy"] == "ghost" and not options.get("full_order", False):
+        from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES, ghost_mesh
+
+        options["ghost"] = ghost_mesh(basis.reference, topology,
+                                      target_vertices=options.get("ghost_vertices", DEFAULT_GHOST_VERTICES))
     t = np.arange(shapes) / (shapes - 1)
     K = len(controls)
     first = geodesics(controls[:-1], controls[1:], topology=topology, shapes=M, basis=basis, material=material, **options)

@@ -56,7 +56,8 @@ ENERGIES = ("auto", "full", "ghost", "cubature")
 #: With ``energy='auto'``, meshes of more vertices are solved on a ghost mesh.
 GHOST_ABOVE = 5000
 
-__all__ = ["GeodesicResult", "geodesic", "geodesics", "refinement_levels", "curve_length", "registered_error"]
+__all__ = ["GeodesicResult", "geodesic", "geodesics", "refinement_levels", "resolved_energy", "curve_length",
+           "registered_error"]
 
 
 @dataclass(frozen=True)
@@ -158,6 +159,15 @@ def _refine(states: np.ndarray, split: np.ndarray) -> np.ndarray:
 _LENGTH_CHUNK = 1 << 20
 
 
+def resolved_energy(energy: str, n_vertices: int) -> str:
+    """``energy`` with ``'auto'`` resolved: ``'ghost'`` above :data:`GHOST_ABOVE` vertices, ``'full'`` below."""
+    if energy not in ENERGIES:
+        raise InputError(f"energy must be one of {', '.join(ENERGIES)}, not {energy!r}")
+    if energy == "auto":
+        return "ghost" if n_vertices > GHOST_ABOVE else "full"
+    return energy
+
+
 def curve_length(points: np.ndarray, topology: MeshTopology, *, material: ShellsMaterial = DEFAULT_MATERIAL):
     r"""Energy (4) and length of curves ``(..., N, n, 3)``.
 
@@ -232,6 +242,7 @@ def geodesics(
     newton_iterations: int = 4,
     energy: str = "auto",
     cubature=None,
+    ghost=None,
     ghost_vertices: int = DEFAULT_GHOST_VERTICES,
     material: ShellsMaterial = DEFAULT_MATERIAL,
 ) -> GeodesicResult:
@@ -284,6 +295,8 @@ def geodesics(
     cubature : Cubature, optional
         With ``energy='cubature'``, elements fitted before (e.g. to the control shapes of a
         Bezier curve) instead of a fit to ``firsts`` and ``lasts``.
+    ghost : GhostMesh, optional
+        With the ghost mesh, one built before instead of one of ``ghost_vertices`` vertices.
     ghost_vertices : int
         With the ghost mesh, its wanted number of vertices (the paper's 1,250 by default).
     material : ShellsMaterial, optional
@@ -303,8 +316,6 @@ def geodesics(
         raise InputError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
     if method not in ("newton", "flow"):
         raise InputError(f"method must be 'newton' or 'flow', not {method!r}")
-    if energy not in ENERGIES:
-        raise InputError(f"energy must be one of {', '.join(ENERGIES)}, not {energy!r}")
     if ghost_vertices < 4:
         raise InputError(f"a ghost mesh needs at least 4 vertices, got {ghost_vertices}")
     if not 0.0 < tau <= 1.0:
@@ -315,6 +326,13 @@ def geodesics(
         raise InputError(f"tolerance must be positive and max_steps at least 1, got {tolerance} and {max_steps}")
     splits = refinement_levels(shapes, insert=insert)
     G = len(firsts)
+    energy = resolved_energy(energy, n)
+    if full_order or energy != "ghost":
+        ghost = None
+    elif ghost is None:
+        from mocapclean.reduce.ghost import ghost_mesh
+
+        ghost = ghost_mesh(firsts[0] if basis is None else basis.reference, topology, target_vertices=ghost_vertices)
     if not full_order and basis is None:
         if G != 1:
             raise InputError("several geodesics need a shared basis that holds all their end shapes")
@@ -335,15 +353,9 @@ def geodesics(
         states = np.stack([ends[:G], ends[G:]], axis=1)
         dim = basis.dim
     elements, vertices = topology.elements, np.arange(n)
-    if energy == "auto":
-        energy = "ghost" if n > GHOST_ABOVE else "full"
-    ghost = None
     if full_order or energy in ("full", "ghost"):
         cubature = None
-    if not full_order and energy == "ghost":
-        from mocapclean.reduce.ghost import ghost_mesh
-
-        ghost = ghost_mesh(basis.reference, topology, target_vertices=ghost_vertices)
+    if ghost is not None:
         elements, vertices = ghost.topology.elements, ghost.vertices
     elif not full_order and energy == "cubature":
         if cubature is None:

@@ -66,7 +66,7 @@ _KIND_OF = dict(edge="edges", side1="faces", side2="faces", hinge="hinges", oppo
                     "theta", "aB", "n1", "n2", "l", "ll", "m1", "m2", "r1", "r2", "S_div", "S_low", "s2", "s3", "t2",
                     "t3", "b2", "b3", "inv_ll")})
 #: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian.
-_JACOBIAN_CHUNK = 1 << 17
+_JACOBIAN_CHUNK = 1 << 15
 
 
 def _sym_pack(d: int):
