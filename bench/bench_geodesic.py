@@ -6,8 +6,9 @@
 subprocess (start-up included), 3 runs, median. ``inprocess``: the same 8-shape geodesic and a
 64-shape one in process, Newton vs the flow (capped at ``FLOW_CAP`` steps per level: the flow's
 time is a lower bound) and Newton on cubature elements (time with the fit, length vs all elements). ``bezier``: 32 shapes from four bending-block poses, auxiliary geodesics
-of 32 shapes (the paper's Figure 10 setting). ``large``: 256 shapes on a bent box of 42,114 vertices
-(``tests.shapes.box_mesh((56, 56, 160))`` bent by 60 degrees; the elephant of the paper is not available).
+of 8 and of 32 shapes (the paper's Figure 10 setting), and their difference. ``large``: 256 shapes on a
+bent box of 42,114 vertices (``tests.shapes.box_mesh((56, 56, 160))`` bent by 60 degrees; the elephant
+of the paper is not available), solved on its ghost mesh (``energy='auto'``).
 ``figure6``: geodesic length vs number of shapes, bending block bent-over -> upright, PNG in
 bench/output/. The finger data is read from /work/shared/data/raw when present (never copied).
 """
@@ -90,23 +91,37 @@ def bezier():
     V, F = box_mesh()
     directions = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]])
     controls = bend(V, [np.pi / 3, 0.0, np.pi / 4, np.pi / 3], direction=directions)
-    start = time.perf_counter()
-    curve = bezier_curve(controls, topology=MeshTopology.from_triangles(F, len(V)), shapes=32, size=20)
-    print(f"Bezier 32 shapes, 4 block poses ({len(V)} vertices), {curve.geodesics} geodesics of 32 shapes: "
-          f"{time.perf_counter() - start:.2f} s, converged {curve.converged} (paper 241 s, target 20 s; load {_load():.1f})")
+    topology = MeshTopology.from_triangles(F, len(V))
+    curves = {}
+    for auxiliary in (8, 32):
+        start = time.perf_counter()
+        curve = bezier_curve(controls, topology=topology, shapes=32, size=20, auxiliary_shapes=auxiliary)
+        curves[auxiliary] = curve.points
+        print(f"Bezier 32 shapes, 4 block poses ({len(V)} vertices), {curve.geodesics} geodesics of {auxiliary} shapes: "
+              f"{time.perf_counter() - start:.2f} s, converged {curve.converged} (paper 241 s, target 20 s; load {_load():.1f})")
+    motion = np.linalg.norm(curves[32] - curves[32].mean(axis=0))
+    print(f"  auxiliary 8 vs 32 shapes: relative L2 {np.linalg.norm(curves[8] - curves[32]) / motion:.2e} of the motion")
 
 
 def large():
     from mocapclean.energy import MeshTopology
     from mocapclean.geodesic.geodesic import geodesic
+    from mocapclean.geodesic.subspace import geodesic_subspace
     from tests.shapes import bend, box_mesh
 
     V, F = box_mesh(segments=(56, 56, 160), size=(1.0, 1.0, 3.0))
     poses = bend(V, [np.pi / 3, 0.0], direction=0)
+    topology = MeshTopology.from_triangles(F, len(V))
     start = time.perf_counter()
-    result = geodesic(poses[0], poses[1], topology=MeshTopology.from_triangles(F, len(V)), shapes=256)
-    print(f"256 shapes, bent box of {len(V)} vertices: {time.perf_counter() - start:.2f} s, {result.steps} iterations "
-          f"(paper 376 s for the 40k elephant, target 30 s; load {_load():.1f})")
+    basis = geodesic_subspace(poses, topology, size=14)
+    subspace = time.perf_counter() - start
+    # The product path: 'auto' solves on a ghost mesh of 1,250 vertices above 5,000 vertices.
+    result = geodesic(poses[0], poses[1], topology=topology, shapes=256, basis=basis)
+    total = time.perf_counter() - start
+    print(f"256 shapes, bent box of {len(V)} vertices on a {result.ghost.n_vertices}-vertex ghost mesh: {total:.2f} s "
+          f"(subspace {subspace:.2f} s), levels {result.levels}, iterations {result.steps}, converged "
+          f"{bool(result.converged.all())}, length {result.length[0]:.5f} (paper 376 s for the 40k elephant, target 30 s; "
+          f"load {_load():.1f})")
 
 
 def figure6():
