@@ -79,3 +79,15 @@ def test_definite_guard_and_gauss_newton_blocks(curves):
                                          plain[0].reshape(-1, 14, 14)):
         assert np.allclose(d_guard, d_exact) or np.allclose(d_guard, d_plain)
         assert np.linalg.eigvalsh(0.5 * (d_plain + d_plain.T))[0] > -1e-9 * np.abs(d_plain).max()
+
+
+def test_jacobian_does_not_depend_on_its_chunks(curves, monkeypatch):
+    import mocapclean.geodesic.reduced as reduced
+
+    q, fast, _ = curves
+    whole = fast.jacobian(q, definite=False)
+    # Chunks of a few elements: more chunks than faces, so some hold no element of a kind.
+    monkeypatch.setattr(reduced, "_JACOBIAN_CHUNK", 64)
+    chunked = fast.jacobian(q, definite=False)
+    for a, b in zip(whole, chunked):
+        assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())

@@ -278,13 +278,13 @@ class ReducedCurveSpace:
         energy = np.zeros(G)
         weights = {}
         for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
-            value = geometry[f].reshape(G, T, -1)
-            stiff = geometry[a].reshape(G, T, -1)
+            value = geometry[f].reshape(G, T, geometry[f].shape[-1])
+            stiff = geometry[a].reshape(G, T, geometry[a].shape[-1])
             step = angle_difference(value[:, 1:], value[:, :-1]) if kind == "hinges" else np.diff(value, axis=1)
             # E(x_t, x_{t+1}) + E(x_{t+1}, x_t) = (a_t + a_{t+1}) (f_{t+1} - f_t)^2
             energy += ((stiff[:, :-1] + stiff[:, 1:]) * step**2).sum(axis=(1, 2))
             # c_i = 2 a_{i-1} (f_i - f_{i-1}) - 2 a_{i+1} (f_{i+1} - f_i)
-            weights[kind] = (2.0 * (stiff[:, :-2] * step[:, :-1] - stiff[:, 2:] * step[:, 1:])).reshape(G * (T - 2), -1)
+            weights[kind] = (2.0 * (stiff[:, :-2] * step[:, :-1] - stiff[:, 2:] * step[:, 1:])).reshape(G * (T - 2), value.shape[-1])
         return energy, weights
 
     def evaluate(self, states: np.ndarray, symmetric: bool = False):
@@ -405,8 +405,9 @@ class ReducedCurveSpace:
         # interior position j - 1; `before`/`after` pair interior shapes with their interior
         # predecessors/successors.
         k_of = lambda a: a.reshape((a.shape[0], G, T - 2) + a.shape[2:])  # noqa: E731 - element-major, by curve
-        col = lambda a, part: a.reshape(G, T, -1)[:, part].transpose(2, 0, 1)[..., None]  # noqa: E731 - scalars
-        flat4 = lambda a: a.reshape(a.shape[0], -1, a.shape[-1])  # noqa: E731
+        col = lambda a, part: a.reshape(G, T, a.shape[-1])[:, part].transpose(2, 0, 1)[..., None]  # noqa: E731 - scalars
+        # Explicit sizes: a chunk may hold no element of a kind.
+        flat4 = lambda a: a.reshape(a.shape[0], int(np.prod(a.shape[1:-1])), a.shape[-1])  # noqa: E731
         left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
         later, earlier = slice(2, -1), slice(1, -2)  # shapes 2..T-2 and 1..T-3
         for g, da, f, a, wrap in ((gL, daL, "L", "aL", False), (gA, daA, "A", "aA", False),
@@ -417,7 +418,7 @@ class ReducedCurveSpace:
             right.append(flat4(g4))
             if T < 4:
                 continue
-            fv = f.reshape(G, T, -1)
+            fv = f.reshape(G, T, f.shape[-1])
             step = angle_difference(fv[:, later], fv[:, earlier]) if wrap else fv[:, later] - fv[:, earlier]
             twice = (2.0 * step).transpose(2, 0, 1)[..., None]
             # dF_i / dq_{i-1} (i = 2..T-2) and dF_i / dq_{i+1} (i = 1..T-3).
@@ -437,7 +438,7 @@ class ReducedCurveSpace:
         coefficients = np.concatenate([beta * _dot(e2, e2), beta * _dot(e1, e1), -beta * _dot(e1, e2)], axis=1)
         P = C["edge_gram"].shape[-1]
         packed += coefficients @ C["face_grams"].reshape(-1, P)
-        flat = lambda v: v.transpose(1, 0, 2).reshape(len(i), -1)  # noqa: E731 - (3, b, k) -> (b, 3k)
+        flat = lambda v: v.transpose(1, 0, 2).reshape(len(i), 3 * v.shape[-1])  # noqa: E731 - (3, b, k) -> (b, 3k)
         packed += flat(cf * nhat) @ C["face_cross"].reshape(-1, P)
         w2 = -(geo["b2"] * he + geo["s2"] * d2)
         w3 = geo["b3"] * he + geo["s3"] * d3
