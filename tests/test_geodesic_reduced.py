@@ -88,6 +88,7 @@ def test_jacobian_does_not_depend_on_its_chunks(curves, monkeypatch):
     whole = fast.jacobian(q, definite=False)
     # Chunks of a few elements: more chunks than faces, so some hold no element of a kind.
     monkeypatch.setattr(reduced, "_JACOBIAN_CHUNK", 64)
+    monkeypatch.setattr(reduced, "_CHUNK_ELEMENTS", 1)
     chunked = fast.jacobian(q, definite=False)
     for a, b in zip(whole, chunked):
         assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())

@@ -64,7 +64,7 @@ __all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
 HANDOVER = 1e-2
 
 #: Accelerated iterations without halving a curve's best residual after which it stops, unconverged.
-_STALL = 12
+_STALL = 6
 
 #: A descent step that cuts ``|F|^2`` below this fraction keeps its matrix for one more (chord) step.
 _REUSE = 0.25

@@ -66,7 +66,9 @@ _KIND_OF = dict(edge="edges", side1="faces", side2="faces", hinge="hinges", oppo
                     "theta", "aB", "n1", "n2", "l", "ll", "m1", "m2", "r1", "r2", "S_div", "S_low", "s2", "s3", "t2",
                     "t3", "b2", "b3", "inv_ll")})
 #: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian.
-_JACOBIAN_CHUNK = 1 << 15
+_JACOBIAN_CHUNK = 1 << 16
+#: Fewest elements per chunk of the Jacobian (many curves: per-chunk overhead would win).
+_CHUNK_ELEMENTS = 256
 
 
 def _sym_pack(d: int):
@@ -324,7 +326,8 @@ class ReducedCurveSpace:
         geometry = K.geometry(states.reshape(G * T, r))
         _, weights = self._curve_terms(geometry, G, T)
         # The blocks are sums over elements: chunks of elements keep the (k, B, r) temporaries in cache.
-        chunks = max(1, -(-max(K.counts.values()) * G * (T - 2) * r // _JACOBIAN_CHUNK))
+        most = max(K.counts.values())
+        chunks = max(1, min(-(-most * G * (T - 2) * r // _JACOBIAN_CHUNK), most // _CHUNK_ELEMENTS))
 
         def part(chunk):
             parts = {kind: slice(chunk * count // chunks, (chunk + 1) * count // chunks) for kind, count in K.counts.items()}
