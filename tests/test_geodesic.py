@@ -219,3 +219,23 @@ def test_ghost_energy_gives_nearly_the_same_geodesic():
     assert abs(ghost.length[0] - full.length[0]) < 1e-3 * full.length[0]
     assert registered_error(ghost.points[0], full.points[0], geo.vertex_masses(full.points[0, 0], F)) < 5e-3
     assert np.array_equal(ghost.points[0, [0, -1]], poses)
+
+
+def test_exact_newton_steps_reach_the_same_geodesic(block, block_geodesics):
+    # The rescue of stalled curves: Newton's steps on the exact Jacobian, no hand-over.
+    from mocapclean.geodesic.newton import solve_curves
+    from mocapclean.geodesic.reduced import ReducedCurveSpace
+
+    poses, topology, _ = block
+    basis = geodesic_subspace(poses, topology, size=14)
+    space = ReducedCurveSpace(topology.elements, np.arange(topology.n_vertices), basis.reference, basis.basis)
+    solved = (block_geodesics["asymmetric"].points[0] - basis.reference).reshape(5, -1) @ basis.basis
+    t = np.linspace(0.0, 1.0, 5)[:, None]
+    chord = (1.0 - t) * solved[0] + t * solved[-1]
+    # A tight stopping rule: the near-rigid directions are soft, so 1e-8 leaves 1e-4 in the states.
+    default = solve_curves(space, chord[None], symmetric=False, tolerance=1e-16)
+    exact = solve_curves(space, chord[None], symmetric=False, tolerance=1e-16, definite=False, handover=0.0)
+    assert default.converged.all() and exact.converged.all()
+    # Measured 3e-9 apart (relative); the geodesic at the default stopping rule is 1.7e-4 away.
+    assert np.abs(exact.states - default.states).max() < 1e-7 * np.abs(solved).max()
+    assert np.abs(exact.states[0] - solved).max() < 1e-3 * np.abs(solved).max()

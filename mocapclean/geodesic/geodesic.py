@@ -445,26 +445,31 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
         if not done.all() and not isinstance(space, CurveSpace):
             # The guarded Jacobian stalls at other minima of |F|^2 on some curves (of a Bezier
-            # level, the finger's 22-shape level), where the exact one is nearly singular: those
-            # curves start the level again with Newton's steps on the exact Jacobian (each a
-            # descent direction of |F|^2), to the end.
-            stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
-            rescue = solve_curves(space, initial[stalled], symmetric=False, tolerance=tolerance,
-                                  max_iterations=max_iterations, definite=False, handover=0.0)
-            # The level's histories go on over all curves; the converged ones' terms stay fixed.
-            kept_energy, kept_ratio = 0.0, 0.0
-            if kept.size:
-                _, energy, residual = space.evaluate(states[kept])
-                kept_energy, kept_ratio = energy.sum(), (residual**2).sum(axis=(1, 2)).max() / residual[0].size
-            # A rescue that did not converge either keeps the curve with the smaller residual.
-            _, _, before = space.evaluate(states[stalled])
-            _, _, after = space.evaluate(rescue.states)
-            better = rescue.converged | ((after**2).sum(axis=(1, 2)) < (before**2).sum(axis=(1, 2)))
-            states, done = states.copy(), done.copy()
-            states[stalled[better]], done[stalled] = rescue.states[better], rescue.converged
-            iterations += rescue.iterations
-            energies.append(rescue.energy_history + kept_energy)
-            residuals.append(np.maximum(rescue.residual_history, kept_ratio))
+            # level, the finger's 22- and 64-shape levels), where the exact one is nearly
+            # singular: those curves go on with Newton's steps on the exact Jacobian (each a
+            # descent direction of |F|^2) to the end, from the level's start (which converges on
+            # the finger's 22-shape level) and then from where they stalled (the 64-shape level).
+            # A curve keeps whichever state has the smaller residual.
+            for origin in (initial, None):
+                stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
+                if stalled.size == 0:
+                    break
+                start = states[stalled] if origin is None else origin[stalled]
+                rescue = solve_curves(space, start, symmetric=False, tolerance=tolerance, max_iterations=max_iterations,
+                                      definite=False, handover=0.0)
+                # The level's histories go on over all curves; the converged ones' terms stay fixed.
+                kept_energy, kept_ratio = 0.0, 0.0
+                if kept.size:
+                    _, energy, residual = space.evaluate(states[kept])
+                    kept_energy, kept_ratio = energy.sum(), (residual**2).sum(axis=(1, 2)).max() / residual[0].size
+                _, _, before = space.evaluate(states[stalled])
+                _, _, after = space.evaluate(rescue.states)
+                better = rescue.converged | ((after**2).sum(axis=(1, 2)) < (before**2).sum(axis=(1, 2)))
+                states, done = states.copy(), done.copy()
+                states[stalled[better]], done[stalled] = rescue.states[better], rescue.converged
+                iterations += rescue.iterations
+                energies.append(rescue.energy_history + kept_energy)
+                residuals.append(np.maximum(rescue.residual_history, kept_ratio))
         converged &= done
         levels.append(states.shape[1])
         steps.append(iterations)
