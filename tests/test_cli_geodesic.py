@@ -12,11 +12,17 @@ def _write_obj(path, X, F):
     path.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in X) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
 
 
-def test_geodesic_from_two_mesh_files(tmp_path):
-    V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 3.0))
+def _write_poses(tmp_path, segments):
+    """Two poses of a bent box as a.obj and b.obj; returns the rest vertices and the poses."""
+    V, F = box_mesh(segments=segments, size=(1.0, 1.0, 3.0))
     poses = bend(V, [np.pi / 4, 0.0], direction=0)
     _write_obj(tmp_path / "a.obj", poses[0], F)
     _write_obj(tmp_path / "b.obj", poses[1], F)
+    return V, poses
+
+
+def test_geodesic_from_two_mesh_files(tmp_path):
+    V, poses = _write_poses(tmp_path, (2, 2, 6))
     out = tmp_path / "g.usda"
     result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--to-file", str(tmp_path / "b.obj"), "--shapes", "5", "-o", str(out)])
     assert result.exit_code == 0, result.output
@@ -36,10 +42,7 @@ def test_geodesic_needs_a_second_pose(tmp_path):
 def test_geodesic_on_a_ghost_mesh(tmp_path):
     from pxr import Sdf
 
-    V, F = box_mesh(segments=(4, 4, 12), size=(1.0, 1.0, 3.0))
-    poses = bend(V, [np.pi / 4, 0.0], direction=0)
-    _write_obj(tmp_path / "a.obj", poses[0], F)
-    _write_obj(tmp_path / "b.obj", poses[1], F)
+    V, poses = _write_poses(tmp_path, (4, 4, 12))
     out = tmp_path / "g.usda"
     result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--to-file", str(tmp_path / "b.obj"), "--shapes", "5",
                                       "--energy", "ghost", "--ghost-vertices", "100", "-o", str(out)])
