@@ -49,6 +49,7 @@ from mocapclean.energy import (
     targets_gradient,
 )
 from mocapclean.errors import InputError
+from mocapclean.parallel import thread_map
 from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES
 
 #: Energies a reduced solve can be evaluated on (see :func:`geodesics`).
@@ -185,13 +186,17 @@ def curve_length(points: np.ndarray, topology: MeshTopology, *, material: Shells
     curves = points.reshape((-1,) + points.shape[-3:])
     # Every shape's features once (E(x, y) needs only those of x and y), in chunks of about
     # _LENGTH_CHUNK vertex positions: those of a long curve on a large mesh would not fit in memory.
+    # The chunks run on threads (numpy releases the GIL in its array loops).
     step = max(1, _LENGTH_CHUNK // max(points.shape[-2], 1))
     both = np.empty((len(curves), N - 1))
-    for curve, out in zip(curves, both):
-        for s in range(0, N - 1, step):
-            own = rest_targets(curve[s : s + step + 1], topology.elements, material)
-            before, after = own.take(slice(None, -1)), own.take(slice(1, None))
-            out[s : s + step] = features_energy(before, after) + features_energy(after, before)
+
+    def segments(chunk):
+        c, s = chunk
+        own = rest_targets(curves[c, s : s + step + 1], topology.elements, material)
+        before, after = own.take(slice(None, -1)), own.take(slice(1, None))
+        both[c, s : s + step] = features_energy(before, after) + features_energy(after, before)
+
+    thread_map(segments, [(c, s) for c in range(len(curves)) for s in range(0, N - 1, step)])
     both = both.reshape(shape + (N - 1,))
     return both.sum(-1), np.sqrt(np.maximum(both, 0.0)).sum(-1)
 
