@@ -91,6 +91,23 @@ def test_small_meshes_are_their_own_ghost(block):
     assert ghost.topology is topology and np.array_equal(ghost.vertices, np.arange(topology.n_vertices))
 
 
+def test_ghost_of_flat_regions_has_no_slivers():
+    from shapes import bend, box_mesh
+
+    from mocapclean.reduce import ghost as ghosts
+
+    V, F = box_mesh(segments=(20, 20, 60), size=(1.0, 1.0, 3.0))
+    bent = bend(V, [np.pi / 3], direction=0)[0]
+    topology = MeshTopology.from_triangles(F, len(V))
+    # The plain quadric collapse of this bent box leaves a sliver (measured 8.4e-4 of the mean area) ...
+    index, _, faces = ghosts._collapse(bent, topology, 400, planar=False)
+    assert ghosts._sliver_ratio(bent[index], faces) < ghosts._SLIVER
+    # ... which the ghost mesh collapses again with the planar term.
+    ghost = ghost_mesh(bent, topology, target_vertices=400)
+    assert ghosts._sliver_ratio(bent[ghost.vertices], ghost.topology.faces) >= ghosts._SLIVER
+    assert abs(ghost.n_vertices - 400) < 40
+
+
 def _compare(points, topology, model, steps):
     reduced = smoothing_flow(points, topology=topology, solver=model.solver_for(points), steps=steps, tau=0.5)
     full = smoothing_flow(points, topology=topology, steps=steps, tau=0.5)

@@ -22,6 +22,8 @@ __all__ = ["GhostMesh", "ghost_mesh"]
 
 #: The paper's ghost size (Table 1).
 DEFAULT_GHOST_VERTICES = 1250
+#: A ghost triangle below this fraction of the mean area is a sliver (the demo cow's smallest: 0.038).
+_SLIVER = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,6 +76,36 @@ def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices
         raise MeshError(f"a ghost mesh needs at least 4 vertices, asked for {target_vertices}")
     if topology.n_vertices <= target_vertices:
         return GhostMesh(np.arange(topology.n_vertices), topology)
+    fine_index, coordinates, faces = _collapse(reference, topology, target_vertices, planar=False)
+    if _sliver_ratio(reference[fine_index], faces) < _SLIVER:
+        # Flat regions have zero quadric error for any collapse and can end as slivers (a bent
+        # box's ghost: a triangle of 1e-4 times the mean area, on which no geodesic converges):
+        # collapse again with pymeshlab's planar term. Only then: elsewhere it moves the ghost
+        # vertices and changed the demo's result (RMS 0.00413 -> 0.00463).
+        fine_index, coordinates, faces = _collapse(reference, topology, target_vertices, planar=True)
+    if (
+        fine_index.min() < 0
+        or fine_index.max() >= topology.n_vertices
+        or not np.array_equal(reference[fine_index], coordinates)
+        or len(np.unique(fine_index)) != len(fine_index)
+    ):
+        raise MeshError("edge collapse moved vertices off the fine mesh; cannot map the ghost mesh back")
+    # Coarse vertices in increasing fine order, so the restriction of the basis is a sorted gather.
+    order = np.argsort(fine_index)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    faces = rank[faces]
+    ghost = MeshTopology.from_triangles(faces, len(order))
+    if len(ghost.nonmanifold_edges) > len(topology.nonmanifold_edges):
+        raise MeshError(f"the ghost mesh has {len(ghost.nonmanifold_edges)} non-manifold edges (fine mesh: {len(topology.nonmanifold_edges)})")
+    return GhostMesh(fine_index[order], ghost)
+
+
+def _collapse(reference: np.ndarray, topology: MeshTopology, target_vertices: int, *, planar: bool):
+    """pymeshlab's quadric edge collapse: fine index, coordinates of the coarse vertices and the coarse faces.
+
+    The fine indices are carried through the collapse as the vertex quality.
+    """
     import pymeshlab
 
     used = np.unique(topology.faces)
@@ -90,32 +122,18 @@ def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=max(4, int(round(target_vertices * faces_per_vertex))),
         optimalplacement=False,
-        # Flat regions have zero quadric error for any collapse: without the planar term and a
-        # stricter quality threshold they end as slivers (a bent box's ghost: a triangle of
-        # 1e-4 times the mean area, and geodesics on it that never converge).
-        planarquadric=True,
-        qualitythr=0.5,
+        planarquadric=planar,
         preservetopology=True,
         preserveboundary=True,
         autoclean=True,
     )
     ms.meshing_remove_unreferenced_vertices()
     coarse = ms.current_mesh()
-    fine_index = np.rint(coarse.vertex_scalar_array()).astype(np.int64)
-    coordinates = coarse.vertex_matrix()
-    if (
-        fine_index.min() < 0
-        or fine_index.max() >= topology.n_vertices
-        or not np.array_equal(reference[fine_index], coordinates)
-        or len(np.unique(fine_index)) != len(fine_index)
-    ):
-        raise MeshError("edge collapse moved vertices off the fine mesh; cannot map the ghost mesh back")
-    # Coarse vertices in increasing fine order, so the restriction of the basis is a sorted gather.
-    order = np.argsort(fine_index)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    faces = rank[np.asarray(coarse.face_matrix(), dtype=np.int64)]
-    ghost = MeshTopology.from_triangles(faces, len(order))
-    if len(ghost.nonmanifold_edges) > len(topology.nonmanifold_edges):
-        raise MeshError(f"the ghost mesh has {len(ghost.nonmanifold_edges)} non-manifold edges (fine mesh: {len(topology.nonmanifold_edges)})")
-    return GhostMesh(fine_index[order], ghost)
+    return (np.rint(coarse.vertex_scalar_array()).astype(np.int64), np.array(coarse.vertex_matrix(), dtype=np.float64),
+            np.array(coarse.face_matrix(), dtype=np.int64))
+
+
+def _sliver_ratio(X: np.ndarray, faces: np.ndarray) -> float:
+    """Smallest triangle area of a mesh ``(X, faces)`` relative to its mean."""
+    areas = np.linalg.norm(np.cross(X[faces[:, 1]] - X[faces[:, 0]], X[faces[:, 2]] - X[faces[:, 0]]), axis=1)
+    return float(areas.min() / max(areas.mean(), np.finfo(float).tiny)) if len(areas) else 1.0
