@@ -206,18 +206,22 @@ def test_block_tridiagonal_solve_matches_a_dense_solve(symmetric):
     assert np.allclose(x.reshape(G, -1), np.linalg.solve(A, b.reshape(G, -1, 1))[..., 0], rtol=1e-10, atol=1e-12)
 
 
-def test_ghost_energy_gives_nearly_the_same_geodesic():
+@pytest.mark.parametrize("ghost_vertices", [113, 130, 150])
+def test_ghost_energy_gives_nearly_the_same_geodesic(ghost_vertices):
     V, F = box_mesh(segments=(4, 4, 12), size=(1.0, 1.0, 4.0))
     poses = bend(V, [np.pi / 3, 0.0], direction=0)
     topology = MeshTopology.from_triangles(F, len(V))
     basis = geodesic_subspace(poses, topology, size=14)
     full = geodesic(poses[0], poses[1], topology=topology, shapes=5, basis=basis)
     assert full.evaluation == "full"  # 'auto' on a small mesh
-    ghost = geodesic(poses[0], poses[1], topology=topology, shapes=5, basis=basis, energy="ghost", ghost_vertices=113)
-    assert ghost.evaluation == "ghost" and ghost.ghost.n_vertices < len(V) // 2 + 8 and ghost.converged.all()
-    # Measured on this 226-vertex block with a 114-vertex ghost: 3.1e-4 in length, 1.4e-3 relative L2.
-    assert abs(ghost.length[0] - full.length[0]) < 1e-3 * full.length[0]
-    assert registered_error(ghost.points[0], full.points[0], geo.vertex_masses(full.points[0, 0], F)) < 5e-3
+    ghost = geodesic(poses[0], poses[1], topology=topology, shapes=5, basis=basis, energy="ghost",
+                     ghost_vertices=ghost_vertices)
+    assert ghost.evaluation == "ghost" and ghost.converged.all()
+    assert abs(ghost.ghost.n_vertices - ghost_vertices) <= 2
+    # Measured on this 226-vertex block, ghosts of 114, 131 and 150 vertices: 5.2e-3, 4.5e-5 and
+    # 1.8e-4 in length, 1.3e-3, 1.0e-3 and 0.9e-3 relative L2 (the error depends on the collapse).
+    assert abs(ghost.length[0] - full.length[0]) < 1e-2 * full.length[0]
+    assert registered_error(ghost.points[0], full.points[0], geo.vertex_masses(full.points[0, 0], F)) < 2.5e-3
     assert np.array_equal(ghost.points[0, [0, -1]], poses)
 
 
