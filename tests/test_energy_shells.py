@@ -171,6 +171,33 @@ def test_gauss_newton_hessian_is_psd_and_exact_at_rest(name):
     np.testing.assert_allclose(full_at_rest, gn_at_rest, atol=1e-12 * abs(gn_at_rest).max())
 
 
+def test_gauss_newton_hessian_of_a_batch_is_the_block_diagonal_of_its_shapes():
+    from mocapclean.energy import geometry as geo
+    from mocapclean.energy import targets_hessian
+
+    rest, deformed, F, elements = setup("torus", 7)
+    n = len(rest)
+    shapes = np.stack([deformed, rest + 0.5 * (deformed - rest), rest])
+    targets = rest_targets(rest, elements)  # one rest shape, broadcast over the batch
+
+    def gauss_newton(X):  # sum over elements of 2 a grad f grad f^T, one element at a time
+        H = np.zeros((3 * n, 3 * n))
+        for gradients, index, stiffness in ((geo.edge_length_gradients, elements.edges, targets.length_stiffness),
+                                            (geo.triangle_area_gradients, elements.faces, targets.area_stiffness),
+                                            (geo.dihedral_angle_gradients, elements.hinges, targets.bend_stiffness)):
+            _, local = gradients(X, index)
+            for element, g, a in zip(index, local, stiffness):
+                columns = (3 * element[:, None] + np.arange(3)).ravel()
+                H[np.ix_(columns, columns)] += 2.0 * a * np.outer(g.ravel(), g.ravel())
+        return H
+
+    batch = targets_hessian(shapes, elements, targets, gauss_newton=True).toarray()
+    expected = np.zeros_like(batch)
+    for b, X in enumerate(shapes):
+        expected[3 * n * b : 3 * n * (b + 1), 3 * n * b : 3 * n * (b + 1)] = gauss_newton(X)
+    np.testing.assert_allclose(batch, expected, atol=1e-12 * abs(expected).max())
+
+
 # -- properties ------------------------------------------------------------------------------------
 
 

@@ -369,6 +369,8 @@ def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets
     matrix that equals the Hessian wherever the elements are convex, as near a minimum).
     """
     X = np.asarray(X, dtype=np.float64)
+    if gauss_newton:
+        return _gauss_newton_hessian(X, elements, targets)
     pattern = _hessian_pattern(elements)
     parts = []
     for stiffness, (value, rows), target, second, index in zip(
@@ -378,13 +380,11 @@ def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets
         (geo.edge_length_hessians, geo.triangle_area_hessians, geo.dihedral_angle_hessians),
         (elements.edges, elements.faces, elements.hinges),
     ):
-        local = _outer(geo._stack(rows))
-        if not gauss_newton:
-            residual = geo.angle_difference(value, target) if index is elements.hinges else value - target
-            local = local + residual[..., None, None] * second(X, index)
-            if projected:
-                eigenvalues, vectors = np.linalg.eigh(local)
-                local = (vectors * np.maximum(eigenvalues, 0.0)[..., None, :]) @ np.swapaxes(vectors, -1, -2)
+        residual = geo.angle_difference(value, target) if index is elements.hinges else value - target
+        local = _outer(geo._stack(rows)) + residual[..., None, None] * second(X, index)
+        if projected:
+            eigenvalues, vectors = np.linalg.eigh(local)
+            local = (vectors * np.maximum(eigenvalues, 0.0)[..., None, :]) @ np.swapaxes(vectors, -1, -2)
         # The batch shape is that of the product: targets of one rest shape broadcast over many shapes.
         weighted = (2.0 * stiffness)[..., None, None] * local
         parts.append(weighted.reshape(weighted.shape[:-3] + (-1,)))
@@ -398,6 +398,32 @@ def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets
     indptr = np.append((pattern.indptr[:-1][None, :] + nnz * np.arange(batch)[:, None]).ravel(), batch * nnz)
     indices = (pattern.indices[None, :] + size * np.arange(batch)[:, None]).ravel()
     return sp.csr_matrix((data, indices, indptr), shape=(size * batch, size * batch))
+
+
+def _gauss_newton_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets) -> sp.csr_matrix:
+    r"""The Gauss-Newton Hessian :math:`\sum_{kinds} J^T \mathrm{diag}(2 a) J` of :func:`targets_hessian`.
+
+    ``J`` holds the feature gradients, one sparse row per element and shape (columns offset by
+    the shape's block): one sparse product per kind, several times faster than scattering the
+    ``3p x 3p`` outer products into the pattern (measured 0.07 s against 0.57 s on the
+    2,046-vertex finger).
+    """
+    batch = np.broadcast_shapes(X.shape[:-2], targets.batch_shape)
+    B, size = int(np.prod(batch)), 3 * X.shape[-2]
+    total = sp.csr_matrix((size * B, size * B))
+    for stiffness, (_, rows), index in zip(
+        (targets.length_stiffness, targets.area_stiffness, targets.bend_stiffness),
+        _feature_rows(X, elements),
+        (elements.edges, elements.faces, elements.hinges),
+    ):
+        k, p = index.shape
+        if k == 0:
+            continue
+        local = np.broadcast_to(geo._stack(rows), batch + (k, p, 3)).reshape(B * k, 3 * p)
+        columns = (3 * index[:, :, None] + np.arange(3)).reshape(1, k, 3 * p) + (size * np.arange(B))[:, None, None]
+        J = sp.csr_matrix((local.ravel(), columns.ravel(), np.arange(0, B * k * 3 * p + 1, 3 * p)), shape=(B * k, B * size))
+        total = total + J.T @ sp.diags(np.broadcast_to(2.0 * stiffness, batch + (k,)).ravel()) @ J
+    return total.tocsr()
 
 
 def shells_energy(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:

@@ -34,7 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets, shells_gradient
+from mocapclean.energy import (DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets, shells_gradient,
+                               targets_hessian)
 from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
 from mocapclean.parallel import thread_map
@@ -151,30 +152,8 @@ class _RestOperator:
 
 
 def _rest_hessian(X: np.ndarray, elements, material: ShellsMaterial):
-    r"""Gauss-Newton Hessian :math:`\partial_2 \partial_2 E(X, X) = \sum_{kinds} J^T \mathrm{diag}(2 a) J` ``(3n, 3n)`` at a rest shape.
-
-    ``J`` holds the feature gradients (one sparse row per element): one sparse product per kind,
-    several times faster than assembling the element blocks by their scatter pattern (measured
-    0.07 s against 0.57 s on the 2,046-vertex finger). At the rest shape itself the residuals
-    vanish, so this is the exact Hessian.
-    """
-    import scipy.sparse as sp
-
-    targets = rest_targets(X, elements, material)
-    size = 3 * len(X)
-    total = None
-    for gradients, index, stiffness in ((geo.edge_length_gradients, elements.edges, targets.length_stiffness),
-                                        (geo.triangle_area_gradients, elements.faces, targets.area_stiffness),
-                                        (geo.dihedral_angle_gradients, elements.hinges, targets.bend_stiffness)):
-        k, p = index.shape
-        if k == 0:
-            continue
-        _, local = gradients(X, index)
-        columns = (3 * index[:, :, None] + np.arange(3)).reshape(k, 3 * p)
-        J = sp.csr_matrix((local.reshape(-1), columns.reshape(-1), np.arange(0, k * 3 * p + 1, 3 * p)), shape=(k, size))
-        part = (J.T @ sp.diags(2.0 * stiffness) @ J).tocsr()
-        total = part if total is None else total + part
-    return total if total is not None else sp.csr_matrix((size, size))
+    """Hessian ``d2 d2 E(X, X)`` ``(3n, 3n)`` at a rest shape: the Gauss-Newton one, exact there (no residuals)."""
+    return targets_hessian(X, elements, rest_targets(X, elements, material), gauss_newton=True)
 
 
 def _extend(basis, kept, vectors, sources):
