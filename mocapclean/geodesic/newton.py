@@ -219,9 +219,9 @@ class CurveSpace:
           residuals of the features, nearly cancel between the two neighbours, but not along the
           rotations of single shapes, where the Gauss-Newton part is nearly singular (without them
           steps along those directions overshoot several times and the iteration stalls).
-          ``definite=False`` keeps them everywhere. ``curvature=False`` leaves them out: positive
-          semi-definite diagonal blocks, for steps
-          far from the solution;
+          By default they are kept only where a block stays positive definite with them;
+          ``definite=False`` keeps them everywhere, ``curvature=False`` nowhere (positive
+          semi-definite diagonal blocks);
         * :math:`\partial F_i / \partial q_j = \sum_k 2 g_k(x_i) [(f_k(x_i) - f_k(x_j)) \nabla a_k(x_j)
           - a_k(x_j) g_k(x_j)]^T` exactly (up to floored rest quantities, taken as constants).
 
@@ -490,14 +490,14 @@ def _matrix(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bo
     return _preconditioner(space, states, symmetric, definite=definite)
 
 
-def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, curvature: bool = True, definite: bool = True):
+def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bool = True):
     """``solve(residual, curves)``: the block-tridiagonal approximate Jacobian at ``states`` ``(G, T, r)`` applied inverse.
 
     The asymmetric residual's Jacobian is :meth:`CurveSpace.jacobian`; the symmetric one's (the
     Hessian of (4)) the "second difference times metric" matrix of the module docstring.
     """
     if not symmetric:
-        diagonal, lower, upper = space.jacobian(states, curvature=curvature, definite=definite)
+        diagonal, lower, upper = space.jacobian(states, definite=definite)
         diagonal = _shift(diagonal)
         return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], upper[curves, :-1], residual,
                                                                 lower=lower[curves, 1:])

@@ -71,11 +71,6 @@ _JACOBIAN_CHUNK = 1 << 16
 _CHUNK_ELEMENTS = 256
 
 
-def _sym_pack(d: int):
-    rows, cols = np.triu_indices(d)
-    return rows, cols
-
-
 class _Kernel:
     """Precomputed edge-vector maps of one element set and the per-shape geometry on it."""
 
@@ -181,8 +176,7 @@ class _Kernel:
     def constants(self, threads: int | None = None):
         """Per-element packed symmetric matrices of the reduced Hessians (computed on first use, on ``threads``)."""
         if self._constants is None:
-            d = self.d
-            rows, cols = _sym_pack(d)
+            rows, cols = np.triu_indices(self.d)  # the packed upper triangle
 
             def gram(A, B):  # sym(A^T B) packed, (k, P)
                 G = np.matmul(A.transpose(0, 2, 1), B)
@@ -207,7 +201,6 @@ class _Kernel:
                 "face_grams": np.stack([side1, side2, 2.0 * sides]),
                 "face_cross": face_cross,
                 "hinge_cross": np.stack([hinge2, hinge3]),
-                "unpack": (rows, cols),
             }
         return self._constants
 
@@ -267,7 +260,6 @@ class ReducedCurveSpace:
         U = basis.reshape(n, 3, d)[vertices]
         X0 = reference[vertices]
         self.dim = d
-        self.material = material
         self.kernel = _Kernel(elements, U, X0, material)
         self.threads = threads
         metric = _strided(elements, jacobian_elements)

@@ -24,7 +24,7 @@ from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, re
 from mocapclean.energy import shells
 from mocapclean.errors import InputError
 
-__all__ = ["Subspace", "reference_frame", "pca_subspace", "augmentation", "flow_tangents"]
+__all__ = ["Subspace", "pca_subspace", "augmentation", "flow_tangents"]
 
 #: Residuals of a frame smaller than this fraction of the largest displacement of the curve are
 #: already represented by ``U``: the frame gets no augmentation vector (a zero column).
@@ -66,13 +66,6 @@ def _check_points(points: np.ndarray) -> np.ndarray:
     return points
 
 
-def reference_frame(points: np.ndarray) -> int:
-    """Index of the frame nearest (in the Euclidean norm) the mean shape of ``points`` ``(T, n, 3)``."""
-    points = _check_points(points)
-    mean = points.mean(axis=0)
-    return int(np.argmin(((points - mean) ** 2).sum(axis=(1, 2))))
-
-
 def pca_subspace(
     points: np.ndarray,
     *,
@@ -89,7 +82,7 @@ def pca_subspace(
     points : (T, n, 3) float array
         Frames (of one or several captures of the same mesh).
     reference : (n, 3) float array, optional
-        ``x_sigma``; default the frame nearest the mean (:func:`reference_frame`).
+        ``x_sigma``; default the frame nearest (in the Euclidean norm) the mean shape.
     basis_size : int, optional
         Number ``d`` of components; default the fewest that explain ``variance`` of the squared
         displacements, clamped to ``size_range``. Never more than the rank of the displacements.
