@@ -5,7 +5,8 @@
 ``finger``: the whole ``mocapclean geodesic`` command, finger0.ply -> finger1.ply, 8 shapes, as a
 subprocess (start-up included), 3 runs, median. ``inprocess``: the same 8-shape geodesic and a
 64-shape one in process, Newton vs the flow (capped at ``FLOW_CAP`` steps per level: the flow's
-time is a lower bound) and Newton on cubature elements (time with the fit, length vs all elements). ``bezier``: 32 shapes from four bending-block poses, auxiliary geodesics
+time is a lower bound) and Newton on cubature elements (time with the fit, length vs all
+elements). ``bezier``: 32 shapes from four bending-block poses, auxiliary geodesics
 of 8 and of 32 shapes (the paper's Figure 10 setting), and their difference. ``large``: 256 shapes on a
 bent box of 42,114 vertices (``tests.shapes.box_mesh((56, 56, 160))`` bent by 60 degrees; the elephant
 of the paper is not available), solved on its ghost mesh (``energy='auto'``).

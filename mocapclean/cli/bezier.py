@@ -107,7 +107,8 @@ def run(config: BezierConfig):
                           energy=config.energy, ghost_vertices=config.ghost_vertices)
     provenance = {"command": "bezier", "input": str(config.input), "controls": list(config.controls), "shapes": config.shapes,
                   "auxiliary_shapes": config.auxiliary_shapes or config.shapes, "averaging": config.averaging,
-                  "energy_elements": resolved_energy(config.energy, controls.shape[1]), "basis_size": result.dim, "geodesics": result.geodesics, "converged": result.converged}
+                  "energy_elements": resolved_energy(config.energy, controls.shape[1]), "basis_size": result.dim,
+                  "geodesics": result.geodesics, "converged": result.converged}
     write(config.output, result.points, polygons, provenance=provenance, fps=config.fps,
           layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None)
     click.echo(f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "

@@ -416,7 +416,7 @@ def _blend_refine(states, split, decode, encode, masses):
 
 
 def _newton_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material,
-                   firsts=None, **_):
+                   **_):
     """Coarse to fine, each level solved by :func:`~mocapclean.geodesic.newton.solve_curves`."""
     from mocapclean.energy import geometry as geo
     from mocapclean.geodesic.newton import CurveSpace, solve_curves
@@ -424,7 +424,7 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     n = topology.n_vertices
     # The fast path holds every shape's edge vectors at once (no chunking over shapes): beyond
     # FAST_PATH_VALUES of them the general evaluation, chunked over shapes, takes over.
-    shapes = len(states) * (1 + sum(int(split.sum()) for split in splits[-1:]))
+    shapes = len(states) * (1 + (int(splits[-1].sum()) if splits else 1))
     values = 3 * shapes * (len(elements.edges) + 2 * len(elements.faces) + 3 * len(elements.hinges))
     if basis is not None and averaging == "asymmetric" and values <= FAST_PATH_VALUES:
         from mocapclean.geodesic.reduced import ReducedCurveSpace
