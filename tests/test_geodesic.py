@@ -145,6 +145,24 @@ def test_symmetric_and_asymmetric_geodesics_agree(block, block_geodesics):
     assert registered_error(a, s, masses) < 5e-3
 
 
+def test_symmetric_geodesic_is_a_critical_point_of_the_energy():
+    # 9 shapes on a 66-vertex block: the "second difference times metric" preconditioner that the
+    # symmetric iteration had before stalled here after 64 iterations (J + J^T: 19).
+    from mocapclean.geodesic.newton import CurveSpace
+
+    V, F = box_mesh(segments=(2, 2, 7), size=(1.0, 1.0, 4.0))
+    poses = bend(V, [np.pi / 3, 0.0], direction=0)
+    topology = MeshTopology.from_triangles(F, len(V))
+    basis = geodesic_subspace(poses, topology, size=14)
+    result = geodesic(poses[0], poses[1], topology=topology, shapes=9, basis=basis, averaging="symmetric")
+    assert result.converged.all() and sum(result.steps) <= 30
+    # The general evaluation agrees: the reduced gradient of (4) is at the stopping rule.
+    space = CurveSpace(topology.elements, np.arange(len(V)), basis.reference, basis.basis)
+    q = (result.points - basis.reference).reshape(1, 9, -1) @ basis.basis
+    _, _, gradient = space.evaluate(q, True)
+    assert (gradient**2).sum() < 1e-8 * gradient.size
+
+
 def test_symmetric_and_asymmetric_geodesics_approach_each_other_on_finer_meshes(block, block_geodesics):
     # A discretization difference shrinks as the mesh is refined. Measured on this block bent by
     # 60 degrees, 5 shapes, 14 vectors: 2.9e-3 (58 vertices), 2.2e-3 (128), 1.8e-3 (226), 1.45e-3

@@ -1,9 +1,11 @@
 """The fast reduced-coordinate curve evaluation: residual against the general one, exact Jacobian against finite differences."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from mocapclean.energy import MeshTopology
+from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, rest_targets
 from mocapclean.geodesic.newton import CurveSpace
 from mocapclean.geodesic.reduced import ReducedCurveSpace
 from mocapclean.geodesic.subspace import geodesic_subspace
@@ -11,11 +13,16 @@ from tests.shapes import bend, box_mesh
 
 
 @pytest.fixture(scope="module")
-def curves():
+def block():
     V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 4.0))
     poses = bend(V, [np.pi / 3, 0.0], direction=0)
     topology = MeshTopology.from_triangles(F, len(V))
-    basis = geodesic_subspace(poses, topology, size=14)
+    return poses, topology, geodesic_subspace(poses, topology, size=14)
+
+
+@pytest.fixture(scope="module")
+def curves(block):
+    poses, topology, basis = block
     t = np.array([0.0, 0.5, 0.7, 1.0])[:, None, None]
     q = ((1 - t) * poses[0] + t * poses[1] - basis.reference).reshape(4, -1) @ basis.basis
     rng = np.random.default_rng(0)
@@ -36,10 +43,37 @@ def test_energy_and_residual_match_the_general_evaluation(curves):
     assert np.allclose(merit, (F_fast**2).sum(axis=(1, 2)))
 
 
-def test_symmetric_averaging_is_refused(curves):
+@pytest.mark.parametrize("floor", [1e-3, 0.9])
+def test_symmetric_residual_matches_the_general_evaluation(block, curves, floor):
+    # floor 0.9 floors the rest quantities below 0.9 of their mean: their divisors then depend
+    # on every element through the mean.
+    _, topology, basis = block
+    q = curves[0]
+    material = dataclasses.replace(DEFAULT_MATERIAL, floor=floor)
+    vertices = np.arange(topology.n_vertices)
+    fast = ReducedCurveSpace(topology.elements, vertices, basis.reference, basis.basis, material=material)
+    general = CurveSpace(topology.elements, vertices, basis.reference, basis.basis, material=material)
+    floored = rest_targets(general.positions(q), topology.elements, material).floored
+    assert (floored > 0).all() if floor > 0.5 else (floored == 0).all()
+    m_general, e_general, g_general = general.evaluate(q, True)
+    merit, e_fast, g_fast = fast.evaluate(q, True)
+    assert np.allclose(e_fast, e_general, rtol=1e-12) and np.allclose(merit, e_general, rtol=1e-12)
+    assert np.abs(g_fast - g_general).max() < 1e-10 * np.abs(g_general).max()
+
+
+def test_symmetric_residual_is_the_gradient_of_the_energy(curves):
     q, fast, _ = curves
-    with pytest.raises(ValueError, match="asymmetric residual"):
-        fast.evaluate(q, True)
+    _, _, gradient = fast.evaluate(q[:1], True)
+    eps = 1e-6
+    numeric = np.zeros_like(gradient)
+    for i in range(1, q.shape[1] - 1):
+        for a in range(q.shape[2]):
+            plus, minus = q[:1].copy(), q[:1].copy()
+            plus[0, i, a] += eps
+            minus[0, i, a] -= eps
+            numeric[0, i - 1, a] = (fast.evaluate(plus, True)[1][0] - fast.evaluate(minus, True)[1][0]) / (2 * eps)
+    # Measured 2e-10 (central differences).
+    assert np.abs(numeric - gradient).max() < 1e-7 * np.abs(gradient).max()
 
 
 def test_jacobian_is_exact(curves):

@@ -422,11 +422,12 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     from mocapclean.geodesic.newton import CurveSpace, solve_curves
 
     n = topology.n_vertices
+    symmetric = averaging == "symmetric"
     # The fast path holds every shape's edge vectors at once (no chunking over shapes): beyond
     # FAST_PATH_VALUES of them the general evaluation, chunked over shapes, takes over.
     shapes = len(states) * (1 + (int(splits[-1].sum()) if splits else 1))
     values = 3 * shapes * (len(elements.edges) + 2 * len(elements.faces) + 3 * len(elements.hinges))
-    if basis is not None and averaging == "asymmetric" and values <= FAST_PATH_VALUES:
+    if basis is not None and values <= FAST_PATH_VALUES:
         from mocapclean.geodesic.reduced import ReducedCurveSpace
 
         space = ReducedCurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
@@ -444,8 +445,7 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     levels, steps, energy_history, residual_history = [], [], [], []
     for split in splits:
         initial = _blend_refine(states, split, decode, encode, masses)
-        result = solve_curves(space, initial, symmetric=averaging == "symmetric", tolerance=tolerance,
-                              max_iterations=max_iterations)
+        result = solve_curves(space, initial, symmetric=symmetric, tolerance=tolerance, max_iterations=max_iterations)
         states, done = result.states, result.converged
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
         if not done.all() and not isinstance(space, CurveSpace):
@@ -460,15 +460,15 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
                 if stalled.size == 0:
                     break
                 start = states[stalled] if origin is None else origin[stalled]
-                rescue = solve_curves(space, start, symmetric=False, tolerance=tolerance, max_iterations=max_iterations,
+                rescue = solve_curves(space, start, symmetric=symmetric, tolerance=tolerance, max_iterations=max_iterations,
                                       definite=False, handover=0.0)
                 # The level's histories go on over all curves; the converged ones' terms stay fixed.
                 kept_energy, kept_ratio = 0.0, 0.0
                 if kept.size:
-                    _, energy, residual = space.evaluate(states[kept])
+                    _, energy, residual = space.evaluate(states[kept], symmetric)
                     kept_energy, kept_ratio = energy.sum(), (residual**2).sum(axis=(1, 2)).max() / residual[0].size
-                _, _, before = space.evaluate(states[stalled])
-                _, _, after = space.evaluate(rescue.states)
+                _, _, before = space.evaluate(states[stalled], symmetric)
+                _, _, after = space.evaluate(rescue.states, symmetric)
                 better = rescue.converged | ((after**2).sum(axis=(1, 2)) < (before**2).sum(axis=(1, 2)))
                 states, done = states.copy(), done.copy()
                 states[stalled[better]], done[stalled] = rescue.states[better], rescue.converged

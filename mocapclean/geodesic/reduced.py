@@ -50,7 +50,7 @@ import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
 from mocapclean.energy.geometry import _cross, _dot, angle_difference
-from mocapclean.energy.shells import _floored
+from mocapclean.energy.shells import _divisor_derivative, _floored
 from mocapclean.parallel import thread_map
 
 __all__ = ["ReducedCurveSpace"]
@@ -147,9 +147,27 @@ class _Kernel:
         g.update(s2=s2, s3=s3, t2=t2, t3=t3, b2=-t2 * s2, b3=-t3 * s3, inv_ll=inv_ll)
         return g
 
-    def forces(self, geometry: dict, take, c: dict) -> np.ndarray:
-        r"""Reduced forces :math:`\sum_k c_k \nabla_q f_k` ``(b, r)`` of shapes ``take`` of a geometry, weights ``c`` ``(b, k)``."""
+    def forces(self, geometry: dict, take, c: dict, stiffness: dict | None = None) -> np.ndarray:
+        r"""Reduced forces :math:`\sum_k c_k \nabla_q f_k + s_k \nabla_q a_k` ``(b, r)`` of shapes ``take`` of a geometry.
+
+        ``c`` ``(b, k)`` per kind weights the features' gradients; ``stiffness`` (optional, the
+        same shapes) the stiffnesses' gradients, through their divisors (floored ones by the mean
+        of their set, as in :func:`~mocapclean.energy.shells.shells_rest_gradient`) and, for the
+        hinges, the hinge edge's length.
+        """
         V = geometry["V"]
+        hinge_length = hinge_area = None
+        if stiffness is not None:
+            m = self.material
+            c = dict(c)
+            for kind, a, divisor, low in (("edges", "aL", "L_div", "L_low"), ("faces", "aA", "A_div", "A_low")):
+                # a = k w / divisor
+                through = -stiffness[kind] * geometry[a][take] / geometry[divisor][take]
+                c[kind] = c[kind] + _divisor_derivative(geometry[low][take], through, m.floor)
+            # a = 3 k w l^2 / S, S the hinge's area sum (floored)
+            aB, S_div = geometry["aB"][take], geometry["S_div"][take]
+            hinge_length = 2.0 * stiffness["hinges"] * aB / np.maximum(geometry["l"][take], _TINY)
+            hinge_area = _divisor_derivative(geometry["S_low"][take], -stiffness["hinges"] * aB / S_div, m.floor)
         b = len(c["edges"])
         W = np.empty((b, self.M.shape[0]))
 
@@ -166,9 +184,22 @@ class _Kernel:
         put("side2", np.stack(_cross(nh, V["side1"][:, take])))
         ch = c["hinges"]
         n1, n2 = geometry["n1"][:, take], geometry["n2"][:, take]
-        put("hinge", (ch * geometry["b2"][take]) * n1 + (ch * geometry["b3"][take]) * n2)
-        put("opposite2", (ch * geometry["s2"][take]) * n1)
-        put("opposite3", (ch * geometry["s3"][take]) * n2)
+        hinge = (ch * geometry["b2"][take]) * n1 + (ch * geometry["b3"][take]) * n2
+        opposite2 = (ch * geometry["s2"][take]) * n1
+        opposite3 = (ch * geometry["s3"][take]) * n2
+        if hinge_length is not None:
+            # dl = e . de / l; S = (|n1| + |n2|) / 2 with n1 = e x d2, n2 = d3 x e:
+            # d|n1| = (d2 x n1^) . de + (n1^ x e) . dd2, d|n2| = (e x n2^) . dd3 + (n2^ x d3) . de
+            he, d2, d3 = V["hinge"][:, take], V["opposite2"][:, take], V["opposite3"][:, take]
+            u1 = n1 * (0.5 * hinge_area / np.maximum(geometry["r1"][take], _TINY))
+            u2 = n2 * (0.5 * hinge_area / np.maximum(geometry["r2"][take], _TINY))
+            hinge += he * (hinge_length / np.maximum(geometry["l"][take], _TINY))
+            hinge += np.stack(_cross(d2, u1)) + np.stack(_cross(u2, d3))
+            opposite2 += np.stack(_cross(u1, he))
+            opposite3 += np.stack(_cross(he, u2))
+        put("hinge", hinge)
+        put("opposite2", opposite2)
+        put("opposite3", opposite3)
         return W @ self.M
 
     # -- Jacobian -------------------------------------------------------------------------
@@ -267,33 +298,41 @@ class ReducedCurveSpace:
 
     # -- residual -------------------------------------------------------------------------
 
-    def _curve_terms(self, geometry: dict, G: int, T: int):
-        """Energy (4) per curve and the residual weights ``c`` of the interior shapes."""
+    def _curve_terms(self, geometry: dict, G: int, T: int, symmetric: bool = False):
+        """Energy (4) per curve, the residual's feature weights ``c`` and (symmetric) stiffness weights of the interior shapes."""
         energy = np.zeros(G)
-        weights = {}
+        weights, stiffness = {}, {}
         for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
             value = geometry[f].reshape(G, T, geometry[f].shape[-1])
             stiff = geometry[a].reshape(G, T, geometry[a].shape[-1])
             step = angle_difference(value[:, 1:], value[:, :-1]) if kind == "hinges" else np.diff(value, axis=1)
             # E(x_t, x_{t+1}) + E(x_{t+1}, x_t) = (a_t + a_{t+1}) (f_{t+1} - f_t)^2
             energy += ((stiff[:, :-1] + stiff[:, 1:]) * step**2).sum(axis=(1, 2))
-            # c_i = 2 a_{i-1} (f_i - f_{i-1}) - 2 a_{i+1} (f_{i+1} - f_i)
-            weights[kind] = (2.0 * (stiff[:, :-2] * step[:, :-1] - stiff[:, 2:] * step[:, 1:])).reshape(G * (T - 2), value.shape[-1])
-        return energy, weights
+            before, after = step[:, :-1], step[:, 1:]
+            if symmetric:
+                # The gradient of (4) by x_i: c_i = 2 (a_{i-1} + a_i) (f_i - f_{i-1}) - 2 (a_i + a_{i+1})
+                # (f_{i+1} - f_i) on the feature, (f_i - f_{i-1})^2 + (f_{i+1} - f_i)^2 on a_i.
+                c = 2.0 * ((stiff[:, :-2] + stiff[:, 1:-1]) * before - (stiff[:, 1:-1] + stiff[:, 2:]) * after)
+                stiffness[kind] = (before**2 + after**2).reshape(G * (T - 2), value.shape[-1])
+            else:
+                # c_i = 2 a_{i-1} (f_i - f_{i-1}) - 2 a_{i+1} (f_{i+1} - f_i)
+                c = 2.0 * (stiff[:, :-2] * before - stiff[:, 2:] * after)
+            weights[kind] = c.reshape(G * (T - 2), value.shape[-1])
+        return energy, weights, stiffness or None
 
     def evaluate(self, states: np.ndarray, symmetric: bool = False):
-        """Merit ``|F|^2``, energy (4) and asymmetric residual ``F`` ``(G, T - 2, r)`` of curves ``(G, T, r)``."""
-        if symmetric:
-            # The symmetric averaging (1) is solved on the general CurveSpace (geodesic._newton_levels
-            # chooses); this space has the asymmetric residual and its exact Jacobian only.
-            raise ValueError("ReducedCurveSpace evaluates the asymmetric residual (10) only; use CurveSpace for the symmetric averaging (1)")
+        """Merit, energy (4) and residual ``(G, T - 2, r)`` of curves ``(G, T, r)``.
+
+        Asymmetric (10): the residual ``F`` and the merit ``|F|^2``; symmetric (1): the reduced
+        gradient of (4) and the merit (4), as :meth:`CurveSpace.evaluate`.
+        """
         G, T, r = states.shape
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             geometry = self.kernel.geometry(states.reshape(G * T, r))
-            energy, weights = self._curve_terms(geometry, G, T)
+            energy, weights, stiffness = self._curve_terms(geometry, G, T, symmetric)
             take = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
-            F = self.kernel.forces(geometry, take, weights).reshape(G, T - 2, r)
-        merit = np.einsum("gir,gir->g", F, F)
+            F = self.kernel.forces(geometry, take, weights, stiffness).reshape(G, T - 2, r)
+        merit = energy.copy() if symmetric else np.einsum("gir,gir->g", F, F)
         return merit, energy, F
 
     # -- Jacobian -------------------------------------------------------------------------
@@ -316,7 +355,7 @@ class ReducedCurveSpace:
         K = self.metric
         C = K.constants(self.threads)
         geometry = K.geometry(states.reshape(G * T, r))
-        _, weights = self._curve_terms(geometry, G, T)
+        _, weights, _ = self._curve_terms(geometry, G, T)
         # The blocks are sums over elements: chunks of elements keep the (k, B, r) temporaries in cache.
         most = max(K.counts.values())
         chunks = max(1, min(-(-most * G * (T - 2) * r // _JACOBIAN_CHUNK), most // _CHUNK_ELEMENTS))
