@@ -115,14 +115,17 @@ def test_definite_guard_and_gauss_newton_blocks(curves):
         assert np.linalg.eigvalsh(0.5 * (d_plain + d_plain.T))[0] > -1e-9 * np.abs(d_plain).max()
 
 
-def test_jacobian_does_not_depend_on_its_chunks(curves, monkeypatch):
+def test_jacobian_does_not_depend_on_its_chunks_or_groups(curves, monkeypatch):
     import mocapclean.geodesic.reduced as reduced
 
     q, fast, _ = curves
     whole = fast.jacobian(q, definite=False)
-    # Chunks of a few elements: more chunks than faces, so some hold no element of a kind.
+    single = fast.jacobian(q[:, 1:], definite=False)  # one interior shape: no neighbour blocks
+    # Chunks of a few elements: more chunks than faces, so some hold no element of a kind; and
+    # one curve per group of curves.
     monkeypatch.setattr(reduced, "_JACOBIAN_CHUNK", 64)
     monkeypatch.setattr(reduced, "_CHUNK_ELEMENTS", 1)
-    chunked = fast.jacobian(q, definite=False)
-    for a, b in zip(whole, chunked):
-        assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+    for expected, states in ((whole, q), (single, q[:, 1:])):
+        chunked = fast.jacobian(states, definite=False)
+        for a, b in zip(expected, chunked):
+            assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())

@@ -356,25 +356,35 @@ class ReducedCurveSpace:
         C = K.constants(self.threads)
         geometry = K.geometry(states.reshape(G * T, r))
         _, weights, _ = self._curve_terms(geometry, G, T)
-        # The blocks are sums over elements: chunks of elements keep the (k, B, r) temporaries in cache.
+        # The blocks are sums over elements, per curve: tasks of a group of curves and a chunk of
+        # elements keep the (k, B, r) temporaries in cache (and many tasks balance the threads).
         most = max(K.counts.values())
         chunks = max(1, min(-(-most * G * (T - 2) * r // _JACOBIAN_CHUNK), most // _CHUNK_ELEMENTS))
+        per_group = max(1, _JACOBIAN_CHUNK // (-(-most // chunks) * (T - 2) * r))
+        groups = [(g, min(G, g + per_group)) for g in range(0, G, per_group)]
 
-        def part(chunk):
+        def part(task):
+            (g0, g1), chunk = task
             parts = {kind: slice(chunk * count // chunks, (chunk + 1) * count // chunks) for kind, count in K.counts.items()}
-            geo = {key: value[..., parts[_KIND_OF[key]]] for key, value in geometry.items() if key != "V"}
-            geo["V"] = {name: value[..., parts[_KIND_OF[name]]] for name, value in geometry["V"].items()}
-            c = {kind: value[..., parts[kind]] for kind, value in weights.items()}
+            rows, inner = slice(g0 * T, g1 * T), slice(g0 * (T - 2), g1 * (T - 2))
+            geo = {key: value[..., rows, parts[_KIND_OF[key]]] for key, value in geometry.items() if key != "V"}
+            geo["V"] = {name: value[..., rows, parts[_KIND_OF[name]]] for name, value in geometry["V"].items()}
+            c = {kind: value[inner, parts[kind]] for kind, value in weights.items()}
             D = {name: K.D[name][parts[_KIND_OF[name]]] for name in _GROUPS}
             constants = {"edge_gram": C["edge_gram"][parts["edges"]], "face_grams": C["face_grams"][:, parts["faces"]],
                          "face_cross": C["face_cross"][:, parts["faces"]],
                          "hinge_cross": C["hinge_cross"][:, :, parts["hinges"]]}
-            return self._jacobian_part(geo, c, D, constants, G, T, r, use_curvature)
+            return self._jacobian_part(geo, c, D, constants, g1 - g0, T, r, use_curvature)
 
-        results = thread_map(part, range(chunks), threads=self.threads)
-        total = results[0]
-        for blocks in results[1:]:
-            total = tuple(x + y for x, y in zip(total, blocks))
+        results = thread_map(part, [(group, chunk) for group in groups for chunk in range(chunks)], threads=self.threads)
+        sums = []
+        for g in range(len(groups)):
+            total = results[g * chunks]
+            for blocks in results[g * chunks + 1 : (g + 1) * chunks]:
+                total = tuple(x + y for x, y in zip(total, blocks))
+            sums.append(total)
+        # Without neighbour blocks (T < 4) or curvature, a part is the scalar 0.
+        total = [np.concatenate(column) if np.ndim(column[0]) else 0.0 for column in zip(*sums)]
         diagonal, coupled_lower, coupled_upper, curvature = total
         shape = (G, T - 2, r, r)
         # The blocks by the fixed ends stay zero.
