@@ -129,3 +129,16 @@ def test_jacobian_does_not_depend_on_its_chunks_or_groups(curves, monkeypatch):
         chunked = fast.jacobian(states, definite=False)
         for a, b in zip(expected, chunked):
             assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+
+
+def test_evaluation_does_not_depend_on_its_groups(curves, monkeypatch):
+    import mocapclean.geodesic.reduced as reduced
+
+    q, fast, _ = curves
+    for symmetric in (False, True):
+        whole = fast.evaluate(q, symmetric)
+        monkeypatch.setattr(reduced, "_EVALUATION_CHUNK", 1)  # one curve per group
+        grouped = fast.evaluate(q, symmetric)
+        monkeypatch.undo()
+        for a, b in zip(whole, grouped):
+            assert np.array_equal(a, b)

@@ -69,6 +69,8 @@ _KIND_OF = dict(edge="edges", side1="faces", side2="faces", hinge="hinges", oppo
 _JACOBIAN_CHUNK = 1 << 16
 #: Fewest elements per chunk of the Jacobian (many curves: per-chunk overhead would win).
 _CHUNK_ELEMENTS = 256
+#: Element evaluations (elements x shapes) per group of curves of a residual evaluation.
+_EVALUATION_CHUNK = 1 << 15
 
 
 class _Kernel:
@@ -327,13 +329,24 @@ class ReducedCurveSpace:
         gradient of (4) and the merit (4), as :meth:`CurveSpace.evaluate`.
         """
         G, T, r = states.shape
+        # Many curves: groups of them on threads, each group's temporaries in cache.
+        per_group = max(1, _EVALUATION_CHUNK // (T * max(self.kernel.counts.values(), default=1)))
+        if G > per_group:
+            parts = thread_map(lambda g: self._evaluate(states[g : g + per_group], symmetric), range(0, G, per_group),
+                               threads=self.threads)
+            energy, F = np.concatenate([part[0] for part in parts]), np.concatenate([part[1] for part in parts])
+        else:
+            energy, F = self._evaluate(states, symmetric)
+        merit = energy.copy() if symmetric else np.einsum("gir,gir->g", F, F)
+        return merit, energy, F
+
+    def _evaluate(self, states, symmetric):
+        G, T, r = states.shape
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             geometry = self.kernel.geometry(states.reshape(G * T, r))
             energy, weights, stiffness = self._curve_terms(geometry, G, T, symmetric)
             take = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
-            F = self.kernel.forces(geometry, take, weights, stiffness).reshape(G, T - 2, r)
-        merit = energy.copy() if symmetric else np.einsum("gir,gir->g", F, F)
-        return merit, energy, F
+            return energy, self.kernel.forces(geometry, take, weights, stiffness).reshape(G, T - 2, r)
 
     # -- Jacobian -------------------------------------------------------------------------
 
