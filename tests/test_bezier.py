@@ -24,11 +24,18 @@ def test_two_controls_give_the_geodesic():
     assert np.abs(curve.points - line.points[0]).max() < 1e-6 * np.ptp(V)
 
 
+def test_two_shapes_are_the_end_controls():
+    V, topology = _block()
+    controls = bend(V, [0.0, np.pi / 3, np.pi / 3, 0.0], direction=0)
+    curve = bezier_curve(controls, topology=topology, shapes=2, auxiliary_shapes=3, size=12)
+    assert curve.geodesics == 0 and curve.converged and np.array_equal(curve.points, controls[[0, -1]])
+
+
 def test_cubic_interpolates_the_ends_and_is_smooth():
     V, topology = _block()
     controls = bend(V, [0.0, np.pi / 3, np.pi / 3, 0.0], direction=np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]]))
     curve = bezier_curve(controls, topology=topology, shapes=5, auxiliary_shapes=3, size=12)
-    assert curve.geodesics == 3 + 3 * 5
+    assert curve.geodesics == 3 + 3 * 3  # three per inner shape: the ends are the end controls
     assert np.allclose(curve.points[[0, -1]], controls[[0, -1]])
     # The curve is pulled towards the inner controls but does not reach them (a Bezier curve's hull).
     tip = curve.points[:, :, :2].reshape(5, -1, 2)[:, V[:, 2].argmax()]

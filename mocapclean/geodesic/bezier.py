@@ -5,7 +5,7 @@ pair of successive points by the point at :math:`t` on the segment between them,
 shape space the segments are discrete geodesics: level one takes the geodesics between successive
 control shapes (computed once for all :math:`t`), every further level the geodesics between the
 previous level's points of the same :math:`t`, so a cubic costs three geodesics once and three per
-curve shape. The point at :math:`t` on a discrete geodesic of ``M`` shapes is its shape
+inner curve shape (the curve's ends are the first and last control shapes). The point at :math:`t` on a discrete geodesic of ``M`` shapes is its shape
 :math:`t (M - 1)` when that is an integer, otherwise the linear blend of the two nearest shapes
 (an error of the order of the discretization, at most a quarter of a segment's chord deviation).
 
@@ -110,21 +110,23 @@ def bezier_curve(
 
         options["ghost"] = ghost_mesh(basis.reference, topology,
                                       target_vertices=options.get("ghost_vertices", DEFAULT_GHOST_VERTICES))
-    t = np.arange(shapes) / (shapes - 1)
+    # The curve's ends are the first and last control shapes: only the inner parameters are solved.
+    t = np.arange(1, shapes - 1) / (shapes - 1)
+    if not len(t):
+        return BezierResult(controls[[0, -1]].copy(), 0, True, basis.dim)
     K = len(controls)
     first = geodesics(controls[:-1], controls[1:], topology=topology, shapes=M, basis=basis, material=material, **options)
     count, converged = K - 1, bool(first.converged.all())
-    # points[a, j]: level point a at parameter t_j, (K - 1, N, n, 3).
-    points = np.stack([_at(np.repeat(first.points[a][None], shapes, axis=0), t) for a in range(K - 1)])
+    # points[a, j]: level point a at parameter t_j, (K - 1, N - 2, n, 3).
+    points = np.stack([_at(np.repeat(first.points[a][None], len(t), axis=0), t) for a in range(K - 1)])
     for level in range(2, K):
         a = len(points) - 1
-        # One geodesic per pair of successive points and per t: a * N geodesics in one batch.
+        # One geodesic per pair of successive points and per t: a * (N - 2) geodesics in one batch.
         starts = points[:-1].reshape((-1,) + points.shape[2:])
         ends = points[1:].reshape((-1,) + points.shape[2:])
         result = geodesics(starts, ends, topology=topology, shapes=M, basis=basis, material=material, **options)
         count += len(starts)
         converged &= bool(result.converged.all())
-        points = _at(result.points, np.tile(t, a)).reshape((a, shapes) + points.shape[2:])
-    curve = points[0].copy()
-    curve[0], curve[-1] = controls[0], controls[-1]
+        points = _at(result.points, np.tile(t, a)).reshape((a, len(t)) + points.shape[2:])
+    curve = np.concatenate([controls[:1], points[0], controls[-1:]])
     return BezierResult(curve, count, converged, basis.dim)

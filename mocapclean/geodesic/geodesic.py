@@ -450,18 +450,27 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
         if not done.all() and not isinstance(space, CurveSpace):
             # The guarded Jacobian stalls at other minima of |F|^2 on some curves (of a Bezier
-            # level, the finger's 22- and 64-shape levels), where the exact one is nearly
-            # singular: those curves go on with Newton's steps on the exact Jacobian (each a
-            # descent direction of |F|^2) to the end, from the level's start (which converges on
-            # the finger's 22-shape level) and then from where they stalled (the 64-shape level).
-            # A curve keeps whichever state has the smaller residual.
-            for origin in (initial, None):
+            # level, the finger's 22- and 64-shape levels). An asymmetric curve is then solved
+            # again from the level's start through the symmetric geodesic: (4) is minimized (a
+            # descent on the energy, which has no such traps) and its minimizer, about 1e-3 away,
+            # starts the asymmetric solve (one iteration on a Bezier curve that stalled at 3e-5 per
+            # degree of freedom; 20 on the finger's 22- and 64-shape levels, 2.6x faster than
+            # exact Newton steps from the start and the stall, which this replaces). Curves still
+            # stalled go on with Newton's steps on the exact Jacobian (each a descent direction of
+            # |F|^2) from where they stalled. A curve keeps whichever state has the smaller residual.
+            for origin in ((None,) if symmetric else (initial, None)):
                 stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
                 if stalled.size == 0:
                     break
-                start = states[stalled] if origin is None else origin[stalled]
-                rescue = solve_curves(space, start, symmetric=symmetric, tolerance=tolerance, max_iterations=max_iterations,
-                                      definite=False, handover=0.0)
+                if origin is None:
+                    rescue = solve_curves(space, states[stalled], symmetric=symmetric, tolerance=tolerance,
+                                          max_iterations=max_iterations, definite=False, handover=0.0)
+                else:
+                    through = solve_curves(space, origin[stalled], symmetric=True, tolerance=tolerance,
+                                           max_iterations=max_iterations)
+                    iterations += through.iterations
+                    rescue = solve_curves(space, through.states, symmetric=False, tolerance=tolerance,
+                                          max_iterations=max_iterations)
                 # The level's histories go on over all curves; the converged ones' terms stay fixed.
                 kept_energy, kept_ratio = 0.0, 0.0
                 if kept.size:
