@@ -5,7 +5,7 @@ import pytest
 
 from mocapclean.energy import MeshTopology
 from mocapclean.energy import geometry as geo
-from mocapclean.geodesic.geodesic import curve_length, geodesic, refinement_levels, registered_error
+from mocapclean.geodesic.geodesic import curve_length, geodesic, geodesics, refinement_levels, registered_error
 from mocapclean.geodesic.subspace import geodesic_subspace
 from tests.shapes import bend, box_mesh
 
@@ -261,3 +261,23 @@ def test_exact_newton_steps_reach_the_same_geodesic(block, block_geodesics):
     # Measured 3e-9 apart (relative); the geodesic at the default stopping rule is 1.7e-4 away.
     assert np.abs(exact.states - default.states).max() < 1e-7 * np.abs(solved).max()
     assert np.abs(exact.states[0] - solved).max() < 1e-3 * np.abs(solved).max()
+
+
+def test_a_batch_solves_each_curve_as_if_alone(block):
+    # Every decision of the iteration (the blend's masses, chord steps, hand-over, stalls, the
+    # iteration budget) is a curve's own: batching geodesics (a Bezier level) changes none of
+    # them. Measured 3e-10 apart at most (rounding: the Jacobian's chunks depend on the batch);
+    # with the first curve's masses for every blend the others' starts differed, by 6e-3 at the end.
+    _, topology, _ = block
+    V, _ = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 4.0))
+    directions = np.array([[1.0, 0, 0], [0, 1.0, 0], [1.0, 1.0, 0] / np.sqrt(2)])
+    firsts = bend(V, [np.pi / 3, np.pi / 4, np.pi / 6], direction=directions)
+    lasts = bend(V, [0.0, 0.0, 0.0], direction=directions)
+    basis = geodesic_subspace(np.concatenate([firsts, lasts]), topology, size=16)
+    common = dict(topology=topology, shapes=6, basis=basis)
+    together = geodesics(firsts, lasts, **common)
+    assert together.converged.all()
+    alone = [geodesics(firsts[g : g + 1], lasts[g : g + 1], **common) for g in range(3)]
+    assert len({result.steps for result in alone}) > 1  # the curves differ in their iterations
+    for g, result in enumerate(alone):
+        assert np.allclose(result.points[0], together.points[g], rtol=0, atol=1e-8 * np.ptp(V))

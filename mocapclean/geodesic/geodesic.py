@@ -393,18 +393,19 @@ def _blend_refine(states, split, decode, encode, masses):
     A bending motion rotates the shapes: the chord between two of them shrinks the shape in
     between (its membrane far from rest, a residual of the order of 1e4 per degree of freedom on
     the finger), the blend rotates both ends towards each other about their best-fit rotation
-    axis. The blended shapes are projected onto the reduced space (``encode``).
+    axis. The blended shapes are projected onto the reduced space (``encode``). ``masses``
+    ``(G, n)``: each curve's own, for its rigid fits.
     """
     from mocapclean.geodesic.blend import blend_path
 
     G, S = states.shape[0], len(split)
-    points = decode(states.reshape((-1,) + states.shape[2:])).reshape((G, S + 1) + masses.shape + (3,))
+    points = decode(states.reshape((-1,) + states.shape[2:])).reshape((G, S + 1) + masses.shape[1:] + (3,))
     out = []
     for g in range(G):
         parts = []
         for j, m in enumerate(split):
             t = np.arange(m) / m
-            parts.append(blend_path(points[g, j], points[g, j + 1], t, masses))
+            parts.append(blend_path(points[g, j], points[g, j + 1], t, masses[g]))
         parts.append(points[g, -1:])
         inner = encode(np.concatenate(parts))
         inner[0], inner[-1] = states[g, 0], states[g, -1]
@@ -440,7 +441,8 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     else:
         decode = lambda s: basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)  # noqa: E731
         encode = lambda X: (X - basis.reference).reshape(len(X), -1) @ basis.basis  # noqa: E731
-    masses = geo.vertex_masses(decode(states[:1, 0])[0], topology.faces)
+    # Each curve's own (first shape's) masses: a curve's start does not depend on its batch.
+    masses = geo.vertex_masses(decode(states[:, 0]), topology.faces)
     converged = np.ones(len(states), dtype=bool)
     levels, steps, energy_history, residual_history = [], [], [], []
     for split in splits:

@@ -341,24 +341,35 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     done = ratio < tolerance
     energy_history, residual_history = [energy.sum()], [ratio.max()]
-    iterations = _descend(space, states, energy, residual, done, symmetric=symmetric, dofs=dofs, tolerance=tolerance,
-                          max_iterations=max_iterations, definite=definite, handover=handover, energy_history=energy_history,
-                          residual_history=residual_history)
+    # Iterations per curve: every decision below is a curve's own, so a curve's result does not
+    # depend on the other curves of the batch.
+    count = np.zeros(G, dtype=np.int64)
+    _descend(space, states, energy, residual, done, count, symmetric=symmetric, dofs=dofs, tolerance=tolerance,
+             max_iterations=max_iterations, definite=definite, handover=handover, energy_history=energy_history,
+             residual_history=residual_history)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
-    if done.all() or iterations >= max_iterations:
-        return SolveResult(states, done, iterations, np.asarray(energy_history), np.asarray(residual_history))
+    todo = np.flatnonzero(~done & (count < max_iterations))
+    if todo.size == 0:
+        return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history))
     # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
     # approximation changes little there, and a fixed one keeps the Anderson history consistent).
-    solve = _matrix(space, states, symmetric, definite)
+    matrix = _matrix(space, states[todo], symmetric, definite)
+    position = np.full(G, -1)
+    position[todo] = np.arange(todo.size)
+    solve = lambda residual, curves: matrix(residual, position[curves])  # noqa: E731
     x = states[:, 1:-1].reshape(G, -1)
-    f = -solve(residual, np.arange(G)).reshape(G, -1)
+    f = np.zeros_like(x)
+    f[todo] = -solve(residual[todo], todo).reshape(todo.size, -1)
     best_x, best_ratio = x.copy(), ratio.copy()
     dX = np.zeros((G, memory, x.shape[1]))
     dF = np.zeros_like(dX)
     # Curves whose best residual has not halved in _STALL iterations stop (not converged).
-    mark, last, stalled = best_ratio.copy(), np.full(G, iterations), np.zeros(G, dtype=bool)
-    while iterations < max_iterations and not (done | stalled).all():
-        active = np.flatnonzero(~(done | stalled))
+    mark, last, stalled = best_ratio.copy(), count.copy(), np.zeros(G, dtype=bool)
+    stopped = np.ones(G, dtype=bool)
+    stopped[todo] = False
+    slot = 0  # every curve here starts its history now
+    while not stopped.all():
+        active = np.flatnonzero(~stopped)
         # Anderson (type II) over the preconditioned residual: the step mixes the last steps so as
         # to minimize the linearized next residual, a GMRES-like acceleration of x <- x + f.
         A = dF[active]
@@ -381,25 +392,26 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
             ratio_t[bad] = np.einsum("gir,gir->g", r_t[bad], r_t[bad]) / dofs
         f_t = -solve(r_t, active).reshape(len(active), -1)
         x_t = trial[:, 1:-1].reshape(len(active), -1)
-        slot = iterations % memory
         dX[active, slot] = np.where(bad[:, None], 0.0, x_t - x[active])
         dF[active, slot] = np.where(bad[:, None], 0.0, f_t - f[active])
+        slot = (slot + 1) % memory
         states[active], x[active], f[active] = trial, x_t, f_t
         energy[active], residual[active], ratio[active] = e_t, r_t, ratio_t
         better = active[ratio_t < best_ratio[active]]
         best_x[better], best_ratio[better] = x[better], ratio[better]
         done |= ratio < tolerance
-        iterations += 1
+        count[active] += 1
         halved = best_ratio < 0.5 * mark
-        mark[halved], last[halved] = best_ratio[halved], iterations
-        stalled |= iterations - last >= _STALL
+        mark[halved], last[halved] = best_ratio[halved], count[halved]
+        stalled |= count - last >= _STALL
+        stopped |= done | stalled | (count >= max_iterations)
         energy_history.append(energy.sum())
         residual_history.append(ratio.max())
-    return SolveResult(states, done, iterations, np.asarray(energy_history), np.asarray(residual_history))
+    return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history))
 
 
-def _descend(space, states, energy, residual, done, *, symmetric, dofs, tolerance, max_iterations, definite, handover,
-             energy_history, residual_history) -> int:
+def _descend(space, states, energy, residual, done, count, *, symmetric, dofs, tolerance, max_iterations, definite,
+             handover, energy_history, residual_history) -> None:
     """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
 
     Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
@@ -407,21 +419,27 @@ def _descend(space, states, energy, residual, done, *, symmetric, dofs, toleranc
     every iterate, is cut back until the merit decreases: the energy (4) for the symmetric
     residual (a descent direction: the matrix is positive definite), ``|F|^2`` for the asymmetric
     one (a descent direction as far as the matrix approximates the Jacobian of ``F``).
-    Updates ``states``, ``energy``, ``residual`` and ``done`` in place; returns the iterations run.
+    Updates ``states``, ``energy``, ``residual``, ``done`` and the iteration counts ``count`` in place.
     """
-    iterations = 0
-    searching = ~done
+    searching = ~done & (count < max_iterations)
     start = np.einsum("gir,gir->g", residual, residual) / dofs
-    reuse, reused = None, False
-    while iterations < max_iterations and searching.any():
+    # A curve's matrix and its index there, kept for one chord step after a good full step.
+    kept = [None] * len(states)
+    while searching.any():
         active = np.flatnonzero(searching)
         qa = states[active]
         before = np.einsum("gir,gir->g", residual[active], residual[active])
-        if reuse is not None and np.array_equal(reuse[0], active):
-            solve, reused = reuse[1], True
-        else:
-            solve, reused = _matrix(space, qa, symmetric, definite), False
-        direction = solve(-residual[active], np.arange(len(active)))
+        fresh = np.array([kept[c] is None for c in active])
+        direction = np.empty_like(residual[active])
+        matrices = [None] * len(active)
+        if fresh.any():
+            solve = _matrix(space, qa[fresh], symmetric, definite)
+            direction[fresh] = solve(-residual[active[fresh]], np.arange(fresh.sum()))
+            for j, k in zip(np.flatnonzero(fresh), range(fresh.sum())):
+                matrices[j] = (solve, k)
+        for j in np.flatnonzero(~fresh):
+            solve, k = kept[active[j]]
+            direction[j] = solve(-residual[active[j]][None], np.array([k]))[0]
         # Merit: (4), or |F|^2 (whose derivative along a Newton step is -2 |F|^2).
         merit = energy[active] if symmetric else np.einsum("gir,gir->g", residual[active], residual[active])
         slope = np.einsum("gir,gir->g", residual[active], direction) if symmetric else -2.0 * merit
@@ -442,22 +460,22 @@ def _descend(space, states, energy, residual, done, *, symmetric, dofs, toleranc
             states[take], energy[take], residual[take] = trial[ok], e_t[ok], r_t[ok]
             accepted[todo[ok]] = True
             alpha[todo[~ok]] *= 0.5
-        iterations += 1
+        count[active] += 1
         ratio = np.einsum("gir,gir->g", residual, residual) / dofs
         done |= ratio < tolerance
-        # A full step that cut |F|^2 at least 4x: the matrix is still good, use it once more
-        # (a chord step, one evaluation instead of a Jacobian and an evaluation).
+        # A full step that cut |F|^2 at least 4x: the curve's matrix is still good, use it once
+        # more (a chord step, one evaluation instead of a Jacobian and an evaluation).
         after = np.einsum("gir,gir->g", residual[active], residual[active])
-        good = bool(np.all(alpha == 1.0) and np.all(after < _REUSE * before))
-        reuse = (active, solve) if good and not reused else None
+        good = fresh & (alpha == 1.0) & (after < _REUSE * before)
+        for j, c in enumerate(active):
+            kept[c] = matrices[j] if good[j] else None
         # Full steps and a residual well below the level's first show the local model is good:
         # hand over to the accelerated iteration.
         near = (alpha == 1.0) & (ratio[active] < handover * start[active])
         searching[active[near | ~accepted]] = False
-        searching &= ~done
+        searching &= ~done & (count < max_iterations)
         energy_history.append(energy.sum())
         residual_history.append(ratio.max())
-    return iterations
 
 
 def _shift(D: np.ndarray) -> np.ndarray:
