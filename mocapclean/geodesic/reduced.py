@@ -1,4 +1,4 @@
-r"""Curves of shapes in a reduced space: residual and exact Jacobian of the asymmetric flow's fixed point, fast.
+r"""Curves of shapes in a reduced space: both flows' residuals and the exact Jacobian of the asymmetric one, fast.
 
 Shapes are :math:`x = x_\sigma + U q` (``r`` reduced coordinates). Every feature of the Discrete
 Shells energy depends on a shape only through a few *edge vectors* of its element: an edge's
@@ -21,6 +21,15 @@ with :math:`c_{ik} = \sum_j 2 a_k(x_j) (f_k(x_i) - f_k(x_j))` (``a`` the rest sh
   :math:`A_{ik} = \sum_j 2 a_k(x_j)`, ``g_k`` the reduced feature gradient and ``H_k`` the
   reduced feature Hessian at :math:`x_i`;
 * :math:`\partial F_i / \partial q_j = \sum_k g_k(x_i) [2 (f_k(x_i) - f_k(x_j)) \nabla a_k(x_j) - 2 a_k(x_j) g_k(x_j)]^T`.
+
+The symmetric residual (averaging (1)) is the reduced gradient of (4),
+:math:`E = \sum_t \sum_k (a_k(x_t) + a_k(x_{t+1})) (f_k(x_{t+1}) - f_k(x_t))^2`:
+:math:`\sum_k c_{ik} \nabla_q f_k(x_i) + s_{ik} \nabla_q a_k(x_i)` with
+:math:`c_{ik} = 2 (a_k(x_{i-1}) + a_k(x_i)) (f_k(x_i) - f_k(x_{i-1})) - 2 (a_k(x_i) + a_k(x_{i+1})) (f_k(x_{i+1}) - f_k(x_i))`
+and :math:`s_{ik} = (f_k(x_i) - f_k(x_{i-1}))^2 + (f_k(x_{i+1}) - f_k(x_i))^2`; a stiffness
+depends on its divisor (length, area, a hinge's area sum; floored ones through the mean of their
+set) and, for a hinge, on its edge's length. Its Hessian is approximated by ``J + J^T``
+(:mod:`mocapclean.geodesic.newton`).
 
 The reduced Hessians are exact and never form the ``3p x 3p`` element Hessians. With the edge
 vectors affine in ``q``, each ``H_k`` is a sum of outer products of per-element reduced vectors
@@ -261,7 +270,7 @@ def _outer_sum(left: list, right: list) -> np.ndarray:
 
 
 class ReducedCurveSpace:
-    """Curves ``(G, T, r)`` of reduced states on an element set: energy (4), asymmetric residual, exact Jacobian.
+    """Curves ``(G, T, r)`` of reduced states on an element set: energy (4), both residuals, the asymmetric one's exact Jacobian.
 
     Parameters
     ----------
