@@ -40,3 +40,25 @@ def test_cubic_interpolates_the_ends_and_is_smooth():
     # The curve is pulled towards the inner controls but does not reach them (a Bezier curve's hull).
     tip = curve.points[:, :, :2].reshape(5, -1, 2)[:, V[:, 2].argmax()]
     assert np.linalg.norm(tip[2]) > 0.1 and np.linalg.norm(tip[2]) < np.linalg.norm(controls[1, V[:, 2].argmax(), :2])
+
+
+def test_a_stalling_geodesic_converges_through_the_symmetric_one():
+    # One of the 60 second-level geodesics of the benchmark's cubic (452-vertex block, auxiliary
+    # geodesics of 8 shapes): at 8 shapes the guarded iteration stalls at 3e-5 per degree of
+    # freedom after 7 iterations. Through the symmetric geodesic (7 iterations) the asymmetric
+    # solve converges in 3: 17 at that level. Exact Newton steps from the level's start, the
+    # rescue before, stalled at 1.3e-7 after 31 and converged from the stall in 3 more: 41.
+    from mocapclean.geodesic.bezier import _at
+    from mocapclean.geodesic.geodesic import geodesics
+    from mocapclean.geodesic.subspace import geodesic_subspace
+
+    V, F = box_mesh()
+    topology = MeshTopology.from_triangles(F, len(V))
+    directions = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]])
+    controls = bend(V, [np.pi / 3, 0.0, np.pi / 4, np.pi / 3], direction=directions)
+    basis = geodesic_subspace(controls, topology, size=20)
+    first = geodesics(controls[:2], controls[1:3], topology=topology, shapes=8, basis=basis)
+    t = np.array([8 / 31, 8 / 31])
+    ends = _at(first.points, t)
+    result = geodesics(ends[:1], ends[1:], topology=topology, shapes=8, basis=basis)
+    assert result.converged.all() and result.steps[-1] <= 25

@@ -5,9 +5,10 @@ pair of successive points by the point at :math:`t` on the segment between them,
 shape space the segments are discrete geodesics: level one takes the geodesics between successive
 control shapes (computed once for all :math:`t`), every further level the geodesics between the
 previous level's points of the same :math:`t`, so a cubic costs three geodesics once and three per
-inner curve shape (the curve's ends are the first and last control shapes). The point at :math:`t` on a discrete geodesic of ``M`` shapes is its shape
-:math:`t (M - 1)` when that is an integer, otherwise the linear blend of the two nearest shapes
-(an error of the order of the discretization, at most a quarter of a segment's chord deviation).
+inner curve shape (the curve's ends are the first and last control shapes). The point at
+:math:`t` on a discrete geodesic of ``M`` shapes is its shape :math:`t (M - 1)` when that is an
+integer, otherwise the linear blend of the two nearest shapes (an error of the order of the
+discretization, at most a quarter of a segment's chord deviation).
 
 All geodesics of one level are computed together (:func:`~mocapclean.geodesic.geodesic.geodesics`)
 in one reduced space spanned from all control shapes

@@ -454,7 +454,7 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
             # The guarded Jacobian stalls at other minima of |F|^2 on some curves (of a Bezier
             # level, the finger's 22- and 64-shape levels). An asymmetric curve is then solved
             # again from the level's start through the symmetric geodesic: (4) is minimized (a
-            # descent on the energy, which has no such traps) and its minimizer, about 1e-3 away,
+            # descent on the energy, not on |F|^2) and its minimizer, about 1e-3 away,
             # starts the asymmetric solve (one iteration on a Bezier curve that stalled at 3e-5 per
             # degree of freedom; 20 on the finger's 22- and 64-shape levels, 2.6x faster than
             # exact Newton steps from the start and the stall, which this replaces). Curves still
