@@ -218,26 +218,29 @@ class _Kernel:
     def constants(self, threads: int | None = None):
         """Per-element packed symmetric matrices of the reduced Hessians (computed on first use, on ``threads``)."""
         if self._constants is None:
-            rows, cols = np.triu_indices(self.d)  # the packed upper triangle
+            d = self.d
+            rows, cols = np.triu_indices(d)  # the packed upper triangle, as flat indices of d x d
+            upper, lower = rows * d + cols, cols * d + rows
 
             def gram(A, B):  # sym(A^T B) packed, (k, P)
-                G = np.matmul(A.transpose(0, 2, 1), B)
-                return 0.5 * (G[:, rows, cols] + G[:, cols, rows])
+                G = np.matmul(A.transpose(0, 2, 1), B).reshape(len(A), d * d)
+                return G[:, upper] if A is B else 0.5 * (G[:, upper] + G[:, lower])
 
             def cross(A, B):  # sym(A_a x B_b) packed, components first: (3, k, P)
-                A = np.ascontiguousarray(A.transpose(1, 0, 2))
-                B = np.ascontiguousarray(B.transpose(1, 0, 2))
-                one = _cross(A[:, :, rows], B[:, :, cols])
-                two = _cross(A[:, :, cols], B[:, :, rows])
-                out = np.stack([x + y for x, y in zip(one, two)])
-                out *= 0.5
+                out = np.empty((3, len(A), len(upper)))
+                for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+                    # (A_a x B_b)_c = A_a[i] B_b[j] - A_a[j] B_b[i], all pairs (a, b) as outer products
+                    P = np.matmul(A[:, i, :, None], B[:, j, None, :]) - np.matmul(A[:, j, :, None], B[:, i, None, :])
+                    P = P.reshape(len(A), d * d)
+                    out[c] = 0.5 * (P[:, upper] + P[:, lower])
                 return out
 
             D = self.D
-            tasks = [(gram, "edge", "edge"), (gram, "side1", "side1"), (gram, "side2", "side2"), (gram, "side1", "side2"),
-                     (cross, "side1", "side2"), (cross, "hinge", "opposite2"), (cross, "hinge", "opposite3")]
+            # Largest first, so the threads finish together.
+            tasks = [(cross, "hinge", "opposite2"), (cross, "hinge", "opposite3"), (cross, "side1", "side2"),
+                     (gram, "edge", "edge"), (gram, "side1", "side1"), (gram, "side2", "side2"), (gram, "side1", "side2")]
             values = thread_map(lambda task: task[0](D[task[1]], D[task[2]]), tasks, threads=threads)
-            edge, side1, side2, sides, face_cross, hinge2, hinge3 = values
+            hinge2, hinge3, face_cross, edge, side1, side2, sides = values
             self._constants = {
                 "edge_gram": edge,
                 "face_grams": np.stack([side1, side2, 2.0 * sides]),
