@@ -353,6 +353,7 @@ class ReducedCurveSpace:
         return merit, energy, F
 
     def _evaluate(self, states, symmetric):
+        """Energy (4) ``(G,)`` and residual ``(G, T - 2, r)`` of one group of curves."""
         G, T, r = states.shape
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             geometry = self.kernel.geometry(states.reshape(G * T, r))
