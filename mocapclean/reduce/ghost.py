@@ -80,8 +80,10 @@ def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices
     if _sliver_ratio(reference[fine_index], faces) < _SLIVER:
         # Flat regions have zero quadric error for any collapse and can end as slivers (a bent
         # box's ghost: a triangle of 1e-4 times the mean area, on which no geodesic converges):
-        # collapse again with pymeshlab's planar term. Only then: elsewhere it moves the ghost
-        # vertices and changed the demo's result (RMS 0.00413 -> 0.00463).
+        # collapse again with pymeshlab's planar term and a higher quality threshold (0.5: the
+        # bent box's 256-shape geodesic then takes 4, 5, 5, 6, 2 and 0 iterations per level
+        # instead of 7, 21, 14, 6, 6 and 1, 16 s instead of 24). Only then: elsewhere it moves
+        # the ghost vertices and changed the demo's result (RMS 0.00413 -> 0.00463).
         fine_index, coordinates, faces = _collapse(reference, topology, target_vertices, planar=True)
     if (
         fine_index.min() < 0
@@ -123,6 +125,8 @@ def _collapse(reference: np.ndarray, topology: MeshTopology, target_vertices: in
         targetfacenum=max(4, int(round(target_vertices * faces_per_vertex))),
         optimalplacement=False,
         planarquadric=planar,
+        # With the planar term, better-shaped triangles too (pymeshlab's default is 0.3).
+        qualitythr=0.5 if planar else 0.3,
         preservetopology=True,
         preserveboundary=True,
         autoclean=True,
