@@ -125,7 +125,8 @@ def _collapse(reference: np.ndarray, topology: MeshTopology, target_vertices: in
         targetfacenum=max(4, int(round(target_vertices * faces_per_vertex))),
         optimalplacement=False,
         planarquadric=planar,
-        # With the planar term, better-shaped triangles too (pymeshlab's default is 0.3).
+        # With the planar term, a higher quality threshold than pymeshlab's default 0.3: measured
+        # on the bent box (see ghost_mesh), not derived.
         qualitythr=0.5 if planar else 0.3,
         preservetopology=True,
         preserveboundary=True,
