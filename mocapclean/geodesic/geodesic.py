@@ -448,7 +448,7 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     for split in splits:
         initial = _blend_refine(states, split, decode, encode, masses)
         result = solve_curves(space, initial, symmetric=symmetric, tolerance=tolerance, max_iterations=max_iterations)
-        states, done = result.states, result.converged
+        states, done, energy, ratio = result.states, result.converged, result.energy, result.ratio
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
         if not done.all() and not isinstance(space, CurveSpace):
             # The guarded Jacobian stalls at other minima of |F|^2 on some curves (of a Bezier
@@ -474,15 +474,11 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
                     rescue = solve_curves(space, through.states, symmetric=False, tolerance=tolerance,
                                           max_iterations=max_iterations)
                 # The level's histories go on over all curves; the converged ones' terms stay fixed.
-                kept_energy, kept_ratio = 0.0, 0.0
-                if kept.size:
-                    _, energy, residual = space.evaluate(states[kept], symmetric)
-                    kept_energy, kept_ratio = energy.sum(), (residual**2).sum(axis=(1, 2)).max() / residual[0].size
-                _, _, before = space.evaluate(states[stalled], symmetric)
-                _, _, after = space.evaluate(rescue.states, symmetric)
-                better = rescue.converged | ((after**2).sum(axis=(1, 2)) < (before**2).sum(axis=(1, 2)))
-                states, done = states.copy(), done.copy()
-                states[stalled[better]], done[stalled] = rescue.states[better], rescue.converged
+                kept_energy, kept_ratio = energy[kept].sum(), ratio[kept].max(initial=0.0)
+                better = rescue.converged | (rescue.ratio < ratio[stalled])
+                chosen = stalled[better]
+                states[chosen], energy[chosen], ratio[chosen] = rescue.states[better], rescue.energy[better], rescue.ratio[better]
+                done[stalled] = rescue.converged
                 iterations += rescue.iterations
                 energies.append(rescue.energy_history + kept_energy)
                 residuals.append(np.maximum(rescue.residual_history, kept_ratio))

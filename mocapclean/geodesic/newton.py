@@ -289,6 +289,10 @@ class SolveResult:
         Summed energy (4) of the curves on the evaluation mesh before the first iteration and after each.
     residual_history : (s + 1,) float64 array
         Largest ratio over the curves of the squared residual norm to the degrees of freedom.
+    energy : (G,) float64 array
+        Each curve's final energy (4) on the evaluation mesh (NaN for curves without interior shapes).
+    ratio : (G,) float64 array
+        Each curve's final ratio of the squared residual norm to the degrees of freedom.
     """
 
     states: np.ndarray
@@ -296,6 +300,8 @@ class SolveResult:
     iterations: int
     energy_history: np.ndarray
     residual_history: np.ndarray
+    energy: np.ndarray
+    ratio: np.ndarray
 
 
 def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tolerance: float = 1e-8,
@@ -336,7 +342,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     G, T, r = states.shape
     dofs = r * max(T - 2, 1)
     if T <= 2:
-        return SolveResult(states, np.ones(G, dtype=bool), 0, np.zeros(1), np.zeros(1))
+        return SolveResult(states, np.ones(G, dtype=bool), 0, np.zeros(1), np.zeros(1), np.full(G, np.nan), np.zeros(G))
     _, energy, residual = space.evaluate(states, symmetric)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     done = ratio < tolerance
@@ -350,7 +356,8 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     todo = np.flatnonzero(~done & (count < max_iterations))
     if todo.size == 0:
-        return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history))
+        return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy,
+                           ratio)
     # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
     # approximation changes little there, and a fixed one keeps the Anderson history consistent).
     matrix = _matrix(space, states[todo], symmetric, definite)
@@ -407,7 +414,8 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         stopped |= done | stalled | (count >= max_iterations)
         energy_history.append(energy.sum())
         residual_history.append(ratio.max())
-    return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history))
+    return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy,
+                       ratio)
 
 
 def _descend(space, states, energy, residual, done, count, *, symmetric, dofs, tolerance, max_iterations, definite,
@@ -437,9 +445,15 @@ def _descend(space, states, energy, residual, done, count, *, symmetric, dofs, t
             direction[fresh] = solve(-residual[active[fresh]], np.arange(fresh.sum()))
             for j, k in zip(np.flatnonzero(fresh), range(fresh.sum())):
                 matrices[j] = (solve, k)
+        # Chord steps: one solve per kept matrix, for all its curves.
+        chords = {}
         for j in np.flatnonzero(~fresh):
             solve, k = kept[active[j]]
-            direction[j] = solve(-residual[active[j]][None], np.array([k]))[0]
+            _, js, ks = chords.setdefault(id(solve), (solve, [], []))
+            js.append(j)
+            ks.append(k)
+        for solve, js, ks in chords.values():
+            direction[js] = solve(-residual[active[js]], np.array(ks))
         # Merit: (4), or |F|^2 (whose derivative along a Newton step is -2 |F|^2).
         merit = energy[active] if symmetric else np.einsum("gir,gir->g", residual[active], residual[active])
         slope = np.einsum("gir,gir->g", residual[active], direction) if symmetric else -2.0 * merit
