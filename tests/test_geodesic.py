@@ -44,6 +44,28 @@ def test_subspace_is_orthonormal_and_holds_both_ends(block):
     assert basis.sources[0] == "span" and "linearized" in basis.sources and "krylov" in basis.sources
 
 
+@pytest.mark.parametrize("averaging", ["asymmetric", "symmetric"])
+@pytest.mark.parametrize("end", [0, 1])
+def test_subspace_holds_the_interpolation_where_it_leaves_each_end(block, averaging, end):
+    # The linearized deformations are the derivatives of the elastic interpolation of the two
+    # poses at its ends (von Tycowicz et al. 2015): its first step from either end lies in the
+    # span (modulo the rigid motion the average leaves free). Measured 1.3e-5 and 1.6e-5 with 5
+    # vectors at t = 1e-4 (O(t)); 0.22 and 0.18 for H_0^{-1} d2 E(x_0, x_1), the force of the
+    # deformation to the other pose answered linearly, which left the geodesic 2.1% long.
+    from mocapclean.flow.averaging import elastic_average
+    from mocapclean.geodesic.subspace import _rigid_modes
+
+    poses, topology, F = block
+    basis = geodesic_subspace(poses, topology, size=5, averaging=averaging)
+    assert basis.sources.count("linearized") == 2
+    t = 1e-4
+    weights = np.array([1.0 - t, t])[:: 1 if end == 0 else -1]
+    step = (elastic_average(poses, weights, topology=topology, averaging=averaging, tolerance=1e-20) - poses[end]).ravel()
+    rigid = _rigid_modes(poses[end], geo.vertex_masses(poses[end], F))
+    span, _ = np.linalg.qr(np.hstack([basis.basis, rigid]))
+    assert np.linalg.norm(step - span @ (span.T @ step)) < 1e-3 * np.linalg.norm(step)
+
+
 def test_rigid_copy_has_zero_energy(block):
     poses, topology, _ = block
     moved = poses[0] @ _rotation([1.0, 2.0, 0.5], 1.2).T + [0.3, -2.0, 1.0]
@@ -57,14 +79,16 @@ def test_rigid_copy_has_zero_energy(block):
 @pytest.fixture(scope="module")
 def block_geodesics(block):
     poses, topology, _ = block
-    basis = geodesic_subspace(poses, topology, size=14)
     # insert=3: one level of 5 shapes (the default, 2, refines 3 -> 5).
-    common = dict(topology=topology, shapes=5, basis=basis, insert=3)
+    common = dict(topology=topology, shapes=5, insert=3)
+    bases = {averaging: geodesic_subspace(poses, topology, size=14, averaging=averaging)
+             for averaging in ("asymmetric", "symmetric")}
     return {
-        "asymmetric": geodesic(poses[0], poses[1], averaging="asymmetric", **common),
-        "symmetric": geodesic(poses[0], poses[1], averaging="symmetric", **common),
-        "full": geodesic(poses[0], poses[1], averaging="asymmetric", full_order=True, topology=topology, shapes=5, insert=3),
-        "flow": geodesic(poses[0], poses[1], averaging="asymmetric", method="flow", **common),
+        "asymmetric": geodesic(poses[0], poses[1], averaging="asymmetric", basis=bases["asymmetric"], **common),
+        "symmetric": geodesic(poses[0], poses[1], averaging="symmetric", basis=bases["symmetric"], **common),
+        "full": geodesic(poses[0], poses[1], averaging="asymmetric", full_order=True, **common),
+        "full symmetric": geodesic(poses[0], poses[1], averaging="symmetric", full_order=True, **common),
+        "flow": geodesic(poses[0], poses[1], averaging="asymmetric", method="flow", basis=bases["asymmetric"], **common),
     }
 
 
@@ -139,21 +163,24 @@ def test_symmetric_and_asymmetric_geodesics_agree(block, block_geodesics):
     _, _, F = block
     a, s = block_geodesics["asymmetric"].points[0], block_geodesics["symmetric"].points[0]
     masses = geo.vertex_masses(s[0], F)
-    # Measured 2.9e-3 on this coarse 58-vertex block bent by 60 degrees, and the same at full
-    # order with the residual at 1e-12 (3.0e-3 for 5 shapes, 3.2e-3 for 9): the two definitions
-    # differ that much here, it is no convergence error (Table 2: 5.2e-5 on the paper's finer block).
+    # Measured 3.0e-3 on this coarse 58-vertex block bent by 60 degrees, as at full order (3.0e-3
+    # for 5 shapes, 3.2e-3 for 9, with the residual at 1e-12): the two definitions differ that much
+    # here, it is no convergence or reduction error (Table 2: 5.2e-5 on the paper's finer block).
     assert registered_error(a, s, masses) < 5e-3
+    full = registered_error(block_geodesics["full"].points[0], block_geodesics["full symmetric"].points[0], masses)
+    assert abs(registered_error(a, s, masses) - full) < 0.1 * full
 
 
 def test_symmetric_geodesic_is_a_critical_point_of_the_energy():
     # 9 shapes on a 66-vertex block: the "second difference times metric" preconditioner that the
-    # symmetric iteration had before stalled here after 64 iterations (J + J^T: 19).
+    # symmetric iteration had before stalled here after 64 iterations (J + J^T: 19 iterations
+    # with the earlier linearized deformations, 9 with those of (1)).
     from mocapclean.geodesic.newton import CurveSpace
 
     V, F = box_mesh(segments=(2, 2, 7), size=(1.0, 1.0, 4.0))
     poses = bend(V, [np.pi / 3, 0.0], direction=0)
     topology = MeshTopology.from_triangles(F, len(V))
-    basis = geodesic_subspace(poses, topology, size=14)
+    basis = geodesic_subspace(poses, topology, size=14, averaging="symmetric")
     result = geodesic(poses[0], poses[1], topology=topology, shapes=9, basis=basis, averaging="symmetric")
     assert result.converged.all() and sum(result.steps) <= 30
     # The general evaluation agrees: the reduced gradient of (4) is at the stopping rule.
@@ -165,7 +192,7 @@ def test_symmetric_geodesic_is_a_critical_point_of_the_energy():
 
 def test_symmetric_and_asymmetric_geodesics_approach_each_other_on_finer_meshes(block, block_geodesics):
     # A discretization difference shrinks as the mesh is refined. Measured on this block bent by
-    # 60 degrees, 5 shapes, 14 vectors: 2.9e-3 (58 vertices), 2.2e-3 (128), 1.8e-3 (226), 1.45e-3
+    # 60 degrees, 5 shapes, 14 vectors: 3.0e-3 (58 vertices), 2.3e-3 (128), 1.9e-3 (226), 1.5e-3
     # (506): slowly, far from Table 2's 1.4e-5 to 5.2e-5 (see the README).
     _, _, F = block
     coarse = registered_error(block_geodesics["asymmetric"].points[0], block_geodesics["symmetric"].points[0],
@@ -173,20 +200,24 @@ def test_symmetric_and_asymmetric_geodesics_approach_each_other_on_finer_meshes(
     V, F = box_mesh(segments=(3, 3, 9), size=(1.0, 1.0, 4.0))
     poses = bend(V, [np.pi / 3, 0.0], direction=0)
     topology = MeshTopology.from_triangles(F, len(V))
-    common = dict(topology=topology, shapes=5, basis=geodesic_subspace(poses, topology, size=14))
-    a = geodesic(poses[0], poses[1], averaging="asymmetric", **common)
-    s = geodesic(poses[0], poses[1], averaging="symmetric", **common)
+    a, s = (geodesic(poses[0], poses[1], averaging=averaging, topology=topology, shapes=5,
+                     basis=geodesic_subspace(poses, topology, size=14, averaging=averaging))
+            for averaging in ("asymmetric", "symmetric"))
     assert a.converged.all() and s.converged.all()
     fine = registered_error(a.points[0], s.points[0], geo.vertex_masses(s.points[0, 0], F))
     assert fine < 0.85 * coarse
 
 
-def test_reduced_and_full_order_lengths_agree(block_geodesics):
-    reduced, full = block_geodesics["asymmetric"].length[0], block_geodesics["full"].length[0]
-    # Measured 2.1% with 14 vectors on this coarse block, at any tolerance: the subspace limits it
-    # (1.3% with 20 vectors, 1.1% with 25, where the Krylov chains become dependent; the paper:
-    # below 0.1% on the finger).
-    assert abs(reduced - full) < 3e-2 * full
+@pytest.mark.parametrize("averaging", ["asymmetric", "symmetric"])
+def test_reduced_and_full_order_geodesics_agree(block, block_geodesics, averaging):
+    _, _, F = block
+    reduced = block_geodesics[averaging]
+    full = block_geodesics["full" if averaging == "asymmetric" else "full symmetric"]
+    # The issue's bar (the paper's on the finger): lengths within 0.1%. Measured 2.9e-5 (10) and
+    # 8.9e-6 (1) with 14 vectors; and 4.8e-5 and 3.9e-5 relative L2 after registration.
+    assert full.converged.all() and reduced.converged.all()
+    assert abs(reduced.length[0] - full.length[0]) < 1e-3 * full.length[0]
+    assert registered_error(reduced.points[0], full.points[0], geo.vertex_masses(full.points[0, 0], F)) < 2e-4
 
 
 def test_bad_input_is_refused(block):
@@ -254,13 +285,19 @@ def test_exact_newton_steps_reach_the_same_geodesic(block, block_geodesics):
     solved = (block_geodesics["asymmetric"].points[0] - basis.reference).reshape(5, -1) @ basis.basis
     t = np.linspace(0.0, 1.0, 5)[:, None]
     chord = (1.0 - t) * solved[0] + t * solved[-1]
-    # A tight stopping rule: the near-rigid directions are soft, so 1e-8 leaves 1e-4 in the states.
-    default = solve_curves(space, chord[None], symmetric=False, tolerance=1e-16)
+    default = solve_curves(space, chord[None], symmetric=False, tolerance=1e-8)
     exact = solve_curves(space, chord[None], symmetric=False, tolerance=1e-16, definite=False, handover=0.0)
     assert default.converged.all() and exact.converged.all()
-    # Measured 3e-9 apart (relative); the geodesic at the default stopping rule is 1.7e-4 away.
-    assert np.abs(exact.states - default.states).max() < 1e-7 * np.abs(solved).max()
-    assert np.abs(exact.states[0] - solved).max() < 1e-3 * np.abs(solved).max()
+    # (10) is blind to a rigid motion of the averaged shape, so near-rigid directions of the
+    # reduced space are soft and the stopping rule leaves up to 0.5 degrees of rotation in the
+    # states (a full-order geodesic is 1.6 degrees away): compare the shapes after registration.
+    # Measured 1.1e-5 (default) and 4.5e-6 (the geodesic of the fixture).
+    def shapes(states):
+        return basis.reference + (states @ basis.basis.T).reshape(len(states), -1, 3)
+
+    masses = geo.vertex_masses(poses[0], topology.faces)
+    assert registered_error(shapes(default.states[0]), shapes(exact.states[0]), masses) < 5e-5
+    assert registered_error(block_geodesics["asymmetric"].points[0], shapes(exact.states[0]), masses) < 5e-5
 
 
 def test_a_batch_solves_each_curve_as_if_alone(block):

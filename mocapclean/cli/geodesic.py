@@ -176,7 +176,8 @@ def run(config: GeodesicConfig):
     from mocapclean.geodesic.subspace import geodesic_subspace
 
     topology = topology_of(polygons, len(first))
-    basis = None if config.full_order else geodesic_subspace(np.stack([first, last]), topology, size=config.basis_size)
+    basis = None if config.full_order else geodesic_subspace(np.stack([first, last]), topology, size=config.basis_size,
+                                                                averaging=config.averaging)
     result = geodesic(first, last, topology=topology, shapes=config.shapes, basis=basis, full_order=config.full_order,
                       method=config.method, averaging=config.averaging, insert=config.insert, energy=config.energy,
                       ghost_vertices=config.ghost_vertices)

@@ -103,7 +103,8 @@ def bezier_curve(
     M = shapes if auxiliary_shapes is None else int(auxiliary_shapes)
     if M < 2:
         raise InputError(f"auxiliary geodesics need at least 2 shapes, got {M}")
-    basis = geodesic_subspace(controls, topology, size=size, material=material)
+    basis = geodesic_subspace(controls, topology, size=size, averaging=options.get("averaging", "asymmetric"),
+                              material=material)
     # One ghost mesh (when the solves use one) for all levels.
     options["energy"] = resolved_energy(options.get("energy", "auto"), topology.n_vertices)
     if options["energy"] == "ghost" and not options.get("full_order", False):

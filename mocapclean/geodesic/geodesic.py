@@ -343,7 +343,7 @@ def geodesics(
             raise InputError("several geodesics need a shared basis that holds all their end shapes")
         from mocapclean.geodesic.subspace import geodesic_subspace
 
-        basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, material=material)
+        basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, averaging=averaging, material=material)
     if full_order:
         states = np.stack([firsts, lasts], axis=1).reshape(G, 2, -1)
         decode = lambda s: s.reshape(len(s), n, 3)  # noqa: E731 - states are the flattened coordinates

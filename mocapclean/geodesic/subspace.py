@@ -10,11 +10,20 @@ Every shape of the geodesic from :math:`x_0` to :math:`x_1` varies in the affine
    With :math:`v_0` they span every intermediate rotation about that axis (:math:`R_\varphi y = y +
    \sin\varphi\, K y + (1 - \cos\varphi) K^2 y` and :math:`K^2 y` is in the span of :math:`v_0, Ky`),
    so a rigid motion between the poses is reachable at zero energy; the chord alone shrinks the shape;
-3. the two linearized deformations: :math:`H_0 v_1 = \partial_2 E(x_0, x_1)` and
-   :math:`H_1 v_2 = \partial_2 E(x_1, x_0)`, with :math:`H_a = \partial_2\partial_2 E(x_a, x_a)` the
-   Hessian at the rest shape. :math:`v_1` is the displacement whose *linear* elastic force at
-   :math:`x_0` equals the nonlinear force of the deformation to :math:`x_1` (and :math:`v_2` the same
-   from :math:`x_1`); they differ from :math:`\pm v_0` where the deformation is nonlinear;
+3. the two linearized deformations, the derivatives at its ends of the elastic interpolation of
+   the two shapes (von Tycowicz et al. 2015), with the averaging that the geodesic uses. For (10),
+   :math:`y(t) = \operatorname{argmin}_y (1 - t) E(x_0, y) + t E(x_1, y)`; differentiating
+   :math:`(1 - t)\, \partial_2 E(x_0, y) + t\, \partial_2 E(x_1, y) = 0` at :math:`t = 0` gives
+   :math:`H_0 y'(0) = -\partial_2 E(x_1, x_0)`, so :math:`H_0 v_1 = \partial_2 E(x_1, x_0)` (the force at
+   :math:`x_0` of the material at rest in :math:`x_1`) and :math:`H_1 v_2 = \partial_2 E(x_0, x_1)`, with
+   :math:`H_a = \partial_2\partial_2 E(x_a, x_a)` the Hessian at the rest shape. For (1), whose
+   objective also holds :math:`E(y, x_j)`, the right-hand side gains the force on the rest shape,
+   :math:`H_0 v_1 = \partial_2 E(x_1, x_0) + \partial_1 E(x_0, x_1)` (the Hessian doubles:
+   :math:`\partial_1\partial_1 E(x, x) = \partial_2\partial_2 E(x, x)`). These are the directions in which
+   the curve leaves its ends, bending included. Measured on a bent 58-vertex block, 14 vectors:
+   the reduced geodesic's length is within 3e-5 of the full-order one for (10) and 9e-6 for (1).
+   The force of the deformation to the other shape answered linearly, :math:`H_0^{-1}
+   \partial_2 E(x_0, x_1)`, misses the bending: 2.1% (1.1% with 25 vectors);
 4. Krylov vectors :math:`(H_a^{-1} M)^k v_{1,2}`, alternating between the two chains, until the basis
    has ``size`` columns. :math:`M` is the lumped (barycentric) mass matrix of the rest shape.
    :math:`H^{-1} M` is the inverse iteration of the generalized eigenproblem :math:`H u = \lambda M u`:
@@ -35,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocapclean.energy import (DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets, shells_gradient,
-                               targets_hessian)
+                               shells_rest_gradient, targets_hessian)
 from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
 from mocapclean.parallel import thread_map
@@ -180,6 +189,7 @@ def geodesic_subspace(
     topology: MeshTopology,
     *,
     size: int = 14,
+    averaging: str = "asymmetric",
     material: ShellsMaterial = DEFAULT_MATERIAL,
 ) -> GeodesicSubspace:
     """The reduced space of the geodesics between successive shapes (see the module docstring).
@@ -196,6 +206,8 @@ def geodesic_subspace(
     size : int
         Number of basis vectors (at least 1); fewer when the shapes leave too few independent
         directions (e.g. a rigid copy: the span and rotation vectors only).
+    averaging : {'asymmetric', 'symmetric'}
+        The averaging, (10) or (1), whose interpolation gives the linearized deformations.
     material : ShellsMaterial, optional
 
     Returns
@@ -210,6 +222,8 @@ def geodesic_subspace(
         raise InputError("shapes contain NaN or infinite coordinates")
     if size < 1:
         raise InputError(f"the subspace needs at least 1 vector, got {size}")
+    if averaging not in ("asymmetric", "symmetric"):
+        raise InputError(f"averaging must be 'asymmetric' or 'symmetric', got {averaging!r}")
     elements = topology.elements
     K = len(shapes)
     masses = geo.vertex_masses(shapes, topology.faces)
@@ -229,11 +243,14 @@ def geodesic_subspace(
         operators = dict(zip(used, thread_map(lambda a: _RestOperator(_rest_hessian(shapes[a], elements, material), shapes[a],
                                                                      masses[a]), used)))
         pairs = np.flatnonzero(moving)
-        # d2 E(x_a, x_b) for rest a and deformed b, both ways for every moving pair.
-        rest = np.concatenate([shapes[pairs], shapes[pairs + 1]])
-        deformed = np.concatenate([shapes[pairs + 1], shapes[pairs]])
-        forces = shells_gradient(rest, deformed, elements, material).reshape(len(rest), -1)
-        # v solves H_a v = d2 E(x_a, x_b): the rest shape's Hessian, the deformation's force.
+        # d2 E(x_b, x_a): the force at x_a of the material at rest in x_b, both ways for every moving pair.
+        at = np.concatenate([shapes[pairs], shapes[pairs + 1]])
+        other = np.concatenate([shapes[pairs + 1], shapes[pairs]])
+        forces = shells_gradient(other, at, elements, material)
+        if averaging == "symmetric":
+            forces = forces + shells_rest_gradient(at[:, None], other[:, None], elements, material)[:, 0]
+        forces = forces.reshape(len(at), -1)
+        # v solves H_a v = force: the interpolation's derivative where it leaves x_a.
         chain_ops = [operators[a] for a in np.concatenate([pairs, pairs + 1])]
         chains = [op.solve(f) for op, f in zip(chain_ops, forces)]
         basis, kept = _extend(basis, kept, chains, ["linearized"] * len(chains))
