@@ -116,6 +116,17 @@ def test_newton_iteration_computes_the_limit_of_the_flow(block, block_geodesics)
     assert sum(newton.steps) <= 8 and sum(newton.steps) < sum(flow.steps)
 
 
+def test_three_shapes_are_the_elastic_average_of_the_ends(block):
+    # One interior shape: Newton's steps descend its averaging energy (10) to the flow's fixed
+    # point, the reduced average of the two ends.
+    poses, topology, F = block
+    basis = geodesic_subspace(poses, topology, size=14)
+    newton = geodesic(poses[0], poses[1], topology=topology, shapes=3, basis=basis)
+    flow = geodesic(poses[0], poses[1], topology=topology, shapes=3, basis=basis, method="flow")
+    assert newton.converged.all() and flow.converged.all()
+    assert registered_error(newton.points[0], flow.points[0], geo.vertex_masses(flow.points[0, 0], F)) < 1e-5
+
+
 def test_jacobian_of_the_asymmetric_residual_matches_finite_differences(block, block_geodesics):
     from mocapclean.geodesic.newton import CurveSpace
 

@@ -76,6 +76,30 @@ def test_symmetric_residual_is_the_gradient_of_the_energy(curves):
     assert np.abs(numeric - gradient).max() < 1e-7 * np.abs(gradient).max()
 
 
+@pytest.mark.parametrize("space", ["fast", "general"])
+def test_one_interior_shape_has_its_averaging_energy_as_the_merit(block, curves, space):
+    # With one interior shape the asymmetric residual is the gradient of that shape's averaging
+    # energy E(x_0, x_1) + E(x_2, x_1), which the line search then descends (a curve-wide |F|^2 has
+    # other minima: the finger's 3-shape geodesic stalled there).
+    from mocapclean.energy import shells_energy
+
+    poses, topology, basis = block
+    q = curves[0][:, [0, 1, 3]]
+    evaluation = curves[1] if space == "fast" else curves[2]
+    merit, _, F = evaluation.evaluate(q, False)
+    X = curves[2].positions(q)
+    expected = (shells_energy(X[:, 0], X[:, 1], topology.elements) + shells_energy(X[:, 2], X[:, 1], topology.elements))
+    assert np.allclose(merit, expected, rtol=1e-12)
+    eps = 1e-6
+    numeric = np.zeros(basis.dim)
+    for a in range(basis.dim):
+        plus, minus = q[:1].copy(), q[:1].copy()
+        plus[0, 1, a] += eps
+        minus[0, 1, a] -= eps
+        numeric[a] = (evaluation.evaluate(plus, False)[0][0] - evaluation.evaluate(minus, False)[0][0]) / (2 * eps)
+    assert np.abs(numeric - F[0, 0]).max() < 1e-7 * np.abs(F[0, 0]).max()
+
+
 def test_jacobian_is_exact(curves):
     q, fast, _ = curves
     diagonal, lower, upper = fast.jacobian(q, definite=False)

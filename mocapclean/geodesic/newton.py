@@ -16,7 +16,8 @@ equations, one per averaging of the flow:
   (4) safeguards each step;
 * asymmetric (10): :math:`F_i = U^T [\partial_2 E(x_{i-1}, x_i) + \partial_2 E(x_{i+1}, x_i)]`,
   whose zeros are that flow's fixed points (not minimizers of anything); the line search
-  backtracks on the merit :math:`|F|^2`.
+  backtracks on the merit :math:`|F|^2` (with one interior shape on its averaging energy, whose
+  gradient ``F`` then is).
 
 Jacobians. For the asymmetric residual ``F`` the block-tridiagonal Jacobian is computed in the
 reduced coordinates, per element (:meth:`CurveSpace.jacobian`): exact off-diagonal blocks (they
@@ -31,7 +32,9 @@ and the two agree to first order in :math:`x_i - x_j` (:math:`\partial_1 E(x, y)
 E(x, y)` to that order, and :math:`\partial_2\partial_2 E(x, x) = \partial_1\partial_1 E(x, x)`).
 On the finger this takes 34 iterations instead of the 70 of a "second difference times metric"
 matrix, which misses the rotation between neighbours. A Levenberg-Marquardt shift of the
-diagonal blocks removes (near) null directions. At full order that metric matrix (Gauss-Newton
+diagonal blocks, adapted per curve (less after a full step, more after a cut one), keeps the
+steps out of the reduced space's flat directions. With one interior shape the asymmetric
+residual is the gradient of that shape's averaging energy, which its line search then descends. At full order that metric matrix (Gauss-Newton
 Hessians :math:`\partial_2\partial_2 E(x_s, x_s)` of the segments, times second differences) is
 assembled sparse and factorized by LU.
 
@@ -67,6 +70,17 @@ HANDOVER = 1e-2
 
 #: Accelerated iterations without halving a curve's best residual after which it stops, unconverged.
 _STALL = 6
+
+#: An accelerated iteration whose best residual has not dropped _REFRESH_GAIN times in _REFRESH
+#: iterations builds a new matrix at its best state (before it would stall).
+_REFRESH, _REFRESH_GAIN = 4, 1e-2
+
+#: Levenberg-Marquardt damping of a curve's preconditioner, relative to its mean diagonal entry:
+#: the first, and the range in which each descent step adapts it (halved after a full step, tripled
+#: after a cut one). Measured: a fixed 1e-10 of the largest entry let the iteration chase the reduced
+#: space's flat directions (the Bezier curve: 45 s, not converged); 1e-5 of the largest, fixed,
+#: stalled the finger's geodesics, 1e-6 the Bezier curve.
+_DAMPING_START, _DAMPING = 1e-5, (1e-10, 1e-2)
 
 #: A descent step that cuts ``|F|^2`` below this fraction keeps its matrix for one more (chord) step.
 _REUSE = 0.25
@@ -161,7 +175,9 @@ class CurveSpace:
         Returns
         -------
         merit : (G,) float64 array
-            The energy (4) (symmetric) or the squared residual norm (asymmetric).
+            The energy (4) (symmetric) or the squared residual norm (asymmetric); with one interior
+            shape (``T = 3``) the asymmetric ``F`` is the gradient of that shape's averaging energy
+            ``E(x_0, x_1) + E(x_2, x_1)``, the merit then.
         energy : (G,) float64 array
             The energy (4) on the evaluation mesh.
         residual : (G, T - 2, r) float64 array
@@ -181,7 +197,12 @@ class CurveSpace:
             pair = np.stack([X[:, :-2], X[:, 2:]], axis=2)  # (G, T - 2, 2, m, 3)
             grad = grad + shells_rest_gradient(interior[:, :, None], pair, self.elements, self.material).sum(2)
         residual = self.project(grad)
-        merit = energy if symmetric else np.einsum("gir,gir->g", residual, residual)
+        if symmetric:
+            merit = energy
+        elif T == 3:
+            merit = targets_energy(interior, self.elements, combined)[:, 0]
+        else:
+            merit = np.einsum("gir,gir->g", residual, residual)
         return merit, energy, residual
 
     # -- approximate Jacobian -------------------------------------------------------------
@@ -343,27 +364,34 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     dofs = r * max(T - 2, 1)
     if T <= 2:
         return SolveResult(states, np.ones(G, dtype=bool), 0, np.zeros(1), np.zeros(1), np.full(G, np.nan), np.zeros(G))
-    _, energy, residual = space.evaluate(states, symmetric)
+    if not symmetric and T == 3:
+        # One interior shape: its average, a minimization. Newton's steps backtracking on its
+        # averaging energy converge where the accelerated iteration, which no merit guards,
+        # wandered and stalled (the finger's 3-shape geodesic: 13 iterations instead of 37 and a
+        # rescue; before the averaging energy was the merit, no convergence in 87).
+        handover = 0.0
+    merit, energy, residual = space.evaluate(states, symmetric)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     done = ratio < tolerance
     energy_history, residual_history = [energy.sum()], [ratio.max()]
     # Iterations per curve: every decision below is a curve's own, so a curve's result does not
     # depend on the other curves of the batch.
     count = np.zeros(G, dtype=np.int64)
-    _descend(space, states, energy, residual, done, count, symmetric=symmetric, dofs=dofs, tolerance=tolerance,
-             max_iterations=max_iterations, definite=definite, handover=handover, energy_history=energy_history,
-             residual_history=residual_history)
+    # Newton's steps on the exact Jacobian (the last rescue) start undamped.
+    damping = np.full(G, _DAMPING_START if definite else _DAMPING[0])
+    stuck = _descend(space, states, merit, energy, residual, done, count, damping, symmetric=symmetric, dofs=dofs,
+                     tolerance=tolerance, max_iterations=max_iterations, definite=definite, handover=handover,
+                     energy_history=energy_history, residual_history=residual_history)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
-    todo = np.flatnonzero(~done & (count < max_iterations))
+    todo = np.flatnonzero(~done & ~stuck & (count < max_iterations))
     if todo.size == 0:
         return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy,
                            ratio)
     # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
     # approximation changes little there, and a fixed one keeps the Anderson history consistent).
-    matrix = _matrix(space, states[todo], symmetric, definite)
-    position = np.full(G, -1)
-    position[todo] = np.arange(todo.size)
-    solve = lambda residual, curves: matrix(residual, position[curves])  # noqa: E731
+    matrices = [None] * G
+    _refresh(matrices, space, states, todo, symmetric, definite, damping)
+    solve = lambda residual, curves: _apply(matrices, residual, curves)  # noqa: E731
     x = states[:, 1:-1].reshape(G, -1)
     f = np.zeros_like(x)
     f[todo] = -solve(residual[todo], todo).reshape(todo.size, -1)
@@ -372,6 +400,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     dF = np.zeros_like(dX)
     # Curves whose best residual has not halved in _STALL iterations stop (not converged).
     mark, last, stalled = best_ratio.copy(), count.copy(), np.zeros(G, dtype=bool)
+    since, since_ratio = count.copy(), best_ratio.copy()
     stopped = np.ones(G, dtype=bool)
     stopped[todo] = False
     slot = 0  # every curve here starts its history now
@@ -412,27 +441,46 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         mark[halved], last[halved] = best_ratio[halved], count[halved]
         stalled |= count - last >= _STALL
         stopped |= done | stalled | (count >= max_iterations)
+        # A curve whose best residual has not dropped _REFRESH_GAIN times in _REFRESH iterations
+        # has left the region where its matrix is good: a new one at its best state, and a new history.
+        fast = best_ratio < _REFRESH_GAIN * since_ratio
+        since_ratio[fast], since[fast] = best_ratio[fast], count[fast]
+        slow = np.flatnonzero(~stopped & (count - since >= _REFRESH))
+        if slow.size:
+            states[slow, 1:-1] = best_x[slow].reshape(len(slow), T - 2, r)
+            _, energy[slow], residual[slow] = space.evaluate(states[slow], symmetric)
+            ratio[slow] = np.einsum("gir,gir->g", residual[slow], residual[slow]) / dofs
+            x[slow] = best_x[slow]
+            _refresh(matrices, space, states, slow, symmetric, definite, damping)
+            f[slow] = -solve(residual[slow], slow).reshape(len(slow), -1)
+            dX[slow], dF[slow] = 0.0, 0.0
+            since_ratio[slow], since[slow] = best_ratio[slow], count[slow]
         energy_history.append(energy.sum())
         residual_history.append(ratio.max())
     return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy,
                        ratio)
 
 
-def _descend(space, states, energy, residual, done, count, *, symmetric, dofs, tolerance, max_iterations, definite,
-             handover, energy_history, residual_history) -> None:
+def _descend(space, states, merit, energy, residual, done, count, damping, *, symmetric, dofs, tolerance, max_iterations,
+             definite, handover, energy_history, residual_history) -> np.ndarray:
     """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
 
     Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
     accelerated iteration can wander; here each step of the approximate Jacobian, recomputed at
-    every iterate, is cut back until the merit decreases: the energy (4) for the symmetric
-    residual (a descent direction: the matrix is positive definite), ``|F|^2`` for the asymmetric
-    one (a descent direction as far as the matrix approximates the Jacobian of ``F``).
-    Updates ``states``, ``energy``, ``residual``, ``done`` and the iteration counts ``count`` in place.
+    every iterate, is cut back until the merit (:meth:`CurveSpace.evaluate`) decreases: a
+    potential whose gradient the residual is (a descent direction: the matrix is positive
+    definite), or ``|F|^2`` for the asymmetric residual of more than one interior shape (a descent
+    direction as far as the matrix approximates the Jacobian of ``F``). Updates ``states``,
+    ``merit``, ``energy``, ``residual``, ``done`` and the iteration counts ``count`` in place;
+    returns the curves that stalled here (their residual did not halve in ``_STALL`` iterations).
     """
+    potential = symmetric or states.shape[1] == 3
     searching = ~done & (count < max_iterations)
     start = np.einsum("gir,gir->g", residual, residual) / dofs
     # A curve's matrix and its index there, kept for one chord step after a good full step.
     kept = [None] * len(states)
+    # Curves whose residual has not halved in _STALL iterations stop searching (the rescue's turn).
+    mark, last, stuck = start.copy(), count.copy(), np.zeros(len(states), dtype=bool)
     while searching.any():
         active = np.flatnonzero(searching)
         qa = states[active]
@@ -441,23 +489,16 @@ def _descend(space, states, energy, residual, done, count, *, symmetric, dofs, t
         direction = np.empty_like(residual[active])
         matrices = [None] * len(active)
         if fresh.any():
-            solve = _matrix(space, qa[fresh], symmetric, definite)
+            solve = _matrix(space, qa[fresh], symmetric, definite, damping[active[fresh]])
             direction[fresh] = solve(-residual[active[fresh]], np.arange(fresh.sum()))
             for j, k in zip(np.flatnonzero(fresh), range(fresh.sum())):
                 matrices[j] = (solve, k)
-        # Chord steps: one solve per kept matrix, for all its curves.
-        chords = {}
-        for j in np.flatnonzero(~fresh):
-            solve, k = kept[active[j]]
-            _, js, ks = chords.setdefault(id(solve), (solve, [], []))
-            js.append(j)
-            ks.append(k)
-        for solve, js, ks in chords.values():
-            direction[js] = solve(-residual[active[js]], np.array(ks))
-        # Merit: (4), or |F|^2 (whose derivative along a Newton step is -2 |F|^2).
-        merit = energy[active] if symmetric else np.einsum("gir,gir->g", residual[active], residual[active])
-        slope = np.einsum("gir,gir->g", residual[active], direction) if symmetric else -2.0 * merit
-        slack = 1e-12 * np.abs(merit)
+        if not fresh.all():
+            # Chord steps: one solve per kept matrix, for all its curves.
+            direction[~fresh] = _apply(kept, -residual[active[~fresh]], active[~fresh])
+        # The derivative of a potential along the direction, or of |F|^2 along a Newton step: -2 |F|^2.
+        slope = np.einsum("gir,gir->g", residual[active], direction) if potential else -2.0 * merit[active]
+        slack = 1e-12 * np.abs(merit[active])
         alpha = np.ones(len(active))
         accepted = np.zeros(len(active), dtype=bool)
         for _ in range(30):
@@ -469,12 +510,14 @@ def _descend(space, states, energy, residual, done, count, *, symmetric, dofs, t
             with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
                 m_t, e_t, r_t = space.evaluate(trial, symmetric)
                 ok = np.isfinite(m_t) & np.isfinite(r_t).all(axis=(1, 2))
-                ok &= m_t <= merit[todo] + 1e-4 * alpha[todo] * np.minimum(slope[todo], 0.0) + slack[todo]
+                ok &= m_t <= merit[active[todo]] + 1e-4 * alpha[todo] * np.minimum(slope[todo], 0.0) + slack[todo]
             take = active[todo[ok]]
-            states[take], energy[take], residual[take] = trial[ok], e_t[ok], r_t[ok]
+            states[take], merit[take], energy[take], residual[take] = trial[ok], m_t[ok], e_t[ok], r_t[ok]
             accepted[todo[ok]] = True
             alpha[todo[~ok]] *= 0.5
         count[active] += 1
+        # Levenberg-Marquardt: less damping after a full step, more after a cut one.
+        damping[active] = np.clip(np.where(alpha == 1.0, damping[active] / 2.0, damping[active] * 3.0), *_DAMPING)
         ratio = np.einsum("gir,gir->g", residual, residual) / dofs
         done |= ratio < tolerance
         # A full step that cut |F|^2 at least 4x: the curve's matrix is still good, use it once
@@ -486,27 +529,59 @@ def _descend(space, states, energy, residual, done, count, *, symmetric, dofs, t
         # Full steps and a residual well below the level's first show the local model is good:
         # hand over to the accelerated iteration.
         near = (alpha == 1.0) & (ratio[active] < handover * start[active])
+        halved = active[ratio[active] < 0.5 * mark[active]]
+        mark[halved], last[halved] = ratio[halved], count[halved]
         searching[active[near | ~accepted]] = False
+        if handover > 0.0:
+            # Stalled before the hand-over: at another minimum of |F|^2, where neither this nor
+            # the accelerated iteration gets on (Newton's steps to the end, handover 0, go on).
+            stuck |= searching & (count - last >= _STALL)
+        searching &= ~stuck
         searching &= ~done & (count < max_iterations)
         energy_history.append(energy.sum())
         residual_history.append(ratio.max())
+    return stuck
 
 
-def _shift(D: np.ndarray) -> np.ndarray:
-    """Levenberg-Marquardt shift of diagonal blocks ``(G, J, r, r)``: relative, plus a per-curve floor for flat directions."""
+def _shift(D: np.ndarray, damping: np.ndarray) -> np.ndarray:
+    """Levenberg-Marquardt shift of diagonal blocks ``(G, J, r, r)``: relative, plus each curve's ``damping`` ``(G,)``
+    times its mean diagonal entry, a floor for flat directions."""
     diagonal = np.einsum("...ii->...i", D)
-    shift = 1e-8 * diagonal + 1e-10 * diagonal.max(axis=(-2, -1), keepdims=True) + np.finfo(float).tiny
+    floor = damping[:, None, None] * diagonal.mean(axis=(-2, -1), keepdims=True)
+    shift = 1e-8 * diagonal + floor + np.finfo(float).tiny
     return D + shift[..., :, None] * np.eye(D.shape[-1])
 
 
-def _matrix(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bool):
-    """The preconditioner of the space: sparse at full order, block tridiagonal reduced."""
+def _refresh(matrices: list, space: CurveSpace, states: np.ndarray, curves: np.ndarray, symmetric: bool, definite: bool,
+             damping: np.ndarray):
+    """Each curve of ``curves`` gets its entry ``(solve, index)`` in ``matrices``: one matrix built at their ``states``."""
+    solve = _matrix(space, states[curves], symmetric, definite, damping[curves])
+    for k, c in enumerate(curves):
+        matrices[c] = (solve, k)
+
+
+def _apply(matrices: list, residual: np.ndarray, curves) -> np.ndarray:
+    """Each curve's matrix of ``matrices`` applied to its residual, one solve per matrix for all of its curves."""
+    out = np.empty_like(residual)
+    groups = {}
+    for j, c in enumerate(curves):
+        solve, k = matrices[c]
+        _, js, ks = groups.setdefault(id(solve), (solve, [], []))
+        js.append(j)
+        ks.append(k)
+    for solve, js, ks in groups.values():
+        out[js] = solve(residual[js], np.array(ks))
+    return out
+
+
+def _matrix(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bool, damping: np.ndarray):
+    """The preconditioner of the space: sparse at full order, block tridiagonal reduced (``damping`` per curve)."""
     if space.full_order:
         return _sparse_preconditioner(space, states, symmetric)
-    return _preconditioner(space, states, symmetric, definite=definite)
+    return _preconditioner(space, states, symmetric, damping, definite=definite)
 
 
-def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bool = True):
+def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, damping: np.ndarray, definite: bool = True):
     """``solve(residual, curves)``: the block-tridiagonal approximate Jacobian at ``states`` ``(G, T, r)`` applied inverse.
 
     The asymmetric residual's Jacobian ``J`` is :meth:`CurveSpace.jacobian`; the symmetric one's
@@ -514,10 +589,10 @@ def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, defi
     """
     diagonal, lower, upper = space.jacobian(states, definite=definite)
     if symmetric:
-        diagonal = _shift(diagonal + np.swapaxes(diagonal, -1, -2))
+        diagonal = _shift(diagonal + np.swapaxes(diagonal, -1, -2), damping)
         coupling = upper[:, :-1] + np.swapaxes(lower[:, 1:], -1, -2)
         return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], coupling[curves], residual)
-    diagonal = _shift(diagonal)
+    diagonal = _shift(diagonal, damping)
     return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], upper[curves, :-1], residual,
                                                             lower=lower[curves, 1:])
 

@@ -313,8 +313,9 @@ class ReducedCurveSpace:
     # -- residual -------------------------------------------------------------------------
 
     def _curve_terms(self, geometry: dict, G: int, T: int, symmetric: bool = False):
-        """Energy (4) per curve, the residual's feature weights ``c`` and (symmetric) stiffness weights of the interior shapes."""
-        energy = np.zeros(G)
+        """Energy (4) per curve, the residual's feature weights ``c`` and (symmetric) stiffness weights of the interior shapes,
+        and (asymmetric) the interior shapes' summed averaging energies ``E(x_{i-1}, x_i) + E(x_{i+1}, x_i)`` per curve."""
+        energy, averaging = np.zeros(G), np.zeros(G)
         weights, stiffness = {}, {}
         for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
             value = geometry[f].reshape(G, T, geometry[f].shape[-1])
@@ -331,14 +332,16 @@ class ReducedCurveSpace:
             else:
                 # c_i = 2 a_{i-1} (f_i - f_{i-1}) - 2 a_{i+1} (f_{i+1} - f_i)
                 c = 2.0 * (stiff[:, :-2] * before - stiff[:, 2:] * after)
+                averaging += (stiff[:, :-2] * before**2 + stiff[:, 2:] * after**2).sum(axis=(1, 2))
             weights[kind] = c.reshape(G * (T - 2), value.shape[-1])
-        return energy, weights, stiffness or None
+        return energy, weights, stiffness or None, averaging
 
     def evaluate(self, states: np.ndarray, symmetric: bool = False):
         """Merit, energy (4) and residual ``(G, T - 2, r)`` of curves ``(G, T, r)``.
 
-        Asymmetric (10): the residual ``F`` and the merit ``|F|^2``; symmetric (1): the reduced
-        gradient of (4) and the merit (4), as :meth:`CurveSpace.evaluate`.
+        Asymmetric (10): the residual ``F`` and the merit ``|F|^2`` (with one interior shape, the
+        averaging energy ``E(x_0, x_1) + E(x_2, x_1)`` whose gradient ``F`` is); symmetric (1): the
+        reduced gradient of (4) and the merit (4), as :meth:`CurveSpace.evaluate`.
         """
         G, T, r = states.shape
         # Many curves: groups of them on threads, each group's temporaries in cache.
@@ -346,20 +349,23 @@ class ReducedCurveSpace:
         if G > per_group:
             parts = thread_map(lambda g: self._evaluate(states[g : g + per_group], symmetric), range(0, G, per_group),
                                threads=self.threads)
-            energy, F = np.concatenate([part[0] for part in parts]), np.concatenate([part[1] for part in parts])
+            energy, F, averaging = (np.concatenate([part[k] for part in parts]) for k in range(3))
         else:
-            energy, F = self._evaluate(states, symmetric)
-        merit = energy.copy() if symmetric else np.einsum("gir,gir->g", F, F)
+            energy, F, averaging = self._evaluate(states, symmetric)
+        if symmetric:
+            merit = energy.copy()
+        else:
+            merit = averaging if T == 3 else np.einsum("gir,gir->g", F, F)
         return merit, energy, F
 
     def _evaluate(self, states, symmetric):
-        """Energy (4) ``(G,)`` and residual ``(G, T - 2, r)`` of one group of curves."""
+        """Energy (4) ``(G,)``, residual ``(G, T - 2, r)`` and summed averaging energies ``(G,)`` of one group of curves."""
         G, T, r = states.shape
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             geometry = self.kernel.geometry(states.reshape(G * T, r))
-            energy, weights, stiffness = self._curve_terms(geometry, G, T, symmetric)
+            energy, weights, stiffness, averaging = self._curve_terms(geometry, G, T, symmetric)
             take = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
-            return energy, self.kernel.forces(geometry, take, weights, stiffness).reshape(G, T - 2, r)
+            return energy, self.kernel.forces(geometry, take, weights, stiffness).reshape(G, T - 2, r), averaging
 
     # -- Jacobian -------------------------------------------------------------------------
 
@@ -381,7 +387,7 @@ class ReducedCurveSpace:
         K = self.metric
         C = K.constants(self.threads)
         geometry = K.geometry(states.reshape(G * T, r))
-        _, weights, _ = self._curve_terms(geometry, G, T)
+        _, weights, _, _ = self._curve_terms(geometry, G, T)
         # The blocks are sums over elements, per curve: tasks of a group of curves and a chunk of
         # elements keep the (k, B, r) temporaries in cache (and many tasks balance the threads).
         most = max(K.counts.values())
