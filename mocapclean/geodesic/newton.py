@@ -76,8 +76,8 @@ _STALL = 6
 _REFRESH, _REFRESH_GAIN = 4, 1e-2
 
 #: Levenberg-Marquardt damping of a curve's preconditioner, relative to its mean diagonal entry:
-#: the first, and the range in which each descent step adapts it (halved after a full step, tripled
-#: after a cut one). Measured: a fixed 1e-10 of the largest entry let the iteration chase the reduced
+#: the first (of the guarded asymmetric iteration), and the range in which each descent step
+#: adapts it (halved after a full step, tripled after a cut one). Measured: a fixed 1e-10 of the largest entry let the iteration chase the reduced
 #: space's flat directions (the Bezier curve: 45 s, not converged); 1e-5 of the largest, fixed,
 #: stalled the finger's geodesics, 1e-6 the Bezier curve.
 _DAMPING_START, _DAMPING = 1e-5, (1e-10, 1e-2)
@@ -377,8 +377,10 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     # Iterations per curve: every decision below is a curve's own, so a curve's result does not
     # depend on the other curves of the batch.
     count = np.zeros(G, dtype=np.int64)
-    # Newton's steps on the exact Jacobian (the last rescue) start undamped.
-    damping = np.full(G, _DAMPING_START if definite else _DAMPING[0])
+    # The guarded asymmetric iteration starts damped; the symmetric one, which descends (4), and
+    # Newton's steps on the exact Jacobian (the last rescue) start undamped (on the finger the
+    # symmetric iteration started damped stalled, at 1e-5, and went astray).
+    damping = np.full(G, _DAMPING_START if definite and not symmetric else _DAMPING[0])
     stuck = _descend(space, states, merit, energy, residual, done, count, damping, symmetric=symmetric, dofs=dofs,
                      tolerance=tolerance, max_iterations=max_iterations, definite=definite, handover=handover,
                      energy_history=energy_history, residual_history=residual_history)
