@@ -42,12 +42,13 @@ def test_cubic_interpolates_the_ends_and_is_smooth():
     assert np.linalg.norm(tip[2]) > 0.1 and np.linalg.norm(tip[2]) < np.linalg.norm(controls[1, V[:, 2].argmax(), :2])
 
 
-def test_a_stalling_geodesic_converges_through_the_symmetric_one():
-    # One of the 60 second-level geodesics of the benchmark's cubic (452-vertex block, auxiliary
-    # geodesics of 8 shapes): at 8 shapes the guarded iteration stalls at 3e-5 per degree of
-    # freedom after 7 iterations. Through the symmetric geodesic (7 iterations) the asymmetric
-    # solve converges in 3: 17 at that level. Exact Newton steps from the level's start, the
-    # rescue before, stalled at 1.3e-7 after 31 and converged from the stall in 3 more: 41.
+def test_the_benchmark_cubic_geodesics_converge_quickly():
+    # The benchmark's cubic (452-vertex block, auxiliary geodesics of 8 shapes, a 20-vector space).
+    # The first level's two geodesics: 2 + 4 iterations with the adaptive Levenberg-Marquardt
+    # damping, 2 + 27 undamped (the steps chase the space's flat directions). One of the 60
+    # second-level geodesics, which the guarded iteration once left stalled at 3e-5 per degree of
+    # freedom (converged through the symmetric geodesic in 17 at that level, 41 with exact Newton
+    # steps): 12 + 10 now, no rescue.
     from mocapclean.geodesic.bezier import _at
     from mocapclean.geodesic.geodesic import geodesics
     from mocapclean.geodesic.subspace import geodesic_subspace
@@ -58,7 +59,8 @@ def test_a_stalling_geodesic_converges_through_the_symmetric_one():
     controls = bend(V, [np.pi / 3, 0.0, np.pi / 4, np.pi / 3], direction=directions)
     basis = geodesic_subspace(controls, topology, size=20)
     first = geodesics(controls[:2], controls[1:3], topology=topology, shapes=8, basis=basis)
+    assert first.converged.all() and sum(first.steps) <= 10
     t = np.array([8 / 31, 8 / 31])
     ends = _at(first.points, t)
     result = geodesics(ends[:1], ends[1:], topology=topology, shapes=8, basis=basis)
-    assert result.converged.all() and result.steps[-1] <= 25
+    assert result.converged.all() and result.steps[-1] <= 15
