@@ -30,6 +30,9 @@ def test_geodesic_from_two_mesh_files(tmp_path):
     assert mesh.n_vertices == len(V) and mesh.times.size == 5
     points = io.read_points(out, mesh.prim)
     assert np.allclose(points[[0, -1]], poses, atol=1e-6)
+    # The in-betweens are placed rigidly so that what the poses share, the box's base, stays put.
+    base = V[:, 2] == V[:, 2].min()
+    assert np.linalg.norm(points[:, base] - poses[0][base], axis=-1).max() < 5e-3
 
 
 def test_geodesic_needs_a_second_pose(tmp_path):

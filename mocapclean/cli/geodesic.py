@@ -186,7 +186,12 @@ def run(config: GeodesicConfig):
                   "basis_size": result.dim, "insert": config.insert, "full_order": config.full_order, "method": config.method,
                   "energy_elements": result.evaluation,
                   "energy": float(result.energy[0]), "length": float(result.length[0]), "converged": bool(result.converged[0])}
-    write(config.output, result.points[0], polygons, provenance=provenance, fps=config.fps,
+    from mocapclean.energy.geometry import vertex_masses
+    from mocapclean.geodesic.placement import placed_inbetweens
+
+    # The averagings leave each in-between's rigid placement free: what the poses share stays put.
+    points = placed_inbetweens(result.points[0], vertex_masses(first, topology.faces))
+    write(config.output, points, polygons, provenance=provenance, fps=config.fps,
           layer=(config.input, prim, config.start, config.end) if config.layer else None)
     click.echo(f"{config.output}: geodesic of {config.shapes} shapes, energy (4) {result.energy[0]:.6g}, "
                f"length {result.length[0]:.6g}, {sum(result.steps)} {'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}")

@@ -1,0 +1,67 @@
+"""Rigid placement of in-betweens: shapes and energy unchanged, shared parts in place, rigid motions uniform."""
+
+import numpy as np
+import pytest
+
+from mocapclean.energy import MeshTopology
+from mocapclean.energy import geometry as geo
+from mocapclean.geodesic.blend import blend_path
+from mocapclean.geodesic.geodesic import curve_length, geodesic, registered_error
+from mocapclean.geodesic.placement import placed_inbetweens
+from mocapclean.geodesic.subspace import geodesic_subspace
+from tests.shapes import bend, box_mesh
+
+
+@pytest.fixture(scope="module")
+def bent():
+    V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 4.0))
+    poses = bend(V, [np.pi / 3, 0.0], direction=0)  # the bottom face stays where it is
+    topology = MeshTopology.from_triangles(F, len(V))
+    result = geodesic(poses[0], poses[1], topology=topology, shapes=7, basis=geodesic_subspace(poses, topology, size=14))
+    assert result.converged.all()
+    return V, F, poses, topology, result.points[0]
+
+
+def test_placement_moves_each_shape_rigidly_and_keeps_the_energy(bent):
+    _, F, poses, topology, raw = bent
+    placed = placed_inbetweens(raw, geo.vertex_masses(poses[0], F))
+    assert np.array_equal(placed[[0, -1]], raw[[0, -1]])
+    assert registered_error(placed, raw, geo.vertex_masses(poses[0], F)) < 1e-12
+    assert np.allclose(curve_length(placed[None], topology)[1], curve_length(raw[None], topology)[1], rtol=1e-12)
+
+
+def test_what_the_poses_share_stays_in_place(bent):
+    # The solver leaves the base swinging (measured 0.085, 0.078, 0.044, 0.077, 0.086 on this
+    # 4-unit block, whose base the poses share exactly); placed, 0.0023 at most (the in-betweens
+    # deform a little there).
+    V, F, poses, _, raw = bent
+    base = V[:, 2] == V[:, 2].min()
+    placed = placed_inbetweens(raw, geo.vertex_masses(poses[0], F))
+    assert np.linalg.norm(raw[:, base] - poses[0][base], axis=-1).max() > 0.02
+    assert np.linalg.norm(placed[:, base] - poses[0][base], axis=-1).max() < 5e-3
+
+
+def test_a_rigid_motion_becomes_a_uniform_rotation(bent):
+    # In-betweens that are rigid copies, whatever their placement, are placed on one rotation at
+    # a uniform rate (about the weighted centroid, moving on a line).
+    from mocapclean.geodesic.subspace import rigid_fit, rotation_vector
+
+    V, F, _, _, _ = bent
+    masses = geo.vertex_masses(V, F)
+    rng = np.random.default_rng(3)
+    last = (V - V.mean(0)) @ _rotation([1.0, 2.0, 0.5], 1.2).T + [0.3, -2.0, 1.0]
+    uniform = blend_path(V, last, np.linspace(0.0, 1.0, 6), masses)
+    wobbly = uniform.copy()
+    for i in range(1, 5):
+        wobbly[i] = uniform[i] @ _rotation(rng.normal(size=3), 0.3).T + rng.normal(size=3)
+    placed = placed_inbetweens(wobbly, masses)
+    assert np.abs(placed - placed_inbetweens(uniform, masses)).max() < 1e-9 * np.ptp(V)
+    R, _ = rigid_fit(placed[:-1], placed[1:], masses)
+    steps = np.array([rotation_vector(r) for r in R])
+    assert np.abs(steps - 1.2 / 5 * np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])).max() < 1e-9
+
+
+def _rotation(axis, angle):
+    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
