@@ -54,3 +54,29 @@ def test_geodesic_on_a_ghost_mesh(tmp_path):
     assert parameters["energy_elements"] == "ghost" and parameters["converged"]
     points = io.read_points(out, io.read_info(out).meshes[0].prim)
     assert points.shape == (5, len(V), 3) and np.allclose(points[[0, -1]], poses, atol=1e-6)
+
+
+def test_bezier_through_four_frames_of_a_cache(tmp_path):
+    # A real USD cache of four poses; the curve is written as a new animated mesh, its ends the
+    # end controls, its shapes placed so that the base the controls share moves little.
+    from mocapclean.io.usd import write_animation
+
+    V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 3.0))
+    directions = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]])
+    controls = bend(V, [0.0, np.pi / 3, np.pi / 3, 0.0], direction=directions)
+    cache = tmp_path / "poses.usda"
+    write_animation(cache, controls, np.full(len(F), 3), F.ravel(), fps=24.0, times=np.array([1.0, 2.0, 3.0, 4.0]),
+                    provenance={"test": True})
+    out = tmp_path / "curve.usda"
+    args = ["bezier", str(cache), "--control", "1,2,3,4", "--shapes", "8", "--auxiliary-shapes", "4", "--basis-size", "12",
+            "-o", str(out)]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    points = io.read_points(out, io.read_info(out).meshes[0].prim)
+    assert points.shape == (8, len(V), 3) and np.allclose(points[[0, -1]], controls[[0, -1]], atol=1e-6)
+    base = V[:, 2] == V[:, 2].min()
+    # Measured 0.048 (0.094 as solved).
+    assert np.linalg.norm(points[:, base] - V[base], axis=-1).max() < 0.07
+    before = cache.read_bytes()
+    refused = CliRunner().invoke(cli, args[:-1] + [str(cache)])  # onto its input
+    assert refused.exit_code != 0 and cache.read_bytes() == before

@@ -102,14 +102,20 @@ def run(config: BezierConfig):
     from mocapclean.geodesic.bezier import bezier_curve
     from mocapclean.geodesic.geodesic import resolved_energy
 
-    result = bezier_curve(controls, topology=topology_of(polygons, controls.shape[1]), shapes=config.shapes,
+    topology = topology_of(polygons, controls.shape[1])
+    result = bezier_curve(controls, topology=topology, shapes=config.shapes,
                           auxiliary_shapes=config.auxiliary_shapes, size=config.basis_size, averaging=config.averaging,
                           energy=config.energy, ghost_vertices=config.ghost_vertices)
     provenance = {"command": "bezier", "input": str(config.input), "controls": list(config.controls), "shapes": config.shapes,
                   "auxiliary_shapes": config.auxiliary_shapes or config.shapes, "averaging": config.averaging,
                   "energy_elements": resolved_energy(config.energy, controls.shape[1]), "basis_size": result.dim,
                   "geodesics": result.geodesics, "converged": result.converged}
-    write(config.output, result.points, polygons, provenance=provenance, fps=config.fps,
+    from mocapclean.energy.geometry import vertex_masses
+    from mocapclean.geodesic.placement import placed_curve
+
+    # The averagings leave each shape's rigid placement free: least kinetic energy, what the controls share weighing most.
+    points = placed_curve(result.points, vertex_masses(controls[0], topology.faces), controls)
+    write(config.output, points, polygons, provenance=provenance, fps=config.fps,
           layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None)
     click.echo(f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "
                f"{result.geodesics} geodesics, reduced dimension {result.dim}")

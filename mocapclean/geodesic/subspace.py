@@ -49,7 +49,7 @@ from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
 from mocapclean.parallel import thread_map
 
-__all__ = ["GeodesicSubspace", "geodesic_subspace", "rigid_fit", "rotation_vector"]
+__all__ = ["GeodesicSubspace", "geodesic_subspace", "nearest_rotation", "rigid_fit", "rotation_vector"]
 
 #: Columns whose residual after orthogonalization is below this fraction of their norm are dropped.
 _DEPENDENT = 1e-8
@@ -96,12 +96,17 @@ def rigid_fit(source: np.ndarray, target: np.ndarray, masses: np.ndarray):
     cs = np.einsum("n,...nc->...c", w, source)
     ct = np.einsum("n,...nc->...c", w, target)
     C = np.einsum("n,...na,...nb->...ab", w, target - ct[..., None, :], source - cs[..., None, :])
+    R = nearest_rotation(C)
+    return R, ct - np.einsum("...ab,...b->...a", R, cs)
+
+
+def nearest_rotation(C: np.ndarray) -> np.ndarray:
+    """The proper rotations ``(..., 3, 3)`` maximizing ``trace(R^T C)`` for covariances ``C`` ``(..., 3, 3)`` (Kabsch)."""
     u, _, vt = np.linalg.svd(C)
     # Flip the last axis where the best orthogonal fit is a reflection.
     sign = np.sign(np.linalg.det(u @ vt))
     u = u * np.concatenate([np.ones(sign.shape + (2,)), sign[..., None]], axis=-1)[..., None, :]
-    R = u @ vt
-    return R, ct - np.einsum("...ab,...b->...a", R, cs)
+    return u @ vt
 
 
 def rotation_vector(R: np.ndarray) -> np.ndarray:
