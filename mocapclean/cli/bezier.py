@@ -1,4 +1,8 @@
-"""``mocapclean bezier``: a Bezier curve in shape space through control poses (de Casteljau with geodesics)."""
+"""``mocapclean bezier``: a Bezier curve in shape space through control poses (de Casteljau with geodesics).
+
+Its shapes are written rigidly placed by least kinetic energy, weighted by how little each vertex
+moves over the controls (:func:`~mocapclean.geodesic.placement.placed_curve`).
+"""
 
 from __future__ import annotations
 

@@ -3,7 +3,9 @@
 Poses come from frames of a USD/Alembic cache (``--from``/``--to``) or from mesh files
 (``.ply``/``.obj``/``.off``, one pose each, same connectivity): ``INPUT`` is the first pose and
 ``--to-file`` the second. The result is a new animated USD mesh, or with ``--layer`` a USD layer
-of the source mesh's points over the frame range ``--from..--to``.
+of the source mesh's points over the frame range ``--from..--to``. The in-betweens are written
+rigidly placed so that what the two poses share stays put
+(:func:`~mocapclean.geodesic.placement.placed_inbetweens`).
 """
 
 from __future__ import annotations
