@@ -109,6 +109,7 @@ class _Kernel:
         self.MT = np.ascontiguousarray(self.M.T)
         self.base = np.concatenate(bases)
         self._constants = None
+        self._last_geometry = None
 
     # -- geometry -------------------------------------------------------------------------
 
@@ -120,7 +121,19 @@ class _Kernel:
                 for name, (start, k) in self.slices.items()}
 
     def geometry(self, q: np.ndarray) -> dict:
-        """Features (lengths, areas, angles), stiffnesses and derivative ingredients of states ``(B, r)``."""
+        """Features (lengths, areas, angles), stiffnesses and derivative ingredients of states ``(B, r)``.
+
+        The last states' geometry is kept: a Jacobian is built at the states just evaluated (an
+        accepted step), and reads it, never writes it.
+        """
+        last = self._last_geometry
+        if last is not None and last[0].shape == q.shape and np.array_equal(last[0], q):
+            return last[1]
+        g = self._geometry(q)
+        self._last_geometry = (np.array(q), g)
+        return g
+
+    def _geometry(self, q: np.ndarray) -> dict:
         m = self.material
         V = self.vectors(q)
         g = {"V": V}
