@@ -34,9 +34,9 @@ On the finger this takes 34 iterations instead of the 70 of a "second difference
 matrix, which misses the rotation between neighbours. A Levenberg-Marquardt shift of the
 diagonal blocks, adapted per curve (less after a full step, more after a cut one), keeps the
 steps out of the reduced space's flat directions. With one interior shape the asymmetric
-residual is the gradient of that shape's averaging energy, which its line search then descends. At full order that metric matrix (Gauss-Newton
-Hessians :math:`\partial_2\partial_2 E(x_s, x_s)` of the segments, times second differences) is
-assembled sparse and factorized by LU.
+residual is the gradient of that shape's averaging energy, which its line search then descends.
+At full order that metric matrix (Gauss-Newton Hessians :math:`\partial_2\partial_2 E(x_s, x_s)`
+of the segments, times second differences) is assembled sparse and factorized by LU.
 
 Jacobians and metrics only precondition: on large meshes they are evaluated on a strided subset
 of at most :data:`METRIC_ELEMENTS` elements of each kind, weighted by the stride, while energies
@@ -77,9 +77,10 @@ _REFRESH, _REFRESH_GAIN = 4, 1e-2
 
 #: Levenberg-Marquardt damping of a curve's preconditioner, relative to its mean diagonal entry:
 #: the first (of the guarded asymmetric iteration), and the range in which each descent step
-#: adapts it (halved after a full step, tripled after a cut one). Measured: a fixed 1e-10 of the largest entry let the iteration chase the reduced
-#: space's flat directions (the Bezier curve: 45 s, not converged); 1e-5 of the largest, fixed,
-#: stalled the finger's geodesics, 1e-6 the Bezier curve.
+#: adapts it (halved after a full step, tripled after a cut one). Measured: a fixed 1e-10 of the
+#: largest entry let the iteration chase the reduced space's flat directions (the Bezier curve:
+#: 45 s, not converged); 1e-5 of the largest, fixed, stalled the finger's geodesics, 1e-6 the
+#: Bezier curve.
 _DAMPING_START, _DAMPING = 1e-5, (1e-10, 1e-2)
 
 #: A descent step that cuts ``|F|^2`` below this fraction keeps its matrix for one more (chord) step.
@@ -95,6 +96,11 @@ _FEATURES = (
 )
 _HESSIANS = {"edges": geo.edge_length_hessians, "faces": geo.triangle_area_hessians, "hinges": geo.dihedral_angle_hessians}
 _WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}
+
+
+def _one_average(T: int) -> bool:
+    """Whether curves of ``T`` shapes have one interior shape, whose asymmetric residual is the gradient of its averaging energy."""
+    return T == 3
 
 
 def _strided(elements: ElementSet, budget: int) -> ElementSet:
@@ -199,7 +205,7 @@ class CurveSpace:
         residual = self.project(grad)
         if symmetric:
             merit = energy
-        elif T == 3:
+        elif _one_average(T):
             merit = targets_energy(interior, self.elements, combined)[:, 0]
         else:
             merit = np.einsum("gir,gir->g", residual, residual)
@@ -364,7 +370,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     dofs = r * max(T - 2, 1)
     if T <= 2:
         return SolveResult(states, np.ones(G, dtype=bool), 0, np.zeros(1), np.zeros(1), np.full(G, np.nan), np.zeros(G))
-    if not symmetric and T == 3:
+    if not symmetric and _one_average(T):
         # One interior shape: its average, a minimization. Newton's steps backtracking on its
         # averaging energy converge where the accelerated iteration, which no merit guards,
         # wandered and stalled (the finger's 3-shape geodesic: 13 iterations instead of 37 and a
@@ -476,7 +482,7 @@ def _descend(space, states, merit, energy, residual, done, count, damping, *, sy
     ``merit``, ``energy``, ``residual``, ``done`` and the iteration counts ``count`` in place;
     returns the curves that stalled here (their residual did not halve in ``_STALL`` iterations).
     """
-    potential = symmetric or states.shape[1] == 3
+    potential = symmetric or _one_average(states.shape[1])
     searching = ~done & (count < max_iterations)
     start = np.einsum("gir,gir->g", residual, residual) / dofs
     # A curve's matrix and its index there, kept for one chord step after a good full step.

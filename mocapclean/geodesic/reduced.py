@@ -60,6 +60,7 @@ import numpy as np
 from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
 from mocapclean.energy.geometry import _cross, _dot, angle_difference
 from mocapclean.energy.shells import _divisor_derivative, _floored
+from mocapclean.geodesic.newton import _one_average, _strided
 from mocapclean.parallel import thread_map
 
 __all__ = ["ReducedCurveSpace"]
@@ -311,8 +312,6 @@ class ReducedCurveSpace:
     def __init__(self, elements: ElementSet, vertices: np.ndarray, reference: np.ndarray, basis: np.ndarray, *,
                  material: ShellsMaterial = DEFAULT_MATERIAL, jacobian_elements: int = JACOBIAN_ELEMENTS,
                  threads: int | None = None):
-        from mocapclean.geodesic.newton import _strided
-
         n, d = reference.shape[0], basis.shape[1]
         vertices = np.asarray(vertices, dtype=np.int64)
         U = basis.reshape(n, 3, d)[vertices]
@@ -327,7 +326,7 @@ class ReducedCurveSpace:
 
     def _curve_terms(self, geometry: dict, G: int, T: int, symmetric: bool = False):
         """Energy (4) per curve, the residual's feature weights ``c`` and (symmetric) stiffness weights of the interior shapes,
-        and (asymmetric) the interior shapes' summed averaging energies ``E(x_{i-1}, x_i) + E(x_{i+1}, x_i)`` per curve."""
+        and (asymmetric, one interior shape) its averaging energy ``E(x_0, x_1) + E(x_2, x_1)`` per curve (else zeros)."""
         energy, averaging = np.zeros(G), np.zeros(G)
         weights, stiffness = {}, {}
         for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
@@ -345,7 +344,8 @@ class ReducedCurveSpace:
             else:
                 # c_i = 2 a_{i-1} (f_i - f_{i-1}) - 2 a_{i+1} (f_{i+1} - f_i)
                 c = 2.0 * (stiff[:, :-2] * before - stiff[:, 2:] * after)
-                averaging += (stiff[:, :-2] * before**2 + stiff[:, 2:] * after**2).sum(axis=(1, 2))
+                if T == 3:  # the merit only then (ReducedCurveSpace.evaluate)
+                    averaging += (stiff[:, :-2] * before**2 + stiff[:, 2:] * after**2).sum(axis=(1, 2))
             weights[kind] = c.reshape(G * (T - 2), value.shape[-1])
         return energy, weights, stiffness or None, averaging
 
@@ -368,11 +368,11 @@ class ReducedCurveSpace:
         if symmetric:
             merit = energy.copy()
         else:
-            merit = averaging if T == 3 else np.einsum("gir,gir->g", F, F)
+            merit = averaging if _one_average(T) else np.einsum("gir,gir->g", F, F)
         return merit, energy, F
 
     def _evaluate(self, states, symmetric):
-        """Energy (4) ``(G,)``, residual ``(G, T - 2, r)`` and summed averaging energies ``(G,)`` of one group of curves."""
+        """Energy (4) ``(G,)``, residual ``(G, T - 2, r)`` and averaging energy ``(G,)`` (see ``_curve_terms``) of one group of curves."""
         G, T, r = states.shape
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             geometry = self.kernel.geometry(states.reshape(G * T, r))
