@@ -329,3 +329,37 @@ def test_a_batch_solves_each_curve_as_if_alone(block):
     assert len({result.steps for result in alone}) > 1  # the curves differ in their iterations
     for g, result in enumerate(alone):
         assert np.allclose(result.points[0], together.points[g], rtol=0, atol=1e-8 * np.ptp(V))
+
+
+class _NoZeroSpace:
+    """A two-shape curve space whose residual ``F = (q_1^2 + 1, q_2)`` has no zero: ``|F|^2`` has a minimum of 1."""
+
+    full_order = False
+
+    def __init__(self):
+        self.evaluations = 0
+
+    def evaluate(self, states, symmetric):
+        self.evaluations += 1
+        q = states[:, 1:-1, 0]
+        F = np.stack([q[:, 0] ** 2 + 1.0, q[:, 1]], axis=1)[..., None]
+        return np.einsum("gir,gir->g", F, F), np.zeros(len(states)), F
+
+    def jacobian(self, states, *, curvature=True, definite=True):
+        q = states[:, 1:-1, 0]
+        diagonal = np.stack([2.0 * q[:, 0], np.ones(len(q))], axis=1)[..., None, None]
+        return diagonal, np.zeros_like(diagonal), np.zeros_like(diagonal)
+
+
+def test_a_stalled_accelerated_iteration_stops_instead_of_repeating_its_step():
+    # Near q_1 = 0 Newton's step on F_1 is far uphill: the accelerated iteration falls back to the
+    # best curve, and from there its plain step (no history, the same matrix) would be the same
+    # trial again. A matrix built at the best curve and such a step: the curve has stalled (11
+    # evaluations, 8 iterations; 15 and 10 when it repeated the step until the stall count).
+    from mocapclean.geodesic.newton import solve_curves
+
+    space = _NoZeroSpace()
+    result = solve_curves(space, np.array([[[0.0], [10.0], [3.0], [0.0]]]), symmetric=False, tolerance=1e-8)
+    assert not result.converged[0]
+    assert result.ratio[0] == pytest.approx(0.5, rel=1e-2)  # at the minimum of |F|^2 / 2
+    assert result.iterations <= 8 and space.evaluations <= 11

@@ -411,6 +411,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     since, since_ratio = count.copy(), best_ratio.copy()
     stopped = np.ones(G, dtype=bool)
     stopped[todo] = False
+    at_best = np.ones(G, dtype=bool)  # the curve's matrix was built at its best state
     slot = 0  # every curve here starts its history now
     while not stopped.all():
         active = np.flatnonzero(~stopped)
@@ -423,6 +424,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         step = f[active] - np.einsum("gm,gmd->gd", gamma, dX[active] + A)
         trial = states[active].copy()
         trial[:, 1:-1] = (x[active] + step).reshape(len(active), T - 2, r)
+        renew = active[:0]
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             _, e_t, r_t = space.evaluate(trial, symmetric)
         ratio_t = np.einsum("gir,gir->g", r_t, r_t) / dofs
@@ -430,6 +432,11 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         bad = ~np.isfinite(ratio_t) | (ratio_t > 1e2 * best_ratio[active])
         if bad.any():
             back = active[bad]
+            # A plain step (no history) from the best curve repeats the same trial: with a matrix
+            # built there the curve has stalled; with an older one it gets a new matrix now.
+            plain = back[~dX[back].any(axis=(1, 2))]
+            stalled[plain[at_best[plain]]] = True
+            renew = plain[~at_best[plain]]
             dX[back], dF[back] = 0.0, 0.0
             trial[bad, 1:-1] = best_x[back].reshape(len(back), T - 2, r)
             _, e_t[bad], r_t[bad] = space.evaluate(trial[bad], symmetric)
@@ -443,6 +450,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         energy[active], residual[active], ratio[active] = e_t, r_t, ratio_t
         better = active[ratio_t < best_ratio[active]]
         best_x[better], best_ratio[better] = x[better], ratio[better]
+        at_best[better] = False
         done |= ratio < tolerance
         count[active] += 1
         halved = best_ratio < 0.5 * mark
@@ -454,12 +462,14 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
         fast = best_ratio < _REFRESH_GAIN * since_ratio
         since_ratio[fast], since[fast] = best_ratio[fast], count[fast]
         slow = np.flatnonzero(~stopped & (count - since >= _REFRESH))
+        slow = np.union1d(slow, renew[~stopped[renew]])
         if slow.size:
             states[slow, 1:-1] = best_x[slow].reshape(len(slow), T - 2, r)
             _, energy[slow], residual[slow] = space.evaluate(states[slow], symmetric)
             ratio[slow] = np.einsum("gir,gir->g", residual[slow], residual[slow]) / dofs
             x[slow] = best_x[slow]
             _refresh(matrices, space, states, slow, symmetric, definite, damping)
+            at_best[slow] = True
             f[slow] = -solve(residual[slow], slow).reshape(len(slow), -1)
             dX[slow], dF[slow] = 0.0, 0.0
             since_ratio[slow], since[slow] = best_ratio[slow], count[slow]
