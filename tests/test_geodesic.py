@@ -182,6 +182,22 @@ def test_symmetric_and_asymmetric_geodesics_agree(block, block_geodesics):
     assert abs(registered_error(a, s, masses) - full) < 0.1 * full
 
 
+def test_symmetric_and_asymmetric_geodesics_are_as_close_as_table_2s(block, block_geodesics):
+    # Table 2's lengths of the (10)- and (1)-geodesics differ by 0.87% (bending block), 0.23%
+    # (centaur) and 5.8% (elephant); its L2 ratio divides by the norm of the positions, so it
+    # depends on where the shapes sit (the paper does not say) and the length is the comparable
+    # measure. Measured here 0.25% (0.26% and 0.20% on blocks of 34 and 128 vertices).
+    _, _, F = block
+    a, s = block_geodesics["asymmetric"], block_geodesics["symmetric"]
+    assert 0.0 < a.length[0] / s.length[0] - 1.0 < 0.0087 * 0.5
+    # The same two curves 10 block heights along the axis: the same shapes, the ratio 17x
+    # smaller (measured 3.0e-3 -> 1.7e-4).
+    masses = geo.vertex_masses(s.points[0, 0], F)
+    near = registered_error(a.points[0], s.points[0], masses)
+    far = registered_error(a.points[0] + [0.0, 0.0, 40.0], s.points[0] + [0.0, 0.0, 40.0], masses)
+    assert far < 0.1 * near
+
+
 def test_symmetric_geodesic_is_a_critical_point_of_the_energy():
     # 9 shapes on a 66-vertex block: the "second difference times metric" preconditioner that the
     # symmetric iteration had before stalled here after 64 iterations (J + J^T: 19 iterations
