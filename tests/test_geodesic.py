@@ -44,6 +44,17 @@ def test_subspace_is_orthonormal_and_holds_both_ends(block):
     assert basis.sources[0] == "span" and "linearized" in basis.sources and "krylov" in basis.sources
 
 
+def test_subspace_has_the_requested_size_after_the_chains_turn_dependent(block):
+    # Inverse iteration turns each chain toward the lowest modes: its own iterates stop adding
+    # columns at 23 here (18 on the finger); continued from their newest orthonormal columns the
+    # chains give all 60.
+    poses, topology, _ = block
+    basis = geodesic_subspace(poses, topology, size=60)
+    assert basis.dim == 60
+    assert np.allclose(basis.basis.T @ basis.basis, np.eye(60), atol=1e-10)
+    assert basis.sources.count("krylov") == 60 - basis.sources.index("krylov")
+
+
 @pytest.mark.parametrize("averaging", ["asymmetric", "symmetric"])
 @pytest.mark.parametrize("end", [0, 1])
 def test_subspace_holds_the_interpolation_where_it_leaves_each_end(block, averaging, end):

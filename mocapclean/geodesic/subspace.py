@@ -28,6 +28,8 @@ Every shape of the geodesic from :math:`x_0` to :math:`x_1` varies in the affine
    has ``size`` columns. :math:`M` is the lumped (barycentric) mass matrix of the rest shape.
    :math:`H^{-1} M` is the inverse iteration of the generalized eigenproblem :math:`H u = \lambda M u`:
    it adds smooth, low-energy directions, unlike :math:`M^{-1} H`, which amplifies the stiffest ones.
+   Its iterates turn toward the lowest modes, so they stop adding columns (18 on the finger); the
+   chains then go on from their newest orthonormal columns (an Arnoldi-like continuation).
 
 The six rigid modes of the rest shape span the null space of :math:`H_a`: every right-hand side is
 made Euclidean-orthogonal to them (so the regularized system is consistent) and every solution
@@ -259,11 +261,21 @@ def geodesic_subspace(
         chain_ops = [operators[a] for a in np.concatenate([pairs, pairs + 1])]
         chains = [op.solve(f) for op, f in zip(chain_ops, forces)]
         basis, kept = _extend(basis, kept, chains, ["linearized"] * len(chains))
+        # Each chain's newest basis column: where it goes on once its own iterates, which inverse
+        # iteration turns toward the lowest modes, stop adding columns (18 on the finger).
+        newest, orthogonal = list(chains), False
         while len(basis) < size:
             before = len(basis)
-            chains = [op.solve(op.mass * v / max(np.linalg.norm(v), np.finfo(float).tiny)) for op, v in zip(chain_ops, chains)]
-            basis, kept = _extend(basis, kept, chains, ["krylov"] * len(chains))
+            inputs = newest if orthogonal else chains
+            chains = [op.solve(op.mass * v / max(np.linalg.norm(v), np.finfo(float).tiny)) for op, v in zip(chain_ops, inputs)]
+            for c, v in enumerate(chains):
+                count = len(basis)
+                basis, kept = _extend(basis, kept, [v], ["krylov"])
+                if len(basis) > count:
+                    newest[c] = basis[-1]
             if len(basis) == before:
-                break
+                if orthogonal:
+                    break
+                orthogonal = True
     U = np.stack(basis[:size], axis=1)
     return GeodesicSubspace(reference=shapes[0].copy(), basis=U, sources=tuple(kept[:size]))
