@@ -100,8 +100,16 @@ def bezier():
         curves[auxiliary] = curve.points
         print(f"Bezier 32 shapes, 4 block poses ({len(V)} vertices), {curve.geodesics} geodesics of {auxiliary} shapes: "
               f"{time.perf_counter() - start:.2f} s, converged {curve.converged} (paper 241 s, target 20 s; load {_load():.1f})")
-    motion = np.linalg.norm(curves[32] - curves[32].mean(axis=0))
-    print(f"  auxiliary 8 vs 32 shapes: relative L2 {np.linalg.norm(curves[8] - curves[32]) / motion:.2e} of the motion")
+    from mocapclean.energy.geometry import vertex_masses
+    from mocapclean.geodesic.placement import placed_curve
+
+    masses = vertex_masses(V, F)
+    base = V[:, 2] == V[:, 2].min()  # shared by the four poses
+    for name, placed in (("as solved", curves), ("placed (the command)", {k: placed_curve(c, masses, controls) for k, c in curves.items()})):
+        motion = np.linalg.norm(placed[32] - placed[32].mean(axis=0))
+        swing = max(np.linalg.norm(c[:, base] - V[base], axis=-1).max() for c in placed.values())
+        print(f"  {name}: auxiliary 8 vs 32 shapes relative L2 {np.linalg.norm(placed[8] - placed[32]) / motion:.2e} of the "
+              f"motion, the shared base moves up to {swing:.3f}")
 
 
 def large():

@@ -89,3 +89,28 @@ def test_a_bezier_curve_is_placed_by_least_kinetic_energy():
     base = V[:, 2] == V[:, 2].min()
     moved = [np.linalg.norm(curve[:, base] - V[base], axis=-1).max() for curve in (raw, placed)]
     assert moved[1] < 0.6 * moved[0]
+
+
+@pytest.mark.parametrize("shapes", [3, 32, 256])
+def test_rigid_copies_of_one_shape_are_placed_onto_it_on_long_curves(shapes):
+    # Rigid copies of one shape between two unmoved ends: the least kinetic placement puts every
+    # copy back, whatever the curve's length. The red-black Kabsch sweeps this replaces had not
+    # converged on 256 shapes after their 2,000 sweeps (and on a bent block's 512 shapes the
+    # shared base was still 0.2 off; Newton's method: 5 steps).
+    from mocapclean.geodesic.blend import rotation_matrix
+    from mocapclean.geodesic.placement import placed_curve
+
+    V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 4.0))
+    shape = bend(V, [np.pi / 4], direction=0)[0]
+    rng = np.random.default_rng(3)
+    # Rotations along a random bridge (up to 0.5 radians per axis) and random shifts, ends fixed.
+    walk = np.cumsum(rng.normal(size=(shapes, 3)), axis=0)
+    walk -= walk[0] + np.linspace(0.0, 1.0, shapes)[:, None] * (walk[-1] - walk[0])
+    angles = 0.5 * walk / max(np.abs(walk).max(), 1e-12)
+    shifts = rng.normal(scale=0.3, size=(shapes, 1, 3))
+    shifts[[0, -1]] = 0.0
+    copies = np.einsum("tab,nb->tna", rotation_matrix(angles), shape) + shifts
+    masses = geo.vertex_masses(V, F)
+    placed = placed_curve(copies, masses, bend(V, [0.0, np.pi / 4], direction=0))
+    assert np.array_equal(placed[[0, -1]], copies[[0, -1]])
+    assert np.abs(placed - shape).max() < 1e-9 * np.ptp(shape)

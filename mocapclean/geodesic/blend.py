@@ -13,10 +13,10 @@ import numpy as np
 
 from mocapclean.geodesic.subspace import rigid_fit, rotation_vector
 
-__all__ = ["blend_path"]
+__all__ = ["blend_path", "rotation_matrix"]
 
 
-def _rotation(omega: np.ndarray) -> np.ndarray:
+def rotation_matrix(omega: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``(..., 3)`` (Rodrigues)."""
     angle = np.linalg.norm(omega, axis=-1)[..., None, None]
     axis = omega / np.where(angle[..., 0] > 0, angle[..., 0], 1.0)
@@ -33,6 +33,6 @@ def blend_path(first: np.ndarray, last: np.ndarray, t: np.ndarray, masses: np.nd
     w = masses / masses.sum()
     c0, c1 = w @ first, w @ last
     t = np.asarray(t, dtype=np.float64)[:, None, None]
-    from_first = (_rotation(t[:, 0] * omega) @ (first - c0).T).transpose(0, 2, 1)
-    from_last = (_rotation((t[:, 0] - 1.0) * omega) @ (last - c1).T).transpose(0, 2, 1)
+    from_first = (rotation_matrix(t[:, 0] * omega) @ (first - c0).T).transpose(0, 2, 1)
+    from_last = (rotation_matrix((t[:, 0] - 1.0) * omega) @ (last - c1).T).transpose(0, 2, 1)
     return (1.0 - t) * (c0 + from_first) + t * (c1 + from_last)

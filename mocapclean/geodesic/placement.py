@@ -18,22 +18,33 @@ weighted fit of two rigid copies is exact whatever the weights).
 :func:`placed_curve` places the shapes of a curve through several poses (a Bezier curve), which
 has no two poses to blend: the interior shapes' rigid motions minimize the curve's kinetic energy
 :math:`\sum_i \sum_v w_v |y_{i+1, v} - y_{i, v}|^2` (ends fixed), with the same weights from
-each vertex's spread over the control poses, by red-black sweeps of weighted Kabsch fits of each
-shape onto its neighbours' midpoint (each sweep lowers the energy; the 3x3 cross-moments of
-neighbours are computed once, so a sweep costs nothing per vertex).
+each vertex's spread over the control poses. The placed centroids are then evenly spaced between
+the ends' and the rotations maximize :math:`\sum_i \operatorname{tr}(R_{i+1}^T R_i C_i^T)`, with
+:math:`C_i` the weighted 3x3 cross-moment of shapes :math:`i + 1` and :math:`i` about their
+centroids: Newton's method on the rotations (:math:`R_i \leftarrow R_i \exp(\hat\delta_i)`), a
+block-tridiagonal system of 3x3 blocks per step, shifted where it is not positive definite and
+backtracking on the energy (5 steps for 512 shapes, where red-black sweeps of Kabsch fits had not
+converged after 2,000: the shared base of a bent block still 0.2 off).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mocapclean.geodesic.blend import blend_path
-from mocapclean.geodesic.subspace import nearest_rotation, rigid_fit
+from mocapclean.geodesic.blend import blend_path, rotation_matrix
+from mocapclean.geodesic.newton import block_tridiagonal_solve
+from mocapclean.geodesic.subspace import rigid_fit
 
 __all__ = ["placed_curve", "placed_inbetweens"]
 
-#: Most red-black sweeps of :func:`placed_curve`, and the relative decrease of its energy below which it stops.
-_SWEEPS, _SETTLED = 2000, 1e-6
+#: Most Newton steps of :func:`placed_curve`, and the largest rotation (radians) of a step that ends them.
+_STEPS, _SETTLED = 100, 1e-10
+
+#: The generators of rotations ``e_k^`` (``e_k^ v = e_k x v``) and their symmetrized products.
+_GENERATORS = np.array([[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]],
+                        [[0, -1, 0], [1, 0, 0], [0, 0, 0]]], dtype=np.float64)
+_PRODUCTS = 0.5 * (np.einsum("kab,lbc->klac", _GENERATORS, _GENERATORS)
+                   + np.einsum("lab,kbc->klac", _GENERATORS, _GENERATORS))
 
 
 def _weights(masses: np.ndarray, poses: np.ndarray):
@@ -95,24 +106,49 @@ def placed_curve(points: np.ndarray, masses: np.ndarray, controls: np.ndarray) -
     N, w = len(points), weights / weights.sum()
     c = np.einsum("n,tnc->tc", w, points)
     y = points - c[:, None]
-    # cross[i] = sum_v w_v (x_{i+1} - c_{i+1}) (x_i - c_i)^T; a shape's placement is (R_i, t_i).
+    # cross[i] = sum_v w_v (x_{i+1} - c_{i+1}) (x_i - c_i)^T
     cross = np.einsum("n,tna,tnb->tab", w, y[1:], y[:-1])
-    spread = np.einsum("n,tna,tna->t", w, y, y)
-    R, t = np.tile(np.eye(3), (N, 1, 1)), np.zeros((N, 3))
-    previous = np.inf
-    for _ in range(_SWEEPS):
-        for start in (1, 2):
-            i = np.arange(start, N - 1, 2)
-            R[i] = nearest_rotation(0.5 * (R[i - 1] @ np.swapaxes(cross[i - 1], -1, -2) + R[i + 1] @ cross[i]))
-            target = 0.5 * (np.einsum("tab,tb->ta", R[i - 1], c[i - 1]) + t[i - 1] + np.einsum("tab,tb->ta", R[i + 1], c[i + 1])
-                            + t[i + 1])
-            t[i] = target - np.einsum("tab,tb->ta", R[i], c[i])
-        # sum_i |y_{i+1} - y_i|^2_w from the moments: spreads, cross terms and centroid steps.
-        g = np.einsum("tab,tb->ta", R, c) + t
-        energy = (spread[1:] + spread[:-1]).sum() - 2.0 * np.einsum("tab,tab->", R[1:], R[:-1] @ np.swapaxes(cross, -1, -2))
-        energy += ((g[1:] - g[:-1]) ** 2).sum()
-        if previous - energy <= _SETTLED * abs(energy):
+    R = _least_kinetic_rotations(np.swapaxes(cross, -1, -2))
+    centroids = c[0] + np.linspace(0.0, 1.0, N)[1:-1, None] * (c[-1] - c[0])
+    points[1:-1] = np.einsum("tab,tnb->tna", R[1:-1], y[1:-1]) + centroids[:, None, :]
+    return points
+
+
+def _least_kinetic_rotations(X: np.ndarray) -> np.ndarray:
+    """Rotations ``(N, 3, 3)``, the ends the identity, maximizing ``sum_i tr(R_{i+1}^T R_i X_i)`` for ``X`` ``(N - 1, 3, 3)``.
+
+    With ``A_i = R_{i+1}^T R_i`` a term is ``h = tr(exp(-b^) A exp(a^) X)`` for the steps ``a`` of
+    ``R_i`` and ``b`` of ``R_{i+1}``; at zero its derivatives are ``tr(E_k X A)``, ``-tr(E_k A X)``,
+    ``tr(S_kl X A)``, ``tr(S_kl A X)`` and ``-tr(E_l A E_k X)`` (``E`` the generators, ``S`` their
+    symmetrized products).
+    """
+    N = len(X) + 1
+    R = np.tile(np.eye(3), (N, 1, 1))
+    energy = lambda R: -np.einsum("tba,tbc,tca->", R[1:], R[:-1], X)  # noqa: E731 - minus the sum
+    current, damping = energy(R), 0.0
+    for _ in range(_STEPS):
+        A = np.swapaxes(R[1:], -1, -2) @ R[:-1]
+        AX, XA = A @ X, X @ A
+        # The energy's gradient and Hessian by the interior steps (shape j is a of term j, b of term j - 1).
+        gradient = -(np.einsum("kab,tba->tk", _GENERATORS, XA)[1:] - np.einsum("kab,tba->tk", _GENERATORS, AX)[:-1])
+        diagonal = -(np.einsum("klab,tba->tkl", _PRODUCTS, XA)[1:] + np.einsum("klab,tba->tkl", _PRODUCTS, AX)[:-1])
+        upper = np.einsum("lab,tbc,kcd,tda->tkl", _GENERATORS, A, _GENERATORS, X)[1:-1]
+        scale = np.abs(np.einsum("tii->t", diagonal)).max() + np.finfo(float).tiny
+        for _ in range(60):
+            shifted = diagonal + damping * scale * np.eye(3)
+            step = block_tridiagonal_solve(shifted[None], upper[None], -gradient[None])[0]
+            slope = np.einsum("tk,tk->", gradient, step)
+            trial = R.copy()
+            trial[1:-1] = R[1:-1] @ rotation_matrix(step)
+            value = energy(trial)
+            # Far from the optimum the Hessian can be indefinite: more shift until the step descends.
+            if slope < 0.0 and np.isfinite(value) and value <= current + 1e-4 * slope:
+                break
+            damping = max(10.0 * damping, 1e-10)
+        else:
+            return R
+        R, current, damping = trial, value, 0.1 * damping if damping > 1e-10 else 0.0
+        if np.abs(step).max() < _SETTLED:
             break
-        previous = energy
-    return np.einsum("tab,tnb->tna", R, points) + t[:, None, :]
+    return R
 
