@@ -121,8 +121,10 @@ def test_jacobian_is_exact(curves):
             if i > 0:
                 blocks.append((numeric[i - 1], upper[g, i - 1]))
             for expected, exact in blocks:
-                # Measured 1e-10 (central differences); the general Jacobian's diagonal is 1-2% off.
-                assert np.linalg.norm(exact - expected) < 1e-7 * np.linalg.norm(expected)
+                # Measured 1.2e-7: the blocks are summed in single precision (reduced._single; 1e-10
+                # in double, the central differences' own error); the general Jacobian's diagonal is
+                # 1-2% off.
+                assert np.linalg.norm(exact - expected) < 1e-6 * np.linalg.norm(expected)
 
 
 def test_definite_guard_and_gauss_newton_blocks(curves):
@@ -149,10 +151,12 @@ def test_jacobian_does_not_depend_on_its_chunks_or_groups(curves, monkeypatch):
     # one curve per group of curves.
     monkeypatch.setattr(reduced, "_JACOBIAN_CHUNK", 64)
     monkeypatch.setattr(reduced, "_CHUNK_ELEMENTS", 1)
+    # Single precision sums in another order: equal to rounding (an element lost or counted twice
+    # between chunks would be off by about 1 / (elements per block), 1e-3 here).
     for expected, states in ((whole, q), (single, q[:, 1:])):
         chunked = fast.jacobian(states, definite=False)
         for a, b in zip(expected, chunked):
-            assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())
+            assert np.allclose(a, b, rtol=1e-5, atol=1e-5 * np.abs(a).max())
 
 
 def test_evaluation_does_not_depend_on_its_groups(curves, monkeypatch):

@@ -51,6 +51,10 @@ sums over elements are then matrix products:
 
 Rest quantities below ``material.floor`` times their mean are floored as in
 :mod:`mocapclean.energy.shells`; the Jacobian takes floored stiffnesses as constants.
+
+The Jacobian's element arrays and sums are in single precision (its entries to about 1e-7; the
+residuals, the stopping rule and so the solution stay in double precision), with every product
+row by row so that a curve's Jacobian is the same in any batch (:func:`_single`, :func:`_rows`).
 """
 
 from __future__ import annotations
@@ -100,7 +104,8 @@ class _Kernel:
         offset = 0
         for name, (i, j) in zip(_GROUPS, pairs):
             D = U[j] - U[i]  # (k, 3, d)
-            self.D[name] = D
+            # Single precision: only the Jacobian reads D (see _single).
+            self.D[name] = D.astype(np.float32)
             blocks.append(D.transpose(1, 0, 2).reshape(-1, d))
             bases.append((X0[j] - X0[i]).T.reshape(-1))
             self.slices[name] = (offset, len(i))
@@ -241,7 +246,7 @@ class _Kernel:
                 return G[:, upper] if A is B else 0.5 * (G[:, upper] + G[:, lower])
 
             def cross(A, B):  # sym(A_a x B_b) packed, components first: (3, k, P)
-                out = np.empty((3, len(A), len(upper)))
+                out = np.empty((3, len(A), len(upper)), dtype=A.dtype)
                 for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
                     # (A_a x B_b)_c = A_a[i] B_b[j] - A_a[j] B_b[i], all pairs (a, b) as outer products
                     P = np.matmul(A[:, i, :, None], B[:, j, None, :]) - np.matmul(A[:, j, :, None], B[:, i, None, :])
@@ -263,6 +268,18 @@ class _Kernel:
             }
         return self._constants
 
+def _single(values: dict) -> dict:
+    """``values`` (nested one level) in single precision: the Jacobian's inputs.
+
+    The Jacobian is the Newton matrix, not the residual (evaluated in double precision, so the
+    stopping rule and the solution are untouched): its entries to about 1e-6 (measured 6e-7 of the
+    largest on the finger) change no iteration count, and its element arrays, which memory bandwidth
+    bounds, take half the time (the finger's 8-shape Jacobian 0.16 -> 0.07 s on one thread).
+    """
+    return {key: _single(value) if isinstance(value, dict) else value.astype(np.float32, copy=False)
+            if value.dtype == np.float64 else value for key, value in values.items()}
+
+
 def _reduced(D: np.ndarray, vectors: list) -> list:
     """Per-element reduced vectors ``D_v^T u`` ``(k, B, r)`` for constant ``D`` ``(k, 3, r)`` and vectors ``u`` ``(3, B, k)``.
 
@@ -271,11 +288,20 @@ def _reduced(D: np.ndarray, vectors: list) -> list:
     """
     B, k = vectors[0].shape[1:]
     m = len(vectors)
-    columns = np.empty((k, m, B, 3))
+    columns = np.empty((k, m, B, 3), dtype=vectors[0].dtype)
     for j, v in enumerate(vectors):
         columns[:, j] = v.transpose(2, 1, 0)
     out = np.matmul(columns.reshape(k, m * B, 3), D)  # (k, m B, r)
     return [out[:, j * B : (j + 1) * B] for j in range(m)]
+
+
+def _rows(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A @ B`` row by row (one product per row of ``A``): a row's result does not depend on how many rows there are.
+
+    A matrix product may round a row differently with more rows (another blocking); in single
+    precision that reaches 2e-7, which a batch of curves would otherwise see as its own.
+    """
+    return np.matmul(A[:, None, :], B)[:, 0]
 
 
 def _outer_sum(left: list, right: list) -> np.ndarray:
@@ -387,7 +413,7 @@ class ReducedCurveSpace:
 
         ``lower[:, 0]`` and ``upper[:, -1]``, the derivatives by the fixed ends, are zero.
 
-        Exact with ``curvature`` and ``definite=False``. ``definite=True`` keeps a diagonal block's
+        Exact (to single precision) with ``curvature`` and ``definite=False``. ``definite=True`` keeps a diagonal block's
         curvature terms only where the block stays positive definite with them (far from the
         solution an indefinite block steers the iteration toward other zeros of ``|F|^2``);
         ``curvature=False`` leaves them out (Gauss-Newton diagonal blocks).
@@ -404,7 +430,9 @@ class ReducedCurveSpace:
         # The blocks are sums over elements, per curve: tasks of a group of curves and a chunk of
         # elements keep the (k, B, r) temporaries in cache (and many tasks balance the threads).
         most = max(K.counts.values())
-        chunks = max(1, min(-(-most * G * (T - 2) * r // _JACOBIAN_CHUNK), most // _CHUNK_ELEMENTS))
+        # The chunks do not depend on the number of curves: a curve's sums, added in single
+        # precision chunk by chunk, come out the same in any batch.
+        chunks = max(1, min(-(-most * (T - 2) * r // _JACOBIAN_CHUNK), most // _CHUNK_ELEMENTS))
         per_group = max(1, _JACOBIAN_CHUNK // (-(-most // chunks) * (T - 2) * r))
         groups = [(g, min(G, g + per_group)) for g in range(0, G, per_group)]
 
@@ -419,7 +447,8 @@ class ReducedCurveSpace:
             constants = {"edge_gram": C["edge_gram"][parts["edges"]], "face_grams": C["face_grams"][:, parts["faces"]],
                          "face_cross": C["face_cross"][:, parts["faces"]],
                          "hinge_cross": C["hinge_cross"][:, :, parts["hinges"]]}
-            return self._jacobian_part(geo, c, D, constants, g1 - g0, T, r, use_curvature)
+            out = self._jacobian_part(_single(geo), _single(c), D, constants, g1 - g0, T, r, use_curvature)
+            return tuple(x.astype(np.float64) if np.ndim(x) else x for x in out)
 
         results = thread_map(part, [(group, chunk) for group in groups for chunk in range(chunks)], threads=self.threads)
         sums = []
@@ -453,6 +482,7 @@ class ReducedCurveSpace:
         shapes, ``G (T - 3)`` of each.
         """
         i = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
+        tiny = 1e-300 if geo["L"].dtype == np.float64 else np.finfo(np.float32).tiny
         full = geo
         # Scalars are (B, k), vectors (3, B, k).
         geo = {key: value[:, i] if value.ndim == 3 else value[i] for key, value in full.items() if key != "V"}
@@ -460,9 +490,9 @@ class ReducedCurveSpace:
         # Per-element scalars of the interior shapes, element-major (k, b, 1), against the reduced vectors.
         x = lambda name: geo[name].T[:, :, None]  # noqa: E731
         e = V["edge"]
-        L = np.maximum(geo["L"], _TINY)
+        L = np.maximum(geo["L"], tiny)
         (gL,) = _reduced(Dm["edge"], [e / L])  # (k, b, r)
-        e1, e2, n, nn = V["side1"], V["side2"], geo["n"], np.maximum(geo["nn"], _TINY)
+        e1, e2, n, nn = V["side1"], V["side2"], geo["n"], np.maximum(geo["nn"], tiny)
         nhat = n / nn
         a1, p1, p2 = _reduced(Dm["side1"], [np.stack(_cross(e2, nhat)), e1, e2])
         a2, p3, p4 = _reduced(Dm["side2"], [np.stack(_cross(nhat, e1)), e1, e2])
@@ -473,19 +503,19 @@ class ReducedCurveSpace:
         Dn1, De2, Dn1e = _reduced(Dm["opposite2"], [n1, he, np.stack(_cross(n1, he))])
         Fn2, De3, Fen2 = _reduced(Dm["opposite3"], [n2, he, np.stack(_cross(he, n2))])
         gB = x("b2") * En1 + x("s2") * Dn1 + x("b3") * En2 + x("s3") * Fn2
-        l = np.maximum(geo["l"], _TINY).T[:, :, None]
-        m1 = np.maximum(geo["m1"], _TINY).T[:, :, None]
-        m2 = np.maximum(geo["m2"], _TINY).T[:, :, None]
+        l = np.maximum(geo["l"], tiny).T[:, :, None]
+        m1 = np.maximum(geo["m1"], tiny).T[:, :, None]
+        m2 = np.maximum(geo["m2"], tiny).T[:, :, None]
         dl = Ee / l
         dm1 = 2.0 * (Ed2n1 + Dn1e)
         dm2 = 2.0 * (Fen2 + En2d3)
         # Stiffness gradients (floored divisors: constant).
         daL = -(geo["aL"] / L).T[:, :, None] * gL
-        daA = -(geo["aA"] / np.maximum(geo["A_div"], _TINY)).T[:, :, None] * gA
-        inv_r1 = (1.0 / np.maximum(geo["r1"], _TINY)).T[:, :, None]
-        inv_r2 = (1.0 / np.maximum(geo["r2"], _TINY)).T[:, :, None]
+        daA = -(geo["aA"] / np.maximum(geo["A_div"], tiny)).T[:, :, None] * gA
+        inv_r1 = (1.0 / np.maximum(geo["r1"], tiny)).T[:, :, None]
+        inv_r2 = (1.0 / np.maximum(geo["r2"], tiny)).T[:, :, None]
         aB = x("aB")
-        daB = (2.0 * aB / l) * dl - (0.25 * aB / np.maximum(geo["S_div"], _TINY).T[:, :, None]) * (dm1 * inv_r1 + dm2 * inv_r2)
+        daB = (2.0 * aB / l) * dl - (0.25 * aB / np.maximum(geo["S_div"], tiny).T[:, :, None]) * (dm1 * inv_r1 + dm2 * inv_r2)
         for da, low in ((daL, "L_low"), (daA, "A_low"), (daB, "S_low")):
             if geo[low].any():
                 da[geo[low].T] = 0.0
@@ -522,16 +552,16 @@ class ReducedCurveSpace:
             return diagonal, lower, upper, 0.0
         # Curvature: sum_k c_k H_k at the interior shapes.
         ce, cf, ch = c["edges"], c["faces"], c["hinges"]
-        packed = (ce / L) @ C["edge_gram"]
+        packed = _rows(ce / L, C["edge_gram"])
         beta = cf / (2.0 * nn)
         coefficients = np.concatenate([beta * _dot(e2, e2), beta * _dot(e1, e1), -beta * _dot(e1, e2)], axis=1)
         P = C["edge_gram"].shape[-1]
-        packed += coefficients @ C["face_grams"].reshape(-1, P)
+        packed += _rows(coefficients, C["face_grams"].reshape(-1, P))
         flat = lambda v: v.transpose(1, 0, 2).reshape(len(i), 3 * v.shape[-1])  # noqa: E731 - (3, b, k) -> (b, 3k)
-        packed += flat(cf * nhat) @ C["face_cross"].reshape(-1, P)
+        packed += _rows(flat(cf * nhat), C["face_cross"].reshape(-1, P))
         w2 = -(geo["b2"] * he + geo["s2"] * d2)
         w3 = geo["b3"] * he + geo["s3"] * d3
-        packed += np.concatenate([flat(ch * w2), flat(ch * w3)], axis=1) @ C["hinge_cross"].reshape(-1, P)
+        packed += _rows(np.concatenate([flat(ch * w2), flat(ch * w3)], axis=1), C["hinge_cross"].reshape(-1, P))
         # Gradients of the hinge scalars.
         ds2 = -dl / m1 + (l / m1**2) * dm1
         ds3 = -dl / m2 + (l / m2**2) * dm2
