@@ -324,12 +324,13 @@ def test_exact_newton_steps_reach_the_same_geodesic(block, block_geodesics):
     t = np.linspace(0.0, 1.0, 5)[:, None]
     chord = (1.0 - t) * solved[0] + t * solved[-1]
     default = solve_curves(space, chord[None], symmetric=False, tolerance=1e-8)
-    exact = solve_curves(space, chord[None], symmetric=False, tolerance=1e-16, definite=False, handover=0.0)
+    # 1e-13: Newton's steps on the single-precision Jacobian level off at 6e-15 here.
+    exact = solve_curves(space, chord[None], symmetric=False, tolerance=1e-13, definite=False, handover=0.0)
     assert default.converged.all() and exact.converged.all()
     # (10) is blind to a rigid motion of the averaged shape, so near-rigid directions of the
     # reduced space are soft and the stopping rule leaves up to 0.5 degrees of rotation in the
     # states (a full-order geodesic is 1.6 degrees away): compare the shapes after registration.
-    # Measured 1.1e-5 (default) and 4.5e-6 (the geodesic of the fixture).
+    # Measured 5.5e-6 (default) and 3.1e-6 (the geodesic of the fixture).
     def shapes(states):
         return basis.reference + (states @ basis.basis.T).reshape(len(states), -1, 3)
 
@@ -339,7 +340,7 @@ def test_exact_newton_steps_reach_the_same_geodesic(block, block_geodesics):
 
 
 def test_a_batch_solves_each_curve_as_if_alone(block):
-    # Every decision of the iteration (the blend's masses, chord steps, hand-over, stalls, the
+    # Every decision of the iteration (the blend's masses, damping, hand-over, stalls, the
     # iteration budget) is a curve's own: batching geodesics (a Bezier level) changes none of
     # them. A curve's Jacobian is the same in any batch (reduced._rows); its evaluations differ in
     # rounding (1e-16), which single-precision Jacobians carry into the soft rigid directions that

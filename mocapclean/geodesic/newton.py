@@ -83,8 +83,6 @@ _REFRESH, _REFRESH_GAIN = 4, 1e-2
 #: Bezier curve.
 _DAMPING_START, _DAMPING = 1e-5, (1e-10, 1e-2)
 
-#: A descent step that cuts ``|F|^2`` below this fraction keeps its matrix for one more (chord) step.
-_REUSE = 0.25
 
 #: Most elements of each kind on which the metric (the preconditioner) is evaluated.
 METRIC_ELEMENTS = 1 << 14
@@ -495,25 +493,17 @@ def _descend(space, states, merit, energy, residual, done, count, damping, *, sy
     potential = symmetric or _one_average(states.shape[1])
     searching = ~done & (count < max_iterations)
     start = np.einsum("gir,gir->g", residual, residual) / dofs
-    # A curve's matrix and its index there, kept for one chord step after a good full step.
-    kept = [None] * len(states)
     # Curves whose residual has not halved in _STALL iterations stop searching (the rescue's turn).
     mark, last, stuck = start.copy(), count.copy(), np.zeros(len(states), dtype=bool)
     while searching.any():
         active = np.flatnonzero(searching)
         qa = states[active]
-        before = np.einsum("gir,gir->g", residual[active], residual[active])
-        fresh = np.array([kept[c] is None for c in active])
-        direction = np.empty_like(residual[active])
-        matrices = [None] * len(active)
-        if fresh.any():
-            solve = _matrix(space, qa[fresh], symmetric, definite, damping[active[fresh]])
-            direction[fresh] = solve(-residual[active[fresh]], np.arange(fresh.sum()))
-            for j, k in zip(np.flatnonzero(fresh), range(fresh.sum())):
-                matrices[j] = (solve, k)
-        if not fresh.all():
-            # Chord steps: one solve per kept matrix, for all its curves.
-            direction[~fresh] = _apply(kept, -residual[active[~fresh]], active[~fresh])
+        # A new matrix every step: reusing one for a chord step after a full step that cut |F|^2
+        # 4x cost more than it saved (its step was cut to a quarter; without it the finger's
+        # 8-shape geodesic takes the same seven Jacobians and fewer evaluations, finger1 ->
+        # finger0 15 iterations instead of 41, the 64-shape one 3.5 s instead of 4.2, the Bezier
+        # curve 10.3 s instead of 12.4).
+        direction = _matrix(space, qa, symmetric, definite, damping[active])(-residual[active], np.arange(len(active)))
         # The derivative of a potential along the direction, or of |F|^2 along a Newton step: -2 |F|^2.
         slope = np.einsum("gir,gir->g", residual[active], direction) if potential else -2.0 * merit[active]
         slack = 1e-12 * np.abs(merit[active])
@@ -538,12 +528,6 @@ def _descend(space, states, merit, energy, residual, done, count, damping, *, sy
         damping[active] = np.clip(np.where(alpha == 1.0, damping[active] / 2.0, damping[active] * 3.0), *_DAMPING)
         ratio = np.einsum("gir,gir->g", residual, residual) / dofs
         done |= ratio < tolerance
-        # A full step that cut |F|^2 at least 4x: the curve's matrix is still good, use it once
-        # more (a chord step, one evaluation instead of a Jacobian and an evaluation).
-        after = np.einsum("gir,gir->g", residual[active], residual[active])
-        good = fresh & (alpha == 1.0) & (after < _REUSE * before)
-        for j, c in enumerate(active):
-            kept[c] = matrices[j] if good[j] else None
         # Full steps and a residual well below the level's first show the local model is good:
         # hand over to the accelerated iteration.
         near = (alpha == 1.0) & (ratio[active] < handover * start[active])
