@@ -114,3 +114,34 @@ def test_rigid_copies_of_one_shape_are_placed_onto_it_on_long_curves(shapes):
     placed = placed_curve(copies, masses, bend(V, [0.0, np.pi / 4], direction=0))
     assert np.array_equal(placed[[0, -1]], copies[[0, -1]])
     assert np.abs(placed - shape).max() < 1e-9 * np.ptp(shape)
+
+
+def test_kinetic_rotation_derivatives_match_finite_differences():
+    # Gradient and Hessian blocks of the placement's rotation energy by R_j <- R_j exp(delta_j^),
+    # at random rotations and cross-moments (central differences; measured 3e-11 and 3e-8).
+    from mocapclean.geodesic.blend import rotation_matrix
+    from mocapclean.geodesic.placement import _kinetic_derivatives, _kinetic_energy
+
+    rng = np.random.default_rng(5)
+    N = 6
+    R = rotation_matrix(rng.normal(scale=0.7, size=(N, 3)))
+    R[[0, -1]] = np.eye(3)
+    X = rng.normal(size=(N - 1, 3, 3))
+    gradient, diagonal, upper = _kinetic_derivatives(R, X)
+
+    def energy(delta):  # delta (N - 2, 3)
+        moved = R.copy()
+        moved[1:-1] = R[1:-1] @ rotation_matrix(delta)
+        return _kinetic_energy(moved, X)
+
+    h, unit = 1e-5, np.eye(3 * (N - 2)).reshape(-1, N - 2, 3)
+    numeric = np.array([(energy(h * e) - energy(-h * e)) / (2 * h) for e in unit]).reshape(N - 2, 3)
+    assert np.allclose(gradient, numeric, rtol=0, atol=1e-8 * np.abs(numeric).max())
+    h = 1e-4
+    hessian = np.array([[(energy(h * (a + b)) - energy(h * (a - b)) - energy(h * (b - a)) + energy(-h * (a + b))) / (4 * h * h)
+                         for b in unit] for a in unit]).reshape(N - 2, 3, N - 2, 3)
+    scale = np.abs(hessian).max()
+    for j in range(N - 2):
+        assert np.allclose(diagonal[j], hessian[j, :, j], rtol=0, atol=1e-6 * scale)
+        if j + 1 < N - 2:
+            assert np.allclose(upper[j], hessian[j, :, j + 1], rtol=0, atol=1e-6 * scale)

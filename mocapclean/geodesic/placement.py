@@ -124,15 +124,9 @@ def _least_kinetic_rotations(X: np.ndarray) -> np.ndarray:
     """
     N = len(X) + 1
     R = np.tile(np.eye(3), (N, 1, 1))
-    energy = lambda R: -np.einsum("tba,tbc,tca->", R[1:], R[:-1], X)  # noqa: E731 - minus the sum
-    current, damping = energy(R), 0.0
+    current, damping = _kinetic_energy(R, X), 0.0
     for _ in range(_STEPS):
-        A = np.swapaxes(R[1:], -1, -2) @ R[:-1]
-        AX, XA = A @ X, X @ A
-        # The energy's gradient and Hessian by the interior steps (shape j is a of term j, b of term j - 1).
-        gradient = -(np.einsum("kab,tba->tk", _GENERATORS, XA)[1:] - np.einsum("kab,tba->tk", _GENERATORS, AX)[:-1])
-        diagonal = -(np.einsum("klab,tba->tkl", _PRODUCTS, XA)[1:] + np.einsum("klab,tba->tkl", _PRODUCTS, AX)[:-1])
-        upper = np.einsum("lab,tbc,kcd,tda->tkl", _GENERATORS, A, _GENERATORS, X)[1:-1]
+        gradient, diagonal, upper = _kinetic_derivatives(R, X)
         scale = np.abs(np.einsum("tii->t", diagonal)).max() + np.finfo(float).tiny
         for _ in range(60):
             shifted = diagonal + damping * scale * np.eye(3)
@@ -140,7 +134,7 @@ def _least_kinetic_rotations(X: np.ndarray) -> np.ndarray:
             slope = np.einsum("tk,tk->", gradient, step)
             trial = R.copy()
             trial[1:-1] = R[1:-1] @ rotation_matrix(step)
-            value = energy(trial)
+            value = _kinetic_energy(trial, X)
             # Far from the optimum the Hessian can be indefinite: more shift until the step descends.
             if slope < 0.0 and np.isfinite(value) and value <= current + 1e-4 * slope:
                 break
@@ -152,3 +146,21 @@ def _least_kinetic_rotations(X: np.ndarray) -> np.ndarray:
             break
     return R
 
+
+def _kinetic_energy(R: np.ndarray, X: np.ndarray) -> float:
+    """``-sum_i tr(R_{i+1}^T R_i X_i)``, the rotations' part of the kinetic energy up to a constant."""
+    return -float(np.einsum("tba,tbc,tca->", R[1:], R[:-1], X))
+
+
+def _kinetic_derivatives(R: np.ndarray, X: np.ndarray):
+    """Gradient ``(N - 2, 3)``, diagonal ``(N - 2, 3, 3)`` and upper ``(N - 3, 3, 3)`` Hessian blocks of :func:`_kinetic_energy`.
+
+    By the steps ``R_j <- R_j exp(delta_j^)`` of the interior rotations, at zero (shape ``j`` is
+    the ``a`` of term ``j`` and the ``b`` of term ``j - 1``; see :func:`_least_kinetic_rotations`).
+    """
+    A = np.swapaxes(R[1:], -1, -2) @ R[:-1]
+    AX, XA = A @ X, X @ A
+    gradient = -(np.einsum("kab,tba->tk", _GENERATORS, XA)[1:] - np.einsum("kab,tba->tk", _GENERATORS, AX)[:-1])
+    diagonal = -(np.einsum("klab,tba->tkl", _PRODUCTS, XA)[1:] + np.einsum("klab,tba->tkl", _PRODUCTS, AX)[:-1])
+    upper = np.einsum("lab,tbc,kcd,tda->tkl", _GENERATORS, A, _GENERATORS, X)[1:-1]
+    return gradient, diagonal, upper
