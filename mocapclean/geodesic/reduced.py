@@ -79,8 +79,10 @@ _KIND_OF = dict(edge="edges", side1="faces", side2="faces", hinge="hinges", oppo
                 A_div="faces", A_low="faces", **{key: "hinges" for key in (
                     "theta", "aB", "n1", "n2", "l", "ll", "m1", "m2", "r1", "r2", "S_div", "S_low", "s2", "s3", "t2",
                     "t3", "b2", "b3", "inv_ll")})
-#: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian.
-_JACOBIAN_CHUNK = 1 << 16
+#: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian (in
+#: single precision twice as many fit the same cache as in double: the finger's 8-shape Jacobian
+#: 45 -> 42 ms against 1 << 16, the same for a Bezier level's 60 curves).
+_JACOBIAN_CHUNK = 1 << 17
 #: Fewest elements per chunk of the Jacobian (many curves: per-chunk overhead would win).
 _CHUNK_ELEMENTS = 256
 #: Element evaluations (elements x shapes) per group of curves of a residual evaluation.
