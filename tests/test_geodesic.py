@@ -396,3 +396,35 @@ def test_a_stalled_accelerated_iteration_stops_instead_of_repeating_its_step():
     assert not result.converged[0]
     assert result.ratio[0] == pytest.approx(0.5, rel=1e-2)  # at the minimum of |F|^2 / 2
     assert result.iterations <= 8 and space.evaluations <= 11
+
+
+class _LinearSpace:
+    """A two-shape curve space with ``F = 2 q`` and the matrix ``4``: each plain step halves ``q``."""
+
+    full_order = False
+
+    def __init__(self):
+        self.jacobians = 0
+
+    def evaluate(self, states, symmetric):
+        F = 2.0 * states[:, 1:-1]
+        return np.einsum("gir,gir->g", F, F), np.zeros(len(states)), F
+
+    def jacobian(self, states, *, curvature=True, definite=True):
+        self.jacobians += 1
+        diagonal = np.full(states[:, 1:-1].shape + (1,), 4.0)
+        return diagonal, np.zeros_like(diagonal), np.zeros_like(diagonal)
+
+
+@pytest.mark.parametrize("start, jacobians", [(1e-3, 1), (1.0, 5)])
+def test_a_curve_that_starts_close_to_its_solution_takes_one_matrix(start, jacobians):
+    # Within 1e4 times the tolerance (a fine level refined from a converged coarser one: a Bezier
+    # curve's auxiliary geodesics) the accelerated iteration alone converges, on one matrix; from
+    # further away the globalized steps build one each until the residual has dropped 100x, and
+    # the hand-over one more (5 here; 5 from close too, before).
+    from mocapclean.geodesic.newton import solve_curves
+
+    space = _LinearSpace()
+    result = solve_curves(space, np.array([[[0.0], [start], [-start], [0.0]]]), symmetric=False, tolerance=1e-8)
+    assert result.converged.all()
+    assert space.jacobians == jacobians

@@ -83,6 +83,8 @@ _REFRESH, _REFRESH_GAIN = 4, 1e-2
 #: Bezier curve.
 _DAMPING_START, _DAMPING = 1e-5, (1e-10, 1e-2)
 
+#: Curves whose first residual ratio is below this many times the tolerance skip the globalized phase.
+_CLOSE = 1e4
 
 #: Most elements of each kind on which the metric (the preconditioner) is evaluated.
 METRIC_ELEMENTS = 1 << 14
@@ -385,9 +387,15 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     # Newton's steps on the exact Jacobian (the last rescue) start undamped (on the finger the
     # symmetric iteration started damped stalled, at 1e-5, and went astray).
     damping = np.full(G, _DAMPING_START if definite and not symmetric else _DAMPING[0])
-    stuck = _descend(space, states, merit, energy, residual, done, count, damping, symmetric=symmetric, dofs=dofs,
+    # A curve that starts close to the solution (a fine level refined from a converged coarser
+    # one) goes straight to the accelerated iteration: one matrix, where a globalized step and the
+    # hand-over built two (a Bezier curve's auxiliary geodesics of 32 shapes, 30.3 -> 24.9 s).
+    close = ~done & (ratio < _CLOSE * tolerance) if handover > 0.0 else np.zeros(G, dtype=bool)
+    shield = done | close
+    stuck = _descend(space, states, merit, energy, residual, shield, count, damping, symmetric=symmetric, dofs=dofs,
                      tolerance=tolerance, max_iterations=max_iterations, definite=definite, handover=handover,
                      energy_history=energy_history, residual_history=residual_history)
+    done[:] = shield & ~close
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     todo = np.flatnonzero(~done & ~stuck & (count < max_iterations))
     if todo.size == 0:
