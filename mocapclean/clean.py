@@ -546,7 +546,7 @@ def clean_frames(
         model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
     timings["prepare_s"] += time.perf_counter() - clock
     if progress is not None:
-        progress.log(f"{prefix}{T} frames, {len(plan)} windows, {solver} solver"
+        progress.log(f"{prefix}{T} frames, {len(plan)} window{'s' if len(plan) != 1 else ''}, {solver} solver"
                      + (f" ({model.n_ghost_vertices} ghost vertices, "
                         + (f"{model.n_cubature_elements} cubature elements, " if model.n_cubature_elements else "")
                         + f"subspace {model.subspace_size})" if model.ghost else ""))

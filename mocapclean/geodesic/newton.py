@@ -391,11 +391,9 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     # one) goes straight to the accelerated iteration: one matrix, where a globalized step and the
     # hand-over built two (a Bezier curve's auxiliary geodesics of 32 shapes, 30.3 -> 24.9 s).
     close = ~done & (ratio < _CLOSE * tolerance) if handover > 0.0 else np.zeros(G, dtype=bool)
-    shield = done | close
-    stuck = _descend(space, states, merit, energy, residual, shield, count, damping, symmetric=symmetric, dofs=dofs,
+    stuck = _descend(space, states, merit, energy, residual, done, count, damping, symmetric=symmetric, dofs=dofs,
                      tolerance=tolerance, max_iterations=max_iterations, definite=definite, handover=handover,
-                     energy_history=energy_history, residual_history=residual_history)
-    done[:] = shield & ~close
+                     skip=close, energy_history=energy_history, residual_history=residual_history)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     todo = np.flatnonzero(~done & ~stuck & (count < max_iterations))
     if todo.size == 0:
@@ -486,7 +484,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
 
 
 def _descend(space, states, merit, energy, residual, done, count, damping, *, symmetric, dofs, tolerance, max_iterations,
-             definite, handover, energy_history, residual_history) -> np.ndarray:
+             definite, handover, skip, energy_history, residual_history) -> np.ndarray:
     """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
 
     Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
@@ -497,9 +495,10 @@ def _descend(space, states, merit, energy, residual, done, count, damping, *, sy
     direction as far as the matrix approximates the Jacobian of ``F``). Updates ``states``,
     ``merit``, ``energy``, ``residual``, ``done`` and the iteration counts ``count`` in place;
     returns the curves that stalled here (their residual did not halve in ``_STALL`` iterations).
+    Curves in ``skip`` are left to the accelerated iteration.
     """
     potential = symmetric or _one_average(states.shape[1])
-    searching = ~done & (count < max_iterations)
+    searching = ~done & ~skip & (count < max_iterations)
     start = np.einsum("gir,gir->g", residual, residual) / dofs
     # Curves whose residual has not halved in _STALL iterations stop searching (the rescue's turn).
     mark, last, stuck = start.copy(), count.copy(), np.zeros(len(states), dtype=bool)

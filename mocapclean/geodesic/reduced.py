@@ -270,13 +270,15 @@ class _Kernel:
             }
         return self._constants
 
+
 def _single(values: dict) -> dict:
     """``values`` (nested one level) in single precision: the Jacobian's inputs.
 
     The Jacobian is the Newton matrix, not the residual (evaluated in double precision, so the
-    stopping rule and the solution are untouched): its entries to about 1e-6 (measured 6e-7 of the
-    largest on the finger) change no iteration count, and its element arrays, which memory bandwidth
-    bounds, take half the time (the finger's 8-shape Jacobian 0.16 -> 0.07 s on one thread).
+    stopping rule and the solution are untouched): its entries to about 1e-7 (1.2e-7 against central
+    differences; 7e-7 of the largest from the double-precision one on the finger) change no
+    iteration count, and its element arrays, which memory bandwidth bounds, take half the time
+    (the finger's 8-shape Jacobian 0.12-0.16 -> 0.07-0.09 s on one thread).
     """
     return {key: _single(value) if isinstance(value, dict) else value.astype(np.float32, copy=False)
             if value.dtype == np.float64 else value for key, value in values.items()}
@@ -484,7 +486,7 @@ class ReducedCurveSpace:
         shapes, ``G (T - 3)`` of each.
         """
         i = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
-        tiny = 1e-300 if geo["L"].dtype == np.float64 else np.finfo(np.float32).tiny
+        tiny = np.finfo(geo["L"].dtype).tiny  # the floor of divisors, in single precision (see _single)
         full = geo
         # Scalars are (B, k), vectors (3, B, k).
         geo = {key: value[:, i] if value.ndim == 3 else value[i] for key, value in full.items() if key != "V"}

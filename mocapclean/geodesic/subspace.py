@@ -260,19 +260,24 @@ def geodesic_subspace(
         # v solves H_a v = force: the interpolation's derivative where it leaves x_a.
         chain_ops = [operators[a] for a in np.concatenate([pairs, pairs + 1])]
         chains = [op.solve(f) for op, f in zip(chain_ops, forces)]
-        basis, kept = _extend(basis, kept, chains, ["linearized"] * len(chains))
         # Each chain's newest basis column: where it goes on once its own iterates, which inverse
         # iteration turns toward the lowest modes, stop adding columns (18 on the finger).
         newest, orthogonal = list(chains), False
+
+        def add(vectors, source):
+            nonlocal basis, kept
+            for c, v in enumerate(vectors):
+                count = len(basis)
+                basis, kept = _extend(basis, kept, [v], [source])
+                if len(basis) > count:
+                    newest[c] = basis[-1]
+
+        add(chains, "linearized")
         while len(basis) < size:
             before = len(basis)
             inputs = newest if orthogonal else chains
             chains = [op.solve(op.mass * v / max(np.linalg.norm(v), np.finfo(float).tiny)) for op, v in zip(chain_ops, inputs)]
-            for c, v in enumerate(chains):
-                count = len(basis)
-                basis, kept = _extend(basis, kept, [v], ["krylov"])
-                if len(basis) > count:
-                    newest[c] = basis[-1]
+            add(chains, "krylov")
             if len(basis) == before:
                 if orthogonal:
                     break
