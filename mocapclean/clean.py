@@ -42,7 +42,7 @@ from mocapclean.config import CleanConfig
 from mocapclean.energy import MeshTopology, shells_energy
 from mocapclean.energy.geometry import vertex_masses
 from mocapclean.errors import InputError
-from mocapclean.flow import curve, rigid, windows
+from mocapclean.flow import curve, denoise, rigid, windows
 from mocapclean.flow.flow import smoothing_flow
 
 __all__ = [
@@ -60,9 +60,12 @@ __all__ = [
 
 #: ``--solver`` choices: the reduced-order solver of section 6 (default) or full order.
 SOLVERS = ("reduced", "full")
-#: Frames of the capture sampled (evenly) to build the shared PCA subspace: enough for the
-#: principal motions of a shot while bounding the Gram matrix and the sample's memory.
+#: Frames of the capture sampled to build the shared PCA subspace: enough for the principal
+#: motions of a shot while bounding the Gram matrix and the sample's memory.
 SUBSPACE_SAMPLES = 256
+#: A longer capture is sampled in this many runs of consecutive frames spread evenly over it
+#: (the noise level and the flow's strength are measured on consecutive frames).
+SAMPLE_RUNS = 8
 #: Border discrepancy the discarded window margins must absorb (relative, linearised flow): keeps
 #: windowed results within far less than 1e-3 of the diagonal of the whole-sequence result.
 WINDOW_TOLERANCE = 1e-4
@@ -87,6 +90,9 @@ class CleanModel:
     tolerance : float
         Solver convergence tolerance (relative step, ``CleanConfig.solver_tol``).
     max_iterations : int
+    denoiser : mocapclean.flow.denoise.LowRankFrames or None
+        The capture's principal components above its noise, which denoise the frames the flow
+        averages (None: the frames are averaged as they are).
     """
 
     topology: MeshTopology
@@ -96,6 +102,7 @@ class CleanModel:
     reduced: object = None
     tolerance: float = 1e-8
     max_iterations: int = 100
+    denoiser: object = None
 
     @property
     def subspace(self):
@@ -179,6 +186,10 @@ class CleanResult:
     timings : dict of str to float
         Seconds: ``read_s`` (reading frames, both passes), ``prepare_s`` (rigid pass, model),
         ``flow_s`` (flow and stitching, wall clock), ``qa_s`` (metrics).
+    choices : dict
+        What was measured and chosen from the data: ``noise_level`` (per coordinate, relative to
+        the diagonal), ``denoise_rank``, ``restore`` and ``rigid_strength`` (the values used),
+        ``pops`` (frame indices replaced by their neighbours' average).
     """
 
     points: np.ndarray
@@ -191,9 +202,10 @@ class CleanResult:
     model: CleanModel
     n_windows: int
     timings: dict = field(default_factory=dict)
+    choices: dict = field(default_factory=dict)
 
 
-def restore_per_frame(times: np.ndarray, config: CleanConfig) -> np.ndarray:
+def restore_per_frame(times: np.ndarray, config: CleanConfig, *, restore: float | None = None) -> np.ndarray:
     """Restoring force of every frame: ``config.restore``, or ``pin_restore`` on pinned frames.
 
     Parameters
@@ -201,6 +213,9 @@ def restore_per_frame(times: np.ndarray, config: CleanConfig) -> np.ndarray:
     times : (T,) float64
         Time codes; a frame is pinned when its time code equals one of ``config.pin_frames``.
     config : CleanConfig
+    restore : float, optional
+        The restoring force of unpinned frames where ``config.restore`` is ``'auto'`` (the value
+        chosen from the data); default ``config.restore``.
 
     Returns
     -------
@@ -209,8 +224,11 @@ def restore_per_frame(times: np.ndarray, config: CleanConfig) -> np.ndarray:
     times = np.asarray(times, dtype=np.float64)
     if times.ndim != 1:
         raise ValueError(f"times must be 1-d, got shape {times.shape}")
+    base = config.restore if restore is None else restore
+    if base == "auto":
+        raise ValueError("restore is 'auto': pass the chosen value")
     pinned = np.isin(times, np.asarray(config.pin_frames, dtype=np.float64))
-    return np.where(pinned, config.pin_restore, config.restore)
+    return np.where(pinned, config.pin_restore, base)
 
 
 def jitter(points: np.ndarray, bbox_diagonal: float) -> float:
@@ -389,32 +407,55 @@ class _WindowTask:
     restore: np.ndarray
     rotations: np.ndarray
     translations: np.ndarray
+    kept: np.ndarray
+
+
+def _examples(shapes: np.ndarray, restore: np.ndarray, kept: np.ndarray, denoiser):
+    """The frames a window's flow averages, their restoring forces, and the window's pops.
+
+    Denoised by the capture's principal components, except the frames ``kept`` exactly as they
+    are (pinned keys, fixed ends); a pop starts from its neighbours' mean and gets no restoring
+    force, so the flow makes it their elastic average.
+    """
+    if denoiser is None:
+        return shapes, restore, np.zeros(0, dtype=np.int64)
+    pops = denoise.find_pops(shapes, denoiser.sigma)
+    pops = pops[~kept[pops]]
+    examples, _ = denoiser.denoise(shapes)
+    examples[kept] = shapes[kept]
+    examples[pops] = 0.5 * (examples[pops - 1] + examples[pops + 1])
+    restore = restore.copy()
+    restore[pops] = 0.0
+    return examples, restore, pops
 
 
 def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
     """Flow one window's registered shapes and recombine them with the rigid trajectory.
 
-    Returns the window's output points ``(T_w, n, 3)`` float64 and converged flags ``(T_w,)``.
+    Returns the window's output points ``(T_w, n, 3)`` float64, converged flags ``(T_w,)`` and
+    pops (window frame indices). A frame whose averaging did not converge keeps its denoised
+    example (its input where nothing was denoised).
     """
-    shapes = task.shapes
+    shapes, restore, pops = _examples(task.shapes, task.restore, task.kept, model.denoiser)
     converged = np.ones(len(shapes), dtype=bool)
-    if config.steps > 0 and np.any(task.restore < 1.0):
+    if config.steps > 0 and np.any(restore < 1.0):
         result = smoothing_flow(
             shapes,
             topology=model.topology,
             steps=config.steps,
             solver=model.window_solver(shapes),
             tau=config.tau,
-            restore=task.restore,
+            restore=restore,
             averaging=config.averaging,
             weights=config.weights,
             free_ends=True,
         )
+        converged = result.converged
+        flowed = np.where(converged[:, None, None], result.points, shapes)
         # The elastic energy is blind to rigid motion, so an average may drift rigidly within its
         # null space: registering the flowed shapes again leaves rigid motion to the rigid channel.
-        shapes = rigid.split_rigid(result.points, masses=model.masses, reference=model.reference).shapes
-        converged = result.converged
-    return rigid.combine_rigid(shapes, task.rotations, task.translations), converged
+        shapes = rigid.split_rigid(flowed, masses=model.masses, reference=model.reference).shapes
+    return rigid.combine_rigid(shapes, task.rotations, task.translations), converged, pops
 
 
 _WORKER: dict = {}
@@ -430,14 +471,51 @@ def _worker_flow(task: _WindowTask):
 
 
 def _plan(n_frames: int, config: CleanConfig):
-    radius = windows.influence_radius(steps=config.steps, tau=config.tau, restore=config.restore, tol=WINDOW_TOLERANCE)
+    # With a restoring force chosen from the data the flow may reach as far as a free one.
+    reach = 0.0 if config.restore == "auto" else config.restore
+    radius = windows.influence_radius(steps=config.steps, tau=config.tau, restore=reach, tol=WINDOW_TOLERANCE)
     if n_frames > config.window and config.overlap <= 2 * radius:
         raise InputError(
             f"overlap = {config.overlap} frames is too short for steps = {config.steps}, tau = {config.tau:g}, "
-            f"restore = {config.restore:g}: the flow reaches {radius} frames from a window border, so windows "
+            f"restore = {config.restore}: the flow reaches {radius} frames from a window border, so windows "
             f"need overlap > {2 * radius} (or a larger window)"
         )
     return windows.plan_windows(n_frames, window=config.window, overlap=config.overlap, margin=radius)
+
+
+def _sample(n_frames: int):
+    """Frames sampled for the subspace and the noise: all, or runs of consecutive frames spread evenly.
+
+    Returns the sorted frame indices and, per run, the slice of them it occupies.
+    """
+    if n_frames <= SUBSPACE_SAMPLES:
+        return np.arange(n_frames), [slice(0, n_frames)]
+    length = SUBSPACE_SAMPLES // SAMPLE_RUNS
+    starts = np.linspace(0, n_frames - length, SAMPLE_RUNS).round().astype(np.int64)
+    return (starts[:, None] + np.arange(length)).ravel(), [slice(k * length, (k + 1) * length) for k in range(SAMPLE_RUNS)]
+
+
+def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
+    """The capture's low-rank denoiser, its denoised sample, and what was measured and chosen.
+
+    Pops of the sample are replaced by their neighbours' mean before the principal components are
+    fitted; the flow's restoring force, where ``'auto'``, is chosen on the denoised runs.
+    """
+    parts = [sample_shapes[r] for r in runs]
+    sigma = denoise.noise_level(parts)
+    for part in parts:
+        pops = denoise.find_pops(part, sigma)
+        part[pops] = 0.5 * (part[pops - 1] + part[pops + 1])
+    lowrank = denoise.LowRankFrames.fit(sample_shapes, sigma, max_rank=config.subspace_max)
+    denoised = [lowrank.denoise(part)[0] for part in parts]
+    restore = config.restore
+    if restore == "auto":
+        restore, _ = denoise.choose_restore([lowrank.coordinates(part) for part in denoised], steps=config.steps,
+                                            tau=config.tau)
+    choices = dict(noise_level=sigma, denoise_rank=lowrank.rank if config.denoise == "auto" else None, restore=restore)
+    if config.denoise == "off":
+        return None, sample_shapes, choices
+    return lowrank, np.concatenate(denoised), choices
 
 
 def clean_frames(
@@ -507,11 +585,9 @@ def clean_frames(
     timings["prepare_s"] += time.perf_counter() - clock
 
     # Pass 1: rigid trajectory and subspace sample over the whole capture, window by window.
-    restore = restore_per_frame(times, config)
-    restore[[0, -1]] = np.where(restore[[0, -1]] > 0.0, restore[[0, -1]], 1.0)
-    sample = np.unique(np.linspace(0, T - 1, min(T, SUBSPACE_SAMPLES)).round().astype(np.int64))
+    sample, runs = _sample(T)
     rotations, translations = np.empty((T, 3, 3)), np.empty((T, 3))
-    sample_shapes = np.empty((sample.size, n, 3)) if solver == "reduced" and model is None else None
+    sample_shapes = np.empty((sample.size, n, 3))
     low, high = np.full(3, np.inf), np.full(3, -np.inf)
     kept = None
     reference, masses = (None, None) if model is None else (model.reference, model.masses)
@@ -523,9 +599,8 @@ def clean_frames(
             masses = vertex_masses(reference, topology.faces)
         split = rigid.split_rigid(frames, masses=masses, reference=reference)
         rotations[w.read_slice], translations[w.read_slice] = split.rotations, split.translations
-        if sample_shapes is not None:
-            inside = (sample >= w.read[0]) & (sample < w.read[1])
-            sample_shapes[inside] = split.shapes[sample[inside] - w.read[0]]
+        inside = (sample >= w.read[0]) & (sample < w.read[1])
+        sample_shapes[inside] = split.shapes[sample[inside] - w.read[0]]
         low, high = np.minimum(low, frames.min(axis=(0, 1))), np.maximum(high, frames.max(axis=(0, 1)))
         # A capture that fits one window is read once.
         kept = frames if len(plan) == 1 else None
@@ -534,16 +609,32 @@ def clean_frames(
     diagonal = float(np.linalg.norm(high - low))
     if not diagonal > 0:
         raise InputError(f"{prefix}the mesh has no extent (all points coincide)")
+    denoiser, sample_shapes, choices = _denoiser(sample_shapes, runs, config)
+    rigid_strength = config.rigid_strength
+    if config.rigid == "smooth" and rigid_strength == "auto":
+        radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
+        rigid_strength, _ = denoise.choose_rigid_strength(rotations, translations, radius=radius)
     if config.rigid == "smooth":
-        smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=config.rigid_strength)
+        smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=rigid_strength)
     else:
         smooth_r, smooth_t = rotations.copy(), translations.copy()
+    restore = restore_per_frame(times, config, restore=choices["restore"])
+    # The capture's ends have one neighbour: a free end lags toward it. Denoised ends are held at
+    # their denoised frames; otherwise an end is free where its restoring force is positive.
+    ends = restore[[0, -1]]
+    restore[[0, -1]] = np.where((ends > 0.0) & (denoiser is None), ends, 1.0)
+    # Pinned keys and ends fixed by a restoring force of 0 are kept exactly as they are.
+    kept = restore_per_frame(times, config, restore=choices["restore"]) >= 1.0
+    kept[[0, -1]] |= ends == 0.0
     # Frames held exactly (restoring force 1: pinned keys) keep their rigid placement too.
     held = restore >= 1.0
-    held[[0, -1]] = restore_per_frame(times[[0, -1]], config) >= 1.0
+    held[[0, -1]] = restore_per_frame(times[[0, -1]], config, restore=choices["restore"]) >= 1.0
     smooth_r[held], smooth_t[held] = rotations[held], translations[held]
     if model is None:
         model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
+    model = dataclasses.replace(model, denoiser=denoiser)
+    choices = {**choices, "noise_level": choices["noise_level"] / diagonal,
+               "rigid_strength": rigid_strength if config.rigid == "smooth" else None}
     timings["prepare_s"] += time.perf_counter() - clock
     if progress is not None:
         progress.log(f"{prefix}{T} frames, {len(plan)} window{'s' if len(plan) != 1 else ''}, {solver} solver"
@@ -567,21 +658,22 @@ def clean_frames(
             fixed[0] = 1.0
         if w.read[1] < T:
             fixed[-1] = 1.0
-        return _WindowTask(w.index, shapes, fixed, smooth_r[s], smooth_t[s])
+        return _WindowTask(w.index, shapes, fixed, smooth_r[s], smooth_t[s], kept[s])
+
+    popped = np.zeros(T, dtype=bool)
 
     def finish(w, frames, result):
-        points, ok = result
+        points, ok, pops = result
         pending[w.index] = (frames, points)
         contributes = w.weights > 0
         converged[w.read[0] : w.read[1]][contributes] &= ok[contributes]
+        popped[w.read[0] + pops[contributes[pops]]] = True
         a, b = w.emit
         if a == b:
             return
         done = [plan[k] for k in sorted(pending)]
         stitched = windows.stitch(done, [pending[k][1] for k in sorted(pending)], frames=(a, b))
         source = frames[a - w.read[0] : b - w.read[0]]
-        bad = ~converged[a:b]
-        stitched[bad] = source[bad]
         out[a:b] = stitched
         clock = time.perf_counter()
         delta = np.linalg.norm(out[a:b] - source, axis=2)
@@ -646,6 +738,7 @@ def clean_frames(
         model=model,
         n_windows=len(plan),
         timings=timings,
+        choices={**choices, "pops": np.flatnonzero(popped).tolist()},
     )
 
 

@@ -33,9 +33,10 @@ class CleanConfig:
         Flow iterations (>= 0); more steps smooth more.
     tau : float
         Step size of the flow in (0, 1]: the weight moved from a shape to its two neighbours.
-    restore : float
-        Restoring force rho in [0, 1] pulling every frame toward its input (0 = free flow,
-        1 = no change).
+    restore : float or 'auto'
+        Restoring force rho in [0, 1] pulling every frame toward its (denoised) input (0 = free
+        flow, 1 = no change); ``'auto'`` chooses it per mesh from the capture's noise
+        (:func:`mocapclean.flow.denoise.choose_restore`).
     pin_frames : tuple of int
         Frame numbers (keyframes) whose restoring force is ``pin_restore`` instead.
     pin_restore : float
@@ -47,8 +48,13 @@ class CleanConfig:
         timing of the motion, paper section 4).
     rigid : {'keep', 'smooth'}
         Keep the rigid motion of every frame, or smooth the rigid trajectory separately.
-    rigid_strength : float
-        Standard deviation in frames (>= 0) of the Gaussian that smooths the rigid trajectory.
+    rigid_strength : float or 'auto'
+        Standard deviation in frames (>= 0) of the Gaussian that smooths the rigid trajectory;
+        ``'auto'`` chooses it per mesh from the trajectory's noise.
+    denoise : {'auto', 'off'}
+        Take the noise that the capture's principal components tell apart out of the frames the
+        flow averages, and let single-frame pops be replaced by their neighbours' average
+        (:mod:`mocapclean.flow.denoise`); ``'off'`` averages the frames as they are.
     window, overlap : int
         Frames per processing window (>= 4) and frames shared by consecutive windows
         (3 <= overlap < window); see :mod:`mocapclean.flow.windows`.
@@ -79,17 +85,17 @@ class CleanConfig:
         Whether the output layer sublayers the source.
     """
 
-    # Defaults = sample_configs/mocap_denoise.toml, the best setting measured by
-    # bench/bench_quality.py (a flow like a Gaussian of sigma ~2 frames, a weak restoring force).
+    # Defaults = sample_configs/mocap_denoise.toml: strengths chosen from each capture's noise.
     steps: int = 8
     tau: float = 0.5
-    restore: float = 0.05
+    restore: float | str = "auto"
     pin_frames: tuple[int, ...] = ()
     pin_restore: float = 1.0
     averaging: str = "asymmetric"
     weights: str = "length"
     rigid: str = "smooth"
-    rigid_strength: float = 2.0
+    rigid_strength: float | str = "auto"
+    denoise: str = "auto"
     window: int = 240
     overlap: int = 64
     jobs: int = 1
@@ -130,7 +136,10 @@ _CHOICES = {
     "weights": ("uniform", "length"),
     "rigid": ("keep", "smooth"),
     "reduced_energy": ("cubature", "ghost"),
+    "denoise": ("auto", "off"),
 }
+#: Keys that also take "auto" (chosen from the data).
+_AUTO = ("restore", "rigid_strength")
 
 #: key -> (lower, lower inclusive, upper, upper inclusive, description of the allowed range)
 _RANGES = {
@@ -306,6 +315,8 @@ def _check(key, value, source=None):
         return _check_frames(value, where)
     if key == "pin_frames":
         return _check_pin_frames(value, where)
+    if key in _AUTO and value == "auto":
+        return value
     if key in _CHOICES:
         if value not in _CHOICES[key]:
             raise ConfigError(f"{key} = {value!r}{where} is not allowed: choose one of {', '.join(_CHOICES[key])}")

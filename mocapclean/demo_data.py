@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from mocapclean.errors import MissingExtraError
 
-__all__ = ["SampleCapture", "sample_mesh", "sample_capture"]
+__all__ = ["NOISE_KINDS", "SampleCapture", "corrupt", "sample_mesh", "sample_capture"]
 
 _COW = Path("tests", "sample_meshes", "cow.obj")
 
@@ -145,17 +145,8 @@ def _animate(points, seconds, diagonal):
 
 def _corrupt(clean, faces, rng, amplitude, rigid_noise, spike_frames, diagonal):
     n_frames, n, _ = clean.shape
-    # Spatially smooth jitter: white noise diffused over the mesh (capture noise is correlated
-    # over a patch of the surface), rescaled to the requested RMS.
-    rows = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
-    cols = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
-    adjacency = scipy.sparse.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
-    adjacency.data[:] = 1.0
-    averaging = scipy.sparse.diags(1.0 / np.maximum(adjacency.sum(axis=1).A1, 1.0)) @ adjacency
-    field = rng.normal(size=(n, n_frames * 3))
-    for _ in range(8):
-        field = 0.5 * field + 0.5 * (averaging @ field)
-    field = field.reshape(n, n_frames, 3).transpose(1, 0, 2)
+    # Spatially smooth jitter, rescaled to the requested RMS.
+    field = _regional(faces, n, n_frames, rng)
     field *= amplitude / np.sqrt(np.mean(np.sum(field**2, axis=2)))
     gain = np.ones(n_frames)
     gain[list(spike_frames)] = 5.0
@@ -165,3 +156,67 @@ def _corrupt(clean, faces, rng, amplitude, rigid_noise, spike_frames, diagonal):
     shake = Rotation.from_rotvec(rng.normal(scale=rigid_noise / np.sqrt(3.0), size=(n_frames, 3))).as_matrix()
     shaken = (clean + jitter - centroids) @ np.swapaxes(shake, 1, 2) + centroids
     return shaken + rng.normal(scale=rigid_noise * diagonal / np.sqrt(3.0), size=(n_frames, 1, 3))
+
+
+#: Noise kinds of :func:`corrupt`: per-vertex white jitter, spatially smooth regional jitter,
+#: single-frame pops (regional jitter on a few frames only) and whole-body shake.
+NOISE_KINDS = ("white", "regional", "pops", "shake")
+
+
+def corrupt(clean, faces, kind, level, *, seed=0):
+    """One kind of capture noise on a clean motion, at ``level`` of the rest frame's diagonal.
+
+    Parameters
+    ----------
+    clean : (T, n, 3) float array
+    faces : (m, 3) int array
+    kind : {'white', 'regional', 'pops', 'shake'}
+        ``white``: independent per vertex and frame, RMS ``level`` per vertex; ``regional``:
+        white noise diffused over the mesh, RMS ``level``; ``pops``: regional jitter of RMS
+        ``level`` on one frame in twelve (at least one, never the ends), nothing elsewhere;
+        ``shake``: a random rigid motion per frame, ``level`` in translation and radians.
+    level : float
+        Fraction of the first frame's bounding-box diagonal.
+    seed : int
+
+    Returns
+    -------
+    (T, n, 3) float64
+    """
+    clean = np.asarray(clean, dtype=np.float64)
+    if kind not in NOISE_KINDS:
+        raise ValueError(f"kind must be one of {', '.join(NOISE_KINDS)}, not {kind!r}")
+    rng = np.random.default_rng(seed)
+    T, n, _ = clean.shape
+    diagonal = float(np.linalg.norm(np.ptp(clean[0], axis=0)))
+    amplitude = level * diagonal
+    if kind == "white":
+        return clean + rng.normal(scale=amplitude / np.sqrt(3.0), size=clean.shape)
+    if kind == "shake":
+        centroids = clean.mean(axis=1, keepdims=True)
+        shake = Rotation.from_rotvec(rng.normal(scale=level / np.sqrt(3.0), size=(T, 3))).as_matrix()
+        moved = (clean - centroids) @ np.swapaxes(shake, 1, 2) + centroids
+        return moved + rng.normal(scale=amplitude / np.sqrt(3.0), size=(T, 1, 3))
+    field = _regional(faces, n, T, rng)
+    if kind == "pops":
+        popped = np.zeros(T, dtype=bool)
+        count = max(1, T // 12)
+        popped[rng.choice(np.arange(1, T - 1), size=min(count, T - 2), replace=False)] = True
+        field[~popped] = 0.0
+        field[popped] *= amplitude / np.sqrt(np.mean(np.sum(field[popped] ** 2, axis=2)))
+        return clean + field
+    return clean + field * amplitude / np.sqrt(np.mean(np.sum(field**2, axis=2)))
+
+
+def _regional(faces, n, n_frames, rng):
+    """White noise diffused over the mesh ``(T, n, 3)`` (capture noise is correlated over a patch)."""
+    faces = np.asarray(faces)
+    rows = faces[:, [0, 1, 2, 1, 2, 0]].ravel()
+    cols = faces[:, [1, 2, 0, 0, 1, 2]].ravel()
+    adjacency = scipy.sparse.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+    adjacency.data[:] = 1.0
+    averaging = scipy.sparse.diags(1.0 / np.maximum(adjacency.sum(axis=1).A1, 1.0)) @ adjacency
+    field = rng.normal(size=(n, n_frames * 3))
+    for _ in range(8):
+        field = 0.5 * field + 0.5 * (averaging @ field)
+    return field.reshape(n, n_frames, 3).transpose(1, 0, 2)

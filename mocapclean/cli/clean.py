@@ -64,6 +64,20 @@ class CleanCommand:
         return self.report if self.report is not None else self.output.with_suffix(".report.json")
 
 
+class _RestoreType(click.ParamType):
+    """A number, or ``auto``."""
+
+    name = "number or auto"
+
+    def convert(self, value, param, ctx):
+        if value == "auto" or isinstance(value, float):
+            return value
+        try:
+            return float(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither a number nor 'auto'", param, ctx)
+
+
 @click.command(name="clean")
 @click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path, dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path, dir_okay=False),
@@ -74,7 +88,8 @@ class CleanCommand:
 @click.option("--frames", default=None, metavar="START:END", help="Clean only time codes START..END (inclusive; an end may be open).")
 @click.option("--steps", type=int, default=None, help="Flow iterations.")
 @click.option("--tau", type=float, default=None, help="Flow step size in (0, 1].")
-@click.option("--restore", type=float, default=None, metavar="RHO", help="Restoring force in [0, 1] (1 = no change).")
+@click.option("--restore", type=_RestoreType(), default=None, metavar="RHO|auto",
+              help="Restoring force in [0, 1] (1 = no change), or auto: chosen from the capture's noise.")
 @click.option("--pin-frames", "pin_frames", default=None, metavar="LIST", help="Keyframes held with pin_restore, e.g. 1001,1040-1045.")
 @click.option("--window", type=int, default=None, metavar="W", help="Frames per processing window (bounds memory).")
 @click.option("--overlap", type=int, default=None, metavar="O", help="Frames shared by consecutive windows.")
@@ -176,6 +191,11 @@ def _parameters(job: CleanCommand) -> dict:
     return {**job.config.to_dict(), "solver": job.solver, **asset}
 
 
+def _chosen(choices: dict, times: np.ndarray) -> dict:
+    """What was measured and chosen from the data, pops by time code, for the report."""
+    return {**choices, "pops": [float(times[k]) for k in choices.get("pops", [])]}
+
+
 def _selected_times(mesh, config: CleanConfig, path: Path) -> np.ndarray:
     """Time codes of ``mesh`` inside ``config.frames`` (all without it)."""
     from mocapclean.errors import InputError
@@ -223,7 +243,7 @@ def _mesh_report(prim: str, times: np.ndarray, result, parameters: dict, write_s
         n_vertices=result.points.shape[1],
         n_ghost_vertices=result.model.n_ghost_vertices,
         subspace_size=result.model.subspace_size,
-        parameters={**parameters, "n_windows": result.n_windows},
+        parameters={**parameters, "n_windows": result.n_windows, "chosen": _chosen(result.choices, times)},
         timings=timings,
     )
 

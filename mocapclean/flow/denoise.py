@@ -1,0 +1,289 @@
+r"""What the flow averages: a capture's noise level, its denoised frames, pops, and the strengths.
+
+The flow (2) averages shapes, so it removes noise *between* frames; it cannot remove noise that
+every frame carries in its own surface. Averaged features of noisy shapes are biased (every edge of
+a jittered mesh is longer than the clean one), and their elastic average is a frustrated, wrinkled
+shape whose wrinkles land differently from frame to frame. So the shapes the flow averages (its
+initial curve and the restoring force's originals, section 7) are the capture's frames with the
+noise that the capture's own principal components can tell apart taken out:
+
+1. **Noise level** :math:`\sigma` (per coordinate) from the fourth temporal differences of the
+   registered frames, whose variance is :math:`70 \sigma^2` for noise independent between frames
+   and nearly nothing for smooth motion; the median absolute value makes it robust to pops.
+2. **Low-rank frames.** The principal components of the frames about their mean whose singular
+   values stand above the noise (the optimal hard threshold of Gavish & Donoho 2014 for a
+   ``T x 3n`` matrix with noise :math:`\sigma`) carry the motion; each frame is projected onto
+   them and keeps the rest of its displacement shrunk by the positive-part James-Stein factor
+   :math:`\max(0, 1 - (3n - k) \sigma^2 / |r_t|^2)`, so detail the components miss survives where
+   it stands above the noise, and white noise (which spreads over all ``3n`` directions, ``k`` of
+   which are kept) goes. On a clean animation :math:`\sigma \approx 0` and every frame is kept.
+3. **Pops**: single frames far off both neighbours (their second difference well above the noise
+   and twice that of either neighbour) get no restoring force, so the flow replaces them by the
+   elastic average of their neighbours, and start from the neighbours' mean.
+4. **Strengths from the data.** The flow's restoring force and the rigid channel's Gaussian are
+   chosen by Stein's unbiased risk estimate (SURE) of a linear proxy: the flow's own linearization
+   on the frames' principal coordinates, a Gaussian local-linear kernel on the rigid trajectory.
+   With no noise, SURE keeps the input.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "LowRankFrames",
+    "RESTORE_CANDIDATES",
+    "RIGID_CANDIDATES",
+    "choose_restore",
+    "choose_rigid_strength",
+    "find_pops",
+    "flow_transfer",
+    "noise_level",
+]
+
+#: Variance of the fourth difference x_{t-2} - 4 x_{t-1} + 6 x_t - 4 x_{t+1} + x_{t+2} of white noise.
+_FOURTH_DIFFERENCE_VARIANCE = 70.0
+#: Median absolute deviation of a standard normal variable.
+_MAD_NORMAL = 0.6744897501960817
+#: Restoring forces the flow may choose from (1 is no flow).
+RESTORE_CANDIDATES = (1.0, 0.6, 0.4, 0.3, 0.2, 0.14, 0.1, 0.07, 0.05, 0.035, 0.025, 0.015)
+#: Gaussian standard deviations (frames) the rigid channel may choose from (0 is no smoothing).
+RIGID_CANDIDATES = (0.0, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)
+#: A pop's second difference is this many times the noise's expected one, and twice its neighbours'.
+_POP_NOISE_FACTOR = 3.0
+_POP_NEIGHBOUR_FACTOR = 2.0
+
+
+def _fourth_differences(runs) -> np.ndarray:
+    parts = [np.asarray(r, dtype=np.float64) for r in runs]
+    parts = [r[:-4] - 4 * r[1:-3] + 6 * r[2:-2] - 4 * r[3:-1] + r[4:] for r in parts if len(r) >= 5]
+    return np.concatenate([p.reshape(-1) for p in parts]) if parts else np.zeros(0)
+
+
+def noise_level(runs) -> float:
+    """Noise per coordinate, from the fourth temporal differences of runs of consecutive frames.
+
+    Parameters
+    ----------
+    runs : sequence of (T_r, ...) float arrays
+        Runs of consecutive frames (any trailing shape: ``(T_r, n, 3)`` points or ``(T_r, k)``
+        coordinates); runs of fewer than 5 frames add nothing.
+
+    Returns
+    -------
+    float
+        ``median |d4| / (0.6745 sqrt(70))``: the standard deviation of noise independent between
+        frames (0 when there are no differences).
+    """
+    d4 = _fourth_differences(runs)
+    if d4.size == 0:
+        return 0.0
+    return float(np.median(np.abs(d4)) / (_MAD_NORMAL * np.sqrt(_FOURTH_DIFFERENCE_VARIANCE)))
+
+
+def _hard_threshold(sigma: float, shape: tuple[int, int]) -> float:
+    """Gavish & Donoho's optimal hard threshold of singular values for a matrix with noise ``sigma``."""
+    small, large = min(shape), max(shape)
+    beta = small / large
+    factor = np.sqrt(2 * (beta + 1) + 8 * beta / (beta + 1 + np.sqrt(beta**2 + 14 * beta + 1)))
+    return float(factor * np.sqrt(large) * sigma)
+
+
+@dataclass(frozen=True, eq=False)
+class LowRankFrames:
+    """The capture's principal components above its noise, and the denoising of frames with them.
+
+    Attributes
+    ----------
+    mean : (n, 3) float64
+        Mean of the sampled (registered) frames.
+    basis : (3n, k) float64
+        Orthonormal principal directions whose singular values exceed the noise threshold.
+    sigma : float
+        Noise per coordinate.
+    max_rank : int
+        The cap on ``k`` it was fitted with.
+    """
+
+    mean: np.ndarray
+    basis: np.ndarray
+    sigma: float
+    max_rank: int
+
+    @property
+    def rank(self) -> int:
+        return int(self.basis.shape[1])
+
+    @classmethod
+    def fit(cls, frames: np.ndarray, sigma: float, *, max_rank: int) -> "LowRankFrames":
+        """Principal components of ``frames`` ``(S, n, 3)`` above the noise ``sigma``, at most ``max_rank``."""
+        frames = np.asarray(frames, dtype=np.float64)
+        S, n = frames.shape[:2]
+        mean = frames.mean(axis=0)
+        C = (frames - mean).reshape(S, -1)
+        # Thin SVD through the (S, S) Gram matrix: the cost is linear in the mesh size.
+        w, V = np.linalg.eigh(C @ C.T)
+        order = np.argsort(w)[::-1]
+        w, V = np.maximum(w[order], 0.0), V[:, order]
+        singular = np.sqrt(w)
+        threshold = _hard_threshold(sigma, (S, 3 * n))
+        keep = (singular > max(threshold, singular[0] * 1e-12 if singular.size else 0.0))
+        k = min(int(keep.sum()), int(max_rank), S - 1 if S > 1 else 0)
+        basis = (C.T @ V[:, :k]) / singular[:k]
+        # One re-orthonormalization pass: the Gram route loses orthogonality for small singular values.
+        basis, _ = np.linalg.qr(basis)
+        return cls(mean, basis, float(sigma), int(max_rank))
+
+    def denoise(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frames ``(T, n, 3)`` projected onto the components, with their residuals shrunk.
+
+        Returns
+        -------
+        frames : (T, n, 3) float64
+        kept : (T,) float64
+            The James-Stein factor of each frame's residual (1 keeps it whole).
+        """
+        frames = np.asarray(frames, dtype=np.float64)
+        T, n = frames.shape[:2]
+        D = (frames - self.mean).reshape(T, -1)
+        projected = (D @ self.basis) @ self.basis.T
+        residual = D - projected
+        energy = np.einsum("ti,ti->t", residual, residual)
+        noise = self.sigma**2 * (3 * n - self.rank)
+        kept = np.clip(1.0 - noise / np.maximum(energy, np.finfo(float).tiny), 0.0, 1.0)
+        kept[energy == 0.0] = 1.0
+        out = self.mean + (projected + kept[:, None] * residual).reshape(T, n, 3)
+        return out, kept
+
+    def coordinates(self, frames: np.ndarray) -> np.ndarray:
+        """Principal coordinates ``(T, k)`` of frames ``(T, n, 3)``."""
+        frames = np.asarray(frames, dtype=np.float64)
+        return (frames - self.mean).reshape(len(frames), -1) @ self.basis
+
+
+def find_pops(frames: np.ndarray, sigma: float) -> np.ndarray:
+    """Interior frames of a run that are single-frame pops.
+
+    A pop at ``t`` has a second difference ``|x_{t-1} - 2 x_t + x_{t+1}|^2`` (mean per coordinate)
+    above three times the noise's expected ``6 sigma^2`` and at least twice that
+    of each neighbour (for a pop of energy ``p`` they are about ``4p`` and ``p``; for fast but
+    smooth motion neighbouring frames are alike).
+
+    Parameters
+    ----------
+    frames : (T, ...) float array
+        Consecutive frames (points or coordinates).
+    sigma : float
+        Noise per coordinate.
+
+    Returns
+    -------
+    (P,) int64
+        Indices of the pops, ascending.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    T = len(frames)
+    if T < 5:
+        return np.zeros(0, dtype=np.int64)
+    flat = frames.reshape(T, -1)
+    second = np.full(T, np.nan)
+    second[1:-1] = np.mean((flat[:-2] - 2 * flat[1:-1] + flat[2:]) ** 2, axis=1)
+    t = np.arange(2, T - 2)
+    loud = second[t] > _POP_NOISE_FACTOR * 6.0 * sigma**2
+    lonely = (second[t] > _POP_NEIGHBOUR_FACTOR * second[t - 1]) & (second[t] > _POP_NEIGHBOUR_FACTOR * second[t + 1])
+    return t[loud & lonely].astype(np.int64)
+
+
+def flow_transfer(n_frames: int, *, steps: int, tau: float, restore: float) -> np.ndarray:
+    """The flow's linearization: ``(T, T)`` matrix taking the originals to the result of ``steps`` steps.
+
+    On a curve that is a straight line in shape space the averages are linear in the frames,
+    so each step is ``y <- (1 - rho) ((1 - tau) y + tau/2 (y_- + y_+)) + rho x`` with free ends
+    (averaged with their one neighbour, as :func:`mocapclean.flow.flow.flow_weights`).
+    """
+    T = int(n_frames)
+    step = np.zeros((T, T))
+    i = np.arange(T)
+    step[i, i] = 1.0 - tau
+    step[i[1:], i[:-1]] = tau / 2
+    step[i[:-1], i[1:]] = tau / 2
+    step[[0, -1], [0, -1]] = 1.0 - tau / 2
+    step *= 1.0 - restore
+    H = np.eye(T)
+    for _ in range(int(steps)):
+        H = step @ H
+        H[i, i] += restore
+    return H
+
+
+def _sure(series_runs, sigmas, transfers) -> float:
+    """Stein's unbiased estimate of ``sum |H y - truth|^2`` over runs, with per-column noise ``sigmas``."""
+    risk = 0.0
+    for y, H in zip(series_runs, transfers):
+        fitted = H @ y
+        variance = sigmas**2
+        risk += float(np.sum((fitted - y) ** 2) - len(y) * variance.sum() + 2 * np.trace(H) * variance.sum())
+    return risk
+
+
+def choose_restore(series_runs, *, steps: int, tau: float, candidates=RESTORE_CANDIDATES) -> tuple[float, np.ndarray]:
+    """The restoring force of least estimated risk for the flow's linearization on coordinate series.
+
+    Parameters
+    ----------
+    series_runs : sequence of (T_r, k) float arrays
+        Principal coordinates of runs of consecutive (denoised) frames.
+    steps : int
+    tau : float
+    candidates : sequence of float in (0, 1]
+
+    Returns
+    -------
+    restore : float
+        The chosen restoring force (1: the flow would not lower the risk).
+    risks : (len(candidates),) float64
+        SURE of each candidate.
+    """
+    runs = [np.asarray(r, dtype=np.float64) for r in series_runs if len(r) >= 5]
+    if not runs or runs[0].shape[1] == 0 or steps == 0:
+        return 1.0, np.zeros(len(candidates))
+    sigmas = np.array([noise_level([r[:, j] for r in runs]) for j in range(runs[0].shape[1])])
+    risks = np.array([
+        _sure(runs, sigmas, [flow_transfer(len(r), steps=steps, tau=tau, restore=rho) for r in runs])
+        for rho in candidates
+    ])
+    return float(candidates[int(np.argmin(risks))]), risks
+
+
+def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, radius: float,
+                          candidates=RIGID_CANDIDATES) -> tuple[float, np.ndarray]:
+    """The Gaussian width (frames) of least estimated risk for the rigid trajectory.
+
+    The rotations' matrix entries (times the body's ``radius``, so that they are lengths) and the
+    translations are filtered by the local-linear Gaussian kernel of
+    :func:`mocapclean.flow.rigid.smooth_rigid`; SURE is exact for that linear smoother.
+
+    Returns
+    -------
+    strength : float
+    risks : (len(candidates),) float64
+    """
+    from mocapclean.flow.rigid import _local_linear_weights
+
+    T = len(rotations)
+    series = np.concatenate([radius * np.asarray(rotations).reshape(T, 9), np.asarray(translations)], axis=1)
+    if T < 5:
+        return 0.0, np.zeros(len(candidates))
+    sigmas = np.array([noise_level([series[:, j]]) for j in range(series.shape[1])])
+    risks = []
+    for sigma in candidates:
+        H = np.eye(T)
+        if sigma > 0:
+            index, weights = _local_linear_weights(T, sigma)
+            H = np.zeros((T, T))
+            np.add.at(H, (np.repeat(np.arange(T), index.shape[1]), index.ravel()), weights.ravel())
+        risks.append(_sure([series], sigmas, [H]))
+    risks = np.asarray(risks)
+    return float(candidates[int(np.argmin(risks))]), risks

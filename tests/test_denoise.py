@@ -1,0 +1,109 @@
+"""The flow's examples: noise level, low-rank denoising, pops and strengths chosen from the data."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mocapclean.flow import denoise
+
+
+def _low_rank_motion(n_frames=60, n_points=400, rank=3, seed=0):
+    """A smooth motion of ``rank`` modes: ``(T, n, 3)``, unit-scale coordinates."""
+    rng = np.random.default_rng(seed)
+    rest = rng.normal(size=(n_points, 3))
+    modes = rng.normal(size=(rank, n_points, 3)) * 0.3
+    t = np.arange(n_frames) / n_frames
+    weights = np.stack([np.sin(2 * np.pi * (k + 1) * 0.5 * t + k) for k in range(rank)], axis=1)
+    return rest + np.einsum("tk,knc->tnc", weights, modes)
+
+
+def test_noise_level_recovers_white_noise_and_ignores_smooth_motion():
+    clean = _low_rank_motion()
+    rng = np.random.default_rng(1)
+    sigma = 0.01
+    noisy = clean + rng.normal(scale=sigma, size=clean.shape)
+    # The median of 23k fourth differences: a few percent of sampling error.
+    assert denoise.noise_level([noisy]) == pytest.approx(sigma, rel=0.05)
+    # A cubic in time has no fourth difference at all.
+    t = np.arange(30.0)[:, None, None]
+    cubic = 1.0 + t * 0.1 + t**2 * 0.01 + t**3 * 1e-3 + np.zeros((1, 5, 3))
+    assert denoise.noise_level([cubic]) < 1e-10
+    assert denoise.noise_level([noisy[:4]]) == 0.0
+
+
+def test_low_rank_frames_remove_white_noise_from_every_frame_and_keep_clean_frames():
+    clean = _low_rank_motion()
+    rng = np.random.default_rng(2)
+    noisy = clean + rng.normal(scale=0.02, size=clean.shape)
+    sigma = denoise.noise_level([noisy])
+    lowrank = denoise.LowRankFrames.fit(noisy, sigma, max_rank=30)
+    assert lowrank.rank == 3
+    out, kept = lowrank.denoise(noisy)
+    before = np.sqrt(np.mean(np.sum((noisy - clean) ** 2, axis=2), axis=1))
+    after = np.sqrt(np.mean(np.sum((out - clean) ** 2, axis=2), axis=1))
+    # The residual outside the 3 modes is noise: (nearly) dropped (its energy over 1200 directions
+    # fluctuates by 4% per frame, so a few frames keep a few percent); what remains is the mean's
+    # noise (1/sqrt(60) of it) and that of the estimated modes: measured 0.26-0.38 of the error.
+    assert np.all(kept < 0.2) and np.median(kept) == 0.0
+    assert np.max(after / before) < 0.5
+    # Without noise nothing is taken away.
+    exact = denoise.LowRankFrames.fit(clean, denoise.noise_level([clean]), max_rank=30)
+    np.testing.assert_allclose(exact.denoise(clean)[0], clean, atol=1e-9)
+
+
+def test_residual_detail_above_the_noise_is_kept():
+    clean = _low_rank_motion(rank=2)
+    rng = np.random.default_rng(3)
+    # Frame 20 has detail no principal component of the others carries, 30x the noise.
+    detail = np.zeros_like(clean)
+    detail[20] = rng.normal(scale=0.3, size=clean.shape[1:])
+    noisy = clean + detail + rng.normal(scale=0.01, size=clean.shape)
+    lowrank = denoise.LowRankFrames.fit(np.delete(noisy, 20, axis=0), 0.01, max_rank=30)
+    out, kept = lowrank.denoise(noisy)
+    assert kept[20] > 0.99
+    assert np.sqrt(np.mean((out[20] - clean[20] - detail[20]) ** 2)) < 0.02
+
+
+def test_find_pops_finds_a_single_frame_pop_but_not_fast_smooth_motion():
+    clean = _low_rank_motion()
+    rng = np.random.default_rng(4)
+    noisy = clean + rng.normal(scale=0.005, size=clean.shape)
+    noisy[17] += rng.normal(scale=0.03, size=clean.shape[1:])
+    sigma = denoise.noise_level([noisy])
+    np.testing.assert_array_equal(denoise.find_pops(noisy, sigma), [17])
+    # Fast oscillation (a period of 6 frames) is not a pop: neighbouring frames are alike.
+    t = np.arange(60)[:, None, None]
+    fast = clean + 0.5 * np.sin(2 * np.pi * t / 6.0)
+    assert denoise.find_pops(fast, denoise.noise_level([fast])).size == 0
+
+
+def test_flow_transfer_passes_constant_curves_and_straight_lines_inside():
+    H = denoise.flow_transfer(20, steps=8, tau=0.5, restore=0.1)
+    np.testing.assert_allclose(H.sum(axis=1), 1.0, atol=1e-12)
+    line = np.arange(20.0)
+    # Straight lines pass unchanged away from the (free) ends.
+    np.testing.assert_allclose((H @ line)[8:-8], line[8:-8], atol=1e-9)
+    np.testing.assert_allclose(denoise.flow_transfer(20, steps=8, tau=0.5, restore=1.0), np.eye(20))
+
+
+def test_choose_restore_keeps_clean_motion_and_smooths_noisy_slow_motion():
+    t = np.linspace(0, 1, 80)
+    slow = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * 0.5 * t)], axis=1)
+    restore, risks = denoise.choose_restore([slow], steps=8, tau=0.5)
+    assert restore == 1.0 and risks.shape == (len(denoise.RESTORE_CANDIDATES),)
+    noisy = slow + np.random.default_rng(5).normal(scale=0.05, size=slow.shape)
+    chosen, _ = denoise.choose_restore([noisy], steps=8, tau=0.5)
+    assert chosen < 0.3
+    assert denoise.choose_restore([noisy], steps=0, tau=0.5)[0] == 1.0
+
+
+def test_choose_rigid_strength_smooths_shake_only():
+    T = 60
+    angles = np.linspace(0, 1.0, T)
+    rotations = Rotation.from_rotvec(angles[:, None] * [0.0, 0.0, 1.0]).as_matrix()
+    translations = np.stack([np.linspace(0, 2, T), np.zeros(T), np.zeros(T)], axis=1)
+    assert denoise.choose_rigid_strength(rotations, translations, radius=1.0)[0] == 0.0
+    rng = np.random.default_rng(6)
+    shaken = Rotation.from_rotvec(rng.normal(scale=0.01, size=(T, 3))).as_matrix() @ rotations
+    strength, _ = denoise.choose_rigid_strength(shaken, translations + rng.normal(scale=0.01, size=(T, 3)), radius=1.0)
+    assert strength >= 1.0
