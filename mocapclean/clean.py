@@ -25,7 +25,10 @@ discarded: the margin is the :func:`~mocapclean.flow.windows.influence_radius` o
 
 Per-frame QA metrics are computed at full resolution, batched by window: the segment energy
 ``E(x_i, x_i+1)``, the norm of the left-hand side of eq. (3) (the paper's Figure 7), the
-displacement of the output from the input, and the convergence flag.
+positional jitter (RMS second difference) of the whole mesh and of each region, the displacement
+of the output from the input, each frame's bounding-box diagonal and the convergence flag
+(``qa='fast'``: energies and gradients of every :data:`FAST_STRIDE`-th frame; ``qa='none'``:
+displacement, bounding boxes and convergence only).
 """
 
 from __future__ import annotations
@@ -39,13 +42,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mocapclean.config import CleanConfig
-from mocapclean.energy import MeshTopology, shells_energy
-from mocapclean.energy.geometry import vertex_masses
+from mocapclean.energy import (
+    DEFAULT_MATERIAL,
+    ElasticTargets,
+    MeshTopology,
+    ShellsMaterial,
+    features_energy,
+    rest_targets,
+    targets_gradient,
+)
+from mocapclean.energy.geometry import angle_difference, vertex_masses
 from mocapclean.errors import InputError
-from mocapclean.flow import curve, rigid, windows
+from mocapclean.flow import rigid, windows
 from mocapclean.flow.flow import smoothing_flow
 
 __all__ = [
+    "QA_MODES",
     "SOLVERS",
     "CleanModel",
     "CleanResult",
@@ -55,17 +67,29 @@ __all__ = [
     "clean_frames",
     "curve_metrics",
     "jitter",
+    "mesh_regions",
     "restore_per_frame",
 ]
 
 #: ``--solver`` choices: the reduced-order solver of section 6 (default) or full order.
 SOLVERS = ("reduced", "full")
+#: ``--qa`` choices: every frame's energies and gradient, those of every :data:`FAST_STRIDE`-th
+#: frame, or only displacement and convergence.
+QA_MODES = ("full", "fast", "none")
+FAST_STRIDE = 8
 #: Frames of the capture sampled (evenly) to build the shared PCA subspace: enough for the
 #: principal motions of a shot while bounding the Gram matrix and the sample's memory.
 SUBSPACE_SAMPLES = 256
 #: Border discrepancy the discarded window margins must absorb (relative, linearised flow): keeps
 #: windowed results within far less than 1e-3 of the diagonal of the whole-sequence result.
 WINDOW_TOLERANCE = 1e-4
+#: Frames measured per block of :func:`curve_metrics`: the rest targets of a block's frames and
+#: their neighbours (tens of values per element and frame) stay within some 100 MB on a 16k mesh.
+METRIC_BLOCK = 32
+#: Regions of the per-region jitter: the largest connected components, or k-means clusters of a
+#: mesh in one piece (a body's limbs and head, roughly).
+MAX_REGIONS = 8
+SPATIAL_CLUSTERS = 6
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,16 +167,29 @@ class FrameMetrics:
     Attributes
     ----------
     energy : (T,) float64
-        ``E(x_i, x_i+1)``; NaN on the last frame (no next frame).
+        ``E(x_i, x_i+1)``; NaN on the last frame (no next frame) and on frames not measured.
     energy_back : (T,) float64
-        ``E(x_i+1, x_i)``; NaN on the last frame.
+        ``E(x_i+1, x_i)``; NaN where ``energy`` is.
     gradient_norm : (T,) float64
-        Norm of the left-hand side of eq. (3); NaN at the capture's first and last frames.
+        Norm of the left-hand side of eq. (3); NaN at the capture's first and last frames and on
+        frames not measured.
+    jitter : (T,) float64
+        RMS over vertices of the second difference ``|x_i+1 - 2 x_i + x_i-1|`` (length units); NaN
+        at the capture's first and last frames.
+    region_jitter : (T, R) float64
+        The same RMS over the vertices of each region (see :func:`mesh_regions`).
     """
 
     energy: np.ndarray
     energy_back: np.ndarray
     gradient_norm: np.ndarray
+    jitter: np.ndarray
+    region_jitter: np.ndarray
+
+    @classmethod
+    def unmeasured(cls, n_frames: int, n_regions: int) -> "FrameMetrics":
+        """All-NaN metrics of ``n_frames`` frames (``--qa none``)."""
+        return cls(*(np.full(n_frames, np.nan) for _ in range(4)), np.full((n_frames, n_regions), np.nan))
 
     @property
     def curve_length(self) -> float:
@@ -174,6 +211,13 @@ class CleanResult:
         RMS and maximum over vertices of ``|output - input|``.
     bbox_diagonal : float
         Bounding-box diagonal of the input over all frames.
+    frame_diagonals : (T,) float64
+        Bounding-box diagonal of each input frame.
+    regions : (n,) int64
+        Region of every vertex (:func:`mesh_regions`), for ``region_jitter``.
+    region_names : tuple of str
+    qa : {'full', 'fast', 'none'}
+        Which metrics were measured (see :data:`QA_MODES`).
     model : CleanModel
     n_windows : int
     timings : dict of str to float
@@ -188,6 +232,10 @@ class CleanResult:
     displacement_rms: np.ndarray
     displacement_max: np.ndarray
     bbox_diagonal: float
+    frame_diagonals: np.ndarray
+    regions: np.ndarray
+    region_names: tuple
+    qa: str
     model: CleanModel
     n_windows: int
     timings: dict = field(default_factory=dict)
@@ -235,8 +283,55 @@ def jitter(points: np.ndarray, bbox_diagonal: float) -> float:
     return float(np.sqrt(np.mean(np.sum(second**2, axis=2))) / bbox_diagonal)
 
 
-def curve_metrics(points: np.ndarray, topology: MeshTopology, *, first: int, stop: int, n_frames: int) -> FrameMetrics:
+def mesh_regions(topology: MeshTopology, reference: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Regions of a mesh for per-region QA: its connected components, or spatial clusters of one.
+
+    Parameters
+    ----------
+    topology : MeshTopology
+    reference : (n, 3) float array
+        A shape of the mesh (the clusters of a one-piece mesh are k-means clusters of its points).
+
+    Returns
+    -------
+    labels : (n,) int64
+        Region of every vertex, ``0 .. R - 1``.
+    names : tuple of str
+        ``R`` names: ``component k`` (largest first; the smallest beyond :data:`MAX_REGIONS` are
+        merged into ``other components``) or ``cluster k``.
+    """
+    from scipy.cluster.vq import kmeans2
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = topology.n_vertices
+    edges = topology.edges
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    count, labels = connected_components(graph, directed=False)
+    if count > 1:
+        # Largest first; a mesh of many small pieces keeps its MAX_REGIONS - 1 largest apart.
+        order = np.argsort(-np.bincount(labels, minlength=count), kind="stable")
+        rank = np.empty(count, dtype=np.int64)
+        rank[order] = np.arange(count)
+        labels = np.minimum(rank[labels], MAX_REGIONS - 1)
+        names = [f"component {k + 1}" for k in range(min(count, MAX_REGIONS))]
+        if count > MAX_REGIONS:
+            names[-1] = "other components"
+        return labels, tuple(names)
+    k = min(SPATIAL_CLUSTERS, n)
+    _, labels = kmeans2(np.asarray(reference, dtype=np.float64), k, seed=0, minit="++")
+    # Empty clusters are dropped and the rest renumbered, so every region has vertices.
+    used, labels = np.unique(labels, return_inverse=True)
+    return labels.astype(np.int64), tuple(f"cluster {k + 1}" for k in range(used.size))
+
+
+def curve_metrics(points: np.ndarray, topology: MeshTopology, *, first: int, stop: int, n_frames: int,
+                  regions: np.ndarray | None = None, stride: int = 1) -> FrameMetrics:
     """Per-frame metrics of frames ``first .. stop - 1`` of a curve, from a chunk with context.
+
+    The rest targets (:func:`mocapclean.energy.rest_targets`) of every frame are computed once; the
+    segment energies follow from them without geometry, and the gradient of (4) at a frame is one
+    gradient evaluation (:func:`_gradient_norms`).
 
     Parameters
     ----------
@@ -247,7 +342,12 @@ def curve_metrics(points: np.ndarray, topology: MeshTopology, *, first: int, sto
     first, stop : int
         The frames measured (``0 <= first < stop <= n_frames``).
     n_frames : int
-        Frames of the whole curve: its ends get NaN gradients, its last frame NaN energies.
+        Frames of the whole curve: its ends get NaN gradients and jitter, its last frame NaN energies.
+    regions : (n,) int array, optional
+        Region of every vertex (:func:`mesh_regions`); default one region.
+    stride : int
+        Energies and gradients only on frames whose index is a multiple of ``stride`` (``--qa
+        fast``); NaN on the others. Jitter is measured on every frame.
 
     Returns
     -------
@@ -258,28 +358,129 @@ def curve_metrics(points: np.ndarray, topology: MeshTopology, *, first: int, sto
     lo, hi = max(first - 1, 0), min(stop + 1, n_frames)
     if not 0 <= first < stop <= n_frames or points.shape[:1] != (hi - lo,):
         raise ValueError(f"need frames {lo}..{hi - 1} ({hi - lo}) for frames {first}..{stop - 1}, got {points.shape[0]}")
+    regions = np.zeros(points.shape[1], dtype=np.int64) if regions is None else np.asarray(regions)
+    n_regions = int(regions.max()) + 1
+    metrics = FrameMetrics.unmeasured(stop - first, n_regions)
+    frames = np.arange(first, stop)
+    interior = frames[(frames > 0) & (frames < n_frames - 1)]
+    if interior.size:
+        at = interior - lo
+        second = np.sum((points[at + 1] - 2.0 * points[at] + points[at - 1]) ** 2, axis=2)
+        metrics.jitter[interior - first] = np.sqrt(second.mean(axis=1))
+        sizes = np.bincount(regions, minlength=n_regions)
+        per_region = np.stack([np.bincount(regions, weights=row, minlength=n_regions) for row in second])
+        metrics.region_jitter[interior - first] = np.sqrt(per_region / sizes)
+    measured = frames[frames % stride == 0]
     elements = topology.elements
-    count = stop - first
-    offset = first - lo
-    energy = np.full(count, np.nan)
-    energy_back = np.full(count, np.nan)
-    gradient = np.full(count, np.nan)
-    if points.shape[0] >= 2:
-        a, b = points[:-1], points[1:]
-        forward = shells_energy(a, b, elements)
-        backward = shells_energy(b, a, elements)
-        # Segment j of the chunk starts at chunk frame j; keep those starting at measured frames.
-        segments = np.arange(offset, offset + count)
-        has_next = segments < forward.size
-        energy[has_next] = forward[segments[has_next]]
-        energy_back[has_next] = backward[segments[has_next]]
-        norms = curve.gradient_norms(points, elements)
-        # The chunk's own end frames are ends of the capture or context frames; only interior
-        # frames of the capture have a gradient.
-        frames = np.arange(first, stop)
-        interior = (frames > 0) & (frames < n_frames - 1)
-        gradient[interior] = norms[frames[interior] - lo]
-    return FrameMetrics(energy, energy_back, gradient)
+    for block in np.array_split(measured, -(-measured.size // METRIC_BLOCK)):
+        # The block's frames and their neighbours, once each.
+        needed = np.unique(np.clip(np.concatenate([block - 1, block, block + 1]), lo, hi - 1))
+        targets = rest_targets(points[needed - lo], elements)
+        starts = block[block + 1 < n_frames]
+        a, b = np.searchsorted(needed, starts), np.searchsorted(needed, starts + 1)
+        metrics.energy[starts - first] = features_energy(targets.take(a), targets.take(b))
+        metrics.energy_back[starts - first] = features_energy(targets.take(b), targets.take(a))
+        inner = block[(block > 0) & (block < n_frames - 1)]
+        if inner.size:
+            metrics.gradient_norm[inner - first] = _gradient_norms(
+                points[inner - lo], targets, *(np.searchsorted(needed, inner + k) for k in (-1, 0, 1)), topology)
+    return metrics
+
+
+def _gradient_norms(shapes, targets, previous, current, following, topology: MeshTopology,
+                    material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+    r"""Norms of the gradient of (4) at frames ``shapes`` ``(B, n, 3)``, in one gradient evaluation.
+
+    Every term of the left-hand side of (3) at :math:`x_i` is a sum of per-element coefficients
+    times feature gradients at :math:`x_i`: :math:`\partial_2 E(x_{i\pm1}, x_i)` and the residual
+    part of :math:`\partial_1 E(x_i, x_{i\pm1})` on lengths, areas and angles, and the derivative
+    of the rest stiffnesses (through the floored divisors, as
+    :func:`mocapclean.energy.shells_rest_gradient`) on lengths and areas. The sum of
+    coefficients ``g`` is handed to :func:`mocapclean.energy.targets_gradient` as the energy
+    :math:`\sum |g| (f - (f(x_i) - g / 2|g|))^2`, whose gradient at :math:`x_i` is exactly
+    :math:`\sum g \nabla f`.
+
+    Parameters
+    ----------
+    shapes : (B, n, 3) float64
+        The frames :math:`x_i`.
+    targets : ElasticTargets
+        Rest targets of a set of frames holding every :math:`x_{i-1}, x_i, x_{i+1}`.
+    previous, current, following : (B,) int
+        Positions of :math:`x_{i-1}, x_i, x_{i+1}` in ``targets``.
+    topology : MeshTopology
+    material : ShellsMaterial
+
+    Returns
+    -------
+    (B,) float64
+    """
+    from scipy.sparse import csr_matrix
+
+    elements = topology.elements
+    p, j, q = previous, current, following
+    kinds = (
+        (targets.length_stiffness, targets.length_target, np.subtract),
+        (targets.area_stiffness, targets.area_target, np.subtract),
+        (targets.bend_stiffness, targets.bend_target, angle_difference),
+    )
+    coefficients, squares = [], []
+    for stiffness, feature, difference in kinds:
+        back, ahead = difference(feature[j], feature[p]), difference(feature[j], feature[q])
+        coefficients.append(2.0 * (stiffness[p] + stiffness[j]) * back + 2.0 * (stiffness[q] + stiffness[j]) * ahead)
+        # x_i is the rest shape of both segments to its neighbours: their residuals scale its stiffnesses.
+        squares.append(back**2 + ahead**2)
+    (g_length, g_area, g_bend), (s_length, s_area, s_bend) = coefficients, squares
+    lengths, areas = targets.length_target[j], targets.area_target[j]
+    g_length += _through_divisor(lengths, -targets.length_stiffness[j] * s_length, material.floor)
+    g_area += _through_divisor(areas, -targets.area_stiffness[j] * s_area, material.floor)
+    # Bending stiffness k w 3 l^2 / S: l is the hinge's edge length, S its two triangles' areas.
+    hinge_edges, hinge_faces = topology.hinge_edges, _hinge_faces(topology)
+    bend = targets.bend_stiffness[j] * s_bend
+    length = lengths[:, hinge_edges]
+    g_length[:, hinge_edges] += np.divide(2.0 * bend, length, out=np.zeros_like(bend), where=length > 0)
+    area_sum = areas[:, hinge_faces[:, 0]] + areas[:, hinge_faces[:, 1]]
+    g_sum = _through_divisor(area_sum, -bend, material.floor)
+    n_hinges = len(hinge_faces)
+    incidence = csr_matrix((np.ones(2 * n_hinges), (np.repeat(np.arange(n_hinges), 2), hinge_faces.ravel())),
+                           shape=(n_hinges, len(topology.faces)))
+    g_area += (incidence.T @ g_sum.T).T
+    fields = []
+    for g, feature in zip((g_length, g_area, g_bend), (lengths, areas, targets.bend_target[j])):
+        weight = np.where(g != 0.0, np.abs(g), 1.0)
+        fields += [weight, feature - g / (2.0 * weight)]
+    linear = ElasticTargets(*fields, constant=np.zeros(len(j)), floored=np.zeros(len(j), dtype=np.int64))
+    gradient = targets_gradient(shapes, elements, linear)
+    return np.sqrt(np.einsum("bnc,bnc->b", gradient, gradient))
+
+
+def _through_divisor(values: np.ndarray, numerator: np.ndarray, floor: float) -> np.ndarray:
+    """Derivative of ``numerator / divisor`` (per element, times the divisor) by each rest quantity.
+
+    ``numerator`` is the energy term's derivative by its divisor times the divisor (``-a r^2``); the
+    divisor is ``max(value, floor * mean)`` as in :func:`mocapclean.energy.rest_targets`, so a
+    floored divisor depends on every value through the mean.
+    """
+    limit = floor * values.mean(axis=-1, keepdims=True)
+    low = values < limit
+    by_divisor = numerator / np.where(low, limit, values)
+    through_mean = floor * np.where(low, by_divisor, 0.0).sum(axis=-1, keepdims=True) / max(values.shape[-1], 1)
+    return np.where(low, 0.0, by_divisor) + through_mean
+
+
+def _hinge_faces(topology: MeshTopology) -> np.ndarray:
+    """``(nh, 2)`` positions in ``topology.faces`` of each hinge's triangles ``(i, j, k)`` and ``(j, i, l)``."""
+    n = np.int64(topology.n_vertices)
+
+    def keys(triangles):
+        ordered = np.sort(triangles, axis=1)
+        return (ordered[:, 0] * n + ordered[:, 1]) * n + ordered[:, 2]
+
+    face_keys = keys(topology.faces)
+    order = np.argsort(face_keys)
+    hinges = topology.hinges
+    found = [order[np.searchsorted(face_keys[order], keys(hinges[:, corners]))] for corners in ([0, 1, 2], [1, 0, 3])]
+    return np.stack(found, axis=1)
 
 
 def build_model(sample_shapes: np.ndarray | None, topology: MeshTopology, config: CleanConfig, *,
@@ -452,6 +653,7 @@ def clean_frames(
     progress=None,
     label: str = "",
     asset=None,
+    qa: str = "full",
 ) -> CleanResult:
     """Clean an animation whose frames are read by ranges, window by window.
 
@@ -477,6 +679,8 @@ def clean_frames(
     asset : path-like, optional
         Asset file of the mesh (``mocapclean prepare``): the reduced model and rigid reference are
         read from it (:func:`build_model`), before any frame is read, instead of derived from the capture.
+    qa : {'full', 'fast', 'none'}
+        QA metrics measured (:data:`QA_MODES`); displacement and convergence are always measured.
 
     Returns
     -------
@@ -488,6 +692,9 @@ def clean_frames(
         raise InputError(f"{label or 'mesh'}: cleaning needs at least 3 frames, got {T}")
     if solver not in SOLVERS:
         raise InputError(f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
+    if qa not in QA_MODES:
+        raise InputError(f"qa must be one of {', '.join(QA_MODES)}, not {qa!r}")
+    stride = FAST_STRIDE if qa == "fast" else 1
     jobs = config.jobs if jobs is None else int(jobs)
     plan = _plan(T, config)
     prefix = f"{label} " if label else ""
@@ -544,6 +751,7 @@ def clean_frames(
     smooth_r[held], smooth_t[held] = rotations[held], translations[held]
     if model is None:
         model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
+    regions, region_names = mesh_regions(topology, reference)
     timings["prepare_s"] += time.perf_counter() - clock
     if progress is not None:
         progress.log(f"{prefix}{T} frames, {len(plan)} window{'s' if len(plan) != 1 else ''}, {solver} solver"
@@ -554,8 +762,8 @@ def clean_frames(
     # Pass 2: flow per window; stitch the final (emitted) frames as soon as they are complete.
     out = np.empty((T, n, 3), dtype=out_dtype)
     converged = np.ones(T, dtype=bool)
-    disp_rms, disp_max = np.empty(T), np.empty(T)
-    energy_in, back_in, grad_in = np.empty(T), np.empty(T), np.empty(T)
+    disp_rms, disp_max, frame_diagonals = np.empty(T), np.empty(T), np.empty(T)
+    metrics_in = FrameMetrics.unmeasured(T, len(region_names))
     pending: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # window index -> (input, output)
 
     def task_for(w, frames):
@@ -586,9 +794,11 @@ def clean_frames(
         clock = time.perf_counter()
         delta = np.linalg.norm(out[a:b] - source, axis=2)
         disp_rms[a:b], disp_max[a:b] = np.sqrt(np.mean(delta**2, axis=1)), delta.max(axis=1)
-        lo, hi = max(a - 1, 0), min(b + 1, T)
-        metrics = curve_metrics(frames[lo - w.read[0] : hi - w.read[0]], topology, first=a, stop=b, n_frames=T)
-        energy_in[a:b], back_in[a:b], grad_in[a:b] = metrics.energy, metrics.energy_back, metrics.gradient_norm
+        frame_diagonals[a:b] = np.linalg.norm(source.max(axis=1) - source.min(axis=1), axis=1)
+        if qa != "none":
+            lo, hi = max(a - 1, 0), min(b + 1, T)
+            _store(metrics_in, a, curve_metrics(frames[lo - w.read[0] : hi - w.read[0]], topology, first=a, stop=b,
+                                                n_frames=T, regions=regions, stride=stride))
         timings["qa_s"] += time.perf_counter() - clock
         # Windows that no later emitted frame reads are no longer needed.
         for k in [k for k in pending if plan[k].read[1] <= b]:
@@ -626,31 +836,44 @@ def clean_frames(
 
     # Output metrics need each frame's neighbours, which are final only now; batched by window.
     clock = time.perf_counter()
-    energy_out, back_out, grad_out = np.empty(T), np.empty(T), np.empty(T)
-    for w in plan:
+    metrics_out = FrameMetrics.unmeasured(T, len(region_names))
+    emitting = [w for w in plan if w.emit[0] < w.emit[1]] if qa != "none" else []
+    for k, w in enumerate(emitting):
         a, b = w.emit
-        if a == b:
-            continue
         lo, hi = max(a - 1, 0), min(b + 1, T)
-        metrics = curve_metrics(out[lo:hi], topology, first=a, stop=b, n_frames=T)
-        energy_out[a:b], back_out[a:b], grad_out[a:b] = metrics.energy, metrics.energy_back, metrics.gradient_norm
+        _store(metrics_out, a, curve_metrics(out[lo:hi], topology, first=a, stop=b, n_frames=T, regions=regions,
+                                             stride=stride))
+        if progress is not None:
+            elapsed = time.perf_counter() - clock
+            progress.log(f"{prefix}QA output metrics ({qa}): frames {times[a]:g}-{times[b - 1]:g}, window {k + 1}/"
+                         f"{len(emitting)} in {elapsed:.1f}s, ETA {elapsed / (k + 1) * (len(emitting) - k - 1):.0f}s")
     timings["qa_s"] += time.perf_counter() - clock
     return CleanResult(
         points=out,
         converged=converged,
-        metrics_in=FrameMetrics(energy_in, back_in, grad_in),
-        metrics_out=FrameMetrics(energy_out, back_out, grad_out),
+        metrics_in=metrics_in,
+        metrics_out=metrics_out,
         displacement_rms=disp_rms,
         displacement_max=disp_max,
         bbox_diagonal=diagonal,
+        frame_diagonals=frame_diagonals,
+        regions=regions,
+        region_names=region_names,
+        qa=qa,
         model=model,
         n_windows=len(plan),
         timings=timings,
     )
 
 
+def _store(metrics: FrameMetrics, start: int, part: FrameMetrics) -> None:
+    """Copy the metrics of frames ``start .. start + len(part) - 1`` into ``metrics``."""
+    for name in ("energy", "energy_back", "gradient_norm", "jitter", "region_jitter"):
+        getattr(metrics, name)[start : start + len(part.energy)] = getattr(part, name)
+
+
 def clean_curve(points: np.ndarray, topology: MeshTopology, config: CleanConfig, *, times: np.ndarray | None = None,
-                solver: str = "reduced", jobs: int | None = None, progress=None, asset=None) -> CleanResult:
+                solver: str = "reduced", jobs: int | None = None, progress=None, asset=None, qa: str = "full") -> CleanResult:
     """Clean a mesh animation held in memory (same computation as the CLI's windowed run).
 
     Parameters
@@ -668,6 +891,8 @@ def clean_curve(points: np.ndarray, topology: MeshTopology, config: CleanConfig,
         See :func:`clean_frames`.
     asset : path-like, optional
         See :func:`clean_frames`.
+    qa : {'full', 'fast', 'none'}
+        See :func:`clean_frames`.
 
     Returns
     -------
@@ -682,4 +907,4 @@ def clean_curve(points: np.ndarray, topology: MeshTopology, config: CleanConfig,
     if times.shape != points.shape[:1]:
         raise InputError(f"times must have shape ({points.shape[0]},), got {times.shape}")
     return clean_frames(lambda a, b: points[a:b], times, topology, config, solver=solver, jobs=jobs, progress=progress,
-                        asset=asset)
+                        asset=asset, qa=qa)

@@ -94,3 +94,61 @@ def test_too_short_overlap_is_refused():
     _, noisy, topology = _noisy_wave(n_frames=26)
     with pytest.raises(Exception, match="overlap"):
         clean_curve(noisy, topology, CleanConfig(**{**CONFIG, "restore": 0.0, "steps": 20}, window=16, overlap=4), solver="full")
+
+
+@pytest.mark.parametrize("quads", [False, True])
+def test_curve_metrics_equal_the_reference_energies_and_gradient_of_4(quads):
+    from mocapclean.clean import curve_metrics
+    from mocapclean.energy import shells_energy
+    from mocapclean.flow.curve import gradient_norms, segment_energies
+
+    rest, faces = grid_mesh(5, 4, quads=quads)
+    counts = np.full(len(faces), faces.shape[1])
+    topology = MeshTopology.from_polygons(counts, faces.ravel(), len(rest))
+    points = _noisy_wave(n_frames=9)[1][:, : len(rest)]
+    # A nearly collapsed triangle in one frame: its rest divisors are floored (the mean's derivative).
+    points[4, 7] = points[4, 8] + 1e-7
+    whole = curve_metrics(points, topology, first=0, stop=9, n_frames=9)
+    np.testing.assert_allclose(whole.gradient_norm[1:-1], gradient_norms(points, topology.elements)[1:-1], rtol=1e-10)
+    assert np.isnan(whole.gradient_norm[[0, -1]]).all() and np.isnan(whole.energy[-1])
+    np.testing.assert_allclose(whole.energy[:-1], segment_energies(points, topology.elements), rtol=1e-12)
+    np.testing.assert_allclose(whole.energy_back[:-1], shells_energy(points[1:], points[:-1], topology.elements), rtol=1e-12)
+    second = points[2:] - 2 * points[1:-1] + points[:-2]
+    np.testing.assert_allclose(whole.jitter[1:-1], np.sqrt(np.mean(np.sum(second**2, axis=2), axis=1)), rtol=1e-12)
+    # A chunk with its context frames measures the same as the whole curve.
+    part = curve_metrics(points[2:7], topology, first=3, stop=6, n_frames=9)
+    for name in ("energy", "energy_back", "gradient_norm", "jitter"):
+        np.testing.assert_allclose(getattr(part, name), getattr(whole, name)[3:6], rtol=1e-12)
+
+
+def test_region_jitter_is_per_component_and_fast_qa_measures_every_eighth_frame():
+    from mocapclean.clean import FAST_STRIDE, curve_metrics, mesh_regions
+
+    rest, faces = grid_mesh(3, 3, quads=False)
+    # Two copies of the grid side by side: two components; only the second one shakes.
+    two = np.concatenate([rest, rest + [10.0, 0.0, 0.0]])
+    topology = MeshTopology.from_triangles(np.concatenate([faces, faces + len(rest)]), len(two))
+    labels, names = mesh_regions(topology, two)
+    assert names == ("component 1", "component 2") and np.bincount(labels).tolist() == [16, 16]
+    points = np.repeat(two[None], 20, axis=0)
+    shaking = labels == labels[-1]
+    points[:, shaking, 1] += 0.01 * np.random.default_rng(0).standard_normal((20, 16))
+    metrics = curve_metrics(points, topology, first=0, stop=20, n_frames=20, regions=labels, stride=FAST_STRIDE)
+    calm, shaky = metrics.region_jitter[1:-1, labels[0]], metrics.region_jitter[1:-1, labels[-1]]
+    assert np.all(calm == 0.0) and np.all(shaky > 0.0)
+    np.testing.assert_allclose(metrics.jitter[1:-1] ** 2, (calm**2 + shaky**2) / 2)
+    measured = np.flatnonzero(np.isfinite(metrics.energy))
+    assert measured.tolist() == [0, 8, 16] and np.flatnonzero(np.isfinite(metrics.gradient_norm)).tolist() == [8, 16]
+    one_piece = MeshTopology.from_triangles(faces, len(rest))
+    labels, names = mesh_regions(one_piece, rest)
+    assert names[0] == "cluster 1" and len(names) == len(np.unique(labels)) > 1
+
+
+def test_qa_none_measures_only_displacement_and_convergence():
+    _, noisy, topology = _noisy_wave()
+    full = clean_curve(noisy, topology, CleanConfig(**CONFIG), solver="full")
+    none = clean_curve(noisy, topology, CleanConfig(**CONFIG), solver="full", qa="none")
+    np.testing.assert_array_equal(none.points, full.points)
+    np.testing.assert_array_equal(none.displacement_max, full.displacement_max)
+    assert np.isnan(none.metrics_in.energy).all() and np.isnan(none.metrics_out.jitter).all()
+    assert np.isfinite(full.metrics_out.jitter[1:-1]).all() and (full.frame_diagonals > 0).all()
