@@ -73,6 +73,9 @@ class CleanConfig:
         bounding-box diagonal of the mesh.
     qa_max_unconverged : int
         QA threshold (>= 0): frames per mesh allowed not to converge.
+    qa_max_jitter_ratio : float
+        QA threshold (> 0): largest allowed ratio of the output's positional jitter (RMS second
+        difference over all frames) to the input's; 1 fails a shot whose jitter rose.
     frames : tuple of (float or None), or None
         Inclusive range ``(start, end)`` of time codes to clean; None ends are open.
     sublayer_source : bool
@@ -102,6 +105,7 @@ class CleanConfig:
     solver_max_iter: int = 100
     qa_max_displacement: float = 0.05
     qa_max_unconverged: int = 0
+    qa_max_jitter_ratio: float = 1.0
     frames: tuple[float | None, float | None] | None = None
     sublayer_source: bool = False
 
@@ -120,7 +124,8 @@ class CleanConfig:
 
     def qa_thresholds(self) -> dict:
         """The QA thresholds in the form :func:`mocapclean.report.json.summarize_quality` takes."""
-        return {"max_displacement": self.qa_max_displacement, "max_unconverged": self.qa_max_unconverged}
+        return {"max_displacement": self.qa_max_displacement, "max_unconverged": self.qa_max_unconverged,
+                "max_jitter_ratio": self.qa_max_jitter_ratio}
 
 
 _FIELDS = {field.name: field for field in dataclasses.fields(CleanConfig)}
@@ -151,6 +156,7 @@ _RANGES = {
     "solver_max_iter": (1, True, math.inf, False, "solver_max_iter >= 1"),
     "qa_max_displacement": (0.0, False, math.inf, False, "qa_max_displacement > 0"),
     "qa_max_unconverged": (0, True, math.inf, False, "qa_max_unconverged >= 0"),
+    "qa_max_jitter_ratio": (0.0, False, math.inf, False, "qa_max_jitter_ratio > 0"),
 }
 
 

@@ -25,7 +25,7 @@ def test_defaults_are_valid_and_round_trip_through_the_dict():
     data = config.to_dict()
     assert json.loads(json.dumps(data)) == data
     assert resolve_config(CleanConfig(), data, {}) == config
-    assert config.qa_thresholds() == {"max_displacement": 0.05, "max_unconverged": 0}
+    assert config.qa_thresholds() == {"max_displacement": 0.05, "max_unconverged": 0, "max_jitter_ratio": 1.0}
 
 
 def test_command_line_overrides_file_which_overrides_defaults(tmp_path):
@@ -91,6 +91,7 @@ def test_config_errors_are_input_errors():
         ("solver_max_iter", 0, "solver_max_iter >= 1"),
         ("qa_max_displacement", 0.0, "qa_max_displacement > 0"),
         ("qa_max_unconverged", -1, "qa_max_unconverged >= 0"),
+        ("qa_max_jitter_ratio", 0.0, "qa_max_jitter_ratio > 0"),
     ],
 )
 def test_out_of_range_values_name_key_value_source_and_range(key, value, allowed):

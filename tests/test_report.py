@@ -28,15 +28,23 @@ def _mesh(n_frames=6, **overrides):
         energy_out=rng.uniform(0.1, 0.5, n_frames - 1),
         gradient_norm_in=np.r_[np.nan, rng.uniform(1.0, 2.0, n_frames - 2), np.nan],
         gradient_norm_out=np.r_[np.nan, rng.uniform(0.0, 0.1, n_frames - 2), np.nan],
+        jitter_in=np.r_[np.nan, np.full(n_frames - 2, 0.02), np.nan],
+        jitter_out=np.r_[np.nan, np.full(n_frames - 2, 0.01), np.nan],
+        region_jitter_in=np.r_[np.nan, np.full(n_frames - 2, 0.02), np.nan][:, None] * [1.0, 1.0],
+        region_jitter_out=np.r_[np.nan, np.full(n_frames - 2, 0.01), np.nan][:, None] * [0.5, 1.5],
+        regions=[("cluster 1", 1500), ("cluster 2", 1404)],
         displacement_rms=rng.uniform(0.001, 0.002, n_frames),
         displacement_max=rng.uniform(0.003, 0.005, n_frames),
         converged=np.ones(n_frames, dtype=bool),
         bbox_diagonal=2.0,
+        frame_diagonals=np.full(n_frames, 2.0),
         curve_length_in=12.0,
         curve_length_out=3.0,
         n_vertices=2904,
         n_ghost_vertices=1250,
         subspace_size=20,
+        qa="full",
+        thresholds=CleanConfig().qa_thresholds(),
         parameters=CleanConfig().to_dict(),
         timings={"read_s": 0.1, "prepare_s": 0.5, "flow_s": 2.0, "write_s": 0.2},
     )
@@ -52,6 +60,7 @@ def _report(*meshes):
         input_fingerprint="sha256:abc",
         output_path="out.usda",
         parameters=CleanConfig().to_dict(),
+        frames_per_second=24.0,
         created=datetime(2026, 12, 13, 10, 0, tzinfo=timezone.utc),
     )
 
@@ -65,7 +74,7 @@ def test_schema_is_a_valid_draft_2020_12_schema():
 def test_built_report_validates_and_has_the_documented_content():
     report = _report()
     validate_report(report)
-    assert report["schema_version"] == "1.0"
+    assert report["schema_version"] == "2.0"
     assert report["command_line"] == "mocapclean clean 'in put.usd' -o out.usda"
     mesh = report["meshes"][0]
     assert [f["time"] for f in mesh["frames"]] == [1001.0 + i for i in range(6)]
@@ -109,10 +118,13 @@ def test_segment_energies_may_be_given_per_frame():
     "breakage",
     [
         lambda r: r.pop("schema_version"),
-        lambda r: r.update(schema_version="2.0"),
+        lambda r: r.update(schema_version="1.0"),
         lambda r: r["meshes"][0]["frames"][0].update(converged="yes"),
         lambda r: r["meshes"][0]["frames"][0].update(energy_in=-1.0),
         lambda r: r["meshes"][0]["frames"][0].update(jitter=0.1),
+        lambda r: r["meshes"][0]["frames"][1].update(flags=["worse"]),
+        lambda r: r["meshes"][0]["summary"]["thresholds"].pop("max_jitter_ratio"),
+        lambda r: r["meshes"][0].pop("verdict"),
         lambda r: r["meshes"][0]["summary"]["timings"].pop("flow_s"),
         lambda r: r["meshes"][0]["summary"].update(frame_range=[1001.0]),
         lambda r: r["meshes"][0].update(frames=[]),
@@ -167,9 +179,50 @@ def test_summarize_quality_reports_unconverged_frames_and_large_displacements():
     assert len(violations) == 2
     assert "/World/cow: 2 frames did not converge" in violations[0] and "1003, 1005" in violations[0]
     assert "2 frames move a vertex by more than 5.00%" in violations[1] and "worst 15.00% at time 1002" in violations[1]
-    assert summarize_quality(_report(_mesh(converged=converged)), {"max_displacement": 0.05, "max_unconverged": 2}) == []
+    assert summarize_quality(_report(_mesh(converged=converged)), {**thresholds, "max_unconverged": 2}) == []
 
 
 def test_summarize_quality_flags_non_finite_displacements():
     violations = summarize_quality(_report(_mesh(displacement_max=np.r_[np.nan, np.zeros(5)])), CleanConfig().qa_thresholds())
     assert violations == ["/World/cow: displacement is not finite at times 1001"]
+
+
+def test_jitter_regions_normalised_energies_and_per_frame_boxes():
+    diagonals = np.array([1.0, 2.0, 4.0, 4.0, 2.0, 1.0])
+    mesh = _mesh(frame_diagonals=diagonals, displacement_max=np.full(6, 0.04))
+    frames, summary = mesh["frames"], mesh["summary"]
+    # Per-frame relative values divide by the frame's own box; the summary's by the shot's.
+    assert [f["displacement_max_rel"] for f in frames] == pytest.approx(0.04 / diagonals)
+    assert frames[2]["jitter_in"] == pytest.approx(0.02 / 4.0) and frames[2]["bbox_diagonal"] == 4.0
+    assert frames[0]["jitter_in"] is None and "jitter_in" in frames[0]["notes"]
+    assert frames[1]["region_jitter_out"] == pytest.approx([0.005 / 2.0, 0.015 / 2.0])
+    assert summary["jitter_ratio"] == pytest.approx(0.5) and summary["jitter_in"] == pytest.approx(0.02 / 2.0)
+    assert [r["jitter_ratio"] for r in summary["regions"]] == pytest.approx([0.25, 0.75])
+    # Normalised energies: the input's mean segment energy is 1.
+    assert np.mean([f["energy_in_norm"] for f in frames[:-1]]) == pytest.approx(1.0)
+    assert frames[0]["energy_out_norm"] == pytest.approx(frames[0]["energy_out"] / summary["energy_scale"])
+    assert summary["frame_bbox_diagonal_range"] == [1.0, 4.0]
+    assert summary["thresholds"] == CleanConfig().qa_thresholds()
+    assert mesh["verdict"]["passed"] and mesh["verdict"]["line"].startswith("PASS /World/cow: jitter x0.50")
+
+
+def test_a_rise_in_jitter_fails_the_verdict_and_flags_its_frames():
+    rising = np.r_[np.nan, 0.02, 0.03, 0.02, 0.02, np.nan]
+    mesh = _mesh(jitter_out=rising, gradient_norm_out=np.r_[np.nan, 5.0, 0.0, 0.0, 0.0, np.nan])
+    assert mesh["frames"][2]["flags"] == ["jitter_rose"] and mesh["frames"][1]["flags"] == ["gradient_norm_rose"]
+    assert mesh["frames"][3]["flags"] == []
+    assert mesh["summary"]["flagged_times"] == {"jitter_rose": [1003.0], "gradient_norm_rose": [1002.0]}
+    verdict = mesh["verdict"]
+    assert not verdict["passed"] and "jitter rose: output/input 1.15 (allowed 1.00), rising on 1 frames: times 1003" in verdict["line"]
+    assert summarize_quality(_report(mesh), CleanConfig().qa_thresholds()) == [f"/World/cow: {verdict['reasons'][0]}"]
+    assert summarize_quality(_report(mesh), {**CleanConfig().qa_thresholds(), "max_jitter_ratio": 1.2}) == []
+
+
+def test_unmeasured_jitter_passes_with_a_note():
+    nan = np.full(6, np.nan)
+    mesh = _mesh(jitter_in=nan, jitter_out=nan, region_jitter_in=nan[:, None] * [1, 1], region_jitter_out=nan[:, None] * [1, 1],
+                 energy_in=nan[:5], energy_out=nan[:5], qa="none")
+    validate_report(_report(mesh))
+    assert mesh["summary"]["jitter_ratio"] is None and "not measured" in mesh["summary"]["notes"]["jitter_ratio"]
+    assert mesh["summary"]["energy_scale"] is None and mesh["verdict"]["passed"]
+    assert "jitter not measured" in mesh["verdict"]["line"]

@@ -3,8 +3,9 @@
 Options override the TOML config, which overrides the defaults of
 :class:`~mocapclean.config.CleanConfig`. Every mesh is cleaned (reading its frames window by
 window, :func:`mocapclean.clean.clean_frames`) before anything is written; the layer and the
-report are then written atomically. Frames that did not converge, or QA thresholds exceeded, give
-exit code 3 after the outputs are written.
+report are then written atomically, and with ``--qa-layer`` / ``--qa`` the QA heat-map layer and the
+QA pages (:mod:`mocapclean.cli.report`). Frames that did not converge, or QA thresholds exceeded
+(the verdict), give exit code 3 after the outputs are written.
 """
 
 from __future__ import annotations
@@ -44,6 +45,12 @@ class CleanCommand:
         must match each cleaned mesh's: name the mesh with ``prims`` in a cache of several).
     quiet : bool
         No progress on stderr.
+    qa_level : {'full', 'fast', 'none'}
+        QA metrics measured (:data:`mocapclean.clean.QA_MODES`).
+    qa_directory : pathlib.Path or None
+        Where to render the QA pages, plots and heat maps (``mocapclean report`` in one go).
+    qa_layer : pathlib.Path or None
+        The USD layer of per-vertex displacement primvars and heat-map colours.
     command_line : tuple of str
         As run, for the report.
     """
@@ -56,6 +63,9 @@ class CleanCommand:
     solver: str = "reduced"
     asset: Path | None = None
     quiet: bool = False
+    qa_level: str = "full"
+    qa_directory: Path | None = None
+    qa_layer: Path | None = None
     command_line: tuple[str, ...] = ()
 
     @property
@@ -88,9 +98,15 @@ class CleanCommand:
 @click.option("--sublayer-source", "sublayer_source", is_flag=True, default=None,
               help="Sublayer the source in the output, so that it opens on its own.")
 @click.option("--jobs", type=int, default=None, metavar="N", help="Worker processes for windows.")
+@click.option("--qa", "qa_directory", type=click.Path(path_type=Path, file_okay=False), default=None, metavar="DIR",
+              help="Also render the QA pages, plots and EXR heat maps into DIR (as mocapclean report).")
+@click.option("--qa-level", "qa_level", type=click.Choice(["full", "fast", "none"]), default="full", show_default=True,
+              help="QA metrics: every frame, every 8th frame's energies and gradients, or only displacement and convergence.")
+@click.option("--qa-layer", "qa_layer", type=click.Path(path_type=Path, dir_okay=False), default=None, metavar="PATH",
+              help="Also write a USD layer of per-vertex displacement primvars and heat-map displayColor.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def command(input_path: Path, output: Path, prims, config_path, frames, steps, tau, restore, pin_frames, window, overlap,
-            rigid, solver, asset, report_path, sublayer_source, jobs, quiet) -> None:
+            rigid, solver, asset, report_path, sublayer_source, jobs, qa_directory, qa_level, qa_layer, quiet) -> None:
     """Clean the motion of the animated meshes of INPUT and write the cleaned layer to OUTPUT.
 
     Exit codes: 0 success, 1 bad input or failure (nothing written), 2 usage error,
@@ -101,7 +117,8 @@ def command(input_path: Path, output: Path, prims, config_path, frames, steps, t
     toml = load_config(config_path) if config_path is not None else None
     config = resolve_config(CleanConfig(), toml, options, config_path=config_path)
     run(CleanCommand(input=input_path, output=output, config=config, prims=tuple(prims), report=report_path,
-                     solver=solver, asset=asset, quiet=quiet, command_line=("mocapclean", *sys.argv[1:])))
+                     solver=solver, asset=asset, quiet=quiet, qa_level=qa_level, qa_directory=qa_directory, qa_layer=qa_layer,
+                     command_line=("mocapclean", *sys.argv[1:])))
 
 
 def run(job: CleanCommand, *, progress_stream=None) -> dict:
@@ -121,10 +138,11 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
         After writing, when frames did not converge or QA thresholds were exceeded (exit 3).
     """
     from mocapclean import io
+    from mocapclean.cli import report as qa
     from mocapclean.cli.progress import Progress
     from mocapclean.clean import clean_frames
     from mocapclean.energy import MeshTopology
-    from mocapclean.errors import InputError, QualityWarning
+    from mocapclean.errors import InputError, OutputError, QualityWarning
     from mocapclean.io import checks
     from mocapclean.report import json as report_json
 
@@ -132,7 +150,11 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
     report_path = job.report_path
     checks.refuse_overwrite(job.output, [job.input])
     checks.refuse_overwrite(report_path, [job.input, job.output])
+    if job.qa_layer is not None:
+        checks.refuse_overwrite(job.qa_layer, [job.input, job.output, report_path])
     info = io.read_info(job.input)
+    if job.qa_layer is not None and info.format != "usd":
+        raise OutputError(f"{job.qa_layer}: a QA layer composes over a USD source only, not {job.input}")
     meshes = tuple(info.mesh(prim) for prim in job.prims) if job.prims else info.cleanable_meshes()
     for mesh in meshes:
         if not mesh.cleanable:
@@ -148,25 +170,47 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
                 return io.read_points(job.input, mesh.prim, times[start:stop], n_vertices=mesh.n_vertices)
 
             results[mesh.prim] = (times, clean_frames(read, times, topology, config, solver=job.solver, asset=job.asset,
-                                                      out_dtype=np.float32, progress=progress, label=mesh.prim))
+                                                      out_dtype=np.float32, progress=progress, label=mesh.prim,
+                                                      qa=job.qa_level))
+        parameters = _parameters(job)
+        thresholds = config.qa_thresholds()
+        # The report comes first: the layers record each mesh's failed frames and verdict.
+        mesh_reports = [_mesh_report(prim, times, result, parameters, thresholds, job.qa_level)
+                        for prim, (times, result) in results.items()]
+        report = report_json.build_report(
+            meshes=mesh_reports,
+            command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
+            input_path=job.input, input_fingerprint=info.fingerprint, output_path=job.output, parameters=parameters,
+            frames_per_second=info.frames_per_second, qa_layer_path=job.qa_layer,
+        )
+        status = qa.frame_status(report)
         clock = time.perf_counter()
-        provenance = _parameters(job)
         io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},
-                         provenance=provenance, sublayer_source=config.sublayer_source,
+                         provenance=parameters, sublayer_source=config.sublayer_source, frame_status=status,
                          **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
         write_s = time.perf_counter() - clock
+        for mesh in report["meshes"]:
+            mesh["summary"]["timings"]["write_s"] = write_s / len(results)
         progress.log(f"wrote {job.output} in {write_s:.1f}s")
-
-    parameters = _parameters(job)
-    mesh_reports = [_mesh_report(prim, times, result, parameters, write_s / len(results)) for prim, (times, result) in results.items()]
-    report = report_json.build_report(
-        meshes=mesh_reports, command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
-        input_path=job.input, input_fingerprint=info.fingerprint, output_path=job.output, parameters=parameters,
-    )
-    report_json.write_report(report_path, report)
-    violations = report_json.summarize_quality(report, config.qa_thresholds())
+        values = {}
+        if job.qa_layer is not None or job.qa_directory is not None:
+            energies = job.qa_directory is not None and job.qa_level != "none"
+            values = {mesh["prim"]: qa.mesh_values(report, report_path, mesh, energies=energies, progress=progress,
+                                                   cleaned_points=results[mesh["prim"]][1].points)
+                      for mesh in report["meshes"]}
+        if job.qa_layer is not None:
+            clock = time.perf_counter()
+            io.write_qa_layer(job.input, job.qa_layer, qa.qa_layer_meshes(report, values), provenance=parameters,
+                              frame_status=status)
+            progress.log(f"wrote QA layer {job.qa_layer} in {time.perf_counter() - clock:.1f}s")
+        report_json.write_report(report_path, report)
+        if job.qa_directory is not None:
+            job.qa_directory.mkdir(parents=True, exist_ok=True)
+            qa.render_shot(report, report_path, qa.shot_name(report_path), job.qa_directory, values, progress=progress)
+    violations = report_json.summarize_quality(report, thresholds)
     if violations:
-        raise QualityWarning(f"outputs written ({job.output}, {report_path}), but: " + "; ".join(violations))
+        outputs = ", ".join(str(p) for p in (job.output, report_path, job.qa_layer, job.qa_directory) if p is not None)
+        raise QualityWarning(f"outputs written ({outputs}), but: " + "; ".join(violations))
     return report
 
 
@@ -197,33 +241,42 @@ def _selected_times(mesh, config: CleanConfig, path: Path) -> np.ndarray:
     return times[keep]
 
 
-def _mesh_report(prim: str, times: np.ndarray, result, parameters: dict, write_s: float) -> dict:
+def _mesh_report(prim: str, times: np.ndarray, result, parameters: dict, thresholds: dict, qa: str) -> dict:
     from mocapclean.report.json import build_mesh_report
 
+    # write_s is set once the layer is written (the layer records the report's verdict).
     timings = {
         "read_s": result.timings["read_s"],
         "prepare_s": result.timings["prepare_s"],
         "flow_s": result.timings["flow_s"],
-        "write_s": write_s,
+        "write_s": 0.0,
         "qa_s": result.timings["qa_s"],
     }
+    metrics_in, metrics_out = result.metrics_in, result.metrics_out
     return build_mesh_report(
         prim,
         times=times,
-        energy_in=result.metrics_in.energy,
-        energy_out=result.metrics_out.energy,
-        gradient_norm_in=result.metrics_in.gradient_norm,
-        gradient_norm_out=result.metrics_out.gradient_norm,
+        energy_in=metrics_in.energy,
+        energy_out=metrics_out.energy,
+        gradient_norm_in=metrics_in.gradient_norm,
+        gradient_norm_out=metrics_out.gradient_norm,
+        jitter_in=metrics_in.jitter,
+        jitter_out=metrics_out.jitter,
+        region_jitter_in=metrics_in.region_jitter,
+        region_jitter_out=metrics_out.region_jitter,
+        regions=list(zip(result.region_names, np.bincount(result.regions, minlength=len(result.region_names)).tolist())),
         displacement_rms=result.displacement_rms,
         displacement_max=result.displacement_max,
         converged=result.converged,
         bbox_diagonal=result.bbox_diagonal,
-        curve_length_in=result.metrics_in.curve_length,
-        curve_length_out=result.metrics_out.curve_length,
+        frame_diagonals=result.frame_diagonals,
+        curve_length_in=metrics_in.curve_length,
+        curve_length_out=metrics_out.curve_length,
         n_vertices=result.points.shape[1],
         n_ghost_vertices=result.model.n_ghost_vertices,
         subspace_size=result.model.subspace_size,
+        qa=qa,
+        thresholds=thresholds,
         parameters={**parameters, "n_windows": result.n_windows},
         timings=timings,
     )
-

@@ -9,7 +9,10 @@ Functions
 read_info(path) -> CacheInfo
 read_points(path, prim, times=None, *, n_vertices=None) -> ndarray float64 (T, n, 3)
 read_window(path, prim, start, end, *, n_vertices=None) -> (times (T,), points (T, n, 3))
+read_cleaned_points(source_path, output_path, prim, times) -> ndarray float64 (T, n, 3)
 write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...)
+write_qa_layer(source_path, output_path, meshes, *, provenance, frame_status=None)   (USD)
+write_heatmap(path, channels, metadata)   (OpenEXR, :mod:`mocapclean.io.exr`)
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from types import ModuleType
 
 from mocapclean.errors import InputError, MissingExtraError, OutputError
 from mocapclean.io.atomic import atomic_output
+from mocapclean.io.exr import write_heatmap
 from mocapclean.io.types import CacheInfo, MeshInfo
 
 __all__ = [
@@ -31,7 +35,10 @@ __all__ = [
     "read_info",
     "read_points",
     "read_window",
+    "read_cleaned_points",
     "write_cleaned",
+    "write_heatmap",
+    "write_qa_layer",
 ]
 
 _USD = (".usd", ".usda", ".usdc", ".usdz")
@@ -91,3 +98,27 @@ def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublaye
     if Path(output_path).suffix.lower() not in family:
         raise OutputError(f"{output_path}: the cleaned output of {source_path} must be one of {', '.join(family)}")
     adapter.write_cleaned(source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source, **options)
+
+
+def read_cleaned_points(source_path, output_path, prim: str, times):
+    """The cleaned points of ``prim`` at ``times`` from the output written for ``source_path``.
+
+    A USD output is an ``over`` layer, read on its own (:func:`mocapclean.io.usd.read_cleaned_points`);
+    an Alembic output is a whole archive, read like any cache. Returns float64 ``(T, n, 3)``.
+    """
+    if Path(source_path).suffix.lower() in _USD:
+        return adapter_for(output_path).read_cleaned_points(output_path, prim, times)
+    return adapter_for(output_path).read_points(output_path, prim, times)
+
+
+def write_qa_layer(source_path, output_path, meshes, *, provenance: dict, frame_status=None) -> None:
+    """Write the QA heat-map layer of a USD source; see :func:`mocapclean.io.usd.write_qa_layer`.
+
+    Raises
+    ------
+    OutputError
+        A source that is not USD (an over layer composes only over USD).
+    """
+    if Path(source_path).suffix.lower() not in _USD:
+        raise OutputError(f"{output_path}: a QA layer composes over a USD source only, not {source_path}")
+    adapter_for(source_path).write_qa_layer(source_path, output_path, meshes, provenance=provenance, frame_status=frame_status)

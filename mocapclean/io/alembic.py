@@ -172,6 +172,7 @@ def write_cleaned(
     *,
     provenance: dict,
     sublayer_source: bool = False,
+    frame_status: Mapping[str, dict] | None = None,
 ) -> None:
     """Write a new ``.abc`` with the source's hierarchy and topology and the cleaned ``P``.
 
@@ -192,6 +193,8 @@ def write_cleaned(
         Parameters of the run (JSON-serialisable).
     sublayer_source : bool
         Ignored (Alembic has no layering); accepted so both adapters take the same call.
+    frame_status : mapping of str to dict, optional
+        Per prim, the QA of its frames (not converged, flagged), added to the mesh's provenance.
 
     Raises
     ------
@@ -213,7 +216,8 @@ def write_cleaned(
                 "version": __version__,
                 "parameters": provenance,
                 "source": {"path": str(source.resolve()), "sha256": info.fingerprint},
-                "meshes": {prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)} for prim, (t, _) in requests.items()},
+                "meshes": {prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size), **(frame_status or {}).get(prim, {})}
+                           for prim, (t, _) in requests.items()},
             }
         },
         default=str,

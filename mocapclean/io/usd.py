@@ -172,6 +172,7 @@ def write_cleaned(
     provenance: dict,
     sublayer_source: bool = False,
     fill_from_source: bool = False,
+    frame_status: Mapping[str, dict] | None = None,
 ) -> None:
     """Write cleaned points as a USD layer of ``over`` specs that composes over the source.
 
@@ -206,6 +207,9 @@ def write_cleaned(
     fill_from_source : bool
         Also write the source's points (and its velocities and normals) at the mesh's other
         time samples.
+    frame_status : mapping of str to dict, optional
+        Per prim, the QA of its frames (e.g. ``{"not_converged": [times], "jitter_rose": [times],
+        "verdict": "FAIL"}``), added to the mesh's entry of ``customLayerData["mocapclean"]``.
 
     Raises
     ------
@@ -228,29 +232,161 @@ def write_cleaned(
     requests = checks.check_write_request(meshes, counts, path=str(source))
     source_abs = source.resolve()
     with atomic_output(output) as tmp:
-        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
-        if layer is None:
-            raise OutputError(f"{output}: cannot create a USD layer")
-        _copy_layer_metadata(stage, layer)
+        layer = _new_layer(tmp, output, stage)
         if sublayer_source:
             layer.subLayerPaths.append(Path(os.path.relpath(source_abs, output.resolve().parent)).as_posix())
-        layer.customLayerData = {
-            "mocapclean": {
-                "version": __version__,
-                "parameters": _dictionary(provenance),
-                "source": {"path": str(source_abs), "sha256": checks.fingerprint(source)},
-                "meshes": {
-                    prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)}
-                    for prim, (t, _) in requests.items()
-                },
-            }
-        }
+        layer.customLayerData = _provenance(provenance, source, requests, frame_status)
         with Sdf.ChangeBlock():
             for prim, (times, points) in requests.items():
                 _author_mesh(layer, stage, attrs[prim], times, points, fill_from_source=fill_from_source)
         if not layer.Save():
             raise OutputError(f"{output}: saving the USD layer failed")
         del layer
+
+
+def read_cleaned_points(path: str | os.PathLike, prim: str, times: np.ndarray) -> np.ndarray:
+    """Read the cleaned points of one mesh from a layer written by :func:`write_cleaned`.
+
+    The layer is read on its own (its ``over`` specs do not compose into a mesh without the source).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The cleaned layer.
+    prim : str
+        The mesh.
+    times : (T,) float array
+        Time codes; each must be a time sample of the layer's points.
+
+    Returns
+    -------
+    (T, n, 3) float64
+
+    Raises
+    ------
+    InputError
+        A missing or unreadable layer, a prim without cleaned points, or a time without a sample.
+    """
+    file = checks.require_input_file(path)
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(file))
+    except Tf.ErrorException as error:
+        raise InputError(f"{file}: not a readable USD layer ({_first_line(error)})") from None
+    if layer is None:
+        raise InputError(f"{file}: not a readable USD layer")
+    if not Sdf.Path.IsValidPathString(prim):
+        raise InputError(f"{file}: {prim!r} is not a prim path")
+    points_path = Sdf.Path(prim).AppendProperty(UsdGeom.Tokens.points)
+    if layer.GetAttributeAtPath(points_path) is None:
+        raise InputError(f"{file}: {prim}: the layer holds no cleaned points for this mesh")
+    out = None
+    for i, t in enumerate(np.asarray(times, dtype=np.float64)):
+        value = layer.QueryTimeSample(points_path, float(t))
+        if value is None:
+            raise InputError(f"{file}: {prim}: time {t:g}: the layer has no points sample")
+        sample = np.asarray(value, dtype=np.float64)
+        if out is None:
+            out = np.empty((len(times), len(sample), 3))
+        checks.check_points(sample, out.shape[1], where=f"{file}: {prim}: time {t:g}")
+        out[i] = sample
+    return out
+
+
+def write_qa_layer(
+    source_path: str | os.PathLike,
+    output_path: str | os.PathLike,
+    meshes: Mapping[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    *,
+    provenance: dict,
+    frame_status: Mapping[str, dict] | None = None,
+) -> None:
+    """Write a layer of ``over`` specs adding a per-vertex QA heat map to each cleaned mesh.
+
+    Each mesh gets time-sampled ``primvars:mocapclean:displacement`` (``float[]``) and
+    ``primvars:displayColor`` (``color3f[]``), both of ``vertex`` interpolation, so that a USD
+    viewer shows on the surface where and when the cleaning moved it.
+
+    Parameters
+    ----------
+    source_path : str or os.PathLike
+        The USD cache that was cleaned.
+    output_path : str or os.PathLike
+        ``.usda``, ``.usdc`` or ``.usd``; written atomically.
+    meshes : mapping of str to (times, displacement, colors)
+        prim -> time codes ``(T,)``, displacement magnitudes ``(T, n)`` and colours ``(T, n, 3)`` in [0, 1].
+    provenance : dict
+        Parameters of the run, stored in ``customLayerData["mocapclean"]`` with the source.
+    frame_status : mapping of str to dict, optional
+        As for :func:`write_cleaned`.
+
+    Raises
+    ------
+    OutputError
+        An input as output, a bad extension, or a failed write.
+    InputError, MeshError
+        A bad source, a prim that is not an animated mesh of it, shapes that do not match.
+    """
+    source = checks.require_input_file(source_path)
+    output = Path(output_path)
+    stage = _stage(source)
+    checks.refuse_overwrite(output, [source] + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath])
+    if output.suffix.lower() not in _WRITE_FORMATS:
+        raise OutputError(f"{output}: a QA layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+    counts = {prim: _vertex_count(_points_attr(stage, source, prim), source, prim) for prim in meshes}
+    for prim, (times, displacement, colors) in meshes.items():
+        expected = (len(times), counts[prim])
+        if np.shape(displacement) != expected or np.shape(colors) != (*expected, 3):
+            raise MeshError(f"{source}: {prim}: QA values of shapes {np.shape(displacement)} and {np.shape(colors)}, "
+                            f"expected {expected} and {(*expected, 3)}")
+    requests = {prim: (np.asarray(times, dtype=np.float64), None) for prim, (times, _, _) in meshes.items()}
+    with atomic_output(output) as tmp:
+        layer = _new_layer(tmp, output, stage)
+        layer.customLayerData = _provenance(provenance, source, requests, frame_status)
+        with Sdf.ChangeBlock():
+            for prim, (times, displacement, colors) in meshes.items():
+                spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(prim))
+                for name, type_name, values, array in (
+                    ("primvars:mocapclean:displacement", Sdf.ValueTypeNames.FloatArray, displacement, Vt.FloatArray),
+                    ("primvars:displayColor", Sdf.ValueTypeNames.Color3fArray, colors, Vt.Vec3fArray),
+                ):
+                    attribute = Sdf.AttributeSpec(spec, name, type_name)
+                    attribute.SetInfo("interpolation", UsdGeom.Tokens.vertex)
+                    for t, frame in zip(times, values):
+                        layer.SetTimeSample(attribute.path, float(t), array.FromNumpy(np.ascontiguousarray(frame, dtype=np.float32)))
+        if not layer.Save():
+            raise OutputError(f"{output}: saving the USD layer failed")
+        del layer
+
+
+def _new_layer(tmp: Path, output: Path, stage: Usd.Stage) -> Sdf.Layer:
+    """A new layer at ``tmp`` in the format of ``output``'s extension, with the stage's time metadata."""
+    layer = Sdf.Layer.CreateNew(str(tmp), {"format": _WRITE_FORMATS[output.suffix.lower()]} if output.suffix.lower() == ".usd" else {})
+    if layer is None:
+        raise OutputError(f"{output}: cannot create a USD layer")
+    _copy_layer_metadata(stage, layer)
+    return layer
+
+
+def _provenance(provenance: dict, source: Path, requests: Mapping, frame_status: Mapping[str, dict] | None) -> dict:
+    """The ``customLayerData`` of a written layer: tool, parameters, source, and each mesh's frames and QA."""
+    status = frame_status or {}
+    return {
+        "mocapclean": {
+            "version": __version__,
+            "parameters": _dictionary(provenance),
+            "source": {"path": str(source.resolve()), "sha256": checks.fingerprint(source)},
+            "meshes": {
+                prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size), **_status(status.get(prim, {}))}
+                for prim, (t, _) in requests.items()
+            },
+        }
+    }
+
+
+def _status(status: Mapping) -> dict:
+    # Lists of time codes stay double arrays when empty (a VtDictionary cannot hold an empty Python list).
+    return {key: Vt.DoubleArray([float(t) for t in value]) if isinstance(value, (list, tuple)) else _dictionary(value)
+            for key, value in status.items()}
 
 
 def write_animation(

@@ -25,15 +25,20 @@ __all__ = [
     "SCHEMA_PATH",
     "build_mesh_report",
     "build_report",
+    "read_report",
     "validate_report",
     "write_report",
     "summarize_quality",
 ]
 
-SCHEMA_VERSION = "1.0"
+SCHEMA_VERSION = "2.0"
 SCHEMA_PATH = Path(__file__).with_name("schema.json")
 
 _TIMINGS = ("read_s", "prepare_s", "flow_s", "write_s")
+_THRESHOLDS = ("max_displacement", "max_unconverged", "max_jitter_ratio")
+#: A frame is flagged when its output jitter or gradient norm exceeds the input's by more than this
+#: fraction (rounding and a converged solver's residual stay far below it).
+RISE_TOLERANCE = 0.01
 _NO_NEXT_FRAME = "last frame: no segment to a next frame"
 
 
@@ -45,19 +50,27 @@ def build_mesh_report(
     energy_out,
     gradient_norm_in,
     gradient_norm_out,
+    jitter_in,
+    jitter_out,
+    region_jitter_in,
+    region_jitter_out,
+    regions,
     displacement_rms,
     displacement_max,
     converged,
     bbox_diagonal,
+    frame_diagonals,
     curve_length_in,
     curve_length_out,
     n_vertices,
     n_ghost_vertices,
     subspace_size,
+    qa,
+    thresholds,
     parameters,
     timings,
 ):
-    """The report of one mesh: a record per frame and a summary.
+    """The report of one mesh: a record per frame, a summary and a verdict.
 
     Parameters
     ----------
@@ -70,19 +83,31 @@ def build_mesh_report(
         input and of the output. With ``T - 1`` values the last frame gets null.
     gradient_norm_in, gradient_norm_out : (T,) array_like of float
         Norm of the left-hand side of eq. (3) per frame (NaN where undefined, e.g. at fixed ends).
+    jitter_in, jitter_out : (T,) array_like of float
+        RMS over vertices of the second difference of the positions (length units; NaN at the
+        ends and where not measured).
+    region_jitter_in, region_jitter_out : (T, R) array_like of float
+        The same per region.
+    regions : sequence of (str, int)
+        Name and vertex count of each of the ``R`` regions.
     displacement_rms, displacement_max : (T,) array_like of float
         RMS and maximum over vertices of ``|output - input|`` per frame.
     converged : (T,) array_like of bool
         Whether the solver converged on each frame (a frame that did not keeps its input).
     bbox_diagonal : float
-        Bounding-box diagonal of the input mesh over the cleaned frames (> 0); relative
-        displacements are divided by it.
+        Bounding-box diagonal of the input mesh over the cleaned frames (> 0).
+    frame_diagonals : (T,) array_like of float
+        Bounding-box diagonal of each input frame (> 0): per-frame relative values divide by it.
     curve_length_in, curve_length_out : float
         Energy (4) of the paper of the input and output curves.
     n_vertices : int
         Vertices of the mesh.
     n_ghost_vertices, subspace_size : int or None
         Size of the ghost mesh and of the subspace; None where not used.
+    qa : {'full', 'fast', 'none'}
+        Which metrics were measured (``mocapclean.clean.QA_MODES``).
+    thresholds : Mapping
+        The verdict's thresholds (``CleanConfig.qa_thresholds()``), recorded in the summary.
     parameters : Mapping
         The effective parameters for this mesh (JSON-ready, e.g. ``CleanConfig.to_dict()``).
     timings : Mapping of str to float
@@ -91,7 +116,7 @@ def build_mesh_report(
     Returns
     -------
     dict
-        ``{"prim", "frames", "summary"}`` as in the schema.
+        ``{"prim", "regions", "frames", "summary", "verdict"}`` as in the schema.
     """
     times = np.asarray(times, dtype=np.float64)
     n_frames = times.shape[0] if times.ndim == 1 else 0
@@ -99,48 +124,102 @@ def build_mesh_report(
         raise ValueError(f"times must be a non-empty 1-D array of finite time codes, got shape {times.shape}")
     # Segment energies given for T - 1 segments leave the last frame without a value.
     segments_padded = {name for name, values in (("energy_in", energy_in), ("energy_out", energy_out)) if np.size(values) == n_frames - 1}
-    per_frame = {
-        "energy_in": _segment_values(energy_in, n_frames, "energy_in"),
-        "energy_out": _segment_values(energy_out, n_frames, "energy_out"),
-        "gradient_norm_in": _frame_values(gradient_norm_in, n_frames, "gradient_norm_in"),
-        "gradient_norm_out": _frame_values(gradient_norm_out, n_frames, "gradient_norm_out"),
-        "displacement_rms": _frame_values(displacement_rms, n_frames, "displacement_rms"),
-        "displacement_max": _frame_values(displacement_max, n_frames, "displacement_max"),
-    }
+    energy_in = _segment_values(energy_in, n_frames, "energy_in")
+    energy_out = _segment_values(energy_out, n_frames, "energy_out")
+    # Energies over the input's mean segment energy: shots of any size and stiffness compare.
+    measured_in = energy_in[np.isfinite(energy_in)]
+    energy_scale = float(measured_in.mean()) if measured_in.size and measured_in.mean() > 0 else float("nan")
     bbox_diagonal = float(bbox_diagonal)
     if not np.isfinite(bbox_diagonal) or bbox_diagonal <= 0.0:
         raise ValueError(f"bbox_diagonal must be a positive number, got {bbox_diagonal}")
-    per_frame["displacement_rms_rel"] = per_frame["displacement_rms"] / bbox_diagonal
-    per_frame["displacement_max_rel"] = per_frame["displacement_max"] / bbox_diagonal
+    diagonals = _frame_values(frame_diagonals, n_frames, "frame_diagonals")
+    if not np.all(diagonals > 0):
+        raise ValueError("frame_diagonals must be positive")
+    absolute_jitter = {"in": _frame_values(jitter_in, n_frames, "jitter_in"), "out": _frame_values(jitter_out, n_frames, "jitter_out")}
+    regions = [(str(name), int(size)) for name, size in regions]
+    region_jitter = {}
+    for side, values in (("in", region_jitter_in), ("out", region_jitter_out)):
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (n_frames, len(regions)):
+            raise ValueError(f"region_jitter_{side} must have shape ({n_frames}, {len(regions)}), got {values.shape}")
+        region_jitter[side] = values
+    per_frame = {
+        "energy_in": energy_in,
+        "energy_out": energy_out,
+        "energy_in_norm": energy_in / energy_scale,
+        "energy_out_norm": energy_out / energy_scale,
+        "gradient_norm_in": _frame_values(gradient_norm_in, n_frames, "gradient_norm_in"),
+        "gradient_norm_out": _frame_values(gradient_norm_out, n_frames, "gradient_norm_out"),
+        "jitter_in": absolute_jitter["in"] / diagonals,
+        "jitter_out": absolute_jitter["out"] / diagonals,
+        "displacement_rms": _frame_values(displacement_rms, n_frames, "displacement_rms"),
+        "displacement_max": _frame_values(displacement_max, n_frames, "displacement_max"),
+        "bbox_diagonal": diagonals,
+    }
+    per_frame["displacement_rms_rel"] = per_frame["displacement_rms"] / diagonals
+    per_frame["displacement_max_rel"] = per_frame["displacement_max"] / diagonals
     converged = np.asarray(converged)
     if converged.shape != (n_frames,) or converged.dtype != bool:
         raise ValueError(f"converged must be a boolean array of shape ({n_frames},), got {converged.dtype} {converged.shape}")
     missing = [name for name in _TIMINGS if name not in timings]
     if missing:
         raise ValueError(f"timings lacks {', '.join(missing)}")
+    flags = {name: _rose(per_frame[f"{quantity}_in"], per_frame[f"{quantity}_out"])
+             for name, quantity in (("jitter_rose", "jitter"), ("gradient_norm_rose", "gradient_norm"))}
 
     frames = []
     for i in range(n_frames):
         record, notes = {"time": float(times[i])}, {}
         for name, values in per_frame.items():
-            last_segment = name in segments_padded and i == n_frames - 1
+            last_segment = name.removesuffix("_norm") in segments_padded and i == n_frames - 1
             record[name] = _json_number(values[i], name, notes, _NO_NEXT_FRAME if last_segment else None)
+        for side in ("in", "out"):
+            name = f"region_jitter_{side}"
+            row = region_jitter[side][i] / diagonals[i]
+            record[name] = [None if not np.isfinite(v) else float(v) for v in row]
+            if not np.isfinite(row).all():
+                notes[name] = "undefined (NaN) for some regions: not measured on this frame"
         record["converged"] = bool(converged[i])
+        record["flags"] = [name for name, rose in flags.items() if rose[i]]
         record["notes"] = notes
         frames.append(record)
 
     summary_notes = {}
     rms = per_frame["displacement_rms"]
     aggregate = "not finite on some frames (see their notes)"
+    unmeasured = "not measured (--qa none, or fewer than 3 frames)"
+    jitter = {side: _rms(values) / bbox_diagonal for side, values in absolute_jitter.items()}
+    region_summary = []
+    for k, (name, size) in enumerate(regions):
+        notes = {}
+        j_in, j_out = (_rms(region_jitter[side][:, k]) / bbox_diagonal for side in ("in", "out"))
+        region_summary.append({
+            "name": name,
+            "n_vertices": size,
+            "jitter_in": _json_number(j_in, "jitter_in", notes, unmeasured),
+            "jitter_out": _json_number(j_out, "jitter_out", notes, unmeasured),
+            "jitter_ratio": _json_number(_ratio(j_out, j_in), "jitter_ratio", notes, unmeasured),
+            "notes": notes,
+        })
     summary = {
         "frame_range": [float(times[0]), float(times[-1])],
         "n_frames": n_frames,
         "n_vertices": int(n_vertices),
         "n_ghost_vertices": None if n_ghost_vertices is None else int(n_ghost_vertices),
         "subspace_size": None if subspace_size is None else int(subspace_size),
+        "qa": str(qa),
         "bbox_diagonal": bbox_diagonal,
+        "frame_bbox_diagonal_range": [float(diagonals.min()), float(diagonals.max())],
+        "energy_scale": _json_number(energy_scale, "energy_scale", summary_notes, "no finite positive input energy "
+                                     "(not measured, or a motionless input)"),
         "curve_length_in": _json_number(curve_length_in, "curve_length_in", summary_notes),
         "curve_length_out": _json_number(curve_length_out, "curve_length_out", summary_notes),
+        "curve_length_ratio": _json_number(_ratio(curve_length_out, curve_length_in), "curve_length_ratio",
+                                           summary_notes, "undefined: the input's curve length is 0 or not measured"),
+        "jitter_in": _json_number(jitter["in"], "jitter_in", summary_notes, unmeasured),
+        "jitter_out": _json_number(jitter["out"], "jitter_out", summary_notes, unmeasured),
+        "jitter_ratio": _json_number(_ratio(jitter["out"], jitter["in"]), "jitter_ratio", summary_notes, unmeasured),
+        "regions": region_summary,
         "displacement_rms": _json_number(np.sqrt(np.mean(rms**2)), "displacement_rms", summary_notes, aggregate),
         "displacement_max": _json_number(np.max(per_frame["displacement_max"]), "displacement_max", summary_notes, aggregate),
         "displacement_max_rel": _json_number(
@@ -148,14 +227,22 @@ def build_mesh_report(
         ),
         "n_not_converged": int(np.count_nonzero(~converged)),
         "not_converged_times": [float(t) for t in times[~converged]],
+        "flagged_times": {name: [float(t) for t in times[rose]] for name, rose in flags.items()},
+        "thresholds": {name: float(thresholds[name]) if name != "max_unconverged" else int(thresholds[name])
+                       for name in _THRESHOLDS},
         "parameters": dict(parameters),
         "timings": {name: float(seconds) for name, seconds in timings.items()},
         "notes": summary_notes,
     }
-    return {"prim": str(prim), "frames": frames, "summary": summary}
+    mesh = {"prim": str(prim), "frames": frames, "summary": summary}
+    reasons = _violations(mesh, thresholds)
+    mesh["verdict"] = {"passed": not reasons, "reasons": reasons,
+                       "line": f"{'PASS' if not reasons else 'FAIL'} {prim}: " + ("; ".join(reasons) or _pass_line(summary))}
+    return mesh
 
 
-def build_report(*, meshes, command_line, input_path, input_fingerprint, output_path, parameters, created=None):
+def build_report(*, meshes, command_line, input_path, input_fingerprint, output_path, parameters, frames_per_second=None,
+                 qa_layer_path=None, created=None):
     """The whole report of a run.
 
     Parameters
@@ -172,6 +259,10 @@ def build_report(*, meshes, command_line, input_path, input_fingerprint, output_
         The cleaned layer written.
     parameters : Mapping
         The effective parameters of the run (``CleanConfig.to_dict()``).
+    frames_per_second : float, optional
+        The input's playback rate (HH:MM:SS:FF time codes of the HTML page); None if unknown.
+    qa_layer_path : str or os.PathLike, optional
+        The QA heat-map layer written (``clean --qa-layer``).
     created : datetime.datetime, optional
         Time stamp; now (UTC) when omitted.
 
@@ -188,8 +279,10 @@ def build_report(*, meshes, command_line, input_path, input_fingerprint, output_
         "tool_version": __version__,
         "created": created.isoformat(timespec="seconds"),
         "command_line": command_line,
-        "input": {"path": str(input_path), "fingerprint": input_fingerprint},
-        "output": {"path": None if output_path is None else str(output_path)},
+        "input": {"path": str(input_path), "fingerprint": input_fingerprint,
+                  "frames_per_second": None if frames_per_second is None else float(frames_per_second)},
+        "output": {"path": None if output_path is None else str(output_path),
+                   "qa_layer": None if qa_layer_path is None else str(qa_layer_path)},
         "parameters": dict(parameters),
         "meshes": list(meshes),
     }
@@ -246,37 +339,73 @@ def summarize_quality(report, thresholds):
     report : Mapping
         A report from :func:`build_report`.
     thresholds : Mapping
-        ``max_displacement``: largest allowed per-vertex displacement relative to the
-        bounding-box diagonal; ``max_unconverged``: frames per mesh allowed not to converge
-        (see ``CleanConfig.qa_thresholds()``).
+        ``max_displacement``: largest allowed per-vertex displacement relative to the frame's
+        bounding-box diagonal; ``max_unconverged``: frames per mesh allowed not to converge;
+        ``max_jitter_ratio``: largest allowed ratio of output to input jitter (see
+        ``CleanConfig.qa_thresholds()``).
 
     Returns
     -------
     list of str
         Messages naming the mesh, the frames and the threshold.
     """
+    return [f"{mesh['prim']}: {reason}" for mesh in report["meshes"] for reason in _violations(mesh, thresholds)]
+
+
+def _violations(mesh, thresholds):
+    """Why one mesh's report fails the thresholds (empty when it passes), without the prim."""
     max_displacement = float(thresholds["max_displacement"])
     max_unconverged = int(thresholds["max_unconverged"])
+    max_jitter_ratio = float(thresholds["max_jitter_ratio"])
+    summary = mesh["summary"]
     violations = []
-    for mesh in report["meshes"]:
-        prim, summary = mesh["prim"], mesh["summary"]
-        if summary["n_not_converged"] > max_unconverged:
-            violations.append(
-                f"{prim}: {summary['n_not_converged']} frames did not converge and kept their input "
-                f"(allowed {max_unconverged}): times {_list_times(summary['not_converged_times'])}"
-            )
-        over = [f for f in mesh["frames"] if f["displacement_max_rel"] is not None and f["displacement_max_rel"] > max_displacement]
-        if over:
-            worst = max(over, key=lambda f: f["displacement_max_rel"])
-            violations.append(
-                f"{prim}: {len(over)} frames move a vertex by more than {max_displacement:.2%} of the bounding-box "
-                f"diagonal (worst {worst['displacement_max_rel']:.2%} at time {worst['time']:g}): "
-                f"times {_list_times([f['time'] for f in over])}"
-            )
-        undefined = [f["time"] for f in mesh["frames"] if f["displacement_max_rel"] is None]
-        if undefined:
-            violations.append(f"{prim}: displacement is not finite at times {_list_times(undefined)}")
+    if summary["n_not_converged"] > max_unconverged:
+        violations.append(
+            f"{summary['n_not_converged']} frames did not converge and kept their input "
+            f"(allowed {max_unconverged}): times {_list_times(summary['not_converged_times'])}"
+        )
+    ratio = summary["jitter_ratio"]
+    if ratio is not None and ratio > max_jitter_ratio:
+        rose = summary["flagged_times"]["jitter_rose"]
+        violations.append(
+            f"jitter {'rose' if ratio > 1 else 'fell too little'}: output/input {ratio:.2f} (allowed {max_jitter_ratio:.2f}), "
+            f"rising on {len(rose)} frames" + (f": times {_list_times(rose)}" if rose else "")
+        )
+    over = [f for f in mesh["frames"] if f["displacement_max_rel"] is not None and f["displacement_max_rel"] > max_displacement]
+    if over:
+        worst = max(over, key=lambda f: f["displacement_max_rel"])
+        violations.append(
+            f"{len(over)} frames move a vertex by more than {max_displacement:.2%} of the bounding-box "
+            f"diagonal (worst {worst['displacement_max_rel']:.2%} at time {worst['time']:g}): "
+            f"times {_list_times([f['time'] for f in over])}"
+        )
+    undefined = [f["time"] for f in mesh["frames"] if f["displacement_max_rel"] is None]
+    if undefined:
+        violations.append(f"displacement is not finite at times {_list_times(undefined)}")
     return violations
+
+
+def _pass_line(summary):
+    jitter = "jitter not measured" if summary["jitter_ratio"] is None else f"jitter x{summary['jitter_ratio']:.2f}"
+    moved = summary["displacement_max_rel"]
+    return f"{jitter}, largest move {moved:.2%} of the diagonal, every frame converged" if moved is not None else jitter
+
+
+def _rose(before, after):
+    """Frames where a quantity rose by more than :data:`RISE_TOLERANCE` (False where undefined)."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(before) & np.isfinite(after) & (after > before * (1.0 + RISE_TOLERANCE))
+
+
+def _rms(values):
+    """RMS of the finite values; NaN when there are none."""
+    finite = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(finite**2))) if finite.size else float("nan")
+
+
+def _ratio(numerator, denominator):
+    numerator, denominator = float(numerator), float(denominator)
+    return numerator / denominator if np.isfinite(denominator) and denominator > 0 else float("nan")
 
 
 def _list_times(times, limit=10):
@@ -310,3 +439,34 @@ def _json_number(value, name, notes, reason=None):
     else:
         notes[name] = f"not finite ({value}): the computation diverged"
     return None
+
+
+def read_report(path):
+    """Read a report written by :func:`write_report` (this schema version), for ``mocapclean report``.
+
+    Raises
+    ------
+    InputError
+        A missing or unreadable file, not JSON, another schema version, or (when ``jsonschema`` is
+        installed) a report that does not follow the schema; the message names the file.
+    """
+    from mocapclean.errors import InputError
+
+    path = Path(path)
+    try:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as error:
+        raise InputError(f"{path}: cannot be read: {error.strerror}") from None
+    except ValueError as error:
+        raise InputError(f"{path}: not a JSON report: {error}") from None
+    version = report.get("schema_version") if isinstance(report, dict) else None
+    if version != SCHEMA_VERSION:
+        raise InputError(f"{path}: a report of schema {version!r}; this mocapclean reads schema {SCHEMA_VERSION} "
+                         "(clean the shot again to get one)")
+    try:
+        validate_report(report)
+    except MissingExtraError:
+        pass
+    except ValueError as error:
+        raise InputError(f"{path}: {error}") from None
+    return report
