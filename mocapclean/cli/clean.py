@@ -252,26 +252,20 @@ def _mesh_report(prim: str, times: np.ndarray, result, parameters: dict, thresho
         "write_s": 0.0,
         "qa_s": result.timings["qa_s"],
     }
-    metrics_in, metrics_out = result.metrics_in, result.metrics_out
+    # energy_in, energy_out, gradient_norm_in, ...: the FrameMetrics of the input and of the output.
+    metrics = {f"{name}_{side}": getattr(frame_metrics, name)
+               for side, frame_metrics in (("in", result.metrics_in), ("out", result.metrics_out))
+               for name in ("energy", "gradient_norm", "jitter", "region_jitter", "curve_length")}
     return build_mesh_report(
         prim,
         times=times,
-        energy_in=metrics_in.energy,
-        energy_out=metrics_out.energy,
-        gradient_norm_in=metrics_in.gradient_norm,
-        gradient_norm_out=metrics_out.gradient_norm,
-        jitter_in=metrics_in.jitter,
-        jitter_out=metrics_out.jitter,
-        region_jitter_in=metrics_in.region_jitter,
-        region_jitter_out=metrics_out.region_jitter,
+        **metrics,
         regions=list(zip(result.region_names, np.bincount(result.regions, minlength=len(result.region_names)).tolist())),
         displacement_rms=result.displacement_rms,
         displacement_max=result.displacement_max,
         converged=result.converged,
         bbox_diagonal=result.bbox_diagonal,
         frame_diagonals=result.frame_diagonals,
-        curve_length_in=metrics_in.curve_length,
-        curve_length_out=metrics_out.curve_length,
         n_vertices=result.points.shape[1],
         n_ghost_vertices=result.model.n_ghost_vertices,
         subspace_size=result.model.subspace_size,
