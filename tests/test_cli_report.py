@@ -245,3 +245,24 @@ def test_pages_render_in_headless_chromium_with_every_image(tmp_path, monkeypatc
     dom = _headless(chromium, "--dump-dom", (tmp_path / "qa" / "sorted.html").as_uri())
     body = dom.stdout.split("<tbody")[1]
     assert body.index("shot010.clean.html") < body.index("shot020.clean.html"), body[:500]
+
+
+def test_an_alembic_shot_renders_its_pages_and_refuses_a_qa_layer(tmp_path, monkeypatch):
+    import OpenEXR
+    from conftest import make_abc_cache
+
+    pytest.importorskip("alembic3d")
+    monkeypatch.chdir(tmp_path)
+    rest, faces = grid_mesh(4, 3, quads=True)
+    source = make_abc_cache(tmp_path, wave_motion(rest, 8, seed=2), faces, name="shot030.abc")
+    output = tmp_path / "shot030.clean.abc"
+    result = CliRunner().invoke(cli, ["clean", str(source), "-o", str(output), *FAST, "--qa", "qa"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    with OpenEXR.File(str(tmp_path / "qa" / "shot030.clean" / "body_bodyShape.heatmap.exr"), separate_channels=True) as image:
+        displacement = image.channels()["displacement"].pixels.copy()
+    before, after = io.read_points(source, "/body/bodyShape"), io.read_points(output, "/body/bodyShape")
+    np.testing.assert_array_equal(displacement, np.linalg.norm(after - before, axis=2).astype(np.float32))
+    assert (tmp_path / "qa" / "shot030.clean.html").exists()
+    result = CliRunner().invoke(cli, ["clean", str(source), "-o", str(tmp_path / "again.abc"), *FAST, "--qa-layer", "qa.usda"])
+    assert result.exit_code == 1 and "a QA layer composes over a USD source only" in result.output
+    assert not (tmp_path / "again.abc").exists()

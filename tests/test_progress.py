@@ -42,9 +42,9 @@ def test_non_tty_writes_timestamped_lines_and_parseable_percentages():
         progress.advance(96, "window 2/5 frames 96-191")
     lines = stream.getvalue().splitlines()
     assert lines[0] == "2026-12-13T10:00:03 read /World/cow 480 frames"
-    assert lines[1] == "2026-12-13T10:00:06 window 1/5 frames 0-95 3.2s"
+    assert lines[1] == "2026-12-13T10:00:06 window 1/5 frames 0-95 3.2s ETA 13s"
     assert lines[2] == "Progress: 20%"
-    assert lines[3] == "2026-12-13T10:00:09 window 2/5 frames 96-191 3.2s"
+    assert lines[3] == "2026-12-13T10:00:09 window 2/5 frames 96-191 3.2s ETA 10s"
     assert lines[4] == "Progress: 40%"
     assert "\r" not in stream.getvalue()
     # The form a farm manager's regular expression looks for.
@@ -64,7 +64,8 @@ def test_percent_rounds_down_and_reaches_100_only_at_the_end():
 def test_explicit_duration_for_parallel_work():
     stream = io.StringIO()
     _progress(stream).advance(10, "window 3/5 frames 192-287", seconds=12.34)
-    assert stream.getvalue().splitlines()[0].endswith("window 3/5 frames 192-287 12.3s")
+    # The ETA comes from the wall clock since the start (3.2 s for 10 of 480 frames), not the work's own seconds.
+    assert stream.getvalue().splitlines()[0].endswith("window 3/5 frames 192-287 12.3s ETA 150s")
 
 
 def test_tty_redraws_one_line_in_place():
@@ -75,8 +76,9 @@ def test_tty_redraws_one_line_in_place():
     text = stream.getvalue()
     assert text.count("\n") == 1 and text.endswith("\n")
     first, second = text.rstrip("\n").split("\r")[1:]
-    assert first == "[#####-----]  50% window 1/2 frames 0-239 long message 3.2s"
+    assert first == "[#####-----]  50% window 1/2 frames 0-239 long message 3.2s ETA 3s"
     assert second.startswith("[##########] 100% window 2/2 3.2s") and len(second) == len(first)
+    assert "ETA" not in second
     assert "Progress:" not in text
 
 
@@ -87,7 +89,7 @@ def test_tty_log_prints_above_the_bar_and_redraws_it():
     progress.log("warning: frame 1003 did not converge")
     text = stream.getvalue()
     assert "\rwarning: frame 1003 did not converge\n" in text
-    assert text.endswith("\r[#---]  25% w1 3.2s")
+    assert text.endswith("\r[#---]  25% w1 3.2s ETA 10s")
 
 
 def test_quiet_writes_nothing_but_keeps_count():

@@ -2,13 +2,15 @@
 
 On a terminal one line is redrawn in place (``\\r``)::
 
-    [############------------------]  40% window 2/5 frames 96-191 3.2s
+    [############------------------]  40% window 2/5 frames 96-191 3.2s ETA 10s
 
 Elsewhere (a farm log, a pipe) every update is a plain timestamped line followed by a
 ``Progress: NN%`` line, the form Deadline and OpenCue style managers parse::
 
-    2026-12-13T10:00:00 window 2/5 frames 96-191 3.2s
+    2026-12-13T10:00:00 window 2/5 frames 96-191 3.2s ETA 10s
     Progress: 40%
+
+The ETA extrapolates the time since the start over the work left, until all is done.
 
 ``quiet`` silences everything.
 """
@@ -61,7 +63,7 @@ class Progress:
         self._width = int(width)
         self._clock = clock
         self._now = now
-        self._last = clock()
+        self._start = self._last = clock()
         self._bar = ""
 
     @property
@@ -93,6 +95,8 @@ class Progress:
         if self._quiet:
             return
         text = f"{message} {seconds:.1f}s"
+        if 0 < self.done < self.total:
+            text += f" ETA {(current - self._start) / self.done * (self.total - self.done):.0f}s"
         if self._tty:
             filled = self._width * self.percent // 100
             self._draw(f"[{'#' * filled}{'-' * (self._width - filled)}] {self.percent:3d}% {text}")

@@ -18,7 +18,7 @@ from mocapclean.io.atomic import atomic_output
 __all__ = ["write_heatmap"]
 
 
-def write_heatmap(path: str | os.PathLike, channels: Mapping[str, np.ndarray], metadata: Mapping[str, object]) -> None:
+def write_heatmap(path: str | os.PathLike, channels: Mapping[str, np.ndarray], metadata: Mapping[str, str]) -> None:
     """Write a single-part scanline EXR of equal-shaped channels, atomically.
 
     Parameters
@@ -27,8 +27,8 @@ def write_heatmap(path: str | os.PathLike, channels: Mapping[str, np.ndarray], m
         The ``.exr`` file.
     channels : mapping of str to (T, n) array_like
         Channel name -> values; rows are frames, columns vertices (converted to float32).
-    metadata : mapping of str to str, float or (float, float)
-        Extra header attributes (e.g. ``mocapclean:frameRange``), stored as strings, doubles or V2f.
+    metadata : mapping of str to str
+        Extra header attributes (e.g. ``mocapclean:timeCodes`` as JSON), stored as string attributes.
 
     Raises
     ------
