@@ -90,6 +90,8 @@ METRIC_BLOCK = 32
 #: mesh in one piece (a body's limbs and head, roughly).
 MAX_REGIONS = 8
 SPATIAL_CLUSTERS = 6
+#: Values per element kind and frame chunk of the gradient's coefficients (in cache, like the energy's chunks).
+_COEFFICIENT_VALUES = 1 << 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -377,14 +379,22 @@ def curve_metrics(points: np.ndarray, topology: MeshTopology, *, first: int, sto
         needed = np.unique(np.clip(np.concatenate([block - 1, block, block + 1]), lo, hi - 1))
         targets = rest_targets(points[needed - lo], elements)
         starts = block[block + 1 < n_frames]
-        a, b = np.searchsorted(needed, starts), np.searchsorted(needed, starts + 1)
-        metrics.energy[starts - first] = features_energy(targets.take(a), targets.take(b))
-        metrics.energy_back[starts - first] = features_energy(targets.take(b), targets.take(a))
+        here, after = (targets.take(_positions(needed, starts + k)) for k in (0, 1))
+        metrics.energy[starts - first] = features_energy(here, after)
+        metrics.energy_back[starts - first] = features_energy(after, here)
         inner = block[(block > 0) & (block < n_frames - 1)]
         if inner.size:
             metrics.gradient_norm[inner - first] = _gradient_norms(
-                points[inner - lo], targets, *(np.searchsorted(needed, inner + k) for k in (-1, 0, 1)), topology)
+                points[inner - lo], targets, *(_positions(needed, inner + k) for k in (-1, 0, 1)), topology)
     return metrics
+
+
+def _positions(sorted_frames: np.ndarray, frames: np.ndarray):
+    """Positions of ``frames`` in ``sorted_frames``: a slice when consecutive (views, not copies, of the targets)."""
+    positions = np.searchsorted(sorted_frames, frames)
+    if positions.size and np.all(np.diff(positions) == 1):
+        return slice(int(positions[0]), int(positions[-1]) + 1)
+    return positions
 
 
 def _gradient_norms(shapes, targets, previous, current, following, topology: MeshTopology,
@@ -406,7 +416,7 @@ def _gradient_norms(shapes, targets, previous, current, following, topology: Mes
         The frames :math:`x_i`.
     targets : ElasticTargets
         Rest targets of a set of frames holding every :math:`x_{i-1}, x_i, x_{i+1}`.
-    previous, current, following : (B,) int
+    previous, current, following : (B,) int array or slice
         Positions of :math:`x_{i-1}, x_i, x_{i+1}` in ``targets``.
     topology : MeshTopology
     material : ShellsMaterial
@@ -417,8 +427,23 @@ def _gradient_norms(shapes, targets, previous, current, following, topology: Mes
     """
     from scipy.sparse import csr_matrix
 
-    elements = topology.elements
-    p, j, q = previous, current, following
+    hinge_faces = _hinge_faces(topology)
+    n_hinges = len(hinge_faces)
+    incidence = csr_matrix((np.ones(2 * n_hinges), (np.repeat(np.arange(n_hinges), 2), hinge_faces.ravel())),
+                           shape=(n_hinges, len(topology.faces))).T.tocsr()
+    index = np.arange(len(targets.constant))
+    p, j, q = index[previous], index[current], index[following]
+    # The coefficients of a few frames at a time: their temporaries stay in cache.
+    step = max(1, _COEFFICIENT_VALUES // (len(topology.edges) + len(topology.faces) + n_hinges))
+    parts = [_linear_targets(targets, p[c], j[c], q[c], topology, hinge_faces, incidence, material)
+             for c in (slice(start, start + step) for start in range(0, len(j), step))]
+    linear = parts[0] if len(parts) == 1 else ElasticTargets.concatenate(parts, axis=0)
+    gradient = targets_gradient(shapes, topology.elements, linear)
+    return np.sqrt(np.einsum("bnc,bnc->b", gradient, gradient))
+
+
+def _linear_targets(targets, p, j, q, topology: MeshTopology, hinge_faces, incidence, material) -> ElasticTargets:
+    """The energy whose gradient at frames ``j`` is the gradient of (4) there (see :func:`_gradient_norms`)."""
     kinds = (
         (targets.length_stiffness, targets.length_target, np.subtract),
         (targets.area_stiffness, targets.area_target, np.subtract),
@@ -427,7 +452,8 @@ def _gradient_norms(shapes, targets, previous, current, following, topology: Mes
     coefficients, squares = [], []
     for stiffness, feature, difference in kinds:
         back, ahead = difference(feature[j], feature[p]), difference(feature[j], feature[q])
-        coefficients.append(2.0 * (stiffness[p] + stiffness[j]) * back + 2.0 * (stiffness[q] + stiffness[j]) * ahead)
+        own = stiffness[j]
+        coefficients.append(2.0 * ((stiffness[p] + own) * back + (stiffness[q] + own) * ahead))
         # x_i is the rest shape of both segments to its neighbours: their residuals scale its stiffnesses.
         squares.append(back**2 + ahead**2)
     (g_length, g_area, g_bend), (s_length, s_area, s_bend) = coefficients, squares
@@ -435,23 +461,17 @@ def _gradient_norms(shapes, targets, previous, current, following, topology: Mes
     g_length += _through_divisor(lengths, -targets.length_stiffness[j] * s_length, material.floor)
     g_area += _through_divisor(areas, -targets.area_stiffness[j] * s_area, material.floor)
     # Bending stiffness k w 3 l^2 / S: l is the hinge's edge length, S its two triangles' areas.
-    hinge_edges, hinge_faces = topology.hinge_edges, _hinge_faces(topology)
+    hinge_edges = topology.hinge_edges
     bend = targets.bend_stiffness[j] * s_bend
     length = lengths[:, hinge_edges]
     g_length[:, hinge_edges] += np.divide(2.0 * bend, length, out=np.zeros_like(bend), where=length > 0)
     area_sum = areas[:, hinge_faces[:, 0]] + areas[:, hinge_faces[:, 1]]
-    g_sum = _through_divisor(area_sum, -bend, material.floor)
-    n_hinges = len(hinge_faces)
-    incidence = csr_matrix((np.ones(2 * n_hinges), (np.repeat(np.arange(n_hinges), 2), hinge_faces.ravel())),
-                           shape=(n_hinges, len(topology.faces)))
-    g_area += (incidence.T @ g_sum.T).T
+    g_area += (incidence @ _through_divisor(area_sum, -bend, material.floor).T).T
     fields = []
     for g, feature in zip((g_length, g_area, g_bend), (lengths, areas, targets.bend_target[j])):
         weight = np.where(g != 0.0, np.abs(g), 1.0)
         fields += [weight, feature - g / (2.0 * weight)]
-    linear = ElasticTargets(*fields, constant=np.zeros(len(j)), floored=np.zeros(len(j), dtype=np.int64))
-    gradient = targets_gradient(shapes, elements, linear)
-    return np.sqrt(np.einsum("bnc,bnc->b", gradient, gradient))
+    return ElasticTargets(*fields, constant=np.zeros(len(j)), floored=np.zeros(len(j), dtype=np.int64))
 
 
 def _through_divisor(values: np.ndarray, numerator: np.ndarray, floor: float) -> np.ndarray:
