@@ -184,6 +184,7 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
             frames_per_second=info.frames_per_second, qa_layer_path=job.qa_layer,
         )
         status = qa.frame_status(report)
+        progress.log(f"writing {job.output}")
         clock = time.perf_counter()
         io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},
                          provenance=parameters, sublayer_source=config.sublayer_source, frame_status=status,

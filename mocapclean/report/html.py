@@ -20,8 +20,8 @@ __all__ = ["shot_page", "index_page", "write_page", "shot_row", "timecode"]
 
 #: Frames listed as the ones that moved most.
 MOST_MOVED = 5
-#: Flagged frames listed per mesh (the rest are counted).
-LISTED_FLAGS = 20
+#: Unconverged and flagged frames listed per mesh (the rest are counted).
+LISTED_FRAMES = 50
 
 _STYLE = """
 body { font-family: sans-serif; margin: 1.5em; color: #222; max-width: 1100px; }
@@ -138,8 +138,9 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
         "<h3>Regions</h3>",
         regions,
         "<h3>Frames that did not converge</h3>",
-        _table(("time code", "max displacement"), [(timecode(f["time"], fps), _number(f["displacement_max_rel"], "{:.3%}"))
-                                                  for f in not_converged]) if not_converged else "<p>None: every frame converged.</p>",
+        (_table(("time code", "max displacement"), [(timecode(f["time"], fps), _number(f["displacement_max_rel"], "{:.3%}"))
+                                                   for f in not_converged[:LISTED_FRAMES]]) + _more(not_converged))
+        if not_converged else "<p>None: every frame converged.</p>",
         "<h3>Frames that moved most</h3>",
         _table(("time code", "max displacement", "RMS displacement", "converged"), [
             (timecode(f["time"], fps), _number(f["displacement_max_rel"], "{:.3%}"), _number(f["displacement_rms_rel"], "{:.3%}"),
@@ -147,8 +148,8 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
         "<h3>Flagged frames</h3>",
         (_table(("time code", "flags", "jitter in", "jitter out", "gradient norm in", "gradient norm out"), [
             (timecode(f["time"], fps), _e(", ".join(f["flags"])), _number(f["jitter_in"]), _number(f["jitter_out"]),
-             _number(f["gradient_norm_in"]), _number(f["gradient_norm_out"])) for f in flagged[:LISTED_FLAGS]])
-         + (f"<p>and {len(flagged) - LISTED_FLAGS} more.</p>" if len(flagged) > LISTED_FLAGS else ""))
+             _number(f["gradient_norm_in"]), _number(f["gradient_norm_out"])) for f in flagged[:LISTED_FRAMES]])
+         + _more(flagged))
         if flagged else "<p>None: no frame's jitter or gradient norm rose.</p>",
         "<h3>Plots</h3>",
         _image(assets["plots"], f"QA plots of {prim}"),
@@ -158,6 +159,10 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
         _image(assets["heatmap"], f"displacement heat map of {prim}"),
     ]
     return "\n".join(parts)
+
+
+def _more(frames: Sequence) -> str:
+    return f"<p>and {len(frames) - LISTED_FRAMES} more (all in the JSON report).</p>" if len(frames) > LISTED_FRAMES else ""
 
 
 def shot_row(report: Mapping, name: str, page: str) -> dict:
