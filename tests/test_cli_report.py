@@ -258,10 +258,16 @@ def test_an_alembic_shot_renders_its_pages_and_refuses_a_qa_layer(tmp_path, monk
     output = tmp_path / "shot030.clean.abc"
     result = CliRunner().invoke(cli, ["clean", str(source), "-o", str(output), *FAST, "--qa", "qa"], catch_exceptions=False)
     assert result.exit_code == 0, result.output
-    with OpenEXR.File(str(tmp_path / "qa" / "shot030.clean" / "body_bodyShape.heatmap.exr"), separate_channels=True) as image:
-        displacement = image.channels()["displacement"].pixels.copy()
+    # clean --qa (cleaned points in memory) and a later mocapclean report (read from the archive) agree.
+    assert _report("shot030.clean.report.json", "-o", "later", "--quiet").exit_code == 0
+    channels = []
+    for directory in ("qa", "later"):
+        with OpenEXR.File(str(tmp_path / directory / "shot030.clean" / "body_bodyShape.heatmap.exr"), separate_channels=True) as image:
+            channels.append({name: channel.pixels.copy() for name, channel in image.channels().items()})
+    for name in channels[0]:
+        np.testing.assert_array_equal(channels[0][name], channels[1][name])
     before, after = io.read_points(source, "/body/bodyShape"), io.read_points(output, "/body/bodyShape")
-    np.testing.assert_array_equal(displacement, np.linalg.norm(after - before, axis=2).astype(np.float32))
+    np.testing.assert_array_equal(channels[0]["displacement"], np.linalg.norm(after - before, axis=2).astype(np.float32))
     assert (tmp_path / "qa" / "shot030.clean.html").exists()
     result = CliRunner().invoke(cli, ["clean", str(source), "-o", str(tmp_path / "again.abc"), *FAST, "--qa-layer", "qa.usda"])
     assert result.exit_code == 1 and "a QA layer composes over a USD source only" in result.output
