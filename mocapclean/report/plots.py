@@ -102,7 +102,7 @@ def qa_figure_png(mesh: dict) -> bytes:
     axes[4].set_ylabel("E(x_i, x_i+1) summed")
     lengths = [mesh["summary"][f"curve_length_{side}"] for side in ("in", "out")]
     axes[4].set_title("curve length (4): input " + ", cleaned ".join("n/a" if v is None else f"{v:.4g}" for v in lengths)
-                      + "; E(x_i, x_i+1) accumulated over the shot")
+                      + " (E(x_i, x_i+1) accumulated)")
     axes[4].set_xlabel("time code")
     axes[4].legend(loc="upper left")
     return _png(figure)
