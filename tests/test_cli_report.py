@@ -272,3 +272,29 @@ def test_an_alembic_shot_renders_its_pages_and_refuses_a_qa_layer(tmp_path, monk
     result = CliRunner().invoke(cli, ["clean", str(source), "-o", str(tmp_path / "again.abc"), *FAST, "--qa-layer", "qa.usda"])
     assert result.exit_code == 1 and "a QA layer composes over a USD source only" in result.output
     assert not (tmp_path / "again.abc").exists()
+
+
+def test_the_jitter_threshold_of_the_config_fails_the_verdict_with_exit_3(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    config = tmp_path / "strict.toml"
+    # Cleaning halves the jitter of this shot; a ratio of at most 0.01 asks for more.
+    config.write_text("qa_max_jitter_ratio = 0.01\n")
+    result, output, report_path = _clean(_shot(tmp_path), "--config", config)
+    assert result.exit_code == 3 and "jitter fell too little: output/input" in result.output and "(allowed 0.01)" in result.output
+    mesh = json.loads(report_path.read_text())["meshes"][0]
+    assert mesh["summary"]["thresholds"]["max_jitter_ratio"] == 0.01 and not mesh["verdict"]["passed"]
+    assert output.exists()
+
+
+def test_index_lists_failed_shots_first_then_by_jitter_ratio():
+    from mocapclean.report.html import index_page, timecode
+
+    rows = [
+        {"shot": name, "page": f"{name}.html", "passed": passed, "meshes": 1, "frames": 10, "jitter_ratio": ratio,
+         "displacement_max_rel": 0.01, "not_converged": 0, "reasons": [] if passed else [f"FAIL {name}"]}
+        for name, passed, ratio in (("calm", True, 0.4), ("rough", True, 0.9), ("broken", False, 1.3), ("unmeasured", True, None))
+    ]
+    page = index_page(rows)
+    assert [page.index(f'href="{name}.html"') for name in ("broken", "rough", "calm", "unmeasured")] == sorted(
+        page.index(f'href="{name}.html"') for name in ("broken", "rough", "calm", "unmeasured"))
+    assert timecode(1001.0, 24.0) == "1001 (00:00:41:17)" and timecode(12.5, None) == "12.5"
