@@ -196,7 +196,8 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
         values = {}
         if job.qa_layer is not None or job.qa_directory is not None:
             energies = job.qa_directory is not None and job.qa_level != "none"
-            values = {mesh["prim"]: qa.mesh_values(report, report_path, mesh, energies=energies, progress=progress,
+            sources = qa.shot_sources(report, report_path)
+            values = {mesh["prim"]: qa.mesh_values(sources, mesh, energies=energies, progress=progress,
                                                    cleaned_points=results[mesh["prim"]][1].points)
                       for mesh in report["meshes"]}
         if job.qa_layer is not None:

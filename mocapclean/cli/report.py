@@ -16,7 +16,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-__all__ = ["command", "render_reports", "render_shot", "mesh_values", "shot_name", "qa_layer_meshes", "frame_status"]
+__all__ = ["command", "render_reports", "render_shot", "shot_sources", "mesh_values", "shot_name", "qa_layer_meshes",
+           "frame_status"]
 
 
 @click.command(name="report")
@@ -71,7 +72,8 @@ def render_reports(report_paths: list[Path], directory: Path, *, progress) -> li
     for k, (path, name) in enumerate(zip(report_paths, names)):
         progress.log(f"QA shot {k + 1}/{len(report_paths)}: {path}")
         report = read_report(path)
-        values = {mesh["prim"]: mesh_values(report, path, mesh, energies=mesh["summary"]["qa"] != "none", progress=progress)
+        sources = shot_sources(report, path)
+        values = {mesh["prim"]: mesh_values(sources, mesh, energies=mesh["summary"]["qa"] != "none", progress=progress)
                   for mesh in report["meshes"]}
         page = render_shot(report, path, name, directory, values, progress=progress)
         pages.append(page)
@@ -94,31 +96,39 @@ def _located(recorded: str, report_path: Path, what: str) -> Path:
     raise InputError(f"{report_path}: the {what} {recorded} it names is missing (looked here and next to the report)")
 
 
-def _sources(report: dict, report_path: Path) -> tuple[Path, Path]:
-    """The input (checked against the report's sha256) and the cleaned layer a report names."""
+def shot_sources(report: dict, report_path: Path) -> tuple[Path, Path, object]:
+    """The input, the cleaned layer and the input's :class:`~mocapclean.io.CacheInfo`, for a report.
+
+    Files are found as recorded, else next to the report. The input's sha256 (read once, by
+    :func:`mocapclean.io.read_info`) must be the report's.
+
+    Raises
+    ------
+    InputError
+        A missing file, a report without a cleaned layer, or an input changed since the report.
+    """
+    from mocapclean import io
     from mocapclean.errors import InputError
-    from mocapclean.io import checks
 
     source = _located(report["input"]["path"], report_path, "input")
     if report["output"]["path"] is None:
         raise InputError(f"{report_path}: the report names no cleaned layer")
     cleaned = _located(report["output"]["path"], report_path, "cleaned layer")
+    info = io.read_info(source)
     expected = report["input"]["fingerprint"]
-    if expected is not None and checks.fingerprint(source) != expected:
+    if expected is not None and info.fingerprint != expected:
         raise InputError(f"{source}: its sha256 is not the one in {report_path} ({expected[:12]}...): "
                          "the input changed since it was cleaned")
-    return source, cleaned
+    return source, cleaned, info
 
 
-def mesh_values(report: dict, report_path: Path, mesh: dict, *, energies: bool, progress,
-                cleaned_points: np.ndarray | None = None):
+def mesh_values(sources: tuple, mesh: dict, *, energies: bool, progress, cleaned_points: np.ndarray | None = None):
     """Per-vertex values (:class:`mocapclean.report.vertex.VertexValues`) of one mesh of a report.
 
     Parameters
     ----------
-    report : dict
-    report_path : pathlib.Path
-        Where the report lies (files it names relative to it are found there).
+    sources : tuple
+        :func:`shot_sources` of the report.
     mesh : dict
         One of ``report["meshes"]``.
     energies : bool
@@ -132,10 +142,10 @@ def mesh_values(report: dict, report_path: Path, mesh: dict, *, energies: bool, 
     from mocapclean.energy import MeshTopology
     from mocapclean.report.vertex import vertex_values
 
-    source, cleaned = _sources(report, report_path)
+    source, cleaned, cache = sources
     prim = mesh["prim"]
     times = np.array([frame["time"] for frame in mesh["frames"]])
-    info = io.read_info(source).mesh(prim)
+    info = cache.mesh(prim)
     topology = MeshTopology.from_polygons(info.face_vertex_counts, info.face_vertex_indices, info.n_vertices)
     if cleaned_points is None:
         cleaned_points = io.read_cleaned_points(source, cleaned, prim, times).astype(np.float32)
