@@ -66,6 +66,8 @@ def test_exr_heat_map_reads_back_exactly_with_its_metadata(cleaned, tmp_path):
     source, output, report_path = cleaned
     result = _report(report_path, "-o", tmp_path / "qa", "--quiet")
     assert result.exit_code == 0, result.output
+    page = tmp_path / "qa" / "shot010.clean.html"
+    assert result.output.splitlines()[0] == str(page) and result.output.splitlines()[1].startswith("  PASS /World/mesh: jitter x")
     report = json.loads(report_path.read_text())
     expected = _expected_values(source, output, report)
     with OpenEXR.File(str(tmp_path / "qa" / "shot010.clean" / "World_mesh.heatmap.exr"), separate_channels=True) as image:

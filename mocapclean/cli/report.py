@@ -29,12 +29,14 @@ __all__ = ["command", "render_reports", "render_shot", "shot_sources", "mesh_val
 def command(reports, directory: Path, quiet: bool) -> None:
     """Render QA pages, plots and EXR heat maps of the JSON reports of `mocapclean clean`.
 
-    Exit codes: 0 written, 1 bad input (a missing file, an input changed since the report).
+    Prints each page and its meshes' verdict lines. Exit codes: 0 written (whatever the verdicts),
+    1 bad input (a missing file, an input changed since the report).
     """
     from mocapclean.cli.progress import Progress
 
     with Progress(0, quiet=quiet) as progress:
-        render_reports(list(reports), directory, progress=progress)
+        for page, verdicts in render_reports(list(reports), directory, progress=progress):
+            click.echo(f"{page}" + "".join(f"\n  {line}" for line in verdicts))
 
 
 def shot_name(report_path: Path) -> str:
@@ -46,13 +48,14 @@ def shot_name(report_path: Path) -> str:
     return name
 
 
-def render_reports(report_paths: list[Path], directory: Path, *, progress) -> list[Path]:
+def render_reports(report_paths: list[Path], directory: Path, *, progress) -> list[tuple[Path, list[str]]]:
     """Render every report into ``directory``; with several, also ``index.html``.
 
     Returns
     -------
-    list of pathlib.Path
-        The pages written (shot pages, then the index).
+    list of (pathlib.Path, list of str)
+        The pages written (shot pages, then the index) and the verdict lines of each shot's meshes
+        (none for the index).
 
     Raises
     ------
@@ -76,11 +79,12 @@ def render_reports(report_paths: list[Path], directory: Path, *, progress) -> li
         values = {mesh["prim"]: mesh_values(sources, mesh, energies=mesh["summary"]["qa"] != "none", progress=progress)
                   for mesh in report["meshes"]}
         page = render_shot(report, path, name, directory, values, progress=progress)
-        pages.append(page)
+        pages.append((page, [mesh["verdict"]["line"] for mesh in report["meshes"]]))
         rows.append(html.shot_row(report, name, page.name))
     if len(report_paths) > 1:
-        pages.append(html.write_page(directory / "index.html", html.index_page(rows)))
-        progress.log(f"QA index: {pages[-1]}")
+        index = html.write_page(directory / "index.html", html.index_page(rows))
+        pages.append((index, []))
+        progress.log(f"QA index: {index}")
     return pages
 
 
