@@ -195,8 +195,12 @@ class FrameMetrics:
 
     @property
     def curve_length(self) -> float:
-        """The geodesic energy (4): the sum of both segment energies over all segments."""
-        return float(np.nansum(self.energy) + np.nansum(self.energy_back))
+        """The geodesic energy (4) of a whole curve: both segment energies summed over all segments.
+
+        NaN when some segment was not measured (``--qa fast`` or ``none``): a partial sum would
+        pass for the curve's length.
+        """
+        return float(np.sum(self.energy[:-1]) + np.sum(self.energy_back[:-1]))
 
 
 @dataclass(frozen=True, eq=False)

@@ -164,9 +164,16 @@ def test_qa_levels_fast_and_none(tmp_path, monkeypatch):
     assert all(f["energy_in"] is None and f["jitter_out"] is None for f in mesh["frames"])
     assert all(f["displacement_max"] is not None for f in mesh["frames"]) and "jitter not measured" in mesh["verdict"]["line"]
     result, _, report_path = _clean(source, "--qa-level", "fast")
-    frames = json.loads(report_path.read_text())["meshes"][0]["frames"]
+    mesh = json.loads(report_path.read_text())["meshes"][0]
+    frames = mesh["frames"]
     assert [i for i, f in enumerate(frames) if f["energy_in"] is not None] == [0, 8]
     assert all(f["jitter_in"] is not None for f in frames[1:-1])
+    # A sum over the measured segments only would pass for the curve's length.
+    assert mesh["summary"]["curve_length_in"] is None and "not every segment" in mesh["summary"]["notes"]["curve_length_in"]
+    result, _, report_path = _clean(source, "--qa-level", "full")
+    summary = json.loads(report_path.read_text())["meshes"][0]["summary"]
+    frames = json.loads(report_path.read_text())["meshes"][0]["frames"]
+    assert summary["curve_length_in"] > sum(f["energy_in"] for f in frames[:-1]) > 0
 
 
 def test_qa_phases_follow_progress_100_with_eta_lines(tmp_path, monkeypatch):

@@ -212,8 +212,8 @@ def build_mesh_report(
         "frame_bbox_diagonal_range": [float(diagonals.min()), float(diagonals.max())],
         "energy_scale": _json_number(energy_scale, "energy_scale", summary_notes, "no finite positive input energy "
                                      "(not measured, or a motionless input)"),
-        "curve_length_in": _json_number(curve_length_in, "curve_length_in", summary_notes),
-        "curve_length_out": _json_number(curve_length_out, "curve_length_out", summary_notes),
+        "curve_length_in": _json_number(curve_length_in, "curve_length_in", summary_notes, _partial(curve_length_in)),
+        "curve_length_out": _json_number(curve_length_out, "curve_length_out", summary_notes, _partial(curve_length_out)),
         "curve_length_ratio": _json_number(_ratio(curve_length_out, curve_length_in), "curve_length_ratio",
                                            summary_notes, "undefined: the input's curve length is 0 or not measured"),
         "jitter_in": _json_number(jitter["in"], "jitter_in", summary_notes, unmeasured),
@@ -389,6 +389,11 @@ def _pass_line(summary):
     jitter = "jitter not measured" if summary["jitter_ratio"] is None else f"jitter x{summary['jitter_ratio']:.2f}"
     moved = summary["displacement_max_rel"]
     return f"{jitter}, largest move {moved:.2%} of the diagonal, every frame converged" if moved is not None else jitter
+
+
+def _partial(length):
+    """Why a curve length is NaN (unmeasured segments), or None for :func:`_json_number`'s own reason."""
+    return "not every segment measured (--qa-level fast or none)" if np.isnan(length) else None
 
 
 def _rose(before, after):

@@ -70,12 +70,15 @@ def qa_figure_png(mesh: dict) -> bytes:
         (axes[1], "energy", "E(x_i, x_i+1) / input mean"),
         (axes[2], "jitter", "jitter / bbox diagonal"),
     ):
-        suffix = "_norm" if name == "energy" else ""
+        suffix, drawn = ("_norm" if name == "energy" else ""), False
         for side, color, text in (("in", _IN, "input"), ("out", _OUT, "cleaned")):
             values = series(f"{name}_{side}{suffix}")
-            # A log axis cannot show zeros or missing values: they are left out, not drawn at 0.
-            shown = np.where(values > 0, values, np.nan)
-            axis.semilogy(times, shown, color=color, label=text, marker="." if len(times) < 60 else None)
+            # A log axis cannot show zeros or unmeasured frames: they are left out, the measured ones joined.
+            shown = np.isfinite(values) & (values > 0)
+            axis.semilogy(times[shown], values[shown], color=color, label=text, marker="." if shown.sum() < 60 else None)
+            drawn |= bool(shown.any())
+        if not drawn:
+            _not_measured(axis, mesh)
         axis.set_ylabel(label)
         axis.legend(loc="upper right")
     axes[0].set_title(f"{mesh['prim']}: gradient norm per frame (Figure 7)")
@@ -97,15 +100,25 @@ def qa_figure_png(mesh: dict) -> bytes:
     axes[3].set_title("displacement per frame" + (" (orange: did not converge)" if not_converged else ""))
     axes[3].legend(loc="upper right")
     for side, color, text in (("in", _IN, "input"), ("out", _OUT, "cleaned")):
-        segments = np.nan_to_num(series(f"energy_{side}"))
-        axes[4].plot(times, np.cumsum(segments), color=color, label=text)
+        segments = series(f"energy_{side}")[:-1]
+        # A running sum over unmeasured segments would understate the length: not drawn.
+        if np.isfinite(segments).all():
+            axes[4].plot(times[1:], np.cumsum(segments), color=color, label=text)
+        else:
+            _not_measured(axes[4], mesh)
     axes[4].set_ylabel("E(x_i, x_i+1) summed")
     lengths = [mesh["summary"][f"curve_length_{side}"] for side in ("in", "out")]
     axes[4].set_title("curve length (4): input " + ", cleaned ".join("n/a" if v is None else f"{v:.4g}" for v in lengths)
                       + " (E(x_i, x_i+1) accumulated)")
     axes[4].set_xlabel("time code")
-    axes[4].legend(loc="upper left")
+    if axes[4].lines:
+        axes[4].legend(loc="upper left")
     return _png(figure)
+
+
+def _not_measured(axis, mesh: dict) -> None:
+    axis.text(0.5, 0.5, f"not measured on every frame (--qa-level {mesh['summary']['qa']})", transform=axis.transAxes,
+              ha="center", va="center", color="gray")
 
 
 def heatmap_png(values: np.ndarray, times: np.ndarray, *, title: str, label: str) -> bytes:
