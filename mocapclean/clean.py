@@ -854,12 +854,13 @@ def clean_frames(
     # their denoised frames; otherwise an end is free where its restoring force is positive.
     ends = restore[[0, -1]]
     restore[[0, -1]] = np.where((ends > 0.0) & (denoiser is None), ends, 1.0)
-    # Pinned keys and ends fixed by a restoring force of 0 are kept exactly as they are.
-    exact = restore_per_frame(times, config, restore=choices["restore"]) >= 1.0
+    # Pinned keys, frames of a restoring force of 1 asked for, and ends fixed by a restoring force
+    # of 0 are kept exactly as they are (a restoring force of 1 chosen from the data is no pin).
+    asked = 0.0 if config.restore == "auto" else config.restore
+    exact = restore_per_frame(times, config, restore=asked) >= 1.0
     exact[[0, -1]] |= ends == 0.0
-    # Frames held exactly (restoring force 1: pinned keys) keep their rigid placement too.
-    held = restore >= 1.0
-    held[[0, -1]] = restore_per_frame(times[[0, -1]], config, restore=choices["restore"]) >= 1.0
+    # Frames held exactly (restoring force 1 asked for: pinned keys) keep their rigid placement too.
+    held = restore_per_frame(times, config, restore=asked) >= 1.0
     smooth_r[held], smooth_t[held] = rotations[held], translations[held]
     if model is None:
         model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)

@@ -1,0 +1,121 @@
+"""Cleaning noisy captures with the default config: every frame converges and gets better, no new jumps.
+
+A small creature-like motion (pymeshlab's cow coarsened to 600 vertices, a bend and twist along
+the body and a sway) under each noise kind of :func:`mocapclean.demo_data.corrupt`, cleaned by the
+shipped ``mocap_denoise.toml`` untuned (a small ghost mesh, to stay fast).
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mocapclean import demo_data
+from mocapclean.clean import clean_curve
+from mocapclean.config import CleanConfig, load_config
+from mocapclean.energy import MeshTopology
+from mocapclean.reduce.ghost import ghost_mesh
+
+CONFIG = Path(__file__).resolve().parents[1] / "sample_configs" / "mocap_denoise.toml"
+FRAMES = 32
+LEVEL = 0.003
+
+
+@functools.lru_cache(maxsize=1)
+def _motion():
+    points, faces = demo_data.sample_mesh()
+    coarse = ghost_mesh(points, MeshTopology.from_triangles(faces, len(points)), target_vertices=600)
+    rest, faces = points[coarse.vertices], coarse.topology.faces
+    diagonal = float(np.linalg.norm(np.ptp(rest, axis=0)))
+    clean = demo_data._animate(rest, np.arange(FRAMES) / 24.0, diagonal)
+    return clean, faces
+
+
+def _config(**overrides):
+    return CleanConfig(**{**load_config(CONFIG), "ghost_vertices": 200, **overrides})
+
+
+def _frame_error(points, clean):
+    return np.sqrt(np.mean(np.sum((points - clean) ** 2, axis=2), axis=1))
+
+
+def _acceleration(points):
+    return np.sqrt(np.mean(np.sum((points[2:] - 2 * points[1:-1] + points[:-2]) ** 2, axis=2), axis=1))
+
+
+def new_jumps(output, source, *, reach=3, margin=1.05):
+    """Frames whose RMS acceleration exceeds ``margin`` times the input's largest within ``reach`` frames.
+
+    A cleaning that adds no discontinuity keeps every frame's acceleration within what the input
+    had nearby; the margin allows for the rounding of a float32 cache.
+    """
+    a_out, a_in = _acceleration(output), _acceleration(source)
+    padded = np.pad(a_in, reach, mode="edge")
+    local = np.max(np.lib.stride_tricks.sliding_window_view(padded, 2 * reach + 1), axis=1)
+    return np.flatnonzero(a_out > margin * local) + 1
+
+
+@functools.lru_cache(maxsize=None)
+def _cleaned(kind):
+    clean, faces = _motion()
+    noisy = demo_data.corrupt(clean, faces, kind, LEVEL, seed=1)
+    topology = MeshTopology.from_triangles(faces, clean.shape[1])
+    return clean, noisy, clean_curve(noisy, topology, _config())
+
+
+@pytest.mark.parametrize("kind", demo_data.NOISE_KINDS)
+def test_every_frame_converges_gets_better_and_has_no_new_jump(kind):
+    clean, noisy, result = _cleaned(kind)
+    assert result.converged.all()
+    before, after = _frame_error(noisy, clean), _frame_error(result.points, clean)
+    if kind == "shake":
+        # Shake is six random numbers per frame: a frame that happened to be shaken little gets
+        # some of its neighbours' shake from any smoother (here 2 of 32 frames, up to 1.8x).
+        assert np.max(after / before) < 2.5
+    else:
+        # Per-vertex noise: every frame's error concentrates, and every frame gets better; frames
+        # without noise (between pops) may gain rounding, 1e-5 of the diagonal.
+        worse = np.flatnonzero(after >= before + 1e-5 * result.bbox_diagonal)
+        assert worse.size == 0, f"frames made worse: {worse}"
+    assert np.sqrt(np.mean(after**2)) < 0.8 * np.sqrt(np.mean(before**2))
+    assert new_jumps(result.points, noisy).size == 0
+
+
+def test_pops_are_replaced_by_their_neighbours_and_reported():
+    clean, noisy, result = _cleaned("pops")
+    popped = np.flatnonzero(_frame_error(noisy, clean) > 0)
+    assert sorted(result.choices["pops"]) == popped.tolist()
+    before, after = _frame_error(noisy, clean), _frame_error(result.points, clean)
+    # What remains is the motion's own curvature between the neighbours (fast motion, 24 fps).
+    assert np.all(after[popped] < 0.5 * before[popped])
+
+
+def test_strengths_follow_the_noise():
+    _, _, white = _cleaned("white")
+    clean, faces = _motion()
+    topology = MeshTopology.from_triangles(faces, clean.shape[1])
+    untouched = clean_curve(clean, topology, _config())
+    # A clean animation: no noise measured, nothing chosen to smooth, no vertex moved by more
+    # than 1e-5 of the diagonal (float rounding of the rigid split and the projections).
+    assert untouched.choices["restore"] == 1.0 and untouched.choices["rigid_strength"] == 0.0
+    assert np.max(np.linalg.norm(untouched.points - clean, axis=2)) < 1e-5 * untouched.bbox_diagonal
+    assert white.choices["noise_level"] > 100 * untouched.choices["noise_level"]
+    _, _, shaken = _cleaned("shake")
+    assert shaken.choices["rigid_strength"] > 0.0
+
+
+def test_reduced_and_full_order_agree_on_noisy_frames():
+    clean, faces = _motion()
+    noisy = demo_data.corrupt(clean, faces, "white", LEVEL, seed=2)[:12]
+    topology = MeshTopology.from_triangles(faces, clean.shape[1])
+    # A restoring force given, so that the flow runs (on this short clip 'auto' would not).
+    config = _config(restore=0.3, rigid="keep", ghost_vertices=300)
+    reduced = clean_curve(noisy, topology, config)
+    full = clean_curve(noisy, topology, config, solver="full")
+    assert reduced.converged.all() and full.converged.all()
+    # rigid='keep', and both flows' shapes are registered onto the same reference: no fit needed.
+    gap = np.max(np.linalg.norm(reduced.points - full.points, axis=2), axis=1) / reduced.bbox_diagonal
+    assert np.all(gap < 1e-3), gap
