@@ -20,6 +20,7 @@ COMMANDS = {
     "inspect": ("mocapclean.cli.inspect", "List animated meshes of a USD or Alembic cache and whether they can be cleaned."),
     "prepare": ("mocapclean.cli.prepare", "Derive the PCA subspace and ghost mesh of an asset once, into an asset file."),
     "clean": ("mocapclean.cli.clean", "Clean the motion of animated meshes; write a cleaned layer and a JSON report."),
+    "assemble": ("mocapclean.cli.assemble", "Merge the chunk layers of a shot (clean --handles) into one cleaned layer."),
     "geodesic": ("mocapclean.cli.geodesic", "Compute a discrete geodesic (elastic in-between) between two poses."),
     "bezier": ("mocapclean.cli.bezier", "Compute a Bezier curve in shape space through control poses (de Casteljau)."),
 }

@@ -46,6 +46,11 @@ class CleanCommand:
         No progress on stderr.
     command_line : tuple of str
         As run, for the report.
+    handles : tuple of int or None
+        Samples read before and after ``config.frames`` as context for the flow (a chunk of a
+        shot, :mod:`mocapclean.chunks`); the layer then holds only the frames of the range, not
+        the source's other samples. None: no context, and the range is blended into the source
+        at its ends.
     """
 
     input: Path
@@ -57,6 +62,7 @@ class CleanCommand:
     asset: Path | None = None
     quiet: bool = False
     command_line: tuple[str, ...] = ()
+    handles: tuple[int, int] | None = None
 
     @property
     def report_path(self) -> Path:
@@ -72,6 +78,9 @@ class CleanCommand:
 @click.option("--config", "config_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
               help="TOML config (see sample_configs/); options given here override it.")
 @click.option("--frames", default=None, metavar="START:END", help="Clean only time codes START..END (inclusive; an end may be open).")
+@click.option("--handles", default=None, metavar="N|BEFORE:AFTER",
+              help="Read N extra samples each side of --frames as context and write only the range (a chunk for assemble); "
+                   "'default' for the flow's reach.")
 @click.option("--steps", type=int, default=None, help="Flow iterations.")
 @click.option("--tau", type=float, default=None, help="Flow step size in (0, 1].")
 @click.option("--restore", type=float, default=None, metavar="RHO", help="Restoring force in [0, 1] (1 = no change).")
@@ -89,7 +98,7 @@ class CleanCommand:
               help="Sublayer the source in the output, so that it opens on its own.")
 @click.option("--jobs", type=int, default=None, metavar="N", help="Worker processes for windows.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
-def command(input_path: Path, output: Path, prims, config_path, frames, steps, tau, restore, pin_frames, window, overlap,
+def command(input_path: Path, output: Path, prims, config_path, frames, handles, steps, tau, restore, pin_frames, window, overlap,
             rigid, solver, asset, report_path, sublayer_source, jobs, quiet) -> None:
     """Clean the motion of the animated meshes of INPUT and write the cleaned layer to OUTPUT.
 
@@ -101,10 +110,34 @@ def command(input_path: Path, output: Path, prims, config_path, frames, steps, t
     toml = load_config(config_path) if config_path is not None else None
     config = resolve_config(CleanConfig(), toml, options, config_path=config_path)
     run(CleanCommand(input=input_path, output=output, config=config, prims=tuple(prims), report=report_path,
-                     solver=solver, asset=asset, quiet=quiet, command_line=("mocapclean", *sys.argv[1:])))
+                     solver=solver, asset=asset, quiet=quiet, command_line=("mocapclean", *sys.argv[1:]),
+                     handles=None if handles is None else parse_handles(handles, config)))
 
 
-def run(job: CleanCommand, *, progress_stream=None) -> dict:
+def parse_handles(text: str, config: CleanConfig) -> tuple[int, int]:
+    """``--handles``: ``N``, ``BEFORE:AFTER`` or ``default`` (:func:`mocapclean.chunks.reach` each side).
+
+    Raises
+    ------
+    ConfigError
+        Anything else, or a negative count.
+    """
+    from mocapclean.chunks import reach
+    from mocapclean.errors import ConfigError
+
+    if text.strip() == "default":
+        return (reach(config),) * 2
+    parts = text.split(":")
+    try:
+        counts = tuple(int(part) for part in parts)
+    except ValueError:
+        counts = ()
+    if len(counts) not in (1, 2) or min(counts) < 0:
+        raise ConfigError(f"--handles '{text}': expected a number of samples N >= 0, BEFORE:AFTER or 'default'")
+    return (counts * 2)[:2]
+
+
+def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
     """Clean, write the layer and the report; return the report.
 
     Parameters
@@ -112,6 +145,8 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
     job : CleanCommand
     progress_stream : text stream, optional
         Where progress goes (default stderr).
+    asset_file : binary file object, optional
+        The bytes of ``job.asset`` already read (a worker's cache of assets); default read it.
 
     Raises
     ------
@@ -120,7 +155,7 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
     QualityWarning
         After writing, when frames did not converge or QA thresholds were exceeded (exit 3).
     """
-    from mocapclean import io
+    from mocapclean import chunks, io
     from mocapclean.cli.progress import Progress
     from mocapclean.clean import clean_frames
     from mocapclean.energy import MeshTopology
@@ -133,32 +168,49 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
     checks.refuse_overwrite(job.output, [job.input])
     checks.refuse_overwrite(report_path, [job.input, job.output])
     info = io.read_info(job.input)
+    if job.handles is not None and info.format != "usd":
+        raise InputError(f"{job.input}: --handles writes a chunk layer for assemble, which needs a USD input")
     meshes = tuple(info.mesh(prim) for prim in job.prims) if job.prims else info.cleanable_meshes()
     for mesh in meshes:
         if not mesh.cleanable:
             raise InputError(f"{job.input}: {mesh.prim}: cannot be cleaned: {mesh.problems[0]}")
-    selected = [(mesh, _selected_times(mesh, config, job.input)) for mesh in meshes]
+    selected = [(mesh, _read_range(mesh, config, job.handles, job.input)) for mesh in meshes]
 
     results = {}
-    with Progress(sum(t.size for _, t in selected), stream=progress_stream, quiet=job.quiet) as progress:
-        for mesh, times in selected:
+    with Progress(sum(r.read[1] - r.read[0] for _, r in selected), stream=progress_stream, quiet=job.quiet) as progress:
+        for mesh, span in selected:
             topology = MeshTopology.from_polygons(mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.n_vertices)
+            times = mesh.times[span.read[0]:span.read[1]]
 
             def read(start, stop, mesh=mesh, times=times):
                 return io.read_points(job.input, mesh.prim, times[start:stop], n_vertices=mesh.n_vertices)
 
-            results[mesh.prim] = (times, clean_frames(read, times, topology, config, solver=job.solver, asset=job.asset,
-                                                      out_dtype=np.float32, progress=progress, label=mesh.prim))
+            result = clean_frames(read, times, topology, config, solver=job.solver,
+                                  asset=asset_file if asset_file is not None else job.asset,
+                                  out_dtype=np.float32, progress=progress, label=mesh.prim)
+            # Ends inside the capture meet the source there: cross-fade into it over the flow's reach.
+            weights = chunks.blend_weights(times.size, chunks.reach(config), at_start=span.blend_start, at_end=span.blend_end)
+            result = chunks.blend_into_source(result, read, topology, weights)
+            results[mesh.prim] = (span, times, result)
         clock = time.perf_counter()
         provenance = _parameters(job)
-        io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},
-                         provenance=provenance, sublayer_source=config.sublayer_source,
-                         **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
+        written = {prim: (times, r.points) for prim, (_, times, r) in results.items()}
+        if job.handles is not None:
+            # A chunk holds its own frames; the handles stay as context of the velocities at its ends.
+            keep = {mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1])) for mesh, span in selected}
+            io.write_cleaned(job.input, job.output, written, provenance=provenance, sublayer_source=config.sublayer_source,
+                             keep=keep)
+        else:
+            io.write_cleaned(job.input, job.output, written, provenance=provenance, sublayer_source=config.sublayer_source,
+                             **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
         write_s = time.perf_counter() - clock
         progress.log(f"wrote {job.output} in {write_s:.1f}s")
 
     parameters = _parameters(job)
-    mesh_reports = [_mesh_report(prim, times, result, parameters, write_s / len(results)) for prim, (times, result) in results.items()]
+    mesh_reports = []
+    for prim, (span, times, result) in results.items():
+        a, b = span.keep[0] - span.read[0], span.keep[1] - span.read[0]
+        mesh_reports.append(_mesh_report(prim, times[a:b], chunks.crop(result, a, b), parameters, write_s / len(results)))
     report = report_json.build_report(
         meshes=mesh_reports, command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
         input_path=job.input, input_fingerprint=info.fingerprint, output_path=job.output, parameters=parameters,
@@ -171,30 +223,34 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
 
 
 def _parameters(job: CleanCommand) -> dict:
-    """The effective parameters echoed in the layer and the report: config, solver, asset file."""
+    """The effective parameters echoed in the layer and the report: config, solver, asset file, handles."""
     asset = {} if job.asset is None else {"asset": str(job.asset.resolve())}
-    return {**job.config.to_dict(), "solver": job.solver, **asset}
+    handles = {} if job.handles is None else {"handles": list(job.handles)}
+    return {**job.config.to_dict(), "solver": job.solver, **asset, **handles}
 
 
-def _selected_times(mesh, config: CleanConfig, path: Path) -> np.ndarray:
-    """Time codes of ``mesh`` inside ``config.frames`` (all without it)."""
+def _read_range(mesh, config: CleanConfig, handles: tuple[int, int] | None, path: Path):
+    """The samples of ``mesh`` read and kept for ``config.frames`` (all without it) and ``handles``."""
+    from mocapclean.chunks import read_range
     from mocapclean.errors import InputError
 
     times = mesh.times
-    if config.frames is None:
-        return times
-    start, end = config.frames
+    start, end = config.frames if config.frames is not None else (None, None)
     keep = np.ones(times.size, dtype=bool)
     if start is not None:
         keep &= times >= start
     if end is not None:
         keep &= times <= end
-    if np.count_nonzero(keep) < 3:
+    inside = np.flatnonzero(keep)
+    span = read_range(times.size, (int(inside[0]), int(inside[-1]) + 1), handles or (0, 0)) if inside.size else None
+    count = 0 if span is None else span.read[1] - span.read[0]
+    if count < 3:
         raise InputError(
             f"{path}: {mesh.prim}: frames {start if start is not None else ''}:{end if end is not None else ''} "
-            f"select {np.count_nonzero(keep)} samples (of {mesh.frame_range[0]:g}..{mesh.frame_range[1]:g}); cleaning needs at least 3"
+            f"select {inside.size} samples{'' if handles is None else f' ({count} with handles)'} "
+            f"(of {mesh.frame_range[0]:g}..{mesh.frame_range[1]:g}); cleaning needs at least 3"
         )
-    return times[keep]
+    return span
 
 
 def _mesh_report(prim: str, times: np.ndarray, result, parameters: dict, write_s: float) -> dict:

@@ -10,6 +10,7 @@ read_info(path) -> CacheInfo
 read_points(path, prim, times=None, *, n_vertices=None) -> ndarray float64 (T, n, 3)
 read_window(path, prim, start, end, *, n_vertices=None) -> (times (T,), points (T, n, 3))
 write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...)
+assemble_chunks(chunk_paths, output_path) -> dict  (USD chunk layers of ``clean --handles``)
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ __all__ = [
     "CacheInfo",
     "MeshInfo",
     "adapter_for",
+    "assemble_chunks",
     "atomic_output",
     "read_info",
     "read_points",
@@ -91,3 +93,8 @@ def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublaye
     if Path(output_path).suffix.lower() not in family:
         raise OutputError(f"{output_path}: the cleaned output of {source_path} must be one of {', '.join(family)}")
     adapter.write_cleaned(source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source, **options)
+
+
+def assemble_chunks(chunk_paths, output_path) -> dict:
+    """Merge the chunk layers of a shot into one cleaned layer; see :func:`mocapclean.io.usd.assemble_chunks`."""
+    return importlib.import_module("mocapclean.io.usd").assemble_chunks(chunk_paths, output_path)

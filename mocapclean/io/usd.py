@@ -13,7 +13,8 @@ import functools
 import json
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -172,6 +173,7 @@ def write_cleaned(
     provenance: dict,
     sublayer_source: bool = False,
     fill_from_source: bool = False,
+    keep: Mapping[str, tuple[float, float]] | None = None,
 ) -> None:
     """Write cleaned points as a USD layer of ``over`` specs that composes over the source.
 
@@ -206,6 +208,9 @@ def write_cleaned(
     fill_from_source : bool
         Also write the source's points (and its velocities and normals) at the mesh's other
         time samples.
+    keep : mapping of str to (float, float), optional
+        prim path -> inclusive range of times to author (a chunk of a shot); the given frames
+        outside it are context only, for the velocities at its ends. Default all.
 
     Raises
     ------
@@ -239,18 +244,128 @@ def write_cleaned(
                 "version": __version__,
                 "parameters": _dictionary(provenance),
                 "source": {"path": str(source_abs), "sha256": checks.fingerprint(source)},
-                "meshes": {
-                    prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)}
-                    for prim, (t, _) in requests.items()
-                },
+                "meshes": {prim: _span_record(t, (keep or {}).get(prim)) for prim, (t, _) in requests.items()},
             }
         }
         with Sdf.ChangeBlock():
             for prim, (times, points) in requests.items():
-                _author_mesh(layer, stage, attrs[prim], times, points, fill_from_source=fill_from_source)
+                _author_mesh(layer, stage, attrs[prim], times, points, fill_from_source=fill_from_source,
+                             keep=(keep or {}).get(prim))
         if not layer.Save():
             raise OutputError(f"{output}: saving the USD layer failed")
         del layer
+
+
+def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str | os.PathLike) -> dict:
+    """Merge chunk layers of one shot (``clean --handles``) into one cleaned layer, atomically.
+
+    The chunks' time samples are copied into one layer (``UsdUtils.StitchLayers``); where they
+    cover only part of a mesh's samples, the source's samples fill the rest (as ``clean
+    --frames`` does), so the result composes over the source like ``clean``'s layer.
+
+    Parameters
+    ----------
+    chunk_paths : sequence of path-like
+        Chunk layers, in any order.
+    output_path : path-like
+        ``.usda``, ``.usdc`` or ``.usd``.
+
+    Returns
+    -------
+    dict
+        ``source`` (path), ``parameters`` (of the chunks, without their ranges) and ``meshes``
+        (prim -> ``[first, last]`` time covered).
+
+    Raises
+    ------
+    InputError
+        A file that is not a chunk layer; chunks of different sources, meshes or parameters;
+        chunks that leave a gap or overlap (naming both chunks and the samples).
+    OutputError
+        An output that is an input (a chunk or the source), or cannot be written.
+    """
+    from pxr import UsdUtils
+
+    if not chunk_paths:
+        raise InputError("assemble needs at least one chunk layer")
+    chunks = [_chunk_record(checks.require_input_file(path)) for path in chunk_paths]
+    first = chunks[0]
+    for chunk in chunks[1:]:
+        for key, what in (("sha256", "source"), ("parameters", "parameters"), ("prims", "meshes")):
+            if chunk[key] != first[key]:
+                raise InputError(f"{chunk['path']}: cleaned with other {what} than {first['path']}"
+                                 + (f" ({_difference(chunk[key], first[key])})" if key == "parameters" else ""))
+    source = checks.require_input_file(first["source"])
+    if checks.fingerprint(source) != first["sha256"]:
+        raise InputError(f"{first['path']}: its source {source} has changed since the chunk was cleaned (sha256 differs)")
+    output = Path(output_path)
+    stage = _stage(source)
+    checks.refuse_overwrite(output, [source, *(c["path"] for c in chunks)]
+                            + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath])
+    fmt = _WRITE_FORMATS.get(output.suffix.lower())
+    if fmt is None:
+        raise OutputError(f"{output}: an assembled USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+    covered = {prim: _check_cover(chunks, prim, _sample_times(_points_attr(stage, source, prim), source, prim, None))
+               for prim in first["prims"]}
+    with atomic_output(output) as tmp:
+        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
+        if layer is None:
+            raise OutputError(f"{output}: cannot create a USD layer")
+        layer.TransferContent(first["layer"])
+        for chunk in chunks[1:]:
+            UsdUtils.StitchLayers(layer, chunk["layer"])
+        with Sdf.ChangeBlock():
+            for prim, (times, all_covered) in covered.items():
+                if not all_covered:
+                    points_attr = _points_attr(stage, source, prim)
+                    _fill_from_source(layer, points_attr, _mesh_specs(layer, points_attr), set(times.tolist()))
+        data = dict(first["layer"].customLayerData["mocapclean"])
+        data["parameters"] = _dictionary(first["parameters"])
+        data["meshes"] = {prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)} for prim, (t, _) in covered.items()}
+        data["chunks"] = Vt.StringArray([str(c["path"].resolve()) for c in sorted(chunks, key=lambda c: c["start"])])
+        layer.customLayerData = {"mocapclean": data}
+        if not layer.Save():
+            raise OutputError(f"{output}: saving the USD layer failed")
+        del layer
+    return {"source": str(source), "parameters": first["parameters"],
+            "meshes": {prim: [float(t[0]), float(t[-1])] for prim, (t, _) in covered.items()}}
+
+
+def _chunk_record(path: Path) -> dict:
+    """What assembling needs of a chunk layer: its layer, source, parameters and ranges."""
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(path))
+    except Tf.ErrorException as error:
+        raise InputError(f"{path}: not a readable USD layer ({_first_line(error)})") from None
+    data = layer.customLayerData.get("mocapclean") if layer is not None else None
+    if not data or "handles" not in data.get("parameters", {}):
+        raise InputError(f"{path}: not a chunk layer (written by mocapclean clean --frames A:B --handles N)")
+    parameters = json.loads(json.dumps(dict(data["parameters"]), default=list))
+    parameters.pop("handles")
+    parameters.pop("frames")
+    meshes = {prim: (float(span["first"]), float(span["last"])) for prim, span in data["meshes"].items()}
+    return {"path": path, "layer": layer, "source": data["source"]["path"], "sha256": data["source"]["sha256"],
+            "parameters": parameters, "prims": sorted(meshes), "meshes": meshes, "start": min(a for a, _ in meshes.values())}
+
+
+def _difference(a: dict, b: dict) -> str:
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    return ", ".join(f"{k} {a.get(k)!r} vs {b.get(k)!r}" for k in keys[:3])
+
+
+def _check_cover(chunks: list[dict], prim: str, samples: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The samples the chunks cover, and whether that is all of them; a gap or an overlap is an InputError."""
+    spans = sorted(((np.searchsorted(samples, c["meshes"][prim][0]), np.searchsorted(samples, c["meshes"][prim][1]), c)
+                    for c in chunks), key=lambda item: item[0])
+    for (_, prev_last, prev), (next_first, _, chunk) in zip(spans, spans[1:]):
+        where = f"{prim}: chunks {prev['path']} ({prev['meshes'][prim][0]:g}..{prev['meshes'][prim][1]:g}) and " \
+                f"{chunk['path']} ({chunk['meshes'][prim][0]:g}..{chunk['meshes'][prim][1]:g})"
+        if next_first <= prev_last:
+            raise InputError(f"{where} overlap")
+        if next_first > prev_last + 1:
+            raise InputError(f"{where} leave a gap: samples {samples[prev_last + 1]:g}..{samples[next_first - 1]:g} are in neither")
+    times = samples[spans[0][0]:spans[-1][1] + 1]
+    return times, times.size == samples.size
 
 
 def write_animation(
@@ -490,22 +605,16 @@ def _author_mesh(
     points: np.ndarray,
     *,
     fill_from_source: bool,
+    keep: tuple[float, float] | None = None,
 ) -> None:
-    prim = points_attr.GetPrim()
-    spec = Sdf.CreatePrimInLayer(layer, prim.GetPath())
-    points_spec = _attribute_spec(spec, points_attr)
+    specs = _mesh_specs(layer, points_attr)
+    points_spec, extent_spec, (velocity_spec, _) = specs.points, specs.extent, specs.velocity
     vec = points_spec.typeName.type.pythonClass
     dtype = _PRECISION.get(vec, np.float64)
-    extent_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
-    velocity = prim.GetAttribute(_VELOCITY)
-    velocity_spec = _attribute_spec(spec, velocity) if velocity.HasAuthoredValue() else None
-    blocked = [
-        (_attribute_spec(spec, attr), attr)
-        for attr in (prim.GetAttribute(name) for name in _BLOCKED)
-        if attr.HasAuthoredValue()
-    ]
     tcps = stage.GetTimeCodesPerSecond()
     for i, t in enumerate(times):
+        if keep is not None and not keep[0] <= t <= keep[1]:
+            continue
         # Converting to the attribute's precision in numpy first is faster than in FromNumpy.
         value = vec.FromNumpy(np.asarray(points[i], dtype=dtype))
         layer.SetTimeSample(points_spec.path, t, value)
@@ -517,24 +626,59 @@ def _author_mesh(
             layer.SetTimeSample(
                 velocity_spec.path, t, Sdf.ValueBlock() if value is None else velocity_spec.typeName.type.pythonClass.FromNumpy(value)
             )
-        for blocked_spec, _ in blocked:
+        for blocked_spec, _ in specs.blocked:
             layer.SetTimeSample(blocked_spec.path, t, Sdf.ValueBlock())
     if fill_from_source:
-        cleaned = set(times.tolist())
-        copied = [(points_spec, points_attr)] + ([(velocity_spec, velocity)] if velocity_spec is not None else []) + blocked
-        for t in points_attr.GetTimeSamples():
-            if t in cleaned:
-                continue
-            source_points = points_attr.Get(t)
-            layer.SetTimeSample(extent_spec.path, t, UsdGeom.PointBased.ComputeExtent(source_points))
-            for attr_spec, attr in copied:
-                value = source_points if attr is points_attr else attr.Get(t)
-                layer.SetTimeSample(attr_spec.path, t, Sdf.ValueBlock() if value is None else value)
+        _fill_from_source(layer, points_attr, specs, set(times.tolist()))
+
+
+@dataclass(frozen=True)
+class _MeshSpecs:
+    """The attribute specs a cleaned layer authors on one mesh (with their source attributes)."""
+
+    points: Sdf.AttributeSpec
+    extent: Sdf.AttributeSpec
+    velocity: tuple[Sdf.AttributeSpec | None, Usd.Attribute]
+    blocked: list[tuple[Sdf.AttributeSpec, Usd.Attribute]]
+
+
+def _mesh_specs(layer: Sdf.Layer, points_attr: Usd.Attribute) -> _MeshSpecs:
+    prim = points_attr.GetPrim()
+    spec = Sdf.CreatePrimInLayer(layer, prim.GetPath())
+    velocity = prim.GetAttribute(_VELOCITY)
+    return _MeshSpecs(
+        points=_attribute_spec(spec, points_attr),
+        extent=spec.attributes.get(UsdGeom.Tokens.extent) or Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array),
+        velocity=(_attribute_spec(spec, velocity) if velocity.HasAuthoredValue() else None, velocity),
+        blocked=[(_attribute_spec(spec, attr), attr) for attr in (prim.GetAttribute(name) for name in _BLOCKED)
+                 if attr.HasAuthoredValue()],
+    )
+
+
+def _fill_from_source(layer: Sdf.Layer, points_attr: Usd.Attribute, specs: _MeshSpecs, skip: set) -> None:
+    """Copy the source's points, extent, velocities and blocked attributes at its samples not in ``skip``."""
+    velocity_spec, velocity = specs.velocity
+    copied = [(specs.points, points_attr)] + ([(velocity_spec, velocity)] if velocity_spec is not None else []) + specs.blocked
+    for t in points_attr.GetTimeSamples():
+        if t in skip:
+            continue
+        source_points = points_attr.Get(t)
+        layer.SetTimeSample(specs.extent.path, t, UsdGeom.PointBased.ComputeExtent(source_points))
+        for attr_spec, attr in copied:
+            value = source_points if attr is points_attr else attr.Get(t)
+            layer.SetTimeSample(attr_spec.path, t, Sdf.ValueBlock() if value is None else value)
+
+
+def _span_record(times: np.ndarray, keep: tuple[float, float] | None) -> dict:
+    """The first and last authored time and the number of samples (``customLayerData``)."""
+    kept = times if keep is None else times[(times >= keep[0]) & (times <= keep[1])]
+    return {"first": float(kept[0]), "last": float(kept[-1]), "samples": int(kept.size)}
 
 
 def _attribute_spec(spec: Sdf.PrimSpec, attr: Usd.Attribute) -> Sdf.AttributeSpec:
-    # The source's value type, so that point3f stays point3f (and a point3d cache keeps doubles).
-    return Sdf.AttributeSpec(spec, attr.GetName(), attr.GetTypeName())
+    # The source's value type, so that point3f stays point3f (and a point3d cache keeps doubles);
+    # an assembled layer already has the chunks' specs.
+    return spec.attributes.get(attr.GetName()) or Sdf.AttributeSpec(spec, attr.GetName(), attr.GetTypeName())
 
 
 def _velocity(points: np.ndarray, times: np.ndarray, i: int, tcps: float) -> np.ndarray | None:

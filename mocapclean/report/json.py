@@ -25,6 +25,7 @@ __all__ = [
     "SCHEMA_PATH",
     "build_mesh_report",
     "build_report",
+    "merge_reports",
     "validate_report",
     "write_report",
     "summarize_quality",
@@ -193,6 +194,55 @@ def build_report(*, meshes, command_line, input_path, input_fingerprint, output_
         "parameters": dict(parameters),
         "meshes": list(meshes),
     }
+
+
+def merge_reports(reports, *, command_line, output_path, parameters):
+    """The report of a shot assembled from chunks: the chunks' frames in time order, summaries redone.
+
+    Parameters
+    ----------
+    reports : sequence of dict
+        Reports of the chunks (``clean --handles``), of the same input and meshes, in any order.
+    command_line : str or sequence of str
+        The assembling command.
+    output_path : str or os.PathLike
+        The assembled layer.
+    parameters : Mapping
+        The parameters the chunks share (without their ranges).
+
+    Returns
+    -------
+    dict
+        A report of the assembled layer: relative displacements are against the largest of the
+        chunks' bounding-box diagonals; curve lengths and timings are the chunks' sums.
+    """
+    reports = sorted(reports, key=lambda r: r["meshes"][0]["summary"]["frame_range"][0])
+    meshes = []
+    for index, prim in enumerate(mesh["prim"] for mesh in reports[0]["meshes"]):
+        parts = [report["meshes"][index] for report in reports]
+        frames = [frame for part in parts for frame in part["frames"]]
+
+        def values(name):
+            return np.array([np.nan if frame[name] is None else frame[name] for frame in frames], dtype=np.float64)
+
+        def total(name):
+            return float(sum(np.nan if part["summary"][name] is None else part["summary"][name] for part in parts))
+
+        first = parts[0]["summary"]
+        timings = {name: sum(part["summary"]["timings"].get(name, 0.0) for part in parts) for name in parts[0]["summary"]["timings"]}
+        meshes.append(build_mesh_report(
+            prim, times=values("time"), energy_in=values("energy_in"), energy_out=values("energy_out"),
+            gradient_norm_in=values("gradient_norm_in"), gradient_norm_out=values("gradient_norm_out"),
+            displacement_rms=values("displacement_rms"), displacement_max=values("displacement_max"),
+            converged=np.array([frame["converged"] for frame in frames], dtype=bool),
+            bbox_diagonal=max(part["summary"]["bbox_diagonal"] for part in parts),
+            curve_length_in=total("curve_length_in"), curve_length_out=total("curve_length_out"),
+            n_vertices=first["n_vertices"], n_ghost_vertices=first["n_ghost_vertices"], subspace_size=first["subspace_size"],
+            parameters={**parameters, "n_chunks": len(parts)}, timings=timings,
+        ))
+    head = reports[0]
+    return build_report(meshes=meshes, command_line=command_line, input_path=head["input"]["path"],
+                        input_fingerprint=head["input"]["fingerprint"], output_path=output_path, parameters=parameters)
 
 
 def validate_report(report):
