@@ -43,12 +43,13 @@ def test_non_tty_writes_timestamped_lines_and_parseable_percentages():
     lines = stream.getvalue().splitlines()
     assert lines[0] == "2026-12-13T10:00:03 read /World/cow 480 frames"
     assert lines[1] == "2026-12-13T10:00:06 window 1/5 frames 0-95 3.2s"
-    assert lines[2] == "Progress: 20%"
-    assert lines[3] == "2026-12-13T10:00:09 window 2/5 frames 96-191 3.2s"
-    assert lines[4] == "Progress: 40%"
+    assert lines[2:4] == ["Progress: 20%", "openjd_progress: 20"]
+    assert lines[4] == "2026-12-13T10:00:09 window 2/5 frames 96-191 3.2s"
+    assert lines[5:7] == ["Progress: 40%", "openjd_progress: 40"]
     assert "\r" not in stream.getvalue()
     # The form a farm manager's regular expression looks for.
     assert [int(m) for m in re.findall(r"^Progress: (\d+)%$", stream.getvalue(), re.M)] == [20, 40]
+    assert [int(m) for m in re.findall(r"^openjd_progress: (\d+)$", stream.getvalue(), re.M)] == [20, 40]
 
 
 def test_percent_rounds_down_and_reaches_100_only_at_the_end():

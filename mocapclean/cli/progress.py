@@ -5,10 +5,12 @@ On a terminal one line is redrawn in place (``\\r``)::
     [############------------------]  40% window 2/5 frames 96-191 3.2s
 
 Elsewhere (a farm log, a pipe) every update is a plain timestamped line followed by a
-``Progress: NN%`` line, the form Deadline and OpenCue style managers parse::
+``Progress: NN%`` line, the form Deadline and OpenCue style managers parse, and an
+``openjd_progress: NN`` line, the form of Open Job Description (AWS Deadline Cloud, ``openjd run``)::
 
     2026-12-13T10:00:00 window 2/5 frames 96-191 3.2s
     Progress: 40%
+    openjd_progress: 40
 
 ``quiet`` silences everything.
 """
@@ -97,7 +99,7 @@ class Progress:
             filled = self._width * self.percent // 100
             self._draw(f"[{'#' * filled}{'-' * (self._width - filled)}] {self.percent:3d}% {text}")
         else:
-            self._write(f"{self._stamp()} {text}\nProgress: {self.percent}%\n")
+            self._write(f"{self._stamp()} {text}\nProgress: {self.percent}%\nopenjd_progress: {self.percent}\n")
 
     def log(self, message):
         """Show a one-off message (a phase, a warning) on its own line, time-stamped off a terminal."""
