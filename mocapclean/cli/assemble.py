@@ -29,8 +29,10 @@ def command(chunks, output, report_path) -> None:
     run(tuple(chunks), output, report_path, command_line=("mocapclean", *sys.argv[1:]))
 
 
-def run(chunks: tuple[Path, ...], output: Path, report_path: Path | None = None, *, command_line=()) -> dict:
+def run(chunks: tuple[Path, ...], output: Path, report_path: Path | None = None, *, command_line=(), metadata=None) -> dict:
     """Assemble the layer, then write the merged report; return the report.
+
+    ``metadata`` goes into the layer (see :func:`mocapclean.io.assemble_chunks`).
 
     Raises
     ------
@@ -59,7 +61,7 @@ def run(chunks: tuple[Path, ...], output: Path, report_path: Path | None = None,
         except (OSError, ValueError) as error:
             raise InputError(f"{path}: not a readable report of chunk {chunk} ({error})") from None
     checks.refuse_overwrite(report_path, [*chunks, output, *(c.with_suffix(".report.json") for c in chunks)])
-    summary = io.assemble_chunks(chunks, output)
+    summary = io.assemble_chunks(chunks, output, metadata=metadata)
     report = report_json.merge_reports(reports, command_line=list(command_line) or ["mocapclean", "assemble", *map(str, chunks)],
                                        output_path=output, parameters=summary["parameters"])
     report_json.write_report(report_path, report)

@@ -10,7 +10,10 @@ read_info(path) -> CacheInfo
 read_points(path, prim, times=None, *, n_vertices=None) -> ndarray float64 (T, n, 3)
 read_window(path, prim, start, end, *, n_vertices=None) -> (times (T,), points (T, n, 3))
 write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...)
-assemble_chunks(chunk_paths, output_path) -> dict  (USD chunk layers of ``clean --handles``)
+assemble_chunks(chunk_paths, output_path, *, metadata=None) -> dict  (USD chunk layers of ``clean --handles``)
+layer_metadata(path) -> dict or None  (what mocapclean stored in a USD layer)
+
+:mod:`mocapclean.io.records` holds a batch's JSON records and per-process asset cache.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ __all__ = [
     "adapter_for",
     "assemble_chunks",
     "atomic_output",
+    "layer_metadata",
     "read_info",
     "read_points",
     "read_window",
@@ -95,6 +99,11 @@ def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublaye
     adapter.write_cleaned(source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source, **options)
 
 
-def assemble_chunks(chunk_paths, output_path) -> dict:
+def assemble_chunks(chunk_paths, output_path, *, metadata=None) -> dict:
     """Merge the chunk layers of a shot into one cleaned layer; see :func:`mocapclean.io.usd.assemble_chunks`."""
-    return importlib.import_module("mocapclean.io.usd").assemble_chunks(chunk_paths, output_path)
+    return importlib.import_module("mocapclean.io.usd").assemble_chunks(chunk_paths, output_path, metadata=metadata)
+
+
+def layer_metadata(path) -> dict | None:
+    """What mocapclean stored in a USD layer; see :func:`mocapclean.io.usd.layer_metadata`."""
+    return importlib.import_module("mocapclean.io.usd").layer_metadata(path)

@@ -256,7 +256,8 @@ def write_cleaned(
         del layer
 
 
-def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str | os.PathLike) -> dict:
+def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str | os.PathLike, *,
+                    metadata: Mapping | None = None) -> dict:
     """Merge chunk layers of one shot (``clean --handles``) into one cleaned layer, atomically.
 
     The chunks' time samples are copied into one layer (``UsdUtils.StitchLayers``); where they
@@ -269,6 +270,9 @@ def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str |
         Chunk layers, in any order.
     output_path : path-like
         ``.usda``, ``.usdc`` or ``.usd``.
+    metadata : mapping, optional
+        Stored under ``customLayerData["mocapclean"]["batch"]`` (a batch's fingerprint of the
+        shot, read back by :func:`layer_metadata`).
 
     Returns
     -------
@@ -323,12 +327,24 @@ def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str |
         data["parameters"] = _dictionary(first["parameters"])
         data["meshes"] = {prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)} for prim, (t, _) in covered.items()}
         data["chunks"] = Vt.StringArray([str(c["path"].resolve()) for c in sorted(chunks, key=lambda c: c["start"])])
+        if metadata is not None:
+            data["batch"] = _dictionary(metadata)
         layer.customLayerData = {"mocapclean": data}
         if not layer.Save():
             raise OutputError(f"{output}: saving the USD layer failed")
         del layer
     return {"source": str(source), "parameters": first["parameters"],
             "meshes": {prim: [float(t[0]), float(t[-1])] for prim, (t, _) in covered.items()}}
+
+
+def layer_metadata(path: str | os.PathLike) -> dict | None:
+    """``customLayerData["mocapclean"]`` of a layer written by mocapclean, or None (no such layer or data)."""
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(path)) if Path(path).is_file() else None
+    except Tf.ErrorException:
+        return None
+    data = layer.customLayerData.get("mocapclean") if layer is not None else None
+    return json.loads(json.dumps(dict(data), default=list)) if data else None
 
 
 def _chunk_record(path: Path) -> dict:

@@ -1,0 +1,209 @@
+"""``mocapclean batch`` on a real ``distributed.LocalCluster`` of 2 worker processes.
+
+Three shots of two assets (tiny meshes, few frames, a 12-vertex ghost), so that a batch takes
+seconds: the batch's layers against ``clean`` of each shot alone, a corrupt shot, a killed worker,
+``--resume``, and the manifest's one-line errors.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import grid_mesh, make_usd_cache, wave_motion
+from test_chunks import composed
+
+from mocapclean.cli import cli
+
+distributed = pytest.importorskip("distributed")
+
+PARAMETERS = "{ steps = 3, restore = 0.3, solver_tol = 1e-6 }"
+
+
+@pytest.fixture(scope="module")
+def client():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            distributed.Client(cluster) as client:
+        yield client
+
+
+def _write_batch(directory, *, shots=(0, 1, 2), corrupt=False, restore=0.3):
+    """Captures, shots and a manifest: shots 0 and 1 of asset 'grid' (shot 1 a frame range), shot 2 of asset 'quads'."""
+    tri, tri_faces = grid_mesh(4, 3, quads=False)
+    quad, quad_faces = grid_mesh(3, 3, quads=True)
+    if not (directory / "grid_rom.usda").exists():
+        make_usd_cache(directory, wave_motion(tri, 16, seed=7), tri_faces, name="grid_rom.usda")
+        make_usd_cache(directory, wave_motion(quad, 16, seed=8), quad_faces, name="quads_rom.usda")
+        make_usd_cache(directory, wave_motion(tri, 30, seed=0), tri_faces, name="sh010.usda")
+        make_usd_cache(directory, wave_motion(tri, 30, seed=1), tri_faces, name="sh020.usda")
+        make_usd_cache(directory, wave_motion(quad, 24, seed=2), quad_faces, name="sh030.usda")
+        bad = wave_motion(tri, 30, seed=3)
+        bad[20, 3, 1] = np.nan
+        make_usd_cache(directory, bad, tri_faces, name="sh040.usda")
+    entries = {
+        0: 'input = "sh010.usda"\nasset = "grid"\noutput = "out/sh010.usdc"',
+        1: f'input = "sh020.usda"\nasset = "grid"\noutput = "out/sh020.usdc"\nframes = "5:25"\nparameters = {{ restore = {restore} }}',
+        2: 'input = "sh030.usda"\nasset = "quads"\noutput = "out/sh030.usdc"',
+        3: 'input = "sh040.usda"\nasset = "grid"\noutput = "out/sh040.usdc"',
+    }
+    text = f"""
+[batch]
+chunk_frames = 10
+
+[defaults]
+parameters = {PARAMETERS}
+
+[assets.grid]
+captures = ["grid_rom.usda"]
+prim = "/World/mesh"
+ghost_vertices = 12
+
+[assets.quads]
+captures = ["quads_rom.usda"]
+prim = "/World/mesh"
+ghost_vertices = 12
+""" + "".join(f"\n[[shots]]\n{entries[k]}\n" for k in (*shots, *((3,) if corrupt else ())))
+    manifest = directory / "batch.toml"
+    manifest.write_text(text)
+    return manifest
+
+
+def _batch(manifest, client, *args):
+    return CliRunner().invoke(cli, ["batch", str(manifest), "--scheduler", client.scheduler.address, *args])
+
+
+def _summary(directory):
+    return json.loads((directory / "work" / "summary.json").read_text())
+
+
+def _points(directory, shot):
+    source = directory / f"{shot}.usda"
+    n = {"sh010": 30, "sh020": 30, "sh030": 24}[shot]
+    return composed(directory / "out" / f"{shot}.usdc", source, np.arange(1, n + 1))
+
+
+def _diagonal(points):
+    flat = points.reshape(-1, 3)
+    return float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
+
+
+def test_a_batch_gives_the_layers_of_clean_on_each_shot_alone(tmp_path, client):
+    manifest = _write_batch(tmp_path)
+    result = _batch(manifest, client)
+    assert result.exit_code == 0, result.output
+    summary = _summary(tmp_path)
+    assert {name: s["status"] for name, s in summary["shots"].items()} == {"sh010": "ok", "sh020": "ok", "sh030": "ok"}
+    assert {name: a["status"] for name, a in summary["assets"].items()} == {"grid": "prepared", "quads": "prepared"}
+    assert summary["frames_cleaned"] == 30 + 21 + 24 and summary["workers"] == 2
+    for shot, asset, frames in (("sh010", "grid", None), ("sh020", "grid", "5:25"), ("sh030", "quads", None)):
+        alone = tmp_path / f"{shot}_alone.usdc"
+        args = ["clean", str(tmp_path / f"{shot}.usda"), "-o", str(alone), "--asset", str(tmp_path / "work" / "assets" / f"{asset}.npz"),
+                "--steps", "3", "--restore", "0.3", "--quiet", *(["--frames", frames] if frames else [])]
+        config = tmp_path / "tolerance.toml"
+        config.write_text("solver_tol = 1e-6\n")
+        assert CliRunner().invoke(cli, [*args, "--config", str(config)]).exit_code == 0
+        batch = _points(tmp_path, shot)
+        single = composed(alone, tmp_path / f"{shot}.usda", np.arange(1, len(batch) + 1))
+        # Chunks see their neighbours through handles of the flow's reach: within 1e-3 of the diagonal.
+        assert np.abs(batch - single).max() < 1e-3 * _diagonal(single)
+        report = json.loads((tmp_path / "out" / f"{shot}.report.json").read_text())
+        assert report["meshes"][0]["summary"]["n_frames"] == summary["shots"][shot]["frames"]
+    # Each worker process read each asset file once: every later chunk found it cached.
+    loads = [(load["pid"], summary["shots"][shot]["asset"]) for shot in ("sh010", "sh020", "sh030")
+             for load in summary["shots"][shot]["asset_loads"] if not load["cached"]]
+    assert len(loads) == len(set(loads))
+
+
+def test_a_corrupt_shot_fails_alone(tmp_path, client):
+    manifest = _write_batch(tmp_path, shots=(0, 2), corrupt=True)
+    result = _batch(manifest, client)
+    assert result.exit_code == 1
+    assert "1 of 3 shots failed" in result.output and "sh040.usda: /World/mesh: time 21: 1 points are NaN" in result.output
+    assert len(result.output.strip().splitlines()[-1:]) == 1
+    summary = _summary(tmp_path)
+    assert summary["shots"]["sh040"]["status"] == "failed" and "time 21" in summary["shots"]["sh040"]["error"]
+    assert summary["shots"]["sh010"]["status"] == "ok" and summary["shots"]["sh030"]["status"] == "ok"
+    assert not (tmp_path / "out" / "sh040.usdc").exists()
+
+
+def test_a_worker_killed_mid_batch_is_retried_and_the_results_are_the_same(tmp_path, client):
+    reference = tmp_path / "reference"
+    reference.mkdir()
+    assert _batch(_write_batch(reference), client).exit_code == 0
+    killed = tmp_path / "killed"
+    killed.mkdir()
+    manifest = _write_batch(killed)
+    pids = client.run(os.getpid)
+    victims = []
+
+    def kill_a_busy_worker():
+        deadline = time.monotonic() + 60
+        while not victims and time.monotonic() < deadline:
+            for address, keys in client.processing().items():
+                if any(str(key).startswith("clean-") for key in keys) and address in pids:
+                    os.kill(pids[address], signal.SIGKILL)
+                    victims.append(address)
+                    break
+            time.sleep(0.005)
+
+    killer = threading.Thread(target=kill_a_busy_worker)
+    killer.start()
+    result = _batch(manifest, client)
+    killer.join()
+    assert victims, "no worker was running a Clean task to kill"
+    assert result.exit_code == 0, result.output
+    assert all(s["status"] == "ok" for s in _summary(killed)["shots"].values())
+    for shot in ("sh010", "sh020", "sh030"):
+        assert np.array_equal(_points(killed, shot), _points(reference, shot))
+
+
+def test_resume_redoes_only_what_is_missing(tmp_path, client):
+    # An interrupted batch: only sh010 was done.
+    assert _batch(_write_batch(tmp_path, shots=(0,)), client).exit_code == 0
+    done = (tmp_path / "out" / "sh010.usdc").stat().st_mtime_ns
+    asset = (tmp_path / "work" / "assets" / "grid.npz").stat().st_mtime_ns
+    result = _batch(_write_batch(tmp_path), client, "--resume")
+    assert result.exit_code == 0, result.output
+    summary = _summary(tmp_path)
+    assert {n: s["status"] for n, s in summary["shots"].items()} == {"sh010": "skipped", "sh020": "ok", "sh030": "ok"}
+    assert {n: a["status"] for n, a in summary["assets"].items()} == {"grid": "kept", "quads": "kept"}
+    assert (tmp_path / "out" / "sh010.usdc").stat().st_mtime_ns == done
+    assert (tmp_path / "work" / "assets" / "grid.npz").stat().st_mtime_ns == asset
+    # Another parameter for sh020 changes its fingerprint: only it is redone.
+    result = _batch(_write_batch(tmp_path, restore=0.4), client, "--resume")
+    assert result.exit_code == 0, result.output
+    assert {n: s["status"] for n, s in _summary(tmp_path)["shots"].items()} == {"sh010": "skipped", "sh020": "ok", "sh030": "skipped"}
+
+
+def test_the_default_local_cluster_runs_a_batch(tmp_path):
+    manifest = _write_batch(tmp_path, shots=(2,))
+    result = CliRunner().invoke(cli, ["batch", str(manifest), "--workers", "2"])
+    assert result.exit_code == 0, result.output
+    assert "sh030: ok" in result.output and _summary(tmp_path)["workers"] == 2
+
+
+BAD_MANIFESTS = {
+    "unknown key": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\nframe = "1:5"\n', "shots[0]: unknown key 'frame'; did you mean 'frames'?"),
+    "unknown asset": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nasset = "hero"\n', "shots[0]: asset 'hero' is not in [assets] (none)"),
+    "reduced without asset": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\n', "shots[0]: the reduced solver needs an asset"),
+    "bad parameter": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\nparameters = { tau = 2 }\n', "tau = 2 "),
+    "output over input": ('[[shots]]\ninput = "a.usda"\noutput = "a.usda"\nsolver = "full"\n', "the output of shot a would overwrite the input of shot a"),
+    "no shots": ('[batch]\nchunk_frames = 10\n', "needs at least one [[shots]] table"),
+    "chunk too short": ('[batch]\nchunk_frames = 2\n[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\n', "chunk_frames = 2 must be an integer >= 3"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_MANIFESTS))
+def test_a_bad_manifest_is_refused_in_one_line(tmp_path, case):
+    text, message = BAD_MANIFESTS[case]
+    manifest = tmp_path / "bad.toml"
+    manifest.write_text(text)
+    result = CliRunner().invoke(cli, ["batch", str(manifest)])
+    assert result.exit_code == 1 and message in result.output, result.output
+    assert str(manifest) in result.output and len(result.output.strip().splitlines()) == 1
