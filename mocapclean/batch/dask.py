@@ -133,7 +133,7 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
         "seconds": wall,
         "frames_per_second": cleaned / wall if wall > 0 else None,
     }
-    manifest.summary.parent.mkdir(parents=True, exist_ok=True)
+    records.make_parent(manifest.summary)
     records.write_json(manifest.summary, summary)
     return summary
 

@@ -34,7 +34,7 @@ def prepare_asset(plan: AssetPlan, resume: bool = False) -> dict:
     asset = plan.asset
     if resume and asset_done(plan):
         return {"name": asset.name, "path": str(asset.output), "prepared": False}
-    asset.output.parent.mkdir(parents=True, exist_ok=True)
+    records.make_parent(asset.output)
     run(PrepareConfig(asset.captures, asset.prim, asset.output, asset.ghost_vertices, asset.basis_size, asset.energy))
     records.write_json(_asset_record(asset.output), {"fingerprint": plan.fingerprint, "sha256": _sha256(asset.output)})
     return {"name": asset.name, "path": str(asset.output), "prepared": True}
@@ -72,7 +72,7 @@ def clean_chunk(plan: ShotPlan, chunk: ChunkPlan, prepared: dict | None) -> dict
                        asset=None if asset_path is None else Path(asset_path), quiet=True, handles=chunk.handles,
                        command_line=_command_line(plan, chunk, asset_path))
     buffer, cached = records.cached_bytes(asset_path) if asset_path is not None else (None, False)
-    chunk.output.parent.mkdir(parents=True, exist_ok=True)
+    records.make_parent(chunk.output)
     warning = None
     try:
         run(job, asset_file=buffer)
@@ -90,9 +90,10 @@ def assemble_shot(plan: ShotPlan, chunk_results: list[dict]) -> dict:
         ``output``, ``report``, ``warning`` (or None; a chunk's QA warning counts too).
     """
     from mocapclean.cli.assemble import run
+    from mocapclean.io import records
 
     shot = plan.shot
-    shot.output.parent.mkdir(parents=True, exist_ok=True)
+    records.make_parent(shot.output)
     warnings = [r["warning"] for r in chunk_results if r["warning"]]
     try:
         run(tuple(c.output for c in plan.chunks), shot.output, shot.report,

@@ -1,4 +1,4 @@
-"""Small files of a batch: JSON records written atomically, and a per-process cache of asset files.
+"""Small files of a batch: JSON records and flat TOML configs written atomically, and a per-process cache of asset files.
 
 A worker of a batch cleans many chunks with the same asset; :func:`cached_bytes` reads each
 asset file once per process (keyed on its path, modification time and size, so a file prepared
@@ -12,11 +12,11 @@ import json
 import os
 from pathlib import Path
 
-from mocapclean.errors import InputError
+from mocapclean.errors import InputError, OutputError
 from mocapclean.io import checks
 from mocapclean.io.atomic import atomic_output
 
-__all__ = ["cached_bytes", "read_json", "write_json"]
+__all__ = ["cached_bytes", "make_parent", "read_json", "write_json", "write_toml"]
 
 #: Asset files kept per process: a worker serves the shots of a few assets at a time.
 _CACHE_SIZE = 4
@@ -46,6 +46,20 @@ def cached_bytes(path: str | os.PathLike) -> tuple[io.BytesIO, bool]:
     return io.BytesIO(_CACHE[key]), hit
 
 
+def make_parent(path: str | os.PathLike) -> None:
+    """Create the directory ``path`` goes into (and its parents) if missing.
+
+    Raises
+    ------
+    OutputError
+        When it cannot be created.
+    """
+    try:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise OutputError(f"{Path(path).parent}: cannot create the directory: {error.strerror}") from None
+
+
 def write_json(path: str | os.PathLike, data) -> None:
     """Write ``data`` as indented JSON, atomically (the file appears complete or not at all)."""
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
@@ -59,3 +73,33 @@ def read_json(path: str | os.PathLike):
         return json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
+
+
+def write_toml(path: str | os.PathLike, values: dict, *, header: str = "") -> None:
+    """Write a flat TOML file (numbers, booleans, strings, lists of them), atomically; None values are left out.
+
+    Parameters
+    ----------
+    path : path-like
+    values : dict
+    header : str
+        Comment lines written first (without the ``#``).
+    """
+    lines = [f"# {line}" for line in header.splitlines()]
+    for key, value in values.items():
+        if value is not None:
+            lines.append(f"{key} = {_toml_value(value)}")
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text("\n".join(lines) + "\n")
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(item) for item in value) + "]"
+    raise TypeError(f"no TOML form for {value!r}")

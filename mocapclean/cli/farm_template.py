@@ -1,0 +1,58 @@
+"""``mocapclean farm-template``: a batch manifest as an Open Job Description job bundle.
+
+Writes ``DIR/template.json`` (see :mod:`mocapclean.batch.farm`) and ``DIR/configs/SHOT.toml``
+(each shot's parameters, which its Clean tasks read), and creates the directories the tasks
+write into (chunks, assets, outputs), which must be on storage the farm's workers share.
+``openjd run DIR/template.json`` runs the job locally; a farm manager submits the same bundle.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+__all__ = ["command", "run"]
+
+
+@click.command(name="farm-template")
+@click.argument("manifest_path", metavar="MANIFEST", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", "directory", required=True, type=click.Path(path_type=Path, file_okay=False),
+              help="The job bundle directory to write.")
+def command(manifest_path, directory) -> None:
+    """Write the Open Job Description job bundle of the batch MANIFEST (TOML) into DIRECTORY."""
+    template = run(manifest_path, directory)
+    steps = template["steps"]
+    tasks = sum(len(s["parameterSpace"]["taskParameterDefinitions"][0]["range"]) if "parameterSpace" in s else 1 for s in steps)
+    click.echo(f"{directory / 'template.json'}: {len(steps)} steps, {tasks} tasks")
+
+
+def run(manifest_path: Path, directory: Path) -> dict:
+    """Plan the batch and write its job bundle; return the template.
+
+    Raises
+    ------
+    ConfigError
+        An invalid manifest.
+    InputError
+        A shot or capture that cannot be read or planned (naming it).
+    OutputError
+        A bundle directory that cannot be written.
+    """
+    from mocapclean.batch.farm import job_template
+    from mocapclean.batch.manifest import load_manifest
+    from mocapclean.batch.plan import plan_shot
+    from mocapclean.io import records
+
+    manifest = load_manifest(manifest_path)
+    plans = [plan_shot(manifest, shot, None) for shot in manifest.shots]
+    configs = {shot.name: (directory / "configs" / f"{shot.name}.toml").resolve() for shot in manifest.shots}
+    for path in [*configs.values(), *(a.output for a in manifest.assets.values()), *(p.shot.output for p in plans),
+                 *(c.output for p in plans for c in p.chunks)]:
+        records.make_parent(path)
+    for shot in manifest.shots:
+        parameters = {**shot.config.to_dict(), "frames": None}
+        records.write_toml(configs[shot.name], parameters, header=f"Parameters of shot {shot.name} ({manifest.path}), for its Clean tasks.")
+    template = job_template(manifest, plans, configs)
+    records.write_json(directory / "template.json", template)
+    return template
