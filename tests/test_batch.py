@@ -12,6 +12,7 @@ import os
 import signal
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,6 +34,15 @@ def client():
         yield client
 
 
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory, client):
+    """The directory of a batch of shots 0, 1, 2 run without incident."""
+    directory = tmp_path_factory.mktemp("reference")
+    result = _batch(_write_batch(directory), client)
+    assert result.exit_code == 0, result.output
+    return directory
+
+
 def _write_batch(directory, *, shots=(0, 1, 2), corrupt=False, restore=0.3):
     """Captures, shots and a manifest: shots 0 and 1 of asset 'grid' (shot 1 a frame range), shot 2 of asset 'quads'."""
     tri, tri_faces = grid_mesh(4, 3, quads=False)
@@ -52,23 +62,13 @@ def _write_batch(directory, *, shots=(0, 1, 2), corrupt=False, restore=0.3):
         2: 'input = "sh030.usda"\nasset = "quads"\noutput = "out/sh030.usdc"',
         3: 'input = "sh040.usda"\nasset = "grid"\noutput = "out/sh040.usdc"',
     }
-    text = f"""
-[batch]
-chunk_frames = 10
-
-[defaults]
-parameters = {PARAMETERS}
-
-[assets.grid]
-captures = ["grid_rom.usda"]
-prim = "/World/mesh"
-ghost_vertices = 12
-
-[assets.quads]
-captures = ["quads_rom.usda"]
-prim = "/World/mesh"
-ghost_vertices = 12
-""" + "".join(f"\n[[shots]]\n{entries[k]}\n" for k in (*shots, *((3,) if corrupt else ())))
+    chosen = (*shots, *((3,) if corrupt else ()))
+    assets = {"grid": "grid_rom.usda", "quads": "quads_rom.usda"}
+    # Only the assets the shots use: each is one more preparation.
+    used = sorted({"quads" if k == 2 else "grid" for k in chosen})
+    text = f"[batch]\nchunk_frames = 10\n\n[defaults]\nparameters = {PARAMETERS}\n" + "".join(
+        f'\n[assets.{name}]\ncaptures = ["{assets[name]}"]\nprim = "/World/mesh"\nghost_vertices = 12\n' for name in used
+    ) + "".join(f"\n[[shots]]\n{entries[k]}\n" for k in chosen)
     manifest = directory / "batch.toml"
     manifest.write_text(text)
     return manifest
@@ -93,26 +93,23 @@ def _diagonal(points):
     return float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
 
 
-def test_a_batch_gives_the_layers_of_clean_on_each_shot_alone(tmp_path, client):
-    manifest = _write_batch(tmp_path)
-    result = _batch(manifest, client)
-    assert result.exit_code == 0, result.output
-    summary = _summary(tmp_path)
+def test_a_batch_gives_the_layers_of_clean_on_each_shot_alone(reference, tmp_path):
+    summary = _summary(reference)
     assert {name: s["status"] for name, s in summary["shots"].items()} == {"sh010": "ok", "sh020": "ok", "sh030": "ok"}
     assert {name: a["status"] for name, a in summary["assets"].items()} == {"grid": "prepared", "quads": "prepared"}
     assert summary["frames_cleaned"] == 30 + 21 + 24 and summary["workers"] == 2
     for shot, asset, frames in (("sh010", "grid", None), ("sh020", "grid", "5:25"), ("sh030", "quads", None)):
         alone = tmp_path / f"{shot}_alone.usdc"
-        args = ["clean", str(tmp_path / f"{shot}.usda"), "-o", str(alone), "--asset", str(tmp_path / "work" / "assets" / f"{asset}.npz"),
+        args = ["clean", str(reference / f"{shot}.usda"), "-o", str(alone), "--asset", str(reference / "work" / "assets" / f"{asset}.npz"),
                 "--steps", "3", "--restore", "0.3", "--quiet", *(["--frames", frames] if frames else [])]
         config = tmp_path / "tolerance.toml"
         config.write_text("solver_tol = 1e-6\n")
         assert CliRunner().invoke(cli, [*args, "--config", str(config)]).exit_code == 0
-        batch = _points(tmp_path, shot)
-        single = composed(alone, tmp_path / f"{shot}.usda", np.arange(1, len(batch) + 1))
+        batch = _points(reference, shot)
+        single = composed(alone, reference / f"{shot}.usda", np.arange(1, len(batch) + 1))
         # Chunks see their neighbours through handles of the flow's reach: within 1e-3 of the diagonal.
         assert np.abs(batch - single).max() < 1e-3 * _diagonal(single)
-        report = json.loads((tmp_path / "out" / f"{shot}.report.json").read_text())
+        report = json.loads((reference / "out" / f"{shot}.report.json").read_text())
         assert report["meshes"][0]["summary"]["n_frames"] == summary["shots"][shot]["frames"]
     # Each worker process read each asset file once: every later chunk found it cached.
     loads = [(load["pid"], summary["shots"][shot]["asset"]) for shot in ("sh010", "sh020", "sh030")
@@ -132,12 +129,8 @@ def test_a_corrupt_shot_fails_alone(tmp_path, client):
     assert not (tmp_path / "out" / "sh040.usdc").exists()
 
 
-def test_a_worker_killed_mid_batch_is_retried_and_the_results_are_the_same(tmp_path, client):
-    reference = tmp_path / "reference"
-    reference.mkdir()
-    assert _batch(_write_batch(reference), client).exit_code == 0
-    killed = tmp_path / "killed"
-    killed.mkdir()
+def test_a_worker_killed_mid_batch_is_retried_and_the_results_are_the_same(reference, tmp_path, client):
+    killed = tmp_path
     manifest = _write_batch(killed)
     pids = client.run(os.getpid)
     victims = []
@@ -172,7 +165,7 @@ def test_resume_redoes_only_what_is_missing(tmp_path, client):
     assert result.exit_code == 0, result.output
     summary = _summary(tmp_path)
     assert {n: s["status"] for n, s in summary["shots"].items()} == {"sh010": "skipped", "sh020": "ok", "sh030": "ok"}
-    assert {n: a["status"] for n, a in summary["assets"].items()} == {"grid": "kept", "quads": "kept"}
+    assert {n: a["status"] for n, a in summary["assets"].items()} == {"grid": "kept", "quads": "prepared"}
     assert (tmp_path / "out" / "sh010.usdc").stat().st_mtime_ns == done
     assert (tmp_path / "work" / "assets" / "grid.npz").stat().st_mtime_ns == asset
     # Another parameter for sh020 changes its fingerprint: only it is redone.
@@ -207,3 +200,14 @@ def test_a_bad_manifest_is_refused_in_one_line(tmp_path, case):
     result = CliRunner().invoke(cli, ["batch", str(manifest)])
     assert result.exit_code == 1 and message in result.output, result.output
     assert str(manifest) in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def test_the_sample_manifest_is_valid():
+    from mocapclean.batch.manifest import load_manifest
+
+    manifest = load_manifest(Path(__file__).resolve().parents[1] / "sample_configs" / "batch_manifest.toml")
+    assert sorted(manifest.assets) == ["creature", "hero"] and len(manifest.shots) == 3
+    shots = {shot.name: shot for shot in manifest.shots}
+    assert shots["sq010_sh010"].config.frames == (1001.0, 1240.0) and shots["sq010_sh010"].config.qa_max_displacement == 0.08
+    assert shots["sq020_sh010"].config.pin_frames == (1001, 1120) and shots["sq020_sh010"].config.restore == 0.1
+    assert shots["sq010_sh020"].config.steps != shots["sq010_sh010"].config.steps

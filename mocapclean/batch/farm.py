@@ -58,9 +58,7 @@ def _run(args: list[str]) -> dict:
 
 
 def _prepare_step(asset: Asset) -> dict:
-    args = ["prepare", *asset.captures, "--prim", asset.prim, "-o", asset.output, "--ghost-vertices", asset.ghost_vertices,
-            "--energy", asset.energy, *([] if asset.basis_size is None else ["--basis-size", asset.basis_size])]
-    return {"name": f"Prepare-{asset.name}", "script": _run(args)}
+    return {"name": f"Prepare-{asset.name}", "script": _run(asset.prepare_args())}
 
 
 def _clean_step(manifest: Manifest, plan: ShotPlan, config: Path) -> dict:

@@ -81,6 +81,12 @@ class Asset:
     basis_size: int | None = None
     energy: str = "cubature"
 
+    def prepare_args(self) -> list[str]:
+        """The arguments of ``mocapclean`` that prepare the asset."""
+        basis = [] if self.basis_size is None else ["--basis-size", str(self.basis_size)]
+        return ["prepare", *map(str, self.captures), "--prim", self.prim, "-o", str(self.output),
+                "--ghost-vertices", str(self.ghost_vertices), "--energy", self.energy, *basis]
+
 
 @dataclasses.dataclass(frozen=True)
 class Shot:

@@ -10,10 +10,12 @@ the task (and the shot).
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 from mocapclean.batch.plan import AssetPlan, ChunkPlan, ShotPlan
-from mocapclean.errors import QualityWarning
+from mocapclean.errors import MocapCleanError, QualityWarning
 
 __all__ = ["assemble_shot", "asset_done", "clean_chunk", "prepare_asset", "shot_done"]
 
@@ -21,21 +23,31 @@ __all__ = ["assemble_shot", "asset_done", "clean_chunk", "prepare_asset", "shot_
 def prepare_asset(plan: AssetPlan, resume: bool = False) -> dict:
     """``mocapclean prepare`` of one asset, and a record of its fingerprint next to the file.
 
-    With ``resume``, an asset file whose record matches the fingerprint is kept.
+    With ``resume``, an asset file whose record matches the fingerprint is kept. The command
+    runs in a child process: pymeshlab (the ghost mesh) corrupts the heap of a process that
+    called it outside the main thread, which is where Dask runs tasks (the process aborts at exit).
+
+    Raises
+    ------
+    MocapCleanError
+        The command failed: its one-line error.
 
     Returns
     -------
     dict
         ``name``, ``path`` (the asset file), ``prepared`` (False when kept).
     """
-    from mocapclean.cli.prepare import PrepareConfig, run
     from mocapclean.io import records
 
     asset = plan.asset
     if resume and asset_done(plan):
         return {"name": asset.name, "path": str(asset.output), "prepared": False}
     records.make_parent(asset.output)
-    run(PrepareConfig(asset.captures, asset.prim, asset.output, asset.ghost_vertices, asset.basis_size, asset.energy))
+    child = subprocess.run([sys.executable, "-c", "from mocapclean.cli import main; main()", *asset.prepare_args()],
+                           capture_output=True, text=True)
+    if child.returncode != 0:
+        lines = child.stderr.strip().splitlines() or [f"exit code {child.returncode}"]
+        raise MocapCleanError(f"asset {asset.name}: {lines[-1].removeprefix('mocapclean: error: ')}")
     records.write_json(_asset_record(asset.output), {"fingerprint": plan.fingerprint, "sha256": _sha256(asset.output)})
     return {"name": asset.name, "path": str(asset.output), "prepared": True}
 
