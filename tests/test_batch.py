@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from conftest import grid_mesh, make_usd_cache, wave_motion
-from test_chunks import composed
+from test_chunks import _diagonal, composed
 
 from mocapclean.cli import cli
 
@@ -86,11 +86,6 @@ def _points(directory, shot):
     source = directory / f"{shot}.usda"
     n = {"sh010": 30, "sh020": 30, "sh030": 24}[shot]
     return composed(directory / "out" / f"{shot}.usdc", source, np.arange(1, n + 1))
-
-
-def _diagonal(points):
-    flat = points.reshape(-1, 3)
-    return float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0)))
 
 
 def test_a_batch_gives_the_layers_of_clean_on_each_shot_alone(reference, tmp_path):

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from test_batch import _diagonal, _write_batch
-from test_chunks import composed
+from test_batch import _write_batch
+from test_chunks import _diagonal, composed
 
 from mocapclean.cli import cli
 
@@ -60,3 +60,16 @@ def test_openjd_run_of_the_bundle_gives_the_layer_of_clean(tmp_path):
     farm = composed(tmp_path / "out" / "sh030.usdc", tmp_path / "sh030.usda", times)
     single = composed(alone, tmp_path / "sh030.usda", times)
     assert np.abs(farm - single).max() < 1e-3 * _diagonal(single)
+
+
+def test_the_bundle_lists_every_task_as_a_command_line(tmp_path):
+    import shlex
+
+    bundle, template = _bundle(tmp_path, (1,))
+    lines = (bundle / "tasks" / "Clean-sh020.txt").read_text().splitlines()
+    assert len(lines) == 3
+    first = shlex.split(lines[0])
+    assert first[:3] == ["mocapclean", "clean", str(tmp_path / "sh020.usda")]
+    assert first[first.index("--frames") + 1] == "5.0:11.0" and first[first.index("--handles") + 1].startswith("0:")
+    assert shlex.split((bundle / "tasks" / "Assemble-sh020.txt").read_text())[-2:] == ["-o", str(tmp_path / "out" / "sh020.usdc")]
+    assert (bundle / "tasks" / "Prepare-grid.txt").read_text().startswith("mocapclean prepare ")

@@ -19,7 +19,7 @@ from pathlib import Path
 from mocapclean.batch.manifest import Asset, Manifest
 from mocapclean.batch.plan import ShotPlan
 
-__all__ = ["SPECIFICATION", "job_template"]
+__all__ = ["SPECIFICATION", "job_template", "task_commands"]
 
 SPECIFICATION = "jobtemplate-2023-09"
 
@@ -89,3 +89,36 @@ def _assemble_step(plan: ShotPlan) -> dict:
     args = ["assemble", *(c.output for c in plan.chunks), "-o", plan.shot.output]
     return {"name": f"Assemble-{plan.shot.name}", "dependencies": [{"dependsOn": f"Clean-{plan.shot.name}"}],
             "script": _run(args)}
+
+
+def task_commands(template: dict, executable: str = "mocapclean") -> dict[str, list[str]]:
+    """Every step's tasks as shell command lines, for farm managers without Open Job Description.
+
+    Parameters
+    ----------
+    template : dict
+        From :func:`job_template`.
+    executable : str
+        What ``{{Param.MocapClean}}`` becomes.
+
+    Returns
+    -------
+    dict of str to list of str
+        Step name -> one shell-quoted command per task, in task order.
+    """
+    import shlex
+
+    commands = {}
+    for step in template["steps"]:
+        action = step["script"]["actions"]["onRun"]
+        definitions = step.get("parameterSpace", {}).get("taskParameterDefinitions", [])
+        # The parameters are associated one to one (see _clean_step), so task k takes value k of each.
+        rows = [dict(zip((d["name"] for d in definitions), values)) for values in zip(*(d["range"] for d in definitions))] or [{}]
+        lines = []
+        for row in rows:
+            args = [action["command"], *action["args"]]
+            for name, value in [("Param.MocapClean", executable), *((f"Task.Param.{k}", v) for k, v in row.items())]:
+                args = [arg.replace("{{" + name + "}}", value) for arg in args]
+            lines.append(shlex.join(args))
+        commands[step["name"]] = lines
+    return commands

@@ -16,7 +16,7 @@ from mocapclean.errors import InputError, OutputError
 from mocapclean.io import checks
 from mocapclean.io.atomic import atomic_output
 
-__all__ = ["cached_bytes", "make_parent", "read_json", "write_json", "write_toml"]
+__all__ = ["cached_bytes", "make_parent", "read_json", "write_json", "write_text", "write_toml"]
 
 #: Asset files kept per process: a worker serves the shots of a few assets at a time.
 _CACHE_SIZE = 4
@@ -60,11 +60,15 @@ def make_parent(path: str | os.PathLike) -> None:
         raise OutputError(f"{Path(path).parent}: cannot create the directory: {error.strerror}") from None
 
 
-def write_json(path: str | os.PathLike, data) -> None:
-    """Write ``data`` as indented JSON, atomically (the file appears complete or not at all)."""
-    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` atomically (the file appears complete or not at all)."""
     with atomic_output(path) as tmp:
         Path(tmp).write_text(text)
+
+
+def write_json(path: str | os.PathLike, data) -> None:
+    """Write ``data`` as indented JSON, atomically."""
+    write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
 
 
 def read_json(path: str | os.PathLike):
@@ -89,8 +93,7 @@ def write_toml(path: str | os.PathLike, values: dict, *, header: str = "") -> No
     for key, value in values.items():
         if value is not None:
             lines.append(f"{key} = {_toml_value(value)}")
-    with atomic_output(path) as tmp:
-        Path(tmp).write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 def _toml_value(value) -> str:
