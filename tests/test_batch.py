@@ -183,6 +183,7 @@ BAD_MANIFESTS = {
     "bad parameter": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\nparameters = { tau = 2 }\n', "tau = 2 "),
     "output over input": ('[[shots]]\ninput = "a.usda"\noutput = "a.usda"\nsolver = "full"\n', "the output of shot a would overwrite the input of shot a"),
     "no shots": ('[batch]\nchunk_frames = 10\n', "needs at least one [[shots]] table"),
+    "bad name": ('[[shots]]\nname = "sh 010"\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\n', "name 'sh 010' must be 1-48 letters"),
     "chunk too short": ('[batch]\nchunk_frames = 2\n[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\n', "chunk_frames = 2 must be an integer >= 3"),
 }
 

@@ -148,3 +148,11 @@ def test_read_range_clips_its_handles_and_blends_only_inside_the_capture():
     assert not chunks.read_range(50, (0, 50), (8, 8)).blend_start
     weights = chunks.blend_weights(20, 5, at_start=True, at_end=False)
     assert weights[0] == 0.0 and weights[5:].min() == 1.0 and np.all(np.diff(weights) >= 0)
+
+
+@pytest.mark.parametrize("handles", ["x", "-2", "1:2:3"])
+def test_bad_handles_are_refused_in_one_line(shot, tmp_path, handles):
+    path, _ = shot
+    result = _invoke("clean", path, "--frames", "10:20", "--handles", handles, "-o", tmp_path / "c.usda", *FAST)
+    assert result.exit_code == 1 and f"--handles '{handles}'" in result.output
+    assert len(result.output.strip().splitlines()) == 1 and not (tmp_path / "c.usda").exists()

@@ -9,6 +9,7 @@ that use it), and the other shots go on. Nothing here is a scheduler of its own.
 from __future__ import annotations
 
 import time
+import uuid
 from collections.abc import Callable
 from datetime import datetime, timezone
 
@@ -46,6 +47,9 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
 
     from mocapclean.io import records
 
+    # Keys of this run only: a cluster that still holds a finished result under a key would hand
+    # it back instead of running the task (a batch of the same inputs into another directory).
+    run = uuid.uuid4().hex[:12]
     clock = time.perf_counter()
     shots, assets, futures = {}, {}, {}
     asset_plans, asset_futures = {}, {}
@@ -53,7 +57,7 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
     def prepare(name):
         if name not in asset_futures:
             plan = asset_plans[name]
-            asset_futures[name] = client.submit(tasks.prepare_asset, plan, resume, key=f"prepare-{name}-{plan.fingerprint[:12]}")
+            asset_futures[name] = client.submit(tasks.prepare_asset, plan, resume, key=f"prepare-{name}-{run}")
             futures[asset_futures[name]] = ("asset", name)
         return asset_futures[name]
 
@@ -81,10 +85,10 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
         asset_future = None if asset_plan is None else prepare(shot.asset)
         chunk_futures = []
         for chunk in plan.chunks:
-            future = client.submit(tasks.clean_chunk, plan, chunk, asset_future, key=f"clean-{shot.name}-{chunk.index}-{plan.fingerprint[:12]}")
+            future = client.submit(tasks.clean_chunk, plan, chunk, asset_future, key=f"clean-{shot.name}-{chunk.index}-{run}")
             futures[future] = ("chunk", shot.name)
             chunk_futures.append(future)
-        assembled = client.submit(tasks.assemble_shot, plan, chunk_futures, key=f"assemble-{shot.name}-{plan.fingerprint[:12]}")
+        assembled = client.submit(tasks.assemble_shot, plan, chunk_futures, key=f"assemble-{shot.name}-{run}")
         futures[assembled] = ("shot", shot.name)
         entry.update(status="running", started=time.perf_counter(), done_chunks=0, asset_loads=[])
         log(f"{shot.name}: {len(plan.chunks)} chunks, {plan.n_frames} frames")

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 import tomllib
 from pathlib import Path
 
@@ -54,6 +55,8 @@ _KEYS = {
     "shot": ("name", "input", "prims", "asset", "output", "frames", "config", "solver", "parameters"),
 }
 _SOLVERS = ("reduced", "full")
+#: Shot and asset names: they name files and Open Job Description steps (at most 64 characters).
+_NAME = re.compile(r"[A-Za-z0-9_.-]{1,48}")
 _ENERGIES = ("cubature", "ghost")
 
 
@@ -201,6 +204,8 @@ def load_manifest(path) -> Manifest:
 def _asset(name: str, table, base: Path, work: Path, where: str) -> Asset:
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: must be a table")
+    if not _NAME.fullmatch(name):
+        raise ConfigError(f"{where}: the name {name!r} must be 1-48 letters, digits, '.', '_' or '-' (it names files and farm steps)")
     _check_keys(table, "asset", where)
     captures = table.get("captures")
     if not isinstance(captures, list) or not captures or not all(isinstance(c, str) for c in captures):
@@ -223,6 +228,8 @@ def _shot(index: int, table: dict, defaults: dict, assets: dict, base: Path, man
     _check_keys(table, "shot", label)
     input_path = _path(base, _string(table, "input", label, required=True), f"{label} input")
     name = _string(table, "name", label) or input_path.stem
+    if not _NAME.fullmatch(name):
+        raise ConfigError(f"{label}: name {name!r} must be 1-48 letters, digits, '.', '_' or '-' (it names files and farm steps)")
     output = _path(base, _string(table, "output", label, required=True), f"{label} output")
     prims = table.get("prims", [])
     if not isinstance(prims, list) or not all(isinstance(p, str) and p.startswith("/") for p in prims):
