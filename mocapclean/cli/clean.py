@@ -185,6 +185,9 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
             def read(start, stop, mesh=mesh, times=times):
                 return io.read_points(job.input, mesh.prim, times[start:stop], n_vertices=mesh.n_vertices)
 
+            if asset_file is not None:
+                # Each mesh reads the asset from its start.
+                asset_file.seek(0)
             result = clean_frames(read, times, topology, config, solver=job.solver,
                                   asset=asset_file if asset_file is not None else job.asset,
                                   out_dtype=np.float32, progress=progress, label=mesh.prim)
@@ -194,15 +197,14 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
             results[mesh.prim] = (span, times, result)
         clock = time.perf_counter()
         provenance = _parameters(job)
-        written = {prim: (times, r.points) for prim, (_, times, r) in results.items()}
         if job.handles is not None:
             # A chunk holds its own frames; the handles stay as context of the velocities at its ends.
-            keep = {mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1])) for mesh, span in selected}
-            io.write_cleaned(job.input, job.output, written, provenance=provenance, sublayer_source=config.sublayer_source,
-                             keep=keep)
+            options = {"keep": {mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1]))
+                                for mesh, span in selected}}
         else:
-            io.write_cleaned(job.input, job.output, written, provenance=provenance, sublayer_source=config.sublayer_source,
-                             **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
+            options = {"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}
+        io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (_, times, r) in results.items()},
+                         provenance=provenance, sublayer_source=config.sublayer_source, **options)
         write_s = time.perf_counter() - clock
         progress.log(f"wrote {job.output} in {write_s:.1f}s")
 
