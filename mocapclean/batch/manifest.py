@@ -41,6 +41,7 @@ import re
 import tomllib
 from pathlib import Path
 
+from mocapclean.cli.prepare import PrepareConfig
 from mocapclean.config import CleanConfig, load_config, resolve_config
 from mocapclean.errors import ConfigError
 
@@ -62,33 +63,29 @@ _ENERGIES = ("cubature", "ghost")
 
 @dataclasses.dataclass(frozen=True)
 class Asset:
-    """An asset to prepare once: ``mocapclean prepare CAPTURES --prim PRIM -o OUTPUT``.
+    """An asset to prepare once: a named ``mocapclean prepare``.
 
     Attributes
     ----------
     name : str
-    captures : tuple of pathlib.Path
-    prim : str
-    output : pathlib.Path
-        The asset file (``.npz``).
-    ghost_vertices : int
-    basis_size : int or None
-    energy : {'cubature', 'ghost'}
+    prepare : mocapclean.cli.prepare.PrepareConfig
+        Captures, prim, the asset file (``output``) and the preparation parameters.
     """
 
     name: str
-    captures: tuple[Path, ...]
-    prim: str
-    output: Path
-    ghost_vertices: int = 1250
-    basis_size: int | None = None
-    energy: str = "cubature"
+    prepare: PrepareConfig
+
+    @property
+    def output(self) -> Path:
+        """The asset file (``.npz``)."""
+        return self.prepare.output
 
     def prepare_args(self) -> list[str]:
         """The arguments of ``mocapclean`` that prepare the asset."""
-        basis = [] if self.basis_size is None else ["--basis-size", str(self.basis_size)]
-        return ["prepare", *map(str, self.captures), "--prim", self.prim, "-o", str(self.output),
-                "--ghost-vertices", str(self.ghost_vertices), "--energy", self.energy, *basis]
+        p = self.prepare
+        basis = [] if p.basis_size is None else ["--basis-size", str(p.basis_size)]
+        return ["prepare", *map(str, p.inputs), "--prim", p.prim, "-o", str(p.output),
+                "--ghost-vertices", str(p.ghost_vertices), "--energy", p.energy, *basis]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,9 +215,9 @@ def _asset(name: str, table, base: Path, work: Path, where: str) -> Asset:
     output = _path(base, table["output"], f"{where} output") if "output" in table else work / "assets" / f"{name}.npz"
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"{where}: output {output} must be a .npz file")
-    return Asset(name, tuple(_path(base, c, f"{where} captures") for c in captures), prim, output,
-                 _integer(table.get("ghost_vertices", 1250), 4, f"{where} ghost_vertices"),
-                 None if basis is None else _integer(basis, 1, f"{where} basis_size"), energy)
+    return Asset(name, PrepareConfig(tuple(_path(base, c, f"{where} captures") for c in captures), prim, output,
+                                     _integer(table.get("ghost_vertices", 1250), 4, f"{where} ghost_vertices"),
+                                     None if basis is None else _integer(basis, 1, f"{where} basis_size"), energy))
 
 
 def _shot(index: int, table: dict, defaults: dict, assets: dict, base: Path, manifest: str) -> Shot:
@@ -273,7 +270,7 @@ def _check_unique(shots, assets, where: str) -> None:
             raise ConfigError(f"{where}: asset {asset.name}: output {asset.output} is also {outputs[key]}")
         outputs[key] = f"the file of asset {asset.name}"
     inputs = {shot.input.resolve(): f"the input of shot {shot.name}" for shot in shots}
-    inputs.update({c.resolve(): f"a capture of asset {a.name}" for a in assets.values() for c in a.captures})
+    inputs.update({c.resolve(): f"a capture of asset {a.name}" for a in assets.values() for c in a.prepare.inputs})
     for key, what in outputs.items():
         if key in inputs:
             raise ConfigError(f"{where}: {what} would overwrite {inputs[key]} ({key})")

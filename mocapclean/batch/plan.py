@@ -87,9 +87,10 @@ def plan_asset(asset: Asset) -> AssetPlan:
     """
     from mocapclean.io import checks
 
-    record = {"version": __version__, "captures": [checks.fingerprint(checks.require_input_file(c)) for c in asset.captures],
-              "prim": asset.prim, "ghost_vertices": asset.ghost_vertices, "basis_size": asset.basis_size,
-              "energy": asset.energy}
+    prepare = asset.prepare
+    record = {"version": __version__, "captures": [checks.fingerprint(checks.require_input_file(c)) for c in prepare.inputs],
+              "prim": prepare.prim, "ghost_vertices": prepare.ghost_vertices, "basis_size": prepare.basis_size,
+              "energy": prepare.energy}
     return AssetPlan(asset, _digest(record))
 
 
