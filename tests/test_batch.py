@@ -20,6 +20,7 @@ from click.testing import CliRunner
 from conftest import grid_mesh, make_usd_cache, wave_motion
 from test_chunks import _diagonal, composed
 
+from mocapclean import io
 from mocapclean.cli import cli
 
 distributed = pytest.importorskip("distributed")
@@ -102,8 +103,10 @@ def test_a_batch_gives_the_layers_of_clean_on_each_shot_alone(reference, tmp_pat
         assert CliRunner().invoke(cli, [*args, "--config", str(config)]).exit_code == 0
         batch = _points(reference, shot)
         single = composed(alone, reference / f"{shot}.usda", np.arange(1, len(batch) + 1))
-        # Chunks see their neighbours through handles of the flow's reach: within 1e-3 of the diagonal.
+        # Chunks see their neighbours through handles of the flow's reach: within 1e-3 of the diagonal
+        # (0 was measured: the reach covers the flow and the rigid smoothing kernel), and cleaned.
         assert np.abs(batch - single).max() < 1e-3 * _diagonal(single)
+        assert np.abs(batch - io.read_points(reference / f"{shot}.usda", "/World/mesh")).max() > 1e-3 * _diagonal(single)
         report = json.loads((reference / "out" / f"{shot}.report.json").read_text())
         assert report["meshes"][0]["summary"]["n_frames"] == summary["shots"][shot]["frames"]
     # Each worker process read each asset file once: every later chunk found it cached.
