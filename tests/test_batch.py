@@ -154,29 +154,37 @@ def test_a_worker_killed_mid_batch_is_retried_and_the_results_are_the_same(refer
         assert np.array_equal(_points(killed, shot), _points(reference, shot))
 
 
-def test_resume_redoes_only_what_is_missing(tmp_path, client):
-    # An interrupted batch: only sh010 was done.
-    assert _batch(_write_batch(tmp_path, shots=(0,)), client).exit_code == 0
-    done = (tmp_path / "out" / "sh010.usdc").stat().st_mtime_ns
-    asset = (tmp_path / "work" / "assets" / "grid.npz").stat().st_mtime_ns
-    result = _batch(_write_batch(tmp_path), client, "--resume")
+def test_resume_after_an_interrupted_batch_redoes_only_what_is_missing(tmp_path, client):
+    from mocapclean.cli import batch
+
+    manifest = _write_batch(tmp_path)
+    lines = []
+
+    def interrupt_after_the_first_shot(line):
+        # Ctrl-C as soon as one shot is done: the default local cluster is shut down, its tasks killed.
+        lines.append(line)
+        if line.endswith(".usdc") and ": ok in " in line:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        batch.run(manifest, workers=2, log=interrupt_after_the_first_shot)
+    assert lines[0].startswith("local cluster of 2 workers")
+    outputs = {shot: tmp_path / "out" / f"{shot}.usdc" for shot in ("sh010", "sh020", "sh030")}
+    done = {shot: path.stat().st_mtime_ns for shot, path in outputs.items() if path.exists()}
+    assert 1 <= len(done) < 3
+    result = _batch(manifest, client, "--resume")
     assert result.exit_code == 0, result.output
     summary = _summary(tmp_path)
-    assert {n: s["status"] for n, s in summary["shots"].items()} == {"sh010": "skipped", "sh020": "ok", "sh030": "ok"}
-    assert {n: a["status"] for n, a in summary["assets"].items()} == {"grid": "kept", "quads": "prepared"}
-    assert (tmp_path / "out" / "sh010.usdc").stat().st_mtime_ns == done
-    assert (tmp_path / "work" / "assets" / "grid.npz").stat().st_mtime_ns == asset
+    assert {n: s["status"] for n, s in summary["shots"].items()} == {shot: "skipped" if shot in done else "ok" for shot in outputs}
+    assert all(outputs[shot].stat().st_mtime_ns == mtime for shot, mtime in done.items())
+    # An asset whose shot was done was prepared in full; another may have been cut off mid-way.
+    used = {"sh010": "grid", "sh020": "grid", "sh030": "quads"}
+    assert all(summary["assets"][used[shot]]["status"] == "kept" for shot in done)
+    assert {a["status"] for a in summary["assets"].values()} <= {"kept", "prepared"}
     # Another parameter for sh020 changes its fingerprint: only it is redone.
     result = _batch(_write_batch(tmp_path, restore=0.4), client, "--resume")
     assert result.exit_code == 0, result.output
     assert {n: s["status"] for n, s in _summary(tmp_path)["shots"].items()} == {"sh010": "skipped", "sh020": "ok", "sh030": "skipped"}
-
-
-def test_the_default_local_cluster_runs_a_batch(tmp_path):
-    manifest = _write_batch(tmp_path, shots=(2,))
-    result = CliRunner().invoke(cli, ["batch", str(manifest), "--workers", "2"])
-    assert result.exit_code == 0, result.output
-    assert "sh030: ok" in result.output and _summary(tmp_path)["workers"] == 2
 
 
 BAD_MANIFESTS = {
