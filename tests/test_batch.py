@@ -218,3 +218,9 @@ def test_the_sample_manifest_is_valid():
     assert shots["sq010_sh010"].config.frames == (1001.0, 1240.0) and shots["sq010_sh010"].config.qa_max_displacement == 0.08
     assert shots["sq020_sh010"].config.pin_frames == (1001, 1120) and shots["sq020_sh010"].config.restore == 0.1
     assert shots["sq010_sh020"].config.steps != shots["sq010_sh010"].config.steps
+
+
+def test_workers_with_a_scheduler_is_a_usage_error(tmp_path):
+    manifest = _write_batch(tmp_path, shots=(2,))
+    result = CliRunner().invoke(cli, ["batch", str(manifest), "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"])
+    assert result.exit_code == 2 and "--workers sizes the local cluster" in result.output
