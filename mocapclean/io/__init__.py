@@ -13,6 +13,10 @@ read_cleaned_points(source_path, output_path, prim, times) -> ndarray float64 (T
 write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...)
 write_qa_layer(source_path, output_path, meshes, *, provenance, frame_status=None)   (USD)
 write_heatmap(path, channels, metadata)   (OpenEXR, :mod:`mocapclean.io.exr`)
+assemble_chunks(chunk_paths, output_path, *, metadata=None) -> dict  (USD chunk layers of ``clean --handles``)
+layer_metadata(path) -> dict or None  (what mocapclean stored in a USD layer)
+
+:mod:`mocapclean.io.records` holds a batch's JSON records and per-process asset cache.
 """
 
 from __future__ import annotations
@@ -31,7 +35,9 @@ __all__ = [
     "CacheInfo",
     "MeshInfo",
     "adapter_for",
+    "assemble_chunks",
     "atomic_output",
+    "layer_metadata",
     "read_info",
     "read_points",
     "read_window",
@@ -122,3 +128,11 @@ def write_qa_layer(source_path, output_path, meshes, *, provenance: dict, frame_
     if Path(source_path).suffix.lower() not in _USD:
         raise OutputError(f"{output_path}: a QA layer composes over a USD source only, not {source_path}")
     adapter_for(source_path).write_qa_layer(source_path, output_path, meshes, provenance=provenance, frame_status=frame_status)
+def assemble_chunks(chunk_paths, output_path, *, metadata=None) -> dict:
+    """Merge the chunk layers of a shot into one cleaned layer; see :func:`mocapclean.io.usd.assemble_chunks`."""
+    return importlib.import_module("mocapclean.io.usd").assemble_chunks(chunk_paths, output_path, metadata=metadata)
+
+
+def layer_metadata(path) -> dict | None:
+    """What mocapclean stored in a USD layer; see :func:`mocapclean.io.usd.layer_metadata`."""
+    return importlib.import_module("mocapclean.io.usd").layer_metadata(path)
