@@ -724,21 +724,27 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
     """The capture's low-rank denoiser, its denoised sample, and what was measured and chosen.
 
     Pops of the sample are replaced by their neighbours' mean before the principal components are
-    fitted; the flow's restoring force, where ``'auto'``, is chosen on the denoised runs.
+    fitted; the flow's restoring force, where ``'auto'``, is chosen on the denoised runs. A capture
+    whose noise is below :data:`~mocapclean.flow.denoise.NOISE_FLOOR` of its size is not denoised.
     """
-    parts = [sample_shapes[r] for r in runs]
-    sigma = denoise.noise_level(parts)
+    sigma = denoise.noise_level([sample_shapes[r] for r in runs])
+    scale = float(np.linalg.norm(np.ptp(sample_shapes.reshape(-1, 3), axis=0)))
+    active = config.denoise == "auto" and sigma > denoise.NOISE_FLOOR * scale
+    if not active and config.restore != "auto":
+        return None, sample_shapes, dict(noise_level=sigma, denoise_rank=None, restore=config.restore)
+    sample = sample_shapes.copy()
+    parts = [sample[r] for r in runs]
     for part in parts:
         pops = denoise.find_pops(part, sigma)
         part[pops] = 0.5 * (part[pops - 1] + part[pops + 1])
-    lowrank = denoise.LowRankFrames.fit(sample_shapes, sigma, max_rank=config.subspace_max)
+    lowrank = denoise.LowRankFrames.fit(sample, sigma, max_rank=config.subspace_max)
     denoised = [lowrank.denoise(part)[0] for part in parts]
     restore = config.restore
     if restore == "auto":
         restore, _ = denoise.choose_restore([lowrank.coordinates(part) for part in denoised], steps=config.steps,
-                                            tau=config.tau)
-    choices = dict(noise_level=sigma, denoise_rank=lowrank.rank if config.denoise == "auto" else None, restore=restore)
-    if config.denoise == "off":
+                                            tau=config.tau, scale=scale)
+    choices = dict(noise_level=sigma, denoise_rank=lowrank.rank if active else None, restore=restore)
+    if not active:
         return None, sample_shapes, choices
     return lowrank, np.concatenate(denoised), choices
 
@@ -841,12 +847,13 @@ def clean_frames(
     if not diagonal > 0:
         raise InputError(f"{prefix}the mesh has no extent (all points coincide)")
     denoiser, sample_shapes, choices = _denoiser(sample_shapes, runs, config)
-    rigid_strength = config.rigid_strength
+    rigid_strength, degree = config.rigid_strength, 1
     if config.rigid == "smooth" and rigid_strength == "auto":
         radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
         rigid_strength, _ = denoise.choose_rigid_strength(rotations, translations, radius=radius)
+        degree = denoise.RIGID_DEGREE
     if config.rigid == "smooth":
-        smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=rigid_strength)
+        smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=rigid_strength, degree=degree)
     else:
         smooth_r, smooth_t = rotations.copy(), translations.copy()
     restore = restore_per_frame(times, config, restore=choices["restore"])

@@ -89,12 +89,12 @@ def test_flow_transfer_passes_constant_curves_and_straight_lines_inside():
 def test_choose_restore_keeps_clean_motion_and_smooths_noisy_slow_motion():
     t = np.linspace(0, 1, 80)
     slow = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * 0.5 * t)], axis=1)
-    restore, risks = denoise.choose_restore([slow], steps=8, tau=0.5)
+    restore, risks = denoise.choose_restore([slow], steps=8, tau=0.5, scale=2.0)
     assert restore == 1.0 and risks.shape == (len(denoise.RESTORE_CANDIDATES),)
     noisy = slow + np.random.default_rng(5).normal(scale=0.05, size=slow.shape)
-    chosen, _ = denoise.choose_restore([noisy], steps=8, tau=0.5)
+    chosen, _ = denoise.choose_restore([noisy], steps=8, tau=0.5, scale=2.0)
     assert chosen < 0.3
-    assert denoise.choose_restore([noisy], steps=0, tau=0.5)[0] == 1.0
+    assert denoise.choose_restore([noisy], steps=0, tau=0.5, scale=2.0)[0] == 1.0
 
 
 def test_choose_rigid_strength_smooths_shake_only():

@@ -1,6 +1,5 @@
 """Rigid channel: Kabsch split, recombination and smoothing on SO(3)."""
 
-import time
 
 import numpy as np
 import pytest
@@ -152,13 +151,15 @@ def test_area_masses_weight_the_fit_toward_the_surface_that_carries_area():
     assert _angle_between(weighted.rotations, np.eye(3)[None])[0] < 0.01 * _angle_between(uniform.rotations, np.eye(3)[None])[0]
 
 
-def test_split_is_vectorized_over_frames_and_vertices():
+def test_split_of_a_batch_equals_the_split_of_each_frame():
+    # Speed is measured in bench/, not here: a batch must give each frame's own split.
     rng = np.random.default_rng(10)
-    points = rng.normal(size=(1000, 3000, 3))
-    start = time.perf_counter()
-    split = split_rigid(points)
-    smooth_rigid(split.rotations, split.translations, strength=2.0)
-    assert time.perf_counter() - start < 3.0
+    points = rng.normal(size=(40, 300, 3))
+    split = split_rigid(points, reference=points[0])
+    for t in (0, 17, 39):
+        alone = split_rigid(points[t : t + 1], reference=points[0])
+        np.testing.assert_allclose(split.rotations[t], alone.rotations[0], atol=1e-12)
+        np.testing.assert_allclose(split.shapes[t], alone.shapes[0], atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -23,7 +23,7 @@ noise that the capture's own principal components can tell apart taken out:
 4. **Strengths from the data.** The flow's restoring force and the rigid channel's Gaussian are
    chosen by Stein's unbiased risk estimate (SURE) of a linear proxy: the flow's own linearization
    on the frames' principal coordinates, a Gaussian local-linear kernel on the rigid trajectory.
-   With no noise, SURE keeps the input.
+   With no noise (below a millionth of the mesh's size), the input is kept.
 """
 
 from __future__ import annotations
@@ -51,6 +51,9 @@ _MAD_NORMAL = 0.6744897501960817
 RESTORE_CANDIDATES = (1.0, 0.6, 0.4, 0.3, 0.2, 0.14, 0.1, 0.07, 0.05, 0.035, 0.025, 0.015)
 #: Gaussian standard deviations (frames) the rigid channel may choose from (0 is no smoothing).
 RIGID_CANDIDATES = (0.0, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)
+#: Degree of the local polynomial that smooths a rigid trajectory chosen from the data: a
+#: quadratic passes constant acceleration, so shake goes with less lag of the motion.
+RIGID_DEGREE = 2
 #: A pop's second difference is this many times the noise's expected one, and twice its neighbours'.
 _POP_NOISE_FACTOR = 3.0
 _POP_NEIGHBOUR_FACTOR = 2.0
@@ -218,6 +221,10 @@ def flow_transfer(n_frames: int, *, steps: int, tau: float, restore: float) -> n
     return H
 
 
+#: Noise below this fraction of the scale is the motion's own rounding, not noise to remove.
+NOISE_FLOOR = 1e-6
+
+
 def _sure(series_runs, sigmas, transfers) -> float:
     """Stein's unbiased estimate of ``sum |H y - truth|^2`` over runs, with per-column noise ``sigmas``."""
     risk = 0.0
@@ -228,7 +235,8 @@ def _sure(series_runs, sigmas, transfers) -> float:
     return risk
 
 
-def choose_restore(series_runs, *, steps: int, tau: float, candidates=RESTORE_CANDIDATES) -> tuple[float, np.ndarray]:
+def choose_restore(series_runs, *, steps: int, tau: float, scale: float,
+                   candidates=RESTORE_CANDIDATES) -> tuple[float, np.ndarray]:
     """The restoring force of least estimated risk for the flow's linearization on coordinate series.
 
     Parameters
@@ -237,12 +245,14 @@ def choose_restore(series_runs, *, steps: int, tau: float, candidates=RESTORE_CA
         Principal coordinates of runs of consecutive (denoised) frames.
     steps : int
     tau : float
+    scale : float
+        Size of the mesh (its diagonal): noise below :data:`NOISE_FLOOR` of it is none.
     candidates : sequence of float in (0, 1]
 
     Returns
     -------
     restore : float
-        The chosen restoring force (1: the flow would not lower the risk).
+        The chosen restoring force (1: the flow would not lower the risk, or there is no noise).
     risks : (len(candidates),) float64
         SURE of each candidate.
     """
@@ -250,6 +260,8 @@ def choose_restore(series_runs, *, steps: int, tau: float, candidates=RESTORE_CA
     if not runs or runs[0].shape[1] == 0 or steps == 0:
         return 1.0, np.zeros(len(candidates))
     sigmas = np.array([noise_level([r[:, j] for r in runs]) for j in range(runs[0].shape[1])])
+    if np.all(sigmas <= NOISE_FLOOR * scale):
+        return 1.0, np.zeros(len(candidates))
     risks = np.array([
         _sure(runs, sigmas, [flow_transfer(len(r), steps=steps, tau=tau, restore=rho) for r in runs])
         for rho in candidates
@@ -258,30 +270,32 @@ def choose_restore(series_runs, *, steps: int, tau: float, candidates=RESTORE_CA
 
 
 def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, radius: float,
-                          candidates=RIGID_CANDIDATES) -> tuple[float, np.ndarray]:
+                          candidates=RIGID_CANDIDATES, degree: int = RIGID_DEGREE) -> tuple[float, np.ndarray]:
     """The Gaussian width (frames) of least estimated risk for the rigid trajectory.
 
     The rotations' matrix entries (times the body's ``radius``, so that they are lengths) and the
-    translations are filtered by the local-linear Gaussian kernel of
-    :func:`mocapclean.flow.rigid.smooth_rigid`; SURE is exact for that linear smoother.
+    translations are filtered by the local-polynomial Gaussian kernel of
+    :func:`mocapclean.flow.rigid.smooth_rigid` of ``degree``; SURE is exact for that linear smoother.
 
     Returns
     -------
     strength : float
     risks : (len(candidates),) float64
     """
-    from mocapclean.flow.rigid import _local_linear_weights
+    from mocapclean.flow.rigid import _local_polynomial_weights
 
     T = len(rotations)
     series = np.concatenate([radius * np.asarray(rotations).reshape(T, 9), np.asarray(translations)], axis=1)
     if T < 5:
         return 0.0, np.zeros(len(candidates))
     sigmas = np.array([noise_level([series[:, j]]) for j in range(series.shape[1])])
+    if np.all(sigmas <= NOISE_FLOOR * radius):
+        return 0.0, np.zeros(len(candidates))
     risks = []
     for sigma in candidates:
         H = np.eye(T)
         if sigma > 0:
-            index, weights = _local_linear_weights(T, sigma)
+            index, weights = _local_polynomial_weights(T, sigma, degree)
             H = np.zeros((T, T))
             np.add.at(H, (np.repeat(np.arange(T), index.shape[1]), index.ravel()), weights.ravel())
         risks.append(_sure([series], sigmas, [H]))

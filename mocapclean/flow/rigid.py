@@ -127,7 +127,7 @@ def combine_rigid(shapes, rotations, translations):
     return shapes @ np.swapaxes(rotations, 1, 2) + translations[:, None, :]
 
 
-def smooth_rigid(rotations, translations, *, strength, iterations=8):
+def smooth_rigid(rotations, translations, *, strength, iterations=8, degree=1):
     """Smooth a rigid trajectory with a Gaussian temporal kernel, rotations on SO(3).
 
     Each frame's rotation is replaced by a weighted local mean of its neighbours computed in
@@ -154,6 +154,9 @@ def smooth_rigid(rotations, translations, *, strength, iterations=8):
     iterations : int, optional
         Maximum number of tangent-space iterations; stops earlier once the update is below
         1e-12 radians.
+    degree : int, optional
+        Degree of the local polynomial regression (1: local linear; 2 also passes constant
+        acceleration).
 
     Returns
     -------
@@ -168,7 +171,28 @@ def smooth_rigid(rotations, translations, *, strength, iterations=8):
         raise ValueError(f"iterations must be >= 1, got {iterations}")
     if strength == 0.0 or len(rotations) < 2:
         return rotations.copy(), translations.copy()
-    return _smooth_rigid(rotations, translations, strength, int(iterations))
+    return _smooth_rigid(rotations, translations, strength, int(iterations), int(degree))
+
+
+def _local_polynomial_weights(n_frames, sigma, degree):
+    """Neighbour indices (T, K) and equivalent-kernel weights (T, K) of a Gaussian local-polynomial fit.
+
+    Degree 1 is :func:`_local_linear_weights`; a higher degree also passes constant acceleration
+    (degree 2) unchanged, so a wider kernel removes shake with less lag of the motion.
+    """
+    if degree <= 1:
+        return _local_linear_weights(n_frames, sigma)
+    radius = max(degree, int(np.ceil(_TRUNCATE * sigma)))
+    offsets = np.arange(-radius, radius + 1)
+    index = np.arange(n_frames)[:, None] + offsets[None, :]
+    inside = (index >= 0) & (index < n_frames)
+    gauss = np.exp(-0.5 * (offsets / sigma) ** 2)[None, :] * inside
+    powers = (offsets[:, None] / max(sigma, 1.0)) ** np.arange(degree + 1)[None, :]  # (K, p+1), scaled
+    moments = np.einsum("tk,ki,kj->tij", gauss, powers, powers)
+    # The intercept's row of the weighted least-squares solve; pinv where the fit is degenerate.
+    first = np.linalg.pinv(moments)[:, 0, :]
+    weights = np.einsum("ti,ki,tk->tk", first, powers, gauss)
+    return np.clip(index, 0, n_frames - 1), weights
 
 
 def _local_linear_weights(n_frames, sigma):
@@ -191,8 +215,8 @@ def _local_linear_weights(n_frames, sigma):
     return np.clip(index, 0, n_frames - 1), weights
 
 
-def _smooth_rigid(rotations, translations, sigma, iterations):
-    index, weights = _local_linear_weights(len(rotations), sigma)
+def _smooth_rigid(rotations, translations, sigma, iterations, degree=1):
+    index, weights = _local_polynomial_weights(len(rotations), sigma, degree)
     neighbours = Rotation.from_matrix(rotations[index.ravel()])
     estimate = Rotation.from_matrix(rotations)
     k = index.shape[1]
