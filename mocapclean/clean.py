@@ -727,16 +727,19 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
     fitted; the flow's restoring force, where ``'auto'``, is chosen on the denoised runs. A capture
     whose noise is below :data:`~mocapclean.flow.denoise.NOISE_FLOOR` of its size is not denoised.
     """
-    sigma = denoise.noise_level([sample_shapes[r] for r in runs])
+    sigma = min(denoise.noise_level([sample_shapes[r] for r in runs]), denoise.spectral_noise_level(sample_shapes))
     scale = float(np.linalg.norm(np.ptp(sample_shapes.reshape(-1, 3), axis=0)))
-    active = config.denoise == "auto" and sigma > denoise.NOISE_FLOOR * scale
-    if not active and config.restore != "auto":
-        return None, sample_shapes, dict(noise_level=sigma, denoise_rank=None, restore=config.restore)
     sample = sample_shapes.copy()
     parts = [sample[r] for r in runs]
+    popped = False
     for part in parts:
         pops = denoise.find_pops(part, sigma)
         part[pops] = 0.5 * (part[pops - 1] + part[pops + 1])
+        popped |= pops.size > 0
+    # A clean cache with broken frames is repaired too: its pops, and nothing else, are replaced.
+    active = config.denoise == "auto" and (sigma > denoise.NOISE_FLOOR * scale or popped)
+    if not active and config.restore != "auto":
+        return None, sample_shapes, dict(noise_level=sigma, denoise_rank=None, restore=config.restore)
     lowrank = denoise.LowRankFrames.fit(sample, sigma, max_rank=config.subspace_max)
     denoised = [lowrank.denoise(part)[0] for part in parts]
     restore = config.restore

@@ -22,8 +22,11 @@ def test_noise_level_recovers_white_noise_and_ignores_smooth_motion():
     rng = np.random.default_rng(1)
     sigma = 0.01
     noisy = clean + rng.normal(scale=sigma, size=clean.shape)
-    # The median of 23k fourth differences: a few percent of sampling error.
+    # Per vertex the median of 168 fourth differences (about 10% sampling error), then the median
+    # over vertices: within 5% (the median of a per-vertex median is biased by about 1%).
     assert denoise.noise_level([noisy]) == pytest.approx(sigma, rel=0.05)
+    assert denoise.noise_level([noisy[:, :, 0]]) == pytest.approx(sigma, rel=0.05)
+    assert denoise.spectral_noise_level(noisy) == pytest.approx(sigma, rel=0.05)
     # A cubic in time has no fourth difference at all.
     t = np.arange(30.0)[:, None, None]
     cubic = 1.0 + t * 0.1 + t**2 * 0.01 + t**3 * 1e-3 + np.zeros((1, 5, 3))
@@ -35,8 +38,7 @@ def test_low_rank_frames_remove_white_noise_from_every_frame_and_keep_clean_fram
     clean = _low_rank_motion()
     rng = np.random.default_rng(2)
     noisy = clean + rng.normal(scale=0.02, size=clean.shape)
-    sigma = denoise.noise_level([noisy])
-    lowrank = denoise.LowRankFrames.fit(noisy, sigma, max_rank=30)
+    lowrank = denoise.LowRankFrames.fit(noisy, 0.02, max_rank=30)
     assert lowrank.rank == 3
     out, kept = lowrank.denoise(noisy)
     before = np.sqrt(np.mean(np.sum((noisy - clean) ** 2, axis=2), axis=1))

@@ -7,9 +7,12 @@ shape whose wrinkles land differently from frame to frame. So the shapes the flo
 initial curve and the restoring force's originals, section 7) are the capture's frames with the
 noise that the capture's own principal components can tell apart taken out:
 
-1. **Noise level** :math:`\sigma` (per coordinate) from the fourth temporal differences of the
-   registered frames, whose variance is :math:`70 \sigma^2` for noise independent between frames
-   and nearly nothing for smooth motion; the median absolute value makes it robust to pops.
+1. **Noise level** :math:`\sigma` (per coordinate): the lesser of two estimates, each of which can
+   only read motion as noise, never noise as motion: the fourth temporal differences of the
+   registered frames (variance :math:`70 \sigma^2` for noise independent between frames, nearly
+   nothing for slow motion; their median absolute value is robust to pops), and the median
+   singular value of the frames against the Marchenko-Pastur law (blind to the motion's speed,
+   where its rank stays below half the frames).
 2. **Low-rank frames.** The principal components of the frames about their mean whose singular
    values stand above the noise (the optimal hard threshold of Gavish & Donoho 2014 for a
    ``T x 3n`` matrix with noise :math:`\sigma`) carry the motion; each frame is projected onto
@@ -41,6 +44,7 @@ __all__ = [
     "find_pops",
     "flow_transfer",
     "noise_level",
+    "spectral_noise_level",
 ]
 
 #: Variance of the fourth difference x_{t-2} - 4 x_{t-1} + 6 x_t - 4 x_{t+1} + x_{t+2} of white noise.
@@ -57,12 +61,18 @@ RIGID_DEGREE = 2
 #: A pop's second difference is this many times the noise's expected one, and twice its neighbours'.
 _POP_NOISE_FACTOR = 3.0
 _POP_NEIGHBOUR_FACTOR = 2.0
+#: ... and this many times the median second difference of the run.
+_POP_MOTION_FACTOR = 10.0
 
 
-def _fourth_differences(runs) -> np.ndarray:
+#: Quantile over vertices of their own noise estimates: a part that moves fast (a galloping leg)
+#: reads its motion as noise, the rest of the body does not; capture noise is on every vertex.
+_VERTEX_QUANTILE = 0.5
+
+
+def _fourth_differences(runs) -> list[np.ndarray]:
     parts = [np.asarray(r, dtype=np.float64) for r in runs]
-    parts = [r[:-4] - 4 * r[1:-3] + 6 * r[2:-2] - 4 * r[3:-1] + r[4:] for r in parts if len(r) >= 5]
-    return np.concatenate([p.reshape(-1) for p in parts]) if parts else np.zeros(0)
+    return [r[:-4] - 4 * r[1:-3] + 6 * r[2:-2] - 4 * r[3:-1] + r[4:] for r in parts if len(r) >= 5]
 
 
 def noise_level(runs) -> float:
@@ -71,19 +81,53 @@ def noise_level(runs) -> float:
     Parameters
     ----------
     runs : sequence of (T_r, ...) float arrays
-        Runs of consecutive frames (any trailing shape: ``(T_r, n, 3)`` points or ``(T_r, k)``
-        coordinates); runs of fewer than 5 frames add nothing.
+        Runs of consecutive frames: ``(T_r, n, 3)`` points, or ``(T_r,)`` / ``(T_r, k)`` series;
+        runs of fewer than 5 frames add nothing.
 
     Returns
     -------
     float
-        ``median |d4| / (0.6745 sqrt(70))``: the standard deviation of noise independent between
-        frames (0 when there are no differences).
+        ``median |d4| / (0.6745 sqrt(70))``, the standard deviation of noise independent between
+        frames (0 when there are no differences). For points the median is taken per vertex and
+        the median of the vertices' values returned.
     """
-    d4 = _fourth_differences(runs)
-    if d4.size == 0:
+    parts = _fourth_differences(runs)
+    if not parts:
         return 0.0
-    return float(np.median(np.abs(d4)) / (_MAD_NORMAL * np.sqrt(_FOURTH_DIFFERENCE_VARIANCE)))
+    scale = _MAD_NORMAL * np.sqrt(_FOURTH_DIFFERENCE_VARIANCE)
+    if parts[0].ndim == 3:
+        d4 = np.concatenate([np.abs(p).transpose(1, 0, 2).reshape(p.shape[1], -1) for p in parts], axis=1)
+        return float(np.quantile(np.median(d4, axis=1), _VERTEX_QUANTILE) / scale)
+    return float(np.median(np.abs(np.concatenate([p.reshape(-1) for p in parts]))) / scale)
+
+
+def _marchenko_pastur_median(beta: float) -> float:
+    """Median of the Marchenko-Pastur law of aspect ratio ``beta`` in (0, 1] (unit variance)."""
+    low, high = (1 - np.sqrt(beta)) ** 2, (1 + np.sqrt(beta)) ** 2
+    x = np.linspace(low, high, 4097)
+    density = np.sqrt(np.maximum((high - x) * (x - low), 0.0)) / (2 * np.pi * beta * np.maximum(x, 1e-300))
+    cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(x))])
+    return float(np.interp(0.5 * cumulative[-1], cumulative, x))
+
+
+def spectral_noise_level(frames: np.ndarray) -> float:
+    """Noise per coordinate from the bulk of the frames' singular values (Gavish & Donoho 2014).
+
+    The median singular value of the centred ``S x 3n`` frame matrix, over that of pure noise
+    (the Marchenko-Pastur median): blind to how fast the motion is, where the temporal estimate
+    of :func:`noise_level` reads fast motion as noise; it needs the motion's rank to stay below
+    half the frames.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    S = len(frames)
+    if S < 3:
+        return 0.0
+    C = (frames - frames.mean(axis=0)).reshape(S, -1)
+    m = C.shape[1]
+    # Centring removes one dimension: the noise bulk has S - 1 values of aspect (S - 1) / m.
+    w = np.sort(np.maximum(np.linalg.eigvalsh(C @ C.T), 0.0))[1:]
+    beta = min(S - 1, m) / max(S - 1, m)
+    return float(np.sqrt(np.median(w) / (max(S - 1, m) * _marchenko_pastur_median(beta))))
 
 
 def _hard_threshold(sigma: float, shape: tuple[int, int]) -> float:
@@ -170,7 +214,8 @@ def find_pops(frames: np.ndarray, sigma: float) -> np.ndarray:
     """Interior frames of a run that are single-frame pops.
 
     A pop at ``t`` has a second difference ``|x_{t-1} - 2 x_t + x_{t+1}|^2`` (mean per coordinate)
-    above three times the noise's expected ``6 sigma^2`` and at least twice that
+    above three times the noise's expected ``6 sigma^2`` and ten times the run's median, and at
+    least twice that
     of each neighbour (for a pop of energy ``p`` they are about ``4p`` and ``p``; for fast but
     smooth motion neighbouring frames are alike).
 
@@ -194,7 +239,8 @@ def find_pops(frames: np.ndarray, sigma: float) -> np.ndarray:
     second = np.full(T, np.nan)
     second[1:-1] = np.mean((flat[:-2] - 2 * flat[1:-1] + flat[2:]) ** 2, axis=1)
     t = np.arange(2, T - 2)
-    loud = second[t] > _POP_NOISE_FACTOR * 6.0 * sigma**2
+    # Above the noise, and well above the motion's typical acceleration (a capture of no noise).
+    loud = second[t] > max(_POP_NOISE_FACTOR * 6.0 * sigma**2, _POP_MOTION_FACTOR * np.median(second[t]))
     lonely = (second[t] > _POP_NEIGHBOUR_FACTOR * second[t - 1]) & (second[t] > _POP_NEIGHBOUR_FACTOR * second[t + 1])
     return t[loud & lonely].astype(np.int64)
 
