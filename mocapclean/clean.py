@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -44,6 +45,7 @@ from mocapclean.energy.geometry import vertex_masses
 from mocapclean.errors import InputError
 from mocapclean.flow import curve, rigid, windows
 from mocapclean.flow.flow import smoothing_flow
+from mocapclean.parallel import die_with_parent
 
 __all__ = [
     "SOLVERS",
@@ -420,9 +422,10 @@ def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
 _WORKER: dict = {}
 
 
-def _init_worker(model: CleanModel, config: CleanConfig) -> None:
+def _init_worker(model: CleanModel, config: CleanConfig, parent_pid: int) -> None:
     # The model (basis, ghost mesh) is sent once per worker, not once per window.
     _WORKER["model"], _WORKER["config"] = model, config
+    die_with_parent(parent_pid)
 
 
 def _worker_flow(task: _WindowTask):
@@ -611,7 +614,8 @@ def clean_frames(
             finish(w, frames, _flow_window(task_for(w, frames), model, config))
             report(w)
     else:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker, initargs=(model, config)) as pool:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
+                                                    initargs=(model, config, os.getpid())) as pool:
             inflight = []
             for w in plan:
                 frames = timed_read(*w.read)

@@ -9,11 +9,20 @@ Exceptions of :mod:`mocapclean.errors` are mapped to exit codes here and nowhere
 from __future__ import annotations
 
 import importlib
+import os
+import pathlib
+import signal
+import sys
 
 import click
 
 from mocapclean import __version__
 from mocapclean.errors import MocapCleanError
+from mocapclean.io import atomic
+
+#: The type of every file argument: the commands check files themselves, so that a missing,
+#: unreadable or directory path is one line and exit 1 (click's own check exits 2).
+FILE = click.Path(path_type=pathlib.Path, readable=False)
 
 #: command name -> (module, one-line help shown by ``mocapclean --help``)
 COMMANDS = {
@@ -52,7 +61,24 @@ def exit_code_for(error: BaseException) -> int:
     """The process exit code for an exception raised by a command (see :mod:`mocapclean.errors`)."""
     if isinstance(error, MocapCleanError):
         return error.exit_code
+    if isinstance(error, KeyboardInterrupt):
+        return 128 + signal.SIGINT
     return 1
+
+
+def _cancel(signum: int, frame) -> None:
+    """Cancel the run on SIGINT or SIGTERM: remove its temporary files, stop its workers, exit 128 + signal.
+
+    The process exits from the handler, so no library code (pxr's import catches
+    KeyboardInterrupt) can swallow the cancel. Outputs being renamed into place are safe: a
+    transaction holds these signals back and rolls back when one is pending.
+    """
+    atomic.remove_live_temporaries()
+    if "multiprocessing" in sys.modules:
+        for child in sys.modules["multiprocessing"].active_children():
+            child.kill()
+    os.write(2, f"mocapclean: cancelled ({signal.Signals(signum).name}); no partial output was left\n".encode())
+    os._exit(128 + signum)
 
 
 class _Group(LazyGroup):
@@ -64,9 +90,9 @@ class _Group(LazyGroup):
         except MocapCleanError as error:
             click.echo(f"mocapclean: error: {error}", err=True)
             ctx.exit(exit_code_for(error))
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as error:
             click.echo("mocapclean: interrupted; no partial output was left", err=True)
-            ctx.exit(1)
+            ctx.exit(exit_code_for(error))
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -80,5 +106,7 @@ def cli() -> None:
 
 
 def main() -> None:
-    """Console entry point."""
+    """Console entry point: SIGINT and SIGTERM cancel the run alike (before any command is imported)."""
+    for signum in atomic.CANCEL_SIGNALS:
+        signal.signal(signum, _cancel)
     cli(prog_name="mocapclean")

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli import FILE
 from mocapclean.cli.geodesic import energy_option, ghost_option
 from mocapclean.errors import InputError, QualityWarning
 
@@ -65,13 +66,13 @@ def _frames(ctx, param, value: str) -> tuple:
 
 
 @click.command(name="bezier")
-@click.argument("input", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("input", type=FILE)
 @click.option("--control", "controls", required=True, callback=_frames, metavar="FRAME,FRAME,...",
               help="Time codes of the control poses (four for a cubic).")
 @click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the curve.")
 @click.option("--auxiliary-shapes", type=click.IntRange(min=2), default=None,
               help="Shapes of every auxiliary geodesic (default --shapes; fewer is faster).")
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True, help="USD file to write.")
+@click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
 @click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
 @click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True)
 @click.option("--basis-size", type=click.IntRange(min=1), default=20, show_default=True, help="Dimension of the shared reduced space.")
@@ -94,10 +95,12 @@ def run(config: BezierConfig):
     """Compute and write the curve of ``config``; return the :class:`BezierResult`."""
     import numpy as np
 
-    from mocapclean.cli.geodesic import load_pose, topology_of, write
+    from mocapclean import io
+    from mocapclean.cli.geodesic import check_output, load_pose, topology_of, write
     from mocapclean.io import checks
 
-    checks.refuse_overwrite(config.output, [config.input])
+    check_output(config.output, config.input if config.layer else None)
+    checks.check_outputs([config.output], io.files_read(config.input))
     if Path(config.input).suffix.lower() in (".ply", ".obj", ".off"):
         raise InputError(f"{config.input}: control poses are frames of a cache")
     poses = [load_pose(config.input, frame, config.prim) for frame in config.controls]

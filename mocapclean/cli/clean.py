@@ -17,6 +17,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from mocapclean.cli import FILE
 from mocapclean.config import CleanConfig, load_config, resolve_config
 
 __all__ = ["CleanCommand", "command", "run"]
@@ -46,6 +47,8 @@ class CleanCommand:
         No progress on stderr.
     command_line : tuple of str
         As run, for the report.
+    config_path : pathlib.Path or None
+        The TOML config the parameters were read from (an output must not overwrite it).
     """
 
     input: Path
@@ -57,6 +60,7 @@ class CleanCommand:
     asset: Path | None = None
     quiet: bool = False
     command_line: tuple[str, ...] = ()
+    config_path: Path | None = None
 
     @property
     def report_path(self) -> Path:
@@ -65,11 +69,11 @@ class CleanCommand:
 
 
 @click.command(name="clean")
-@click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path, dir_okay=False),
+@click.argument("input_path", metavar="INPUT", type=FILE)
+@click.option("-o", "--output", required=True, type=FILE,
               help="Cleaned layer: .usda/.usdc/.usd over a USD input, .abc for Alembic.")
 @click.option("--prim", "prims", multiple=True, metavar="PATH", help="Only this mesh (repeatable); default all animated meshes.")
-@click.option("--config", "config_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
+@click.option("--config", "config_path", type=FILE, default=None,
               help="TOML config (see sample_configs/); options given here override it.")
 @click.option("--frames", default=None, metavar="START:END", help="Clean only time codes START..END (inclusive; an end may be open).")
 @click.option("--steps", type=int, default=None, help="Flow iterations.")
@@ -81,9 +85,9 @@ class CleanCommand:
 @click.option("--rigid", type=click.Choice(["keep", "smooth"]), default=None, help="Keep or smooth the rigid (whole-body) motion.")
 @click.option("--solver", type=click.Choice(["reduced", "full"]), default="reduced", show_default=True,
               help="Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).")
-@click.option("--asset", "asset", type=click.Path(path_type=Path, dir_okay=False), default=None,
+@click.option("--asset", "asset", type=FILE, default=None,
               help="Reuse the subspace and ghost mesh of this asset file (mocapclean prepare) instead of deriving them.")
-@click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
+@click.option("--report", "report_path", type=FILE, default=None,
               help="JSON QA report; default OUTPUT with .report.json.")
 @click.option("--sublayer-source", "sublayer_source", is_flag=True, default=None,
               help="Sublayer the source in the output, so that it opens on its own.")
@@ -101,7 +105,8 @@ def command(input_path: Path, output: Path, prims, config_path, frames, steps, t
     toml = load_config(config_path) if config_path is not None else None
     config = resolve_config(CleanConfig(), toml, options, config_path=config_path)
     run(CleanCommand(input=input_path, output=output, config=config, prims=tuple(prims), report=report_path,
-                     solver=solver, asset=asset, quiet=quiet, command_line=("mocapclean", *sys.argv[1:])))
+                     solver=solver, asset=asset, quiet=quiet, command_line=("mocapclean", *sys.argv[1:]),
+                     config_path=config_path))
 
 
 def run(job: CleanCommand, *, progress_stream=None) -> dict:
@@ -116,7 +121,8 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
     Raises
     ------
     InputError, MeshError, ConfigError, OutputError
-        Bad input or outputs; nothing is written.
+        Bad input or outputs (checked before computing); nothing is written. The layer and
+        the report are one transaction: both are written, or neither.
     QualityWarning
         After writing, when frames did not converge or QA thresholds were exceeded (exit 3).
     """
@@ -125,13 +131,14 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
     from mocapclean.clean import clean_frames
     from mocapclean.energy import MeshTopology
     from mocapclean.errors import InputError, QualityWarning
-    from mocapclean.io import checks
+    from mocapclean.io import atomic, checks
     from mocapclean.report import json as report_json
 
     config = job.config
     report_path = job.report_path
-    checks.refuse_overwrite(job.output, [job.input])
-    checks.refuse_overwrite(report_path, [job.input, job.output])
+    io.check_cleaned_output(job.input, job.output)
+    reads = io.files_read(job.input) + [path for path in (job.config_path, job.asset) if path is not None]
+    checks.check_outputs([job.output, report_path], reads)
     info = io.read_info(job.input)
     meshes = tuple(info.mesh(prim) for prim in job.prims) if job.prims else info.cleanable_meshes()
     for mesh in meshes:
@@ -149,21 +156,23 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
 
             results[mesh.prim] = (times, clean_frames(read, times, topology, config, solver=job.solver, asset=job.asset,
                                                       out_dtype=np.float32, progress=progress, label=mesh.prim))
-        clock = time.perf_counter()
-        provenance = _parameters(job)
-        io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},
-                         provenance=provenance, sublayer_source=config.sublayer_source,
-                         **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
-        write_s = time.perf_counter() - clock
-        progress.log(f"wrote {job.output} in {write_s:.1f}s")
+        with atomic.transaction():
+            clock = time.perf_counter()
+            io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},
+                             provenance=_parameters(job), sublayer_source=config.sublayer_source,
+                             **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
+            write_s = time.perf_counter() - clock
+            parameters = _parameters(job)
+            mesh_reports = [_mesh_report(prim, times, result, parameters, write_s / len(results))
+                            for prim, (times, result) in results.items()]
+            report = report_json.build_report(
+                meshes=mesh_reports,
+                command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
+                input_path=job.input, input_fingerprint=info.fingerprint, output_path=job.output, parameters=parameters,
+            )
+            report_json.write_report(report_path, report)
+        progress.log(f"wrote {job.output} and {report_path} in {write_s:.1f}s")
 
-    parameters = _parameters(job)
-    mesh_reports = [_mesh_report(prim, times, result, parameters, write_s / len(results)) for prim, (times, result) in results.items()]
-    report = report_json.build_report(
-        meshes=mesh_reports, command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
-        input_path=job.input, input_fingerprint=info.fingerprint, output_path=job.output, parameters=parameters,
-    )
-    report_json.write_report(report_path, report)
     violations = report_json.summarize_quality(report, config.qa_thresholds())
     if violations:
         raise QualityWarning(f"outputs written ({job.output}, {report_path}), but: " + "; ".join(violations))

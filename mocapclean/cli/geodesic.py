@@ -15,6 +15,7 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli import FILE
 from mocapclean.errors import InputError, QualityWarning
 
 _MESH_FILES = (".ply", ".obj", ".off")
@@ -127,12 +128,12 @@ ghost_option = click.option("--ghost-vertices", type=click.IntRange(min=4), defa
 
 
 @click.command(name="geodesic")
-@click.argument("input", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("input", type=FILE)
 @click.option("--from", "start", type=float, default=None, help="Time code of the first pose in a cache.")
 @click.option("--to", "end", type=float, default=None, help="Time code of the second pose (in INPUT, or in --to-file).")
-@click.option("--to-file", type=click.Path(path_type=Path, dir_okay=False), default=None, help="Mesh file or cache of the second pose.")
+@click.option("--to-file", type=FILE, default=None, help="Mesh file or cache of the second pose.")
 @click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the geodesic, ends included.")
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True, help="USD file to write.")
+@click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
 @click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
 @click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True,
               help="Elastic averaging (10) or (1) of the flow.")
@@ -160,10 +161,12 @@ def run(config: GeodesicConfig):
     """Compute and write the geodesic of ``config``; return the :class:`GeodesicResult`."""
     import numpy as np
 
+    from mocapclean import io
     from mocapclean.io import checks
 
+    check_output(config.output, config.input if config.layer else None)
     inputs = [config.input] + ([config.to_file] if config.to_file else [])
-    checks.refuse_overwrite(config.output, inputs)
+    checks.check_outputs([config.output], [file for path in inputs for file in io.files_read(path)])
     first, polygons, prim = load_pose(config.input, config.start, config.prim)
     if config.to_file is not None:
         last, other, _ = load_pose(config.to_file, config.end, config.prim)
@@ -200,6 +203,17 @@ def run(config: GeodesicConfig):
     if not result.converged.all():
         raise QualityWarning(f"{config.output}: written, but the geodesic did not meet its stopping rule")
     return result
+
+
+def check_output(output: Path, layer_source: Path | None) -> None:
+    """Refuse an output extension that cannot be written (before computing): USD, or the source's format for a layer."""
+    from mocapclean import io
+    from mocapclean.errors import OutputError
+
+    if layer_source is not None:
+        io.check_cleaned_output(layer_source, output)
+    elif output.suffix.lower() not in (".usda", ".usdc", ".usd"):
+        raise OutputError(f"{output}: a curve of shapes is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
 
 
 def write(output: Path, points, polygons, *, provenance: dict, fps: float, layer=None) -> None:

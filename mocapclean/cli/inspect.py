@@ -15,6 +15,7 @@ import click
 import numpy as np
 
 from mocapclean import __version__
+from mocapclean.cli import FILE
 from mocapclean.errors import MeshError
 
 #: Samples read at once by ``--verify`` (bounds memory on long captures).
@@ -47,7 +48,7 @@ class InspectConfig:
 
 
 @click.command(name="inspect")
-@click.argument("path", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("path", type=FILE)
 @click.option("--prim", "prims", multiple=True, metavar="PRIM", help="Only this mesh (repeatable); an unknown prim is an error.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON document instead of the listing.")
 @click.option(
@@ -58,7 +59,7 @@ class InspectConfig:
 @click.option(
     "-o",
     "--output",
-    type=click.Path(path_type=Path, dir_okay=False),
+    type=FILE,
     default=None,
     help="Write the JSON document to FILE (atomically) instead of printing it.",
 )
@@ -85,7 +86,7 @@ def run(config: InspectConfig) -> dict:
     from mocapclean.io import checks
 
     if config.output is not None:
-        checks.refuse_overwrite(config.output, [config.path])
+        checks.check_outputs([config.output], io.files_read(config.path))
     info = io.read_info(config.path)
     if config.prims:
         info = dataclasses.replace(info, meshes=tuple(info.mesh(prim) for prim in config.prims))

@@ -13,6 +13,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from mocapclean.cli import FILE
 from mocapclean.errors import InputError
 
 
@@ -45,9 +46,9 @@ class PrepareConfig:
 
 
 @click.command(name="prepare")
-@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("inputs", nargs=-1, required=True, type=FILE)
 @click.option("--prim", required=True, metavar="PATH", help="The animated mesh (same prim path in every input).")
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path, dir_okay=False), help="Asset file to write (.npz).")
+@click.option("-o", "--output", required=True, type=FILE, help="Asset file to write (.npz).")
 @click.option("--ghost-vertices", type=click.IntRange(min=4), default=1250, show_default=True, help="Target size of the ghost mesh.")
 @click.option("--basis-size", type=click.IntRange(min=1), default=None, help="Shared basis size (default: from explained variance, 10..30).")
 @click.option("--energy", type=click.Choice(["cubature", "ghost"]), default="cubature", show_default=True,
@@ -70,18 +71,17 @@ def run(config: PrepareConfig):
     Raises
     ------
     InputError
-        Unreadable inputs, a missing or uncleanable prim, inputs of different meshes, or an
-        output that is one of the inputs.
+        Unreadable inputs, a missing or uncleanable prim, inputs of different meshes.
+    OutputError
+        An output that is one of the files read, or that cannot be written.
     """
     from mocapclean.energy import MeshTopology
-    from mocapclean.io import read_info, read_points
+    from mocapclean.io import checks, files_read, read_info, read_points
     from mocapclean.reduce.model import ReducedModel
 
     if config.output.suffix.lower() != ".npz":
         raise InputError(f"{config.output}: the asset file must be a .npz file")
-    output = config.output.resolve()
-    if any(path.resolve() == output for path in config.inputs):
-        raise InputError(f"{config.output}: the asset file would overwrite an input")
+    checks.check_outputs([config.output], [file for path in config.inputs for file in files_read(path)])
     topology, frames = None, []
     for path in config.inputs:
         mesh = read_info(path).mesh(config.prim)

@@ -9,6 +9,8 @@ Functions
 read_info(path) -> CacheInfo
 read_points(path, prim, times=None, *, n_vertices=None) -> ndarray float64 (T, n, 3)
 read_window(path, prim, start, end, *, n_vertices=None) -> (times (T,), points (T, n, 3))
+files_read(path) -> [Path]: the file and every file composed into it (USD layers)
+check_cleaned_output(source_path, output_path)
 write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...)
 """
 
@@ -28,6 +30,8 @@ __all__ = [
     "MeshInfo",
     "adapter_for",
     "atomic_output",
+    "check_cleaned_output",
+    "files_read",
     "read_info",
     "read_points",
     "read_window",
@@ -36,6 +40,8 @@ __all__ = [
 
 _USD = (".usd", ".usda", ".usdc", ".usdz")
 _ALEMBIC = (".abc",)
+#: The extensions a cleaned output of each family is written as (a .usdz package is read-only here).
+_WRITTEN = {_USD: (".usda", ".usdc", ".usd"), _ALEMBIC: _ALEMBIC}
 
 
 def adapter_for(path: str | os.PathLike) -> ModuleType:
@@ -48,15 +54,21 @@ def adapter_for(path: str | os.PathLike) -> ModuleType:
     MissingExtraError
         An ``.abc`` file when alembic3d is not installed.
     """
-    suffix = Path(path).suffix.lower()
-    if suffix in _USD:
+    if _family(path) is _USD:
         return importlib.import_module("mocapclean.io.usd")
-    if suffix in _ALEMBIC:
-        try:
-            importlib.import_module("alembic3d")
-        except ImportError:
-            raise MissingExtraError("reading and writing Alembic caches", "alembic", "alembic3d") from None
-        return importlib.import_module("mocapclean.io.alembic")
+    try:
+        importlib.import_module("alembic3d")
+    except ImportError:
+        raise MissingExtraError("reading and writing Alembic caches", "alembic", "alembic3d") from None
+    return importlib.import_module("mocapclean.io.alembic")
+
+
+def _family(path: str | os.PathLike) -> tuple[str, ...]:
+    """The extensions of ``path``'s format (``_USD`` or ``_ALEMBIC``); InputError for another file."""
+    suffix = Path(path).suffix.lower()
+    for family in (_USD, _ALEMBIC):
+        if suffix in family:
+            return family
     raise InputError(f"{path}: not a USD or Alembic file (expected {', '.join(_USD + _ALEMBIC)})")
 
 
@@ -75,10 +87,33 @@ def read_window(path: str | os.PathLike, prim: str, start: float, end: float, *,
     return adapter_for(path).read_window(path, prim, start, end, n_vertices=n_vertices)
 
 
+def files_read(path: str | os.PathLike) -> list[Path]:
+    """Every file that reading ``path`` opens: the file and, for USD, each layer of its stage.
+
+    Sublayers, references and payloads are all layers of the stage; a file of another kind
+    (a mesh file) is read alone. An output must be none of them.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix in _USD or suffix in _ALEMBIC:
+        return adapter_for(path).files_read(path)
+    return [Path(path)]
+
+
+def check_cleaned_output(source_path: str | os.PathLike, output_path: str | os.PathLike) -> None:
+    """Raise :class:`OutputError` when ``output_path`` has no extension of the source's format.
+
+    A USD layer composes only over USD, and is written as ``.usda``, ``.usdc`` or ``.usd``;
+    an Alembic source gives an ``.abc``. Checked before anything is computed.
+    """
+    family = _family(source_path)
+    if Path(output_path).suffix.lower() not in _WRITTEN[family]:
+        raise OutputError(f"{output_path}: the cleaned output of {source_path} must be one of {', '.join(_WRITTEN[family])}")
+
+
 def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublayer_source: bool = False, **options) -> None:
     """Write cleaned points in the source's format, atomically; see the adapters.
 
-    The output's format must match the source's (a USD layer composes only over USD);
+    The output's format must match the source's (:func:`check_cleaned_output`);
     ``options`` go to the adapter (USD: ``fill_from_source``).
 
     Raises
@@ -87,7 +122,5 @@ def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublaye
         An output extension of another format than the source's.
     """
     adapter = adapter_for(source_path)
-    family = _USD if Path(source_path).suffix.lower() in _USD else _ALEMBIC
-    if Path(output_path).suffix.lower() not in family:
-        raise OutputError(f"{output_path}: the cleaned output of {source_path} must be one of {', '.join(family)}")
+    check_cleaned_output(source_path, output_path)
     adapter.write_cleaned(source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source, **options)

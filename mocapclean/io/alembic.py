@@ -165,6 +165,11 @@ def read_window(
     return samples[indices], _read_positions(schema, indices, fps, n_vertices, where=f"{file}: {prim}")
 
 
+def files_read(path: str | os.PathLike) -> list[Path]:
+    """The Alembic file (an archive composes no other file here)."""
+    return [checks.require_input_file(path)]
+
+
 def write_cleaned(
     source_path: str | os.PathLike,
     output_path: str | os.PathLike,

@@ -5,8 +5,10 @@ Every message is one line of the form ``FILE: PRIM: time T: what is wrong``.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
+import stat
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -27,10 +29,16 @@ def require_input_file(path: str | os.PathLike) -> Path:
         Naming the file and what is wrong with it.
     """
     file = Path(path)
-    if not file.exists():
-        raise InputError(f"{file}: no such file")
-    if not file.is_file():
-        raise InputError(f"{file}: not a regular file")
+    try:
+        mode = file.stat().st_mode
+    except OSError as error:
+        if error.errno == errno.ELOOP:
+            raise InputError(f"{file}: a symlink loop (the link points back at itself)") from None
+        if error.errno == errno.ENOENT:
+            raise InputError(f"{file}: no such file") from None
+        raise InputError(f"{file}: cannot be read: {error.strerror}") from None
+    if not stat.S_ISREG(mode):
+        raise InputError(f"{file}: not a regular file" + (" (a directory)" if stat.S_ISDIR(mode) else ""))
     try:
         with open(file, "rb") as handle:
             first = handle.read(1)
@@ -57,13 +65,57 @@ def refuse_overwrite(output: str | os.PathLike, inputs: list[str | os.PathLike])
     relative path, a symlink or a hard link to an input is refused too.
     """
     out = Path(output)
+    resolved = resolved_path(out, OutputError)
     for source in inputs:
         src = Path(source)
-        same = out.resolve() == src.resolve()
+        same = resolved == resolved_path(src, InputError)
         if not same and out.exists() and src.exists():
             same = os.path.samefile(out, src)
         if same:
             raise OutputError(f"{out}: the output would overwrite the input {src}; choose another output path")
+
+
+def resolved_path(path: str | os.PathLike, error: type = InputError) -> Path:
+    """``path`` made absolute with its symlinks resolved; ``error`` (one line) on a symlink loop."""
+    try:
+        return Path(path).resolve()
+    except RuntimeError:
+        raise error(f"{path}: a symlink loop (the link points back at itself)") from None
+    except OSError as failure:
+        raise error(f"{path}: cannot be resolved: {failure.strerror}") from None
+
+
+def check_outputs(outputs: list[str | os.PathLike], reads: list[str | os.PathLike]) -> None:
+    """Check, before anything is computed, that every output can be written without losing data.
+
+    Parameters
+    ----------
+    outputs : list of path-like
+        Every file the command writes.
+    reads : list of path-like
+        Every file the command reads: the input, every layer of its stage, the config, the asset.
+
+    Raises
+    ------
+    OutputError
+        An output that is a file read, two outputs that are one file, an output that is a
+        directory, or an output directory that is missing or not writable.
+    """
+    seen = {}
+    for output in outputs:
+        out = Path(output)
+        refuse_overwrite(out, reads)
+        resolved = resolved_path(out, OutputError)
+        if resolved in seen:
+            raise OutputError(f"{out}: the same file as the output {seen[resolved]}; choose distinct output paths")
+        seen[resolved] = out
+        if resolved.is_dir():
+            raise OutputError(f"{out}: is a directory, expected a file path")
+        parent = resolved.parent
+        if not parent.is_dir():
+            raise OutputError(f"{out}: the directory {parent} does not exist")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise OutputError(f"{out}: the directory {parent} is not writable")
 
 
 def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) -> list[str]:

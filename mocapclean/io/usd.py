@@ -164,6 +164,12 @@ def read_window(
     return wanted, _read_samples(attr, wanted, n_vertices, where=f"{file}: {prim}")
 
 
+def files_read(path: str | os.PathLike) -> list[Path]:
+    """The USD file and every layer of its stage (sublayers, references, payloads), as files."""
+    file = checks.require_input_file(path)
+    return [file] + [Path(layer.realPath) for layer in _stage(file).GetUsedLayers() if layer.realPath]
+
+
 def write_cleaned(
     source_path: str | os.PathLike,
     output_path: str | os.PathLike,
@@ -219,7 +225,7 @@ def write_cleaned(
     source = checks.require_input_file(source_path)
     output = Path(output_path)
     stage = _stage(source)
-    checks.refuse_overwrite(output, [source] + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath])
+    checks.refuse_overwrite(output, files_read(source))
     fmt = _WRITE_FORMATS.get(output.suffix.lower())
     if fmt is None:
         raise OutputError(f"{output}: a cleaned USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
