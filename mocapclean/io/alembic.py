@@ -31,7 +31,7 @@ from alembic3d.AbcGeom import (
 from mocapclean import __version__
 from mocapclean.errors import InputError, OutputError
 from mocapclean.io import checks
-from mocapclean.io.atomic import atomic_output
+from mocapclean.io.atomic import atomic_output, require_space
 from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as Alembic.
@@ -40,6 +40,8 @@ EXTENSIONS = (".abc",)
 DEFAULT_FPS = 24.0
 #: Two sample times closer than this (seconds) are the same sample.
 _TIME_TOLERANCE = 1e-6
+#: Bytes of an archive beyond its samples (headers, object and property descriptions, indices).
+_SLACK = 1 << 16
 
 
 def read_info(path: str | os.PathLike) -> CacheInfo:
@@ -223,7 +225,10 @@ def write_cleaned(
         },
         default=str,
     )
+    # The archive holds at most the source's samples and the new positions (float32).
+    estimate = source.stat().st_size + sum(4 * points.size for _, points in requests.values()) + len(description) + _SLACK
     with atomic_output(output) as tmp:
+        require_space(tmp, estimate)
         _write_archive(tmp, source, requests, info.frames_per_second, description)
 
 

@@ -12,6 +12,7 @@ import contextlib
 import errno
 import os
 import re
+import shutil
 import signal
 import tempfile
 from collections.abc import Iterator
@@ -19,7 +20,8 @@ from pathlib import Path
 
 from mocapclean.errors import OutputError
 
-__all__ = ["atomic_output", "remove_live_temporaries", "remove_stale_temporaries", "transaction", "write_error"]
+__all__ = ["atomic_output", "remove_live_temporaries", "remove_stale_temporaries", "require_space", "transaction",
+           "write_error"]
 
 #: Marks the temporary files of this tool; the PID after it says which run owns the file.
 TEMP_MARK = ".mocapclean-"
@@ -38,6 +40,23 @@ def write_error(target: str | os.PathLike, error: OSError) -> OutputError:
     if error.errno in (errno.ENOSPC, errno.EDQUOT):
         return OutputError(f"{target}: no space left on the device; nothing was written")
     return OutputError(f"{target}: cannot be written: {error.strerror or error}")
+
+
+def require_space(target: str | os.PathLike, nbytes: int) -> None:
+    """Raise :class:`OutputError` when ``target``'s device has less than ``nbytes`` free.
+
+    For writers that cannot fail cleanly on a full disk (Alembic's aborts the process), with
+    ``nbytes`` an upper estimate of the file's size.
+    """
+    target = Path(target)
+    free = shutil.disk_usage(target.parent).free
+    if free < nbytes:
+        raise OutputError(f"{target}: no space left on the device (about {_mib(nbytes)} needed, {_mib(free)} free); "
+                          "nothing was written")
+
+
+def _mib(nbytes: int) -> str:
+    return f"{nbytes / 2**20:.2f} MiB"
 
 
 def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:

@@ -22,7 +22,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 from mocapclean import __version__
 from mocapclean.errors import InputError, MeshError, OutputError
 from mocapclean.io import checks
-from mocapclean.io.atomic import atomic_output
+from mocapclean.io.atomic import atomic_output, require_space
 from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as USD.
@@ -233,10 +233,10 @@ def write_cleaned(
     counts = {prim: _vertex_count(attr, source, prim) for prim, attr in attrs.items()}
     requests = checks.check_write_request(meshes, counts, path=str(source))
     source_abs = source.resolve()
+    n_points = sum((len(attrs[prim].GetTimeSamples()) if fill_from_source else t.size) * counts[prim]
+                   for prim, (t, _) in requests.items())
     with atomic_output(output) as tmp:
-        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
-        if layer is None:
-            raise OutputError(f"{output}: cannot create a USD layer")
+        layer = _new_layer(tmp, output, fmt, n_points)
         _copy_layer_metadata(stage, layer)
         if sublayer_source:
             layer.subLayerPaths.append(Path(os.path.relpath(source_abs, output.resolve().parent)).as_posix())
@@ -254,8 +254,7 @@ def write_cleaned(
         with Sdf.ChangeBlock():
             for prim, (times, points) in requests.items():
                 _author_mesh(layer, stage, attrs[prim], times, points, fill_from_source=fill_from_source)
-        if not layer.Save():
-            raise OutputError(f"{output}: saving the USD layer failed")
+        _save(layer, output)
         del layer
 
 
@@ -317,9 +316,7 @@ def write_animation(
         raise InputError(f"{output}: fps must be positive, got {fps}")
     mesh_path = Sdf.Path(prim)
     with atomic_output(output) as tmp:
-        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
-        if layer is None:
-            raise OutputError(f"{output}: cannot create a USD layer")
+        layer = _new_layer(tmp, output, fmt, points.shape[0] * points.shape[1])
         layer.timeCodesPerSecond = fps
         layer.framesPerSecond = fps
         layer.startTimeCode, layer.endTimeCode = float(times[0]), float(times[-1])
@@ -345,9 +342,34 @@ def write_animation(
                 value = Vt.Vec3fArray.FromNumpy(frame.astype(np.float32))
                 layer.SetTimeSample(points_spec.path, float(t), value)
                 layer.SetTimeSample(extent_spec.path, float(t), UsdGeom.PointBased.ComputeExtent(value))
-        if not layer.Save():
-            raise OutputError(f"{output}: saving the USD layer failed")
+        _save(layer, output)
         del layer
+
+
+def _new_layer(tmp: Path, output: Path, fmt: str, n_points: int) -> Sdf.Layer:
+    """A new layer at ``tmp`` in format ``fmt``, for about ``n_points`` point values over all samples.
+
+    Free space is checked first against an upper estimate of the file: point values and
+    velocities, as text (about 40 characters each) or crate (12 bytes each), and the rest.
+    """
+    require_space(tmp, 2 * (40 if fmt == "usda" else 12) * n_points + (1 << 16))
+    try:
+        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
+    except Tf.ErrorException as error:
+        raise OutputError(f"{output}: cannot create a USD layer ({_first_line(error)})") from None
+    if layer is None:
+        raise OutputError(f"{output}: cannot create a USD layer")
+    return layer
+
+
+def _save(layer: Sdf.Layer, output: Path) -> None:
+    """Save ``layer``, or raise a one-line OutputError."""
+    try:
+        saved = layer.Save()
+    except Tf.ErrorException as error:
+        raise OutputError(f"{output}: saving the USD layer failed ({_first_line(error)})") from None
+    if not saved:
+        raise OutputError(f"{output}: saving the USD layer failed")
 
 
 def _stage(file: Path) -> Usd.Stage:
