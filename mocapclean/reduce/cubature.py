@@ -135,7 +135,10 @@ def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: i
     weights = np.zeros(0)
     residual = b
     error = 1.0
-    while selected.size < max_elements:
+    # Every round adds at least one element or ends; a round that does not lower the error ends the
+    # fit too: its new elements got no weight, and (with scores at rounding level, as for large
+    # coordinates) they would be chosen again and dropped again forever.
+    for _ in range(max_elements):
         scores = normalized.T @ residual
         scores[~usable] = -np.inf
         scores[selected] = -np.inf
@@ -143,14 +146,20 @@ def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: i
         candidates = candidates[scores[candidates] > 0]
         if candidates.size == 0:
             break
-        selected = np.concatenate([selected, candidates])
+        trial = np.concatenate([selected, candidates])
         # NNLS on unit-norm columns, then back to element weights.
-        w, _ = nnls(normalized[:, selected], b, maxiter=50 * selected.size)
+        try:
+            w, _ = nnls(normalized[:, trial], b, maxiter=50 * trial.size)
+        except RuntimeError:
+            break
         keep = w > 0
-        selected, weights = selected[keep], w[keep] / column_norms[selected[keep]]
-        residual = b - A[:, selected] @ weights
-        error = float(np.linalg.norm(residual) / norm_b)
-        if error <= tolerance:
+        trial_weights = w[keep] / column_norms[trial[keep]]
+        trial_residual = b - A[:, trial[keep]] @ trial_weights
+        trial_error = float(np.linalg.norm(trial_residual) / norm_b)
+        if not trial_error < error:
+            break
+        selected, weights, residual, error = trial[keep], trial_weights, trial_residual, trial_error
+        if error <= tolerance or selected.size >= max_elements:
             break
     return selected, weights, error
 
