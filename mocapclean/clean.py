@@ -68,6 +68,9 @@ SUBSPACE_SAMPLES = 256
 #: Border discrepancy the discarded window margins must absorb (relative, linearised flow): keeps
 #: windowed results within far less than 1e-3 of the diagonal of the whole-sequence result.
 WINDOW_TOLERANCE = 1e-4
+#: Registered shapes within this fraction of the diagonal of the first one (or the float32 rounding
+#: of the coordinates) do not deform: the flow is skipped.
+STATIC_TOLERANCE = 1e-7
 
 
 @dataclass(frozen=True, eq=False)
@@ -516,6 +519,7 @@ def clean_frames(
     rotations, translations = np.empty((T, 3, 3)), np.empty((T, 3))
     sample_shapes = np.empty((sample.size, n, 3)) if solver == "reduced" and model is None else None
     low, high = np.full(3, np.inf), np.full(3, -np.inf)
+    deformation, magnitude, first_shape = 0.0, 0.0, None
     kept = None
     reference, masses = (None, None) if model is None else (model.reference, model.masses)
     for w in plan:
@@ -523,8 +527,14 @@ def clean_frames(
         clock = time.perf_counter()
         if reference is None:
             reference = frames[0]
+            # Checked before the masses, which coincident points make infinite.
+            if not np.ptp(reference, axis=0).any():
+                raise InputError(f"{prefix}the mesh has no extent (all points coincide) at its first frame")
             masses = vertex_masses(reference, topology.faces)
         split = rigid.split_rigid(frames, masses=masses, reference=reference)
+        first_shape = split.shapes[0] if first_shape is None else first_shape
+        deformation = max(deformation, float(np.abs(split.shapes - first_shape).max()))
+        magnitude = max(magnitude, float(np.abs(frames).max()))
         rotations[w.read_slice], translations[w.read_slice] = split.rotations, split.translations
         if sample_shapes is not None:
             inside = (sample >= w.read[0]) & (sample < w.read[1])
@@ -535,8 +545,6 @@ def clean_frames(
         timings["prepare_s"] += time.perf_counter() - clock
     clock = time.perf_counter()
     diagonal = float(np.linalg.norm(high - low))
-    if not diagonal > 0:
-        raise InputError(f"{prefix}the mesh has no extent (all points coincide)")
     if config.rigid == "smooth":
         smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=config.rigid_strength)
     else:
@@ -545,6 +553,12 @@ def clean_frames(
     held = restore >= 1.0
     held[[0, -1]] = restore_per_frame(times[[0, -1]], config) >= 1.0
     smooth_r[held], smooth_t[held] = rotations[held], translations[held]
+    if deformation <= max(STATIC_TOLERANCE * diagonal, 8 * np.finfo(np.float32).eps * magnitude):
+        # The shapes differ by rounding of the cache's float32 points only: there is no deformation
+        # to smooth (and no subspace to build); the rigid channel is still smoothed.
+        config, solver = dataclasses.replace(config, steps=0), "full"
+        if progress is not None:
+            progress.log(f"{prefix}the shapes do not deform beyond rounding: only the rigid motion is cleaned")
     if model is None:
         model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
     timings["prepare_s"] += time.perf_counter() - clock

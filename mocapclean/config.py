@@ -134,11 +134,13 @@ _CHOICES = {
 
 #: key -> (lower, lower inclusive, upper, upper inclusive, description of the allowed range)
 _RANGES = {
-    "steps": (0, True, math.inf, False, "steps >= 0"),
+    # Upper bounds keep a typo (steps = 10000000000000000000) from running for ever.
+    "steps": (0, True, 10_000, True, "0 <= steps <= 10000"),
     "tau": (0.0, False, 1.0, True, "0 < tau <= 1"),
     "restore": (0.0, True, 1.0, True, "0 <= restore <= 1"),
     "pin_restore": (0.0, True, 1.0, True, "0 <= pin_restore <= 1"),
-    "rigid_strength": (0.0, True, math.inf, False, "rigid_strength >= 0 (frames)"),
+    # The rigid smoothing's memory grows with T * rigid_strength; beyond 1000 frames it is a constant placement.
+    "rigid_strength": (0.0, True, 1000.0, True, "0 <= rigid_strength <= 1000 (frames)"),
     "window": (4, True, math.inf, False, "window >= 4"),
     # A discarded border frame on each side and at least one frame to cross-fade.
     "overlap": (3, True, math.inf, False, "overlap >= 3"),
@@ -148,7 +150,7 @@ _RANGES = {
     "subspace_max": (1, True, math.inf, False, "subspace_max >= 1"),
     "subspace_variance": (0.0, False, 1.0, True, "0 < subspace_variance <= 1"),
     "solver_tol": (0.0, False, math.inf, False, "solver_tol > 0"),
-    "solver_max_iter": (1, True, math.inf, False, "solver_max_iter >= 1"),
+    "solver_max_iter": (1, True, 10_000, True, "1 <= solver_max_iter <= 10000"),
     "qa_max_displacement": (0.0, False, math.inf, False, "qa_max_displacement > 0"),
     "qa_max_unconverged": (0, True, math.inf, False, "qa_max_unconverged >= 0"),
 }
@@ -174,10 +176,12 @@ def load_config(path) -> dict:
     """
     path = Path(path)
     try:
-        with open(path, "rb") as file:
-            data = tomllib.load(file)
+        # utf-8-sig: a byte order mark (as some Windows editors write) is not TOML, but harmless.
+        data = tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except OSError as error:
         raise ConfigError(f"config file '{path}': cannot be read: {error.strerror}") from None
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"config file '{path}': not UTF-8 text (byte {error.start}); TOML files are UTF-8") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"config file '{path}': not valid TOML: {error}") from None
     _check_keys(data, f"config file '{path}'")

@@ -329,5 +329,5 @@ def test_unusable_asset_is_refused_and_nothing_is_written(shot, tmp_path, case):
     result = CliRunner().invoke(cli, ["clean", str(path), "-o", str(output), "--asset", str(asset), "--quiet", *args])
     assert result.exit_code == 1, result.output
     (line,) = result.stderr.splitlines()
-    assert line.startswith(f"mocapclean: error: /World/mesh: {asset}: ") and message in line
+    assert line.startswith(f"mocapclean: error: {path}: /World/mesh: {asset}: ") and message in line
     assert not output.exists() and not output.with_suffix(".report.json").exists()

@@ -130,7 +130,7 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
     from mocapclean.cli.progress import Progress
     from mocapclean.clean import clean_frames
     from mocapclean.energy import MeshTopology
-    from mocapclean.errors import InputError, QualityWarning
+    from mocapclean.errors import InputError, MeshError, QualityWarning
     from mocapclean.io import atomic, checks
     from mocapclean.report import json as report_json
 
@@ -154,8 +154,18 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
             def read(start, stop, mesh=mesh, times=times):
                 return io.read_points(job.input, mesh.prim, times[start:stop], n_vertices=mesh.n_vertices)
 
-            results[mesh.prim] = (times, clean_frames(read, times, topology, config, solver=job.solver, asset=job.asset,
-                                                      out_dtype=np.float32, progress=progress, label=mesh.prim))
+            try:
+                results[mesh.prim] = (times, clean_frames(read, times, topology, config, solver=job.solver, asset=job.asset,
+                                                          out_dtype=np.float32, progress=progress, label=mesh.prim))
+            except InputError as error:
+                # Messages of the computation name the prim; the file is named here.
+                if str(error).startswith(str(job.input)):
+                    raise
+                raise type(error)(f"{job.input}: {error}") from None
+            except (ValueError, np.linalg.LinAlgError) as error:
+                # A degenerate mesh or motion that the checks above let through: still one line.
+                raise MeshError(f"{job.input}: {mesh.prim}: cannot be cleaned (degenerate mesh or motion): "
+                                f"{' '.join(str(error).split())}") from None
         with atomic.transaction():
             clock = time.perf_counter()
             io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},

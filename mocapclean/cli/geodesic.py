@@ -172,6 +172,8 @@ def run(config: GeodesicConfig):
         last, other, _ = load_pose(config.to_file, config.end, config.prim)
         same_mesh(polygons, other, len(first), len(last), str(config.to_file))
     elif config.end is not None and prim is not None:
+        if config.end == config.start:
+            raise InputError(f"{config.input}: --from and --to are both {config.start:g}: a geodesic joins two different poses")
         last, _, _ = load_pose(config.input, config.end, prim)
     else:
         raise InputError("the second pose: give --to FRAME (a cache) or --to-file FILE")

@@ -284,10 +284,10 @@ def _mesh_info(name: str, schema, fps: float) -> MeshInfo:
     counts_prop, indices_prop = schema.getFaceCountsProperty(), schema.getFaceIndicesProperty()
     counts = np.array(counts_prop.getValue(0), dtype=np.int32)
     indices = np.array(indices_prop.getValue(0), dtype=np.int32)
-    n_first = len(positions.getValue(0))
+    first = np.asarray(positions.getValue(0), dtype=np.float64)
     n_last = len(positions.getValue(len(times) - 1))
     return checks.mesh_info(
-        name, counts, indices, times, n_first=n_first, n_last=n_last,
+        name, counts, indices, times, first=first, n_last=n_last,
         topology_changed_at=_topology_change(counts_prop, indices_prop, counts, indices, times), topology_names="face counts/indices",
     )
 

@@ -159,22 +159,35 @@ def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) 
         problems.append(
             f"{np.unique(faces[dup]).size} faces repeat a vertex (first: face {faces[dup[0]]}, vertex {verts[dup[0]]})"
         )
+    if not problems and counts.max() == 3 and not _shares_an_edge(indices.reshape(-1, 3)):
+        problems.append("no two triangles share an edge: the bending energy needs at least one (a single triangle, "
+                        "or triangles joined at vertices only)")
     return problems
 
 
-def mesh_info(prim: str, counts: np.ndarray, indices: np.ndarray, times: np.ndarray, *, n_first: int, n_last: int,
+def _shares_an_edge(triangles: np.ndarray) -> bool:
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    return np.unique(edges, axis=0).shape[0] < edges.shape[0]
+
+
+def mesh_info(prim: str, counts: np.ndarray, indices: np.ndarray, times: np.ndarray, *, first: np.ndarray, n_last: int,
               topology_changed_at: float | None, topology_names: str) -> MeshInfo:
     """The :class:`~mocapclean.io.types.MeshInfo` of a mesh read by an adapter, with its problems.
 
-    ``n_first``/``n_last``: vertex counts of the first and last point samples; ``topology_changed_at``:
-    the first time whose topology differs from the first sample's (None if constant);
-    ``topology_names``: the format's names of the topology arrays, for the message.
+    ``first``: the points ``(n, 3)`` of the first sample; ``n_last``: the vertex count of the
+    last; ``topology_changed_at``: the first time whose topology differs from the first sample's
+    (None if constant); ``topology_names``: the format's names of the topology arrays, for the message.
     """
+    n_first = len(first)
     problems = []
+    if times.size < 3:
+        problems.append(f"only {times.size} time samples of points; cleaning needs at least 3")
     if n_last != n_first:
         problems.append(f"time {times[-1]:g}: the vertex count changes from {n_first} to {n_last}")
     if topology_changed_at is not None:
         problems.append(f"time {topology_changed_at:g}: the topology ({topology_names}) changes")
+    if n_first and np.isfinite(first).all() and not np.ptp(first, axis=0).any():
+        problems.append(f"time {times[0]:g}: all points coincide (the mesh has no extent)")
     problems += topology_problems(counts, indices, n_first)
     return MeshInfo(
         prim=prim,

@@ -395,7 +395,11 @@ def _open_stage(path: str, mtime_ns: int, size: int) -> Usd.Stage:
 def _first_line(error: Exception) -> str:
     # Tf reports "Error in 'function' at line N in file F : 'reason'", the root cause first;
     # keep that reason, on one line.
-    first = str(error.args[0]) if error.args else str(error)
+    try:
+        first = str(error.args[0]) if error.args else str(error)
+    except UnicodeDecodeError:
+        # Tf's message quotes the bad bytes of a corrupt text layer, which Python cannot decode.
+        return "bytes that are not text in a .usda layer"
     match = re.search(r" : '(.*)'\s*$", first, flags=re.DOTALL)
     return " ".join((match.group(1) if match else first).split())[:300]
 
@@ -426,10 +430,10 @@ def _mesh_info(mesh: UsdGeom.Mesh, times: np.ndarray) -> MeshInfo:
     counts_attr, indices_attr = mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
     counts = np.asarray(counts_attr.Get(times[0]) or [], dtype=np.int32)
     indices = np.asarray(indices_attr.Get(times[0]) or [], dtype=np.int32)
-    n_first = len(points.Get(times[0]))
+    first = np.asarray(points.Get(times[0]), dtype=np.float64).reshape(-1, 3)
     n_last = len(points.Get(times[-1]))
     return checks.mesh_info(
-        prim, counts, indices, times, n_first=n_first, n_last=n_last,
+        prim, counts, indices, times, first=first, n_last=n_last,
         topology_changed_at=_topology_change(counts_attr, indices_attr, counts, indices), topology_names="faceVertexCounts/Indices",
     )
 

@@ -117,8 +117,12 @@ def reduced_force_columns(rest: np.ndarray, deformed: np.ndarray, elements: Elem
 def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: int):
     k = A.shape[1]
     b = A.sum(axis=1)
-    if k == 0 or not np.any(b):
+    if k == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0), 0.0
+    if not np.any(b):
+        # No training force (the hinges of flat shapes): any weights fit; one element keeps the kind
+        # in the reduced energy, which the reduced solver needs non-empty.
+        return np.zeros(1, dtype=np.int64), np.array([float(k)]), 0.0 if not np.any(A[:, 0]) else 1.0
     force_norms = np.linalg.norm(A, axis=0)
     # Columns at rounding level (flat hinges of flat training shapes: their forces are noise) must
     # not be chosen: normalized, they look like any other, and their weights come out near 1e16.
@@ -161,6 +165,11 @@ def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: i
         selected, weights, residual, error = trial[keep], trial_weights, trial_residual, trial_error
         if error <= tolerance or selected.size >= max_elements:
             break
+    if selected.size == 0:
+        # Not one element helped (or NNLS gave up): the strongest one, at the weight of all (the
+        # cubature of a constant), keeps the kind in the energy.
+        selected, weights = np.array([int(np.argmax(force_norms))]), np.array([float(k)])
+        error = float(np.linalg.norm(b - A[:, selected] @ weights) / norm_b)
     return selected, weights, error
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import zipfile
 import os
 from dataclasses import dataclass, field
 
@@ -227,10 +228,15 @@ class ReducedModel:
         InputError
             An unreadable file, an unknown format, or a topology that does not match the cache's.
         """
+        from mocapclean.io.checks import require_input_file
+
+        require_input_file(path)
+        if not zipfile.is_zipfile(path):
+            raise InputError(f"{path}: not a readable mocapclean asset file (not a .npz archive written by mocapclean prepare)")
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {name: data[name] for name in data.files}
-        except (OSError, ValueError) as error:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
             raise InputError(f"{path}: not a readable mocapclean asset file ({error})") from None
         if "meta" not in arrays:
             raise InputError(f"{path}: not a mocapclean asset file (no metadata)")
