@@ -204,7 +204,8 @@ def restore_per_frame(times: np.ndarray, config: CleanConfig) -> np.ndarray:
     Parameters
     ----------
     times : (T,) float64
-        Time codes; a frame is pinned when its time code equals one of ``config.pin_frames``.
+        Time codes; a frame is pinned when its time code is a frame number in one of the ranges
+        ``config.pin_frames`` (looked up per frame, so a range far longer than the capture costs nothing).
     config : CleanConfig
 
     Returns
@@ -214,7 +215,12 @@ def restore_per_frame(times: np.ndarray, config: CleanConfig) -> np.ndarray:
     times = np.asarray(times, dtype=np.float64)
     if times.ndim != 1:
         raise ValueError(f"times must be 1-d, got shape {times.shape}")
-    pinned = np.isin(times, np.asarray(config.pin_frames, dtype=np.float64))
+    ranges = np.asarray(config.pin_frames, dtype=np.float64).reshape(-1, 2)
+    if len(ranges) == 0:
+        return np.full(times.shape, config.restore)
+    # The ranges are sorted and disjoint: only the last one starting at or before a frame can hold it.
+    k = np.searchsorted(ranges[:, 0], times, side="right") - 1
+    pinned = (k >= 0) & (times == np.round(times)) & (times <= ranges[np.maximum(k, 0), 1])
     return np.where(pinned, config.pin_restore, config.restore)
 
 

@@ -36,8 +36,9 @@ class CleanConfig:
     restore : float
         Restoring force rho in [0, 1] pulling every frame toward its input (0 = free flow,
         1 = no change).
-    pin_frames : tuple of int
-        Frame numbers (keyframes) whose restoring force is ``pin_restore`` instead.
+    pin_frames : tuple of (int, int)
+        Inclusive ranges ``(first, last)`` of frame numbers (keyframes) whose restoring force is
+        ``pin_restore`` instead; sorted and merged, never expanded (``0-10000000`` is one range).
     pin_restore : float
         Restoring force of pinned frames in [0, 1] (1 = kept exactly).
     averaging : {'asymmetric', 'symmetric'}
@@ -84,7 +85,7 @@ class CleanConfig:
     steps: int = 8
     tau: float = 0.5
     restore: float = 0.05
-    pin_frames: tuple[int, ...] = ()
+    pin_frames: tuple[tuple[int, int], ...] = ()
     pin_restore: float = 1.0
     averaging: str = "asymmetric"
     weights: str = "length"
@@ -114,7 +115,7 @@ class CleanConfig:
     def to_dict(self) -> dict:
         """The parameters as JSON-ready plain types (lists for tuples), for reports and provenance."""
         return {
-            name: list(value) if isinstance(value, tuple) else value
+            name: [list(item) if isinstance(item, tuple) else item for item in value] if isinstance(value, tuple) else value
             for name, value in dataclasses.asdict(self).items()
         }
 
@@ -270,8 +271,8 @@ def parse_pin_frames(text):
 
     Returns
     -------
-    tuple of int
-        Sorted, without duplicates.
+    tuple of (int, int)
+        Inclusive ranges, sorted and merged (overlapping or adjacent ones become one).
     """
     return _check_pin_frames(str(text), "")
 
@@ -279,7 +280,7 @@ def parse_pin_frames(text):
 def _parse_pin_frames(text, where):
     if not text.strip():
         return ()
-    frames = set()
+    ranges = []
     for item in text.split(","):
         match = _PIN_ITEM.match(item)
         if match is None:
@@ -290,8 +291,19 @@ def _parse_pin_frames(text, where):
         last = int(match.group(2)) if match.group(2) is not None else first
         if last < first:
             raise ConfigError(f"pin_frames '{text}'{where}: range '{item.strip()}' ends before it starts")
-        frames.update(range(first, last + 1))
-    return tuple(sorted(frames))
+        ranges.append((first, last))
+    return _merged(ranges)
+
+
+def _merged(ranges):
+    """Inclusive integer ranges sorted, with overlapping and adjacent ones joined."""
+    merged = []
+    for first, last in sorted(ranges):
+        if merged and first <= merged[-1][1] + 1:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], last))
+        else:
+            merged.append((first, last))
+    return tuple(merged)
 
 
 def _check_keys(values, source):
@@ -349,11 +361,13 @@ def _check_frames(value, where):
 def _check_pin_frames(value, where):
     if isinstance(value, str):
         return _parse_pin_frames(value, where)
-    if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+    # Frame numbers, or [first, last] ranges (as to_dict writes them).
+    ranges = [tuple(v) if isinstance(v, (list, tuple)) else (v, v) for v in value] if isinstance(value, (list, tuple)) else None
+    if ranges is None or any(len(r) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in r) for r in ranges):
         raise ConfigError(f"pin_frames = {value!r}{where} must be a list of frame numbers or a string like \"1,5,10-20\"")
-    if any(v < 0 for v in value):
-        raise ConfigError(f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0")
-    return tuple(sorted(set(value)))
+    if any(first < 0 or last < first for first, last in ranges):
+        raise ConfigError(f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0 (ranges first <= last)")
+    return _merged(ranges)
 
 
 def _check_together(values, origin=None):

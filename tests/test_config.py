@@ -142,7 +142,7 @@ def test_direct_construction_validates_and_normalises():
     with pytest.raises(ConfigError, match="allowed 3 <= overlap < window"):
         CleanConfig(window=10, overlap=10)
     config = CleanConfig(pin_frames=[5, 1, 5], frames=[1, 10])
-    assert config.pin_frames == (1, 5) and config.frames == (1.0, 10.0)
+    assert config.pin_frames == ((1, 1), (5, 5)) and config.frames == (1.0, 10.0)
     with pytest.raises(AttributeError):
         config.tau = 0.5
 
@@ -172,7 +172,8 @@ def test_frames_option_string_from_the_command_line():
 
 @pytest.mark.parametrize(
     "text,expected",
-    [("1,5,10-12", (1, 5, 10, 11, 12)), (" 7 , 3-3 ,7", (3, 7)), ("", ()), ("4 - 6", (4, 5, 6))],
+    [("1,5,10-12", ((1, 1), (5, 5), (10, 12))), (" 7 , 3-3 ,7", ((3, 3), (7, 7))), ("", ()), ("4 - 6", ((4, 6),)),
+     ("1-3,4,2-2,9-10000000", ((1, 4), (9, 10000000)))],
 )
 def test_parse_pin_frames(text, expected):
     assert parse_pin_frames(text) == expected
@@ -191,7 +192,7 @@ def test_pin_frames_from_a_file_string_names_the_file(tmp_path):
     path = _write(tmp_path, 'pin_frames = "1,x"\n')
     with pytest.raises(ConfigError, match=r"pin_frames '1,x' \(from config file '.*shot\.toml'\)"):
         resolve_config(CleanConfig(), load_config(path), {}, config_path=path)
-    assert resolve_config(CleanConfig(), {"pin_frames": "2-4"}, {}).pin_frames == (2, 3, 4)
+    assert resolve_config(CleanConfig(), {"pin_frames": "2-4"}, {}).pin_frames == ((2, 4),)
 
 
 @pytest.mark.parametrize("name", ["mocap_denoise", "transition_smoothing", "strong_fairing"])

@@ -1,0 +1,37 @@
+"""Pinned frame ranges stay ranges: a range far longer than the capture costs nothing and pins what it covers."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from conftest import grid_mesh, make_usd_cache, wave_motion
+
+EXE = str(Path(sys.executable).with_name("mocapclean"))
+
+
+def test_a_huge_pin_range_is_clipped_to_the_capture(tmp_path):
+    from pxr import Sdf
+
+    rest, faces = grid_mesh(4, 3)
+    points = wave_motion(rest, 20, seed=9)
+    path = make_usd_cache(tmp_path, points, faces)
+    output = tmp_path / "out.usda"
+    clock = time.perf_counter()
+    run = subprocess.run([EXE, "clean", str(path), "-o", str(output), "--pin-frames", "5-10000000", "--solver", "full",
+                          "--steps", "3", "--restore", "0.3", "--quiet"], capture_output=True, text=True, timeout=120)
+    assert run.returncode in (0, 3), run.stderr
+    # The issue's run took 105 s and wrote a 358 MB report; a plain run of this size takes a few seconds.
+    assert time.perf_counter() - clock < 60
+    report = output.with_suffix(".report.json")
+    assert report.stat().st_size < 200_000
+    assert json.loads(report.read_text())["parameters"]["pin_frames"] == [[5, 10000000]]
+    layer = Sdf.Layer.FindOrOpen(str(output))
+    cleaned = np.array([layer.QueryTimeSample("/World/mesh.points", float(t)) for t in range(1, 21)])
+    # Frames 5..20 are pinned with pin_restore 1: kept as they were; frames 2..4 move.
+    np.testing.assert_allclose(cleaned[4:], points[4:], atol=1e-5)
+    assert np.abs(cleaned[1:4] - points[1:4]).max() > 1e-4
