@@ -75,7 +75,9 @@ def test_windowed_and_parallel_equal_whole():
     assert windowed.n_windows == 4
     tolerance = 1e-3 * whole.bbox_diagonal
     assert np.abs(windowed.points - whole.points).max() < tolerance
-    np.testing.assert_array_equal(parallel.points, windowed.points)
+    # Worker processes compute each window as the serial run does, but their BLAS may sum in
+    # another order: equal to far below the solver's tolerance.
+    np.testing.assert_allclose(parallel.points, windowed.points, rtol=0, atol=CONFIG["solver_tol"] * whole.bbox_diagonal)
     # No extra jitter at the window border.
     assert jitter(windowed.points, whole.bbox_diagonal) <= jitter(whole.points, whole.bbox_diagonal) * 1.01
 

@@ -168,5 +168,6 @@ def test_evaluation_does_not_depend_on_its_groups(curves, monkeypatch):
         monkeypatch.setattr(reduced, "_EVALUATION_CHUNK", 1)  # one curve per group
         grouped = fast.evaluate(q, symmetric)
         monkeypatch.undo()
+        # Groups of another size may be summed by BLAS in another order: equal to double rounding.
         for a, b in zip(whole, grouped):
-            assert np.array_equal(a, b)
+            assert np.allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(a).max())
