@@ -442,7 +442,8 @@ def _worker_flow(task: _WindowTask):
 
 
 def _plan(n_frames: int, config: CleanConfig):
-    radius = windows.influence_radius(steps=config.steps, tau=config.tau, restore=config.restore, tol=WINDOW_TOLERANCE)
+    # A discarded border frame on each side at least, so windows overlap by 3 frames or more.
+    radius = max(1, windows.influence_radius(steps=config.steps, tau=config.tau, restore=config.restore, tol=WINDOW_TOLERANCE))
     if n_frames > config.window and config.overlap <= 2 * radius:
         raise InputError(
             f"overlap = {config.overlap} frames is too short for steps = {config.steps}, tau = {config.tau:g}, "

@@ -52,7 +52,8 @@ class CleanConfig:
         Standard deviation in frames (>= 0) of the Gaussian that smooths the rigid trajectory.
     window, overlap : int
         Frames per processing window (>= 4) and frames shared by consecutive windows
-        (3 <= overlap < window); see :mod:`mocapclean.flow.windows`.
+        (0 <= overlap < window; a capture longer than a window needs an overlap above twice the
+        flow's reach, at least 3); see :mod:`mocapclean.flow.windows`.
     jobs : int
         Worker processes for windows (>= 1).
     ghost_vertices : int
@@ -143,8 +144,8 @@ _RANGES = {
     # The rigid smoothing's memory grows with T * rigid_strength; beyond 1000 frames it is a constant placement.
     "rigid_strength": (0.0, True, 1000.0, True, "0 <= rigid_strength <= 1000 (frames)"),
     "window": (4, True, math.inf, False, "window >= 4"),
-    # A discarded border frame on each side and at least one frame to cross-fade.
-    "overlap": (3, True, math.inf, False, "overlap >= 3"),
+    # Any overlap when one window covers the capture; more windows need more (mocapclean.clean._plan).
+    "overlap": (0, True, math.inf, False, "overlap >= 0"),
     "jobs": (1, True, math.inf, False, "jobs >= 1"),
     "ghost_vertices": (4, True, math.inf, False, "ghost_vertices >= 4"),
     "subspace_min": (1, True, math.inf, False, "subspace_min >= 1"),
@@ -377,7 +378,7 @@ def _check_together(values, origin=None):
         return f"{key} = {values[key]!r}" + (f" (from {origin[key]})" if origin else "")
 
     if values["overlap"] >= values["window"]:
-        raise ConfigError(f"{name('overlap')} is out of range for {name('window')}: allowed 3 <= overlap < window")
+        raise ConfigError(f"{name('overlap')} is out of range for {name('window')}: allowed 0 <= overlap < window")
     if values["subspace_min"] > values["subspace_max"]:
         raise ConfigError(
             f"{name('subspace_min')} is out of range for {name('subspace_max')}: allowed subspace_min <= subspace_max"

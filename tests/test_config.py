@@ -80,7 +80,7 @@ def test_config_errors_are_input_errors():
         ("pin_restore", 2.0, "0 <= pin_restore <= 1"),
         ("rigid_strength", -1.0, "0 <= rigid_strength <= 1000"),
         ("window", 3, "window >= 4"),
-        ("overlap", 2, "overlap >= 3"),
+        ("overlap", -1, "overlap >= 0"),
         ("jobs", 0, "jobs >= 1"),
         ("ghost_vertices", 3, "ghost_vertices >= 4"),
         ("subspace_min", 0, "subspace_min >= 1"),
@@ -139,7 +139,7 @@ def test_subspace_bounds_must_be_ordered():
 def test_direct_construction_validates_and_normalises():
     with pytest.raises(ConfigError, match="tau = 0 is out of range"):
         CleanConfig(tau=0)
-    with pytest.raises(ConfigError, match="allowed 3 <= overlap < window"):
+    with pytest.raises(ConfigError, match="allowed 0 <= overlap < window"):
         CleanConfig(window=10, overlap=10)
     config = CleanConfig(pin_frames=[5, 1, 5], frames=[1, 10])
     assert config.pin_frames == ((1, 1), (5, 5)) and config.frames == (1.0, 10.0)

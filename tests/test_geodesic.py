@@ -161,6 +161,19 @@ def test_jacobian_of_the_asymmetric_residual_matches_finite_differences(block, b
                 assert np.linalg.norm(exact - numeric) < 1e-4 * np.linalg.norm(numeric), (i, j)
 
 
+def test_cubature_of_several_geodesics_jitters_each_alike(block):
+    from mocapclean.geodesic.cubature import geodesic_cubature
+
+    poses, topology, _ = block
+    basis = geodesic_subspace(poses, topology, size=14)
+    kwargs = dict(spacings=np.array([0.5, 0.25]), samples=8)
+    # Every geodesic's training pairs take the same relative jitter: the second one used to get the
+    # first one's jitter vectors as its size (a bezier --energy cubature level failed).
+    pair = geodesic_cubature(poses[[0, 1]], poses[[1, 0]], basis, topology, **kwargs)
+    for weights in (pair.edge_weights, pair.face_weights, pair.hinge_weights):
+        assert weights.size > 0 and np.all(weights > 0)
+
+
 def test_cubature_energy_gives_the_same_geodesic(block, block_geodesics):
     poses, topology, F = block
     basis = geodesic_subspace(poses, topology, size=14)

@@ -93,8 +93,8 @@ def geodesic_cubature(
         q = (path - reference).reshape(len(path), -1) @ U
         chord = np.linalg.norm((last - first).reshape(-1) @ U)
         shift = _directions(rng, h.size, d) * (offset * chord * rng.uniform(0.0, 1.0, h.size))[:, None]
-        jitter = _directions(rng, h.size, d) * (jitter * chord * h)[:, None]
-        q_deformed, q_rest = q[: h.size] + shift + jitter, q[h.size :] + shift
+        wobble = _directions(rng, h.size, d) * (jitter * chord * h)[:, None]
+        q_deformed, q_rest = q[: h.size] + shift + wobble, q[h.size :] + shift
         deformed.append(q_deformed)
         rests.append(q_rest)
     decode = lambda q: reference + (q @ U.T).reshape(len(q), n, 3)  # noqa: E731 - reduced to full coordinates

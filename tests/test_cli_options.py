@@ -1,4 +1,4 @@
-"""Pinned frame ranges stay ranges: a range far longer than the capture costs nothing and pins what it covers."""
+"""Options bounded by the capture: pinned frame ranges stay ranges, and the window overlap matters only between windows."""
 
 from __future__ import annotations
 
@@ -35,3 +35,18 @@ def test_a_huge_pin_range_is_clipped_to_the_capture(tmp_path):
     # Frames 5..20 are pinned with pin_restore 1: kept as they were; frames 2..4 move.
     np.testing.assert_allclose(cleaned[4:], points[4:], atol=1e-5)
     assert np.abs(cleaned[1:4] - points[1:4]).max() > 1e-4
+
+
+def test_the_overlap_matters_only_when_there_are_several_windows(tmp_path):
+    rest, faces = grid_mesh(4, 3)
+    path = make_usd_cache(tmp_path, wave_motion(rest, 12, seed=3), faces)
+    fast = ["--solver", "full", "--steps", "2", "--restore", "0.5", "--quiet"]
+    one = subprocess.run([EXE, "clean", str(path), "-o", str(tmp_path / "one.usda"), "--window", "1000", "--overlap", "0", *fast],
+                         capture_output=True, text=True, timeout=120)
+    assert one.returncode in (0, 3), one.stderr
+    assert json.loads((tmp_path / "one.report.json").read_text())["meshes"][0]["summary"]["parameters"]["n_windows"] == 1
+    several = subprocess.run([EXE, "clean", str(path), "-o", str(tmp_path / "two.usda"), "--window", "6", "--overlap", "0", *fast],
+                             capture_output=True, text=True, timeout=120)
+    lines = several.stderr.strip().splitlines()
+    assert several.returncode == 1 and len(lines) == 1 and "overlap = 0 frames is too short" in lines[0], several.stderr
+    assert not (tmp_path / "two.usda").exists()
