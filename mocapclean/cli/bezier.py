@@ -38,7 +38,8 @@ class BezierConfig:
     ghost_vertices : int
     layer : bool
         Write a layer over the source frames first..last control instead of a new animation.
-    fps : float
+    fps : float or None
+        Of a new animation; None for the cache's.
     """
 
     input: Path
@@ -52,7 +53,7 @@ class BezierConfig:
     energy: str = "auto"
     ghost_vertices: int = 1250
     layer: bool = False
-    fps: float = 24.0
+    fps: float | None = None
 
 
 def _frames(ctx, param, value: str) -> tuple:
@@ -79,7 +80,7 @@ def _frames(ctx, param, value: str) -> tuple:
 @energy_option
 @ghost_option
 @click.option("--layer", is_flag=True, help="Write a layer over the source's frames first..last control instead of a new animation.")
-@click.option("--fps", type=float, default=24.0, show_default=True)
+@click.option("--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's).")
 def command(input, controls, shapes, auxiliary_shapes, output, prim, averaging, basis_size, energy, ghost_vertices, layer,
             fps) -> None:
     """Compute the Bezier curve in shape space of the control poses of INPUT and write it.
@@ -122,7 +123,7 @@ def run(config: BezierConfig):
 
     # The averagings leave each shape's rigid placement free: least kinetic energy, what the controls share weighing most.
     points = placed_curve(result.points, vertex_masses(controls[0], topology.faces), controls)
-    write(config.output, points, polygons, provenance=provenance, fps=config.fps,
+    write(config.output, points, polygons, provenance=provenance, fps=config.fps, source=(config.input, prim),
           layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None)
     click.echo(f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "
                f"{result.geodesics} geodesics, reduced dimension {result.dim}")

@@ -83,6 +83,8 @@ class CleanCommand:
 @click.option("--window", type=int, default=None, metavar="W", help="Frames per processing window (bounds memory).")
 @click.option("--overlap", type=int, default=None, metavar="O", help="Frames shared by consecutive windows.")
 @click.option("--rigid", type=click.Choice(["keep", "smooth"]), default=None, help="Keep or smooth the rigid (whole-body) motion.")
+@click.option("--ghost-vertices", "ghost_vertices", type=int, default=None, metavar="N",
+              help="Vertices of the coarse mesh the reduced solver evaluates the energy on.")
 @click.option("--solver", type=click.Choice(["reduced", "full"]), default="reduced", show_default=True,
               help="Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).")
 @click.option("--asset", "asset", type=FILE, default=None,
@@ -94,14 +96,14 @@ class CleanCommand:
 @click.option("--jobs", type=int, default=None, metavar="N", help="Worker processes for windows.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def command(input_path: Path, output: Path, prims, config_path, frames, steps, tau, restore, pin_frames, window, overlap,
-            rigid, solver, asset, report_path, sublayer_source, jobs, quiet) -> None:
+            rigid, ghost_vertices, solver, asset, report_path, sublayer_source, jobs, quiet) -> None:
     """Clean the motion of the animated meshes of INPUT and write the cleaned layer to OUTPUT.
 
     Exit codes: 0 success, 1 bad input or failure (nothing written), 2 usage error,
     3 written but some frames did not converge or exceeded the QA thresholds.
     """
     options = dict(steps=steps, tau=tau, restore=restore, pin_frames=pin_frames, window=window, overlap=overlap,
-                   jobs=jobs, rigid=rigid, frames=frames, sublayer_source=sublayer_source)
+                   jobs=jobs, rigid=rigid, ghost_vertices=ghost_vertices, frames=frames, sublayer_source=sublayer_source)
     toml = load_config(config_path) if config_path is not None else None
     config = resolve_config(CleanConfig(), toml, options, config_path=config_path)
     run(CleanCommand(input=input_path, output=output, config=config, prims=tuple(prims), report=report_path,

@@ -54,8 +54,8 @@ class GeodesicConfig:
         Wanted vertices of the ghost mesh.
     layer : bool
         Write a layer over the source frame range instead of a new animation.
-    fps : float
-        Of a new animation.
+    fps : float or None
+        Of a new animation; None for the cache's (24 for mesh files).
     """
 
     input: Path
@@ -73,7 +73,7 @@ class GeodesicConfig:
     energy: str = "auto"
     ghost_vertices: int = 1250
     layer: bool = False
-    fps: float = 24.0
+    fps: float | None = None
 
 
 def load_pose(path: Path, frame: float | None, prim: str | None):
@@ -145,7 +145,7 @@ ghost_option = click.option("--ghost-vertices", type=click.IntRange(min=4), defa
 @energy_option
 @ghost_option
 @click.option("--layer", is_flag=True, help="Write a layer over the source's frames --from..--to instead of a new animation.")
-@click.option("--fps", type=float, default=24.0, show_default=True, help="Frame rate of a new animation.")
+@click.option("--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's; 24 for mesh files).")
 def command(input, start, end, to_file, shapes, output, prim, averaging, basis_size, insert, full_order, method, energy,
             ghost_vertices, layer, fps) -> None:
     """Compute the discrete geodesic with SHAPES shapes from one pose of INPUT to another and write it.
@@ -199,6 +199,7 @@ def run(config: GeodesicConfig):
     # The averagings leave each in-between's rigid placement free: what the poses share stays put.
     points = placed_inbetweens(result.points[0], vertex_masses(first, topology.faces))
     write(config.output, points, polygons, provenance=provenance, fps=config.fps,
+          source=(config.input, prim) if prim is not None else None,
           layer=(config.input, prim, config.start, config.end) if config.layer else None)
     click.echo(f"{config.output}: geodesic of {config.shapes} shapes, energy (4) {result.energy[0]:.6g}, "
                f"length {result.length[0]:.6g}, {sum(result.steps)} {'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}")
@@ -218,14 +219,23 @@ def check_output(output: Path, layer_source: Path | None) -> None:
         raise OutputError(f"{output}: a curve of shapes is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
 
 
-def write(output: Path, points, polygons, *, provenance: dict, fps: float, layer=None) -> None:
-    """Write a curve as a new animated mesh, or (``layer = (source, prim, start, end)``) over a cache's frames."""
+def write(output: Path, points, polygons, *, provenance: dict, fps: float | None, source=None, layer=None) -> None:
+    """Write a curve as a new animated mesh, or (``layer = (source, prim, start, end)``) over a cache's frames.
+
+    ``source``: the ``(cache, prim)`` of the poses, or None (mesh files). A new animation from a USD
+    cache keeps the prim's path, units and primvars; ``fps`` None takes the cache's rate.
+    """
     import numpy as np
 
     if layer is None:
-        from mocapclean.io.usd import write_animation
+        from mocapclean import io
+        from mocapclean.io.usd import EXTENSIONS, write_animation
 
-        write_animation(output, points, polygons[0], polygons[1], fps=fps, provenance=provenance)
+        usd_source = source if source is not None and Path(source[0]).suffix.lower() in EXTENSIONS else None
+        if source is not None and usd_source is None:
+            fps = io.read_info(source[0]).frames_per_second if fps is None else fps
+        write_animation(output, points, polygons[0], polygons[1], fps=fps, provenance=provenance, source=usd_source,
+                        **({} if source is None else {"prim": source[1]}))
         return
     from mocapclean import io
 

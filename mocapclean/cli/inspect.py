@@ -92,14 +92,14 @@ def run(config: InspectConfig) -> dict:
         info = dataclasses.replace(info, meshes=tuple(info.mesh(prim) for prim in config.prims))
     if config.verify:
         info = dataclasses.replace(info, meshes=tuple(_verified(config.path, mesh) for mesh in info.meshes))
-    document = _document(info)
+    document = _document(info, config.verify)
     if config.output is not None:
         with io.atomic_output(config.output) as tmp:
             tmp.write_text(json.dumps(document, indent=2) + "\n")
     elif config.as_json:
         click.echo(json.dumps(document, indent=2))
     else:
-        click.echo(_listing(info))
+        click.echo(_listing(info, config.verify))
     info.cleanable_meshes()
     return document
 
@@ -126,7 +126,7 @@ def _verdict(mesh) -> str:
     return "cleanable"
 
 
-def _document(info) -> dict:
+def _document(info, verified: bool) -> dict:
     return {
         "mocapclean_version": __version__,
         "path": info.path,
@@ -139,6 +139,8 @@ def _document(info) -> dict:
         "up_axis": info.up_axis,
         "meters_per_unit": info.meters_per_unit,
         "cleanable": any(mesh.cleanable for mesh in info.meshes),
+        # Whether every point sample was read (vertex counts and NaN/inf checked), or only the first and last.
+        "verified": verified,
         "meshes": [
             {
                 "prim": mesh.prim,
@@ -160,10 +162,12 @@ def _document(info) -> dict:
     }
 
 
-def _listing(info) -> str:
+def _listing(info, verified: bool) -> str:
+    units = (f", up {info.up_axis}, {info.meters_per_unit:g} m/unit" if info.up_axis is not None
+             else ", up axis and units not stored")
     lines = [
         f"{info.path}  ({info.format}, {info.frames_per_second:g} fps, {info.time_codes_per_second:g} time codes/s, "
-        f"time codes {info.start_time:g}..{info.end_time:g}, up {info.up_axis}, {info.meters_per_unit:g} m/unit)",
+        f"time codes {info.start_time:g}..{info.end_time:g}{units})",
         f"  sha256 {info.fingerprint}",
     ]
     for mesh in info.meshes:
@@ -177,6 +181,8 @@ def _listing(info) -> str:
             f"topology {'constant' if mesh.constant_topology else 'changes'}",
             f"  {_verdict(mesh)}",
         ]
+        if verified and mesh.cleanable:
+            lines.append(f"  verified: all {mesh.times.size} samples read, {mesh.n_vertices} vertices each, no NaN or infinite point")
     if not info.meshes:
         lines += ["", "no animated mesh"]
     if info.skipped:

@@ -96,8 +96,8 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
         frames_per_second=fps,
         start_time=float(start),
         end_time=float(end),
-        up_axis="Y",
-        meters_per_unit=1.0,
+        up_axis=None,
+        meters_per_unit=None,
         meshes=tuple(meshes),
         skipped=tuple(skipped),
     )

@@ -80,10 +80,10 @@ class CacheInfo:
     start_time, end_time : float
         Time code range of the cache (stage start/end time codes, or the Alembic archive's
         sample range).
-    up_axis : str
-        ``'Y'`` or ``'Z'`` (Alembic has no up axis metadata: ``'Y'``).
-    meters_per_unit : float
-        Linear unit (Alembic: 1.0 unless the archive says otherwise, which it cannot).
+    up_axis : str or None
+        ``'Y'`` or ``'Z'``; None for Alembic, which stores no up axis.
+    meters_per_unit : float or None
+        Linear unit; None for Alembic, which stores no unit.
     meshes : tuple of MeshInfo
         The animated meshes (points with more than one time sample), in file order.
     skipped : tuple of str
@@ -98,8 +98,8 @@ class CacheInfo:
     frames_per_second: float
     start_time: float
     end_time: float
-    up_axis: str
-    meters_per_unit: float
+    up_axis: str | None
+    meters_per_unit: float | None
     meshes: tuple[MeshInfo, ...]
     skipped: tuple[str, ...] = ()
 

@@ -268,8 +268,14 @@ def write_animation(
     times: np.ndarray | None = None,
     provenance: dict,
     prim: str = "/World/mesh",
+    source: tuple[str | os.PathLike, str] | None = None,
 ) -> None:
     """Write a new stage holding one animated mesh (a computed curve of shapes), atomically.
+
+    With ``source``, a ``(USD file, prim)`` the shapes come from, the mesh keeps that prim's path,
+    the stage's ``upAxis`` and ``metersPerUnit``, and the prim's primvars that do not follow the
+    points (all but normals and time-varying ones: UVs, colours, ids); ``fps`` None takes the
+    source's time codes per second.
 
     Parameters
     ----------
@@ -279,14 +285,16 @@ def write_animation(
         One sample per time; written as ``point3f`` with an ``extent`` per sample.
     face_vertex_counts, face_vertex_indices : int arrays
         The mesh's polygons (constant).
-    fps : float
-        Frames (and time codes) per second.
+    fps : float or None
+        Frames (and time codes) per second; None for the source's (24 without a source).
     times : (T,) float array, optional
         Time codes of the samples (strictly ascending); default ``1, 2, ..., T``.
     provenance : dict
         Parameters of the run, stored with the tool version in ``customLayerData["mocapclean"]``.
     prim : str
-        Path of the mesh; its root prim becomes the default prim.
+        Path of the mesh (without ``source``); its root prim becomes the default prim.
+    source : (path-like, str), optional
+        The USD file and mesh prim the shapes were computed from (same topology).
 
     Raises
     ------
@@ -312,6 +320,14 @@ def write_animation(
     times = np.arange(1.0, len(points) + 1.0) if times is None else np.asarray(times, dtype=np.float64)
     if times.shape != (len(points),) or np.any(np.diff(times) <= 0) or not np.isfinite(times).all():
         raise InputError(f"{output}: {len(points)} strictly ascending finite times needed, got {times.shape}")
+    source_prim = None
+    if source is not None:
+        file = checks.require_input_file(source[0])
+        stage = _stage(file)
+        source_prim = UsdGeom.Mesh(_points_attr(stage, file, source[1]).GetPrim())
+        prim = source[1]
+        fps = float(stage.GetTimeCodesPerSecond()) if fps is None else fps
+    fps = 24.0 if fps is None else fps
     if not fps > 0:
         raise InputError(f"{output}: fps must be positive, got {fps}")
     mesh_path = Sdf.Path(prim)
@@ -320,7 +336,9 @@ def write_animation(
         layer.timeCodesPerSecond = fps
         layer.framesPerSecond = fps
         layer.startTimeCode, layer.endTimeCode = float(times[0]), float(times[-1])
-        layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y)
+        layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y if source is None else UsdGeom.GetStageUpAxis(stage))
+        if source is not None:
+            layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
         layer.defaultPrim = mesh_path.GetPrefixes()[0].name
         layer.customLayerData = {"mocapclean": {"version": __version__, "parameters": _dictionary(provenance)}}
         with Sdf.ChangeBlock():
@@ -336,6 +354,8 @@ def write_animation(
             ):
                 Sdf.AttributeSpec(spec, name, type_name).default = value
             Sdf.AttributeSpec(spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform).default = UsdGeom.Tokens.none
+            if source_prim is not None:
+                _copy_primvars(source_prim, spec)
             points_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
             extent_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
             for t, frame in zip(times, points):
@@ -344,6 +364,22 @@ def write_animation(
                 layer.SetTimeSample(extent_spec.path, float(t), UsdGeom.PointBased.ComputeExtent(value))
         _save(layer, output)
         del layer
+
+
+def _copy_primvars(mesh: UsdGeom.Mesh, spec: Sdf.PrimSpec) -> None:
+    """Author on ``spec`` the primvars of ``mesh`` that still apply to new points of the same topology."""
+    for primvar in UsdGeom.PrimvarsAPI(mesh).GetPrimvars():
+        # Normals follow the points; a time-varying primvar has no value for the new times.
+        if primvar.GetPrimvarName() == "normals" or primvar.ValueMightBeTimeVarying() or not primvar.HasAuthoredValue():
+            continue
+        for attr in (primvar.GetAttr(), primvar.GetIndicesAttr() if primvar.IsIndexed() else None):
+            if attr is None:
+                continue
+            copied = Sdf.AttributeSpec(spec, attr.GetName(), attr.GetTypeName())
+            copied.default = attr.Get()
+            for key in (UsdGeom.Tokens.interpolation, UsdGeom.Tokens.elementSize):
+                if attr.HasMetadata(key):
+                    copied.SetInfo(key, attr.GetMetadata(key))
 
 
 def _new_layer(tmp: Path, output: Path, fmt: str, n_points: int) -> Sdf.Layer:
