@@ -36,9 +36,9 @@ BOWTIE = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]])
 GRID, QUADS = grid_mesh(8, 5)
 
 DEGENERATE = {
-    "one-triangle": (np.stack([TRIANGLE, TRIANGLE + 0.1, TRIANGLE * 1.1]), np.array([[0, 1, 2]]), "no two triangles share an edge"),
+    "one-triangle": (np.stack([TRIANGLE, TRIANGLE + 0.1, TRIANGLE * 1.1]), np.array([[0, 1, 2]]), "no edge is shared by exactly two triangles"),
     "triangles-joined-at-a-vertex": (np.stack([BOWTIE, BOWTIE * 1.05, BOWTIE * 0.95]), np.array([[0, 1, 2], [0, 3, 4]]),
-                                     "no two triangles share an edge"),
+                                     "no edge is shared by exactly two triangles"),
     "two-frames": (wave_motion(GRID, 2), QUADS, "only 2 time samples"),
     "points-coincide": (np.zeros((4, len(GRID), 3)), QUADS, "all points coincide"),
 }

@@ -159,15 +159,16 @@ def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) 
         problems.append(
             f"{np.unique(faces[dup]).size} faces repeat a vertex (first: face {faces[dup[0]]}, vertex {verts[dup[0]]})"
         )
-    if not problems and counts.max() == 3 and not _shares_an_edge(indices.reshape(-1, 3)):
-        problems.append("no two triangles share an edge: the bending energy needs at least one (a single triangle, "
-                        "or triangles joined at vertices only)")
+    if not problems and counts.max() == 3 and not _has_a_hinge(indices.reshape(-1, 3)):
+        problems.append("no edge is shared by exactly two triangles: the bending energy needs at least one hinge "
+                        "(a single triangle, or triangles joined at vertices or non-manifold edges only)")
     return problems
 
 
-def _shares_an_edge(triangles: np.ndarray) -> bool:
+def _has_a_hinge(triangles: np.ndarray) -> bool:
+    """Whether some edge has exactly two triangles (a hinge of the bending energy)."""
     edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
-    return np.unique(edges, axis=0).shape[0] < edges.shape[0]
+    return bool(np.any(np.unique(edges, axis=0, return_counts=True)[1] == 2))
 
 
 def mesh_info(prim: str, counts: np.ndarray, indices: np.ndarray, times: np.ndarray, *, first: np.ndarray, n_last: int,
