@@ -7,8 +7,10 @@ Degenerate but valid meshes and motions are cleaned as a no-op or refused with a
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import zipfile
 from pathlib import Path
 
@@ -112,19 +114,48 @@ def test_bad_files_are_one_line(shot, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["garbage.usda", "in.usda", "loop.usda"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root reads and searches every directory: file modes cannot make input unreadable")
-def test_unreadable_input_and_unsearchable_directory_exit_1(shot, tmp_path):
-    shot.chmod(0)
-    _refused(_run("inspect", shot), "cannot be read")
+def _as_a_user():
+    """The command prefix that runs the CLI as a user whom file modes bind (root reads everything)."""
+    if os.geteuid() != 0:
+        return []
+    if shutil.which("setpriv") is None:
+        pytest.skip("running as root without setpriv: file modes cannot make input unreadable")
+    return ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+
+
+@pytest.fixture
+def open_dir():
+    # A directory the unprivileged user can reach (pytest's tmp_path is private to root).
+    directory = Path(tempfile.mkdtemp(prefix="mocapclean-modes-"))
+    directory.chmod(0o755)
+    yield directory
+    for path in directory.rglob("*"):
+        if path.is_dir():
+            path.chmod(0o755)
+    shutil.rmtree(directory)
+
+
+def test_unreadable_input_unsearchable_directory_and_read_only_output_exit_1(open_dir):
+    user = _as_a_user()
+
+    def run(*args):
+        return subprocess.run([*user, EXE, *map(str, args)], capture_output=True, text=True, timeout=120)
+
+    shot = make_usd_cache(open_dir, wave_motion(GRID, 6), QUADS, name="in.usda")
+    shot.chmod(0o600 if user else 0)
+    _refused(run("inspect", shot), str(shot), "cannot be read")
     shot.chmod(0o644)
-    hidden = tmp_path / "hidden"
+    hidden = open_dir / "hidden"
     hidden.mkdir()
     os.rename(shot, hidden / "in.usda")
-    hidden.chmod(0o600)
-    try:
-        _refused(_run("inspect", hidden / "in.usda"), "cannot be read")
-    finally:
-        hidden.chmod(0o755)
+    hidden.chmod(0o700 if user else 0o600)
+    _refused(run("inspect", hidden / "in.usda"), "cannot be read")
+    hidden.chmod(0o755)
+    locked = open_dir / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    _refused(run("clean", hidden / "in.usda", "-o", locked / "out.usda", "--quiet"), "not writable")
+    assert list(locked.iterdir()) == []
 
 
 @pytest.mark.parametrize(
