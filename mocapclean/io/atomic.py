@@ -59,33 +59,27 @@ def _mib(nbytes: int) -> str:
     return f"{nbytes / 2**20:.2f} MiB"
 
 
-def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
-    """Remove the temporary files of runs that no longer exist from ``directory``; return them.
+def remove_stale_temporaries(directory: str | os.PathLike) -> None:
+    """Remove from ``directory`` the temporary files of runs that no longer exist.
 
     A file is stale when its name has the pattern of :data:`TEMP_MARK` and the PID in it is not
     a running process (a run killed by SIGKILL, or a machine that went down).
     """
-    removed = []
     with contextlib.suppress(OSError), os.scandir(directory) as entries:
         for entry in entries:
             match = _TEMP_NAME.match(entry.name)
-            if match is None or _alive(int(match.group(1))):
-                continue
-            with contextlib.suppress(OSError):
-                os.unlink(entry.path)
-                removed.append(Path(entry.path))
-    return removed
+            if match is not None and not _alive(int(match.group(1))):
+                with contextlib.suppress(OSError):
+                    os.unlink(entry.path)
 
 
 def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
+        pass  # a process of another user
     return True
 
 
@@ -196,6 +190,7 @@ def transaction() -> Iterator[None]:
 
 
 def _commit(staged: list[tuple[Path, Path]]) -> None:
+    """Rename each staged temporary over its target, or roll back and raise (see :func:`transaction`)."""
     done: list[tuple[Path, Path | None]] = []  # (target, backup of what it replaced)
     failure = None
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, CANCEL_SIGNALS)
@@ -210,11 +205,11 @@ def _commit(staged: list[tuple[Path, Path]]) -> None:
                     os.replace(target, backup)
                 os.replace(tmp, target)
                 _LIVE.discard(tmp)
-            except OSError as error:
+            except (OSError, OutputError) as error:
                 if backup is not None and backup.exists():
                     os.replace(backup, target)
                     _LIVE.discard(backup)
-                failure = write_error(target, error)
+                failure = error if isinstance(error, OutputError) else write_error(target, error)
                 break
             done.append((target, backup))
         if failure is None and set(signal.sigpending()) & set(CANCEL_SIGNALS):
