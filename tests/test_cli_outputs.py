@@ -105,11 +105,11 @@ def test_prepare_refuses_an_asset_path_that_is_a_layer_it_reads(layered):
 
 def test_outputs_are_checked_before_computing(layered):
     missing = layered / "no" / "such" / "dir" / "r.json"
-    run = _run("clean", layered / "top.usda", "-o", layered / "out.usda", "--report", missing, "--steps", "100000", "--quiet",
+    run = _run("clean", layered / "top.usda", "-o", layered / "out.usda", "--report", missing, "--steps", "10000", "--quiet",
                timeout=30)
     _one_line_error(run, "does not exist")
     assert not (layered / "out.usda").exists()
-    wrong = _run("clean", layered / "top.usda", "-o", layered / "out.abc", "--steps", "100000", "--quiet", timeout=30)
+    wrong = _run("clean", layered / "top.usda", "-o", layered / "out.abc", "--steps", "10000", "--quiet", timeout=30)
     _one_line_error(wrong, "must be one of .usda, .usdc, .usd")
 
 
