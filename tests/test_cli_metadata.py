@@ -80,3 +80,15 @@ def test_inspect_claims_no_units_for_alembic_and_says_what_verify_read(tmp_path)
     verified = _run("inspect", abc, "--verify").stdout
     assert f"verified: all 6 samples read, {len(rest)} vertices each" in verified
     assert json.loads(_run("inspect", abc, "--verify", "--json").stdout)["verified"] is True
+
+
+def test_clean_says_what_the_layer_blocks(tmp_path):
+    from pxr import Sdf
+
+    rest, faces = grid_mesh(4, 3)
+    path = make_usd_cache(tmp_path, wave_motion(rest, 6), faces, normals=True, uvs=True)
+    output = tmp_path / "out.usda"
+    run = _run("clean", path, "-o", output, "--solver", "full", "--steps", "2")
+    assert "/World/mesh: normals blocked at the cleaned times (they follow the points)" in run.stderr
+    meshes = Sdf.Layer.FindOrOpen(str(output)).customLayerData["mocapclean"]["meshes"]
+    assert list(meshes["/World/mesh"]["blocked"]) == ["normals"]

@@ -170,9 +170,9 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
                                 f"{' '.join(str(error).split())}") from None
         with atomic.transaction():
             clock = time.perf_counter()
-            io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},
-                             provenance=_parameters(job), sublayer_source=config.sublayer_source,
-                             **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
+            dropped = io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (times, r) in results.items()},
+                                       provenance=_parameters(job), sublayer_source=config.sublayer_source,
+                                       **({"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}))
             write_s = time.perf_counter() - clock
             parameters = _parameters(job)
             mesh_reports = [_mesh_report(prim, times, result, parameters, write_s / len(results))
@@ -184,6 +184,10 @@ def run(job: CleanCommand, *, progress_stream=None) -> dict:
             )
             report_json.write_report(report_path, report)
         progress.log(f"wrote {job.output} and {report_path} in {write_s:.1f}s")
+        for prim, names in dropped.items():
+            if names:
+                progress.log(f"{prim}: {', '.join(names)} "
+                             f"{'blocked at the cleaned times' if info.format == 'usd' else 'not copied'} (they follow the points)")
 
     violations = report_json.summarize_quality(report, config.qa_thresholds())
     if violations:

@@ -11,7 +11,7 @@ read_points(path, prim, times=None, *, n_vertices=None) -> ndarray float64 (T, n
 read_window(path, prim, start, end, *, n_vertices=None) -> (times (T,), points (T, n, 3))
 files_read(path) -> [Path]: the file and every file composed into it (USD layers)
 check_cleaned_output(source_path, output_path)
-write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...)
+write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...) -> {prim: [dropped]}
 """
 
 from __future__ import annotations
@@ -110,11 +110,14 @@ def check_cleaned_output(source_path: str | os.PathLike, output_path: str | os.P
         raise OutputError(f"{output_path}: the cleaned output of {source_path} must be one of {', '.join(_WRITTEN[family])}")
 
 
-def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublayer_source: bool = False, **options) -> None:
-    """Write cleaned points in the source's format, atomically; see the adapters.
+def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublayer_source: bool = False,
+                  **options) -> dict[str, list[str]]:
+    """Write cleaned points in the source's format, atomically; return per prim what the output drops.
 
     The output's format must match the source's (:func:`check_cleaned_output`);
-    ``options`` go to the adapter (USD: ``fill_from_source``).
+    ``options`` go to the adapter (USD: ``fill_from_source``). What is dropped follows the old
+    points: a USD layer blocks their normals and accelerations, an Alembic copy leaves out
+    normals and velocities.
 
     Raises
     ------
@@ -123,4 +126,5 @@ def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublaye
     """
     adapter = adapter_for(source_path)
     check_cleaned_output(source_path, output_path)
-    adapter.write_cleaned(source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source, **options)
+    return adapter.write_cleaned(source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source,
+                                 **options)

@@ -179,7 +179,7 @@ def write_cleaned(
     *,
     provenance: dict,
     sublayer_source: bool = False,
-) -> None:
+) -> dict[str, list[str]]:
     """Write a new ``.abc`` with the source's hierarchy and topology and the cleaned ``P``.
 
     Xforms are copied with their samples, PolyMeshes with their face counts, face indices
@@ -199,6 +199,11 @@ def write_cleaned(
         Parameters of the run (JSON-serialisable).
     sublayer_source : bool
         Ignored (Alembic has no layering); accepted so both adapters take the same call.
+
+    Returns
+    -------
+    dict of str to list of str
+        Per cleaned mesh, what is not carried over: normals and velocities.
 
     Raises
     ------
@@ -230,6 +235,7 @@ def write_cleaned(
     with atomic_output(output) as tmp:
         require_space(tmp, estimate)
         _write_archive(tmp, source, requests, info.frames_per_second, description)
+    return {prim: ["normals", "velocities"] for prim in requests}
 
 
 def _open(file: Path) -> IArchive:

@@ -178,7 +178,7 @@ def write_cleaned(
     provenance: dict,
     sublayer_source: bool = False,
     fill_from_source: bool = False,
-) -> None:
+) -> dict[str, list[str]]:
     """Write cleaned points as a USD layer of ``over`` specs that composes over the source.
 
     For each mesh the layer holds new ``points`` samples at exactly the given times and a
@@ -213,6 +213,11 @@ def write_cleaned(
         Also write the source's points (and its velocities and normals) at the mesh's other
         time samples.
 
+    Returns
+    -------
+    dict of str to list of str
+        Per prim, the attributes the layer blocks (also in ``customLayerData``).
+
     Raises
     ------
     OutputError
@@ -233,6 +238,7 @@ def write_cleaned(
     counts = {prim: _vertex_count(attr, source, prim) for prim, attr in attrs.items()}
     requests = checks.check_write_request(meshes, counts, path=str(source))
     source_abs = source.resolve()
+    blocked = {prim: [attr.GetName() for attr in _blocked_attributes(attr.GetPrim())] for prim, attr in attrs.items()}
     n_points = sum((len(attrs[prim].GetTimeSamples()) if fill_from_source else t.size) * counts[prim]
                    for prim, (t, _) in requests.items())
     with atomic_output(output) as tmp:
@@ -246,7 +252,8 @@ def write_cleaned(
                 "parameters": _dictionary(provenance),
                 "source": {"path": str(source_abs), "sha256": checks.fingerprint(source)},
                 "meshes": {
-                    prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)}
+                    prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size),
+                           "blocked": _dictionary(blocked[prim])}
                     for prim, (t, _) in requests.items()
                 },
             }
@@ -256,6 +263,7 @@ def write_cleaned(
                 _author_mesh(layer, stage, attrs[prim], times, points, fill_from_source=fill_from_source)
         _save(layer, output)
         del layer
+    return {prim: blocked[prim] for prim in requests}
 
 
 def write_animation(
@@ -567,11 +575,7 @@ def _author_mesh(
     extent_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
     velocity = prim.GetAttribute(_VELOCITY)
     velocity_spec = _attribute_spec(spec, velocity) if velocity.HasAuthoredValue() else None
-    blocked = [
-        (_attribute_spec(spec, attr), attr)
-        for attr in (prim.GetAttribute(name) for name in _BLOCKED)
-        if attr.HasAuthoredValue()
-    ]
+    blocked = [(_attribute_spec(spec, attr), attr) for attr in _blocked_attributes(prim)]
     tcps = stage.GetTimeCodesPerSecond()
     for i, t in enumerate(times):
         # Converting to the attribute's precision in numpy first is faster than in FromNumpy.
@@ -598,6 +602,11 @@ def _author_mesh(
             for attr_spec, attr in copied:
                 value = source_points if attr is points_attr else attr.Get(t)
                 layer.SetTimeSample(attr_spec.path, t, Sdf.ValueBlock() if value is None else value)
+
+
+def _blocked_attributes(prim: Usd.Prim) -> list[Usd.Attribute]:
+    """The authored attributes of ``prim`` that follow its points and are blocked where they change."""
+    return [attr for attr in (prim.GetAttribute(name) for name in _BLOCKED) if attr.HasAuthoredValue()]
 
 
 def _attribute_spec(spec: Sdf.PrimSpec, attr: Usd.Attribute) -> Sdf.AttributeSpec:
