@@ -97,11 +97,13 @@ def configs(draw):
     if draw(st.booleans()):
         knobs["pin_frames"] = draw(st.sampled_from(["1", "0-10000000", "2-1", [1, 3]]))
     solver = draw(st.sampled_from(["full", "reduced"]))
-    return knobs, ["--solver", solver]
+    # A comment with an accent, in UTF-8, UTF-8 with a byte order mark, or Latin-1 (not TOML).
+    encoding = draw(st.sampled_from(["utf-8", "utf-8-sig", "latin-1"]))
+    return knobs, encoding, ["--solver", solver]
 
 
-def _toml(knobs: dict) -> str:
-    return "".join(f"{key} = {json.dumps(value)}\n" for key, value in knobs.items())
+def _toml(knobs: dict, encoding: str) -> bytes:
+    return ("# réglages\n" + "".join(f"{key} = {json.dumps(value)}\n" for key, value in knobs.items())).encode(encoding)
 
 
 def _snapshot(directory: Path) -> dict:
@@ -113,15 +115,15 @@ def _snapshot(directory: Path) -> dict:
 def test_clean_handles_any_mesh_motion_and_config(cases, data):
     rest, faces = data.draw(meshes())
     points = data.draw(motions(rest))
-    knobs, options = data.draw(configs())
+    knobs, encoding, options = data.draw(configs())
     with tempfile.TemporaryDirectory() as directory:
         directory = Path(directory)
         cache = make_usd_cache(directory, points, faces)
         config = directory / "c.toml"
-        config.write_text(_toml(knobs))
+        config.write_bytes(_toml(knobs, encoding))
         before = _snapshot(directory)
         output = directory / "out.usda"
-        what = f"{len(rest)} vertices, {len(faces)} faces, {len(points)} frames, config {knobs}, {options}"
+        what = f"{len(rest)} vertices, {len(faces)} faces, {len(points)} frames, config {knobs} ({encoding}), {options}"
         result = cases.run("clean", cache, "-o", output, "--config", config, "--quiet", *options)
         assert_handled(result, what)
         after = _snapshot(directory)
