@@ -177,3 +177,24 @@ def test_split_is_vectorized_over_frames_and_vertices():
 def test_invalid_input_is_rejected(call):
     with pytest.raises(ValueError):
         call()
+
+
+def test_a_huge_strength_costs_no_more_than_the_capture_and_fits_one_line():
+    # sigma far beyond the capture: every frame weighs alike, so each translation is the
+    # least-squares line through all frames, and the kernel is no wider than the capture.
+    import tracemalloc
+
+    rng = np.random.default_rng(12)
+    frames = np.arange(30.0)
+    translations = np.outer(frames, [0.5, -1.0, 2.0]) + rng.normal(scale=0.1, size=(30, 3))
+    rotations = np.broadcast_to(np.eye(3), (30, 3, 3))
+    tracemalloc.start()
+    try:
+        _, smooth_t = smooth_rigid(rotations, translations, strength=1e12)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    design = np.c_[np.ones(30), frames]
+    line = design @ np.linalg.lstsq(design, translations, rcond=None)[0]
+    np.testing.assert_allclose(smooth_t, line, atol=1e-9)
+    assert peak < 2**20

@@ -173,7 +173,8 @@ def smooth_rigid(rotations, translations, *, strength, iterations=8):
 
 def _local_linear_weights(n_frames, sigma):
     """Neighbour indices (T, K) and equivalent-kernel weights (T, K) of a Gaussian local-linear fit."""
-    radius = max(1, int(np.ceil(_TRUNCATE * sigma)))
+    # Offsets beyond the capture weigh no frame: clipping them bounds memory by T^2, not T * sigma.
+    radius = max(1, min(int(np.ceil(_TRUNCATE * sigma)), n_frames - 1))
     offsets = np.arange(-radius, radius + 1)
     index = np.arange(n_frames)[:, None] + offsets[None, :]
     inside = (index >= 0) & (index < n_frames)
