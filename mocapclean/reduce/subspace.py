@@ -122,7 +122,10 @@ def pca_subspace(
     eigenvalues, vectors = np.linalg.eigh(gram)
     eigenvalues, vectors = eigenvalues[::-1], vectors[:, ::-1]
     total = max(float(eigenvalues.sum()), np.finfo(float).tiny)
-    rank = int(np.sum(eigenvalues > eigenvalues[0] * 1e-20)) if eigenvalues[0] > 0 else 0
+    # eigh's eigenvalues are accurate to about T eps times the largest: below that a direction is
+    # rounding, kept or not by the last bits of the input (a capture in other units).
+    noise = 16.0 * len(gram) * np.finfo(float).eps
+    rank = int(np.sum(eigenvalues > eigenvalues[0] * noise)) if eigenvalues[0] > 0 else 0
     if basis_size is None:
         cumulative = np.cumsum(eigenvalues) / total
         basis_size = int(np.searchsorted(cumulative, variance) + 1)
