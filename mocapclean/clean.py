@@ -134,8 +134,10 @@ class CleanModel:
         """The averaging solver of one window of registered shapes ``(T_w, n, 3)``."""
         if self.solver == "full":
             from mocapclean.flow.averaging import FullOrderSolver
+            from mocapclean.flow.solver import unit_length
 
-            return FullOrderSolver(self.topology, tolerance=self.tolerance, max_iterations=self.max_iterations)
+            return FullOrderSolver(self.topology, tolerance=self.tolerance, max_iterations=self.max_iterations,
+                                   unit=unit_length(self.reference))
         # Augmentation vectors are per frame (each frame's own residual outside the shared
         # basis), so a window's solver equals the rows of a whole-capture solver.
         return self.reduced.solver_for(shapes, tolerance=self.tolerance, max_iterations=self.max_iterations)
@@ -581,6 +583,7 @@ def clean_frames(
     disp_rms, disp_max = np.empty(T), np.empty(T)
     energy_in, back_in, grad_in = np.empty(T), np.empty(T), np.empty(T)
     pending: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # window index -> (input, output)
+    loose = topology.unreferenced
 
     def task_for(w, frames):
         s = w.read_slice
@@ -606,6 +609,8 @@ def clean_frames(
         source = frames[a - w.read[0] : b - w.read[0]]
         bad = ~converged[a:b]
         stitched[bad] = source[bad]
+        # Vertices of no face carry no energy: they stay exactly as read, rigid motion included.
+        stitched[:, loose] = source[:, loose]
         out[a:b] = stitched
         clock = time.perf_counter()
         delta = np.linalg.norm(out[a:b] - source, axis=2)

@@ -80,9 +80,10 @@ def test_ghost_is_a_subset_and_the_restricted_basis_matches(cow):
     assert len(ghost.topology.nonmanifold_edges) == 0
     assert np.array_equal(np.unique(ghost.topology.faces), np.arange(ghost.n_vertices))
     solver = model.solver_for(points)
-    # Same reduced coordinates on both meshes: the ghost positions are the fine ones at its vertices.
+    # Same reduced coordinates on both meshes: the ghost positions are the fine ones at its vertices
+    # (measured in the solver's unit).
     states = solver.encode(points) + 0.01 * np.random.default_rng(1).standard_normal((len(points), solver.dim))
-    assert np.abs(solver.positions(states) - solver.decode(states)[:, ghost.vertices]).max() < 1e-12
+    assert np.abs(solver.unit * solver.positions(states) - solver.decode(states)[:, ghost.vertices]).max() < 1e-12
 
 
 def test_small_meshes_are_their_own_ghost(block):

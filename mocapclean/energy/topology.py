@@ -256,6 +256,13 @@ class MeshTopology:
     def n_faces(self) -> int:
         return len(self.faces)
 
+    @property
+    def unreferenced(self) -> np.ndarray:
+        """Vertices of no face ``(k,)`` int64: no energy sees them, so cleaning leaves them where they are."""
+        used = np.zeros(self.n_vertices, dtype=bool)
+        used[self.faces.ravel()] = True
+        return np.flatnonzero(~used)
+
     def fingerprint(self) -> str:
         """A short hash of the connectivity (vertex count and triangles), to match asset files to caches."""
         import hashlib

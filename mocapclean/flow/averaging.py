@@ -57,23 +57,31 @@ class FullOrderSolver:
         A problem has converged when a full Newton step moves no vertex further than ``tolerance``
         times the bounding-box diagonal of its initial shape.
     max_iterations : int, optional
+    unit : float, optional
+        Length that the states measure positions in (:func:`~mocapclean.flow.solver.unit_length` of
+        a reference shape makes the problems the same whatever the mesh's units); default the
+        points' own units.
     """
 
     def __init__(self, topology: MeshTopology, *, material: ShellsMaterial = DEFAULT_MATERIAL,
-                 tolerance: float = 1e-7, max_iterations: int = 30):
+                 tolerance: float = 1e-7, max_iterations: int = 30, unit: float = 1.0):
         self.topology = topology
         self.elements = topology.elements
         self.material = material
         self.tolerance = float(tolerance)
         self.max_iterations = int(max_iterations)
+        self.unit = float(unit)
 
     def encode(self, points: np.ndarray) -> np.ndarray:
-        return np.array(points, dtype=np.float64)
+        """States ``(T, n, 3)``: the points in :attr:`unit`."""
+        return np.array(points, dtype=np.float64) / self.unit
 
     def decode(self, states: np.ndarray) -> np.ndarray:
-        return np.asarray(states)
+        """Points ``(T, n, 3)`` of states, in the mesh's units."""
+        return np.asarray(states) * self.unit
 
     def positions(self, states: np.ndarray) -> np.ndarray:
+        """Positions ``(T, n, 3)`` on the (fine) evaluation mesh, in :attr:`unit`."""
         return np.asarray(states)
 
     def _objective(self, Y, targets, symmetric, *, gradient):

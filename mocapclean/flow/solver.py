@@ -26,7 +26,19 @@ import numpy as np
 
 from mocapclean.energy import ElasticTargets, ElementSet, ShellsMaterial
 
-__all__ = ["AveragingSolver", "AverageResult", "SymmetricTerms"]
+__all__ = ["AveragingSolver", "AverageResult", "SymmetricTerms", "unit_length"]
+
+
+def unit_length(reference: np.ndarray) -> float:
+    """The bounding-box diagonal of a shape ``(n, 3)``: the unit in which a solver's problems do not depend on the mesh's units.
+
+    The Discrete Shells terms scale differently with length (edges as the length, triangles as
+    its square, hinges not at all), so the balance of membrane and bending, and with it the
+    average, changes with the units unless positions are measured in the shape's own size.
+    A shape without extent has unit 1.
+    """
+    diagonal = float(np.linalg.norm(np.ptp(np.asarray(reference, dtype=np.float64).reshape(-1, 3), axis=0)))
+    return diagonal if np.isfinite(diagonal) and diagonal > 0.0 else 1.0
 
 
 @dataclass(frozen=True)
@@ -68,14 +80,17 @@ class AveragingSolver(Protocol):
     elements: ElementSet
     material: ShellsMaterial
 
+    #: Length of the solver's positions: states and :meth:`positions` measure lengths in it.
+    unit: float
+
     def encode(self, points: np.ndarray) -> np.ndarray:
         """States ``(T, ...)`` of full-resolution frames ``(T, n, 3)`` (exact for the solver's input curve)."""
 
     def decode(self, states: np.ndarray) -> np.ndarray:
-        """Full-resolution points ``(T, n, 3)`` of states ``(T, ...)``."""
+        """Full-resolution points ``(T, n, 3)``, in the mesh's units, of states ``(T, ...)``."""
 
     def positions(self, states: np.ndarray) -> np.ndarray:
-        """Positions ``(T, m, 3)`` on the evaluation mesh of states ``(T, ...)``."""
+        """Positions ``(T, m, 3)`` on the evaluation mesh of states ``(T, ...)``, in :attr:`unit`."""
 
     def minimize(
         self,

@@ -20,6 +20,7 @@ import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
 from mocapclean.errors import InputError
+from mocapclean.flow.solver import unit_length
 from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
 from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES, GhostMesh, ghost_mesh
 from mocapclean.reduce.solver import ReducedSolver
@@ -190,8 +191,10 @@ class ReducedModel:
             raise InputError(f"frames of shape {points.shape} do not match the asset's mesh of {self.topology.n_vertices} vertices")
         elements, vertices = self.evaluation
         aug = augmentation(self.subspace, points) if self.augment else None
+        loose = self.topology.unreferenced
         return ReducedSolver(elements, vertices, self.subspace.reference, self.subspace.basis, aug,
-                             material=self.material, method=method, tolerance=tolerance, max_iterations=max_iterations)
+                             material=self.material, method=method, tolerance=tolerance, max_iterations=max_iterations,
+                             unit=unit_length(self.subspace.reference), held=(loose, points[:, loose]) if loose.size else None)
 
     # -- asset files --------------------------------------------------------------------------
 
@@ -272,13 +275,15 @@ def _fit(points, subspace, ghost, *, augment, samples, seed, tolerance, max_elem
     rng = np.random.default_rng(seed)
     T = len(points)
     v = ghost.vertices
-    ghost_points = points[:, v]
+    # Fitted in the unit the solver measures in (solver_for), whose balance of terms it must reproduce.
+    unit = unit_length(subspace.reference)
+    ghost_points = points[:, v] / unit
     d = subspace.dim
     U = subspace.basis.reshape(-1, 3, d)[v].reshape(-1, d)
     rest = rng.integers(0, T, samples)
     other = np.clip(rest + rng.choice([-3, -2, -1, 1, 2, 3], samples), 0, T - 1)
     steps = np.linalg.norm(np.diff(points, axis=0).reshape(max(T - 1, 1), -1), axis=1) if T > 1 else np.ones(1)
-    step = float(np.median(steps)) if T > 1 else 1e-3 * float(np.linalg.norm(np.ptp(points[0], axis=0)))
+    step = (float(np.median(steps)) if T > 1 else 1e-3 * float(np.linalg.norm(np.ptp(points[0], axis=0)))) / unit
     aug = augmentation(subspace, points[other])[:, v] if augment else None
     direction = rng.standard_normal((samples, d + (aug is not None)))
     direction *= (step / np.linalg.norm(direction, axis=1))[:, None]

@@ -81,6 +81,13 @@ class ReducedSolver:
         A frame has converged when its step moves the fine mesh by less than ``tolerance`` times the
         bounding-box diagonal of the reference (the basis is orthonormal, so ``|dx| = |dq|``).
     max_iterations : int
+    unit : float, optional
+        Length that the states measure positions in (:func:`~mocapclean.flow.solver.unit_length` of
+        the reference makes the problems the same whatever the mesh's units); default the
+        reference's own units.
+    held : tuple of a (k,) int array and a (T, k, 3) float64 array, optional
+        Vertices of no face and their positions in each frame: decoded frames keep them there
+        (no energy sees them, while the basis would move them with the rest).
     """
 
     def __init__(
@@ -95,6 +102,8 @@ class ReducedSolver:
         method: str = "newton",
         tolerance: float = 1e-7,
         max_iterations: int = 30,
+        unit: float = 1.0,
+        held: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         if method not in ("newton", "bfgs"):
             raise InputError(f"method must be 'newton' or 'bfgs', not {method!r}")
@@ -110,6 +119,10 @@ class ReducedSolver:
         self.tolerance = float(tolerance)
         self.max_iterations = int(max_iterations)
         self.vertices = vertices
+        self.unit = float(unit)
+        self._held = held
+        # Everything below is in the solver's unit; the basis and augmentation are unit vectors.
+        reference = np.asarray(reference, dtype=np.float64) / self.unit
         self._reference = reference
         self._basis = basis
         self._augmentation = augmentation
@@ -140,8 +153,8 @@ class ReducedSolver:
     # -- states -------------------------------------------------------------------------------
 
     def encode(self, points: np.ndarray) -> np.ndarray:
-        """Reduced coordinates ``(T, r)`` of frames ``(T, n, 3)`` (orthogonal projection; exact for the curve's frames)."""
-        points = np.ascontiguousarray(points, dtype=np.float64)
+        """Reduced coordinates ``(T, r)``, in :attr:`unit`, of frames ``(T, n, 3)`` (orthogonal projection; exact for the curve's frames)."""
+        points = np.ascontiguousarray(points, dtype=np.float64) / self.unit
         D = (points - self._reference).reshape(len(points), -1)
         q = D @ self._basis
         if self._augmentation is None:
@@ -151,16 +164,22 @@ class ReducedSolver:
         return np.concatenate([q, np.einsum("ti,ti->t", D, e)[:, None]], axis=1)
 
     def decode(self, states: np.ndarray) -> np.ndarray:
-        """Full-resolution frames ``(T, n, 3)``: one matrix product for the window."""
+        """Full-resolution frames ``(T, n, 3)``, in the mesh's units: one matrix product for the window."""
         states = np.asarray(states, dtype=np.float64)
         points = self._reference + (states[:, : self._basis.shape[1]] @ self._basis.T).reshape(len(states), -1, 3)
         if self._augmentation is not None:
             self._check_frames(len(states))
             points += states[:, -1, None, None] * self._augmentation
+        points *= self.unit
+        if self._held is not None:
+            vertices, held = self._held
+            if len(states) != len(held):
+                raise InputError(f"{len(states)} states for a solver built for {len(held)} frames")
+            points[:, vertices] = held
         return points
 
     def positions(self, states: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
-        """Positions ``(T, m, 3)`` on the evaluation mesh; ``frames`` picks the augmentation rows (default all)."""
+        """Positions ``(T, m, 3)`` on the evaluation mesh, in :attr:`unit`; ``frames`` picks the augmentation rows (default all)."""
         states = np.asarray(states, dtype=np.float64)
         if frames is None:
             if self._augmentation is not None:
