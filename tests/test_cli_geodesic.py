@@ -80,3 +80,26 @@ def test_bezier_through_four_frames_of_a_cache(tmp_path):
     before = cache.read_bytes()
     refused = CliRunner().invoke(cli, args[:-1] + [str(cache)])  # onto its input
     assert refused.exit_code != 0 and cache.read_bytes() == before
+
+
+def test_a_layer_over_a_range_plays_the_source_outside_it(tmp_path):
+    from conftest import grid_mesh, make_usd_cache, wave_motion
+    from pxr import Sdf, Usd, UsdGeom
+
+    rest, faces = grid_mesh(4, 3, quads=False)
+    points = wave_motion(rest, 30, seed=6)
+    cache = make_usd_cache(tmp_path, points, faces)
+    out = tmp_path / "g.usda"
+    result = CliRunner().invoke(cli, ["geodesic", str(cache), "--from", "10", "--to", "20", "--shapes", "4", "--layer",
+                                      "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    shot = Sdf.Layer.CreateAnonymous(".usda")
+    shot.subLayerPaths = [str(out), str(cache)]
+    stages = Usd.Stage.Open(shot), Usd.Stage.Open(str(cache))
+    composed, source = (UsdGeom.Mesh(stage.GetPrimAtPath("/World/mesh")).GetPointsAttr() for stage in stages)
+    for t in [*range(1, 10), *range(21, 31)]:
+        np.testing.assert_array_equal(np.asarray(composed.Get(t)), np.asarray(source.Get(t)), err_msg=f"frame {t}")
+    # Inside the range the in-betweens alone play (at their own times, not the source's frames).
+    inside = [t for t in Sdf.Layer.FindOrOpen(str(out)).ListTimeSamplesForPath("/World/mesh.points") if 10 <= t <= 20]
+    np.testing.assert_allclose(inside, np.linspace(10, 20, 4))
+    assert np.abs(np.asarray(composed.Get(15)) - np.asarray(source.Get(15))).max() > 1e-3

@@ -3,7 +3,8 @@
 Poses come from frames of a USD/Alembic cache (``--from``/``--to``) or from mesh files
 (``.ply``/``.obj``/``.off``, one pose each, same connectivity): ``INPUT`` is the first pose and
 ``--to-file`` the second. The result is a new animated USD mesh, or with ``--layer`` a USD layer
-of the source mesh's points over the frame range ``--from..--to``. The in-betweens are written
+of the source mesh's points over the frame range ``--from..--to``, holding the source's samples
+outside it (so that, composed over the source, the rest of the shot plays as before). The in-betweens are written
 rigidly placed so that what the two poses share stays put
 (:func:`~mocapclean.geodesic.placement.placed_inbetweens`).
 """
@@ -241,4 +242,6 @@ def write(output: Path, points, polygons, *, provenance: dict, fps: float | None
 
     source, prim, start, end = layer
     times = np.linspace(start, end, len(points))
-    io.write_cleaned(source, output, {prim: (times, points)}, provenance=provenance)
+    # The source's samples outside the range, or the composed shot would hold the end poses there.
+    fill = {"fill_from_source": True} if io.read_info(source).format == "usd" else {}
+    io.write_cleaned(source, output, {prim: (times, points)}, provenance=provenance, **fill)

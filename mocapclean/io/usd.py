@@ -190,8 +190,10 @@ def write_cleaned(
 
     USD holds the first and last sample of the strongest layer outside its range, so when the
     times cover only part of a mesh's samples the composed stage shows the held cleaned frames
-    there, not the source's; ``fill_from_source=True`` also copies the source's samples at the
-    other times so that the composed stage plays the source motion outside the cleaned range.
+    there, not the source's; ``fill_from_source=True`` also copies the source's samples before
+    the first and after the last given time, so that the composed stage plays the source motion
+    outside the cleaned range (inside it, the given samples alone, which need not be the
+    source's times: a geodesic's in-betweens).
 
     Parameters
     ----------
@@ -210,8 +212,8 @@ def write_cleaned(
         that the layer opens on its own with the cleaned motion. Without it a pipeline
         composes ``subLayers = [cleaned, source]``.
     fill_from_source : bool
-        Also write the source's points (and its velocities and normals) at the mesh's other
-        time samples.
+        Also write the source's points (and its velocities and normals) at the mesh's time
+        samples outside the given times' range.
 
     Returns
     -------
@@ -592,10 +594,9 @@ def _author_mesh(
         for blocked_spec, _ in blocked:
             layer.SetTimeSample(blocked_spec.path, t, Sdf.ValueBlock())
     if fill_from_source:
-        cleaned = set(times.tolist())
         copied = [(points_spec, points_attr)] + ([(velocity_spec, velocity)] if velocity_spec is not None else []) + blocked
         for t in points_attr.GetTimeSamples():
-            if t in cleaned:
+            if times[0] <= t <= times[-1]:
                 continue
             source_points = points_attr.Get(t)
             layer.SetTimeSample(extent_spec.path, t, UsdGeom.PointBased.ComputeExtent(source_points))
