@@ -1,0 +1,138 @@
+"""Peak memory and frames per second of writing a cleaned USD layer, alone and inside ``clean``.
+
+Synthetic captures (a flat grid of ``--vertices`` vertices with a small travelling wave, 24 fps,
+crate) are generated first; then each measurement runs in a fresh process, which prints its own
+peak RSS (``ru_maxrss``) and wall time:
+
+- ``write``: ``io.write_cleaned`` of ``--frames`` frames of float32 points generated in the
+  process (the writer alone: the points, plus the Sdf layer, which keeps every sample until it is
+  saved); the source needs only the mesh, so it has two samples;
+- ``clean``: ``mocapclean clean --solver full --steps 0`` end to end on ``--clean-frames`` frames
+  (read, rigid channel, QA metrics, write; the flow's compute stays out, the QA metrics' do not,
+  which is why it runs on fewer frames).
+
+Defaults are the issue's 10,000 frames x 40,000 vertices (4.8 GB of float32 points per copy);
+results are in docs/benchmarks.md.
+
+    .venv/bin/python bench/bench_usd_memory.py [--frames 10000] [--vertices 40000] [--clean-frames 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+PRIM = "/World/mesh"
+
+
+def grid(n_vertices: int):
+    """A square grid of about ``n_vertices`` vertices in the xz plane: rest points and triangles."""
+    side = max(2, int(round(np.sqrt(n_vertices))))
+    i, j = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    rest = np.stack([i.ravel(), np.zeros(i.size), j.ravel()], axis=1).astype(np.float32) / (side - 1)
+    corner = ((np.arange(side - 1)[:, None] * side) + np.arange(side - 1)[None, :]).ravel()
+    quad = np.stack([corner, corner + 1, corner + side + 1, corner + side], axis=1)
+    return rest, np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]])
+
+
+def frame(rest: np.ndarray, t: int) -> np.ndarray:
+    """Frame ``t`` of the motion: a wave of 1 % of the grid's size in y."""
+    out = rest.copy()
+    out[:, 1] = 0.01 * np.sin(0.2 * t + 6.0 * rest[:, 0])
+    return out
+
+
+def generate(path: Path, n_frames: int, n_vertices: int) -> None:
+    """Write the synthetic capture as a crate file (in its own process: the layer holds every sample)."""
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    rest, faces = grid(n_vertices)
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetFramesPerSecond(24)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(n_frames)
+    UsdGeom.Xform.Define(stage, "/World")
+    mesh = UsdGeom.Mesh.Define(stage, PRIM)
+    mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
+    mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(faces.reshape(-1).astype(np.int32)))
+    layer = stage.GetRootLayer()
+    spec = layer.GetAttributeAtPath(mesh.GetPointsAttr().GetPath())
+    if spec is None:
+        spec = Sdf.AttributeSpec(layer.GetPrimAtPath(PRIM), "points", Sdf.ValueTypeNames.Point3fArray)
+    with Sdf.ChangeBlock():
+        for t in range(n_frames):
+            layer.SetTimeSample(spec.path, float(t + 1), Vt.Vec3fArray.FromNumpy(frame(rest, t)))
+    layer.Save()
+
+
+def measure(kind: str, source: Path, output: Path, n_frames: int, n_vertices: int) -> dict:
+    """Run one measurement in this process: its wall time and the process's peak RSS (bytes)."""
+    start = time.perf_counter()
+    if kind == "write":
+        from mocapclean.io import write_cleaned
+
+        base, _ = grid(n_vertices)
+        points = np.empty((n_frames, len(base), 3), dtype=np.float32)
+        for t in range(n_frames):
+            points[t] = frame(base, t)
+        generated = time.perf_counter()
+        write_cleaned(source, output, {PRIM: (np.arange(1.0, n_frames + 1), points)}, provenance={"bench": True})
+        seconds = time.perf_counter() - generated
+    else:
+        from mocapclean.cli import cli
+
+        cli.main(["clean", str(source), "-o", str(output), "--solver", "full", "--steps", "0", "--quiet"],
+                 standalone_mode=False)
+        seconds = time.perf_counter() - start
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return {"seconds": seconds, "peak_rss": peak}
+
+
+def _in_child(*args: str) -> dict:
+    run = subprocess.run([sys.executable, __file__, *args], check=True, capture_output=True, text=True)
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--frames", type=int, default=10_000)
+    parser.add_argument("--vertices", type=int, default=40_000)
+    parser.add_argument("--clean-frames", type=int, default=100)
+    parser.add_argument("--child", choices=("generate", "write", "clean"), help=argparse.SUPPRESS)
+    parser.add_argument("--source", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--output", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child == "generate":
+        generate(args.source, args.frames, args.vertices)
+        print("{}")
+        return
+    if args.child:
+        print(json.dumps(measure(args.child, args.source, args.output, args.frames, args.vertices)))
+        return
+    n = len(grid(args.vertices)[0])
+    with tempfile.TemporaryDirectory(prefix="bench_usd_memory.") as directory:
+        for kind, frames in (("write", args.frames), ("clean", args.clean_frames)):
+            source, output = Path(directory) / f"source_{kind}.usdc", Path(directory) / f"{kind}.usdc"
+            size = ["--frames", str(2 if kind == "write" else frames), "--vertices", str(args.vertices)]
+            _in_child("--child", "generate", "--source", str(source), *size)
+            result = _in_child("--child", kind, "--source", str(source), "--output", str(output),
+                               "--frames", str(frames), "--vertices", str(args.vertices))
+            copy = frames * n * 12
+            print(f"{kind:5s} {frames} frames x {n} vertices (float32 points {copy / 2**30:.3f} GiB): "
+                  f"peak RSS {result['peak_rss'] / 2**30:.3f} GiB, {frames / result['seconds']:.1f} frames/s "
+                  f"({result['seconds']:.1f} s), file {output.stat().st_size / 2**30:.3f} GiB")
+            source.unlink()
+            output.unlink()
+
+
+if __name__ == "__main__":
+    main()
