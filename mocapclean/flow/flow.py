@@ -53,7 +53,7 @@ class FlowResult:
     converged : (T,) bool array
         Whether every averaging problem of the frame converged in every step (fixed ends: True).
     history : dict of str to array
-        Per step: ``geodesic_energy`` (energy (4) on the solver's evaluation mesh, before the step
+        Per step: ``geodesic_energy`` (energy (4) on the solver's evaluation mesh in its unit, before the step
         and after the last, ``steps + 1`` values) and ``iterations`` (``(steps, T)`` solver
         iterations per frame).
     """
