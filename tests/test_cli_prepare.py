@@ -24,9 +24,14 @@ def test_prepare_from_two_captures(tmp_path):
     assert result.exit_code == 0, result.output
     assert f"30 frames of {topology.n_vertices} vertices; basis" in result.stdout
     model = ReducedModel.load_asset(asset, topology)
-    assert model.subspace.dim == 12 and model.parameters["frames"] == 30
-    # Frames of a capture are exactly representable with the asset's basis and their augmentation.
+    # At most the size asked for: the block's motion has 10 directions above the rounding of the
+    # Gram matrix's eigenvalues, which are all the basis keeps; they hold every frame to float32.
+    assert 10 <= model.subspace.dim <= 12 and model.parameters["frames"] == 30
     stored = points.astype(np.float32).astype(np.float64)
+    U = model.subspace.basis
+    D = (stored - model.subspace.reference).reshape(len(stored), -1)
+    assert np.abs(D - (D @ U) @ U.T).max() < 1e-6 * np.linalg.norm(np.ptp(stored[0], axis=0))
+    # Frames of a capture are exactly representable with the asset's basis and their augmentation.
     solver = model.solver_for(stored[:15])
     assert np.abs(solver.decode(solver.encode(stored[:15])) - stored[:15]).max() < 1e-9
 
