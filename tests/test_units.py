@@ -36,13 +36,14 @@ def test_cleaning_is_the_same_in_any_units(grid, solver):
     points, topology = grid
     diagonal = np.linalg.norm(np.ptp(points[0], axis=0))
     outputs = {}
-    for scale in (1e-3, 1.0, 1e3):
+    # Before the solvers had a unit, the full solver converged on no frame at 1e6.
+    for scale in (1e-3, 1.0, 1e3, 1e6):
         result = clean_curve(points * scale, topology, CleanConfig(), solver=solver, jobs=1)
         assert result.converged.all(), (scale, np.flatnonzero(~result.converged))
         outputs[scale] = result.points / scale
     # The flow did clean (the comparison is not of untouched inputs).
     assert np.abs(outputs[1.0] - points).max() > 1e-2 * diagonal
-    for scale in (1e-3, 1e3):
+    for scale in (1e-3, 1e3, 1e6):
         assert np.abs(outputs[scale] - outputs[1.0]).max() <= SCALE_TOLERANCE * diagonal, scale
 
 
