@@ -198,3 +198,22 @@ def test_a_huge_strength_costs_no_more_than_the_capture_and_fits_one_line():
     line = design @ np.linalg.lstsq(design, translations, rcond=None)[0]
     np.testing.assert_allclose(smooth_t, line, atol=1e-9)
     assert peak < 2**20
+
+
+def test_a_kernel_as_wide_as_a_long_capture_is_smoothed_in_bounded_memory():
+    # 300 frames with every frame in every kernel (180,000 pairs of frame and neighbour, some
+    # 60 MB at once) in chunks of frames: constant angular and linear velocity pass unchanged.
+    import tracemalloc
+
+    frames = np.arange(300.0)
+    rotations = Rotation.from_rotvec(np.outer(3e-3 * frames, [0.6, 0.0, 0.8])).as_matrix()
+    translations = np.outer(frames, [0.1, 0.2, -0.3])
+    tracemalloc.start()
+    try:
+        smooth_r, smooth_t = smooth_rigid(rotations, translations, strength=1e6)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert _angle_between(smooth_r, rotations).max() < 1e-9
+    np.testing.assert_allclose(smooth_t, translations, atol=1e-8)
+    assert peak < 32 * 2**20

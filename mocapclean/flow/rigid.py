@@ -28,6 +28,8 @@ __all__ = ["RigidSplit", "split_rigid", "smooth_rigid", "combine_rigid"]
 
 #: Gaussian kernels are cut at this many standard deviations (weight < 1.2e-4 of the centre).
 _TRUNCATE = 4.0
+#: Pairs of frame and neighbour smoothed at once (about 20 MB of rotations and tangents).
+_PAIRS_PER_CHUNK = 1 << 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,12 +173,16 @@ def smooth_rigid(rotations, translations, *, strength, iterations=8):
     return _smooth_rigid(rotations, translations, strength, int(iterations))
 
 
-def _local_linear_weights(n_frames, sigma):
-    """Neighbour indices (T, K) and equivalent-kernel weights (T, K) of a Gaussian local-linear fit."""
-    # Offsets beyond the capture weigh no frame: clipping them bounds memory by T^2, not T * sigma.
-    radius = max(1, min(int(np.ceil(_TRUNCATE * sigma)), n_frames - 1))
+def _radius(n_frames, sigma):
+    # Offsets beyond the capture weigh no frame: the kernel is never wider than the capture.
+    return max(1, min(int(np.ceil(_TRUNCATE * sigma)), n_frames - 1))
+
+
+def _local_linear_weights(n_frames, sigma, frames):
+    """Neighbour indices (B, K) and equivalent-kernel weights (B, K) of a Gaussian local-linear fit at ``frames`` (B,)."""
+    radius = _radius(n_frames, sigma)
     offsets = np.arange(-radius, radius + 1)
-    index = np.arange(n_frames)[:, None] + offsets[None, :]
+    index = frames[:, None] + offsets[None, :]
     inside = (index >= 0) & (index < n_frames)
     gauss = np.exp(-0.5 * (offsets / sigma) ** 2)[None, :] * inside
     s0 = gauss.sum(axis=1, keepdims=True)
@@ -193,18 +199,26 @@ def _local_linear_weights(n_frames, sigma):
 
 
 def _smooth_rigid(rotations, translations, sigma, iterations):
-    index, weights = _local_linear_weights(len(rotations), sigma)
-    neighbours = Rotation.from_matrix(rotations[index.ravel()])
-    estimate = Rotation.from_matrix(rotations)
-    k = index.shape[1]
-    for _ in range(iterations):
-        base = Rotation.from_quat(np.repeat(estimate.as_quat(), k, axis=0))
-        tangent = (base.inv() * neighbours).as_rotvec().reshape(*index.shape, 3)
-        step = np.einsum("tk,tkj->tj", weights, tangent)
-        estimate = estimate * Rotation.from_rotvec(step)
-        if np.max(np.linalg.norm(step, axis=1)) < 1e-12:
-            break
-    return estimate.as_matrix(), np.einsum("tk,tkj->tj", weights, translations[index])
+    # Each frame's mean depends only on the input, so chunks of frames bound the memory of a wide kernel.
+    T = len(rotations)
+    size = max(1, _PAIRS_PER_CHUNK // (2 * _radius(T, sigma) + 1))
+    out_r, out_t = np.empty_like(rotations), np.empty_like(translations)
+    for start in range(0, T, size):
+        frames = np.arange(start, min(start + size, T))
+        index, weights = _local_linear_weights(T, sigma, frames)
+        neighbours = Rotation.from_matrix(rotations[index.ravel()])
+        estimate = Rotation.from_matrix(rotations[frames])
+        k = index.shape[1]
+        for _ in range(iterations):
+            base = Rotation.from_quat(np.repeat(estimate.as_quat(), k, axis=0))
+            tangent = (base.inv() * neighbours).as_rotvec().reshape(*index.shape, 3)
+            step = np.einsum("tk,tkj->tj", weights, tangent)
+            estimate = estimate * Rotation.from_rotvec(step)
+            if np.max(np.linalg.norm(step, axis=1)) < 1e-12:
+                break
+        out_r[frames] = estimate.as_matrix()
+        out_t[frames] = np.einsum("tk,tkj->tj", weights, translations[index])
+    return out_r, out_t
 
 
 def _as_frames(points, name):
