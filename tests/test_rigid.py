@@ -179,21 +179,26 @@ def test_invalid_input_is_rejected(call):
         call()
 
 
+def _smoothed_with_peak(rotations, translations, strength):
+    """``smooth_rigid``'s result and the peak of the memory it allocated (bytes, tracemalloc)."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        smooth = smooth_rigid(rotations, translations, strength=strength)
+        return smooth, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
 def test_a_huge_strength_costs_no_more_than_the_capture_and_fits_one_line():
     # sigma far beyond the capture: every frame weighs alike, so each translation is the
     # least-squares line through all frames, and the kernel is no wider than the capture.
-    import tracemalloc
-
     rng = np.random.default_rng(12)
     frames = np.arange(30.0)
     translations = np.outer(frames, [0.5, -1.0, 2.0]) + rng.normal(scale=0.1, size=(30, 3))
     rotations = np.broadcast_to(np.eye(3), (30, 3, 3))
-    tracemalloc.start()
-    try:
-        _, smooth_t = smooth_rigid(rotations, translations, strength=1e12)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    (_, smooth_t), peak = _smoothed_with_peak(rotations, translations, 1e12)
     design = np.c_[np.ones(30), frames]
     line = design @ np.linalg.lstsq(design, translations, rcond=None)[0]
     np.testing.assert_allclose(smooth_t, line, atol=1e-9)
@@ -203,17 +208,10 @@ def test_a_huge_strength_costs_no_more_than_the_capture_and_fits_one_line():
 def test_a_kernel_as_wide_as_a_long_capture_is_smoothed_in_bounded_memory():
     # 300 frames with every frame in every kernel (180,000 pairs of frame and neighbour, some
     # 60 MB at once) in chunks of frames: constant angular and linear velocity pass unchanged.
-    import tracemalloc
-
     frames = np.arange(300.0)
     rotations = Rotation.from_rotvec(np.outer(3e-3 * frames, [0.6, 0.0, 0.8])).as_matrix()
     translations = np.outer(frames, [0.1, 0.2, -0.3])
-    tracemalloc.start()
-    try:
-        smooth_r, smooth_t = smooth_rigid(rotations, translations, strength=1e6)
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    (smooth_r, smooth_t), peak = _smoothed_with_peak(rotations, translations, 1e6)
     assert _angle_between(smooth_r, rotations).max() < 1e-9
     np.testing.assert_allclose(smooth_t, translations, atol=1e-8)
     assert peak < 32 * 2**20
