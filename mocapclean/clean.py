@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -55,6 +56,7 @@ from mocapclean.energy.geometry import angle_difference, vertex_masses
 from mocapclean.errors import InputError
 from mocapclean.flow import denoise, rigid, windows
 from mocapclean.flow.flow import smoothing_flow
+from mocapclean.parallel import die_with_parent
 
 __all__ = [
     "QA_MODES",
@@ -95,6 +97,9 @@ MAX_REGIONS = 8
 SPATIAL_CLUSTERS = 6
 #: Values per element kind and frame chunk of the gradient's coefficients (in cache, like the energy's chunks).
 _COEFFICIENT_VALUES = 1 << 16
+#: Registered shapes within this fraction of the diagonal of the first one (or the float32 rounding
+#: of the coordinates) do not deform: the flow is skipped.
+STATIC_TOLERANCE = 1e-7
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,8 +167,10 @@ class CleanModel:
         """The averaging solver of one window of registered shapes ``(T_w, n, 3)``."""
         if self.solver == "full":
             from mocapclean.flow.averaging import FullOrderSolver
+            from mocapclean.flow.solver import unit_length
 
-            return FullOrderSolver(self.topology, tolerance=self.tolerance, max_iterations=self.max_iterations)
+            return FullOrderSolver(self.topology, tolerance=self.tolerance, max_iterations=self.max_iterations,
+                                   unit=unit_length(self.reference))
         # Augmentation vectors are per frame (each frame's own residual outside the shared
         # basis), so a window's solver equals the rows of a whole-capture solver.
         return self.reduced.solver_for(shapes, tolerance=self.tolerance, max_iterations=self.max_iterations)
@@ -265,7 +272,8 @@ def restore_per_frame(times: np.ndarray, config: CleanConfig, *, restore: float 
     Parameters
     ----------
     times : (T,) float64
-        Time codes; a frame is pinned when its time code equals one of ``config.pin_frames``.
+        Time codes; a frame is pinned when its time code is a frame number in one of the ranges
+        ``config.pin_frames`` (looked up per frame, so a range far longer than the capture costs nothing).
     config : CleanConfig
     restore : float, optional
         The restoring force of unpinned frames where ``config.restore`` is ``'auto'`` (the value
@@ -278,10 +286,15 @@ def restore_per_frame(times: np.ndarray, config: CleanConfig, *, restore: float 
     times = np.asarray(times, dtype=np.float64)
     if times.ndim != 1:
         raise ValueError(f"times must be 1-d, got shape {times.shape}")
+    ranges = np.asarray(config.pin_frames, dtype=np.float64).reshape(-1, 2)
     base = config.restore if restore is None else restore
     if base == "auto":
         raise ValueError("restore is 'auto': pass the chosen value")
-    pinned = np.isin(times, np.asarray(config.pin_frames, dtype=np.float64))
+    if len(ranges) == 0:
+        return np.full(times.shape, float(base))
+    # The ranges are sorted and disjoint: only the last one starting at or before a frame can hold it.
+    k = np.searchsorted(ranges[:, 0], times, side="right") - 1
+    pinned = (k >= 0) & (times == np.round(times)) & (times <= ranges[np.maximum(k, 0), 1])
     return np.where(pinned, config.pin_restore, base)
 
 
@@ -686,9 +699,10 @@ def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
 _WORKER: dict = {}
 
 
-def _init_worker(model: CleanModel, config: CleanConfig) -> None:
+def _init_worker(model: CleanModel, config: CleanConfig, parent_pid: int) -> None:
     # The model (basis, ghost mesh) is sent once per worker, not once per window.
     _WORKER["model"], _WORKER["config"] = model, config
+    die_with_parent(parent_pid)
 
 
 def _worker_flow(task: _WindowTask):
@@ -696,9 +710,10 @@ def _worker_flow(task: _WindowTask):
 
 
 def _plan(n_frames: int, config: CleanConfig):
-    # With a restoring force chosen from the data the flow may reach as far as a free one.
+    # With a restoring force chosen from the data the flow may reach as far as a free one; a
+    # discarded border frame on each side at least, so windows overlap by 3 frames or more.
     reach = 0.0 if config.restore == "auto" else config.restore
-    radius = windows.influence_radius(steps=config.steps, tau=config.tau, restore=reach, tol=WINDOW_TOLERANCE)
+    radius = max(1, windows.influence_radius(steps=config.steps, tau=config.tau, restore=reach, tol=WINDOW_TOLERANCE))
     if n_frames > config.window and config.overlap <= 2 * radius:
         raise InputError(
             f"overlap = {config.overlap} frames is too short for steps = {config.steps}, tau = {config.tau:g}, "
@@ -829,6 +844,7 @@ def clean_frames(
     rotations, translations = np.empty((T, 3, 3)), np.empty((T, 3))
     sample_shapes = np.empty((sample.size, n, 3))
     low, high = np.full(3, np.inf), np.full(3, -np.inf)
+    deformation, magnitude, first_shape = 0.0, 0.0, None
     kept = None
     reference, masses = (None, None) if model is None else (model.reference, model.masses)
     for w in plan:
@@ -836,8 +852,14 @@ def clean_frames(
         clock = time.perf_counter()
         if reference is None:
             reference = frames[0]
+            # Checked before the masses, which coincident points make infinite.
+            if not np.ptp(reference, axis=0).any():
+                raise InputError(f"{prefix}the mesh has no extent (all points coincide) at its first frame")
             masses = vertex_masses(reference, topology.faces)
         split = rigid.split_rigid(frames, masses=masses, reference=reference)
+        first_shape = split.shapes[0] if first_shape is None else first_shape
+        deformation = max(deformation, float(np.abs(split.shapes - first_shape).max()))
+        magnitude = max(magnitude, float(np.abs(frames).max()))
         rotations[w.read_slice], translations[w.read_slice] = split.rotations, split.translations
         inside = (sample >= w.read[0]) & (sample < w.read[1])
         sample_shapes[inside] = split.shapes[sample[inside] - w.read[0]]
@@ -872,6 +894,12 @@ def clean_frames(
     # Frames held exactly (restoring force 1 asked for: pinned keys) keep their rigid placement too.
     held = restore_per_frame(times, config, restore=asked) >= 1.0
     smooth_r[held], smooth_t[held] = rotations[held], translations[held]
+    if deformation <= max(STATIC_TOLERANCE * diagonal, 8 * np.finfo(np.float32).eps * magnitude):
+        # The shapes differ by rounding of the cache's float32 points only: there is no deformation
+        # to smooth (and no subspace to build); the rigid channel is still smoothed.
+        config, solver = dataclasses.replace(config, steps=0), "full"
+        if progress is not None:
+            progress.log(f"{prefix}the shapes do not deform beyond rounding: only the rigid motion is cleaned")
     if model is None:
         model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
     model = dataclasses.replace(model, denoiser=denoiser)
@@ -891,6 +919,7 @@ def clean_frames(
     disp_rms, disp_max, frame_diagonals = np.empty(T), np.empty(T), np.empty(T)
     metrics_in = FrameMetrics.unmeasured(T, len(region_names))
     pending: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # window index -> (input, output)
+    loose = topology.unreferenced
 
     def task_for(w, frames):
         s = w.read_slice
@@ -917,6 +946,8 @@ def clean_frames(
         done = [plan[k] for k in sorted(pending)]
         stitched = windows.stitch(done, [pending[k][1] for k in sorted(pending)], frames=(a, b))
         source = frames[a - w.read[0] : b - w.read[0]]
+        # Vertices of no face carry no energy: they stay exactly as read, rigid motion included.
+        stitched[:, loose] = source[:, loose]
         out[a:b] = stitched
         clock = time.perf_counter()
         delta = np.linalg.norm(out[a:b] - source, axis=2)
@@ -948,7 +979,8 @@ def clean_frames(
             finish(w, frames, _flow_window(task_for(w, frames), model, config))
             report(w)
     else:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker, initargs=(model, config)) as pool:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
+                                                    initargs=(model, config, os.getpid())) as pool:
             inflight = []
             for w in plan:
                 frames = timed_read(*w.read)

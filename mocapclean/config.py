@@ -37,8 +37,9 @@ class CleanConfig:
         Restoring force rho in [0, 1] pulling every frame toward its (denoised) input (0 = free
         flow, 1 = no change); ``'auto'`` chooses it per mesh from the capture's noise
         (:func:`mocapclean.flow.denoise.choose_restore`).
-    pin_frames : tuple of int
-        Frame numbers (keyframes) whose restoring force is ``pin_restore`` instead.
+    pin_frames : tuple of (int, int)
+        Inclusive ranges ``(first, last)`` of frame numbers (keyframes) whose restoring force is
+        ``pin_restore`` instead; sorted and merged, never expanded (``0-10000000`` is one range).
     pin_restore : float
         Restoring force of pinned frames in [0, 1] (1 = kept exactly).
     averaging : {'asymmetric', 'symmetric'}
@@ -57,7 +58,8 @@ class CleanConfig:
         (:mod:`mocapclean.flow.denoise`); ``'off'`` averages the frames as they are.
     window, overlap : int
         Frames per processing window (>= 4) and frames shared by consecutive windows
-        (3 <= overlap < window); see :mod:`mocapclean.flow.windows`.
+        (0 <= overlap < window; a capture longer than a window needs an overlap above twice the
+        flow's reach, at least 3); see :mod:`mocapclean.flow.windows`.
     jobs : int
         Worker processes for windows (>= 1).
     ghost_vertices : int
@@ -92,7 +94,7 @@ class CleanConfig:
     steps: int = 8
     tau: float = 0.5
     restore: float | str = "auto"
-    pin_frames: tuple[int, ...] = ()
+    pin_frames: tuple[tuple[int, int], ...] = ()
     pin_restore: float = 1.0
     averaging: str = "asymmetric"
     weights: str = "length"
@@ -124,7 +126,7 @@ class CleanConfig:
     def to_dict(self) -> dict:
         """The parameters as JSON-ready plain types (lists for tuples), for reports and provenance."""
         return {
-            name: list(value) if isinstance(value, tuple) else value
+            name: [list(item) if isinstance(item, tuple) else item for item in value] if isinstance(value, tuple) else value
             for name, value in dataclasses.asdict(self).items()
         }
 
@@ -148,21 +150,23 @@ _AUTO = ("restore", "rigid_strength")
 
 #: key -> (lower, lower inclusive, upper, upper inclusive, description of the allowed range)
 _RANGES = {
-    "steps": (0, True, math.inf, False, "steps >= 0"),
+    # Upper bounds keep a typo (steps = 10000000000000000000) from running for ever.
+    "steps": (0, True, 10_000, True, "0 <= steps <= 10000"),
     "tau": (0.0, False, 1.0, True, "0 < tau <= 1"),
     "restore": (0.0, True, 1.0, True, "0 <= restore <= 1"),
     "pin_restore": (0.0, True, 1.0, True, "0 <= pin_restore <= 1"),
-    "rigid_strength": (0.0, True, math.inf, False, "rigid_strength >= 0 (frames)"),
+    # The rigid smoothing's memory grows with T * rigid_strength; beyond 1000 frames it is a constant placement.
+    "rigid_strength": (0.0, True, 1000.0, True, "0 <= rigid_strength <= 1000 (frames)"),
     "window": (4, True, math.inf, False, "window >= 4"),
-    # A discarded border frame on each side and at least one frame to cross-fade.
-    "overlap": (3, True, math.inf, False, "overlap >= 3"),
+    # Any overlap when one window covers the capture; more windows need more (mocapclean.clean._plan).
+    "overlap": (0, True, math.inf, False, "overlap >= 0"),
     "jobs": (1, True, math.inf, False, "jobs >= 1"),
     "ghost_vertices": (4, True, math.inf, False, "ghost_vertices >= 4"),
     "subspace_min": (1, True, math.inf, False, "subspace_min >= 1"),
     "subspace_max": (1, True, math.inf, False, "subspace_max >= 1"),
     "subspace_variance": (0.0, False, 1.0, True, "0 < subspace_variance <= 1"),
     "solver_tol": (0.0, False, math.inf, False, "solver_tol > 0"),
-    "solver_max_iter": (1, True, math.inf, False, "solver_max_iter >= 1"),
+    "solver_max_iter": (1, True, 10_000, True, "1 <= solver_max_iter <= 10000"),
     "qa_max_displacement": (0.0, False, math.inf, False, "qa_max_displacement > 0"),
     "qa_max_unconverged": (0, True, math.inf, False, "qa_max_unconverged >= 0"),
     "qa_max_jitter_ratio": (0.0, False, math.inf, False, "qa_max_jitter_ratio > 0"),
@@ -189,10 +193,12 @@ def load_config(path) -> dict:
     """
     path = Path(path)
     try:
-        with open(path, "rb") as file:
-            data = tomllib.load(file)
+        # utf-8-sig: a byte order mark (as some Windows editors write) is not TOML, but harmless.
+        data = tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except OSError as error:
         raise ConfigError(f"config file '{path}': cannot be read: {error.strerror}") from None
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"config file '{path}': not UTF-8 text (byte {error.start}); TOML files are UTF-8") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"config file '{path}': not valid TOML: {error}") from None
     _check_keys(data, f"config file '{path}'")
@@ -281,8 +287,8 @@ def parse_pin_frames(text):
 
     Returns
     -------
-    tuple of int
-        Sorted, without duplicates.
+    tuple of (int, int)
+        Inclusive ranges, sorted and merged (overlapping or adjacent ones become one).
     """
     return _check_pin_frames(str(text), "")
 
@@ -290,7 +296,7 @@ def parse_pin_frames(text):
 def _parse_pin_frames(text, where):
     if not text.strip():
         return ()
-    frames = set()
+    ranges = []
     for item in text.split(","):
         match = _PIN_ITEM.match(item)
         if match is None:
@@ -301,8 +307,19 @@ def _parse_pin_frames(text, where):
         last = int(match.group(2)) if match.group(2) is not None else first
         if last < first:
             raise ConfigError(f"pin_frames '{text}'{where}: range '{item.strip()}' ends before it starts")
-        frames.update(range(first, last + 1))
-    return tuple(sorted(frames))
+        ranges.append((first, last))
+    return _merged(ranges)
+
+
+def _merged(ranges):
+    """Inclusive integer ranges sorted, with overlapping and adjacent ones joined."""
+    merged = []
+    for first, last in sorted(ranges):
+        if merged and first <= merged[-1][1] + 1:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], last))
+        else:
+            merged.append((first, last))
+    return tuple(merged)
 
 
 def _check_keys(values, source):
@@ -362,11 +379,13 @@ def _check_frames(value, where):
 def _check_pin_frames(value, where):
     if isinstance(value, str):
         return _parse_pin_frames(value, where)
-    if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+    # Frame numbers, or [first, last] ranges (as to_dict writes them).
+    ranges = [tuple(v) if isinstance(v, (list, tuple)) else (v, v) for v in value] if isinstance(value, (list, tuple)) else None
+    if ranges is None or any(len(r) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in r) for r in ranges):
         raise ConfigError(f"pin_frames = {value!r}{where} must be a list of frame numbers or a string like \"1,5,10-20\"")
-    if any(v < 0 for v in value):
-        raise ConfigError(f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0")
-    return tuple(sorted(set(value)))
+    if any(first < 0 or last < first for first, last in ranges):
+        raise ConfigError(f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0 (ranges first <= last)")
+    return _merged(ranges)
 
 
 def _check_together(values, origin=None):
@@ -376,7 +395,7 @@ def _check_together(values, origin=None):
         return f"{key} = {values[key]!r}" + (f" (from {origin[key]})" if origin else "")
 
     if values["overlap"] >= values["window"]:
-        raise ConfigError(f"{name('overlap')} is out of range for {name('window')}: allowed 3 <= overlap < window")
+        raise ConfigError(f"{name('overlap')} is out of range for {name('window')}: allowed 0 <= overlap < window")
     if values["subspace_min"] > values["subspace_max"]:
         raise ConfigError(
             f"{name('subspace_min')} is out of range for {name('subspace_max')}: allowed subspace_min <= subspace_max"

@@ -72,15 +72,15 @@ def test_config_errors_are_input_errors():
 @pytest.mark.parametrize(
     "key,value,allowed",
     [
-        ("steps", -1, "steps >= 0"),
+        ("steps", -1, "0 <= steps <= 10000"),
         ("tau", 0, "0 < tau <= 1"),
         ("tau", 1.5, "0 < tau <= 1"),
         ("restore", -0.1, "0 <= restore <= 1"),
         ("restore", 1.1, "0 <= restore <= 1"),
         ("pin_restore", 2.0, "0 <= pin_restore <= 1"),
-        ("rigid_strength", -1.0, "rigid_strength >= 0"),
+        ("rigid_strength", -1.0, "0 <= rigid_strength <= 1000"),
         ("window", 3, "window >= 4"),
-        ("overlap", 2, "overlap >= 3"),
+        ("overlap", -1, "overlap >= 0"),
         ("jobs", 0, "jobs >= 1"),
         ("ghost_vertices", 3, "ghost_vertices >= 4"),
         ("subspace_min", 0, "subspace_min >= 1"),
@@ -88,7 +88,7 @@ def test_config_errors_are_input_errors():
         ("subspace_variance", 0.0, "0 < subspace_variance <= 1"),
         ("subspace_variance", 1.01, "0 < subspace_variance <= 1"),
         ("solver_tol", 0.0, "solver_tol > 0"),
-        ("solver_max_iter", 0, "solver_max_iter >= 1"),
+        ("solver_max_iter", 0, "1 <= solver_max_iter <= 10000"),
         ("qa_max_displacement", 0.0, "qa_max_displacement > 0"),
         ("qa_max_unconverged", -1, "qa_max_unconverged >= 0"),
         ("qa_max_jitter_ratio", 0.0, "qa_max_jitter_ratio > 0"),
@@ -140,10 +140,10 @@ def test_subspace_bounds_must_be_ordered():
 def test_direct_construction_validates_and_normalises():
     with pytest.raises(ConfigError, match="tau = 0 is out of range"):
         CleanConfig(tau=0)
-    with pytest.raises(ConfigError, match="allowed 3 <= overlap < window"):
+    with pytest.raises(ConfigError, match="allowed 0 <= overlap < window"):
         CleanConfig(window=10, overlap=10)
     config = CleanConfig(pin_frames=[5, 1, 5], frames=[1, 10])
-    assert config.pin_frames == (1, 5) and config.frames == (1.0, 10.0)
+    assert config.pin_frames == ((1, 1), (5, 5)) and config.frames == (1.0, 10.0)
     with pytest.raises(AttributeError):
         config.tau = 0.5
 
@@ -173,7 +173,8 @@ def test_frames_option_string_from_the_command_line():
 
 @pytest.mark.parametrize(
     "text,expected",
-    [("1,5,10-12", (1, 5, 10, 11, 12)), (" 7 , 3-3 ,7", (3, 7)), ("", ()), ("4 - 6", (4, 5, 6))],
+    [("1,5,10-12", ((1, 1), (5, 5), (10, 12))), (" 7 , 3-3 ,7", ((3, 3), (7, 7))), ("", ()), ("4 - 6", ((4, 6),)),
+     ("1-3,4,2-2,9-10000000", ((1, 4), (9, 10000000)))],
 )
 def test_parse_pin_frames(text, expected):
     assert parse_pin_frames(text) == expected
@@ -192,7 +193,7 @@ def test_pin_frames_from_a_file_string_names_the_file(tmp_path):
     path = _write(tmp_path, 'pin_frames = "1,x"\n')
     with pytest.raises(ConfigError, match=r"pin_frames '1,x' \(from config file '.*shot\.toml'\)"):
         resolve_config(CleanConfig(), load_config(path), {}, config_path=path)
-    assert resolve_config(CleanConfig(), {"pin_frames": "2-4"}, {}).pin_frames == (2, 3, 4)
+    assert resolve_config(CleanConfig(), {"pin_frames": "2-4"}, {}).pin_frames == ((2, 4),)
 
 
 @pytest.mark.parametrize("name", ["mocap_denoise", "transition_smoothing", "strong_fairing"])

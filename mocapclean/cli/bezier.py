@@ -11,6 +11,7 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli import FILE
 from mocapclean.cli.geodesic import energy_option, ghost_option
 from mocapclean.errors import InputError, QualityWarning
 
@@ -37,7 +38,8 @@ class BezierConfig:
     ghost_vertices : int
     layer : bool
         Write a layer over the source frames first..last control instead of a new animation.
-    fps : float
+    fps : float or None
+        Of a new animation; None for the cache's.
     """
 
     input: Path
@@ -51,7 +53,7 @@ class BezierConfig:
     energy: str = "auto"
     ghost_vertices: int = 1250
     layer: bool = False
-    fps: float = 24.0
+    fps: float | None = None
 
 
 def _frames(ctx, param, value: str) -> tuple:
@@ -65,20 +67,20 @@ def _frames(ctx, param, value: str) -> tuple:
 
 
 @click.command(name="bezier")
-@click.argument("input", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("input", type=FILE)
 @click.option("--control", "controls", required=True, callback=_frames, metavar="FRAME,FRAME,...",
               help="Time codes of the control poses (four for a cubic).")
 @click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the curve.")
 @click.option("--auxiliary-shapes", type=click.IntRange(min=2), default=None,
               help="Shapes of every auxiliary geodesic (default --shapes; fewer is faster).")
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True, help="USD file to write.")
+@click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
 @click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
 @click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True)
 @click.option("--basis-size", type=click.IntRange(min=1), default=20, show_default=True, help="Dimension of the shared reduced space.")
 @energy_option
 @ghost_option
 @click.option("--layer", is_flag=True, help="Write a layer over the source's frames first..last control instead of a new animation.")
-@click.option("--fps", type=float, default=24.0, show_default=True)
+@click.option("--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's).")
 def command(input, controls, shapes, auxiliary_shapes, output, prim, averaging, basis_size, energy, ghost_vertices, layer,
             fps) -> None:
     """Compute the Bezier curve in shape space of the control poses of INPUT and write it.
@@ -94,10 +96,12 @@ def run(config: BezierConfig):
     """Compute and write the curve of ``config``; return the :class:`BezierResult`."""
     import numpy as np
 
-    from mocapclean.cli.geodesic import load_pose, topology_of, write
+    from mocapclean import io
+    from mocapclean.cli.geodesic import check_output, load_pose, topology_of, write
     from mocapclean.io import checks
 
-    checks.refuse_overwrite(config.output, [config.input])
+    check_output(config.output, config.input if config.layer else None)
+    checks.check_outputs([config.output], io.files_read(config.input))
     if Path(config.input).suffix.lower() in (".ply", ".obj", ".off"):
         raise InputError(f"{config.input}: control poses are frames of a cache")
     poses = [load_pose(config.input, frame, config.prim) for frame in config.controls]
@@ -119,7 +123,7 @@ def run(config: BezierConfig):
 
     # The averagings leave each shape's rigid placement free: least kinetic energy, what the controls share weighing most.
     points = placed_curve(result.points, vertex_masses(controls[0], topology.faces), controls)
-    write(config.output, points, polygons, provenance=provenance, fps=config.fps,
+    write(config.output, points, polygons, provenance=provenance, fps=config.fps, source=(config.input, prim),
           layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None)
     click.echo(f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "
                f"{result.geodesics} geodesics, reduced dimension {result.dim}")

@@ -18,6 +18,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from mocapclean.cli import FILE
 from mocapclean.config import CleanConfig, load_config, resolve_config
 
 __all__ = ["CleanCommand", "command", "run"]
@@ -58,6 +59,8 @@ class CleanCommand:
         shot, :mod:`mocapclean.chunks`); the layer then holds only the frames of the range, not
         the source's other samples. None: no context, and the range is blended into the source
         at its ends.
+    config_path : pathlib.Path or None
+        The TOML config the parameters were read from (an output must not overwrite it).
     """
 
     input: Path
@@ -73,6 +76,7 @@ class CleanCommand:
     qa_layer: Path | None = None
     command_line: tuple[str, ...] = ()
     handles: tuple[int, int] | None = None
+    config_path: Path | None = None
 
     @property
     def report_path(self) -> Path:
@@ -95,11 +99,11 @@ class _RestoreType(click.ParamType):
 
 
 @click.command(name="clean")
-@click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path, dir_okay=False),
+@click.argument("input_path", metavar="INPUT", type=FILE)
+@click.option("-o", "--output", required=True, type=FILE,
               help="Cleaned layer: .usda/.usdc/.usd over a USD input, .abc for Alembic.")
 @click.option("--prim", "prims", multiple=True, metavar="PATH", help="Only this mesh (repeatable); default all animated meshes.")
-@click.option("--config", "config_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
+@click.option("--config", "config_path", type=FILE, default=None,
               help="TOML config (see sample_configs/); options given here override it.")
 @click.option("--frames", default=None, metavar="START:END", help="Clean only time codes START..END (inclusive; an end may be open).")
 @click.option("--handles", default=None, metavar="N|BEFORE:AFTER",
@@ -113,11 +117,13 @@ class _RestoreType(click.ParamType):
 @click.option("--window", type=int, default=None, metavar="W", help="Frames per processing window (bounds memory).")
 @click.option("--overlap", type=int, default=None, metavar="O", help="Frames shared by consecutive windows.")
 @click.option("--rigid", type=click.Choice(["keep", "smooth"]), default=None, help="Keep or smooth the rigid (whole-body) motion.")
+@click.option("--ghost-vertices", "ghost_vertices", type=int, default=None, metavar="N",
+              help="Vertices of the coarse mesh the reduced solver evaluates the energy on.")
 @click.option("--solver", type=click.Choice(["reduced", "full"]), default="reduced", show_default=True,
               help="Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).")
-@click.option("--asset", "asset", type=click.Path(path_type=Path, dir_okay=False), default=None,
+@click.option("--asset", "asset", type=FILE, default=None,
               help="Reuse the subspace and ghost mesh of this asset file (mocapclean prepare) instead of deriving them.")
-@click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
+@click.option("--report", "report_path", type=FILE, default=None,
               help="JSON QA report; default OUTPUT with .report.json.")
 @click.option("--sublayer-source", "sublayer_source", is_flag=True, default=None,
               help="Sublayer the source in the output, so that it opens on its own.")
@@ -130,19 +136,20 @@ class _RestoreType(click.ParamType):
               help="Also write a USD layer of per-vertex displacement primvars and heat-map displayColor.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def command(input_path: Path, output: Path, prims, config_path, frames, handles, steps, tau, restore, pin_frames, window,
-            overlap, rigid, solver, asset, report_path, sublayer_source, jobs, qa_directory, qa_level, qa_layer, quiet) -> None:
+            overlap, rigid, ghost_vertices, solver, asset, report_path, sublayer_source, jobs, qa_directory, qa_level, qa_layer,
+            quiet) -> None:
     """Clean the motion of the animated meshes of INPUT and write the cleaned layer to OUTPUT.
 
     Exit codes: 0 success, 1 bad input or failure (nothing written), 2 usage error,
     3 written but some frames did not converge or exceeded the QA thresholds.
     """
     options = dict(steps=steps, tau=tau, restore=restore, pin_frames=pin_frames, window=window, overlap=overlap,
-                   jobs=jobs, rigid=rigid, frames=frames, sublayer_source=sublayer_source)
+                   jobs=jobs, rigid=rigid, ghost_vertices=ghost_vertices, frames=frames, sublayer_source=sublayer_source)
     toml = load_config(config_path) if config_path is not None else None
     config = resolve_config(CleanConfig(), toml, options, config_path=config_path)
     run(CleanCommand(input=input_path, output=output, config=config, prims=tuple(prims), report=report_path,
                      solver=solver, asset=asset, quiet=quiet, qa_level=qa_level, qa_directory=qa_directory, qa_layer=qa_layer,
-                     command_line=("mocapclean", *sys.argv[1:]),
+                     command_line=("mocapclean", *sys.argv[1:]), config_path=config_path,
                      handles=None if handles is None else parse_handles(handles, config)))
 
 
@@ -183,7 +190,8 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
     Raises
     ------
     InputError, MeshError, ConfigError, OutputError
-        Bad input or outputs; nothing is written.
+        Bad input or outputs (checked before computing); nothing is written. The layer and
+        the report are one transaction: both are written, or neither.
     QualityWarning
         After writing, when frames did not converge or QA thresholds were exceeded (exit 3).
     """
@@ -192,16 +200,15 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
     from mocapclean.cli.progress import Progress
     from mocapclean.clean import clean_frames
     from mocapclean.energy import MeshTopology
-    from mocapclean.errors import InputError, OutputError, QualityWarning
-    from mocapclean.io import checks
+    from mocapclean.errors import InputError, MeshError, OutputError, QualityWarning
+    from mocapclean.io import atomic, checks
     from mocapclean.report import json as report_json
 
     config = job.config
     report_path = job.report_path
-    checks.refuse_overwrite(job.output, [job.input])
-    checks.refuse_overwrite(report_path, [job.input, job.output])
-    if job.qa_layer is not None:
-        checks.refuse_overwrite(job.qa_layer, [job.input, job.output, report_path])
+    io.check_cleaned_output(job.input, job.output)
+    reads = io.files_read(job.input) + [path for path in (job.config_path, job.asset) if path is not None]
+    checks.check_outputs([path for path in (job.output, report_path, job.qa_layer) if path is not None], reads)
     info = io.read_info(job.input)
     if job.qa_layer is not None and info.format != "usd":
         raise OutputError(f"{job.qa_layer}: a QA layer composes over a USD source only, not {job.input}")
@@ -225,9 +232,19 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
             if asset_file is not None:
                 # Each mesh reads the asset from its start.
                 asset_file.seek(0)
-            result = clean_frames(read, times, topology, config, solver=job.solver,
-                                  asset=asset_file if asset_file is not None else job.asset,
-                                  out_dtype=np.float32, progress=progress, label=mesh.prim, qa=job.qa_level)
+            try:
+                result = clean_frames(read, times, topology, config, solver=job.solver,
+                                      asset=asset_file if asset_file is not None else job.asset,
+                                      out_dtype=np.float32, progress=progress, label=mesh.prim, qa=job.qa_level)
+            except InputError as error:
+                # Messages of the computation name the prim; the file is named here.
+                if str(error).startswith(str(job.input)):
+                    raise
+                raise type(error)(f"{job.input}: {error}") from None
+            except (ValueError, np.linalg.LinAlgError) as error:
+                # A degenerate mesh or motion that the checks above let through: still one line.
+                raise MeshError(f"{job.input}: {mesh.prim}: cannot be cleaned (degenerate mesh or motion): "
+                                f"{' '.join(str(error).split())}") from None
             # Ends inside the capture meet the source there: cross-fade into it over the flow's reach.
             weights = chunks.blend_weights(times.size, chunks.reach(config), at_start=span.blend_start, at_end=span.blend_end)
             result = chunks.blend_into_source(result, read, topology, weights)
@@ -249,33 +266,39 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
             frames_per_second=info.frames_per_second, qa_layer_path=job.qa_layer,
         )
         status = qa.frame_status(report)
-        progress.log(f"writing {job.output}")
-        clock = time.perf_counter()
         if job.handles is not None:
             # A chunk holds its own frames; the handles stay as context of the velocities at its ends.
             options = {"keep": {mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1]))
                                 for mesh, span in selected}}
         else:
             options = {"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}
-        io.write_cleaned(job.input, job.output, {prim: (times, r.points) for prim, (_, times, r) in results.items()},
-                         provenance=parameters, sublayer_source=config.sublayer_source, frame_status=status, **options)
-        write_s = time.perf_counter() - clock
-        for mesh in report["meshes"]:
-            mesh["summary"]["timings"]["write_s"] = write_s / len(results)
-        progress.log(f"wrote {job.output} in {write_s:.1f}s")
         values = {}
         if job.qa_layer is not None or job.qa_directory is not None:
             energies = job.qa_directory is not None and job.qa_level != "none"
-            sources = qa.shot_sources(report, report_path)
+            sources = (job.input, job.output, info)
             values = {mesh["prim"]: qa.mesh_values(sources, mesh, energies=energies, progress=progress,
                                                    cleaned_points=kept[mesh["prim"]][1].points)
                       for mesh in report["meshes"]}
-        if job.qa_layer is not None:
+        # The layer, the QA layer and the report appear together or not at all.
+        progress.log(f"writing {job.output}")
+        with atomic.transaction():
             clock = time.perf_counter()
-            io.write_qa_layer(job.input, job.qa_layer, qa.qa_layer_meshes(report, values), provenance=parameters,
-                              frame_status=status)
-            progress.log(f"wrote QA layer {job.qa_layer} in {time.perf_counter() - clock:.1f}s")
-        report_json.write_report(report_path, report)
+            dropped = io.write_cleaned(job.input, job.output,
+                                       {prim: (times, r.points) for prim, (_, times, r) in results.items()},
+                                       provenance=parameters, sublayer_source=config.sublayer_source, frame_status=status,
+                                       **options)
+            write_s = time.perf_counter() - clock
+            for mesh in report["meshes"]:
+                mesh["summary"]["timings"]["write_s"] = write_s / len(results)
+            if job.qa_layer is not None:
+                io.write_qa_layer(job.input, job.qa_layer, qa.qa_layer_meshes(report, values), provenance=parameters,
+                                  frame_status=status)
+            report_json.write_report(report_path, report)
+        progress.log(f"wrote {job.output} and {report_path} in {write_s:.1f}s")
+        for prim, names in dropped.items():
+            if names:
+                progress.log(f"{prim}: {', '.join(names)} "
+                             f"{'blocked at the cleaned times' if info.format == 'usd' else 'not copied'} (they follow the points)")
         if job.qa_directory is not None:
             job.qa_directory.mkdir(parents=True, exist_ok=True)
             qa.render_shot(report, report_path, qa.shot_name(report_path), job.qa_directory, values, progress=progress)

@@ -3,7 +3,8 @@
 Poses come from frames of a USD/Alembic cache (``--from``/``--to``) or from mesh files
 (``.ply``/``.obj``/``.off``, one pose each, same connectivity): ``INPUT`` is the first pose and
 ``--to-file`` the second. The result is a new animated USD mesh, or with ``--layer`` a USD layer
-of the source mesh's points over the frame range ``--from..--to``. The in-betweens are written
+of the source mesh's points over the frame range ``--from..--to``, holding the source's samples
+outside it (so that, composed over the source, the rest of the shot plays as before). The in-betweens are written
 rigidly placed so that what the two poses share stays put
 (:func:`~mocapclean.geodesic.placement.placed_inbetweens`).
 """
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli import FILE
 from mocapclean.errors import InputError, QualityWarning
 
 _MESH_FILES = (".ply", ".obj", ".off")
@@ -53,8 +55,8 @@ class GeodesicConfig:
         Wanted vertices of the ghost mesh.
     layer : bool
         Write a layer over the source frame range instead of a new animation.
-    fps : float
-        Of a new animation.
+    fps : float or None
+        Of a new animation; None for the cache's (24 for mesh files).
     """
 
     input: Path
@@ -72,7 +74,7 @@ class GeodesicConfig:
     energy: str = "auto"
     ghost_vertices: int = 1250
     layer: bool = False
-    fps: float = 24.0
+    fps: float | None = None
 
 
 def load_pose(path: Path, frame: float | None, prim: str | None):
@@ -127,12 +129,12 @@ ghost_option = click.option("--ghost-vertices", type=click.IntRange(min=4), defa
 
 
 @click.command(name="geodesic")
-@click.argument("input", type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("input", type=FILE)
 @click.option("--from", "start", type=float, default=None, help="Time code of the first pose in a cache.")
 @click.option("--to", "end", type=float, default=None, help="Time code of the second pose (in INPUT, or in --to-file).")
-@click.option("--to-file", type=click.Path(path_type=Path, dir_okay=False), default=None, help="Mesh file or cache of the second pose.")
+@click.option("--to-file", type=FILE, default=None, help="Mesh file or cache of the second pose.")
 @click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the geodesic, ends included.")
-@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True, help="USD file to write.")
+@click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
 @click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
 @click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True,
               help="Elastic averaging (10) or (1) of the flow.")
@@ -144,7 +146,7 @@ ghost_option = click.option("--ghost-vertices", type=click.IntRange(min=4), defa
 @energy_option
 @ghost_option
 @click.option("--layer", is_flag=True, help="Write a layer over the source's frames --from..--to instead of a new animation.")
-@click.option("--fps", type=float, default=24.0, show_default=True, help="Frame rate of a new animation.")
+@click.option("--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's; 24 for mesh files).")
 def command(input, start, end, to_file, shapes, output, prim, averaging, basis_size, insert, full_order, method, energy,
             ghost_vertices, layer, fps) -> None:
     """Compute the discrete geodesic with SHAPES shapes from one pose of INPUT to another and write it.
@@ -160,15 +162,19 @@ def run(config: GeodesicConfig):
     """Compute and write the geodesic of ``config``; return the :class:`GeodesicResult`."""
     import numpy as np
 
+    from mocapclean import io
     from mocapclean.io import checks
 
+    check_output(config.output, config.input if config.layer else None)
     inputs = [config.input] + ([config.to_file] if config.to_file else [])
-    checks.refuse_overwrite(config.output, inputs)
+    checks.check_outputs([config.output], [file for path in inputs for file in io.files_read(path)])
     first, polygons, prim = load_pose(config.input, config.start, config.prim)
     if config.to_file is not None:
         last, other, _ = load_pose(config.to_file, config.end, config.prim)
         same_mesh(polygons, other, len(first), len(last), str(config.to_file))
     elif config.end is not None and prim is not None:
+        if config.end == config.start:
+            raise InputError(f"{config.input}: --from and --to are both {config.start:g}: a geodesic joins two different poses")
         last, _, _ = load_pose(config.input, config.end, prim)
     else:
         raise InputError("the second pose: give --to FRAME (a cache) or --to-file FILE")
@@ -194,6 +200,7 @@ def run(config: GeodesicConfig):
     # The averagings leave each in-between's rigid placement free: what the poses share stays put.
     points = placed_inbetweens(result.points[0], vertex_masses(first, topology.faces))
     write(config.output, points, polygons, provenance=provenance, fps=config.fps,
+          source=(config.input, prim) if prim is not None else None,
           layer=(config.input, prim, config.start, config.end) if config.layer else None)
     click.echo(f"{config.output}: geodesic of {config.shapes} shapes, energy (4) {result.energy[0]:.6g}, "
                f"length {result.length[0]:.6g}, {sum(result.steps)} {'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}")
@@ -202,17 +209,39 @@ def run(config: GeodesicConfig):
     return result
 
 
-def write(output: Path, points, polygons, *, provenance: dict, fps: float, layer=None) -> None:
-    """Write a curve as a new animated mesh, or (``layer = (source, prim, start, end)``) over a cache's frames."""
+def check_output(output: Path, layer_source: Path | None) -> None:
+    """Refuse an output extension that cannot be written (before computing): USD, or the source's format for a layer."""
+    from mocapclean import io
+    from mocapclean.errors import OutputError
+
+    if layer_source is not None:
+        io.check_cleaned_output(layer_source, output)
+    elif output.suffix.lower() not in (".usda", ".usdc", ".usd"):
+        raise OutputError(f"{output}: a curve of shapes is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+
+
+def write(output: Path, points, polygons, *, provenance: dict, fps: float | None, source=None, layer=None) -> None:
+    """Write a curve as a new animated mesh, or (``layer = (source, prim, start, end)``) over a cache's frames.
+
+    ``source``: the ``(cache, prim)`` of the poses, or None (mesh files). A new animation from a USD
+    cache keeps the prim's path, units and primvars; ``fps`` None takes the cache's rate.
+    """
     import numpy as np
 
     if layer is None:
-        from mocapclean.io.usd import write_animation
+        from mocapclean import io
+        from mocapclean.io.usd import EXTENSIONS, write_animation
 
-        write_animation(output, points, polygons[0], polygons[1], fps=fps, provenance=provenance)
+        usd_source = source if source is not None and Path(source[0]).suffix.lower() in EXTENSIONS else None
+        if source is not None and usd_source is None:
+            fps = io.read_info(source[0]).frames_per_second if fps is None else fps
+        write_animation(output, points, polygons[0], polygons[1], fps=fps, provenance=provenance, source=usd_source,
+                        **({} if source is None else {"prim": source[1]}))
         return
     from mocapclean import io
 
     source, prim, start, end = layer
     times = np.linspace(start, end, len(points))
-    io.write_cleaned(source, output, {prim: (times, points)}, provenance=provenance)
+    # The source's samples outside the range, or the composed shot would hold the end poses there.
+    fill = {"fill_from_source": True} if io.read_info(source).format == "usd" else {}
+    io.write_cleaned(source, output, {prim: (times, points)}, provenance=provenance, **fill)

@@ -31,7 +31,7 @@ from alembic3d.AbcGeom import (
 from mocapclean import __version__
 from mocapclean.errors import InputError, OutputError
 from mocapclean.io import checks
-from mocapclean.io.atomic import atomic_output
+from mocapclean.io.atomic import atomic_output, require_space
 from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as Alembic.
@@ -40,6 +40,8 @@ EXTENSIONS = (".abc",)
 DEFAULT_FPS = 24.0
 #: Two sample times closer than this (seconds) are the same sample.
 _TIME_TOLERANCE = 1e-6
+#: Bytes of an archive beyond its samples (headers, object and property descriptions, indices).
+_SLACK = 1 << 16
 
 
 def read_info(path: str | os.PathLike) -> CacheInfo:
@@ -94,8 +96,8 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
         frames_per_second=fps,
         start_time=float(start),
         end_time=float(end),
-        up_axis="Y",
-        meters_per_unit=1.0,
+        up_axis=None,
+        meters_per_unit=None,
         meshes=tuple(meshes),
         skipped=tuple(skipped),
     )
@@ -165,6 +167,11 @@ def read_window(
     return samples[indices], _read_positions(schema, indices, fps, n_vertices, where=f"{file}: {prim}")
 
 
+def files_read(path: str | os.PathLike) -> list[Path]:
+    """The Alembic file (an archive composes no other file here)."""
+    return [checks.require_input_file(path)]
+
+
 def write_cleaned(
     source_path: str | os.PathLike,
     output_path: str | os.PathLike,
@@ -173,7 +180,7 @@ def write_cleaned(
     provenance: dict,
     sublayer_source: bool = False,
     frame_status: Mapping[str, dict] | None = None,
-) -> None:
+) -> dict[str, list[str]]:
     """Write a new ``.abc`` with the source's hierarchy and topology and the cleaned ``P``.
 
     Xforms are copied with their samples, PolyMeshes with their face counts, face indices
@@ -195,6 +202,11 @@ def write_cleaned(
         Ignored (Alembic has no layering); accepted so both adapters take the same call.
     frame_status : mapping of str to dict, optional
         Per prim, the QA of its frames (not converged, flagged), added to the mesh's provenance.
+
+    Returns
+    -------
+    dict of str to list of str
+        Per cleaned mesh, what is not carried over: normals and velocities.
 
     Raises
     ------
@@ -222,8 +234,12 @@ def write_cleaned(
         },
         default=str,
     )
+    # The archive holds at most the source's samples and the new positions (float32).
+    estimate = source.stat().st_size + sum(4 * points.size for _, points in requests.values()) + len(description) + _SLACK
     with atomic_output(output) as tmp:
+        require_space(tmp, estimate)
         _write_archive(tmp, source, requests, info.frames_per_second, description)
+    return {prim: ["normals", "velocities"] for prim in requests}
 
 
 def _open(file: Path) -> IArchive:
@@ -278,10 +294,10 @@ def _mesh_info(name: str, schema, fps: float) -> MeshInfo:
     counts_prop, indices_prop = schema.getFaceCountsProperty(), schema.getFaceIndicesProperty()
     counts = np.array(counts_prop.getValue(0), dtype=np.int32)
     indices = np.array(indices_prop.getValue(0), dtype=np.int32)
-    n_first = len(positions.getValue(0))
+    first = np.asarray(positions.getValue(0), dtype=np.float64)
     n_last = len(positions.getValue(len(times) - 1))
     return checks.mesh_info(
-        name, counts, indices, times, n_first=n_first, n_last=n_last,
+        name, counts, indices, times, first=first, n_last=n_last,
         topology_changed_at=_topology_change(counts_prop, indices_prop, counts, indices, times), topology_names="face counts/indices",
     )
 

@@ -5,8 +5,10 @@ Every message is one line of the form ``FILE: PRIM: time T: what is wrong``.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
+import stat
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -27,10 +29,16 @@ def require_input_file(path: str | os.PathLike) -> Path:
         Naming the file and what is wrong with it.
     """
     file = Path(path)
-    if not file.exists():
-        raise InputError(f"{file}: no such file")
-    if not file.is_file():
-        raise InputError(f"{file}: not a regular file")
+    try:
+        mode = file.stat().st_mode
+    except OSError as error:
+        if error.errno == errno.ELOOP:
+            raise InputError(f"{file}: a symlink loop (the link points back at itself)") from None
+        if error.errno == errno.ENOENT:
+            raise InputError(f"{file}: no such file") from None
+        raise InputError(f"{file}: cannot be read: {error.strerror}") from None
+    if not stat.S_ISREG(mode):
+        raise InputError(f"{file}: not a regular file" + (" (a directory)" if stat.S_ISDIR(mode) else ""))
     try:
         with open(file, "rb") as handle:
             first = handle.read(1)
@@ -57,13 +65,57 @@ def refuse_overwrite(output: str | os.PathLike, inputs: list[str | os.PathLike])
     relative path, a symlink or a hard link to an input is refused too.
     """
     out = Path(output)
+    resolved = resolved_path(out, OutputError)
     for source in inputs:
         src = Path(source)
-        same = out.resolve() == src.resolve()
+        same = resolved == resolved_path(src, InputError)
         if not same and out.exists() and src.exists():
             same = os.path.samefile(out, src)
         if same:
             raise OutputError(f"{out}: the output would overwrite the input {src}; choose another output path")
+
+
+def resolved_path(path: str | os.PathLike, error: type = InputError) -> Path:
+    """``path`` made absolute with its symlinks resolved; ``error`` (one line) on a symlink loop."""
+    try:
+        return Path(path).resolve()
+    except RuntimeError:
+        raise error(f"{path}: a symlink loop (the link points back at itself)") from None
+    except OSError as failure:
+        raise error(f"{path}: cannot be resolved: {failure.strerror}") from None
+
+
+def check_outputs(outputs: list[str | os.PathLike], reads: list[str | os.PathLike]) -> None:
+    """Check, before anything is computed, that every output can be written without losing data.
+
+    Parameters
+    ----------
+    outputs : list of path-like
+        Every file the command writes.
+    reads : list of path-like
+        Every file the command reads: the input, every layer of its stage, the config, the asset.
+
+    Raises
+    ------
+    OutputError
+        An output that is a file read, two outputs that are one file, an output that is a
+        directory, or an output directory that is missing or not writable.
+    """
+    seen = {}
+    for output in outputs:
+        out = Path(output)
+        refuse_overwrite(out, reads)
+        resolved = resolved_path(out, OutputError)
+        if resolved in seen:
+            raise OutputError(f"{out}: the same file as the output {seen[resolved]}; choose distinct output paths")
+        seen[resolved] = out
+        if resolved.is_dir():
+            raise OutputError(f"{out}: is a directory, expected a file path")
+        parent = resolved.parent
+        if not parent.is_dir():
+            raise OutputError(f"{out}: the directory {parent} does not exist")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise OutputError(f"{out}: the directory {parent} is not writable")
 
 
 def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) -> list[str]:
@@ -107,22 +159,36 @@ def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) 
         problems.append(
             f"{np.unique(faces[dup]).size} faces repeat a vertex (first: face {faces[dup[0]]}, vertex {verts[dup[0]]})"
         )
+    if not problems and counts.max() == 3 and not _has_a_hinge(indices.reshape(-1, 3)):
+        problems.append("no edge is shared by exactly two triangles: the bending energy needs at least one hinge "
+                        "(a single triangle, or triangles joined at vertices or non-manifold edges only)")
     return problems
 
 
-def mesh_info(prim: str, counts: np.ndarray, indices: np.ndarray, times: np.ndarray, *, n_first: int, n_last: int,
+def _has_a_hinge(triangles: np.ndarray) -> bool:
+    """Whether some edge has exactly two triangles (a hinge of the bending energy)."""
+    edges = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+    return bool(np.any(np.unique(edges, axis=0, return_counts=True)[1] == 2))
+
+
+def mesh_info(prim: str, counts: np.ndarray, indices: np.ndarray, times: np.ndarray, *, first: np.ndarray, n_last: int,
               topology_changed_at: float | None, topology_names: str) -> MeshInfo:
     """The :class:`~mocapclean.io.types.MeshInfo` of a mesh read by an adapter, with its problems.
 
-    ``n_first``/``n_last``: vertex counts of the first and last point samples; ``topology_changed_at``:
-    the first time whose topology differs from the first sample's (None if constant);
-    ``topology_names``: the format's names of the topology arrays, for the message.
+    ``first``: the points ``(n, 3)`` of the first sample; ``n_last``: the vertex count of the
+    last; ``topology_changed_at``: the first time whose topology differs from the first sample's
+    (None if constant); ``topology_names``: the format's names of the topology arrays, for the message.
     """
+    n_first = len(first)
     problems = []
+    if times.size < 3:
+        problems.append(f"only {times.size} time samples of points; cleaning needs at least 3")
     if n_last != n_first:
         problems.append(f"time {times[-1]:g}: the vertex count changes from {n_first} to {n_last}")
     if topology_changed_at is not None:
         problems.append(f"time {topology_changed_at:g}: the topology ({topology_names}) changes")
+    if n_first and np.isfinite(first).all() and not np.ptp(first, axis=0).any():
+        problems.append(f"time {times[0]:g}: all points coincide (the mesh has no extent)")
     problems += topology_problems(counts, indices, n_first)
     return MeshInfo(
         prim=prim,

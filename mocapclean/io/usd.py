@@ -23,7 +23,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 from mocapclean import __version__
 from mocapclean.errors import InputError, MeshError, OutputError
 from mocapclean.io import checks
-from mocapclean.io.atomic import atomic_output
+from mocapclean.io.atomic import atomic_output, require_space
 from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as USD.
@@ -165,6 +165,12 @@ def read_window(
     return wanted, _read_samples(attr, wanted, n_vertices, where=f"{file}: {prim}")
 
 
+def files_read(path: str | os.PathLike) -> list[Path]:
+    """The USD file and every layer of its stage (sublayers, references, payloads), as files."""
+    file = checks.require_input_file(path)
+    return [file] + [Path(layer.realPath) for layer in _stage(file).GetUsedLayers() if layer.realPath]
+
+
 def write_cleaned(
     source_path: str | os.PathLike,
     output_path: str | os.PathLike,
@@ -175,7 +181,7 @@ def write_cleaned(
     fill_from_source: bool = False,
     frame_status: Mapping[str, dict] | None = None,
     keep: Mapping[str, tuple[float, float]] | None = None,
-) -> None:
+) -> dict[str, list[str]]:
     """Write cleaned points as a USD layer of ``over`` specs that composes over the source.
 
     For each mesh the layer holds new ``points`` samples at exactly the given times and a
@@ -187,8 +193,10 @@ def write_cleaned(
 
     USD holds the first and last sample of the strongest layer outside its range, so when the
     times cover only part of a mesh's samples the composed stage shows the held cleaned frames
-    there, not the source's; ``fill_from_source=True`` also copies the source's samples at the
-    other times so that the composed stage plays the source motion outside the cleaned range.
+    there, not the source's; ``fill_from_source=True`` also copies the source's samples before
+    the first and after the last given time, so that the composed stage plays the source motion
+    outside the cleaned range (inside it, the given samples alone, which need not be the
+    source's times: a geodesic's in-betweens).
 
     Parameters
     ----------
@@ -207,14 +215,19 @@ def write_cleaned(
         that the layer opens on its own with the cleaned motion. Without it a pipeline
         composes ``subLayers = [cleaned, source]``.
     fill_from_source : bool
-        Also write the source's points (and its velocities and normals) at the mesh's other
-        time samples.
+        Also write the source's points (and its velocities and normals) at the mesh's time
+        samples outside the given times' range.
     frame_status : mapping of str to dict, optional
         Per prim, the QA of its frames (e.g. ``{"not_converged": [times], "jitter_rose": [times],
         "verdict": "FAIL"}``), added to the mesh's entry of ``customLayerData["mocapclean"]``.
     keep : mapping of str to (float, float), optional
         prim path -> inclusive range of times to author (a chunk of a shot); the given frames
         outside it are context only, for the velocities at its ends. Default all.
+
+    Returns
+    -------
+    dict of str to list of str
+        Per prim, the attributes the layer blocks (also in ``customLayerData``).
 
     Raises
     ------
@@ -228,7 +241,7 @@ def write_cleaned(
     source = checks.require_input_file(source_path)
     output = Path(output_path)
     stage = _stage(source)
-    checks.refuse_overwrite(output, [source] + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath])
+    checks.refuse_overwrite(output, files_read(source))
     fmt = _WRITE_FORMATS.get(output.suffix.lower())
     if fmt is None:
         raise OutputError(f"{output}: a cleaned USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
@@ -236,18 +249,22 @@ def write_cleaned(
     counts = {prim: _vertex_count(attr, source, prim) for prim, attr in attrs.items()}
     requests = checks.check_write_request(meshes, counts, path=str(source))
     source_abs = source.resolve()
+    blocked = {prim: [attr.GetName() for attr in _blocked_attributes(attr.GetPrim())] for prim, attr in attrs.items()}
+    n_points = sum((len(attrs[prim].GetTimeSamples()) if fill_from_source else t.size) * counts[prim]
+                   for prim, (t, _) in requests.items())
     with atomic_output(output) as tmp:
-        layer = _new_layer(tmp, output, stage)
+        layer = _new_layer(tmp, output, fmt, n_points)
+        _copy_layer_metadata(stage, layer)
         if sublayer_source:
             layer.subLayerPaths.append(Path(os.path.relpath(source_abs, output.resolve().parent)).as_posix())
-        layer.customLayerData = _provenance(provenance, source, requests, frame_status, keep)
+        layer.customLayerData = _provenance(provenance, source, requests, frame_status, keep, blocked)
         with Sdf.ChangeBlock():
             for prim, (times, points) in requests.items():
                 _author_mesh(layer, stage, attrs[prim], times, points, fill_from_source=fill_from_source,
                              keep=(keep or {}).get(prim))
-        if not layer.Save():
-            raise OutputError(f"{output}: saving the USD layer failed")
+        _save(layer, output)
         del layer
+    return {prim: blocked[prim] for prim in requests}
 
 
 def read_cleaned_points(path: str | os.PathLike, prim: str, times: np.ndarray) -> np.ndarray:
@@ -335,7 +352,7 @@ def write_qa_layer(
     source = checks.require_input_file(source_path)
     output = Path(output_path)
     stage = _stage(source)
-    checks.refuse_overwrite(output, [source] + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath])
+    checks.refuse_overwrite(output, files_read(source))
     if output.suffix.lower() not in _WRITE_FORMATS:
         raise OutputError(f"{output}: a QA layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
     counts = {prim: _vertex_count(_points_attr(stage, source, prim), source, prim) for prim in meshes}
@@ -346,7 +363,9 @@ def write_qa_layer(
                             f"expected {expected} and {(*expected, 3)}")
     requests = {prim: (np.asarray(times, dtype=np.float64), None) for prim, (times, _, _) in meshes.items()}
     with atomic_output(output) as tmp:
-        layer = _new_layer(tmp, output, stage)
+        layer = _new_layer(tmp, output, _WRITE_FORMATS[output.suffix.lower()],
+                           sum(len(t) * counts[prim] for prim, (t, _) in requests.items()))
+        _copy_layer_metadata(stage, layer)
         layer.customLayerData = _provenance(provenance, source, requests, frame_status)
         with Sdf.ChangeBlock():
             for prim, (times, displacement, colors) in meshes.items():
@@ -364,26 +383,18 @@ def write_qa_layer(
         del layer
 
 
-def _new_layer(tmp: Path, output: Path, stage: Usd.Stage) -> Sdf.Layer:
-    """A new layer at ``tmp`` in the format of ``output``'s extension, with the stage's time metadata."""
-    layer = Sdf.Layer.CreateNew(str(tmp), {"format": _WRITE_FORMATS[output.suffix.lower()]} if output.suffix.lower() == ".usd" else {})
-    if layer is None:
-        raise OutputError(f"{output}: cannot create a USD layer")
-    _copy_layer_metadata(stage, layer)
-    return layer
-
-
 def _provenance(provenance: dict, source: Path, requests: Mapping, frame_status: Mapping[str, dict] | None,
-                keep: Mapping[str, tuple[float, float]] | None = None) -> dict:
-    """The ``customLayerData`` of a written layer: tool, parameters, source, and each mesh's frames and QA."""
+                keep: Mapping[str, tuple[float, float]] | None = None, blocked: Mapping[str, list] | None = None) -> dict:
+    """The ``customLayerData`` of a written layer: tool, parameters, source, each mesh's frames, QA and blocked attributes."""
     status, keep = frame_status or {}, keep or {}
+    dropped = {prim: {"blocked": _dictionary(names)} for prim, names in (blocked or {}).items()}
     return {
         "mocapclean": {
             "version": __version__,
             "parameters": _dictionary(provenance),
             "source": {"path": str(source.resolve()), "sha256": checks.fingerprint(source)},
             "meshes": {
-                prim: {**_span_record(t, keep.get(prim)), **_status(status.get(prim, {}))}
+                prim: {**_span_record(t, keep.get(prim)), **dropped.get(prim, {}), **_status(status.get(prim, {}))}
                 for prim, (t, _) in requests.items()
             },
         }
@@ -534,8 +545,14 @@ def write_animation(
     times: np.ndarray | None = None,
     provenance: dict,
     prim: str = "/World/mesh",
+    source: tuple[str | os.PathLike, str] | None = None,
 ) -> None:
     """Write a new stage holding one animated mesh (a computed curve of shapes), atomically.
+
+    With ``source``, a ``(USD file, prim)`` the shapes come from, the mesh keeps that prim's path,
+    the stage's ``upAxis`` and ``metersPerUnit``, and the prim's primvars that do not follow the
+    points (all but normals and time-varying ones: UVs, colours, ids); ``fps`` None takes the
+    source's time codes per second.
 
     Parameters
     ----------
@@ -545,14 +562,16 @@ def write_animation(
         One sample per time; written as ``point3f`` with an ``extent`` per sample.
     face_vertex_counts, face_vertex_indices : int arrays
         The mesh's polygons (constant).
-    fps : float
-        Frames (and time codes) per second.
+    fps : float or None
+        Frames (and time codes) per second; None for the source's (24 without a source).
     times : (T,) float array, optional
         Time codes of the samples (strictly ascending); default ``1, 2, ..., T``.
     provenance : dict
         Parameters of the run, stored with the tool version in ``customLayerData["mocapclean"]``.
     prim : str
-        Path of the mesh; its root prim becomes the default prim.
+        Path of the mesh (without ``source``); its root prim becomes the default prim.
+    source : (path-like, str), optional
+        The USD file and mesh prim the shapes were computed from (same topology).
 
     Raises
     ------
@@ -578,17 +597,25 @@ def write_animation(
     times = np.arange(1.0, len(points) + 1.0) if times is None else np.asarray(times, dtype=np.float64)
     if times.shape != (len(points),) or np.any(np.diff(times) <= 0) or not np.isfinite(times).all():
         raise InputError(f"{output}: {len(points)} strictly ascending finite times needed, got {times.shape}")
+    source_prim = None
+    if source is not None:
+        file = checks.require_input_file(source[0])
+        stage = _stage(file)
+        source_prim = UsdGeom.Mesh(_points_attr(stage, file, source[1]).GetPrim())
+        prim = source[1]
+        fps = float(stage.GetTimeCodesPerSecond()) if fps is None else fps
+    fps = 24.0 if fps is None else fps
     if not fps > 0:
         raise InputError(f"{output}: fps must be positive, got {fps}")
     mesh_path = Sdf.Path(prim)
     with atomic_output(output) as tmp:
-        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
-        if layer is None:
-            raise OutputError(f"{output}: cannot create a USD layer")
+        layer = _new_layer(tmp, output, fmt, points.shape[0] * points.shape[1])
         layer.timeCodesPerSecond = fps
         layer.framesPerSecond = fps
         layer.startTimeCode, layer.endTimeCode = float(times[0]), float(times[-1])
-        layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y)
+        layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y if source is None else UsdGeom.GetStageUpAxis(stage))
+        if source is not None:
+            layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
         layer.defaultPrim = mesh_path.GetPrefixes()[0].name
         layer.customLayerData = {"mocapclean": {"version": __version__, "parameters": _dictionary(provenance)}}
         with Sdf.ChangeBlock():
@@ -604,15 +631,58 @@ def write_animation(
             ):
                 Sdf.AttributeSpec(spec, name, type_name).default = value
             Sdf.AttributeSpec(spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform).default = UsdGeom.Tokens.none
+            if source_prim is not None:
+                _copy_primvars(source_prim, spec)
             points_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
             extent_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array)
             for t, frame in zip(times, points):
                 value = Vt.Vec3fArray.FromNumpy(frame.astype(np.float32))
                 layer.SetTimeSample(points_spec.path, float(t), value)
                 layer.SetTimeSample(extent_spec.path, float(t), UsdGeom.PointBased.ComputeExtent(value))
-        if not layer.Save():
-            raise OutputError(f"{output}: saving the USD layer failed")
+        _save(layer, output)
         del layer
+
+
+def _copy_primvars(mesh: UsdGeom.Mesh, spec: Sdf.PrimSpec) -> None:
+    """Author on ``spec`` the primvars of ``mesh`` that still apply to new points of the same topology."""
+    for primvar in UsdGeom.PrimvarsAPI(mesh).GetPrimvars():
+        # Normals follow the points; a time-varying primvar has no value for the new times.
+        if primvar.GetPrimvarName() == "normals" or primvar.ValueMightBeTimeVarying() or not primvar.HasAuthoredValue():
+            continue
+        for attr in (primvar.GetAttr(), primvar.GetIndicesAttr() if primvar.IsIndexed() else None):
+            if attr is None:
+                continue
+            copied = Sdf.AttributeSpec(spec, attr.GetName(), attr.GetTypeName())
+            copied.default = attr.Get()
+            for key in (UsdGeom.Tokens.interpolation, UsdGeom.Tokens.elementSize):
+                if attr.HasMetadata(key):
+                    copied.SetInfo(key, attr.GetMetadata(key))
+
+
+def _new_layer(tmp: Path, output: Path, fmt: str, n_points: int) -> Sdf.Layer:
+    """A new layer at ``tmp`` in format ``fmt``, for about ``n_points`` point values over all samples.
+
+    Free space is checked first against an upper estimate of the file: point values and
+    velocities, as text (about 40 characters each) or crate (12 bytes each), and the rest.
+    """
+    require_space(tmp, 2 * (40 if fmt == "usda" else 12) * n_points + (1 << 16))
+    try:
+        layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
+    except Tf.ErrorException as error:
+        raise OutputError(f"{output}: cannot create a USD layer ({_first_line(error)})") from None
+    if layer is None:
+        raise OutputError(f"{output}: cannot create a USD layer")
+    return layer
+
+
+def _save(layer: Sdf.Layer, output: Path) -> None:
+    """Save ``layer``, or raise a one-line OutputError."""
+    try:
+        saved = layer.Save()
+    except Tf.ErrorException as error:
+        raise OutputError(f"{output}: saving the USD layer failed ({_first_line(error)})") from None
+    if not saved:
+        raise OutputError(f"{output}: saving the USD layer failed")
 
 
 def _stage(file: Path) -> Usd.Stage:
@@ -638,7 +708,11 @@ def _open_stage(path: str, mtime_ns: int, size: int) -> Usd.Stage:
 def _first_line(error: Exception) -> str:
     # Tf reports "Error in 'function' at line N in file F : 'reason'", the root cause first;
     # keep that reason, on one line.
-    first = str(error.args[0]) if error.args else str(error)
+    try:
+        first = str(error.args[0]) if error.args else str(error)
+    except UnicodeDecodeError:
+        # Tf's message quotes the bad bytes of a corrupt text layer, which Python cannot decode.
+        return "bytes that are not text in a .usda layer"
     match = re.search(r" : '(.*)'\s*$", first, flags=re.DOTALL)
     return " ".join((match.group(1) if match else first).split())[:300]
 
@@ -669,10 +743,10 @@ def _mesh_info(mesh: UsdGeom.Mesh, times: np.ndarray) -> MeshInfo:
     counts_attr, indices_attr = mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
     counts = np.asarray(counts_attr.Get(times[0]) or [], dtype=np.int32)
     indices = np.asarray(indices_attr.Get(times[0]) or [], dtype=np.int32)
-    n_first = len(points.Get(times[0]))
+    first = np.asarray(points.Get(times[0]), dtype=np.float64).reshape(-1, 3)
     n_last = len(points.Get(times[-1]))
     return checks.mesh_info(
-        prim, counts, indices, times, n_first=n_first, n_last=n_last,
+        prim, counts, indices, times, first=first, n_last=n_last,
         topology_changed_at=_topology_change(counts_attr, indices_attr, counts, indices), topology_names="faceVertexCounts/Indices",
     )
 
@@ -785,7 +859,7 @@ def _author_mesh(
         for blocked_spec, _ in specs.blocked:
             layer.SetTimeSample(blocked_spec.path, t, Sdf.ValueBlock())
     if fill_from_source:
-        _fill_from_source(layer, points_attr, specs, set(times.tolist()))
+        _fill_from_source(layer, points_attr, specs, (float(times[0]), float(times[-1])))
 
 
 @dataclass(frozen=True)
@@ -806,17 +880,16 @@ def _mesh_specs(layer: Sdf.Layer, points_attr: Usd.Attribute) -> _MeshSpecs:
         points=_attribute_spec(spec, points_attr),
         extent=spec.attributes.get(UsdGeom.Tokens.extent) or Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array),
         velocity=(_attribute_spec(spec, velocity) if velocity.HasAuthoredValue() else None, velocity),
-        blocked=[(_attribute_spec(spec, attr), attr) for attr in (prim.GetAttribute(name) for name in _BLOCKED)
-                 if attr.HasAuthoredValue()],
+        blocked=[(_attribute_spec(spec, attr), attr) for attr in _blocked_attributes(prim)],
     )
 
 
-def _fill_from_source(layer: Sdf.Layer, points_attr: Usd.Attribute, specs: _MeshSpecs, skip: set) -> None:
-    """Copy the source's points, extent, velocities and blocked attributes at its samples not in ``skip``."""
+def _fill_from_source(layer: Sdf.Layer, points_attr: Usd.Attribute, specs: _MeshSpecs, skip: tuple[float, float]) -> None:
+    """Copy the source's points, extent, velocities and blocked attributes at its samples outside ``skip`` (inclusive)."""
     velocity_spec, velocity = specs.velocity
     copied = [(specs.points, points_attr)] + ([(velocity_spec, velocity)] if velocity_spec is not None else []) + specs.blocked
     for t in points_attr.GetTimeSamples():
-        if t in skip:
+        if skip[0] <= t <= skip[1]:
             continue
         source_points = points_attr.Get(t)
         layer.SetTimeSample(specs.extent.path, t, UsdGeom.PointBased.ComputeExtent(source_points))
@@ -829,6 +902,11 @@ def _span_record(times: np.ndarray, keep: tuple[float, float] | None) -> dict:
     """The first and last authored time and the number of samples (``customLayerData``)."""
     kept = times if keep is None else times[(times >= keep[0]) & (times <= keep[1])]
     return {"first": float(kept[0]), "last": float(kept[-1]), "samples": int(kept.size)}
+
+
+def _blocked_attributes(prim: Usd.Prim) -> list[Usd.Attribute]:
+    """The authored attributes of ``prim`` that follow its points and are blocked where they change."""
+    return [attr for attr in (prim.GetAttribute(name) for name in _BLOCKED) if attr.HasAuthoredValue()]
 
 
 def _attribute_spec(spec: Sdf.PrimSpec, attr: Usd.Attribute) -> Sdf.AttributeSpec:

@@ -117,8 +117,12 @@ def reduced_force_columns(rest: np.ndarray, deformed: np.ndarray, elements: Elem
 def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: int):
     k = A.shape[1]
     b = A.sum(axis=1)
-    if k == 0 or not np.any(b):
+    if k == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0), 0.0
+    if not np.any(b):
+        # No training force (the hinges of flat shapes): any weights fit; one element keeps the kind
+        # in the reduced energy, which the reduced solver needs non-empty.
+        return np.zeros(1, dtype=np.int64), np.array([float(k)]), 0.0 if not np.any(A[:, 0]) else 1.0
     force_norms = np.linalg.norm(A, axis=0)
     # Columns at rounding level (flat hinges of flat training shapes: their forces are noise) must
     # not be chosen: normalized, they look like any other, and their weights come out near 1e16.
@@ -135,7 +139,10 @@ def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: i
     weights = np.zeros(0)
     residual = b
     error = 1.0
-    while selected.size < max_elements:
+    # Every round adds at least one element or ends; a round that does not lower the error ends the
+    # fit too: its new elements got no weight, and (with scores at rounding level, as for large
+    # coordinates) they would be chosen again and dropped again forever.
+    for _ in range(max_elements):
         scores = normalized.T @ residual
         scores[~usable] = -np.inf
         scores[selected] = -np.inf
@@ -143,15 +150,26 @@ def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: i
         candidates = candidates[scores[candidates] > 0]
         if candidates.size == 0:
             break
-        selected = np.concatenate([selected, candidates])
+        trial = np.concatenate([selected, candidates])
         # NNLS on unit-norm columns, then back to element weights.
-        w, _ = nnls(normalized[:, selected], b, maxiter=50 * selected.size)
-        keep = w > 0
-        selected, weights = selected[keep], w[keep] / column_norms[selected[keep]]
-        residual = b - A[:, selected] @ weights
-        error = float(np.linalg.norm(residual) / norm_b)
-        if error <= tolerance:
+        try:
+            w, _ = nnls(normalized[:, trial], b, maxiter=50 * trial.size)
+        except RuntimeError:
             break
+        keep = w > 0
+        trial_weights = w[keep] / column_norms[trial[keep]]
+        trial_residual = b - A[:, trial[keep]] @ trial_weights
+        trial_error = float(np.linalg.norm(trial_residual) / norm_b)
+        if not trial_error < error:
+            break
+        selected, weights, residual, error = trial[keep], trial_weights, trial_residual, trial_error
+        if error <= tolerance or selected.size >= max_elements:
+            break
+    if selected.size == 0:
+        # Not one element helped (or NNLS gave up): the strongest one, at the weight of all (the
+        # cubature of a constant), keeps the kind in the energy.
+        selected, weights = np.array([int(np.argmax(force_norms))]), np.array([float(k)])
+        error = float(np.linalg.norm(b - A[:, selected] @ weights) / norm_b)
     return selected, weights, error
 
 
