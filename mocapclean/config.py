@@ -155,7 +155,7 @@ _RANGES = {
     "tau": (0.0, False, 1.0, True, "0 < tau <= 1"),
     "restore": (0.0, True, 1.0, True, "0 <= restore <= 1"),
     "pin_restore": (0.0, True, 1.0, True, "0 <= pin_restore <= 1"),
-    # The rigid smoothing's memory grows with T * rigid_strength; beyond 1000 frames it is a constant placement.
+    # A sanity bound: beyond 1000 frames of Gaussian the rigid placement is a straight line anyway.
     "rigid_strength": (0.0, True, 1000.0, True, "0 <= rigid_strength <= 1000 (frames)"),
     "window": (4, True, math.inf, False, "window >= 4"),
     # Any overlap when one window covers the capture; more windows need more (mocapclean.clean._plan).

@@ -216,7 +216,7 @@ def test_the_sample_manifest_is_valid():
     assert sorted(manifest.assets) == ["creature", "hero"] and len(manifest.shots) == 3
     shots = {shot.name: shot for shot in manifest.shots}
     assert shots["sq010_sh010"].config.frames == (1001.0, 1240.0) and shots["sq010_sh010"].config.qa_max_displacement == 0.08
-    assert shots["sq020_sh010"].config.pin_frames == (1001, 1120) and shots["sq020_sh010"].config.restore == 0.1
+    assert shots["sq020_sh010"].config.pin_frames == ((1001, 1001), (1120, 1120)) and shots["sq020_sh010"].config.restore == 0.1
     assert shots["sq010_sh020"].config.steps != shots["sq010_sh010"].config.steps
 
 

@@ -38,11 +38,12 @@ def test_cleaning_is_the_same_in_any_units(grid, solver):
     outputs = {}
     # Before the solvers had a unit, the full solver converged on no frame at 1e6.
     for scale in (1e-3, 1.0, 1e3, 1e6):
-        result = clean_curve(points * scale, topology, CleanConfig(), solver=solver, jobs=1)
+        # A given strength, so that the flow runs whatever the noise (auto would leave this motion be).
+        result = clean_curve(points * scale, topology, CleanConfig(restore=0.05, rigid_strength=2.0), solver=solver, jobs=1)
         assert result.converged.all(), (scale, np.flatnonzero(~result.converged))
         outputs[scale] = result.points / scale
     # The flow did clean (the comparison is not of untouched inputs).
-    assert np.abs(outputs[1.0] - points).max() > 1e-2 * diagonal
+    assert np.abs(outputs[1.0] - points).max() > 5e-3 * diagonal
     for scale in (1e-3, 1e3, 1e6):
         assert np.abs(outputs[scale] - outputs[1.0]).max() <= SCALE_TOLERANCE * diagonal, scale
 

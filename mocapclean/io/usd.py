@@ -473,7 +473,7 @@ def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str |
             for prim, (times, all_covered) in covered.items():
                 if not all_covered:
                     points_attr = _points_attr(stage, source, prim)
-                    _fill_from_source(layer, points_attr, _mesh_specs(layer, points_attr), set(times.tolist()))
+                    _fill_from_source(layer, points_attr, _mesh_specs(layer, points_attr), (float(times.min()), float(times.max())))
         data = dict(first["layer"].customLayerData["mocapclean"])
         data["parameters"] = _dictionary(first["parameters"])
         data["meshes"] = {prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)} for prim, (t, _) in covered.items()}

@@ -224,7 +224,7 @@ class ReducedModel:
 
     @classmethod
     def load_asset(cls, path: str | os.PathLike, topology: MeshTopology) -> "ReducedModel":
-        """Read an asset file for a cache of mesh ``topology``.
+        """Read an asset file (a path, or a binary file object already read) for a cache of mesh ``topology``.
 
         Raises
         ------
@@ -233,7 +233,8 @@ class ReducedModel:
         """
         from mocapclean.io.checks import require_input_file
 
-        require_input_file(path)
+        if isinstance(path, (str, os.PathLike)):
+            require_input_file(path)
         if not zipfile.is_zipfile(path):
             raise InputError(f"{path}: not a readable mocapclean asset file (not a .npz archive written by mocapclean prepare)")
         try:
