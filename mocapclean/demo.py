@@ -22,7 +22,7 @@ __all__ = ["main", "DEMO_FRAMES", "DEMO_OVERRIDES"]
 DEMO_FRAMES = 32
 #: Parameters of the demo run on top of sample_configs/mocap_denoise.toml: a smaller ghost mesh
 #: and fewer solver iterations keep the demo well under a minute on a 2-core machine.
-DEMO_OVERRIDES = {"ghost_vertices": 400, "steps": 8, "restore": 0.25, "solver_tol": 1e-5, "solver_max_iter": 100, "sublayer_source": True}
+DEMO_OVERRIDES = {"ghost_vertices": 400, "solver_tol": 1e-5, "solver_max_iter": 100, "sublayer_source": True}
 
 
 def main(argv=None, *, directory=Path("demo_output"), stream=None, n_frames: int = DEMO_FRAMES) -> int:
