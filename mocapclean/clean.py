@@ -7,19 +7,24 @@ bounded by the window (plus the output buffer, which the writer needs whole):
 1. **Rigid pass.** Every frame is split into its mass-weighted best-fit rigid transform onto one
    reference shape (the first frame, or an asset file's reference shape) and the registered shape
    (:mod:`mocapclean.flow.rigid`). The whole rigid trajectory (``T x 12`` numbers) is smoothed at
-   once with ``rigid_strength`` (``rigid='smooth'``) or kept (``rigid='keep'``); frames held
-   exactly by a restoring force of 1 keep their rigid placement too. The reduced model (a PCA
-   subspace of the registered shapes and a ghost mesh, :mod:`mocapclean.reduce`) is built once
-   from an even sample of the frames, or read from the asset file of ``mocapclean prepare``, so
-   all windows share it.
-2. **Flow pass.** Each window's registered shapes run through the restoring-force flow
+   once with ``rigid_strength`` (``rigid='smooth'``; ``'auto'`` chooses it from the trajectory's
+   noise) or kept (``rigid='keep'``); frames held exactly by a restoring force of 1 keep their
+   rigid placement too. From a sample of the registered frames (all, or runs of consecutive
+   frames spread over a long capture) the noise level, the low-rank denoiser of the frames the
+   flow averages and, where ``'auto'``, the restoring force are found
+   (:mod:`mocapclean.flow.denoise`); the reduced model (a PCA subspace of the denoised sample and
+   a ghost mesh, :mod:`mocapclean.reduce`) is built once, or read from the asset file of
+   ``mocapclean prepare``, so all windows share it.
+2. **Flow pass.** Each window's registered shapes are denoised (pops replaced by their
+   neighbours' mean, with no restoring force), run through the restoring-force flow
    (:func:`mocapclean.flow.flow.smoothing_flow`), are recombined with the rigid trajectory and
    cross-faded into the output (:mod:`mocapclean.flow.windows`). A frame whose averaging problem did
-   not converge in a window that contributes to it keeps its input value.
+   not converge in a window that contributes to it keeps its denoised frame.
 
-The capture's first and last frames are *free* (averaged with their one neighbour, so they are
-denoised like the others) when their restoring force is positive, and fixed at their input
-otherwise (a free flow with free ends would contract the curve). Window borders inside the capture
+Without the denoiser the capture's first and last frames are *free* (averaged with their one
+neighbour) when their restoring force is positive; with it they are held at their denoised frames
+(a free end lags toward its one neighbour); an end of restoring force 0 is fixed at its input (a
+free flow with free ends would contract the curve). Window borders inside the capture
 are held at the input (the border rule of :mod:`mocapclean.flow.windows`) and their margins are
 discarded: the margin is the :func:`~mocapclean.flow.windows.influence_radius` of the flow.
 
