@@ -28,7 +28,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-FINGER = Path("/work/shared/data/raw/goast_finger")
+FINGER = ROOT.parent / "shared" / "data" / "raw" / "goast_finger"
 FLOW_CAP = 30
 
 

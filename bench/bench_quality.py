@@ -39,7 +39,7 @@ from mocapclean.energy import MeshTopology, shells_energy
 from mocapclean.filters import FILTERS
 from mocapclean.io.mesh_files import read_obj_sequence
 
-SAMBA = pathlib.Path("/work/shared/data/raw/vlasic2008_samba")
+SAMBA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "raw" / "vlasic2008_samba"
 #: First frame of the samba excerpt: a passage with turning and stepping.
 SAMBA_START = 40
 

@@ -182,7 +182,7 @@ def test_cubature_energy_gives_the_same_geodesic(block, block_geodesics):
     chosen = len(cubature.cubature.edges) + len(cubature.cubature.faces) + len(cubature.cubature.hinges)
     assert cubature.converged.all() and chosen < len(topology.edges) + len(topology.faces) + len(topology.hinges)
     # Measured 2.7e-5 in length and 3.6e-5 relative L2 on this small block (the fit keeps most of
-    # its elements; on the finger it keeps 871 of 16,000 and the length is 1.6% off, see the README).
+    # its elements; on the finger it keeps 871 of 16,000 and the length is 1.6% off, see docs/method.md).
     assert abs(cubature.length[0] - full.length[0]) < 1e-3 * full.length[0]
     assert registered_error(cubature.points[0], full.points[0], geo.vertex_masses(full.points[0, 0], F)) < 1e-3
 
@@ -244,7 +244,7 @@ def test_symmetric_geodesic_is_a_critical_point_of_the_energy():
 def test_symmetric_and_asymmetric_geodesics_approach_each_other_on_finer_meshes(block, block_geodesics):
     # A discretization difference shrinks as the mesh is refined. Measured on this block bent by
     # 60 degrees, 5 shapes, 14 vectors: 3.0e-3 (58 vertices), 2.3e-3 (128), 1.9e-3 (226), 1.5e-3
-    # (506): slowly, far from Table 2's 1.4e-5 to 5.2e-5 (see the README).
+    # (506): slowly, far from Table 2's 1.4e-5 to 5.2e-5 (see docs/method.md).
     _, _, F = block
     coarse = registered_error(block_geodesics["asymmetric"].points[0], block_geodesics["symmetric"].points[0],
                               geo.vertex_masses(block_geodesics["symmetric"].points[0, 0], F))
