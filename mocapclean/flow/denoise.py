@@ -337,13 +337,17 @@ def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, ra
     sigmas = np.array([noise_level([series[:, j]]) for j in range(series.shape[1])])
     if np.all(sigmas <= NOISE_FLOOR * radius):
         return 0.0, np.zeros(len(candidates))
+    variance = float(np.sum(sigmas**2))
     risks = []
     for sigma in candidates:
-        H = np.eye(T)
-        if sigma > 0:
-            index, weights = _local_polynomial_weights(T, sigma, degree)
-            H = np.zeros((T, T))
-            np.add.at(H, (np.repeat(np.arange(T), index.shape[1]), index.ravel()), weights.ravel())
-        risks.append(_sure([series], sigmas, [H]))
+        if sigma == 0:
+            # The identity: no residual, trace T.
+            risks.append(T * variance)
+            continue
+        # The kernel as (T, K) weights, never a (T, T) matrix: a long capture's trajectory is long.
+        index, weights = _local_polynomial_weights(T, sigma, degree)
+        fitted = np.einsum("tk,tkc->tc", weights, series[index])
+        trace = float(np.sum(weights * (index == np.arange(T)[:, None])))
+        risks.append(float(np.sum((fitted - series) ** 2)) - T * variance + 2 * trace * variance)
     risks = np.asarray(risks)
     return float(candidates[int(np.argmin(risks))]), risks

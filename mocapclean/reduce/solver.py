@@ -24,7 +24,7 @@ step into a degenerate triangle) counts as a rejected step.
 
 ``method='bfgs'`` is the paper's scheme: BFGS on the reduced gradient, warm-started with the
 Hessian at the initial state. It needs no Hessian after the first iteration
-but more iterations; see the README for the measured comparison.
+but more iterations; see docs/method.md for the measured comparison.
 """
 
 from __future__ import annotations
