@@ -2,7 +2,8 @@
 
 Arrays in, arrays out; no file is touched here (the CLI hands in a reader of frame ranges).
 A capture of ``T`` frames is cleaned in two passes over its frames, window by window, so memory is
-bounded by the window (plus the output buffer, which the writer needs whole):
+bounded by the window plus the float32 output buffer (the output metrics need every frame's
+neighbours, and the report they make is recorded in the layer):
 
 1. **Rigid pass.** Every frame is split into its mass-weighted best-fit rigid transform onto one
    reference shape (the first frame, or an asset file's reference shape) and the registered shape

@@ -98,6 +98,21 @@ def test_partial_write(quad_abc, tmp_path):
     np.testing.assert_allclose(io.read_points(out, quad_abc.prim), quad_abc.points[1:4] + 1, **F32)
 
 
+def test_windows_of_frames_are_written_as_they_come(quad_abc, tmp_path):
+    out = tmp_path / "cleaned.abc"
+    new = quad_abc.points * 2.0
+    io.write_cleaned(quad_abc.path, out, {quad_abc.prim: (quad_abc.times, (new[a:a + 4] for a in range(0, 6, 4)))},
+                     provenance={})
+    np.testing.assert_array_equal(io.read_points(out, quad_abc.prim), new.astype(np.float32))
+    with pytest.raises(MeshError, match="5 frames of points for 6 times"):
+        io.write_cleaned(quad_abc.path, tmp_path / "short.abc", {quad_abc.prim: (quad_abc.times, iter([new[:5]]))},
+                         provenance={})
+    with pytest.raises(MeshError, match="more frames of points than the 6 times"):
+        io.write_cleaned(quad_abc.path, tmp_path / "long.abc", {quad_abc.prim: (quad_abc.times, iter([new, new[:1]]))},
+                         provenance={})
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".abc") == ["cache.abc", "cleaned.abc"]
+
+
 def test_bad_inputs(quad_abc, tmp_path):
     with pytest.raises(OutputError, match="would overwrite the input"):
         io.write_cleaned(quad_abc.path, quad_abc.path, {quad_abc.prim: (quad_abc.times, quad_abc.points)}, provenance={})

@@ -13,6 +13,7 @@ files_read(path) -> [Path]: the file and every file composed into it (USD layers
 check_cleaned_output(source_path, output_path)
 read_cleaned_points(source_path, output_path, prim, times) -> ndarray float64 (T, n, 3)
 write_cleaned(source_path, output_path, meshes, *, provenance, sublayer_source=False, ...) -> {prim: [dropped]}
+    (meshes: prim -> (times, points (T, n, 3) or an iterable of windows (T_k, n, 3)), taken one window at a time)
 write_qa_layer(source_path, output_path, meshes, *, provenance, frame_status=None)   (USD)
 write_heatmap(path, channels, metadata)   (OpenEXR, :mod:`mocapclean.io.exr`)
 assemble_chunks(chunk_paths, output_path, *, metadata=None) -> dict  (USD chunk layers of ``clean --handles``)
@@ -128,7 +129,9 @@ def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublaye
     """Write cleaned points in the source's format, atomically; return per prim what the output drops.
 
     The output's format must match the source's (:func:`check_cleaned_output`);
-    ``options`` go to the adapter (USD: ``fill_from_source``). What is dropped follows the old
+    ``options`` go to the adapter (USD: ``fill_from_source``, ``keep``, ``flush_bytes``). Each
+    mesh's points are an array or an iterable of consecutive windows of frames, taken one
+    window at a time, so the caller need not hold the capture. What is dropped follows the old
     points: a USD layer blocks their normals and accelerations, an Alembic copy leaves out
     normals and velocities.
 

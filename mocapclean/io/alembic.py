@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 import imath
@@ -175,7 +175,7 @@ def files_read(path: str | os.PathLike) -> list[Path]:
 def write_cleaned(
     source_path: str | os.PathLike,
     output_path: str | os.PathLike,
-    meshes: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    meshes: Mapping[str, tuple[np.ndarray, np.ndarray | Iterable[np.ndarray]]],
     *,
     provenance: dict,
     sublayer_source: bool = False,
@@ -188,14 +188,16 @@ def write_cleaned(
     ``--frames`` range gives a shorter mesh), the other meshes keep their own. Normals and
     velocities are not copied: they would be stale. Objects of other schemas are kept as
     plain objects (their children are copied). Provenance (tool version, parameters, source
-    path and sha256) is the archive's user description, as JSON.
+    path and sha256) is the archive's user description, as JSON. Ogawa writes each sample as
+    it is set, so frames given as windows are held one window at a time.
 
     Parameters
     ----------
     source_path, output_path : str or os.PathLike
         The source ``.abc`` and the new one (written atomically).
     meshes : mapping of str to (times, points)
-        object full name -> (time codes float (T,) ascending, points float (T, n, 3)).
+        object full name -> (time codes float (T,) ascending, points float (T, n, 3) or an
+        iterable of consecutive windows of them, float (T_k, n, 3)), taken in the archive's order.
     provenance : dict
         Parameters of the run (JSON-serialisable).
     sublayer_source : bool
@@ -221,7 +223,8 @@ def write_cleaned(
     if output.suffix.lower() not in EXTENSIONS:
         raise OutputError(f"{output}: a cleaned Alembic cache is written as .abc, not {output.suffix or 'no extension'}")
     info = read_info(source)
-    requests = checks.check_write_request(meshes, {m.prim: m.n_vertices for m in info.meshes}, path=str(source))
+    counts = {m.prim: m.n_vertices for m in info.meshes}
+    requests = checks.check_write_request(meshes, counts, path=str(source))
     description = json.dumps(
         {
             "mocapclean": {
@@ -235,7 +238,7 @@ def write_cleaned(
         default=str,
     )
     # The archive holds at most the source's samples and the new positions (float32).
-    estimate = source.stat().st_size + sum(4 * points.size for _, points in requests.values()) + len(description) + _SLACK
+    estimate = source.stat().st_size + sum(12 * t.size * counts[prim] for prim, (t, _) in requests.items()) + len(description) + _SLACK
     with atomic_output(output) as tmp:
         require_space(tmp, estimate)
         _write_archive(tmp, source, requests, info.frames_per_second, description)
@@ -381,9 +384,9 @@ def _copy_children(parent_in, parent_out, archive_out, requests: dict, fps: floa
 
 def _copy_mesh(child, parent_out, archive_out, request, fps: float):
     schema = IPolyMesh(child, WrapExistingFlag.kWrapExisting).getSchema()
-    sampling, points, count = schema.getTimeSampling(), None, schema.getNumSamples()
+    sampling, frames, count = schema.getTimeSampling(), None, schema.getNumSamples()
     if request is not None:
-        times, points = request
+        times, frames = request
         count = times.size
         source_times = _time_codes(schema, fps)
         if source_times.shape != times.shape or np.abs(source_times - times).max() > _TIME_TOLERANCE * fps:
@@ -398,13 +401,14 @@ def _copy_mesh(child, parent_out, archive_out, request, fps: float):
     positions = schema.getPositionsProperty()
     counts_prop, indices_prop = schema.getFaceCountsProperty(), schema.getFaceIndicesProperty()
     for i in range(count):
-        if points is None:
+        if frames is None:
             p = positions.getValue(i)
             counts = counts_prop.getValue(min(i, counts_prop.getNumSamples() - 1))
             indices = indices_prop.getValue(min(i, indices_prop.getNumSamples() - 1))
         else:
-            p = imath.V3fArray(points.shape[1])
-            np.asarray(p)[:] = points[i]
+            frame = next(frames)
+            p = imath.V3fArray(len(frame))
+            np.asarray(p)[:] = frame
             counts, indices = counts_prop.getValue(0), indices_prop.getValue(0)
         if i == 0 and uv_sample is not None:
             # Later samples without UVs repeat the first: the UVs are constant, as in the source
@@ -412,6 +416,9 @@ def _copy_mesh(child, parent_out, archive_out, request, fps: float):
             out_schema.set(OPolyMeshSchemaSample(p, indices, counts, uv_sample))
         else:
             out_schema.set(OPolyMeshSchemaSample(p, indices, counts))
+    if frames is not None:
+        # Taking past the last frame checks that no frames are left over.
+        next(frames, None)
     return out
 
 

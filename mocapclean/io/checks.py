@@ -9,7 +9,7 @@ import errno
 import hashlib
 import os
 import stat
-from collections.abc import Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -228,17 +228,18 @@ def check_points(points: np.ndarray, n_vertices: int, *, where: str) -> None:
 
 
 def check_write_request(
-    meshes: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    meshes: Mapping[str, tuple[np.ndarray, np.ndarray | Iterable[np.ndarray]]],
     vertex_counts: Mapping[str, int],
     *,
     path: str,
-) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+) -> dict[str, tuple[np.ndarray, Iterator[np.ndarray]]]:
     """Validate the ``meshes`` argument of ``write_cleaned`` against the source's meshes.
 
     Parameters
     ----------
     meshes : mapping of str to (times, points)
-        times float (T,), strictly ascending and finite; points float (T, n, 3), finite.
+        times float (T,), strictly ascending and finite; points float (T, n, 3), or an iterable of
+        consecutive windows of them, float (T_k, n, 3) with T_k summing to T, finite.
     vertex_counts : mapping of str to int
         The source's animated meshes and their vertex counts.
     path : str
@@ -246,15 +247,17 @@ def check_write_request(
 
     Returns
     -------
-    dict of str to (numpy.ndarray, numpy.ndarray)
-        times as float64 and points as given (no copy), per prim.
+    dict of str to (numpy.ndarray, iterator of numpy.ndarray)
+        Per prim, times as float64 and an iterator over the frames, float (n, 3) views of the
+        given points, each window checked (shape, count, finite values) as it is taken.
 
     Raises
     ------
     InputError
         An empty request, or a prim that is not an animated mesh of the source.
     MeshError
-        Shapes that do not match, unordered times, NaN or infinite points.
+        Shapes that do not match, unordered times; NaN or infinite points and windows of the wrong
+        shape or count are raised while the frames are taken.
     """
     if not meshes:
         raise InputError(f"{path}: nothing to write (no meshes given)")
@@ -264,18 +267,33 @@ def check_write_request(
             known = ", ".join(vertex_counts) or "none"
             raise InputError(f"{path}: no animated mesh at prim {prim} (animated meshes: {known})")
         times = np.asarray(times, dtype=np.float64)
-        points = np.asarray(points)
         n = vertex_counts[prim]
         if times.ndim != 1 or times.size == 0:
             raise MeshError(f"{path}: {prim}: times must be a non-empty 1-d array, got shape {times.shape}")
-        if points.shape != (times.size, n, 3):
+        if isinstance(points, np.ndarray) and points.shape != (times.size, n, 3):
             raise MeshError(f"{path}: {prim}: points have shape {points.shape}, expected ({times.size}, {n}, 3)")
         if not np.isfinite(times).all() or np.any(np.diff(times) <= 0):
             raise MeshError(f"{path}: {prim}: times must be finite and strictly ascending")
+        windows = (points,) if isinstance(points, np.ndarray) else points
+        checked[prim] = (times, _checked_frames(windows, times, n, where=f"{path}: {prim}"))
+    return checked
+
+
+def _checked_frames(windows: Iterable[np.ndarray], times: np.ndarray, n: int, *, where: str) -> Iterator[np.ndarray]:
+    """The frames of ``windows`` one by one, each window checked when it is taken."""
+    taken = 0
+    for window in windows:
+        window = np.asarray(window)
+        if window.ndim != 3 or window.shape[1:] != (n, 3):
+            raise MeshError(f"{where}: a window of points has shape {window.shape}, expected (frames, {n}, 3)")
+        if taken + len(window) > times.size:
+            raise MeshError(f"{where}: more frames of points than the {times.size} times")
         # A float64 sum is finite exactly when every value is (barring overflow, which only
         # errs on the safe side), and needs no (T, n, 3) boolean temporary.
-        finite = np.isfinite(points.sum(axis=(1, 2), dtype=np.float64))
+        finite = np.isfinite(window.sum(axis=(1, 2), dtype=np.float64))
         if not finite.all():
-            raise MeshError(f"{path}: {prim}: time {times[~finite][0]:g}: cleaned points are NaN or infinite")
-        checked[prim] = (times, points)
-    return checked
+            raise MeshError(f"{where}: time {times[taken + np.argmin(finite)]:g}: cleaned points are NaN or infinite")
+        yield from window
+        taken += len(window)
+    if taken != times.size:
+        raise MeshError(f"{where}: {taken} frames of points for {times.size} times")

@@ -2,9 +2,12 @@
 
 Reading goes through a composed :class:`pxr.Usd.Stage`, so references, payloads, layer offsets
 and time scaling apply and time codes are those of the stage. Writing goes straight to a new
-:class:`pxr.Sdf.Layer` holding only ``over`` specs: authoring through Sdf inside one
+:class:`pxr.Sdf.Layer` holding only ``over`` specs: authoring through Sdf inside
 ``Sdf.ChangeBlock`` avoids a change notification per sample, which is what makes a long capture
-write in seconds.
+write in seconds. A crate layer (``.usdc``, ``.usd``) is saved whenever :data:`FLUSH_BYTES` of
+samples are authored: crate saves append to the file and leave the saved samples on disk, read
+back only on demand, so the writer holds at most that many bytes of samples. A text layer
+(``.usda``) cannot be saved in parts and holds all its samples until it is saved.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import functools
 import json
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +38,8 @@ _VELOCITY = "velocities"
 _BLOCKED = ("normals", "primvars:normals", "accelerations")
 #: Vt array class of the points attribute -> numpy dtype of its elements.
 _PRECISION = {Vt.Vec3fArray: np.float32, Vt.Vec3dArray: np.float64, Vt.Vec3hArray: np.float16}
+#: Bytes of samples authored in a crate output after which it is saved (and the samples leave memory).
+FLUSH_BYTES = 1 << 26
 
 
 def read_info(path: str | os.PathLike) -> CacheInfo:
@@ -174,13 +179,14 @@ def files_read(path: str | os.PathLike) -> list[Path]:
 def write_cleaned(
     source_path: str | os.PathLike,
     output_path: str | os.PathLike,
-    meshes: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    meshes: Mapping[str, tuple[np.ndarray, np.ndarray | Iterable[np.ndarray]]],
     *,
     provenance: dict,
     sublayer_source: bool = False,
     fill_from_source: bool = False,
     frame_status: Mapping[str, dict] | None = None,
     keep: Mapping[str, tuple[float, float]] | None = None,
+    flush_bytes: int | None = FLUSH_BYTES,
 ) -> dict[str, list[str]]:
     """Write cleaned points as a USD layer of ``over`` specs that composes over the source.
 
@@ -205,8 +211,11 @@ def write_cleaned(
     output_path : str or os.PathLike
         ``.usda``, ``.usdc`` or ``.usd`` (crate). Written atomically.
     meshes : mapping of str to (times, points)
-        prim path -> (times float (T,) strictly ascending, points float (T, n, 3)).
-        Any subset of the animated meshes and of their samples.
+        prim path -> (times float (T,) strictly ascending, points float (T, n, 3) or an iterable
+        of consecutive windows of them, float (T_k, n, 3)). Any subset of the animated meshes and
+        of their samples. Windows are taken one at a time, in mesh order, so a generator of them
+        never needs the whole capture in memory; the writer keeps a window only until its last
+        frame's velocity is authored.
     provenance : dict
         Parameters of the run (JSON-like values), stored with the tool version and the
         source's path and sha256.
@@ -223,6 +232,10 @@ def write_cleaned(
     keep : mapping of str to (float, float), optional
         prim path -> inclusive range of times to author (a chunk of a shot); the given frames
         outside it are context only, for the velocities at its ends. Default all.
+    flush_bytes : int or None
+        A crate output is saved each time this many bytes of samples have been authored since
+        the last save, which bounds the samples held in memory; None saves once, at the end
+        (the whole layer in memory, as a ``.usda`` output always is).
 
     Returns
     -------
@@ -236,7 +249,7 @@ def write_cleaned(
         than ``.usda``/``.usdc``/``.usd``, or cannot be written. No file is left behind.
     InputError, MeshError
         A bad source, a prim that is not an animated mesh of the source, shapes that do not
-        match, NaN or infinite points.
+        match, NaN or infinite points (also in a later window: no file is left behind).
     """
     source = checks.require_input_file(source_path)
     output = Path(output_path)
@@ -258,9 +271,9 @@ def write_cleaned(
         if sublayer_source:
             layer.subLayerPaths.append(Path(os.path.relpath(source_abs, output.resolve().parent)).as_posix())
         layer.customLayerData = _provenance(provenance, source, requests, frame_status, keep, blocked)
-        with Sdf.ChangeBlock():
-            for prim, (times, points) in requests.items():
-                _author_mesh(layer, stage, attrs[prim], times, points, fill_from_source=fill_from_source,
+        with _Flusher(layer, output, flush_bytes if fmt == "usdc" else None) as flusher:
+            for prim, (times, frames) in requests.items():
+                _author_mesh(layer, stage, attrs[prim], times, frames, flusher=flusher, fill_from_source=fill_from_source,
                              keep=(keep or {}).get(prim))
         _save(layer, output)
         del layer
@@ -832,8 +845,9 @@ def _author_mesh(
     stage: Usd.Stage,
     points_attr: Usd.Attribute,
     times: np.ndarray,
-    points: np.ndarray,
+    frames: Iterable[np.ndarray],
     *,
+    flusher: _Flusher,
     fill_from_source: bool,
     keep: tuple[float, float] | None = None,
 ) -> None:
@@ -842,24 +856,78 @@ def _author_mesh(
     vec = points_spec.typeName.type.pythonClass
     dtype = _PRECISION.get(vec, np.float64)
     tcps = stage.GetTimeCodesPerSecond()
-    for i, t in enumerate(times):
+    for i, (before, frame, after) in enumerate(_with_neighbours(frames)):
+        t = times[i]
         if keep is not None and not keep[0] <= t <= keep[1]:
             continue
         # Converting to the attribute's precision in numpy first is faster than in FromNumpy.
-        value = vec.FromNumpy(np.asarray(points[i], dtype=dtype))
+        data = np.asarray(frame, dtype=dtype)
+        value = vec.FromNumpy(data)
         layer.SetTimeSample(points_spec.path, t, value)
         # The extent of the array just built, in C++: two to three times faster than a numpy
         # min/max over the vertex axis of all frames (numpy reduces an (n, 3) axis slowly).
         layer.SetTimeSample(extent_spec.path, t, UsdGeom.PointBased.ComputeExtent(value))
+        authored = data.nbytes
         if velocity_spec is not None:
-            value = _velocity(points, times, i, tcps)
+            velocity = _velocity(before, frame, after, times, i, tcps)
             layer.SetTimeSample(
-                velocity_spec.path, t, Sdf.ValueBlock() if value is None else velocity_spec.typeName.type.pythonClass.FromNumpy(value)
+                velocity_spec.path, t, Sdf.ValueBlock() if velocity is None else velocity_spec.typeName.type.pythonClass.FromNumpy(velocity)
             )
+            authored *= 2
         for blocked_spec, _ in specs.blocked:
             layer.SetTimeSample(blocked_spec.path, t, Sdf.ValueBlock())
+        flusher.authored(authored)
     if fill_from_source:
-        _fill_from_source(layer, points_attr, specs, (float(times[0]), float(times[-1])))
+        _fill_from_source(layer, points_attr, specs, (float(times[0]), float(times[-1])), flusher)
+
+
+def _with_neighbours(frames: Iterable[np.ndarray]) -> Iterator[tuple[np.ndarray | None, np.ndarray, np.ndarray | None]]:
+    """Each frame with the frame before and after it (None at the ends), taking one frame ahead."""
+    before = current = None
+    for after in frames:
+        if current is not None:
+            yield before, current, after
+        before, current = current, after
+    if current is not None:
+        yield before, current, None
+
+
+class _Flusher:
+    """Saves a crate layer whenever ``limit`` bytes of samples were authored since its last save.
+
+    Authoring happens inside an ``Sdf.ChangeBlock``, closed for each save. ``limit`` None never
+    saves (a text layer, or a whole layer in memory).
+    """
+
+    def __init__(self, layer: Sdf.Layer, output: Path, limit: int | None):
+        self._layer, self._output, self._limit = layer, output, limit
+        self._pending = 0
+        self._block: Sdf.ChangeBlock | None = None
+
+    def __enter__(self) -> _Flusher:
+        self._open()
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self._close()
+
+    def authored(self, nbytes: int) -> None:
+        """Count ``nbytes`` of new samples; save the layer when the limit is reached."""
+        self._pending += nbytes
+        if self._limit is not None and self._pending >= self._limit:
+            self._close()
+            _save(self._layer, self._output)
+            self._pending = 0
+            self._open()
+
+    def _open(self) -> None:
+        self._block = Sdf.ChangeBlock()
+        self._block.__enter__()
+
+    def _close(self) -> None:
+        if self._block is not None:
+            self._block.__exit__(None, None, None)
+            self._block = None
 
 
 @dataclass(frozen=True)
@@ -884,7 +952,8 @@ def _mesh_specs(layer: Sdf.Layer, points_attr: Usd.Attribute) -> _MeshSpecs:
     )
 
 
-def _fill_from_source(layer: Sdf.Layer, points_attr: Usd.Attribute, specs: _MeshSpecs, skip: tuple[float, float]) -> None:
+def _fill_from_source(layer: Sdf.Layer, points_attr: Usd.Attribute, specs: _MeshSpecs, skip: tuple[float, float],
+                      flusher: _Flusher | None = None) -> None:
     """Copy the source's points, extent, velocities and blocked attributes at its samples outside ``skip`` (inclusive)."""
     velocity_spec, velocity = specs.velocity
     copied = [(specs.points, points_attr)] + ([(velocity_spec, velocity)] if velocity_spec is not None else []) + specs.blocked
@@ -896,6 +965,9 @@ def _fill_from_source(layer: Sdf.Layer, points_attr: Usd.Attribute, specs: _Mesh
         for attr_spec, attr in copied:
             value = source_points if attr is points_attr else attr.Get(t)
             layer.SetTimeSample(attr_spec.path, t, Sdf.ValueBlock() if value is None else value)
+        if flusher is not None:
+            # About: every copied attribute counted at the points' size.
+            flusher.authored(len(source_points) * 12 * len(copied))
 
 
 def _span_record(times: np.ndarray, keep: tuple[float, float] | None) -> dict:
@@ -915,17 +987,17 @@ def _attribute_spec(spec: Sdf.PrimSpec, attr: Usd.Attribute) -> Sdf.AttributeSpe
     return spec.attributes.get(attr.GetName()) or Sdf.AttributeSpec(spec, attr.GetName(), attr.GetTypeName())
 
 
-def _velocity(points: np.ndarray, times: np.ndarray, i: int, tcps: float) -> np.ndarray | None:
-    """Velocity at sample ``i`` in units per second (second order, as numpy.gradient)."""
+def _velocity(before: np.ndarray | None, frame: np.ndarray, after: np.ndarray | None, times: np.ndarray, i: int,
+              tcps: float) -> np.ndarray | None:
+    """Velocity at sample ``i``, ``frame`` between ``before`` and ``after``, in units per second (as numpy.gradient)."""
     if times.size < 2:
         return None
-    if i == 0 or i == times.size - 1:
-        j, k = (0, 1) if i == 0 else (i - 1, i)
-        return (points[k] - points[j]) * (tcps / (times[k] - times[j]))
+    if before is None:
+        return (after - frame) * (tcps / (times[1] - times[0]))
+    if after is None:
+        return (frame - before) * (tcps / (times[i] - times[i - 1]))
     back, ahead = times[i] - times[i - 1], times[i + 1] - times[i]
-    derivative = (
-        back**2 * points[i + 1] + (ahead**2 - back**2) * points[i] - ahead**2 * points[i - 1]
-    ) / (back * ahead * (back + ahead))
+    derivative = (back**2 * after + (ahead**2 - back**2) * frame - ahead**2 * before) / (back * ahead * (back + ahead))
     return derivative * tcps
 
 
