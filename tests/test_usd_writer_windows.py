@@ -1,4 +1,4 @@
-"""The USD writer fed by windows of frames: crate layers saved in parts, with real pxr layers.
+"""The USD writers fed by windows of frames: crate layers saved in parts, with real pxr layers.
 
 A crate output saved every ``flush_bytes`` must be the same layer as one saved once (points
 float32-exact, extents, velocities across window borders, blocked attributes, metadata, prim
@@ -16,6 +16,7 @@ from pxr import Sdf, Usd, UsdGeom
 
 from mocapclean import __version__, io
 from mocapclean.errors import MeshError
+from mocapclean.io import usd
 
 N_FRAMES = 40
 PRIM = "/World/mesh"
@@ -158,3 +159,15 @@ def test_failing_window_leaves_no_file_and_keeps_the_old_output(long_usd, tmp_pa
     assert set(tmp_path.iterdir()) == before
     assert out.read_bytes() == b"the previous output"
 
+
+
+def test_qa_layer_saved_in_parts_equals_saved_once(long_usd, tmp_path):
+    source, points = long_usd
+    times = np.arange(1.0, N_FRAMES + 1)
+    displacement = np.linalg.norm(points - points[:1], axis=2)
+    colors = np.stack([displacement, 1 - displacement, np.zeros_like(displacement)], axis=2).clip(0, 1)
+    for name, flush in (("once.usdc", None), ("parts.usdc", 1)):
+        usd.write_qa_layer(source, tmp_path / name, {PRIM: (times, displacement, colors)}, provenance={}, flush_bytes=flush)
+    assert layer_text(tmp_path / "parts.usdc") == layer_text(tmp_path / "once.usdc")
+    layer = Sdf.Layer.FindOrOpen(str(tmp_path / "parts.usdc"))
+    np.testing.assert_array_equal(layer.QueryTimeSample(f"{PRIM}.primvars:displayColor", 17.0), colors[16].astype(np.float32))

@@ -335,12 +335,14 @@ def write_qa_layer(
     *,
     provenance: dict,
     frame_status: Mapping[str, dict] | None = None,
+    flush_bytes: int | None = FLUSH_BYTES,
 ) -> None:
     """Write a layer of ``over`` specs adding a per-vertex QA heat map to each cleaned mesh.
 
     Each mesh gets time-sampled ``primvars:mocapclean:displacement`` (``float[]``) and
     ``primvars:displayColor`` (``color3f[]``), both of ``vertex`` interpolation, so that a USD
-    viewer shows on the surface where and when the cleaning moved it.
+    viewer shows on the surface where and when the cleaning moved it. A crate layer is saved in
+    parts, as by :func:`write_cleaned`.
 
     Parameters
     ----------
@@ -353,6 +355,8 @@ def write_qa_layer(
     provenance : dict
         Parameters of the run, stored in ``customLayerData["mocapclean"]`` with the source.
     frame_status : mapping of str to dict, optional
+        As for :func:`write_cleaned`.
+    flush_bytes : int or None
         As for :func:`write_cleaned`.
 
     Raises
@@ -375,12 +379,12 @@ def write_qa_layer(
             raise MeshError(f"{source}: {prim}: QA values of shapes {np.shape(displacement)} and {np.shape(colors)}, "
                             f"expected {expected} and {(*expected, 3)}")
     requests = {prim: (np.asarray(times, dtype=np.float64), None) for prim, (times, _, _) in meshes.items()}
+    fmt = _WRITE_FORMATS[output.suffix.lower()]
     with atomic_output(output) as tmp:
-        layer = _new_layer(tmp, output, _WRITE_FORMATS[output.suffix.lower()],
-                           sum(len(t) * counts[prim] for prim, (t, _) in requests.items()))
+        layer = _new_layer(tmp, output, fmt, sum(len(t) * counts[prim] for prim, (t, _) in requests.items()))
         _copy_layer_metadata(stage, layer)
         layer.customLayerData = _provenance(provenance, source, requests, frame_status)
-        with Sdf.ChangeBlock():
+        with _Flusher(layer, output, flush_bytes if fmt == "usdc" else None) as flusher:
             for prim, (times, displacement, colors) in meshes.items():
                 spec = Sdf.CreatePrimInLayer(layer, Sdf.Path(prim))
                 for name, type_name, values, array in (
@@ -390,7 +394,9 @@ def write_qa_layer(
                     attribute = Sdf.AttributeSpec(spec, name, type_name)
                     attribute.SetInfo("interpolation", UsdGeom.Tokens.vertex)
                     for t, frame in zip(times, values):
-                        layer.SetTimeSample(attribute.path, float(t), array.FromNumpy(np.ascontiguousarray(frame, dtype=np.float32)))
+                        data = np.ascontiguousarray(frame, dtype=np.float32)
+                        layer.SetTimeSample(attribute.path, float(t), array.FromNumpy(data))
+                        flusher.authored(data.nbytes)
         if not layer.Save():
             raise OutputError(f"{output}: saving the USD layer failed")
         del layer
