@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from mocapclean.errors import MissingExtraError
 
-__all__ = ["NOISE_KINDS", "SampleCapture", "corrupt", "sample_mesh", "sample_capture"]
+__all__ = ["BENCH_NOISE_KINDS", "NOISE_KINDS", "SampleCapture", "corrupt", "sample_mesh", "sample_capture"]
 
 _COW = Path("tests", "sample_meshes", "cow.obj")
 
@@ -162,6 +162,14 @@ def _corrupt(clean, faces, rng, amplitude, rigid_noise, spike_frames, diagonal):
 #: single-frame pops (regional jitter on a few frames only) and whole-body shake.
 NOISE_KINDS = ("white", "regional", "pops", "shake")
 
+#: The kinds of the benchmark matrix (``bench/bench_matrix.py``): :data:`NOISE_KINDS` and the
+#: splice of two takes, ``corners``. Kept apart so that what iterates over :data:`NOISE_KINDS`
+#: (the tests of cleaning noisy captures) keeps its meaning.
+BENCH_NOISE_KINDS = NOISE_KINDS + ("corners",)
+
+#: Frames over which a splice of ``corners`` blends the second take's offset in.
+SPLICE_BLEND = 4
+
 
 def corrupt(clean, faces, kind, level, *, seed=0):
     """One kind of capture noise on a clean motion, at ``level`` of the rest frame's diagonal.
@@ -170,11 +178,22 @@ def corrupt(clean, faces, kind, level, *, seed=0):
     ----------
     clean : (T, n, 3) float array
     faces : (m, 3) int array
-    kind : {'white', 'regional', 'pops', 'shake'}
+    kind : {'white', 'regional', 'pops', 'shake', 'corners'}
         ``white``: independent per vertex and frame, RMS ``level`` per vertex; ``regional``:
         white noise diffused over the mesh, RMS ``level``; ``pops``: regional jitter of RMS
         ``level`` on one frame in twelve (at least one, never the ends), nothing elsewhere;
         ``shake``: a random rigid motion per frame, ``level`` in translation and radians.
+        ``corners`` (of :data:`BENCH_NOISE_KINDS`): two takes concatenated, the way an editor's
+        splice leaves them. Up to a splice frame ``k`` (drawn from the middle half of the
+        capture) the motion is the clean one; from ``k`` on it is the second take, placed off
+        by a rigid transform (a rotation of ``level`` radians about a random axis through each
+        frame's centroid and a translation of ``level`` of the diagonal in a random direction)
+        which the splice blends in linearly over :data:`SPLICE_BLEND` frames: no jump in
+        position, but the velocity changes at frames ``k`` and ``k + SPLICE_BLEND`` by a
+        quarter of the offset per frame (two corners in every vertex's path). The frames up to
+        ``k`` carry no noise, and the held offset after the blend is, like any rigid placement,
+        not to be told from the motion by a smoother: it measures how a cleaner treats the
+        corners and what it does around them.
     level : float
         Fraction of the first frame's bounding-box diagonal.
     seed : int
@@ -184,12 +203,22 @@ def corrupt(clean, faces, kind, level, *, seed=0):
     (T, n, 3) float64
     """
     clean = np.asarray(clean, dtype=np.float64)
-    if kind not in NOISE_KINDS:
-        raise ValueError(f"kind must be one of {', '.join(NOISE_KINDS)}, not {kind!r}")
+    if kind not in BENCH_NOISE_KINDS:
+        raise ValueError(f"kind must be one of {', '.join(BENCH_NOISE_KINDS)}, not {kind!r}")
     rng = np.random.default_rng(seed)
     T, n, _ = clean.shape
     diagonal = float(np.linalg.norm(np.ptp(clean[0], axis=0)))
     amplitude = level * diagonal
+    if kind == "corners":
+        first = T // 4
+        splice = int(rng.integers(first, max(first, (3 * T) // 4 - SPLICE_BLEND) + 1))
+        blend = np.clip((np.arange(T) - splice) / SPLICE_BLEND, 0.0, 1.0)
+        axis, direction = rng.normal(size=(2, 3))
+        axis, direction = axis / np.linalg.norm(axis), direction / np.linalg.norm(direction)
+        turn = Rotation.from_rotvec(level * blend[:, None] * axis).as_matrix()
+        centroids = clean.mean(axis=1, keepdims=True)
+        moved = (clean - centroids) @ np.swapaxes(turn, 1, 2) + centroids
+        return moved + (amplitude * blend)[:, None, None] * direction
     if kind == "white":
         return clean + rng.normal(scale=amplitude / np.sqrt(3.0), size=clean.shape)
     if kind == "shake":
