@@ -144,7 +144,9 @@ def butterworth_filter(points: np.ndarray, *, order: int, cutoff: float) -> np.n
     ``3 (order + 1)``, and at most ``T - 1`` (``filtfilt`` refuses a pad as long as the capture).
     Constant motion passes unchanged everywhere; linear motion passes unchanged inside and,
     where the pad is the full ``8 tau``, at the ends too; on short captures, whose pad is cut to
-    ``T - 1``, a remainder of the transient reaches the first and last frames.
+    ``T - 1``, a remainder of the transient reaches the first and last frames. The first and
+    last frames themselves are (nearly) kept as they are, noise included: the extended signal is
+    point-symmetric about them, and a zero-phase filter keeps the centre of such a signal.
 
     Parameters
     ----------

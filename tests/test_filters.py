@@ -193,6 +193,16 @@ def test_butterworth_on_short_captures():
     np.testing.assert_allclose(butterworth_filter(constant, order=8, cutoff=0.02), constant, atol=1e-12)
 
 
+def test_butterworth_keeps_the_end_frames_noise_included():
+    noise = np.random.default_rng(14).normal(size=(60, 50, 3))
+    out = butterworth_filter(noise, order=2, cutoff=0.1)
+    # The odd extension is point-symmetric about each end frame, and a zero-phase filter keeps the
+    # centre of a point-symmetric signal: the ends stay (up to the cut transient, 1e-3 of them here)
+    # while the frames inside are smoothed.
+    assert np.abs(out[[0, -1]] - noise[[0, -1]]).max() < 1e-3 * np.abs(noise[[0, -1]]).max()
+    assert _variance_ratio(out, noise) < 0.3
+
+
 @pytest.mark.parametrize("order, cutoff", [(2, 0.1), (4, 0.05), (4, 0.2), (8, 0.1)])
 def test_butterworth_reduces_white_noise_variance_by_its_squared_response(order, cutoff):
     noise = np.random.default_rng(7).normal(size=(400, 200, 3))
