@@ -748,7 +748,8 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
     fitted; the flow's restoring force, where ``'auto'``, is chosen on the denoised runs. A capture
     whose noise is below :data:`~mocapclean.flow.denoise.NOISE_FLOOR` of its size is not denoised.
     """
-    sigma = min(denoise.noise_level([sample_shapes[r] for r in runs]), denoise.spectral_noise_level(sample_shapes))
+    temporal = denoise.noise_level([sample_shapes[r] for r in runs])
+    sigma = min(temporal, denoise.spectral_noise_level(sample_shapes))
     scale = float(np.linalg.norm(np.ptp(sample_shapes.reshape(-1, 3), axis=0)))
     sample = sample_shapes.copy()
     parts = [sample[r] for r in runs]
@@ -766,7 +767,8 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
     restore = config.restore
     if restore == "auto":
         restore, _ = denoise.choose_restore([lowrank.coordinates(part) for part in denoised], steps=config.steps,
-                                            tau=config.tau, scale=scale)
+                                            tau=config.tau, scale=scale,
+                                            noise_share=sigma / temporal if temporal > 0 else 1.0)
     choices = dict(noise_level=sigma, denoise_rank=lowrank.rank if active else None, restore=restore)
     if not active:
         return None, sample_shapes, choices

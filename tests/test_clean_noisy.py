@@ -25,13 +25,17 @@ LEVEL = 0.003
 
 
 @functools.lru_cache(maxsize=1)
-def _motion():
+def _rest():
     points, faces = demo_data.sample_mesh()
     coarse = ghost_mesh(points, MeshTopology.from_triangles(faces, len(points)), target_vertices=600)
     rest, faces = points[coarse.vertices], coarse.topology.faces
-    diagonal = float(np.linalg.norm(np.ptp(rest, axis=0)))
-    clean = demo_data._animate(rest, np.arange(FRAMES) / 24.0, diagonal)
-    return clean, faces
+    return rest, faces, float(np.linalg.norm(np.ptp(rest, axis=0)))
+
+
+@functools.lru_cache(maxsize=1)
+def _motion():
+    rest, faces, diagonal = _rest()
+    return demo_data._animate(rest, np.arange(FRAMES) / 24.0, diagonal), faces
 
 
 def _config(**overrides):
@@ -106,6 +110,17 @@ def test_strengths_follow_the_noise():
     assert white.choices["noise_level"] > 100 * untouched.choices["noise_level"]
     _, _, shaken = _cleaned("shake")
     assert shaken.choices["rigid_strength"] > 0.0
+
+
+@pytest.mark.parametrize("speed", [4.0, 8.0])
+def test_fast_clean_motion_is_kept(speed):
+    # The motion played 4 and 8 times faster (its bob then has a period of 3 frames): fourth
+    # differences read it as noise; the frames' spectrum and the periodogram tell it is not.
+    rest, faces, diagonal = _rest()
+    fast = demo_data._animate(rest, speed * np.arange(FRAMES) / 24.0, diagonal)
+    result = clean_curve(fast, MeshTopology.from_triangles(faces, len(rest)), _config(), qa="none")
+    assert result.choices["restore"] == 1.0 and result.choices["rigid_strength"] == 0.0
+    assert np.max(np.linalg.norm(result.points - fast, axis=2)) < 1e-5 * diagonal
 
 
 def test_reduced_and_full_order_agree_on_noisy_frames():

@@ -109,3 +109,42 @@ def test_choose_rigid_strength_smooths_shake_only():
     shaken = Rotation.from_rotvec(rng.normal(scale=0.01, size=(T, 3))).as_matrix() @ rotations
     strength, _ = denoise.choose_rigid_strength(shaken, translations + rng.normal(scale=0.01, size=(T, 3)), radius=1.0)
     assert strength >= 1.0
+
+
+def test_choose_rigid_strength_keeps_fast_periodic_motion():
+    # A sway of three frames' period and a bob: clean, but fourth differences read it as noise.
+    T = 48
+    t = np.arange(T)
+    rotations = Rotation.from_rotvec((0.1 * np.sin(2 * np.pi * t / 3.0))[:, None] * [0.0, 1.0, 0.0]).as_matrix()
+    translations = np.stack([0.02 * t, 0.05 * np.sin(2 * np.pi * t / 5.0), np.zeros(T)], axis=1)
+    assert denoise.noise_level([translations[:, 1]]) > 1e-3
+    assert denoise.periodogram_noise_level(translations[:, 1]) < 0.1 * denoise.noise_level([translations[:, 1]])
+    assert denoise.choose_rigid_strength(rotations, translations, radius=1.0)[0] == 0.0
+
+
+def test_choose_rigid_strength_keeps_a_trajectory_no_smoother_can_halve_the_risk_of():
+    # Broadband motion that is all signal: the estimate reads it as noise, but smoothing it costs
+    # about as much as it would remove.
+    rng = np.random.default_rng(3)
+    T = 48
+    walk = np.cumsum(np.cumsum(rng.normal(size=(T, 3)), axis=0), axis=0) * 1e-3
+    rough = walk + 0.3 * np.sin(2 * np.pi * np.outer(np.arange(T), [0.11, 0.17, 0.23]))
+    strength, risks = denoise.choose_rigid_strength(np.broadcast_to(np.eye(3), (T, 3, 3)), rough, radius=1.0)
+    assert risks.min() > 0.5 * risks[0] and strength == 0.0
+
+
+def test_periodogram_noise_level_reads_white_noise():
+    rng = np.random.default_rng(4)
+    # The median of 100 exponential values: within 20 % (about 2.5 standard errors).
+    series = rng.normal(scale=0.3, size=400) + np.linspace(0.0, 5.0, 400)
+    assert denoise.periodogram_noise_level(series) == pytest.approx(0.3, rel=0.2)
+    assert denoise.periodogram_noise_level(series[:7]) == 0.0
+
+
+def test_choose_restore_scales_coordinate_noise_by_the_noise_share():
+    # A fast clean motion whose fourth differences read as noise: with the share of it that the
+    # frames' spectrum confirms (none), no flow is chosen.
+    t = np.arange(40)
+    fast = np.stack([np.sin(2 * np.pi * t / 4.5), np.cos(2 * np.pi * t / 6.0)], axis=1)
+    assert denoise.choose_restore([fast], steps=8, tau=0.5, scale=2.0)[0] < 1.0
+    assert denoise.choose_restore([fast], steps=8, tau=0.5, scale=2.0, noise_share=1e-6)[0] == 1.0

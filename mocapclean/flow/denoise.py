@@ -44,6 +44,7 @@ __all__ = [
     "find_pops",
     "flow_transfer",
     "noise_level",
+    "periodogram_noise_level",
     "spectral_noise_level",
 ]
 
@@ -55,6 +56,11 @@ _MAD_NORMAL = 0.6744897501960817
 RESTORE_CANDIDATES = (1.0, 0.6, 0.4, 0.3, 0.2, 0.14, 0.1, 0.07, 0.05, 0.035, 0.025, 0.015)
 #: Gaussian standard deviations (frames) the rigid channel may choose from (0 is no smoothing).
 RIGID_CANDIDATES = (0.0, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)
+#: A rigid trajectory whose estimated risk no candidate halves is kept as it is: fast rigid motion
+#: (a gallop's bob) reads as noise to fourth differences, and a smoother cannot tell the two apart.
+_RIGID_RISK_SHARE = 0.5
+#: A series whose periodogram estimate is below this share of its fourth-difference one is periodic.
+_LINE_SPECTRUM = 0.5
 #: Degree of the local polynomial that smooths a rigid trajectory chosen from the data: a
 #: quadratic passes constant acceleration, so shake goes with less lag of the motion.
 RIGID_DEGREE = 2
@@ -99,6 +105,33 @@ def noise_level(runs) -> float:
         d4 = np.concatenate([np.abs(p).transpose(1, 0, 2).reshape(p.shape[1], -1) for p in parts], axis=1)
         return float(np.quantile(np.median(d4, axis=1), _VERTEX_QUANTILE) / scale)
     return float(np.median(np.abs(np.concatenate([p.reshape(-1) for p in parts]))) / scale)
+
+
+def periodogram_noise_level(series: np.ndarray) -> float:
+    """Noise of a 1-D series from the median of its tapered periodogram's upper half band.
+
+    White noise has a flat spectrum; a periodic motion (a gait, a sway) puts its power in a few
+    lines, which the median over the frequencies from a quarter cycle per frame up passes over,
+    where the fourth differences of :func:`noise_level` read a fast periodic motion as noise. The
+    series is detrended (a line) and Hann-tapered so that slow motion does not leak upward; the
+    periodogram of white noise of variance ``s^2`` is exponential with mean ``s^2`` per frequency.
+
+    Returns
+    -------
+    float
+        ``sqrt(median P / ln 2)`` (0 for fewer than 8 frames).
+    """
+    x = np.asarray(series, dtype=np.float64)
+    T = len(x)
+    if T < 8:
+        return 0.0
+    t = np.arange(T, dtype=np.float64)
+    A = np.stack([np.ones(T), t], axis=1)
+    x = x - A @ np.linalg.lstsq(A, x, rcond=None)[0]
+    taper = np.hanning(T)
+    power = np.abs(np.fft.rfft(taper * x)) ** 2 / np.sum(taper**2)
+    upper = power[np.fft.rfftfreq(T) >= 0.25]
+    return float(np.sqrt(np.median(upper) / np.log(2.0)))
 
 
 def _marchenko_pastur_median(beta: float) -> float:
@@ -281,7 +314,7 @@ def _sure(series_runs, sigmas, transfers) -> float:
     return risk
 
 
-def choose_restore(series_runs, *, steps: int, tau: float, scale: float,
+def choose_restore(series_runs, *, steps: int, tau: float, scale: float, noise_share: float = 1.0,
                    candidates=RESTORE_CANDIDATES) -> tuple[float, np.ndarray]:
     """The restoring force of least estimated risk for the flow's linearization on coordinate series.
 
@@ -293,6 +326,11 @@ def choose_restore(series_runs, *, steps: int, tau: float, scale: float,
     tau : float
     scale : float
         Size of the mesh (its diagonal): noise below :data:`NOISE_FLOOR` of it is none.
+    noise_share : float in [0, 1]
+        The share of the coordinates' temporal noise estimates that is noise: fourth differences
+        read fast motion as noise, so where the frames' spectrum shows less noise than their
+        temporal differences (a clean galloping horse), each coordinate's estimate is scaled by
+        their ratio (:func:`spectral_noise_level` over :func:`noise_level`).
     candidates : sequence of float in (0, 1]
 
     Returns
@@ -305,7 +343,7 @@ def choose_restore(series_runs, *, steps: int, tau: float, scale: float,
     runs = [np.asarray(r, dtype=np.float64) for r in series_runs if len(r) >= 5]
     if not runs or runs[0].shape[1] == 0 or steps == 0:
         return 1.0, np.zeros(len(candidates))
-    sigmas = np.array([noise_level([r[:, j] for r in runs]) for j in range(runs[0].shape[1])])
+    sigmas = noise_share * np.array([noise_level([r[:, j] for r in runs]) for j in range(runs[0].shape[1])])
     if np.all(sigmas <= NOISE_FLOOR * scale):
         return 1.0, np.zeros(len(candidates))
     risks = np.array([
@@ -322,10 +360,13 @@ def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, ra
     The rotations' matrix entries (times the body's ``radius``, so that they are lengths) and the
     translations are filtered by the local-polynomial Gaussian kernel of
     :func:`mocapclean.flow.rigid.smooth_rigid` of ``degree``; SURE is exact for that linear smoother.
+    Each series' noise is its :func:`noise_level`, or its :func:`periodogram_noise_level` where
+    that is less than half of it (a periodic motion).
 
     Returns
     -------
     strength : float
+        0 (kept as it is) where no candidate's risk is below half the identity's.
     risks : (len(candidates),) float64
     """
     from mocapclean.flow.rigid import _local_polynomial_weights
@@ -334,7 +375,11 @@ def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, ra
     series = np.concatenate([radius * np.asarray(rotations).reshape(T, 9), np.asarray(translations)], axis=1)
     if T < 5:
         return 0.0, np.zeros(len(candidates))
-    sigmas = np.array([noise_level([series[:, j]]) for j in range(series.shape[1])])
+    temporal = np.array([noise_level([series[:, j]]) for j in range(series.shape[1])])
+    spectral = np.array([periodogram_noise_level(series[:, j]) for j in range(series.shape[1])])
+    # A periodogram far below the fourth differences is a line spectrum: periodic motion, not noise
+    # (the periodogram's median is a noisier estimate, so it is used only where it differs that much).
+    sigmas = np.where(spectral < _LINE_SPECTRUM * temporal, spectral, temporal)
     if np.all(sigmas <= NOISE_FLOOR * radius):
         return 0.0, np.zeros(len(candidates))
     variance = float(np.sum(sigmas**2))
@@ -350,4 +395,6 @@ def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, ra
         trace = float(np.sum(weights * (index == np.arange(T)[:, None])))
         risks.append(float(np.sum((fitted - series) ** 2)) - T * variance + 2 * trace * variance)
     risks = np.asarray(risks)
+    if risks.min() > _RIGID_RISK_SHARE * T * variance:
+        return 0.0, risks
     return float(candidates[int(np.argmin(risks))]), risks
