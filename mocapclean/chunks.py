@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from mocapclean.clean import FAST_STRIDE, WINDOW_TOLERANCE, CleanResult, FrameMetrics, curve_metrics
+from mocapclean.clean import FAST_STRIDE, FRAME_LISTS, WINDOW_TOLERANCE, CleanResult, FrameMetrics, curve_metrics
 from mocapclean.config import CleanConfig
 from mocapclean.energy import MeshTopology
 from mocapclean.flow import rigid, windows
@@ -175,17 +175,17 @@ def _runs(indices: np.ndarray) -> list[tuple[int, int]]:
 
 
 def crop(result: CleanResult, start: int, stop: int) -> CleanResult:
-    """The frames ``start .. stop - 1`` of a result (its per-frame arrays sliced, pops renumbered; the model and bbox kept)."""
+    """The frames ``start .. stop - 1`` of a result (its per-frame arrays sliced, frame lists renumbered; the model and bbox kept)."""
     part = slice(start, stop)
 
     def metrics(m: FrameMetrics) -> FrameMetrics:
         return FrameMetrics(*(getattr(m, name)[part] for name in _FRAME_METRICS))
 
-    pops = [k - start for k in result.choices.get("pops", []) if start <= k < stop]
+    lists = {name: [k - start for k in result.choices.get(name, []) if start <= k < stop] for name in FRAME_LISTS}
     return dataclasses.replace(result, points=result.points[part], converged=result.converged[part],
                                metrics_in=metrics(result.metrics_in), metrics_out=metrics(result.metrics_out),
                                displacement_rms=result.displacement_rms[part], displacement_max=result.displacement_max[part],
-                               frame_diagonals=result.frame_diagonals[part], choices={**result.choices, "pops": pops})
+                               frame_diagonals=result.frame_diagonals[part], choices={**result.choices, **lists})
 
 
 def plan_chunks(n_samples: int, chunk: int, *, limit: tuple[int, int] | None = None) -> list[tuple[int, int]]:

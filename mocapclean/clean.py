@@ -181,6 +181,17 @@ class CleanModel:
         # basis), so a window's solver equals the rows of a whole-capture solver.
         return self.reduced.solver_for(shapes, tolerance=self.tolerance, max_iterations=self.max_iterations)
 
+    def fallback_solver(self, shapes: np.ndarray):
+        """A more exact solver of the same window for frames the first did not solve, or None.
+
+        The energy on the whole ghost mesh instead of its cubature elements; there is none beyond
+        the whole ghost mesh (full order costs as much per frame as the fine mesh is larger).
+        """
+        if self.solver == "full" or self.reduced.cubature is None:
+            return None
+        whole = dataclasses.replace(self.reduced, cubature=None)
+        return whole.solver_for(shapes, tolerance=self.tolerance, max_iterations=self.max_iterations)
+
 
 @dataclass(frozen=True, eq=False)
 class FrameMetrics:
@@ -676,31 +687,38 @@ def _examples(shapes: np.ndarray, restore: np.ndarray, kept: np.ndarray, denoise
 def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
     """Flow one window's registered shapes and recombine them with the rigid trajectory.
 
-    Returns the window's output points ``(T_w, n, 3)`` float64, converged flags ``(T_w,)`` and
-    pops (window frame indices). A frame whose averaging did not converge keeps its denoised
-    example (its input where nothing was denoised).
+    Where the reduced solve leaves frames unconverged, the window is flowed again with the more
+    exact :meth:`CleanModel.fallback_solver`, whose result is taken where it converges more frames.
+
+    Returns the window's output points ``(T_w, n, 3)`` float64, converged flags ``(T_w,)``, pops
+    and frames the fallback solved (window frame indices). A frame whose averaging did not
+    converge in either keeps its denoised example (its input where nothing was denoised).
     """
     shapes, restore, pops = _examples(task.shapes, task.restore, task.kept, model.denoiser)
     converged = np.ones(len(shapes), dtype=bool)
+    rescued = np.zeros(0, dtype=np.int64)
     if config.steps > 0 and np.any(restore < 1.0):
-        result = smoothing_flow(
-            shapes,
-            topology=model.topology,
-            steps=config.steps,
-            solver=model.window_solver(shapes),
-            tau=config.tau,
-            restore=restore,
-            averaging=config.averaging,
-            weights=config.weights,
-            free_ends=True,
-        )
+        def flow(solver):
+            return smoothing_flow(shapes, topology=model.topology, steps=config.steps, solver=solver, tau=config.tau,
+                                  restore=restore, averaging=config.averaging, weights=config.weights, free_ends=True)
+
+        result = flow(model.window_solver(shapes))
+        fallback = None if result.converged.all() else model.fallback_solver(shapes)
+        if fallback is not None:
+            second = flow(fallback)
+            if second.converged.sum() > result.converged.sum():
+                rescued = np.flatnonzero(second.converged & ~result.converged)
+                result = second
         converged = result.converged
         flowed = np.where(converged[:, None, None], result.points, shapes)
         # The elastic energy is blind to rigid motion, so an average may drift rigidly within its
         # null space: registering the flowed shapes again leaves rigid motion to the rigid channel.
         shapes = rigid.split_rigid(flowed, masses=model.masses, reference=model.reference).shapes
-    return rigid.combine_rigid(shapes, task.rotations, task.translations), converged, pops
+    return rigid.combine_rigid(shapes, task.rotations, task.translations), converged, pops, rescued
 
+
+#: Entries of :attr:`CleanResult.choices` that list frames (indices; time codes in the report).
+FRAME_LISTS = ("pops", "fallback_frames")
 
 _WORKER: dict = {}
 
@@ -880,13 +898,14 @@ def clean_frames(
     if not diagonal > 0:
         raise InputError(f"{prefix}the mesh has no extent (all points coincide)")
     denoiser, sample_shapes, choices = _denoiser(sample_shapes, runs, config)
-    rigid_strength, degree = config.rigid_strength, 1
+    rigid_strength, degree, share = config.rigid_strength, 1, 1.0
     if config.rigid == "smooth" and rigid_strength == "auto":
         radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
-        rigid_strength, _ = denoise.choose_rigid_strength(rotations, translations, radius=radius)
-        degree = denoise.RIGID_DEGREE
+        rigid_strength, risks = denoise.choose_rigid_strength(rotations, translations, radius=radius)
+        degree, share = denoise.RIGID_DEGREE, denoise.smoothing_share(risks)
     if config.rigid == "smooth":
-        smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=rigid_strength, degree=degree)
+        smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=rigid_strength, degree=degree,
+                                                share=share)
     else:
         smooth_r, smooth_t = rotations.copy(), translations.copy()
     restore = restore_per_frame(times, config, restore=choices["restore"])
@@ -912,7 +931,8 @@ def clean_frames(
         model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
     model = dataclasses.replace(model, denoiser=denoiser)
     choices = {**choices, "noise_level": choices["noise_level"] / diagonal,
-               "rigid_strength": rigid_strength if config.rigid == "smooth" else None}
+               "rigid_strength": rigid_strength if config.rigid == "smooth" else None,
+               "rigid_share": share if config.rigid == "smooth" else None}
     regions, region_names = mesh_regions(topology, reference)
     timings["prepare_s"] += time.perf_counter() - clock
     if progress is not None:
@@ -940,14 +960,15 @@ def clean_frames(
             fixed[-1] = 1.0
         return _WindowTask(w.index, shapes, fixed, smooth_r[s], smooth_t[s], exact[s])
 
-    popped = np.zeros(T, dtype=bool)
+    popped, solved_again = np.zeros(T, dtype=bool), np.zeros(T, dtype=bool)
 
     def finish(w, frames, result):
-        points, ok, pops = result
+        points, ok, pops, rescued = result
         pending[w.index] = (frames, points)
         contributes = w.weights > 0
         converged[w.read[0] : w.read[1]][contributes] &= ok[contributes]
         popped[w.read[0] + pops[contributes[pops]]] = True
+        solved_again[w.read[0] + rescued[contributes[rescued]]] = True
         a, b = w.emit
         if a == b:
             return
@@ -1030,7 +1051,8 @@ def clean_frames(
         model=model,
         n_windows=len(plan),
         timings=timings,
-        choices={**choices, "pops": np.flatnonzero(popped).tolist()},
+        choices={**choices, "pops": np.flatnonzero(popped).tolist(),
+                 "fallback_frames": np.flatnonzero(solved_again).tolist()},
     )
 
 

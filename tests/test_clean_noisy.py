@@ -7,6 +7,7 @@ shipped ``mocap_denoise.toml`` untuned (a small ghost mesh, to stay fast).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from pathlib import Path
 
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 from mocapclean import demo_data
-from mocapclean.clean import clean_curve
+from mocapclean.clean import CleanModel, clean_curve
 from mocapclean.config import CleanConfig, load_config
 from mocapclean.energy import MeshTopology
 from mocapclean.reduce.ghost import ghost_mesh
@@ -119,7 +120,8 @@ def test_fast_clean_motion_is_kept(speed):
     rest, faces, diagonal = _rest()
     fast = demo_data._animate(rest, speed * np.arange(FRAMES) / 24.0, diagonal)
     result = clean_curve(fast, MeshTopology.from_triangles(faces, len(rest)), _config(), qa="none")
-    assert result.choices["restore"] == 1.0 and result.choices["rigid_strength"] == 0.0
+    assert result.choices["restore"] == 1.0
+    assert result.choices["rigid_strength"] == 0.0 or result.choices["rigid_share"] == 0.0
     assert np.max(np.linalg.norm(result.points - fast, axis=2)) < 1e-5 * diagonal
 
 
@@ -135,3 +137,25 @@ def test_reduced_and_full_order_agree_on_noisy_frames():
     # rigid='keep', and both flows' shapes are registered onto the same reference: no fit needed.
     gap = np.max(np.linalg.norm(reduced.points - full.points, axis=2), axis=1) / reduced.bbox_diagonal
     assert np.all(gap < 1e-3), gap
+
+
+def test_frames_the_reduced_solve_leaves_are_solved_again_on_the_whole_ghost_mesh(monkeypatch):
+    clean, faces = _motion()
+    noisy = demo_data.corrupt(clean, faces, "white", LEVEL, seed=3)[:16]
+    topology = MeshTopology.from_triangles(faces, clean.shape[1])
+    config = _config(restore=0.3)
+    on_ghost = clean_curve(noisy, topology, dataclasses.replace(config, reduced_energy="ghost"), qa="none")
+    starve = CleanModel.window_solver
+
+    def starved(model, shapes):
+        # The cubature solve gets one iteration per averaging problem: noisy frames need more.
+        solver = starve(model, shapes)
+        solver.max_iterations = 1
+        return solver
+
+    monkeypatch.setattr(CleanModel, "window_solver", starved)
+    result = clean_curve(noisy, topology, config, qa="none")
+    assert result.converged.all() and on_ghost.converged.all()
+    assert len(result.choices["fallback_frames"]) > 0
+    # The fallback is the same flow on the whole ghost mesh: the same computation as asking for it.
+    np.testing.assert_allclose(result.points, on_ghost.points, rtol=0, atol=1e-9 * result.bbox_diagonal)

@@ -216,3 +216,21 @@ def test_a_kernel_as_wide_as_a_long_capture_is_smoothed_in_bounded_memory():
     assert _angle_between(smooth_r, rotations).max() < 1e-9
     np.testing.assert_allclose(smooth_t, translations, atol=1e-8)
     assert peak < 32 * 2**20
+
+
+def test_smooth_rigid_share_blends_the_kernel_with_the_identity():
+    rng = np.random.default_rng(2)
+    T = 30
+    rotations = Rotation.from_rotvec(rng.normal(scale=0.05, size=(T, 3))).as_matrix()
+    translations = rng.normal(size=(T, 3))
+    full_r, full_t = smooth_rigid(rotations, translations, strength=1.5)
+    none_r, none_t = smooth_rigid(rotations, translations, strength=1.5, share=0.0)
+    half_r, half_t = smooth_rigid(rotations, translations, strength=1.5, share=0.5)
+    np.testing.assert_array_equal(none_r, rotations)
+    np.testing.assert_array_equal(none_t, translations)
+    # Translations are linear in the kernel: exactly halfway (to rounding).
+    np.testing.assert_allclose(half_t, 0.5 * (full_t + translations), atol=1e-12)
+    # Rotations are a weighted mean on SO(3): close to halfway for small angles.
+    assert np.all(np.linalg.norm(half_r - rotations, axis=(1, 2)) < np.linalg.norm(full_r - rotations, axis=(1, 2)) + 1e-12)
+    with pytest.raises(ValueError):
+        smooth_rigid(rotations, translations, strength=1.5, share=1.5)

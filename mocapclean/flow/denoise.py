@@ -45,6 +45,7 @@ __all__ = [
     "flow_transfer",
     "noise_level",
     "periodogram_noise_level",
+    "smoothing_share",
     "spectral_noise_level",
 ]
 
@@ -56,9 +57,9 @@ _MAD_NORMAL = 0.6744897501960817
 RESTORE_CANDIDATES = (1.0, 0.6, 0.4, 0.3, 0.2, 0.14, 0.1, 0.07, 0.05, 0.035, 0.025, 0.015)
 #: Gaussian standard deviations (frames) the rigid channel may choose from (0 is no smoothing).
 RIGID_CANDIDATES = (0.0, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)
-#: A rigid trajectory whose estimated risk no candidate halves is kept as it is: fast rigid motion
-#: (a gallop's bob) reads as noise to fourth differences, and a smoother cannot tell the two apart.
-_RIGID_RISK_SHARE = 0.5
+#: Shares of a rigid trajectory's estimated risk that its best smoother removes, below which the
+#: trajectory is kept and above which it is smoothed in full (:func:`smoothing_share`).
+_RIGID_GAIN = (0.4, 0.6)
 #: A series whose periodogram estimate is below this share of its fourth-difference one is periodic.
 _LINE_SPECTRUM = 0.5
 #: Degree of the local polynomial that smooths a rigid trajectory chosen from the data: a
@@ -366,8 +367,8 @@ def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, ra
     Returns
     -------
     strength : float
-        0 (kept as it is) where no candidate's risk is below half the identity's.
     risks : (len(candidates),) float64
+        ``risks[0]`` is the identity's (candidate 0); see :func:`smoothing_share`.
     """
     from mocapclean.flow.rigid import _local_polynomial_weights
 
@@ -395,6 +396,25 @@ def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, ra
         trace = float(np.sum(weights * (index == np.arange(T)[:, None])))
         risks.append(float(np.sum((fitted - series) ** 2)) - T * variance + 2 * trace * variance)
     risks = np.asarray(risks)
-    if risks.min() > _RIGID_RISK_SHARE * T * variance:
-        return 0.0, risks
     return float(candidates[int(np.argmin(risks))]), risks
+
+
+def smoothing_share(risks: np.ndarray) -> float:
+    """How much of the chosen smoothing to apply, from the risks of :func:`choose_rigid_strength`.
+
+    The share of the identity's estimated risk (``risks[0]``) that the best candidate removes is
+    large for noise on a smooth trajectory (a Gaussian of a frame halves white noise) and small
+    for fast motion that fourth differences read as noise (a gallop's bob, which a smoother
+    cannot tell apart from noise). Below :data:`_RIGID_GAIN` the trajectory is kept, above it
+    smoothed in full, and in between in part, so that neighbouring shots do not jump between the two.
+
+    Returns
+    -------
+    float in [0, 1]
+    """
+    risks = np.asarray(risks, dtype=np.float64)
+    if risks.size == 0 or not risks[0] > 0:
+        return 1.0
+    gain = 1.0 - risks.min() / risks[0]
+    low, high = _RIGID_GAIN
+    return float(np.clip((gain - low) / (high - low), 0.0, 1.0))

@@ -129,7 +129,7 @@ def combine_rigid(shapes, rotations, translations):
     return shapes @ np.swapaxes(rotations, 1, 2) + translations[:, None, :]
 
 
-def smooth_rigid(rotations, translations, *, strength, iterations=8, degree=1):
+def smooth_rigid(rotations, translations, *, strength, iterations=8, degree=1, share=1.0):
     """Smooth a rigid trajectory with a Gaussian temporal kernel, rotations on SO(3).
 
     Each frame's rotation is replaced by a weighted local mean of its neighbours computed in
@@ -159,6 +159,9 @@ def smooth_rigid(rotations, translations, *, strength, iterations=8, degree=1):
     degree : int, optional
         Degree of the local polynomial regression (1: local linear; 2 also passes constant
         acceleration).
+    share : float in [0, 1], optional
+        How much of the smoothing is applied: the kernel is ``share`` times the Gaussian's plus
+        ``1 - share`` times the identity's (0 returns the input unchanged).
 
     Returns
     -------
@@ -171,9 +174,12 @@ def smooth_rigid(rotations, translations, *, strength, iterations=8, degree=1):
         raise ValueError(f"strength must be a finite number >= 0, got {strength}")
     if int(iterations) < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
-    if strength == 0.0 or len(rotations) < 2:
+    share = float(share)
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"share must be in [0, 1], got {share}")
+    if strength == 0.0 or share == 0.0 or len(rotations) < 2:
         return rotations.copy(), translations.copy()
-    return _smooth_rigid(rotations, translations, strength, int(iterations), int(degree))
+    return _smooth_rigid(rotations, translations, strength, int(iterations), int(degree), share)
 
 
 def _local_polynomial_weights(n_frames, sigma, degree, frames=None):
@@ -224,7 +230,7 @@ def _local_linear_weights(n_frames, sigma, frames):
     return np.clip(index, 0, n_frames - 1), weights
 
 
-def _smooth_rigid(rotations, translations, sigma, iterations, degree=1):
+def _smooth_rigid(rotations, translations, sigma, iterations, degree=1, share=1.0):
     # Each frame's mean depends only on the input, so chunks of frames bound the memory of a wide kernel.
     T = len(rotations)
     size = max(1, _PAIRS_PER_CHUNK // (2 * _radius(T, sigma) + 1))
@@ -232,6 +238,9 @@ def _smooth_rigid(rotations, translations, sigma, iterations, degree=1):
     for start in range(0, T, size):
         frames = np.arange(start, min(start + size, T))
         index, weights = _local_polynomial_weights(T, sigma, degree, frames)
+        # The kernels are centred: the middle column is each frame itself.
+        weights = share * weights
+        weights[:, weights.shape[1] // 2] += 1.0 - share
         neighbours = Rotation.from_matrix(rotations[index.ravel()])
         estimate = Rotation.from_matrix(rotations[frames])
         k = index.shape[1]
