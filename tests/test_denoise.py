@@ -154,3 +154,23 @@ def test_choose_restore_scales_coordinate_noise_by_the_noise_share():
     fast = np.stack([np.sin(2 * np.pi * t / 4.5), np.cos(2 * np.pi * t / 6.0)], axis=1)
     assert denoise.choose_restore([fast], steps=8, tau=0.5, scale=2.0)[0] < 1.0
     assert denoise.choose_restore([fast], steps=8, tau=0.5, scale=2.0, noise_share=1e-6)[0] == 1.0
+
+
+def test_components_near_the_noise_are_shrunk_not_cut():
+    # A rank-3 motion whose third component stands just above the noise bulk, and one below it.
+    rng = np.random.default_rng(8)
+    S, m, sigma = 40, 600, 0.01
+    bulk = sigma * np.sqrt(m)  # the noise's singular values reach about sigma (sqrt(m) + sqrt(S))
+    directions = np.linalg.qr(rng.normal(size=(m, 4)))[0]
+    scores = np.linalg.qr(rng.normal(size=(S, 4)))[0]
+    strengths = np.array([30.0, 10.0, 1.6, 0.8]) * bulk
+    clean = (scores * strengths) @ directions.T
+    frames = (clean + rng.normal(scale=sigma, size=clean.shape)).reshape(S, m // 3, 3)
+    lowrank = denoise.LowRankFrames.fit(frames, sigma, max_rank=10)
+    # Strong components are nearly kept, the weak one is shrunk, the one below the bulk dropped
+    # (and whatever components the noise itself made just above the bulk are shrunk to little).
+    assert lowrank.gains[0] > 0.99 and lowrank.gains[1] > 0.95
+    assert 0.05 < lowrank.gains[2] < 0.8
+    denoised, _ = lowrank.denoise(frames)
+    err = np.linalg.norm(denoised.reshape(S, -1) - clean) / np.linalg.norm(frames.reshape(S, -1) - clean)
+    assert err < 0.5

@@ -14,9 +14,10 @@ noise that the capture's own principal components can tell apart taken out:
    singular value of the frames against the Marchenko-Pastur law (blind to the motion's speed,
    where its rank stays below half the frames).
 2. **Low-rank frames.** The principal components of the frames about their mean whose singular
-   values stand above the noise (the optimal hard threshold of Gavish & Donoho 2014 for a
-   ``T x 3n`` matrix with noise :math:`\sigma`) carry the motion; each frame is projected onto
-   them and keeps the rest of its displacement shrunk by the positive-part James-Stein factor
+   values stand above the noise's bulk carry the motion, each shrunk by the optimal shrinker of
+   Gavish & Donoho (2017) for a ``T x 3n`` matrix with noise :math:`\sigma` (continuous in the
+   data: a component near the noise is shrunk, not cut); each frame is projected onto them and
+   keeps the rest of its displacement shrunk by the positive-part James-Stein factor
    :math:`\max(0, 1 - (3n - k) \sigma^2 / |r_t|^2)`, so detail the components miss survives where
    it stands above the noise, and white noise (which spreads over all ``3n`` directions, ``k`` of
    which are kept) goes. On a clean animation :math:`\sigma \approx 0` and every frame is kept.
@@ -59,7 +60,7 @@ RESTORE_CANDIDATES = (1.0, 0.6, 0.4, 0.3, 0.2, 0.14, 0.1, 0.07, 0.05, 0.035, 0.0
 RIGID_CANDIDATES = (0.0, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)
 #: Shares of a rigid trajectory's estimated risk that its best smoother removes, below which the
 #: trajectory is kept and above which it is smoothed in full (:func:`smoothing_share`).
-_RIGID_GAIN = (0.4, 0.6)
+_RIGID_GAIN = (0.40, 0.48)
 #: A series whose periodogram estimate is below this share of its fourth-difference one is periodic.
 _LINE_SPECTRUM = 0.5
 #: Degree of the local polynomial that smooths a rigid trajectory chosen from the data: a
@@ -164,12 +165,23 @@ def spectral_noise_level(frames: np.ndarray) -> float:
     return float(np.sqrt(np.median(w) / (max(S - 1, m) * _marchenko_pastur_median(beta))))
 
 
-def _hard_threshold(sigma: float, shape: tuple[int, int]) -> float:
-    """Gavish & Donoho's optimal hard threshold of singular values for a matrix with noise ``sigma``."""
+def _shrinkage(singular: np.ndarray, sigma: float, shape: tuple[int, int]) -> np.ndarray:
+    """Gains ``(k,)`` of singular values: Gavish & Donoho's optimal shrinker for the Frobenius loss.
+
+    In units of the noise bulk's edge scale ``y = s / (sigma sqrt(large))``, a singular value
+    ``y > 1 + sqrt(beta)`` becomes ``sqrt((y^2 - beta - 1)^2 - 4 beta) / y``, and the rest 0;
+    the gain is that over ``y``. Continuous in the data: a component near the noise is shrunk,
+    not cut, so that shots of the same capture sampled differently agree.
+    """
     small, large = min(shape), max(shape)
     beta = small / large
-    factor = np.sqrt(2 * (beta + 1) + 8 * beta / (beta + 1 + np.sqrt(beta**2 + 14 * beta + 1)))
-    return float(factor * np.sqrt(large) * sigma)
+    if not sigma > 0:
+        return (singular > 0).astype(np.float64)
+    y = singular / (sigma * np.sqrt(large))
+    edge = 1.0 + np.sqrt(beta)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shrunk = np.sqrt(np.maximum((y**2 - beta - 1.0) ** 2 - 4.0 * beta, 0.0)) / y
+    return np.where(y > edge, shrunk / np.where(y > 0, y, 1.0), 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,7 +193,9 @@ class LowRankFrames:
     mean : (n, 3) float64
         Mean of the sampled (registered) frames.
     basis : (3n, k) float64
-        Orthonormal principal directions whose singular values exceed the noise threshold.
+        Orthonormal principal directions whose singular values stand above the noise's bulk.
+    gains : (k,) float64
+        How much of each direction's coordinate is kept (:func:`_shrinkage`), in (0, 1].
     sigma : float
         Noise per coordinate.
     max_rank : int
@@ -190,6 +204,7 @@ class LowRankFrames:
 
     mean: np.ndarray
     basis: np.ndarray
+    gains: np.ndarray
     sigma: float
     max_rank: int
 
@@ -209,16 +224,18 @@ class LowRankFrames:
         order = np.argsort(w)[::-1]
         w, V = np.maximum(w[order], 0.0), V[:, order]
         singular = np.sqrt(w)
-        threshold = _hard_threshold(sigma, (S, 3 * n))
-        keep = (singular > max(threshold, singular[0] * 1e-12 if singular.size else 0.0))
+        gains = _shrinkage(singular, sigma, (S, 3 * n))
+        keep = (gains > 0) & (singular > (singular[0] * 1e-12 if singular.size else 0.0))
         k = min(int(keep.sum()), int(max_rank), S - 1 if S > 1 else 0)
         basis = (C.T @ V[:, :k]) / singular[:k]
-        # One re-orthonormalization pass: the Gram route loses orthogonality for small singular values.
+        # One re-orthonormalization pass (Gram-Schmidt keeps the columns' order, so their gains):
+        # the Gram route loses orthogonality for small singular values.
         basis, _ = np.linalg.qr(basis)
-        return cls(mean, basis, float(sigma), int(max_rank))
+        return cls(mean, basis, gains[:k].copy(), float(sigma), int(max_rank))
 
     def denoise(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Frames ``(T, n, 3)`` projected onto the components, with their residuals shrunk.
+        """Frames ``(T, n, 3)`` projected onto the components (their coordinates shrunk by the gains),
+        with their residuals shrunk.
 
         Returns
         -------
@@ -229,8 +246,9 @@ class LowRankFrames:
         frames = np.asarray(frames, dtype=np.float64)
         T, n = frames.shape[:2]
         D = (frames - self.mean).reshape(T, -1)
-        projected = (D @ self.basis) @ self.basis.T
-        residual = D - projected
+        coordinates = D @ self.basis
+        projected = (coordinates * self.gains) @ self.basis.T
+        residual = D - coordinates @ self.basis.T
         energy = np.einsum("ti,ti->t", residual, residual)
         noise = self.sigma**2 * (3 * n - self.rank)
         kept = np.clip(1.0 - noise / np.maximum(energy, np.finfo(float).tiny), 0.0, 1.0)
