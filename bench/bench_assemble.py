@@ -51,8 +51,12 @@ def make_inputs(directory: Path, n_frames: int, n_vertices: int, n_chunks: int) 
     for k, part in enumerate(np.array_split(times, n_chunks)):
         points = rest[None] + np.float32(0.02) * part[:, None, None].astype(np.float32)
         chunk = directory / f"chunk_{k}.usdc"
-        write_cleaned(source, chunk, {PRIM: (part, points)},
-                      provenance={"frames": [part[0], part[-1]], "handles": [0, 0], "steps": 8})
+        write_cleaned(
+            source,
+            chunk,
+            {PRIM: (part, points)},
+            provenance={"frames": [part[0], part[-1]], "handles": [0, 0], "steps": 8},
+        )
         chunks.append(chunk)
     return source, chunks
 
@@ -104,8 +108,19 @@ def child(mode: str, directory: Path) -> None:
     checksum = read_back(output, directory / "source.usdc")
     read_s = time.perf_counter() - clock
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"mode": mode, "assemble_s": write_s, "read_s": read_s, "assemble_rss_mib": assemble_rss, "peak_rss_mib": rss,
-                      "layer_mib": output.stat().st_size / 2**20, "checksum": checksum}))
+    print(
+        json.dumps(
+            {
+                "mode": mode,
+                "assemble_s": write_s,
+                "read_s": read_s,
+                "assemble_rss_mib": assemble_rss,
+                "peak_rss_mib": rss,
+                "layer_mib": output.stat().st_size / 2**20,
+                "checksum": checksum,
+            }
+        )
+    )
 
 
 def main() -> None:
@@ -123,17 +138,22 @@ def main() -> None:
         directory = Path(tmp)
         make_inputs(directory, args.frames, args.vertices, args.chunks)
         size = sum(p.stat().st_size for p in directory.glob("chunk_*.usdc")) / 2**20
-        print(f"{args.frames} frames x {args.vertices} vertices in {args.chunks} chunks ({size:.0f} MiB of chunk layers)")
+        print(
+            f"{args.frames} frames x {args.vertices} vertices in {args.chunks} chunks ({size:.0f} MiB of chunk layers)"
+        )
         checksums = []
         for mode in ("copy", "clips"):
-            run = subprocess.run([sys.executable, __file__, "--child", mode, "--dir", str(directory)],
-                                 capture_output=True, text=True)
+            run = subprocess.run(
+                [sys.executable, __file__, "--child", mode, "--dir", str(directory)], capture_output=True, text=True
+            )
             if run.returncode:
                 sys.exit(run.stderr)
             result = json.loads(run.stdout)
             checksums.append(result["checksum"])
-            print(f"{mode:5s}: assemble {result['assemble_s']:.2f} s, read every frame composed {result['read_s']:.2f} s, "
-                  f"peak RSS {result['assemble_rss_mib']:.0f} MiB assembling, {result['peak_rss_mib']:.0f} MiB after reading, layer {result['layer_mib']:.1f} MiB")
+            print(
+                f"{mode:5s}: assemble {result['assemble_s']:.2f} s, read every frame composed {result['read_s']:.2f} s, "
+                f"peak RSS {result['assemble_rss_mib']:.0f} MiB assembling, {result['peak_rss_mib']:.0f} MiB after reading, layer {result['layer_mib']:.1f} MiB"
+            )
         # Both must play the same points, or the comparison means nothing.
         assert checksums[0] == checksums[1], checksums
 

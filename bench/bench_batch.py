@@ -40,10 +40,15 @@ parameters = {{ solver_tol = 1e-5 }}
 captures = ["shot0.usdc"]
 prim = "/World/mesh"
 ghost_vertices = {ghost}
-""" + "".join(f'\n[[shots]]\ninput = "shot{k}.usdc"\nasset = "block"\noutput = "out/shot{k}.usdc"\n' for k in range(shots))
+""" + "".join(
+        f'\n[[shots]]\ninput = "shot{k}.usdc"\nasset = "block"\noutput = "out/shot{k}.usdc"\n' for k in range(shots)
+    )
     for workers in (1, 2):
-        (directory / f"batch_{workers}.toml").write_text(text.replace("[batch]", f'[batch]\nwork = "work{workers}"')
-                                                         .replace('output = "out/', f'output = "out{workers}/'))
+        (directory / f"batch_{workers}.toml").write_text(
+            text.replace("[batch]", f'[batch]\nwork = "work{workers}"').replace(
+                'output = "out/', f'output = "out{workers}/'
+            )
+        )
 
 
 def main() -> None:
@@ -61,20 +66,28 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         directory = pathlib.Path(tmp)
         write_inputs(directory, args.shots, args.frames, args.chunk, args.ghost)
-        print(f"{args.shots} shots x {args.frames} frames of 452 vertices, chunks of {args.chunk}, ghost {args.ghost}, "
-              f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}")
+        print(
+            f"{args.shots} shots x {args.frames} frames of 452 vertices, chunks of {args.chunk}, ghost {args.ghost}, "
+            f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}"
+        )
         rates = {}
         for workers in (1, 2):
             manifest = load_manifest(directory / f"batch_{workers}.toml")
-            with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
-                    Client(cluster) as client:
+            with (
+                LocalCluster(
+                    n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0"
+                ) as cluster,
+                Client(cluster) as client,
+            ):
                 summary = run_batch(manifest, client, log=lambda line: None)
             failed = [name for name, shot in summary["shots"].items() if shot["status"] not in ("ok", "warning")]
             if failed:
                 sys.exit(f"shots failed: {failed}: {summary['shots']}")
             rates[workers] = summary["frames_per_second"]
-            print(f"{workers} worker{'s' if workers > 1 else ''}: {summary['frames_cleaned']} frames in {summary['seconds']:.1f} s, "
-                  f"{rates[workers]:.2f} frames/s")
+            print(
+                f"{workers} worker{'s' if workers > 1 else ''}: {summary['frames_cleaned']} frames in {summary['seconds']:.1f} s, "
+                f"{rates[workers]:.2f} frames/s"
+            )
         print(f"scaling 2 / 1 workers: {rates[2] / rates[1]:.2f}x (load {os.getloadavg()[0]:.1f})")
 
 

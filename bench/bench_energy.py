@@ -78,7 +78,9 @@ def energy_gradient():
     # The same work one frame at a time: the batch's temporaries of hundreds of MB run at memory
     # speed, a frame's fit in cache, so this says how callers should chunk their batches.
     by_frame = seconds(
-        lambda: [targets_gradient(x, elements, rest_targets(r, elements), with_energy=True) for r, x in zip(rest, deformed)]
+        lambda: [
+            targets_gradient(x, elements, rest_targets(r, elements), with_energy=True) for r, x in zip(rest, deformed)
+        ]
     )
     used, patch = cap(V, F, 400)
     per_element = seconds(lambda: reference_gradient(rest[0][used], deformed[0][used], patch)) / element_count(patch)
@@ -136,8 +138,11 @@ def flow_step():
 
     from mocapclean.flow import flow as flow_module
 
-    with counting(averaging, "targets_gradient", "gradient"), counting(averaging, "targets_energy", "energy"), \
-            counting(flow_module, "targets_energy", "energy"):
+    with (
+        counting(averaging, "targets_gradient", "gradient"),
+        counting(averaging, "targets_energy", "energy"),
+        counting(flow_module, "targets_energy", "energy"),
+    ):
         step = seconds(lambda: smoothing_flow(points, topology=topology, steps=1, tau=0.5))
     gradient_frame = seconds(lambda: reference_gradient(points[0], points[1], F))
     energy_frame = seconds(lambda: reference_energy(points[0], points[1], F))

@@ -42,11 +42,26 @@ def finger_command():
         for k in range(3):
             out = Path(tmp) / f"f{k}.usda"
             start = time.perf_counter()
-            subprocess.run([str(ROOT / ".venv/bin/mocapclean"), "geodesic", str(FINGER / "finger0.ply"), "--to-file",
-                            str(FINGER / "finger1.ply"), "--shapes", "8", "-o", str(out)], check=True, capture_output=True)
+            subprocess.run(
+                [
+                    str(ROOT / ".venv/bin/mocapclean"),
+                    "geodesic",
+                    str(FINGER / "finger0.ply"),
+                    "--to-file",
+                    str(FINGER / "finger1.ply"),
+                    "--shapes",
+                    "8",
+                    "-o",
+                    str(out),
+                ],
+                check=True,
+                capture_output=True,
+            )
             times.append(time.perf_counter() - start)
-    print(f"finger 8 shapes, whole command: median {statistics.median(times):.2f} s of {[round(t, 2) for t in times]} "
-          f"(paper 6.42 s, target 1.5 s; load {_load():.1f})")
+    print(
+        f"finger 8 shapes, whole command: median {statistics.median(times):.2f} s of {[round(t, 2) for t in times]} "
+        f"(paper 6.42 s, target 1.5 s; load {_load():.1f})"
+    )
 
 
 def _finger():
@@ -73,15 +88,19 @@ def inprocess():
         start = time.perf_counter()
         flow = geodesic(a, b, topology=topology, shapes=shapes, basis=basis, method="flow", max_steps=FLOW_CAP)
         t_flow = time.perf_counter() - start
-        print(f"finger {shapes} shapes in process: newton {t_newton:.2f} s ({sum(newton.steps)} iterations, converged "
-              f"{bool(newton.converged.all())}), flow capped at {FLOW_CAP} steps/level {t_flow:.2f} s (converged "
-              f"{bool(flow.converged.all())}): ratio >= {t_flow / t_newton:.1f}x (paper {paper} s; load {_load():.1f})")
+        print(
+            f"finger {shapes} shapes in process: newton {t_newton:.2f} s ({sum(newton.steps)} iterations, converged "
+            f"{bool(newton.converged.all())}), flow capped at {FLOW_CAP} steps/level {t_flow:.2f} s (converged "
+            f"{bool(flow.converged.all())}): ratio >= {t_flow / t_newton:.1f}x (paper {paper} s; load {_load():.1f})"
+        )
         start = time.perf_counter()
         cubature = geodesic(a, b, topology=topology, shapes=shapes, basis=basis, energy="cubature")
         c = cubature.cubature
-        print(f"  --energy cubature: {time.perf_counter() - start:.2f} s with the fit ({len(c.edges) + len(c.faces) + len(c.hinges)} "
-              f"elements, {sum(cubature.steps)} iterations, converged {bool(cubature.converged.all())}), length "
-              f"{cubature.length[0] / newton.length[0] - 1:+.2e} relative to all elements (load {_load():.1f})")
+        print(
+            f"  --energy cubature: {time.perf_counter() - start:.2f} s with the fit ({len(c.edges) + len(c.faces) + len(c.hinges)} "
+            f"elements, {sum(cubature.steps)} iterations, converged {bool(cubature.converged.all())}), length "
+            f"{cubature.length[0] / newton.length[0] - 1:+.2e} relative to all elements (load {_load():.1f})"
+        )
 
 
 def bezier():
@@ -98,18 +117,25 @@ def bezier():
         start = time.perf_counter()
         curve = bezier_curve(controls, topology=topology, shapes=32, size=20, auxiliary_shapes=auxiliary)
         curves[auxiliary] = curve.points
-        print(f"Bezier 32 shapes, 4 block poses ({len(V)} vertices), {curve.geodesics} geodesics of {auxiliary} shapes: "
-              f"{time.perf_counter() - start:.2f} s, converged {curve.converged} (paper 241 s, target 20 s; load {_load():.1f})")
+        print(
+            f"Bezier 32 shapes, 4 block poses ({len(V)} vertices), {curve.geodesics} geodesics of {auxiliary} shapes: "
+            f"{time.perf_counter() - start:.2f} s, converged {curve.converged} (paper 241 s, target 20 s; load {_load():.1f})"
+        )
     from mocapclean.energy.geometry import vertex_masses
     from mocapclean.geodesic.placement import placed_curve
 
     masses = vertex_masses(V, F)
     base = V[:, 2] == V[:, 2].min()  # shared by the four poses
-    for name, placed in (("as solved", curves), ("placed (the command)", {k: placed_curve(c, masses, controls) for k, c in curves.items()})):
+    for name, placed in (
+        ("as solved", curves),
+        ("placed (the command)", {k: placed_curve(c, masses, controls) for k, c in curves.items()}),
+    ):
         motion = np.linalg.norm(placed[32] - placed[32].mean(axis=0))
         swing = max(np.linalg.norm(c[:, base] - V[base], axis=-1).max() for c in placed.values())
-        print(f"  {name}: auxiliary 8 vs 32 shapes relative L2 {np.linalg.norm(placed[8] - placed[32]) / motion:.2e} of the "
-              f"motion, the shared base moves up to {swing:.3f}")
+        print(
+            f"  {name}: auxiliary 8 vs 32 shapes relative L2 {np.linalg.norm(placed[8] - placed[32]) / motion:.2e} of the "
+            f"motion, the shared base moves up to {swing:.3f}"
+        )
 
 
 def large():
@@ -127,10 +153,12 @@ def large():
     # The product path: 'auto' solves on a ghost mesh of 1,250 vertices above 5,000 vertices.
     result = geodesic(poses[0], poses[1], topology=topology, shapes=256, basis=basis)
     total = time.perf_counter() - start
-    print(f"256 shapes, bent box of {len(V)} vertices on a {result.ghost.n_vertices}-vertex ghost mesh: {total:.2f} s "
-          f"(subspace {subspace:.2f} s), levels {result.levels}, iterations {result.steps}, converged "
-          f"{bool(result.converged.all())}, length {result.length[0]:.5f} (paper 376 s for the 40k elephant, target 30 s; "
-          f"load {_load():.1f})")
+    print(
+        f"256 shapes, bent box of {len(V)} vertices on a {result.ghost.n_vertices}-vertex ghost mesh: {total:.2f} s "
+        f"(subspace {subspace:.2f} s), levels {result.levels}, iterations {result.steps}, converged "
+        f"{bool(result.converged.all())}, length {result.length[0]:.5f} (paper 376 s for the 40k elephant, target 30 s; "
+        f"load {_load():.1f})"
+    )
 
 
 def figure6():

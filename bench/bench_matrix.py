@@ -98,8 +98,13 @@ TITLES = {
     "bilateral": "bilateral",
 }
 #: The parameter that sets how much a family smooths, for the ``[edge]`` mark.
-STRENGTH = {"gaussian": "sigma", "savitzky_golay": "window", "butterworth": "cutoff", "one_euro": "min_cutoff",
-            "bilateral": "sigma_t"}
+STRENGTH = {
+    "gaussian": "sigma",
+    "savitzky_golay": "window",
+    "butterworth": "cutoff",
+    "one_euro": "min_cutoff",
+    "bilateral": "sigma_t",
+}
 
 
 def _scaled(parameters, diagonal):
@@ -197,8 +202,10 @@ def _ratio(value):
 def _line(name, m, distortion, ratio, extra=""):
     still = f" (clean frames moved {m['still']:.1e})" if m["still"] else ""
     ratio = f"{_ratio(ratio):>6s}"
-    return (f"  {name:24s} err {m['err']:5.3f}  dist {distortion:8.2e} x {ratio}  jit {m['jit']:5.3f}  "
-            f"area {100 * m['area']:5.2f} %  vol {100 * m['vol']:5.2f} %  worst {m['worst']:5.2f}{still}{extra}")
+    return (
+        f"  {name:24s} err {m['err']:5.3f}  dist {distortion:8.2e} x {ratio}  jit {m['jit']:5.3f}  "
+        f"area {100 * m['area']:5.2f} %  vol {100 * m['vol']:5.2f} %  worst {m['worst']:5.2f}{still}{extra}"
+    )
 
 
 def cell(label, clean, faces, kind, level):
@@ -228,20 +235,34 @@ def cell(label, clean, faces, kind, level):
         accurate = [i for i in indices if errors[i] <= mine["err"]]
         return distortion / min(energy(i) for i in accurate) if accurate else None
 
-    record = dict(mesh=label, kind=kind, level=level, mocapclean=dict(mine, dist=distortion,
-                  ratio=ratio(range(len(settings)))), families={})
+    record = dict(
+        mesh=label,
+        kind=kind,
+        level=level,
+        mocapclean=dict(mine, dist=distortion, ratio=ratio(range(len(settings)))),
+        families={},
+    )
     print(f"{label} {kind} {level:.3f} ({clean.shape[1]} vertices):", flush=True)
-    print(_line("mocapclean", mine, distortion, record["mocapclean"]["ratio"],
-                f"  unconv {int((~result.converged).sum())}  jumps {new_jumps(ours, c.noisy).size}  "
-                f"rho {result.choices['restore']:g}  {seconds:5.1f} s"), flush=True)
+    print(
+        _line(
+            "mocapclean",
+            mine,
+            distortion,
+            record["mocapclean"]["ratio"],
+            f"  unconv {int((~result.converged).sum())}  jumps {new_jumps(ours, c.noisy).size}  "
+            f"rho {result.choices['restore']:g}  {seconds:5.1f} s",
+        ),
+        flush=True,
+    )
     for family in FAMILIES:
         members = [i for i, (f, _) in enumerate(settings) if f == family]
         best = min(members, key=lambda i: errors[i])
         parameters = settings[best][1]
         edge = _at_edge(family, parameters, settings)
         m = c.measure(run(best))
-        record["families"][family] = dict(m, dist=energy(best), ratio=ratio(members), setting=_setting(parameters),
-                                          edge=edge)
+        record["families"][family] = dict(
+            m, dist=energy(best), ratio=ratio(members), setting=_setting(parameters), edge=edge
+        )
         name = f"{family} {_setting(parameters)}{' [edge]' if edge else ''}"
         print(_line(name, m, energy(best), record["families"][family]["ratio"]), flush=True)
     return record
@@ -267,9 +288,12 @@ def real(name, n_frames):
             gauss = (float(sigma), float(shells_energy(points, out, topology.elements).sum()))
             break
     versus = "-" if gauss is None or gauss[1] == 0 else f"{change / gauss[1]:.3f} (Gaussian sigma {gauss[0]:.2f})"
-    print(f"{name}: {len(points)} frames, {points.shape[1]} vertices: jitter out/in {j:.3f}, new jumps "
-          f"{new_jumps(ours, points).size}, unconverged {int((~result.converged).sum())}, shape change vs Gaussian at the "
-          f"same jitter {versus}, chosen {result.choices}, {seconds:.1f} s", flush=True)
+    print(
+        f"{name}: {len(points)} frames, {points.shape[1]} vertices: jitter out/in {j:.3f}, new jumps "
+        f"{new_jumps(ours, points).size}, unconverged {int((~result.converged).sum())}, shape change vs Gaussian at the "
+        f"same jitter {versus}, chosen {result.choices}, {seconds:.1f} s",
+        flush=True,
+    )
 
 
 def markdown(records, path, seconds):
@@ -286,20 +310,32 @@ def markdown(records, path, seconds):
         "(it left the shapes as they are), the filters' is not.",
         "",
     ]
-    header = "| mesh | level | mocapclean err | dist | worst | " + " | ".join(f"{TITLES[f]} | dist" for f in FAMILIES) + " |"
+    header = (
+        "| mesh | level | mocapclean err | dist | worst | " + " | ".join(f"{TITLES[f]} | dist" for f in FAMILIES) + " |"
+    )
     rule = "|---|---:|---:|---:|---:|" + "---:|---:|" * len(FAMILIES)
     for kind in dict.fromkeys(r["kind"] for r in records):
         cells = [r for r in records if r["kind"] == kind]
         lines += [f"**{kind}**", "", header, rule]
         for r in cells:
             ours = r["mocapclean"]
-            row = [r["mesh"], f"{100 * r['level']:.1f} %", f"{ours['err']:.3f}", _ratio(ours["ratio"]), f"{ours['worst']:.2f}"]
+            row = [
+                r["mesh"],
+                f"{100 * r['level']:.1f} %",
+                f"{ours['err']:.3f}",
+                _ratio(ours["ratio"]),
+                f"{ours['worst']:.2f}",
+            ]
             for family in FAMILIES:
                 f = r["families"][family]
                 row += [f"{f['err']:.3f} ({f['setting']}{'*' if f['edge'] else ''})", _ratio(f["ratio"])]
             lines.append("| " + " | ".join(row) + " |")
         wins = sum(r["mocapclean"]["err"] < min(f["err"] for f in r["families"].values()) for r in cells)
-        lines += ["", f"mocapclean more accurate than every setting of every family in {wins} of {len(cells)} cells.", ""]
+        lines += [
+            "",
+            f"mocapclean more accurate than every setting of every family in {wins} of {len(cells)} cells.",
+            "",
+        ]
     lines += [
         "**Medians over the synthetic cells of each kind** (cow, bunny, bone at both levels; the horse,",
         "whose fast motion reads as noise, is another regime: see its rows above): err and worst as above,",
@@ -316,8 +352,10 @@ def markdown(records, path, seconds):
         for name in ("mocapclean",) + FAMILIES:
             ms = [r["mocapclean"] if name == "mocapclean" else r["families"][name] for r in cells]
             med = {k: float(np.median([m[k] for m in ms])) for k in ("err", "worst", "jit", "area", "vol")}
-            lines.append(f"| {kind} | {TITLES.get(name, name)} | {med['err']:.3f} | {med['worst']:.2f} | {med['jit']:.3f} | "
-                         f"{100 * med['area']:.3f} | {100 * med['vol']:.3f} |")
+            lines.append(
+                f"| {kind} | {TITLES.get(name, name)} | {med['err']:.3f} | {med['worst']:.2f} | {med['jit']:.3f} | "
+                f"{100 * med['area']:.3f} | {100 * med['vol']:.3f} |"
+            )
     pathlib.Path(path).write_text("\n".join(lines) + "\n")
 
 
@@ -348,8 +386,10 @@ def main(argv=None):
                 records.append(cell("horse", horse, faces, kind, level))
         moved, _ = _clean(horse, MeshTopology.from_triangles(faces, horse.shape[1]))
         diagonal = float(np.linalg.norm(np.ptp(horse[0], axis=0)))
-        print(f"horse without noise: largest vertex move {np.max(np.linalg.norm(moved - horse, axis=2)) / diagonal:.2e} "
-              "of the diagonal (goal <= 1e-3)")
+        print(
+            f"horse without noise: largest vertex move {np.max(np.linalg.norm(moved - horse, axis=2)) / diagonal:.2e} "
+            "of the diagonal (goal <= 1e-3)"
+        )
     seconds = time.perf_counter() - start
     print(f"matrix {seconds:.0f} s")
     if args.markdown:

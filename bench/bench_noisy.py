@@ -55,11 +55,16 @@ def main(argv=None):
         step, least, iterations, ok = _step_time(examples, topology, solver)
         rows[name] = (prepare, step)
         extra = f", denoised to rank {rank}" if rank is not None else ""
-        print(f"{name:6s}: {topology.n_vertices} vertices, {len(points)} frames{extra}: prepare {prepare:5.2f} s, "
-              f"step {1000 * step:7.1f} ms (least {1000 * least:.1f}), {iterations:.2f} iterations/frame, "
-              f"converged {ok}, load {_load():.1f}", flush=True)
-    print(f"noisy / smooth: prepare {rows['noisy'][0] / rows['smooth'][0]:.2f}x, step {rows['noisy'][1] / rows['smooth'][1]:.2f}x "
-          f"(targets: step <= 100 ms, prepare <= 3 s)")
+        print(
+            f"{name:6s}: {topology.n_vertices} vertices, {len(points)} frames{extra}: prepare {prepare:5.2f} s, "
+            f"step {1000 * step:7.1f} ms (least {1000 * least:.1f}), {iterations:.2f} iterations/frame, "
+            f"converged {ok}, load {_load():.1f}",
+            flush=True,
+        )
+    print(
+        f"noisy / smooth: prepare {rows['noisy'][0] / rows['smooth'][0]:.2f}x, step {rows['noisy'][1] / rows['smooth'][1]:.2f}x "
+        f"(targets: step <= 100 ms, prepare <= 3 s)"
+    )
 
 
 if __name__ == "__main__":

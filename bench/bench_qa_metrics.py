@@ -42,10 +42,14 @@ def main():
     n_frames = int(sys.argv[1]) if len(sys.argv) > 1 else 138
     points, topology = capture(n_frames)
     elements = topology.elements
-    yardstick = best_of(2, lambda: targets_gradient(points[1:], elements, rest_targets(points[:-1], elements), with_energy=True))
+    yardstick = best_of(
+        2, lambda: targets_gradient(points[1:], elements, rest_targets(points[:-1], elements), with_energy=True)
+    )
     metrics = best_of(2, lambda: curve_metrics(points, topology, first=0, stop=n_frames, n_frames=n_frames))
-    print(f"{topology.n_vertices} vertices x {n_frames} frames: curve_metrics {metrics:.2f} s, "
-          f"one full-order energy+gradient evaluation {yardstick:.2f} s")
+    print(
+        f"{topology.n_vertices} vertices x {n_frames} frames: curve_metrics {metrics:.2f} s, "
+        f"one full-order energy+gradient evaluation {yardstick:.2f} s"
+    )
 
 
 if __name__ == "__main__":

@@ -43,11 +43,14 @@ SAMBA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" /
 #: First frame of the samba excerpt: a passage with turning and stepping.
 SAMBA_START = 40
 
-FILTER_SETTINGS = (
-    [("gaussian", dict(sigma=s)) for s in (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)]
-    + [("savitzky_golay", dict(window=w, order=o)) for o in (2, 3, 4) for w in (5, 7, 9, 11, 13, 15, 19, 25, 31, 41)
-       if w > o]
-)
+FILTER_SETTINGS = [
+    ("gaussian", dict(sigma=s)) for s in (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0)
+] + [
+    ("savitzky_golay", dict(window=w, order=o))
+    for o in (2, 3, 4)
+    for w in (5, 7, 9, 11, 13, 15, 19, 25, 31, 41)
+    if w > o
+]
 #: Solver settings of every mocapclean run: the demo's small ghost mesh, the product's tolerance.
 SOLVER = dict(ghost_vertices=400, solver_tol=1e-5, solver_max_iter=100)
 #: mocapclean settings swept (on top of CleanConfig() and SOLVER).
@@ -123,8 +126,19 @@ def run_dataset(name, clean, noisy, faces):
         seconds = time.perf_counter() - start
         failed = int((~result.converged).sum())
         rms, distortion, frame_sq, frame_energy = _score(clean, result.points, elements, diagonal)
-        rows.append(Row("mocapclean", _describe(parameters), rms, distortion, seconds, frame_sq, frame_energy,
-                        result.converged, f"{failed} not converged (kept input)" if failed else ""))
+        rows.append(
+            Row(
+                "mocapclean",
+                _describe(parameters),
+                rms,
+                distortion,
+                seconds,
+                frame_sq,
+                frame_energy,
+                result.converged,
+                f"{failed} not converged (kept input)" if failed else "",
+            )
+        )
         print(f"mocapclean {_describe(parameters)}: {seconds:.1f} s", flush=True)
     _report(rows)
     return rows
@@ -162,30 +176,43 @@ def _report(rows):
     print(f"\nmost accurate filter: {best.family} {best.setting}: RMS {best.rms:.5f}, distortion {best.distortion:.4g}")
     for r in ours:
         at = _filter_distortion_at(filter_front, r.rms)
-        equal = "outside the filters' RMS range" if at is None else f"{r.distortion / at:.3f} of the filters' front ({at:.4g})"
-        print(f"  mocapclean {r.setting}: RMS {r.rms:.5f} ({r.rms / best.rms:.3f} of it), "
-              f"distortion {r.distortion / best.distortion:.3f} of it; at equal accuracy {equal}")
+        equal = (
+            "outside the filters' RMS range"
+            if at is None
+            else f"{r.distortion / at:.3f} of the filters' front ({at:.4g})"
+        )
+        print(
+            f"  mocapclean {r.setting}: RMS {r.rms:.5f} ({r.rms / best.rms:.3f} of it), "
+            f"distortion {r.distortion / best.distortion:.3f} of it; at equal accuracy {equal}"
+        )
     eligible = [r for r in ours if r.rms <= best.rms]
     if eligible:
         chosen = min(eligible, key=lambda r: r.distortion)
         ratio = chosen.distortion / best.distortion
-        print(f"verdict: mocapclean {chosen.setting}: RMS {chosen.rms:.5f} <= {best.rms:.5f}, distortion ratio "
-              f"{ratio:.3f} (goal <= 0.5): {'MET' if ratio <= 0.5 else 'NOT MET'}")
+        print(
+            f"verdict: mocapclean {chosen.setting}: RMS {chosen.rms:.5f} <= {best.rms:.5f}, distortion ratio "
+            f"{ratio:.3f} (goal <= 0.5): {'MET' if ratio <= 0.5 else 'NOT MET'}"
+        )
     else:
         closest = min(ours, key=lambda r: r.rms)
-        print(f"verdict: NOT MET: no mocapclean setting is as accurate; closest {closest.setting}: RMS {closest.rms:.5f} "
-              f"vs {best.rms:.5f}, distortion ratio {closest.distortion / best.distortion:.3f}")
+        print(
+            f"verdict: NOT MET: no mocapclean setting is as accurate; closest {closest.setting}: RMS {closest.rms:.5f} "
+            f"vs {best.rms:.5f}, distortion ratio {closest.distortion / best.distortion:.3f}"
+        )
     # Unconverged frames keep their (noisy) input and can dominate both measures: the same
     # comparison on the frames every mocapclean setting converged on separates solver from method.
     mask = np.logical_and.reduce([r.converged for r in ours])
     if not mask.all():
+
         def sub(r):
             return float(np.sqrt(r.frame_sq[mask].mean())), float(r.frame_energy[mask].sum())
 
         best_sub = min(filters, key=lambda r: sub(r)[0])
         b_rms, b_dist = sub(best_sub)
-        print(f"on the {mask.sum()}/{mask.size} frames all mocapclean runs converged on: most accurate filter "
-              f"{best_sub.family} {best_sub.setting} RMS {b_rms:.5f}, distortion {b_dist:.4g}")
+        print(
+            f"on the {mask.sum()}/{mask.size} frames all mocapclean runs converged on: most accurate filter "
+            f"{best_sub.family} {best_sub.setting} RMS {b_rms:.5f}, distortion {b_dist:.4g}"
+        )
         for r in ours:
             rms, dist = sub(r)
             print(f"  mocapclean {r.setting}: RMS {rms:.5f} ({rms / b_rms:.3f}), distortion ratio {dist / b_dist:.3f}")

@@ -57,16 +57,28 @@ def _step_time(points, topology, solver, steps=STEPS):
     frame and whether every frame converged."""
     smoothing_flow(points, topology=topology, solver=solver, steps=1)  # warm-up (caches, allocation)
     stamps = []
-    result = smoothing_flow(points, topology=topology, solver=solver, steps=steps + 1,
-                            callback=lambda step, states: stamps.append(time.perf_counter()))
+    result = smoothing_flow(
+        points,
+        topology=topology,
+        solver=solver,
+        steps=steps + 1,
+        callback=lambda step, states: stamps.append(time.perf_counter()),
+    )
     times = np.diff(stamps)
-    return float(np.median(times)), float(times.min()), result.history["iterations"][:, 1:-1].mean(), result.converged.all()
+    return (
+        float(np.median(times)),
+        float(times.min()),
+        result.history["iterations"][:, 1:-1].mean(),
+        result.converged.all(),
+    )
 
 
 def centaur():
     points, topology = _mesh(15768)
     n, ghost_n, frames, dim, paper_step, paper_pre = PAPER["centaur"]
-    print(f"centaur-sized: {topology.n_vertices} vertices, {len(points)} frames (paper: {n}, ghost {ghost_n}, {frames} shapes, |V|={dim})")
+    print(
+        f"centaur-sized: {topology.n_vertices} vertices, {len(points)} frames (paper: {n}, ghost {ghost_n}, {frames} shapes, |V|={dim})"
+    )
     for energy in ("cubature", "ghost"):
         pre = []
         for _ in range(3 if energy == "cubature" else 1):
@@ -77,10 +89,12 @@ def centaur():
         elements, vertices = model.evaluation
         step, least, iterations, ok = _step_time(points, topology, solver, STEPS if energy == "cubature" else 2)
         count = len(elements.edges) + len(elements.faces) + len(elements.hinges)
-        print(f"  {energy:8s} basis {model.subspace.dim}+1, ghost {model.ghost.n_vertices} v, {count} elements on {len(vertices)} v: "
-              f"precompute {np.median(pre):5.2f} s (least {min(pre):.2f}; paper {paper_pre} s, target 2 s), step {1000 * step:7.1f} ms "
-              f"(least {1000 * least:.1f}; paper {1000 * paper_step:.0f} ms, target 50 ms), {iterations:.2f} iterations/frame, "
-              f"converged {ok}, load {_load():.1f}")
+        print(
+            f"  {energy:8s} basis {model.subspace.dim}+1, ghost {model.ghost.n_vertices} v, {count} elements on {len(vertices)} v: "
+            f"precompute {np.median(pre):5.2f} s (least {min(pre):.2f}; paper {paper_pre} s, target 2 s), step {1000 * step:7.1f} ms "
+            f"(least {1000 * least:.1f}; paper {1000 * paper_step:.0f} ms, target 50 ms), {iterations:.2f} iterations/frame, "
+            f"converged {ok}, load {_load():.1f}"
+        )
 
 
 def scaling():
@@ -98,8 +112,10 @@ def solvers():
     model = ReducedModel.from_curve(points, topology)
     for method in ("newton", "bfgs"):
         step, least, iterations, ok = _step_time(points, topology, model.solver_for(points, method=method, **SOLVER))
-        print(f"  {method:6s}: {iterations:.2f} iterations/frame, step {1000 * step:7.1f} ms (least {1000 * least:.1f}), "
-              f"converged {ok}, load {_load():.1f}")
+        print(
+            f"  {method:6s}: {iterations:.2f} iterations/frame, step {1000 * step:7.1f} ms (least {1000 * least:.1f}), "
+            f"converged {ok}, load {_load():.1f}"
+        )
 
 
 CASES = {"centaur": centaur, "scaling": scaling, "solvers": solvers}

@@ -89,8 +89,9 @@ def checksum(output: Path, n_frames: int) -> float:
     return float(read_cleaned_points(output, PRIM, times).sum())
 
 
-def measure(kind: str, source: Path, output: Path, n_frames: int, n_vertices: int, window: int,
-            flush_bytes: int | None) -> dict:
+def measure(
+    kind: str, source: Path, output: Path, n_frames: int, n_vertices: int, window: int, flush_bytes: int | None
+) -> dict:
     """Run one measurement in this process: its wall time, the process's peak RSS (bytes) and a checksum."""
     from mocapclean.io import write_cleaned
 
@@ -102,8 +103,13 @@ def measure(kind: str, source: Path, output: Path, n_frames: int, n_vertices: in
         for t in range(n_frames):
             points[t] = frame(base, t)
         generated = time.perf_counter()
-        write_cleaned(source, output, {PRIM: (times, points)}, provenance={"bench": True},
-                      flush_bytes=None if kind == "whole" else flush_bytes)
+        write_cleaned(
+            source,
+            output,
+            {PRIM: (times, points)},
+            provenance={"bench": True},
+            flush_bytes=None if kind == "whole" else flush_bytes,
+        )
         seconds = time.perf_counter() - generated
     elif kind == "stream":
         making = [0.0]
@@ -122,8 +128,10 @@ def measure(kind: str, source: Path, output: Path, n_frames: int, n_vertices: in
     else:
         from mocapclean.cli import cli
 
-        cli.main(["clean", str(source), "-o", str(output), "--solver", "full", "--steps", "0", "--quiet"],
-                 standalone_mode=False)
+        cli.main(
+            ["clean", str(source), "-o", str(output), "--solver", "full", "--steps", "0", "--quiet"],
+            standalone_mode=False,
+        )
         seconds = time.perf_counter() - start
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     return {"seconds": seconds, "peak_rss": peak, "checksum": checksum(output, n_frames) if kind != "clean" else None}
@@ -142,10 +150,19 @@ def main() -> None:
     parser.add_argument("--vertices", type=int, default=40_000)
     parser.add_argument("--clean-frames", type=int, default=100)
     parser.add_argument("--window", type=int, default=240, help="frames per window of the stream")
-    parser.add_argument("--flush-mib", type=float, nargs="+", default=[FLUSH_BYTES / 2**20],
-                        help="flush_bytes of the array and stream writes, in MiB (the stream is run for each)")
-    parser.add_argument("--kinds", nargs="+", choices=("whole", "array", "stream", "clean"),
-                        default=["whole", "array", "stream", "clean"])
+    parser.add_argument(
+        "--flush-mib",
+        type=float,
+        nargs="+",
+        default=[FLUSH_BYTES / 2**20],
+        help="flush_bytes of the array and stream writes, in MiB (the stream is run for each)",
+    )
+    parser.add_argument(
+        "--kinds",
+        nargs="+",
+        choices=("whole", "array", "stream", "clean"),
+        default=["whole", "array", "stream", "clean"],
+    )
     parser.add_argument("--child", choices=("generate", "whole", "array", "stream", "clean"), help=argparse.SUPPRESS)
     parser.add_argument("--source", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--output", type=Path, help=argparse.SUPPRESS)
@@ -156,28 +173,58 @@ def main() -> None:
         print("{}")
         return
     if args.child:
-        print(json.dumps(measure(args.child, args.source, args.output, args.frames, args.vertices, args.window,
-                                 args.flush_bytes)))
+        print(
+            json.dumps(
+                measure(args.child, args.source, args.output, args.frames, args.vertices, args.window, args.flush_bytes)
+            )
+        )
         return
     n = len(grid(args.vertices)[0])
-    runs = [(kind, budget) for kind in args.kinds
-            for budget in (args.flush_mib if kind == "stream" else args.flush_mib[:1] if kind == "array" else [None])]
+    runs = [
+        (kind, budget)
+        for kind in args.kinds
+        for budget in (args.flush_mib if kind == "stream" else args.flush_mib[:1] if kind == "array" else [None])
+    ]
     sums = {}
     with tempfile.TemporaryDirectory(prefix="bench_usd_memory.") as directory:
         for kind, budget in runs:
             frames = args.clean_frames if kind == "clean" else args.frames
             source, output = Path(directory) / "source.usdc", Path(directory) / f"{kind}.usdc"
-            _in_child("--child", "generate", "--source", str(source), "--frames", str(2 if kind != "clean" else frames),
-                      "--vertices", str(args.vertices))
+            _in_child(
+                "--child",
+                "generate",
+                "--source",
+                str(source),
+                "--frames",
+                str(2 if kind != "clean" else frames),
+                "--vertices",
+                str(args.vertices),
+            )
             flush = [] if budget is None else ["--flush-bytes", str(int(budget * 2**20))]
-            result = _in_child("--child", kind, "--source", str(source), "--output", str(output), "--frames", str(frames),
-                               "--vertices", str(args.vertices), "--window", str(args.window), *flush)
+            result = _in_child(
+                "--child",
+                kind,
+                "--source",
+                str(source),
+                "--output",
+                str(output),
+                "--frames",
+                str(frames),
+                "--vertices",
+                str(args.vertices),
+                "--window",
+                str(args.window),
+                *flush,
+            )
             if result["checksum"] is not None:
                 sums[kind, budget] = result["checksum"]
             label = kind + ("" if budget is None else f" (flush {budget:g} MiB)")
-            print(f"{label:24s} {frames} frames x {n} vertices (float32 points {frames * n * 12 / 2**30:.3f} GiB): "
-                  f"peak RSS {result['peak_rss'] / 2**30:.3f} GiB, {frames / result['seconds']:.1f} frames/s "
-                  f"({result['seconds']:.1f} s), file {output.stat().st_size / 2**30:.3f} GiB", flush=True)
+            print(
+                f"{label:24s} {frames} frames x {n} vertices (float32 points {frames * n * 12 / 2**30:.3f} GiB): "
+                f"peak RSS {result['peak_rss'] / 2**30:.3f} GiB, {frames / result['seconds']:.1f} frames/s "
+                f"({result['seconds']:.1f} s), file {output.stat().st_size / 2**30:.3f} GiB",
+                flush=True,
+            )
             source.unlink()
             output.unlink()
     if len(set(sums.values())) > 1:

@@ -78,7 +78,9 @@ class ReadRange:
     blend_end: bool
 
 
-def read_range(n_samples: int, keep: tuple[int, int], handles: tuple[int, int], *, limit: tuple[int, int] | None = None) -> ReadRange:
+def read_range(
+    n_samples: int, keep: tuple[int, int], handles: tuple[int, int], *, limit: tuple[int, int] | None = None
+) -> ReadRange:
     """The read range of samples ``keep`` with ``handles`` (before, after), clipped to ``limit``.
 
     Parameters
@@ -98,7 +100,9 @@ def read_range(n_samples: int, keep: tuple[int, int], handles: tuple[int, int], 
     """
     lo, hi = limit if limit is not None else (0, n_samples)
     if not 0 <= lo <= keep[0] < keep[1] <= hi <= n_samples or min(handles) < 0:
-        raise ValueError(f"need 0 <= {lo} <= {keep[0]} < {keep[1]} <= {hi} <= {n_samples} and handles >= 0, got {handles}")
+        raise ValueError(
+            f"need 0 <= {lo} <= {keep[0]} < {keep[1]} <= {hi} <= {n_samples} and handles >= 0, got {handles}"
+        )
     start, stop = max(lo, keep[0] - handles[0]), min(hi, keep[1] + handles[1])
     return ReadRange((start, stop), tuple(keep), start > 0, stop < n_samples)
 
@@ -160,12 +164,14 @@ def blend_into_source(result: CleanResult, read, topology: MeshTopology, weights
         touched = np.unique(np.clip(np.concatenate([changed - 1, changed, changed + 1]), 0, T - 1))
         for a, b in _runs(touched):
             lo, hi = max(a - 1, 0), min(b + 1, T)
-            metrics = curve_metrics(points[lo:hi], topology, first=a, stop=b, n_frames=T, regions=result.regions,
-                                    stride=stride)
+            metrics = curve_metrics(
+                points[lo:hi], topology, first=a, stop=b, n_frames=T, regions=result.regions, stride=stride
+            )
             for array, name in zip(out, _FRAME_METRICS):
                 array[a:b] = getattr(metrics, name)
-    return dataclasses.replace(result, points=points, displacement_rms=rms, displacement_max=peak,
-                               metrics_out=FrameMetrics(*out))
+    return dataclasses.replace(
+        result, points=points, displacement_rms=rms, displacement_max=peak, metrics_out=FrameMetrics(*out)
+    )
 
 
 def _runs(indices: np.ndarray) -> list[tuple[int, int]]:
@@ -182,10 +188,17 @@ def crop(result: CleanResult, start: int, stop: int) -> CleanResult:
         return FrameMetrics(*(getattr(m, name)[part] for name in _FRAME_METRICS))
 
     pops = [k - start for k in result.choices.get("pops", []) if start <= k < stop]
-    return dataclasses.replace(result, points=result.points[part], converged=result.converged[part],
-                               metrics_in=metrics(result.metrics_in), metrics_out=metrics(result.metrics_out),
-                               displacement_rms=result.displacement_rms[part], displacement_max=result.displacement_max[part],
-                               frame_diagonals=result.frame_diagonals[part], choices={**result.choices, "pops": pops})
+    return dataclasses.replace(
+        result,
+        points=result.points[part],
+        converged=result.converged[part],
+        metrics_in=metrics(result.metrics_in),
+        metrics_out=metrics(result.metrics_out),
+        displacement_rms=result.displacement_rms[part],
+        displacement_max=result.displacement_max[part],
+        frame_diagonals=result.frame_diagonals[part],
+        choices={**result.choices, "pops": pops},
+    )
 
 
 def plan_chunks(n_samples: int, chunk: int, *, limit: tuple[int, int] | None = None) -> list[tuple[int, int]]:

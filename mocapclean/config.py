@@ -126,14 +126,19 @@ class CleanConfig:
     def to_dict(self) -> dict:
         """The parameters as JSON-ready plain types (lists for tuples), for reports and provenance."""
         return {
-            name: [list(item) if isinstance(item, tuple) else item for item in value] if isinstance(value, tuple) else value
+            name: [list(item) if isinstance(item, tuple) else item for item in value]
+            if isinstance(value, tuple)
+            else value
             for name, value in dataclasses.asdict(self).items()
         }
 
     def qa_thresholds(self) -> dict:
         """The QA thresholds in the form :func:`mocapclean.report.json.summarize_quality` takes."""
-        return {"max_displacement": self.qa_max_displacement, "max_unconverged": self.qa_max_unconverged,
-                "max_jitter_ratio": self.qa_max_jitter_ratio}
+        return {
+            "max_displacement": self.qa_max_displacement,
+            "max_unconverged": self.qa_max_unconverged,
+            "max_jitter_ratio": self.qa_max_jitter_ratio,
+        }
 
 
 _FIELDS = {field.name: field for field in dataclasses.fields(CleanConfig)}
@@ -270,7 +275,9 @@ def _parse_frames(text, where):
     try:
         return tuple(float(part) if part.strip() else None for part in parts)
     except ValueError:
-        raise ConfigError(f"frames '{text}'{where}: START and END must be numbers (time codes), e.g. 1001:1100") from None
+        raise ConfigError(
+            f"frames '{text}'{where}: START and END must be numbers (time codes), e.g. 1001:1100"
+        ) from None
 
 
 _PIN_ITEM = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+)\s*)?$")
@@ -365,7 +372,7 @@ def _check_frames(value, where):
     if isinstance(value, str):
         value = _parse_frames(value, where)
     if not isinstance(value, (list, tuple)) or len(value) != 2:
-        raise ConfigError(f"frames = {value!r}{where} must be \"START:END\" or [START, END]")
+        raise ConfigError(f'frames = {value!r}{where} must be "START:END" or [START, END]')
     ends = []
     for end in value:
         if end is not None and (isinstance(end, bool) or not isinstance(end, (int, float)) or not math.isfinite(end)):
@@ -380,11 +387,19 @@ def _check_pin_frames(value, where):
     if isinstance(value, str):
         return _parse_pin_frames(value, where)
     # Frame numbers, or [first, last] ranges (as to_dict writes them).
-    ranges = [tuple(v) if isinstance(v, (list, tuple)) else (v, v) for v in value] if isinstance(value, (list, tuple)) else None
-    if ranges is None or any(len(r) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in r) for r in ranges):
-        raise ConfigError(f"pin_frames = {value!r}{where} must be a list of frame numbers or a string like \"1,5,10-20\"")
+    ranges = (
+        [tuple(v) if isinstance(v, (list, tuple)) else (v, v) for v in value]
+        if isinstance(value, (list, tuple))
+        else None
+    )
+    if ranges is None or any(
+        len(r) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in r) for r in ranges
+    ):
+        raise ConfigError(f'pin_frames = {value!r}{where} must be a list of frame numbers or a string like "1,5,10-20"')
     if any(first < 0 or last < first for first, last in ranges):
-        raise ConfigError(f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0 (ranges first <= last)")
+        raise ConfigError(
+            f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0 (ranges first <= last)"
+        )
     return _merged(ranges)
 
 

@@ -60,15 +60,26 @@ def main(argv=None, *, directory=Path("demo_output"), stream=None, n_frames: int
     times = np.arange(1001, 1001 + n_frames, dtype=np.float64)
     faces = capture.faces
     io.adapter_for(source).write_animation(
-        source, capture.noisy, np.full(len(faces), 3, dtype=np.int32), faces.reshape(-1).astype(np.int32),
-        fps=capture.fps, times=times, provenance={"demo_data.sample_capture": {"n_frames": n_frames, "seed": 0}}, prim=prim,
+        source,
+        capture.noisy,
+        np.full(len(faces), 3, dtype=np.int32),
+        faces.reshape(-1).astype(np.int32),
+        fps=capture.fps,
+        times=times,
+        provenance={"demo_data.sample_capture": {"n_frames": n_frames, "seed": 0}},
+        prim=prim,
     )
     config_path = Path(__file__).resolve().parent.parent / "sample_configs" / "mocap_denoise.toml"
     toml = load_config(config_path) if config_path.is_file() else {}
     config = resolve_config(CleanConfig(), toml, DEMO_OVERRIDES, config_path=config_path)
     output = directory / "sample_capture.cleaned.usda"
-    job = CleanCommand(input=source, output=output, config=config, quiet="--quiet" in argv,
-                       command_line=("mocapclean", "clean", str(source), "-o", str(output), "--config", str(config_path)))
+    job = CleanCommand(
+        input=source,
+        output=output,
+        config=config,
+        quiet="--quiet" in argv,
+        command_line=("mocapclean", "clean", str(source), "-o", str(output), "--config", str(config_path)),
+    )
     code = 0
     try:
         run(job)
@@ -99,12 +110,18 @@ def main(argv=None, *, directory=Path("demo_output"), stream=None, n_frames: int
     summary = report["meshes"][0]["summary"]
     # Frames that did not converge kept their input: the jitter line below includes them as they are.
     unconverged = summary["not_converged_times"]
-    print(f"frames: {n_frames} ({times[0]:g}..{times[-1]:g}), {capture.noisy.shape[1]} vertices, "
-          f"{n_frames - len(unconverged)} converged"
-          + (f" (kept their input: times {', '.join(f'{t:g}' for t in unconverged)})" if unconverged else ""), file=out)
-    print(f"jitter: {jitter(before, diagonal):.5f} -> {jitter(after, diagonal):.5f} of the bbox diagonal "
-          f"(clean animation {jitter(capture.clean, diagonal):.5f}); RMS error to the clean animation "
-          f"{error_to_clean(before):.5f} -> {error_to_clean(after):.5f}", file=out)
+    print(
+        f"frames: {n_frames} ({times[0]:g}..{times[-1]:g}), {capture.noisy.shape[1]} vertices, "
+        f"{n_frames - len(unconverged)} converged"
+        + (f" (kept their input: times {', '.join(f'{t:g}' for t in unconverged)})" if unconverged else ""),
+        file=out,
+    )
+    print(
+        f"jitter: {jitter(before, diagonal):.5f} -> {jitter(after, diagonal):.5f} of the bbox diagonal "
+        f"(clean animation {jitter(capture.clean, diagonal):.5f}); RMS error to the clean animation "
+        f"{error_to_clean(before):.5f} -> {error_to_clean(after):.5f}",
+        file=out,
+    )
     print(f"time: {elapsed:.1f}s", file=out)
     return code
 

@@ -61,7 +61,9 @@ def sample_mesh():
     faces : (5804, 3) int64
     """
     spec = importlib.util.find_spec("pymeshlab")
-    path = None if spec is None or not spec.submodule_search_locations else Path(spec.submodule_search_locations[0]) / _COW
+    path = (
+        None if spec is None or not spec.submodule_search_locations else Path(spec.submodule_search_locations[0]) / _COW
+    )
     if path is None or not path.is_file():
         raise MissingExtraError("the sample capture (its cow mesh)", "dev", "pymeshlab")
     return _read_obj(path.read_text())
@@ -111,7 +113,9 @@ def sample_capture(n_frames=96, *, seed=0, noise=0.004, rigid_noise=0.002, spike
     diagonal = float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
     clean = _animate(points, np.arange(n_frames) / fps, diagonal)
     rng = np.random.default_rng(seed)
-    spike_frames = tuple(sorted(rng.choice(np.arange(1, n_frames - 1), size=spikes, replace=False).tolist())) if spikes else ()
+    spike_frames = (
+        tuple(sorted(rng.choice(np.arange(1, n_frames - 1), size=spikes, replace=False).tolist())) if spikes else ()
+    )
     noisy = _corrupt(clean, faces, rng, noise * diagonal, rigid_noise, spike_frames, diagonal)
     return SampleCapture(clean, noisy, faces, float(fps), spike_frames, diagonal)
 

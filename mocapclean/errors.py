@@ -43,8 +43,7 @@ class MissingExtraError(MocapCleanError):
 
     def __init__(self, feature: str, extra: str, module: str):
         super().__init__(
-            f"{feature} needs the optional package '{module}': "
-            f"install it with  pip install 'mocapclean[{extra}]'"
+            f"{feature} needs the optional package '{module}': install it with  pip install 'mocapclean[{extra}]'"
         )
 
 

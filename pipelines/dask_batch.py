@@ -41,7 +41,10 @@ def main() -> int:
         print(f"dask_batch: error: {error}", file=sys.stderr)
         return error.exit_code
     failed = [name for name, shot in summary["shots"].items() if shot["status"] == "failed"]
-    print(f"{len(summary['shots']) - len(failed)} of {len(summary['shots'])} shots done; summary {manifest.summary}", file=sys.stderr)
+    print(
+        f"{len(summary['shots']) - len(failed)} of {len(summary['shots'])} shots done; summary {manifest.summary}",
+        file=sys.stderr,
+    )
     return 1 if failed else 0
 
 

@@ -142,7 +142,9 @@ def make_usd_cache(
     mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(np.full(len(faces), faces.shape[1], dtype=np.int32)))
     mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(faces.reshape(-1).astype(np.int32)))
     if uvs:
-        st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+        st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying
+        )
         st.Set(Vt.Vec2fArray.FromNumpy(np.linspace(0, 1, faces.size * 2).reshape(-1, 2)))
     for frame, t in zip(points, times):
         mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(frame), t)
@@ -195,7 +197,14 @@ def make_abc_cache(
     import imath
     from alembic3d.Abc import OArchive
     from alembic3d.AbcCoreAbstract import AcyclicFlag, TimeSampling, TimeSamplingType, TimeVector
-    from alembic3d.AbcGeom import GeometryScope, OPolyMesh, OPolyMeshSchemaSample, OV2fGeomParamSample, OXform, XformSample
+    from alembic3d.AbcGeom import (
+        GeometryScope,
+        OPolyMesh,
+        OPolyMeshSchemaSample,
+        OV2fGeomParamSample,
+        OXform,
+        XformSample,
+    )
 
     path = Path(directory) / name
     archive = OArchive(str(path))
@@ -223,7 +232,11 @@ def make_abc_cache(
         if k == 0 and uvs:
             values = imath.V2fArray(faces.size)
             np.asarray(values)[:] = np.linspace(0, 1, faces.size * 2).reshape(-1, 2)
-            schema.set(OPolyMeshSchemaSample(positions, indices, counts, OV2fGeomParamSample(values, GeometryScope.kFacevaryingScope)))
+            schema.set(
+                OPolyMeshSchemaSample(
+                    positions, indices, counts, OV2fGeomParamSample(values, GeometryScope.kFacevaryingScope)
+                )
+            )
         else:
             schema.set(OPolyMeshSchemaSample(positions, indices, counts))
     return path

@@ -41,7 +41,9 @@ def box_mesh(segments=(5, 5, 20), size=(1.0, 1.0, 4.0)):
             grid[..., axis], grid[..., b], grid[..., c] = side, i, j
             idx = np.arange(i.size).reshape(i.shape) + offset
             q0, q1, q2, q3 = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
-            tris = np.concatenate([np.stack([q0, q1, q2], -1).reshape(-1, 3), np.stack([q0, q2, q3], -1).reshape(-1, 3)])
+            tris = np.concatenate(
+                [np.stack([q0, q1, q2], -1).reshape(-1, 3), np.stack([q0, q2, q3], -1).reshape(-1, 3)]
+            )
             points.append(grid.reshape(-1, 3))
             triangles.append(tris)
             offset += i.size

@@ -30,8 +30,10 @@ PARAMETERS = "{ steps = 3, restore = 0.3, solver_tol = 1e-6 }"
 
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
-            distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster,
+        distributed.Client(cluster) as client,
+    ):
         yield client
 
 
@@ -67,9 +69,14 @@ def _write_batch(directory, *, shots=(0, 1, 2), corrupt=False, restore=0.3):
     assets = {"grid": "grid_rom.usda", "quads": "quads_rom.usda"}
     # Only the assets the shots use: each is one more preparation.
     used = sorted({"quads" if k == 2 else "grid" for k in chosen})
-    text = f"[batch]\nchunk_frames = 10\n\n[defaults]\nparameters = {PARAMETERS}\n" + "".join(
-        f'\n[assets.{name}]\ncaptures = ["{assets[name]}"]\nprim = "/World/mesh"\nghost_vertices = 12\n' for name in used
-    ) + "".join(f"\n[[shots]]\n{entries[k]}\n" for k in chosen)
+    text = (
+        f"[batch]\nchunk_frames = 10\n\n[defaults]\nparameters = {PARAMETERS}\n"
+        + "".join(
+            f'\n[assets.{name}]\ncaptures = ["{assets[name]}"]\nprim = "/World/mesh"\nghost_vertices = 12\n'
+            for name in used
+        )
+        + "".join(f"\n[[shots]]\n{entries[k]}\n" for k in chosen)
+    )
     manifest = directory / "batch.toml"
     manifest.write_text(text)
     return manifest
@@ -96,8 +103,20 @@ def test_a_batch_gives_the_layers_of_clean_on_each_shot_alone(reference, tmp_pat
     assert summary["frames_cleaned"] == 30 + 21 + 24 and summary["workers"] == 2
     for shot, asset, frames in (("sh010", "grid", None), ("sh020", "grid", "5:25"), ("sh030", "quads", None)):
         alone = tmp_path / f"{shot}_alone.usdc"
-        args = ["clean", str(reference / f"{shot}.usda"), "-o", str(alone), "--asset", str(reference / "work" / "assets" / f"{asset}.npz"),
-                "--steps", "3", "--restore", "0.3", "--quiet", *(["--frames", frames] if frames else [])]
+        args = [
+            "clean",
+            str(reference / f"{shot}.usda"),
+            "-o",
+            str(alone),
+            "--asset",
+            str(reference / "work" / "assets" / f"{asset}.npz"),
+            "--steps",
+            "3",
+            "--restore",
+            "0.3",
+            "--quiet",
+            *(["--frames", frames] if frames else []),
+        ]
         config = tmp_path / "tolerance.toml"
         config.write_text("solver_tol = 1e-6\n")
         assert CliRunner().invoke(cli, [*args, "--config", str(config)]).exit_code == 0
@@ -106,12 +125,18 @@ def test_a_batch_gives_the_layers_of_clean_on_each_shot_alone(reference, tmp_pat
         # Chunks see their neighbours through handles of the flow's reach: within 1e-3 of the diagonal
         # (0 was measured: the reach covers the flow and the rigid smoothing kernel), and cleaned.
         assert np.abs(batch - single).max() < 1e-3 * _diagonal(single)
-        assert np.abs(batch - io.read_points(reference / f"{shot}.usda", "/World/mesh")).max() > 1e-3 * _diagonal(single)
+        assert np.abs(batch - io.read_points(reference / f"{shot}.usda", "/World/mesh")).max() > 1e-3 * _diagonal(
+            single
+        )
         report = json.loads((reference / "out" / f"{shot}.report.json").read_text())
         assert report["meshes"][0]["summary"]["n_frames"] == summary["shots"][shot]["frames"]
     # Each worker process read each asset file once: every later chunk found it cached.
-    loads = [(load["pid"], summary["shots"][shot]["asset"]) for shot in ("sh010", "sh020", "sh030")
-             for load in summary["shots"][shot]["asset_loads"] if not load["cached"]]
+    loads = [
+        (load["pid"], summary["shots"][shot]["asset"])
+        for shot in ("sh010", "sh020", "sh030")
+        for load in summary["shots"][shot]["asset_loads"]
+        if not load["cached"]
+    ]
     assert len(loads) == len(set(loads))
 
 
@@ -119,7 +144,9 @@ def test_a_corrupt_shot_fails_alone(tmp_path, client):
     manifest = _write_batch(tmp_path, shots=(0, 2), corrupt=True)
     result = _batch(manifest, client)
     assert result.exit_code == 1
-    assert "1 of 3 shots failed" in result.output and "sh040.usda: /World/mesh: time 21: 1 points are NaN" in result.output
+    assert (
+        "1 of 3 shots failed" in result.output and "sh040.usda: /World/mesh: time 21: 1 points are NaN" in result.output
+    )
     assert len(result.output.strip().splitlines()[-1:]) == 1
     summary = _summary(tmp_path)
     assert summary["shots"]["sh040"]["status"] == "failed" and "time 21" in summary["shots"]["sh040"]["error"]
@@ -175,7 +202,9 @@ def test_resume_after_an_interrupted_batch_redoes_only_what_is_missing(tmp_path,
     result = _batch(manifest, client, "--resume")
     assert result.exit_code == 0, result.output
     summary = _summary(tmp_path)
-    assert {n: s["status"] for n, s in summary["shots"].items()} == {shot: "skipped" if shot in done else "ok" for shot in outputs}
+    assert {n: s["status"] for n, s in summary["shots"].items()} == {
+        shot: "skipped" if shot in done else "ok" for shot in outputs
+    }
     assert all(outputs[shot].stat().st_mtime_ns == mtime for shot, mtime in done.items())
     # An asset whose shot was done was prepared in full; another may have been cut off mid-way.
     used = {"sh010": "grid", "sh020": "grid", "sh030": "quads"}
@@ -184,18 +213,43 @@ def test_resume_after_an_interrupted_batch_redoes_only_what_is_missing(tmp_path,
     # Another parameter for sh020 changes its fingerprint: only it is redone.
     result = _batch(_write_batch(tmp_path, restore=0.4), client, "--resume")
     assert result.exit_code == 0, result.output
-    assert {n: s["status"] for n, s in _summary(tmp_path)["shots"].items()} == {"sh010": "skipped", "sh020": "ok", "sh030": "skipped"}
+    assert {n: s["status"] for n, s in _summary(tmp_path)["shots"].items()} == {
+        "sh010": "skipped",
+        "sh020": "ok",
+        "sh030": "skipped",
+    }
 
 
 BAD_MANIFESTS = {
-    "unknown key": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\nframe = "1:5"\n', "shots[0]: unknown key 'frame'; did you mean 'frames'?"),
-    "unknown asset": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nasset = "hero"\n', "shots[0]: asset 'hero' is not in [assets] (none)"),
-    "reduced without asset": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\n', "shots[0]: the reduced solver needs an asset"),
-    "bad parameter": ('[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\nparameters = { tau = 2 }\n', "tau = 2 "),
-    "output over input": ('[[shots]]\ninput = "a.usda"\noutput = "a.usda"\nsolver = "full"\n', "the output of shot a would overwrite the input of shot a"),
-    "no shots": ('[batch]\nchunk_frames = 10\n', "needs at least one [[shots]] table"),
-    "bad name": ('[[shots]]\nname = "sh 010"\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\n', "name 'sh 010' must be 1-48 letters"),
-    "chunk too short": ('[batch]\nchunk_frames = 2\n[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\n', "chunk_frames = 2 must be an integer >= 3"),
+    "unknown key": (
+        '[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\nframe = "1:5"\n',
+        "shots[0]: unknown key 'frame'; did you mean 'frames'?",
+    ),
+    "unknown asset": (
+        '[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nasset = "hero"\n',
+        "shots[0]: asset 'hero' is not in [assets] (none)",
+    ),
+    "reduced without asset": (
+        '[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\n',
+        "shots[0]: the reduced solver needs an asset",
+    ),
+    "bad parameter": (
+        '[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\nparameters = { tau = 2 }\n',
+        "tau = 2 ",
+    ),
+    "output over input": (
+        '[[shots]]\ninput = "a.usda"\noutput = "a.usda"\nsolver = "full"\n',
+        "the output of shot a would overwrite the input of shot a",
+    ),
+    "no shots": ("[batch]\nchunk_frames = 10\n", "needs at least one [[shots]] table"),
+    "bad name": (
+        '[[shots]]\nname = "sh 010"\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\n',
+        "name 'sh 010' must be 1-48 letters",
+    ),
+    "chunk too short": (
+        '[batch]\nchunk_frames = 2\n[[shots]]\ninput = "a.usda"\noutput = "o.usdc"\nsolver = "full"\n',
+        "chunk_frames = 2 must be an integer >= 3",
+    ),
 }
 
 
@@ -215,8 +269,14 @@ def test_the_sample_manifest_is_valid():
     manifest = load_manifest(Path(__file__).resolve().parents[1] / "sample_configs" / "batch_manifest.toml")
     assert sorted(manifest.assets) == ["creature", "hero"] and len(manifest.shots) == 3
     shots = {shot.name: shot for shot in manifest.shots}
-    assert shots["sq010_sh010"].config.frames == (1001.0, 1240.0) and shots["sq010_sh010"].config.qa_max_displacement == 0.08
-    assert shots["sq020_sh010"].config.pin_frames == ((1001, 1001), (1120, 1120)) and shots["sq020_sh010"].config.restore == 0.1
+    assert (
+        shots["sq010_sh010"].config.frames == (1001.0, 1240.0)
+        and shots["sq010_sh010"].config.qa_max_displacement == 0.08
+    )
+    assert (
+        shots["sq020_sh010"].config.pin_frames == ((1001, 1001), (1120, 1120))
+        and shots["sq020_sh010"].config.restore == 0.1
+    )
     assert shots["sq010_sh020"].config.steps != shots["sq010_sh010"].config.steps
 
 

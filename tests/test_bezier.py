@@ -33,7 +33,9 @@ def test_two_shapes_are_the_end_controls():
 
 def test_cubic_interpolates_the_ends_and_is_smooth():
     V, topology = _block()
-    controls = bend(V, [0.0, np.pi / 3, np.pi / 3, 0.0], direction=np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]]))
+    controls = bend(
+        V, [0.0, np.pi / 3, np.pi / 3, 0.0], direction=np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]])
+    )
     curve = bezier_curve(controls, topology=topology, shapes=5, auxiliary_shapes=3, size=12)
     assert curve.geodesics == 3 + 3 * 3  # three per inner shape: the ends are the end controls
     assert np.allclose(curve.points[[0, -1]], controls[[0, -1]])

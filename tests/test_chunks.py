@@ -112,10 +112,14 @@ def test_a_range_blends_into_the_source_at_both_ends(shot, tmp_path):
     assert step[9:25].max() <= source_step[9:25].max() + 1e-6
 
 
-@pytest.mark.parametrize("ranges, message", [
-    ([(1, 15), (17, 40)], "leave a gap: samples 16..16 are in neither"),
-    ([(1, 20), (18, 40)], "overlap"),
-], ids=["gap", "overlap"])
+@pytest.mark.parametrize(
+    "ranges, message",
+    [
+        ([(1, 15), (17, 40)], "leave a gap: samples 16..16 are in neither"),
+        ([(1, 20), (18, 40)], "overlap"),
+    ],
+    ids=["gap", "overlap"],
+)
 def test_chunks_with_a_gap_or_an_overlap_are_refused_in_one_line(shot, tmp_path, ranges, message):
     path, _ = shot
     layers = _chunked(path, tmp_path, ranges, (1, 40))

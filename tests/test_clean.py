@@ -77,7 +77,9 @@ def test_windowed_and_parallel_equal_whole():
     assert np.abs(windowed.points - whole.points).max() < tolerance
     # Worker processes compute each window as the serial run does, but their BLAS may sum in
     # another order: equal to far below the solver's tolerance.
-    np.testing.assert_allclose(parallel.points, windowed.points, rtol=0, atol=CONFIG["solver_tol"] * whole.bbox_diagonal)
+    np.testing.assert_allclose(
+        parallel.points, windowed.points, rtol=0, atol=CONFIG["solver_tol"] * whole.bbox_diagonal
+    )
     # No extra jitter at the window border.
     assert jitter(windowed.points, whole.bbox_diagonal) <= jitter(whole.points, whole.bbox_diagonal) * 1.01
 
@@ -95,7 +97,9 @@ def test_rigid_channel_smooths_whole_body_shake():
 def test_too_short_overlap_is_refused():
     _, noisy, topology = _noisy_wave(n_frames=26)
     with pytest.raises(Exception, match="overlap"):
-        clean_curve(noisy, topology, CleanConfig(**{**CONFIG, "restore": 0.0, "steps": 20}, window=16, overlap=4), solver="full")
+        clean_curve(
+            noisy, topology, CleanConfig(**{**CONFIG, "restore": 0.0, "steps": 20}, window=16, overlap=4), solver="full"
+        )
 
 
 @pytest.mark.parametrize("quads", [False, True])
@@ -114,7 +118,9 @@ def test_curve_metrics_equal_the_reference_energies_and_gradient_of_4(quads):
     np.testing.assert_allclose(whole.gradient_norm[1:-1], gradient_norms(points, topology.elements)[1:-1], rtol=1e-10)
     assert np.isnan(whole.gradient_norm[[0, -1]]).all() and np.isnan(whole.energy[-1])
     np.testing.assert_allclose(whole.energy[:-1], segment_energies(points, topology.elements), rtol=1e-12)
-    np.testing.assert_allclose(whole.energy_back[:-1], shells_energy(points[1:], points[:-1], topology.elements), rtol=1e-12)
+    np.testing.assert_allclose(
+        whole.energy_back[:-1], shells_energy(points[1:], points[:-1], topology.elements), rtol=1e-12
+    )
     second = points[2:] - 2 * points[1:-1] + points[:-2]
     np.testing.assert_allclose(whole.jitter[1:-1], np.sqrt(np.mean(np.sum(second**2, axis=2), axis=1)), rtol=1e-12)
     # A chunk with its context frames measures the same as the whole curve.

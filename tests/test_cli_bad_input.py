@@ -38,9 +38,16 @@ BOWTIE = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.0]])
 GRID, QUADS = grid_mesh(8, 5)
 
 DEGENERATE = {
-    "one-triangle": (np.stack([TRIANGLE, TRIANGLE + 0.1, TRIANGLE * 1.1]), np.array([[0, 1, 2]]), "no edge is shared by exactly two triangles"),
-    "triangles-joined-at-a-vertex": (np.stack([BOWTIE, BOWTIE * 1.05, BOWTIE * 0.95]), np.array([[0, 1, 2], [0, 3, 4]]),
-                                     "no edge is shared by exactly two triangles"),
+    "one-triangle": (
+        np.stack([TRIANGLE, TRIANGLE + 0.1, TRIANGLE * 1.1]),
+        np.array([[0, 1, 2]]),
+        "no edge is shared by exactly two triangles",
+    ),
+    "triangles-joined-at-a-vertex": (
+        np.stack([BOWTIE, BOWTIE * 1.05, BOWTIE * 0.95]),
+        np.array([[0, 1, 2], [0, 3, 4]]),
+        "no edge is shared by exactly two triangles",
+    ),
     "two-frames": (wave_motion(GRID, 2), QUADS, "only 2 time samples"),
     "points-coincide": (np.zeros((4, len(GRID), 3)), QUADS, "all points coincide"),
 }
@@ -105,7 +112,11 @@ def test_bad_files_are_one_line(shot, tmp_path):
     garbage = tmp_path / "garbage.usda"
     garbage.write_bytes(b"#usda 1.0\n(\n)\n\xff\xfe\x00\x81 not text\x00\x01")
     for command in ("inspect", "clean"):
-        _refused(_run(command, garbage, *(["-o", tmp_path / "o.usda"] if command == "clean" else [])), str(garbage), "not a readable USD file")
+        _refused(
+            _run(command, garbage, *(["-o", tmp_path / "o.usda"] if command == "clean" else [])),
+            str(garbage),
+            "not a readable USD file",
+        )
     loop = tmp_path / "loop.usda"
     os.symlink(loop, loop)
     _refused(_run("inspect", loop), "symlink loop")
@@ -188,6 +199,17 @@ def test_bad_assets_and_poses_are_one_line(shot, tmp_path):
     with zipfile.ZipFile(asset, "w") as archive:
         archive.writestr("meta.npy", b"x" * 4096)
     asset.write_bytes(asset.read_bytes()[:2000])
-    _refused(_run("clean", shot, "-o", tmp_path / "o.usda", "--asset", asset, "--quiet"), "a.npz", "not a readable mocapclean asset file")
-    _refused(_run("clean", shot, "-o", tmp_path / "o.usda", "--asset", shot, "--quiet"), "in.usda", "not a readable mocapclean asset file")
-    _refused(_run("geodesic", shot, "--from", "5", "--to", "5", "--shapes", "3", "-o", tmp_path / "g.usda"), "--from and --to")
+    _refused(
+        _run("clean", shot, "-o", tmp_path / "o.usda", "--asset", asset, "--quiet"),
+        "a.npz",
+        "not a readable mocapclean asset file",
+    )
+    _refused(
+        _run("clean", shot, "-o", tmp_path / "o.usda", "--asset", shot, "--quiet"),
+        "in.usda",
+        "not a readable mocapclean asset file",
+    )
+    _refused(
+        _run("geodesic", shot, "--from", "5", "--to", "5", "--shapes", "3", "-o", tmp_path / "g.usda"),
+        "--from and --to",
+    )

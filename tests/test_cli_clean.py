@@ -43,7 +43,9 @@ def _cleaned_by_the_library(path, prim):
     """What the library's in-memory clean gives for the cache's points with the FAST parameters."""
     mesh = io.read_info(path).mesh(prim)
     topology = MeshTopology.from_polygons(mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.n_vertices)
-    return clean_curve(io.read_points(path, prim), topology, CleanConfig(steps=3, restore=0.3), times=mesh.times, solver="full").points
+    return clean_curve(
+        io.read_points(path, prim), topology, CleanConfig(steps=3, restore=0.3), times=mesh.times, solver="full"
+    ).points
 
 
 @pytest.mark.parametrize("sublayer_source", [True, False], ids=["sublayer-source", "composed-by-pipeline"])
@@ -78,20 +80,28 @@ def test_composed_layer_plays_the_cleaned_points_over_the_source(shot, tmp_path,
         cleaned = np.asarray(mesh.GetPointsAttr().Get(t), dtype=np.float64)
         np.testing.assert_allclose(cleaned, frame, rtol=0, atol=1e-6)
         assert np.abs(cleaned - source).max() > 1e-4
-        np.testing.assert_allclose(np.asarray(mesh.GetExtentAttr().Get(t)), [cleaned.min(axis=0), cleaned.max(axis=0)], atol=1e-7)
+        np.testing.assert_allclose(
+            np.asarray(mesh.GetExtentAttr().Get(t)), [cleaned.min(axis=0), cleaned.max(axis=0)], atol=1e-7
+        )
         # The source's normals belong to its points: blocked where the points changed.
         assert mesh.GetNormalsAttr().Get(t) is None
     for attr in ("GetFaceVertexCountsAttr", "GetFaceVertexIndicesAttr"):
-        np.testing.assert_array_equal(np.asarray(getattr(mesh, attr)().Get()), np.asarray(getattr(original, attr)().Get()))
+        np.testing.assert_array_equal(
+            np.asarray(getattr(mesh, attr)().Get()), np.asarray(getattr(original, attr)().Get())
+        )
     st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
     assert st.GetInterpolation() == UsdGeom.Tokens.faceVarying
-    np.testing.assert_array_equal(np.asarray(st.Get()), np.asarray(UsdGeom.PrimvarsAPI(original).GetPrimvar("st").Get()))
+    np.testing.assert_array_equal(
+        np.asarray(st.Get()), np.asarray(UsdGeom.PrimvarsAPI(original).GetPrimvar("st").Get())
+    )
 
 
 def test_restore_one_keeps_the_input(shot, tmp_path):
     path, points = shot
     output = tmp_path / "same.usda"
-    assert _invoke(path, "-o", output, "--restore", "1", "--rigid", "keep", "--solver", "full", "--quiet").exit_code == 0
+    assert (
+        _invoke(path, "-o", output, "--restore", "1", "--rigid", "keep", "--solver", "full", "--quiet").exit_code == 0
+    )
     from pxr import Sdf
 
     layer = Sdf.Layer.FindOrOpen(str(output))
@@ -136,8 +146,12 @@ def test_subprocess_run_prints_farm_progress(shot, tmp_path):
     path, _ = shot
     output = tmp_path / "sub.usdc"
     exe = Path(sys.executable).with_name("mocapclean")
-    run = subprocess.run([str(exe), "clean", str(path), "-o", str(output), "--solver", "full", "--steps", "2", "--restore", "0.5"],
-                         capture_output=True, text=True, timeout=300)
+    run = subprocess.run(
+        [str(exe), "clean", str(path), "-o", str(output), "--solver", "full", "--steps", "2", "--restore", "0.5"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode in (0, 3), run.stderr
     assert "Progress: 100%" in run.stderr and "window 1/1" in run.stderr
     assert output.exists() and output.with_suffix(".report.json").exists()
@@ -148,7 +162,9 @@ def _set_points(path, time, points):
     from pxr import Usd, UsdGeom, Vt
 
     stage = Usd.Stage.Open(str(path))
-    UsdGeom.Mesh(stage.GetPrimAtPath("/World/mesh")).GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(np.asarray(points)), time)
+    UsdGeom.Mesh(stage.GetPrimAtPath("/World/mesh")).GetPointsAttr().Set(
+        Vt.Vec3fArray.FromNumpy(np.asarray(points)), time
+    )
     stage.GetRootLayer().Save()
 
 
@@ -195,12 +211,24 @@ def _out_of_range(faces):
 # changes at the last sample is seen by read_info; one in the middle only when that frame is read.
 BAD_CACHES = {
     "no animated mesh": (_static, ["no animated mesh", "/World/mesh: static"]),
-    "vertex count changes in the middle": (_vertex_added(5.0), ["/World/mesh: time 5: the vertex count changes from 20 to 21"]),
-    "vertex count changes at the end": (_vertex_added(10.0), ["/World/mesh: time 10: the vertex count changes from 20 to 21"]),
+    "vertex count changes in the middle": (
+        _vertex_added(5.0),
+        ["/World/mesh: time 5: the vertex count changes from 20 to 21"],
+    ),
+    "vertex count changes at the end": (
+        _vertex_added(10.0),
+        ["/World/mesh: time 10: the vertex count changes from 20 to 21"],
+    ),
     "NaN point": (_non_finite(6, np.nan), ["/World/mesh: time 7: 1 points are NaN or infinite (first: vertex 3)"]),
-    "infinite point": (_non_finite(2, -np.inf), ["/World/mesh: time 3: 1 points are NaN or infinite (first: vertex 3)"]),
+    "infinite point": (
+        _non_finite(2, -np.inf),
+        ["/World/mesh: time 3: 1 points are NaN or infinite (first: vertex 3)"],
+    ),
     "face repeats a vertex": (_faces(_repeat), ["/World/mesh", "1 faces repeat a vertex (first: face 3"]),
-    "face index out of range": (_faces(_out_of_range), ["/World/mesh", "vertex indices outside 0..19 (first: face 7, index 99)"]),
+    "face index out of range": (
+        _faces(_out_of_range),
+        ["/World/mesh", "vertex indices outside 0..19 (first: face 7, index 99)"],
+    ),
 }
 
 
@@ -249,7 +277,9 @@ def test_transition_smoothing_removes_the_velocity_corner_between_two_clips(tmp_
     directions = np.where((t < 0)[:, None], [[-1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     path = make_usd_cache(tmp_path, bend(V, np.pi / 3 * np.abs(t), direction=directions), F, name="clips.usda")
     output = tmp_path / "smoothed.usda"
-    result = _invoke(path, "-o", output, "--config", CONFIGS / "transition_smoothing.toml", "--solver", "full", "--quiet")
+    result = _invoke(
+        path, "-o", output, "--config", CONFIGS / "transition_smoothing.toml", "--solver", "full", "--quiet"
+    )
     assert result.exit_code == 0, result.output
     frames = json.loads(output.with_suffix(".report.json").read_text())["meshes"][0]["frames"]
 
@@ -282,8 +312,23 @@ def test_clean_with_a_prepared_asset_reuses_its_model(shot, tmp_path):
     config = tmp_path / "tolerance.toml"
     config.write_text("solver_tol = 1e-6\n")
     output = tmp_path / "clean.usda"
-    result = _invoke(path, "-o", output, "--asset", asset, "--config", config, "--steps", "3", "--restore", "0.3",
-                     "--rigid", "keep", "--sublayer-source", "--quiet")
+    result = _invoke(
+        path,
+        "-o",
+        output,
+        "--asset",
+        asset,
+        "--config",
+        config,
+        "--steps",
+        "3",
+        "--restore",
+        "0.3",
+        "--rigid",
+        "keep",
+        "--sublayer-source",
+        "--quiet",
+    )
     assert result.exit_code == 0, result.output
     summary = json.loads(output.with_suffix(".report.json").read_text())["meshes"][0]["summary"]
     mesh = io.read_info(path).mesh("/World/mesh")
@@ -324,7 +369,11 @@ def test_unusable_asset_is_refused_and_nothing_is_written(shot, tmp_path, case):
         other = make_usd_cache(tmp_path, wave_motion(rest, 6), faces, name="other.usda")
         asset, args, message = _prepare(other, tmp_path / "other.npz"), [], "the asset was prepared for another mesh"
     else:
-        asset, args, message = _prepare(path, tmp_path / "mesh.npz"), ["--solver", "full"], "cannot be used with the full solver"
+        asset, args, message = (
+            _prepare(path, tmp_path / "mesh.npz"),
+            ["--solver", "full"],
+            "cannot be used with the full solver",
+        )
     output = tmp_path / "out.usda"
     result = CliRunner().invoke(cli, ["clean", str(path), "-o", str(output), "--asset", str(asset), "--quiet", *args])
     assert result.exit_code == 1, result.output

@@ -9,7 +9,9 @@ from tests.shapes import bend, box_mesh
 
 
 def _write_obj(path, X, F):
-    path.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in X) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+    path.write_text(
+        "".join(f"v {a} {b} {c}\n" for a, b, c in X) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F)
+    )
 
 
 def _write_poses(tmp_path, segments):
@@ -24,7 +26,10 @@ def _write_poses(tmp_path, segments):
 def test_geodesic_from_two_mesh_files(tmp_path):
     V, poses = _write_poses(tmp_path, (2, 2, 6))
     out = tmp_path / "g.usda"
-    result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--to-file", str(tmp_path / "b.obj"), "--shapes", "5", "-o", str(out)])
+    result = CliRunner().invoke(
+        cli,
+        ["geodesic", str(tmp_path / "a.obj"), "--to-file", str(tmp_path / "b.obj"), "--shapes", "5", "-o", str(out)],
+    )
     assert result.exit_code == 0, result.output
     (mesh,) = io.read_info(out).meshes
     assert mesh.n_vertices == len(V) and mesh.times.size == 5
@@ -38,7 +43,9 @@ def test_geodesic_from_two_mesh_files(tmp_path):
 def test_geodesic_needs_a_second_pose(tmp_path):
     V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 3.0))
     _write_obj(tmp_path / "a.obj", V, F)
-    result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--shapes", "5", "-o", str(tmp_path / "g.usda")])
+    result = CliRunner().invoke(
+        cli, ["geodesic", str(tmp_path / "a.obj"), "--shapes", "5", "-o", str(tmp_path / "g.usda")]
+    )
     assert result.exit_code == 1 and "second pose" in result.output
 
 
@@ -47,8 +54,23 @@ def test_geodesic_on_a_ghost_mesh(tmp_path):
 
     V, poses = _write_poses(tmp_path, (4, 4, 12))
     out = tmp_path / "g.usda"
-    result = CliRunner().invoke(cli, ["geodesic", str(tmp_path / "a.obj"), "--to-file", str(tmp_path / "b.obj"), "--shapes", "5",
-                                      "--energy", "ghost", "--ghost-vertices", "100", "-o", str(out)])
+    result = CliRunner().invoke(
+        cli,
+        [
+            "geodesic",
+            str(tmp_path / "a.obj"),
+            "--to-file",
+            str(tmp_path / "b.obj"),
+            "--shapes",
+            "5",
+            "--energy",
+            "ghost",
+            "--ghost-vertices",
+            "100",
+            "-o",
+            str(out),
+        ],
+    )
     assert result.exit_code == 0, result.output
     parameters = Sdf.Layer.FindOrOpen(str(out)).customLayerData["mocapclean"]["parameters"]
     assert parameters["energy_elements"] == "ghost" and parameters["converged"]
@@ -65,11 +87,30 @@ def test_bezier_through_four_frames_of_a_cache(tmp_path):
     directions = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]])
     controls = bend(V, [0.0, np.pi / 3, np.pi / 3, 0.0], direction=directions)
     cache = tmp_path / "poses.usda"
-    write_animation(cache, controls, np.full(len(F), 3), F.ravel(), fps=24.0, times=np.array([1.0, 2.0, 3.0, 4.0]),
-                    provenance={"test": True})
+    write_animation(
+        cache,
+        controls,
+        np.full(len(F), 3),
+        F.ravel(),
+        fps=24.0,
+        times=np.array([1.0, 2.0, 3.0, 4.0]),
+        provenance={"test": True},
+    )
     out = tmp_path / "curve.usda"
-    args = ["bezier", str(cache), "--control", "1,2,3,4", "--shapes", "8", "--auxiliary-shapes", "4", "--basis-size", "12",
-            "-o", str(out)]
+    args = [
+        "bezier",
+        str(cache),
+        "--control",
+        "1,2,3,4",
+        "--shapes",
+        "8",
+        "--auxiliary-shapes",
+        "4",
+        "--basis-size",
+        "12",
+        "-o",
+        str(out),
+    ]
     result = CliRunner().invoke(cli, args)
     assert result.exit_code == 0, result.output
     points = io.read_points(out, io.read_info(out).meshes[0].prim)
@@ -90,8 +131,9 @@ def test_a_layer_over_a_range_plays_the_source_outside_it(tmp_path):
     points = wave_motion(rest, 30, seed=6)
     cache = make_usd_cache(tmp_path, points, faces)
     out = tmp_path / "g.usda"
-    result = CliRunner().invoke(cli, ["geodesic", str(cache), "--from", "10", "--to", "20", "--shapes", "4", "--layer",
-                                      "-o", str(out)])
+    result = CliRunner().invoke(
+        cli, ["geodesic", str(cache), "--from", "10", "--to", "20", "--shapes", "4", "--layer", "-o", str(out)]
+    )
     assert result.exit_code == 0, result.output
     shot = Sdf.Layer.CreateAnonymous(".usda")
     shot.subLayerPaths = [str(out), str(cache)]

@@ -31,7 +31,10 @@ def test_listing(quad_usd):
     result = inspect(quad_usd.path)
     assert result.exit_code == 0, result.output
     assert f"{quad_usd.path}  (usd, 24 fps, 24 time codes/s, time codes 1..8, up Y, 0.01 m/unit)" in result.stdout
-    assert "/Asset/geo/body\n  20 vertices, 12 faces, polygon sizes 4\n  frames 1..8 (8 samples), topology constant\n  cleanable" in result.stdout
+    assert (
+        "/Asset/geo/body\n  20 vertices, 12 faces, polygon sizes 4\n  frames 1..8 (8 samples), topology constant\n  cleanable"
+        in result.stdout
+    )
 
 
 def test_json_document(triangle_usd):
@@ -77,7 +80,9 @@ def test_alembic(quad_abc):
 def test_unknown_prim(triangle_usd):
     result = inspect(triangle_usd.path, "--prim", "/World/nothing")
     assert result.exit_code == 1
-    assert error_line(result).endswith("cache.usda: no animated mesh at prim /World/nothing (animated meshes: /World/mesh)")
+    assert error_line(result).endswith(
+        "cache.usda: no animated mesh at prim /World/nothing (animated meshes: /World/mesh)"
+    )
 
 
 @pytest.mark.parametrize(
@@ -114,7 +119,9 @@ def test_no_animated_mesh(tmp_path):
     result = inspect(path)
     assert result.exit_code == 1
     assert "no animated mesh\n\nskipped:\n  /World/mesh: static (1 time samples of points)" in result.stdout
-    assert error_line(result).endswith("cache.usda: no animated mesh (/World/mesh: static (1 time samples of points), nothing to clean)")
+    assert error_line(result).endswith(
+        "cache.usda: no animated mesh (/World/mesh: static (1 time samples of points), nothing to clean)"
+    )
 
 
 def edited(path: Path, edit) -> Path:
@@ -133,7 +140,9 @@ def test_nan_points_found_by_verify(tmp_path):
     result = inspect(path, "--verify")
     assert result.exit_code == 1
     assert "not cleanable: time 3: 1 points are NaN or infinite (first: vertex 4)" in result.stdout
-    assert error_line(result).endswith("cache.usda: no cleanable mesh: /World/mesh: time 3: 1 points are NaN or infinite (first: vertex 4)")
+    assert error_line(result).endswith(
+        "cache.usda: no cleanable mesh: /World/mesh: time 3: 1 points are NaN or infinite (first: vertex 4)"
+    )
 
 
 def test_vertex_count_change(tmp_path):
@@ -181,7 +190,9 @@ def test_bad_face_indices(tmp_path, corrupt, message):
 
 def test_subprocess_entry_point(triangle_usd, tmp_path):
     executable = Path(sys.executable).with_name("mocapclean")
-    good = subprocess.run([executable, "inspect", triangle_usd.path, "--json"], capture_output=True, text=True, timeout=60)
+    good = subprocess.run(
+        [executable, "inspect", triangle_usd.path, "--json"], capture_output=True, text=True, timeout=60
+    )
     assert good.returncode == 0 and json.loads(good.stdout)["meshes"][0]["n_faces"] == 24
     bad = subprocess.run([executable, "inspect", tmp_path / "missing.usd"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 1

@@ -27,8 +27,18 @@ def poses(tmp_path):
     V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 3.0))
     directions = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 1.0, 0]])
     controls = bend(V, [0.0, np.pi / 3, np.pi / 3, 0.0], direction=directions)
-    return make_usd_cache(tmp_path, controls, F, name="poses.usda", prim="/Asset/geo/body", fps=30.0, up_axis="Z",
-                          meters_per_unit=1.0, uvs=True, normals=True)
+    return make_usd_cache(
+        tmp_path,
+        controls,
+        F,
+        name="poses.usda",
+        prim="/Asset/geo/body",
+        fps=30.0,
+        up_axis="Z",
+        meters_per_unit=1.0,
+        uvs=True,
+        normals=True,
+    )
 
 
 def _check_like_the_source(output: Path, source: Path):
@@ -39,7 +49,10 @@ def _check_like_the_source(output: Path, source: Path):
     assert UsdGeom.GetStageUpAxis(stage) == "Z" and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Asset/geo/body"))
     assert mesh and stage.GetDefaultPrim().GetPath() == "/Asset"
-    st, source_st = (UsdGeom.PrimvarsAPI(UsdGeom.Mesh(s.GetPrimAtPath("/Asset/geo/body"))).GetPrimvar("st") for s in (stage, original))
+    st, source_st = (
+        UsdGeom.PrimvarsAPI(UsdGeom.Mesh(s.GetPrimAtPath("/Asset/geo/body"))).GetPrimvar("st")
+        for s in (stage, original)
+    )
     assert st.GetInterpolation() == UsdGeom.Tokens.faceVarying
     np.testing.assert_array_equal(np.asarray(st.Get()), np.asarray(source_st.Get()))
     # The normals belonged to the source's points.
@@ -54,7 +67,20 @@ def test_geodesic_output_keeps_the_source_prim_time_units_and_primvars(poses, tm
 
 def test_bezier_output_keeps_the_source_prim_time_units_and_primvars(poses, tmp_path):
     output = tmp_path / "curve.usda"
-    _run("bezier", poses, "--control", "1,2,3,4", "--shapes", "6", "--auxiliary-shapes", "4", "--basis-size", "12", "-o", output)
+    _run(
+        "bezier",
+        poses,
+        "--control",
+        "1,2,3,4",
+        "--shapes",
+        "6",
+        "--auxiliary-shapes",
+        "4",
+        "--basis-size",
+        "12",
+        "-o",
+        output,
+    )
     _check_like_the_source(output, poses)
 
 

@@ -22,8 +22,27 @@ def test_a_huge_pin_range_is_clipped_to_the_capture(tmp_path):
     path = make_usd_cache(tmp_path, points, faces)
     output = tmp_path / "out.usda"
     clock = time.perf_counter()
-    run = subprocess.run([EXE, "clean", str(path), "-o", str(output), "--pin-frames", "5-10000000", "--solver", "full",
-                          "--steps", "3", "--restore", "0.3", "--quiet"], capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [
+            EXE,
+            "clean",
+            str(path),
+            "-o",
+            str(output),
+            "--pin-frames",
+            "5-10000000",
+            "--solver",
+            "full",
+            "--steps",
+            "3",
+            "--restore",
+            "0.3",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode in (0, 3), run.stderr
     # The run took 105 s and wrote a 358 MB report; a plain run of this size takes a few seconds.
     assert time.perf_counter() - clock < 60
@@ -41,12 +60,22 @@ def test_the_overlap_matters_only_when_there_are_several_windows(tmp_path):
     rest, faces = grid_mesh(4, 3)
     path = make_usd_cache(tmp_path, wave_motion(rest, 12, seed=3), faces)
     fast = ["--solver", "full", "--steps", "2", "--restore", "0.5", "--quiet"]
-    one = subprocess.run([EXE, "clean", str(path), "-o", str(tmp_path / "one.usda"), "--window", "1000", "--overlap", "0", *fast],
-                         capture_output=True, text=True, timeout=120)
+    one = subprocess.run(
+        [EXE, "clean", str(path), "-o", str(tmp_path / "one.usda"), "--window", "1000", "--overlap", "0", *fast],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert one.returncode in (0, 3), one.stderr
-    assert json.loads((tmp_path / "one.report.json").read_text())["meshes"][0]["summary"]["parameters"]["n_windows"] == 1
-    several = subprocess.run([EXE, "clean", str(path), "-o", str(tmp_path / "two.usda"), "--window", "6", "--overlap", "0", *fast],
-                             capture_output=True, text=True, timeout=120)
+    assert (
+        json.loads((tmp_path / "one.report.json").read_text())["meshes"][0]["summary"]["parameters"]["n_windows"] == 1
+    )
+    several = subprocess.run(
+        [EXE, "clean", str(path), "-o", str(tmp_path / "two.usda"), "--window", "6", "--overlap", "0", *fast],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     lines = several.stderr.strip().splitlines()
     assert several.returncode == 1 and len(lines) == 1 and "overlap = 0 frames is too short" in lines[0], several.stderr
     assert not (tmp_path / "two.usda").exists()

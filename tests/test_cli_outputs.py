@@ -76,13 +76,29 @@ def layered(tmp_path):
         (["geodesic", "top.usda", "--from", "1", "--to", "5", "--shapes", "3", "-o", "cache.usda"], "cache.usda"),
         (["bezier", "payload.usda", "--control", "1,3,5", "--shapes", "3", "-o", "cache.usda"], "cache.usda"),
     ],
-    ids=["report-sublayer", "report-reference", "report-payload", "output-sublayer", "report-config", "report-asset",
-         "report-output", "inspect-sublayer", "inspect-root", "geodesic-sublayer", "bezier-payload"],
+    ids=[
+        "report-sublayer",
+        "report-reference",
+        "report-payload",
+        "output-sublayer",
+        "report-config",
+        "report-asset",
+        "report-output",
+        "inspect-sublayer",
+        "inspect-root",
+        "geodesic-sublayer",
+        "bezier-payload",
+    ],
 )
 def test_no_command_writes_over_a_file_it_reads(layered, args, victim):
     before = _snapshot(layered)
-    run = subprocess.run([EXE, *args, *(["--quiet"] if args[0] == "clean" else [])], capture_output=True, text=True,
-                         timeout=120, cwd=layered)
+    run = subprocess.run(
+        [EXE, *args, *(["--quiet"] if args[0] == "clean" else [])],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=layered,
+    )
     _one_line_error(run, victim)
     assert _snapshot(layered) == before
 
@@ -105,8 +121,18 @@ def test_prepare_refuses_an_asset_path_that_is_a_layer_it_reads(layered):
 
 def test_outputs_are_checked_before_computing(layered):
     missing = layered / "no" / "such" / "dir" / "r.json"
-    run = _run("clean", layered / "top.usda", "-o", layered / "out.usda", "--report", missing, "--steps", "10000", "--quiet",
-               timeout=30)
+    run = _run(
+        "clean",
+        layered / "top.usda",
+        "-o",
+        layered / "out.usda",
+        "--report",
+        missing,
+        "--steps",
+        "10000",
+        "--quiet",
+        timeout=30,
+    )
     _one_line_error(run, "does not exist")
     assert not (layered / "out.usda").exists()
     wrong = _run("clean", layered / "top.usda", "-o", layered / "out.abc", "--steps", "10000", "--quiet", timeout=30)

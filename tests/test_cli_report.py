@@ -33,8 +33,9 @@ def _shot(directory: Path, name="shot010", seed=4):
 
 def _clean(source: Path, *options):
     output = source.with_name(source.stem + ".clean.usda")
-    result = CliRunner().invoke(cli, ["clean", str(source), "-o", str(output), *FAST, *map(str, options)],
-                                catch_exceptions=False)
+    result = CliRunner().invoke(
+        cli, ["clean", str(source), "-o", str(output), *FAST, *map(str, options)], catch_exceptions=False
+    )
     return result, output, output.with_suffix(".report.json")
 
 
@@ -67,10 +68,14 @@ def test_exr_heat_map_reads_back_exactly_with_its_metadata(cleaned, tmp_path):
     result = _report(report_path, "-o", tmp_path / "qa", "--quiet")
     assert result.exit_code == 0, result.output
     page = tmp_path / "qa" / "shot010.clean.html"
-    assert result.output.splitlines()[0] == str(page) and result.output.splitlines()[1].startswith("  PASS /World/mesh: jitter x")
+    assert result.output.splitlines()[0] == str(page) and result.output.splitlines()[1].startswith(
+        "  PASS /World/mesh: jitter x"
+    )
     report = json.loads(report_path.read_text())
     expected = _expected_values(source, output, report)
-    with OpenEXR.File(str(tmp_path / "qa" / "shot010.clean" / "World_mesh.heatmap.exr"), separate_channels=True) as image:
+    with OpenEXR.File(
+        str(tmp_path / "qa" / "shot010.clean" / "World_mesh.heatmap.exr"), separate_channels=True
+    ) as image:
         channels = {name: channel.pixels.copy() for name, channel in image.channels().items()}
         # The File's header dict is emptied when the file closes.
         header = {key: image.header()[key] for key in image.header()}
@@ -87,8 +92,9 @@ def test_exr_heat_map_reads_back_exactly_with_its_metadata(cleaned, tmp_path):
     # to the segment energies.
     frames = report["meshes"][0]["frames"]
     np.testing.assert_allclose(channels["displacement"].max(axis=1), [f["displacement_max"] for f in frames], rtol=1e-5)
-    np.testing.assert_allclose(channels["energy_in"][:-1].sum(axis=1, dtype=np.float64),
-                               [f["energy_in"] for f in frames[:-1]], rtol=1e-4)
+    np.testing.assert_allclose(
+        channels["energy_in"][:-1].sum(axis=1, dtype=np.float64), [f["energy_in"] for f in frames[:-1]], rtol=1e-4
+    )
     assert np.isnan(channels["energy_out"][-1]).all()
 
 
@@ -98,7 +104,9 @@ def test_report_refuses_an_input_changed_since_the_report(cleaned, tmp_path):
     result = CliRunner().invoke(cli, ["report", str(report_path), "-o", str(tmp_path / "qa"), "--quiet"])
     assert result.exit_code == 1
     message = result.output.strip().splitlines()
-    assert len(message) == 1 and message[0].startswith(f"mocapclean: error: {source}: its sha256 is not the one in {report_path}")
+    assert len(message) == 1 and message[0].startswith(
+        f"mocapclean: error: {source}: its sha256 is not the one in {report_path}"
+    )
     assert not (tmp_path / "qa" / "shot010.clean.html").exists()
 
 
@@ -150,7 +158,10 @@ def test_qa_layer_adds_displacement_and_heat_map_primvars(cleaned, tmp_path):
     frame, vertex = np.unravel_index(np.argmax(moved), moved.shape)
     np.testing.assert_allclose(np.asarray(color.Get(TIMES[frame]))[vertex], [0.85, 0.1, 0.05], atol=1e-6)
     data = Sdf.Layer.FindOrOpen(str(qa_layer)).customLayerData["mocapclean"]
-    assert data["meshes"]["/World/mesh"]["verdict"] == "PASS" and list(data["meshes"]["/World/mesh"]["not_converged"]) == []
+    assert (
+        data["meshes"]["/World/mesh"]["verdict"] == "PASS"
+        and list(data["meshes"]["/World/mesh"]["not_converged"]) == []
+    )
     assert json.loads(report_path.read_text())["output"]["qa_layer"] == str(qa_layer)
 
 
@@ -162,14 +173,20 @@ def test_qa_levels_fast_and_none(tmp_path, monkeypatch):
     mesh = json.loads(report_path.read_text())["meshes"][0]
     assert mesh["summary"]["qa"] == "none" and mesh["summary"]["jitter_ratio"] is None
     assert all(f["energy_in"] is None and f["jitter_out"] is None for f in mesh["frames"])
-    assert all(f["displacement_max"] is not None for f in mesh["frames"]) and "jitter not measured" in mesh["verdict"]["line"]
+    assert (
+        all(f["displacement_max"] is not None for f in mesh["frames"])
+        and "jitter not measured" in mesh["verdict"]["line"]
+    )
     result, _, report_path = _clean(source, "--qa-level", "fast")
     mesh = json.loads(report_path.read_text())["meshes"][0]
     frames = mesh["frames"]
     assert [i for i, f in enumerate(frames) if f["energy_in"] is not None] == [0, 8]
     assert all(f["jitter_in"] is not None for f in frames[1:-1])
     # A sum over the measured segments only would pass for the curve's length.
-    assert mesh["summary"]["curve_length_in"] is None and "not every segment" in mesh["summary"]["notes"]["curve_length_in"]
+    assert (
+        mesh["summary"]["curve_length_in"] is None
+        and "not every segment" in mesh["summary"]["notes"]["curve_length_in"]
+    )
     result, _, report_path = _clean(source, "--qa-level", "full")
     summary = json.loads(report_path.read_text())["meshes"][0]["summary"]
     frames = json.loads(report_path.read_text())["meshes"][0]["frames"]
@@ -181,10 +198,14 @@ def test_qa_phases_follow_progress_100_with_eta_lines(tmp_path, monkeypatch):
     source = _shot(tmp_path)
     stream = text_io.StringIO()
     config = CleanConfig(steps=3, restore=0.3)
-    run(CleanCommand(input=source, output=tmp_path / "out.usda", config=config, solver="full", qa_directory=tmp_path / "qa"),
-        progress_stream=stream)
+    run(
+        CleanCommand(
+            input=source, output=tmp_path / "out.usda", config=config, solver="full", qa_directory=tmp_path / "qa"
+        ),
+        progress_stream=stream,
+    )
     lines = stream.getvalue().splitlines()
-    after = lines[lines.index("Progress: 100%") + 1:]
+    after = lines[lines.index("Progress: 100%") + 1 :]
     assert any("QA output metrics" in line and "ETA" in line for line in after)
     assert any("QA per-vertex values" in line and "ETA" in line for line in after)
     assert after[-1].endswith(f"QA page: {tmp_path / 'qa' / 'out.html'}")
@@ -196,18 +217,37 @@ def _chromium():
         if shutil.which(name):
             return shutil.which(name)
     if os.geteuid() != 0 or shutil.which("apt-get") is None:
-        pytest.skip("headless Chromium is not installed and cannot be installed here (needs root and apt-get: "
-                    "apt-get install -y chromium)")
-    install = subprocess.run(["apt-get", "install", "-y", "chromium"], capture_output=True, text=True,
-                             env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"})
+        pytest.skip(
+            "headless Chromium is not installed and cannot be installed here (needs root and apt-get: "
+            "apt-get install -y chromium)"
+        )
+    install = subprocess.run(
+        ["apt-get", "install", "-y", "chromium"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "DEBIAN_FRONTEND": "noninteractive"},
+    )
     if install.returncode != 0 or not shutil.which("chromium"):
         pytest.skip(f"apt-get install -y chromium failed: {install.stderr.strip().splitlines()[-1:]}")
     return shutil.which("chromium")
 
 
 def _headless(chromium, *args):
-    return subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
-                           "--enable-logging=stderr", "--v=0", *map(str, args)], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [
+            chromium,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            "--enable-logging=stderr",
+            "--v=0",
+            *map(str, args),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 # Appended to a copy of a page: after load, the title says how many images decoded.
@@ -226,7 +266,9 @@ def test_pages_render_in_headless_chromium_with_every_image(tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     reports = []
     for name, seed in (("shot010", 1), ("shot020", 2)):
-        result, _, report = _clean(_shot(tmp_path, name, seed), *(("--config", "tight.toml") if name == "shot020" else ()))
+        result, _, report = _clean(
+            _shot(tmp_path, name, seed), *(("--config", "tight.toml") if name == "shot020" else ())
+        )
         reports.append(report)
         if name == "shot010":
             (tmp_path / "tight.toml").write_text("solver_max_iter = 1\nsolver_tol = 1e-12\n")
@@ -265,20 +307,28 @@ def test_an_alembic_shot_renders_its_pages_and_refuses_a_qa_layer(tmp_path, monk
     rest, faces = grid_mesh(4, 3, quads=True)
     source = make_abc_cache(tmp_path, wave_motion(rest, 8, seed=2), faces, name="shot030.abc")
     output = tmp_path / "shot030.clean.abc"
-    result = CliRunner().invoke(cli, ["clean", str(source), "-o", str(output), *FAST, "--qa", "qa"], catch_exceptions=False)
+    result = CliRunner().invoke(
+        cli, ["clean", str(source), "-o", str(output), *FAST, "--qa", "qa"], catch_exceptions=False
+    )
     assert result.exit_code == 0, result.output
     # clean --qa (cleaned points in memory) and a later mocapclean report (read from the archive) agree.
     assert _report("shot030.clean.report.json", "-o", "later", "--quiet").exit_code == 0
     channels = []
     for directory in ("qa", "later"):
-        with OpenEXR.File(str(tmp_path / directory / "shot030.clean" / "body_bodyShape.heatmap.exr"), separate_channels=True) as image:
+        with OpenEXR.File(
+            str(tmp_path / directory / "shot030.clean" / "body_bodyShape.heatmap.exr"), separate_channels=True
+        ) as image:
             channels.append({name: channel.pixels.copy() for name, channel in image.channels().items()})
     for name in channels[0]:
         np.testing.assert_array_equal(channels[0][name], channels[1][name])
     before, after = io.read_points(source, "/body/bodyShape"), io.read_points(output, "/body/bodyShape")
-    np.testing.assert_array_equal(channels[0]["displacement"], np.linalg.norm(after - before, axis=2).astype(np.float32))
+    np.testing.assert_array_equal(
+        channels[0]["displacement"], np.linalg.norm(after - before, axis=2).astype(np.float32)
+    )
     assert (tmp_path / "qa" / "shot030.clean.html").exists()
-    result = CliRunner().invoke(cli, ["clean", str(source), "-o", str(tmp_path / "again.abc"), *FAST, "--qa-layer", "qa.usda"])
+    result = CliRunner().invoke(
+        cli, ["clean", str(source), "-o", str(tmp_path / "again.abc"), *FAST, "--qa-layer", "qa.usda"]
+    )
     assert result.exit_code == 1 and "a QA layer composes over a USD source only" in result.output
     assert not (tmp_path / "again.abc").exists()
 
@@ -289,7 +339,11 @@ def test_the_jitter_threshold_of_the_config_fails_the_verdict_with_exit_3(tmp_pa
     # Cleaning halves the jitter of this shot; a ratio of at most 0.01 asks for more.
     config.write_text("qa_max_jitter_ratio = 0.01\n")
     result, output, report_path = _clean(_shot(tmp_path), "--config", config)
-    assert result.exit_code == 3 and "jitter fell too little: output/input" in result.output and "(allowed 0.01)" in result.output
+    assert (
+        result.exit_code == 3
+        and "jitter fell too little: output/input" in result.output
+        and "(allowed 0.01)" in result.output
+    )
     mesh = json.loads(report_path.read_text())["meshes"][0]
     assert mesh["summary"]["thresholds"]["max_jitter_ratio"] == 0.01 and not mesh["verdict"]["passed"]
     assert output.exists()
@@ -299,11 +353,26 @@ def test_index_lists_failed_shots_first_then_by_jitter_ratio():
     from mocapclean.report.html import index_page, timecode
 
     rows = [
-        {"shot": name, "page": f"{name}.html", "passed": passed, "meshes": 1, "frames": 10, "jitter_ratio": ratio,
-         "displacement_max_rel": 0.01, "not_converged": 0, "reasons": [] if passed else [f"FAIL {name}"]}
-        for name, passed, ratio in (("calm", True, 0.4), ("rough", True, 0.9), ("broken", False, 1.3), ("unmeasured", True, None))
+        {
+            "shot": name,
+            "page": f"{name}.html",
+            "passed": passed,
+            "meshes": 1,
+            "frames": 10,
+            "jitter_ratio": ratio,
+            "displacement_max_rel": 0.01,
+            "not_converged": 0,
+            "reasons": [] if passed else [f"FAIL {name}"],
+        }
+        for name, passed, ratio in (
+            ("calm", True, 0.4),
+            ("rough", True, 0.9),
+            ("broken", False, 1.3),
+            ("unmeasured", True, None),
+        )
     ]
     page = index_page(rows)
     assert [page.index(f'href="{name}.html"') for name in ("broken", "rough", "calm", "unmeasured")] == sorted(
-        page.index(f'href="{name}.html"') for name in ("broken", "rough", "calm", "unmeasured"))
+        page.index(f'href="{name}.html"') for name in ("broken", "rough", "calm", "unmeasured")
+    )
     assert timecode(1001.0, 24.0) == "1001 (00:00:41:17)" and timecode(12.5, None) == "12.5"

@@ -130,7 +130,22 @@ def test_the_next_run_removes_temporary_files_of_dead_runs(capture):
     alive = capture.parent / f".out{atomic.TEMP_MARK}{os.getpid()}-abcd.tmp.usda"
     stale.write_text("left by a killed run")
     alive.write_text("a run still going")
-    run = subprocess.run([EXE, "clean", str(capture), "-o", str(capture.parent / "out.usda"), "--solver", "full",
-                          "--steps", "1", "--quiet"], capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [
+            EXE,
+            "clean",
+            str(capture),
+            "-o",
+            str(capture.parent / "out.usda"),
+            "--solver",
+            "full",
+            "--steps",
+            "1",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode in (0, 3), run.stderr
     assert not stale.exists() and alive.exists()

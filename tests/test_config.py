@@ -114,7 +114,7 @@ def test_out_of_range_values_name_key_value_source_and_range(key, value, allowed
         ("weights", "equal", "choose one of uniform, length"),
         ("rigid", "remove", "choose one of keep, smooth"),
         ("reduced_energy", "exact", "choose one of cubature, ghost"),
-        ("frames", [1, 2, 3], "must be \"START:END\" or \\[START, END\\]"),
+        ("frames", [1, 2, 3], 'must be "START:END" or \\[START, END\\]'),
         ("frames", [1, "b"], "must be finite numbers"),
         ("pin_frames", [1, 2.5], "must be a list of frame numbers"),
         ("pin_frames", 7, "must be a list of frame numbers"),
@@ -128,12 +128,16 @@ def test_wrong_types_and_choices_are_rejected(key, value, expected):
 
 
 def test_overlap_must_be_below_window_naming_both_sources(tmp_path):
-    with pytest.raises(ConfigError, match=r"overlap = 64 \(from defaults\) is out of range for window = 50 \(from command line\)"):
+    with pytest.raises(
+        ConfigError, match=r"overlap = 64 \(from defaults\) is out of range for window = 50 \(from command line\)"
+    ):
         resolve_config(CleanConfig(), {}, {"window": 50})
 
 
 def test_subspace_bounds_must_be_ordered():
-    with pytest.raises(ConfigError, match="subspace_min = 40 .* subspace_max = 30 .*allowed subspace_min <= subspace_max"):
+    with pytest.raises(
+        ConfigError, match="subspace_min = 40 .* subspace_max = 30 .*allowed subspace_min <= subspace_max"
+    ):
         resolve_config(CleanConfig(), {"subspace_min": 40}, {})
 
 
@@ -150,7 +154,13 @@ def test_direct_construction_validates_and_normalises():
 
 @pytest.mark.parametrize(
     "text,expected",
-    [("1001:1100", (1001.0, 1100.0)), ("1001:", (1001.0, None)), (":1100", (None, 1100.0)), ("12.5:40", (12.5, 40.0)), ("-5:5", (-5.0, 5.0))],
+    [
+        ("1001:1100", (1001.0, 1100.0)),
+        ("1001:", (1001.0, None)),
+        (":1100", (None, 1100.0)),
+        ("12.5:40", (12.5, 40.0)),
+        ("-5:5", (-5.0, 5.0)),
+    ],
 )
 def test_parse_frames(text, expected):
     assert parse_frames(text) == expected
@@ -158,7 +168,12 @@ def test_parse_frames(text, expected):
 
 @pytest.mark.parametrize(
     "text,expected",
-    [("1001", "expected START:END"), ("1:2:3", "expected START:END"), ("a:10", "must be numbers"), ("10:1", "START <= END")],
+    [
+        ("1001", "expected START:END"),
+        ("1:2:3", "expected START:END"),
+        ("a:10", "must be numbers"),
+        ("10:1", "START <= END"),
+    ],
 )
 def test_parse_frames_rejects(text, expected):
     with pytest.raises(ConfigError, match=expected):
@@ -173,8 +188,13 @@ def test_frames_option_string_from_the_command_line():
 
 @pytest.mark.parametrize(
     "text,expected",
-    [("1,5,10-12", ((1, 1), (5, 5), (10, 12))), (" 7 , 3-3 ,7", ((3, 3), (7, 7))), ("", ()), ("4 - 6", ((4, 6),)),
-     ("1-3,4,2-2,9-10000000", ((1, 4), (9, 10000000)))],
+    [
+        ("1,5,10-12", ((1, 1), (5, 5), (10, 12))),
+        (" 7 , 3-3 ,7", ((3, 3), (7, 7))),
+        ("", ()),
+        ("4 - 6", ((4, 6),)),
+        ("1-3,4,2-2,9-10000000", ((1, 4), (9, 10000000))),
+    ],
 )
 def test_parse_pin_frames(text, expected):
     assert parse_pin_frames(text) == expected
@@ -182,7 +202,12 @@ def test_parse_pin_frames(text, expected):
 
 @pytest.mark.parametrize(
     "text,expected",
-    [("1,,2", "'' is not a frame number"), ("1,a", "'a' is not a frame number"), ("-3", "'-3' is not a frame number"), ("9-2", "range '9-2' ends before it starts")],
+    [
+        ("1,,2", "'' is not a frame number"),
+        ("1,a", "'a' is not a frame number"),
+        ("-3", "'-3' is not a frame number"),
+        ("9-2", "range '9-2' ends before it starts"),
+    ],
 )
 def test_parse_pin_frames_rejects(text, expected):
     with pytest.raises(ConfigError, match=expected):

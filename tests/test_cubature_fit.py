@@ -30,6 +30,10 @@ def test_fit_cubature_respects_its_element_cap():
     rng = np.random.default_rng(1)
     columns = {kind: np.abs(rng.standard_normal((40, 300))) for kind in ("edges", "faces", "hinges")}
     cubature = fit_cubature(columns, tolerance=1e-9, max_elements=25, batch=10)
-    for kind, weights in (("edges", cubature.edge_weights), ("faces", cubature.face_weights), ("hinges", cubature.hinge_weights)):
+    for kind, weights in (
+        ("edges", cubature.edge_weights),
+        ("faces", cubature.face_weights),
+        ("hinges", cubature.hinge_weights),
+    ):
         assert 0 < weights.size <= 30 and np.all(weights > 0)
         assert 0 <= cubature.errors[kind] < 1

@@ -39,17 +39,23 @@ def test_demo_prints_its_outputs_and_an_honest_summary(tmp_path):
     violations = summarize_quality(report, config.qa_thresholds())
     assert code == (3 if violations else 0)
     assert [line for line in lines if line.startswith("mocapclean: warning:")] == (
-        [f"mocapclean: warning: outputs written ({layer}, {report_path}), but: " + "; ".join(violations)] if violations else []
+        [f"mocapclean: warning: outputs written ({layer}, {report_path}), but: " + "; ".join(violations)]
+        if violations
+        else []
     )
 
     frames, jitters, elapsed = lines[-3:]
-    converged = re.fullmatch(r"frames: 6 \(1001\.\.1006\), 2904 vertices, (\d) converged(?: \(kept their input: times (.*)\))?", frames)
+    converged = re.fullmatch(
+        r"frames: 6 \(1001\.\.1006\), 2904 vertices, (\d) converged(?: \(kept their input: times (.*)\))?", frames
+    )
     assert converged, frames
     assert int(converged.group(1)) == 6 - summary["n_not_converged"]
     assert converged.group(2) == (", ".join(f"{t:g}" for t in summary["not_converged_times"]) or None)
     measured = re.fullmatch(
         rf"jitter: {NUMBER} -> {NUMBER} of the bbox diagonal \(clean animation {NUMBER}\); "
-        rf"RMS error to the clean animation {NUMBER} -> {NUMBER}", jitters)
+        rf"RMS error to the clean animation {NUMBER} -> {NUMBER}",
+        jitters,
+    )
     assert measured, jitters
     assert re.fullmatch(rf"time: {NUMBER}s", elapsed)
 
@@ -65,6 +71,12 @@ def test_demo_prints_its_outputs_and_an_honest_summary(tmp_path):
         return np.sqrt(np.mean(np.sum((frames - capture.clean) ** 2, axis=2))) / diagonal
 
     printed = [float(value) for value in measured.groups()]
-    expected = [jitter(before, diagonal), jitter(after, diagonal), jitter(capture.clean, diagonal), error(before), error(after)]
+    expected = [
+        jitter(before, diagonal),
+        jitter(after, diagonal),
+        jitter(capture.clean, diagonal),
+        error(before),
+        error(after),
+    ]
     np.testing.assert_allclose(printed, expected, rtol=0, atol=6e-6)
     assert not np.allclose(after, before)

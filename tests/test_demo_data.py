@@ -100,8 +100,11 @@ def _turning_box(T):
     angle = 0.3 * np.arange(T)[:, None] / 24.0
     x, y = points[:, 0], points[:, 1]
     clean = np.stack(
-        [np.cos(angle) * x - np.sin(angle) * y + 2.0 * angle, np.sin(angle) * x + np.cos(angle) * y,
-         np.broadcast_to(points[:, 2], angle.shape[:1] + points[:, 2].shape)],
+        [
+            np.cos(angle) * x - np.sin(angle) * y + 2.0 * angle,
+            np.sin(angle) * x + np.cos(angle) * y,
+            np.broadcast_to(points[:, 2], angle.shape[:1] + points[:, 2].shape),
+        ],
         axis=2,
     )
     return clean, faces
@@ -124,7 +127,8 @@ def test_corners_splice_a_rigidly_offset_take_with_two_velocity_corners(seed):
     # Every frame is a rigid motion of the clean one (edge lengths kept) ...
     edges = faces[:, :2]
     np.testing.assert_allclose(
-        np.linalg.norm(np.diff(noisy[:, edges], axis=2), axis=3), np.linalg.norm(np.diff(clean[:, edges], axis=2), axis=3),
+        np.linalg.norm(np.diff(noisy[:, edges], axis=2), axis=3),
+        np.linalg.norm(np.diff(clean[:, edges], axis=2), axis=3),
         rtol=1e-10,
     )
     # ... by an offset blended in linearly over SPLICE_BLEND frames, then held: the centroid

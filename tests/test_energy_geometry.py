@@ -60,7 +60,10 @@ def test_element_gradients_match_central_differences(kind, seed):
     assert g.shape == X.shape[:-2] + (len(index), p, 3)
     direction = np.random.default_rng(seed + 10).normal(size=X.shape)
     exact = np.einsum("...kpc,...kpc->...k", g, direction[..., index, :])
-    errors = [np.abs((value(X + h * direction, index) - value(X - h * direction, index)) / (2 * h) - exact).max() for h in STEPS]
+    errors = [
+        np.abs((value(X + h * direction, index) - value(X - h * direction, index)) / (2 * h) - exact).max()
+        for h in STEPS
+    ]
     _converges(errors, np.abs(exact).max())
 
 

@@ -7,7 +7,15 @@ import numpy as np
 import pymeshlab
 import pytest
 
-from mocapclean.energy import MeshTopology, ShellsMaterial, rest_targets, shells_energy, shells_gradient, shells_hessian, shells_rest_gradient
+from mocapclean.energy import (
+    MeshTopology,
+    ShellsMaterial,
+    rest_targets,
+    shells_energy,
+    shells_gradient,
+    shells_hessian,
+    shells_rest_gradient,
+)
 from mocapclean.energy.reference import reference_energy, reference_gradient, reference_mesh, reference_rest_gradient
 from mocapclean.errors import MeshError
 
@@ -27,7 +35,11 @@ def quad_grid(nx, ny):
     """Vertices of an nx-by-ny lattice in z = 0 and its quads as USD counts and indices."""
     x, y = np.meshgrid(np.arange(nx, dtype=float), np.arange(ny, dtype=float), indexing="ij")
     V = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    quads = [(i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1) for i in range(nx - 1) for j in range(ny - 1)]
+    quads = [
+        (i * ny + j, (i + 1) * ny + j, (i + 1) * ny + j + 1, i * ny + j + 1)
+        for i in range(nx - 1)
+        for j in range(ny - 1)
+    ]
     return V, quads
 
 
@@ -58,7 +70,9 @@ def test_quad_mesh_is_fan_triangulated_for_the_energy():
     topology = MeshTopology.from_polygons([len(p) for p in polygons], np.concatenate(polygons), len(V))
     triangles = [(p[0], p[k], p[k + 1]) for p in polygons for k in range(1, len(p) - 1)]
     np.testing.assert_array_equal(topology.faces, triangles)
-    np.testing.assert_array_equal(topology.polygon_of_face, [q for q, p in enumerate(polygons) for _ in range(len(p) - 2)])
+    np.testing.assert_array_equal(
+        topology.polygon_of_face, [q for q, p in enumerate(polygons) for _ in range(len(p) - 2)]
+    )
     # Lattice edges, one diagonal per quad, and the pentagon's two new sides and two diagonals.
     lattice_edges = 3 * 5 + 4 * 4
     assert len(topology.edges) == lattice_edges + len(quads) + 2 + 2
@@ -114,7 +128,9 @@ def test_disconnected_shells_add_up():
     assert shells_energy(rest, deformed, both.elements) == pytest.approx(energy, rel=1e-13)
     for gradient in (shells_gradient, shells_rest_gradient):
         joint = gradient(rest, deformed, both.elements)
-        np.testing.assert_allclose(np.vstack([gradient(rest[p], deformed[p], one) for p in parts]), joint, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            np.vstack([gradient(rest[p], deformed[p], one) for p in parts]), joint, rtol=1e-12, atol=1e-12
+        )
     H = shells_hessian(rest, deformed, both.elements)
     size = 3 * len(V)
     assert abs(H[:size, size:]).max() == 0.0

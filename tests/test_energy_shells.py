@@ -98,7 +98,10 @@ def test_energy_and_gradients_match_the_reference(name, seed):
     energy_by_elements, grad = reference_gradient(rest, deformed, F)
     assert energy_by_elements == pytest.approx(energy, rel=1e-12)
     assert relative_error(shells_gradient(rest, deformed, elements), grad) < 1e-10
-    assert relative_error(shells_rest_gradient(rest, deformed, elements), reference_rest_gradient(rest, deformed, F)) < 1e-10
+    assert (
+        relative_error(shells_rest_gradient(rest, deformed, elements), reference_rest_gradient(rest, deformed, F))
+        < 1e-10
+    )
 
 
 def test_hessian_matches_the_reference():
@@ -110,7 +113,9 @@ def test_hessian_matches_the_reference():
 def test_reference_is_sensitive_to_the_rest_shape():
     """Guards the comparisons above against a reference that ignores an argument."""
     rest, deformed, F, _ = setup("sphere")
-    assert reference_energy(rest, deformed, F)[0] != pytest.approx(reference_energy(rest * 1.01, deformed, F)[0], rel=1e-6)
+    assert reference_energy(rest, deformed, F)[0] != pytest.approx(
+        reference_energy(rest * 1.01, deformed, F)[0], rel=1e-6
+    )
     assert reference_energy(rest, rest, F)[0] == 0.0
 
 
@@ -148,7 +153,10 @@ def test_hessian_by_central_differences_of_the_gradient(name):
     exact = H @ direction.ravel()
     errors = [
         np.abs(
-            (shells_gradient(rest, deformed + h * direction, elements) - shells_gradient(rest, deformed - h * direction, elements)).ravel()
+            (
+                shells_gradient(rest, deformed + h * direction, elements)
+                - shells_gradient(rest, deformed - h * direction, elements)
+            ).ravel()
             / (2 * h)
             - exact
         ).max()
@@ -182,9 +190,11 @@ def test_gauss_newton_hessian_of_a_batch_is_the_block_diagonal_of_its_shapes():
 
     def gauss_newton(X):  # sum over elements of 2 a grad f grad f^T, one element at a time
         H = np.zeros((3 * n, 3 * n))
-        for gradients, index, stiffness in ((geo.edge_length_gradients, elements.edges, targets.length_stiffness),
-                                            (geo.triangle_area_gradients, elements.faces, targets.area_stiffness),
-                                            (geo.dihedral_angle_gradients, elements.hinges, targets.bend_stiffness)):
+        for gradients, index, stiffness in (
+            (geo.edge_length_gradients, elements.edges, targets.length_stiffness),
+            (geo.triangle_area_gradients, elements.faces, targets.area_stiffness),
+            (geo.dihedral_angle_gradients, elements.hinges, targets.bend_stiffness),
+        ):
             _, local = gradients(X, index)
             for element, g, a in zip(index, local, stiffness):
                 columns = (3 * element[:, None] + np.arange(3)).ravel()
@@ -285,9 +295,17 @@ def test_combined_targets_equal_the_weighted_sum_of_energies():
     weights = rng.uniform(0.1, 1.0, size=(frames, examples))
     combined = combine_targets(rest_targets(rests, elements), weights)
     assert combined.batch_shape == (frames,)
-    explicit = np.array([sum(weights[f, j] * shells_energy(rests[f, j], x[f], elements) for j in range(examples)) for f in range(frames)])
+    explicit = np.array(
+        [
+            sum(weights[f, j] * shells_energy(rests[f, j], x[f], elements) for j in range(examples))
+            for f in range(frames)
+        ]
+    )
     explicit_grad = np.array(
-        [sum(weights[f, j] * shells_gradient(rests[f, j], x[f], elements) for j in range(examples)) for f in range(frames)]
+        [
+            sum(weights[f, j] * shells_gradient(rests[f, j], x[f], elements) for j in range(examples))
+            for f in range(frames)
+        ]
     )
     np.testing.assert_allclose(targets_energy(x, elements, combined), explicit, rtol=1e-11)
     energy, grad = targets_gradient(x, elements, combined, with_energy=True)
@@ -313,7 +331,9 @@ def test_batched_results_equal_per_frame_results():
     for f in range(4):
         assert energies[f] == pytest.approx(shells_energy(rests[f], xs[f], elements), rel=1e-14)
         np.testing.assert_allclose(grads[f], shells_gradient(rests[f], xs[f], elements), rtol=1e-13, atol=1e-13)
-        np.testing.assert_allclose(rest_grads[f], shells_rest_gradient(rests[f], xs[f], elements), rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(
+            rest_grads[f], shells_rest_gradient(rests[f], xs[f], elements), rtol=1e-13, atol=1e-13
+        )
         block = H[f * size : (f + 1) * size, f * size : (f + 1) * size]
         assert abs(block - shells_hessian(rests[f], xs[f], elements)).max() <= 1e-13 * abs(block).max()
     off_diagonal = H.tolil()
@@ -348,5 +368,7 @@ def test_features_energy_is_the_energy_between_the_shapes():
     points, topology = bending_block(5)
     targets = rest_targets(points, topology.elements)
     expected = targets_energy(points[1:], topology.elements, targets.take(np.arange(4)))
-    assert np.allclose(features_energy(targets.take(np.arange(4)), targets.take(np.arange(1, 5))), expected, rtol=1e-12, atol=0)
+    assert np.allclose(
+        features_energy(targets.take(np.arange(4)), targets.take(np.arange(1, 5))), expected, rtol=1e-12, atol=0
+    )
     assert expected.min() > 0

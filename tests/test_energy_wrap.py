@@ -2,7 +2,14 @@
 
 import numpy as np
 
-from mocapclean.energy import MeshTopology, combine_targets, rest_targets, shells_energy, shells_gradient, targets_energy
+from mocapclean.energy import (
+    MeshTopology,
+    combine_targets,
+    rest_targets,
+    shells_energy,
+    shells_gradient,
+    targets_energy,
+)
 from mocapclean.energy.geometry import angle_difference, dihedral_angles
 from mocapclean.energy.reference import reference_energy
 

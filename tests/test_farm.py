@@ -28,8 +28,13 @@ def test_the_template_has_a_prepare_step_per_asset_a_clean_step_of_chunks_and_an
     _, template = _bundle(tmp_path, (0, 1, 2))
     assert template["specificationVersion"] == "jobtemplate-2023-09"
     steps = {step["name"]: step for step in template["steps"]}
-    assert sorted(steps) == sorted(["Prepare-grid", "Prepare-quads", *(f"{kind}-{shot}" for kind in ("Clean", "Assemble")
-                                                                        for shot in ("sh010", "sh020", "sh030"))])
+    assert sorted(steps) == sorted(
+        [
+            "Prepare-grid",
+            "Prepare-quads",
+            *(f"{kind}-{shot}" for kind in ("Clean", "Assemble") for shot in ("sh010", "sh020", "sh030")),
+        ]
+    )
     assert steps["Clean-sh020"]["dependencies"] == [{"dependsOn": "Prepare-grid"}]
     assert steps["Assemble-sh020"]["dependencies"] == [{"dependsOn": "Clean-sh020"}]
     frames = steps["Clean-sh020"]["parameterSpace"]["taskParameterDefinitions"][0]["range"]
@@ -45,16 +50,35 @@ def test_openjd_run_of_the_bundle_gives_the_layer_of_clean(tmp_path):
         pytest.skip("openjd-cli is not installed (the dev extra has it)")
     bundle, _ = _bundle(tmp_path, (2,))
     exe = Path(sys.executable).with_name("mocapclean")
-    run = subprocess.run([str(openjd), "run", str(bundle / "template.json"), "-p", f"MocapClean={exe}"],
-                         capture_output=True, text=True, timeout=300)
+    run = subprocess.run(
+        [str(openjd), "run", str(bundle / "template.json"), "-p", f"MocapClean={exe}"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-2000:]
     assert "openjd_progress: 100" in run.stdout and "Progress: 100%" in run.stdout
     alone = tmp_path / "alone.usdc"
     config = tmp_path / "tolerance.toml"
     config.write_text("solver_tol = 1e-6\n")
-    result = CliRunner().invoke(cli, ["clean", str(tmp_path / "sh030.usda"), "-o", str(alone), "--asset",
-                                      str(tmp_path / "work" / "assets" / "quads.npz"), "--config", str(config),
-                                      "--steps", "3", "--restore", "0.3", "--quiet"])
+    result = CliRunner().invoke(
+        cli,
+        [
+            "clean",
+            str(tmp_path / "sh030.usda"),
+            "-o",
+            str(alone),
+            "--asset",
+            str(tmp_path / "work" / "assets" / "quads.npz"),
+            "--config",
+            str(config),
+            "--steps",
+            "3",
+            "--restore",
+            "0.3",
+            "--quiet",
+        ],
+    )
     assert result.exit_code == 0, result.output
     times = np.arange(1, 25)
     farm = composed(tmp_path / "out" / "sh030.usdc", tmp_path / "sh030.usda", times)
@@ -71,5 +95,8 @@ def test_the_bundle_lists_every_task_as_a_command_line(tmp_path):
     first = shlex.split(lines[0])
     assert first[:3] == ["mocapclean", "clean", str(tmp_path / "sh020.usda")]
     assert first[first.index("--frames") + 1] == "5.0:11.0" and first[first.index("--handles") + 1].startswith("0:")
-    assert shlex.split((bundle / "tasks" / "Assemble-sh020.txt").read_text())[-2:] == ["-o", str(tmp_path / "out" / "sh020.usdc")]
+    assert shlex.split((bundle / "tasks" / "Assemble-sh020.txt").read_text())[-2:] == [
+        "-o",
+        str(tmp_path / "out" / "sh020.usdc"),
+    ]
     assert (bundle / "tasks" / "Prepare-grid.txt").read_text().startswith("mocapclean prepare ")

@@ -271,7 +271,9 @@ def test_one_euro_follows_fast_motion_with_beta_and_shares_the_cutoff_of_a_point
     # One vertex moving fast along x and one still; the fast one lags less with beta > 0.
     points = np.zeros((T, 2, 3))
     points[:, 0, 0] = 10.0 * t
-    lag = {beta: abs(one_euro_filter(points, min_cutoff=0.5, beta=beta)[-1, 0, 0] - points[-1, 0, 0]) for beta in (0, 1)}
+    lag = {
+        beta: abs(one_euro_filter(points, min_cutoff=0.5, beta=beta)[-1, 0, 0] - points[-1, 0, 0]) for beta in (0, 1)
+    }
     assert lag[1] < 0.2 * lag[0]
     # The cutoff is the vertex's: its y and z follow as fast as its x does. A motion along the
     # diagonal, filtered, stays on the diagonal (a per-coordinate speed would give each its own).

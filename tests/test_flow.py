@@ -55,9 +55,11 @@ def test_average_moves_rigidly_with_its_examples(small_block):
     R, t = _rotation([1, 2, 3], 0.7), np.array([0.3, -1.0, 2.0])
     moved = elastic_average(examples @ R.T + t, weights, topology=topology)
     assert np.abs(_register(average, moved) - average).max() < 1e-6
+
     # The average is a minimizer: it beats every example as a candidate.
     def objective(y):
         return (weights * shells_energy(examples, y[None], topology.elements)).sum()
+
     assert all(objective(average) < objective(e) for e in examples)
 
 
@@ -87,7 +89,9 @@ def test_one_step_is_the_elastic_average_of_neighbours(noisy_curve):
     tau = 0.4
     result = smoothing_flow(points, topology=topology, steps=1, tau=tau)
     i = 4
-    expected = elastic_average(points[i - 1 : i + 2], np.array([tau / 2, 1 - tau, tau / 2]), topology=topology, init=points[i])
+    expected = elastic_average(
+        points[i - 1 : i + 2], np.array([tau / 2, 1 - tau, tau / 2]), topology=topology, init=points[i]
+    )
     assert np.abs(result.points[i] - expected).max() < 1e-6
 
 
@@ -150,20 +154,30 @@ def test_length_weights_keep_the_proportions_of_segments(small_block):
 
 def test_weights_of_a_step():
     restore = np.array([0.0, 0.5, 0.0, 0.0])
-    neighbours, weights, frames = flow_weights(None, 4, tau=0.5, restore=restore, closed=False, free_ends=False, length_weights=False)
+    neighbours, weights, frames = flow_weights(
+        None, 4, tau=0.5, restore=restore, closed=False, free_ends=False, length_weights=False
+    )
     assert frames.tolist() == [1, 2]
     assert neighbours.tolist() == [[0, 1, 2], [1, 2, 3]]
     np.testing.assert_allclose(weights.sum(1), 1.0)
     np.testing.assert_allclose(weights[0], [0.125, 0.25, 0.125, 0.5])
-    _, weights, frames = flow_weights(None, 4, tau=0.5, restore=np.zeros(4), closed=True, free_ends=False, length_weights=False)
+    _, weights, frames = flow_weights(
+        None, 4, tau=0.5, restore=np.zeros(4), closed=True, free_ends=False, length_weights=False
+    )
     assert frames.tolist() == [0, 1, 2, 3]
-    neighbours, weights, frames = flow_weights(None, 4, tau=0.5, restore=np.zeros(4), closed=False, free_ends=True, length_weights=False)
+    neighbours, weights, frames = flow_weights(
+        None, 4, tau=0.5, restore=np.zeros(4), closed=False, free_ends=True, length_weights=False
+    )
     np.testing.assert_allclose(weights[0], [0.0, 0.75, 0.25, 0.0])
     np.testing.assert_allclose(weights.sum(1), 1.0)
     # Length weights: the neighbour across the shorter segment weighs more.
-    _, weights, _ = flow_weights(np.array([1.0, 3.0, 1.0]), 4, tau=1.0, restore=np.zeros(4), closed=False, free_ends=False, length_weights=True)
+    _, weights, _ = flow_weights(
+        np.array([1.0, 3.0, 1.0]), 4, tau=1.0, restore=np.zeros(4), closed=False, free_ends=False, length_weights=True
+    )
     np.testing.assert_allclose(weights[0], [0.75, 0.0, 0.25, 0.0])
-    _, weights, frames = flow_weights(None, 4, tau=0.5, restore=np.array([0, 1.0, 0, 0]), closed=False, free_ends=False, length_weights=False)
+    _, weights, frames = flow_weights(
+        None, 4, tau=0.5, restore=np.array([0, 1.0, 0, 0]), closed=False, free_ends=False, length_weights=False
+    )
     assert frames.tolist() == [2]
 
 
@@ -195,8 +209,15 @@ def test_bending_block_loses_its_corner():
 
 def test_bad_parameters_are_rejected(noisy_curve):
     points, topology = noisy_curve
-    for kwargs in ({"tau": 0.0}, {"tau": 1.5}, {"restore": 1.5}, {"restore": -0.1}, {"steps": -1},
-                   {"averaging": "mean"}, {"weights": "equal"}):
+    for kwargs in (
+        {"tau": 0.0},
+        {"tau": 1.5},
+        {"restore": 1.5},
+        {"restore": -0.1},
+        {"steps": -1},
+        {"averaging": "mean"},
+        {"weights": "equal"},
+    ):
         with pytest.raises(ValueError):
             smoothing_flow(points, topology=topology, **{"steps": 1, **kwargs})
     with pytest.raises(ValueError):

@@ -71,7 +71,9 @@ def test_subspace_holds_the_interpolation_where_it_leaves_each_end(block, averag
     assert basis.sources.count("linearized") == 2
     t = 1e-4
     weights = np.array([1.0 - t, t])[:: 1 if end == 0 else -1]
-    step = (elastic_average(poses, weights, topology=topology, averaging=averaging, tolerance=1e-20) - poses[end]).ravel()
+    step = (
+        elastic_average(poses, weights, topology=topology, averaging=averaging, tolerance=1e-20) - poses[end]
+    ).ravel()
     rigid = _rigid_modes(poses[end], geo.vertex_masses(poses[end], F))
     span, _ = np.linalg.qr(np.hstack([basis.basis, rigid]))
     assert np.linalg.norm(step - span @ (span.T @ step)) < 1e-3 * np.linalg.norm(step)
@@ -92,14 +94,18 @@ def block_geodesics(block):
     poses, topology, _ = block
     # insert=3: one level of 5 shapes (the default, 2, refines 3 -> 5).
     common = dict(topology=topology, shapes=5, insert=3)
-    bases = {averaging: geodesic_subspace(poses, topology, size=14, averaging=averaging)
-             for averaging in ("asymmetric", "symmetric")}
+    bases = {
+        averaging: geodesic_subspace(poses, topology, size=14, averaging=averaging)
+        for averaging in ("asymmetric", "symmetric")
+    }
     return {
         "asymmetric": geodesic(poses[0], poses[1], averaging="asymmetric", basis=bases["asymmetric"], **common),
         "symmetric": geodesic(poses[0], poses[1], averaging="symmetric", basis=bases["symmetric"], **common),
         "full": geodesic(poses[0], poses[1], averaging="asymmetric", full_order=True, **common),
         "full symmetric": geodesic(poses[0], poses[1], averaging="symmetric", full_order=True, **common),
-        "flow": geodesic(poses[0], poses[1], averaging="asymmetric", method="flow", basis=bases["asymmetric"], **common),
+        "flow": geodesic(
+            poses[0], poses[1], averaging="asymmetric", method="flow", basis=bases["asymmetric"], **common
+        ),
     }
 
 
@@ -155,7 +161,11 @@ def test_jacobian_of_the_asymmetric_residual_matches_finite_differences(block, b
         shifted = np.repeat(q[None], d, axis=0)
         shifted[:, j + 1] += eps * np.eye(d)
         columns = (space.evaluate(shifted, False)[2] - base) / eps  # (d, 3, d): by direction, shape, row
-        for i, exact in ((j, diagonal[j]), (j + 1, lower[j + 1] if j < 2 else None), (j - 1, upper[j - 1] if j > 0 else None)):
+        for i, exact in (
+            (j, diagonal[j]),
+            (j + 1, lower[j + 1] if j < 2 else None),
+            (j - 1, upper[j - 1] if j > 0 else None),
+        ):
             if exact is not None:
                 numeric = columns[:, i].T
                 assert np.linalg.norm(exact - numeric) < 1e-4 * np.linalg.norm(numeric), (i, j)
@@ -246,14 +256,25 @@ def test_symmetric_and_asymmetric_geodesics_approach_each_other_on_finer_meshes(
     # 60 degrees, 5 shapes, 14 vectors: 3.0e-3 (58 vertices), 2.3e-3 (128), 1.9e-3 (226), 1.5e-3
     # (506): slowly, far from Table 2's 1.4e-5 to 5.2e-5 (see docs/method.md).
     _, _, F = block
-    coarse = registered_error(block_geodesics["asymmetric"].points[0], block_geodesics["symmetric"].points[0],
-                              geo.vertex_masses(block_geodesics["symmetric"].points[0, 0], F))
+    coarse = registered_error(
+        block_geodesics["asymmetric"].points[0],
+        block_geodesics["symmetric"].points[0],
+        geo.vertex_masses(block_geodesics["symmetric"].points[0, 0], F),
+    )
     V, F = box_mesh(segments=(3, 3, 9), size=(1.0, 1.0, 4.0))
     poses = bend(V, [np.pi / 3, 0.0], direction=0)
     topology = MeshTopology.from_triangles(F, len(V))
-    a, s = (geodesic(poses[0], poses[1], averaging=averaging, topology=topology, shapes=5,
-                     basis=geodesic_subspace(poses, topology, size=14, averaging=averaging))
-            for averaging in ("asymmetric", "symmetric"))
+    a, s = (
+        geodesic(
+            poses[0],
+            poses[1],
+            averaging=averaging,
+            topology=topology,
+            shapes=5,
+            basis=geodesic_subspace(poses, topology, size=14, averaging=averaging),
+        )
+        for averaging in ("asymmetric", "symmetric")
+    )
     assert a.converged.all() and s.converged.all()
     fine = registered_error(a.points[0], s.points[0], geo.vertex_masses(s.points[0, 0], F))
     assert fine < 0.85 * coarse
@@ -314,8 +335,9 @@ def test_ghost_energy_gives_nearly_the_same_geodesic(ghost_vertices):
     basis = geodesic_subspace(poses, topology, size=14)
     full = geodesic(poses[0], poses[1], topology=topology, shapes=5, basis=basis)
     assert full.evaluation == "full"  # 'auto' on a small mesh
-    ghost = geodesic(poses[0], poses[1], topology=topology, shapes=5, basis=basis, energy="ghost",
-                     ghost_vertices=ghost_vertices)
+    ghost = geodesic(
+        poses[0], poses[1], topology=topology, shapes=5, basis=basis, energy="ghost", ghost_vertices=ghost_vertices
+    )
     assert ghost.evaluation == "ghost" and ghost.converged.all()
     assert abs(ghost.ghost.n_vertices - ghost_vertices) <= 2
     # Measured on this 226-vertex block, ghosts of 114, 131 and 150 vertices: 5.2e-3, 4.5e-5 and
@@ -340,6 +362,7 @@ def test_exact_newton_steps_reach_the_same_geodesic(block, block_geodesics):
     # 1e-13: Newton's steps on the single-precision Jacobian level off at 6e-15 here.
     exact = solve_curves(space, chord[None], symmetric=False, tolerance=1e-13, definite=False, handover=0.0)
     assert default.converged.all() and exact.converged.all()
+
     # (10) is blind to a rigid motion of the averaged shape, so near-rigid directions of the
     # reduced space are soft and the stopping rule leaves up to 0.5 degrees of rotation in the
     # states (a full-order geodesic is 1.6 degrees away): compare the shapes after registration.

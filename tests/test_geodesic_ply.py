@@ -8,9 +8,11 @@ from tests.shapes import box_mesh
 
 
 def _header(fmt, n, m, index="vertex_indices", coordinate="float"):
-    return (f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex {n}\n"
-            + "".join(f"property {coordinate} {c}\n" for c in "xyz")
-            + f"element face {m}\nproperty list uchar int {index}\nend_header\n").encode()
+    return (
+        f"ply\nformat {fmt} 1.0\ncomment test\nelement vertex {n}\n"
+        + "".join(f"property {coordinate} {c}\n" for c in "xyz")
+        + f"element face {m}\nproperty list uchar int {index}\nend_header\n"
+    ).encode()
 
 
 @pytest.fixture
@@ -21,7 +23,9 @@ def mesh():
 
 def test_ascii_ply(tmp_path, mesh):
     V, F = mesh
-    body = "".join(f"{float(a)!r} {float(b)!r} {float(c)!r}\n" for a, b, c in V) + "".join(f"3 {a} {b} {c}\n" for a, b, c in F)
+    body = "".join(f"{float(a)!r} {float(b)!r} {float(c)!r}\n" for a, b, c in V) + "".join(
+        f"3 {a} {b} {c}\n" for a, b, c in F
+    )
     path = tmp_path / "a.ply"
     path.write_bytes(_header("ascii", len(V), len(F), index="vertex_index", coordinate="double") + body.encode())
     points, faces = read_mesh_file(path)

@@ -88,7 +88,7 @@ def test_one_interior_shape_has_its_averaging_energy_as_the_merit(block, curves,
     evaluation = curves[1] if space == "fast" else curves[2]
     merit, _, F = evaluation.evaluate(q, False)
     X = curves[2].positions(q)
-    expected = (shells_energy(X[:, 0], X[:, 1], topology.elements) + shells_energy(X[:, 2], X[:, 1], topology.elements))
+    expected = shells_energy(X[:, 0], X[:, 1], topology.elements) + shells_energy(X[:, 2], X[:, 1], topology.elements)
     assert np.allclose(merit, expected, rtol=1e-12)
     eps = 1e-6
     numeric = np.zeros(basis.dim)
@@ -135,8 +135,9 @@ def test_definite_guard_and_gauss_newton_blocks(curves):
     # The neighbour blocks never change; kept diagonal blocks are the exact ones, dropped ones Gauss-Newton.
     for k in (1, 2):
         assert np.array_equal(exact[k], guarded[k]) and np.array_equal(exact[k], plain[k])
-    for d_exact, d_guard, d_plain in zip(exact[0].reshape(-1, 14, 14), guarded[0].reshape(-1, 14, 14),
-                                         plain[0].reshape(-1, 14, 14)):
+    for d_exact, d_guard, d_plain in zip(
+        exact[0].reshape(-1, 14, 14), guarded[0].reshape(-1, 14, 14), plain[0].reshape(-1, 14, 14)
+    ):
         assert np.allclose(d_guard, d_exact) or np.allclose(d_guard, d_plain)
         assert np.linalg.eigvalsh(0.5 * (d_plain + d_plain.T))[0] > -1e-9 * np.abs(d_plain).max()
 

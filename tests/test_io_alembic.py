@@ -84,7 +84,9 @@ def test_round_trip_keeps_hierarchy_topology_and_uvs(quad_abc, tmp_path):
     archive = IArchive(str(out))
     xform = IXform(archive.getTop().getChild("body"), WrapExistingFlag.kWrapExisting).getSchema()
     assert tuple(xform.getValue().getTranslation()) == (1.0, 2.0, 3.0)
-    schema = IPolyMesh(archive.getTop().getChild("body").getChild("bodyShape"), WrapExistingFlag.kWrapExisting).getSchema()
+    schema = IPolyMesh(
+        archive.getTop().getChild("body").getChild("bodyShape"), WrapExistingFlag.kWrapExisting
+    ).getSchema()
     assert schema.getUVsParam().valid() and len(schema.getUVsParam().getIndexedValue().getVals()) == 48
     assert '"alpha": 0.5' in GetArchiveInfo(archive)["userDescription"]
     assert io.read_info(quad_abc.path).fingerprint in GetArchiveInfo(archive)["userDescription"]
@@ -92,7 +94,9 @@ def test_round_trip_keeps_hierarchy_topology_and_uvs(quad_abc, tmp_path):
 
 def test_partial_write(quad_abc, tmp_path):
     out = tmp_path / "cleaned.abc"
-    io.write_cleaned(quad_abc.path, out, {quad_abc.prim: (quad_abc.times[1:4], quad_abc.points[1:4] + 1)}, provenance={})
+    io.write_cleaned(
+        quad_abc.path, out, {quad_abc.prim: (quad_abc.times[1:4], quad_abc.points[1:4] + 1)}, provenance={}
+    )
     (mesh,) = io.read_info(out).meshes
     np.testing.assert_array_equal(mesh.times, [2.0, 3.0, 4.0])
     np.testing.assert_allclose(io.read_points(out, quad_abc.prim), quad_abc.points[1:4] + 1, **F32)
@@ -101,21 +105,26 @@ def test_partial_write(quad_abc, tmp_path):
 def test_windows_of_frames_are_written_as_they_come(quad_abc, tmp_path):
     out = tmp_path / "cleaned.abc"
     new = quad_abc.points * 2.0
-    io.write_cleaned(quad_abc.path, out, {quad_abc.prim: (quad_abc.times, (new[a:a + 4] for a in range(0, 6, 4)))},
-                     provenance={})
+    io.write_cleaned(
+        quad_abc.path, out, {quad_abc.prim: (quad_abc.times, (new[a : a + 4] for a in range(0, 6, 4)))}, provenance={}
+    )
     np.testing.assert_array_equal(io.read_points(out, quad_abc.prim), new.astype(np.float32))
     with pytest.raises(MeshError, match="5 frames of points for 6 times"):
-        io.write_cleaned(quad_abc.path, tmp_path / "short.abc", {quad_abc.prim: (quad_abc.times, iter([new[:5]]))},
-                         provenance={})
+        io.write_cleaned(
+            quad_abc.path, tmp_path / "short.abc", {quad_abc.prim: (quad_abc.times, iter([new[:5]]))}, provenance={}
+        )
     with pytest.raises(MeshError, match="more frames of points than the 6 times"):
-        io.write_cleaned(quad_abc.path, tmp_path / "long.abc", {quad_abc.prim: (quad_abc.times, iter([new, new[:1]]))},
-                         provenance={})
+        io.write_cleaned(
+            quad_abc.path, tmp_path / "long.abc", {quad_abc.prim: (quad_abc.times, iter([new, new[:1]]))}, provenance={}
+        )
     assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".abc") == ["cache.abc", "cleaned.abc"]
 
 
 def test_bad_inputs(quad_abc, tmp_path):
     with pytest.raises(OutputError, match="would overwrite the input"):
-        io.write_cleaned(quad_abc.path, quad_abc.path, {quad_abc.prim: (quad_abc.times, quad_abc.points)}, provenance={})
+        io.write_cleaned(
+            quad_abc.path, quad_abc.path, {quad_abc.prim: (quad_abc.times, quad_abc.points)}, provenance={}
+        )
     with pytest.raises(InputError, match="no object /body/nothing"):
         io.read_points(quad_abc.path, "/body/nothing")
     with pytest.raises(InputError, match="/body is not a PolyMesh"):
@@ -137,7 +146,9 @@ def test_nan_points_in_the_source(tmp_path):
     points = wave_motion(rest, 4)
     points[2, 7, 1] = np.inf
     path = make_abc_cache(tmp_path, points, faces)
-    with pytest.raises(MeshError, match=r"cache.abc: /body/bodyShape: time 3: 1 points are NaN or infinite \(first: vertex 7\)"):
+    with pytest.raises(
+        MeshError, match=r"cache.abc: /body/bodyShape: time 3: 1 points are NaN or infinite \(first: vertex 7\)"
+    ):
         io.read_points(path, "/body/bodyShape")
 
 

@@ -63,7 +63,9 @@ def test_window_does_not_read_other_samples(tmp_path):
     points[4, 3] = np.nan
     path = make_usd_cache(tmp_path, points, faces)
     np.testing.assert_allclose(io.read_points(path, "/World/mesh", [1.0, 2.0, 3.0]), points[:3], **F32)
-    with pytest.raises(MeshError, match=r"cache.usda: /World/mesh: time 5: 1 points are NaN or infinite \(first: vertex 3\)"):
+    with pytest.raises(
+        MeshError, match=r"cache.usda: /World/mesh: time 5: 1 points are NaN or infinite \(first: vertex 3\)"
+    ):
         io.read_points(path, "/World/mesh")
 
 
@@ -83,7 +85,14 @@ def test_read_points_rejects_times_that_are_not_samples(triangle_usd):
         io.read_points(triangle_usd.path, triangle_usd.prim, [2.0, 2.5])
 
 
-@pytest.mark.parametrize("prim, message", [("/World/nothing", "no prim at /World/nothing"), ("/World", "is a Xform, not a Mesh"), ("World", "not an absolute prim path")])
+@pytest.mark.parametrize(
+    "prim, message",
+    [
+        ("/World/nothing", "no prim at /World/nothing"),
+        ("/World", "is a Xform, not a Mesh"),
+        ("World", "not an absolute prim path"),
+    ],
+)
 def test_unknown_prim(triangle_usd, prim, message):
     with pytest.raises(InputError, match=message):
         io.read_points(triangle_usd.path, prim)
@@ -93,7 +102,10 @@ def test_round_trip_composes_over_source(triangle_usd, tmp_path):
     cleaned_points = triangle_usd.points * 1.5 + 0.25
     out = tmp_path / "cleaned.usda"
     io.write_cleaned(
-        triangle_usd.path, out, {triangle_usd.prim: (triangle_usd.times, cleaned_points)}, provenance={"alpha": 0.5, "iterations": [10, 20]}
+        triangle_usd.path,
+        out,
+        {triangle_usd.prim: (triangle_usd.times, cleaned_points)},
+        provenance={"alpha": 0.5, "iterations": [10, 20]},
     )
     stage = composed(out, triangle_usd.path)
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath(triangle_usd.prim))
@@ -102,14 +114,24 @@ def test_round_trip_composes_over_source(triangle_usd, tmp_path):
         np.testing.assert_allclose(np.asarray(mesh.GetExtentAttr().Get(t)), [expected.min(0), expected.max(0)], **F32)
         assert mesh.GetNormalsAttr().Get(t) is None
     velocities = np.stack([np.asarray(mesh.GetVelocitiesAttr().Get(t)) for t in triangle_usd.times])
-    np.testing.assert_allclose(velocities, np.gradient(cleaned_points, triangle_usd.times, axis=0) * 24.0, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(
+        velocities, np.gradient(cleaned_points, triangle_usd.times, axis=0) * 24.0, rtol=1e-4, atol=1e-3
+    )
     # Topology and primvars come from the source, untouched.
     np.testing.assert_array_equal(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()), triangle_usd.faces.reshape(-1))
     assert mesh.GetPrim().GetAttribute("primvars:st").Get() is not None
     layer = Sdf.Layer.FindOrOpen(str(out))
     assert [str(p.path) for p in layer.rootPrims] == ["/World"]
-    assert all(spec.specifier == Sdf.SpecifierOver for spec in (layer.GetPrimAtPath("/World"), layer.GetPrimAtPath(triangle_usd.prim)))
-    assert set(layer.GetPrimAtPath(triangle_usd.prim).attributes.keys()) == {"points", "extent", "normals", "velocities"}
+    assert all(
+        spec.specifier == Sdf.SpecifierOver
+        for spec in (layer.GetPrimAtPath("/World"), layer.GetPrimAtPath(triangle_usd.prim))
+    )
+    assert set(layer.GetPrimAtPath(triangle_usd.prim).attributes.keys()) == {
+        "points",
+        "extent",
+        "normals",
+        "velocities",
+    }
     assert layer.GetAttributeAtPath(f"{triangle_usd.prim}.points").typeName == Sdf.ValueTypeNames.Point3fArray
     assert (layer.timeCodesPerSecond, layer.framesPerSecond, layer.startTimeCode, layer.endTimeCode) == (24, 24, 1, 6)
     assert layer.pseudoRoot.GetInfo("upAxis") == "Y" and layer.pseudoRoot.GetInfo("metersPerUnit") == 0.01
@@ -146,7 +168,9 @@ def test_sublayer_source_opens_standalone(triangle_usd, tmp_path):
     (tmp_path / "out").mkdir()
     out = tmp_path / "out" / "cleaned.usda"
     new = triangle_usd.points + 1.0
-    io.write_cleaned(triangle_usd.path, out, {triangle_usd.prim: (triangle_usd.times, new)}, provenance={}, sublayer_source=True)
+    io.write_cleaned(
+        triangle_usd.path, out, {triangle_usd.prim: (triangle_usd.times, new)}, provenance={}, sublayer_source=True
+    )
     assert list(Sdf.Layer.FindOrOpen(str(out)).subLayerPaths) == ["../cache.usda"]
     stage = Usd.Stage.Open(str(out))
     points = stage.GetPrimAtPath(triangle_usd.prim).GetAttribute("points")
@@ -168,7 +192,11 @@ def test_partial_write_with_fill_plays_source_outside(triangle_usd, tmp_path):
     out = tmp_path / "cleaned.usda"
     new = triangle_usd.points[2:4] + 5.0
     io.write_cleaned(
-        triangle_usd.path, out, {triangle_usd.prim: (triangle_usd.times[2:4], new)}, provenance={}, fill_from_source=True
+        triangle_usd.path,
+        out,
+        {triangle_usd.prim: (triangle_usd.times[2:4], new)},
+        provenance={},
+        fill_from_source=True,
     )
     stage = composed(out, triangle_usd.path)
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath(triangle_usd.prim))
@@ -192,7 +220,11 @@ def test_layer_offsets_apply_when_reading_and_writing(triangle_usd, tmp_path):
     out = tmp_path / "cleaned.usda"
     io.write_cleaned(shot, out, {triangle_usd.prim: (info.meshes[0].times, points * 2)}, provenance={})
     stage = composed(out, shot)
-    np.testing.assert_allclose(np.asarray(stage.GetPrimAtPath(triangle_usd.prim).GetAttribute("points").Get(104.0)), triangle_usd.points[1] * 2, **F32)
+    np.testing.assert_allclose(
+        np.asarray(stage.GetPrimAtPath(triangle_usd.prim).GetAttribute("points").Get(104.0)),
+        triangle_usd.points[1] * 2,
+        **F32,
+    )
 
 
 def test_instanced_skinned_and_static_meshes_are_reported(tmp_path):
@@ -251,7 +283,10 @@ def test_changing_topology_and_vertex_count_are_problems(tmp_path):
     stage.Save()
     (info,) = io.read_info(path).meshes
     assert not info.constant_topology
-    assert info.problems[:2] == ("time 4: the vertex count changes from 20 to 21", "time 3: the topology (faceVertexCounts/Indices) changes")
+    assert info.problems[:2] == (
+        "time 4: the vertex count changes from 20 to 21",
+        "time 3: the topology (faceVertexCounts/Indices) changes",
+    )
 
 
 def test_triangle_collapsing_in_some_frames_is_accepted(tmp_path):
@@ -268,7 +303,7 @@ def test_triangle_collapsing_in_some_frames_is_accepted(tmp_path):
     [
         (b"", "the file is empty"),
         (b"this is not usd\n", "not a readable USD file"),
-        (b"#usda 1.0\n(\n  upAxis = \"Y\"\ndef Mesh \"m\" {\n", "not a readable USD file"),
+        (b'#usda 1.0\n(\n  upAxis = "Y"\ndef Mesh "m" {\n', "not a readable USD file"),
     ],
 )
 def test_malformed_files(tmp_path, content, message):
@@ -314,9 +349,17 @@ def test_refuses_to_overwrite_inputs(triangle_usd, tmp_path):
     "request_of, error, message",
     [
         (lambda c: {"/World/other": (c.times, c.points)}, InputError, "cache.usda: no prim at /World/other"),
-        (lambda c: {c.prim: (c.times, c.points[:, :5])}, MeshError, r"points have shape \(6, 5, 3\), expected \(6, 20, 3\)"),
+        (
+            lambda c: {c.prim: (c.times, c.points[:, :5])},
+            MeshError,
+            r"points have shape \(6, 5, 3\), expected \(6, 20, 3\)",
+        ),
         (lambda c: {c.prim: (c.times[::-1], c.points)}, MeshError, "strictly ascending"),
-        (lambda c: {c.prim: (c.times, np.where(np.arange(6)[:, None, None] == 3, np.inf, c.points))}, MeshError, "time 4: cleaned points are NaN"),
+        (
+            lambda c: {c.prim: (c.times, np.where(np.arange(6)[:, None, None] == 3, np.inf, c.points))},
+            MeshError,
+            "time 4: cleaned points are NaN",
+        ),
     ],
 )
 def test_bad_write_requests_leave_no_file(triangle_usd, tmp_path, request_of, error, message):
@@ -333,12 +376,22 @@ def test_failure_while_writing_leaves_no_file(triangle_usd, tmp_path, monkeypatc
     monkeypatch.setattr(usd, "_author_mesh", fail)
     before = set(tmp_path.iterdir())
     with pytest.raises(RuntimeError, match="disk full"):
-        io.write_cleaned(triangle_usd.path, tmp_path / "cleaned.usda", {triangle_usd.prim: (triangle_usd.times, triangle_usd.points)}, provenance={})
+        io.write_cleaned(
+            triangle_usd.path,
+            tmp_path / "cleaned.usda",
+            {triangle_usd.prim: (triangle_usd.times, triangle_usd.points)},
+            provenance={},
+        )
     assert set(tmp_path.iterdir()) == before
 
 
 @pytest.mark.parametrize("name", ["cleaned.usdz", "cleaned.abc", "cleaned.txt"])
 def test_output_format_must_be_a_usd_layer(triangle_usd, tmp_path, name):
     with pytest.raises(OutputError):
-        io.write_cleaned(triangle_usd.path, tmp_path / name, {triangle_usd.prim: (triangle_usd.times, triangle_usd.points)}, provenance={})
+        io.write_cleaned(
+            triangle_usd.path,
+            tmp_path / name,
+            {triangle_usd.prim: (triangle_usd.times, triangle_usd.points)},
+            provenance={},
+        )
     assert not (tmp_path / name).exists()

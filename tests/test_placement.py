@@ -17,7 +17,9 @@ def bent():
     V, F = box_mesh(segments=(2, 2, 6), size=(1.0, 1.0, 4.0))
     poses = bend(V, [np.pi / 3, 0.0], direction=0)  # the bottom face stays where it is
     topology = MeshTopology.from_triangles(F, len(V))
-    result = geodesic(poses[0], poses[1], topology=topology, shapes=7, basis=geodesic_subspace(poses, topology, size=14))
+    result = geodesic(
+        poses[0], poses[1], topology=topology, shapes=7, basis=geodesic_subspace(poses, topology, size=14)
+    )
     assert result.converged.all()
     return V, F, poses, topology, result.points[0]
 
@@ -138,8 +140,15 @@ def test_kinetic_rotation_derivatives_match_finite_differences():
     numeric = np.array([(energy(h * e) - energy(-h * e)) / (2 * h) for e in unit]).reshape(N - 2, 3)
     assert np.allclose(gradient, numeric, rtol=0, atol=1e-8 * np.abs(numeric).max())
     h = 1e-4
-    hessian = np.array([[(energy(h * (a + b)) - energy(h * (a - b)) - energy(h * (b - a)) + energy(-h * (a + b))) / (4 * h * h)
-                         for b in unit] for a in unit]).reshape(N - 2, 3, N - 2, 3)
+    hessian = np.array(
+        [
+            [
+                (energy(h * (a + b)) - energy(h * (a - b)) - energy(h * (b - a)) + energy(-h * (a + b))) / (4 * h * h)
+                for b in unit
+            ]
+            for a in unit
+        ]
+    ).reshape(N - 2, 3, N - 2, 3)
     scale = np.abs(hessian).max()
     for j in range(N - 2):
         assert np.allclose(diagonal[j], hessian[j, :, j], rtol=0, atol=1e-6 * scale)

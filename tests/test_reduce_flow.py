@@ -63,7 +63,9 @@ def test_subspace_represents_every_frame_exactly(block):
     assert np.allclose(U.T @ U, np.eye(subspace.dim), atol=1e-12)
     e = augmentation(subspace, points).reshape(len(points), -1)
     assert np.abs(e @ U).max() < 1e-12
-    model = ReducedModel(topology=block[1], subspace=subspace, ghost=ghost_mesh(subspace.reference, block[1]), cubature=None)
+    model = ReducedModel(
+        topology=block[1], subspace=subspace, ghost=ghost_mesh(subspace.reference, block[1]), cubature=None
+    )
     solver = model.solver_for(points)
     assert solver.dim == subspace.dim + 1
     assert np.abs(solver.decode(solver.encode(points)) - points).max() < 1e-9 * _diagonal(points)
@@ -156,10 +158,22 @@ def test_symmetric_average_is_stationary(block):
     # Central differences of the objective in reduced coordinates vanish at the solution.
     h = 1e-6
     energy = lambda q: solver._energy(q, frames, targets, symmetric)  # noqa: E731
-    slopes = np.stack([(energy(result.states + h * np.eye(solver.dim)[i]) - energy(result.states - h * np.eye(solver.dim)[i])) / (2 * h)
-                       for i in range(solver.dim)], axis=1)
-    start = np.stack([(energy(states[frames] + h * np.eye(solver.dim)[i]) - energy(states[frames] - h * np.eye(solver.dim)[i])) / (2 * h)
-                      for i in range(solver.dim)], axis=1)
+    slopes = np.stack(
+        [
+            (energy(result.states + h * np.eye(solver.dim)[i]) - energy(result.states - h * np.eye(solver.dim)[i]))
+            / (2 * h)
+            for i in range(solver.dim)
+        ],
+        axis=1,
+    )
+    start = np.stack(
+        [
+            (energy(states[frames] + h * np.eye(solver.dim)[i]) - energy(states[frames] - h * np.eye(solver.dim)[i]))
+            / (2 * h)
+            for i in range(solver.dim)
+        ],
+        axis=1,
+    )
     assert np.abs(slopes).max() < 1e-4 * np.abs(start).max()
     assert np.all(energy(result.states) < energy(states[frames]))
 
@@ -183,7 +197,9 @@ def test_cubature_is_a_weighted_subset_of_the_ghost_elements(block):
     # A chosen element stands in for others, never for more elements than the kind has (flat
     # hinges' noise-level force columns once came out with weights near 1e16).
     for kind in ("edges", "faces", "hinges"):
-        weights = getattr(cubature.cubature, {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}[kind])
+        weights = getattr(
+            cubature.cubature, {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}[kind]
+        )
         assert weights.max() < len(getattr(topology, kind))
 
 
@@ -209,7 +225,9 @@ def test_reduced_gradient_and_hessian_match_finite_differences(block, energy):
     X = solver.positions(states)
     frames = np.arange(1, len(points) - 1)
     neighbours = np.stack([frames - 1, frames, frames + 1], axis=1)
-    averages = combine_targets(rest_targets(X, solver.elements).take(neighbours), np.tile([0.25, 0.5, 0.25], (frames.size, 1)))
+    averages = combine_targets(
+        rest_targets(X, solver.elements).take(neighbours), np.tile([0.25, 0.5, 0.25], (frames.size, 1))
+    )
     q = states[frames] + 1e-3 * np.random.default_rng(0).standard_normal((frames.size, solver.dim))
     _, _, gradient, _ = solver._derivatives(q, frames, averages, None, hessian=False)
     energy_of = lambda s: solver._energy(s, frames, averages, None)  # noqa: E731
@@ -221,7 +239,9 @@ def test_reduced_gradient_and_hessian_match_finite_differences(block, energy):
     own = rest_targets(X[frames], solver.elements)
     _, _, _, hessian = solver._derivatives(states[frames], frames, own, None, hessian=True)
     grad_at = lambda s: solver._derivatives(s, frames, own, None, hessian=False)[2]  # noqa: E731
-    columns = np.stack([(grad_at(states[frames] + h * e) - grad_at(states[frames] - h * e)) / (2 * h) for e in basis], axis=2)
+    columns = np.stack(
+        [(grad_at(states[frames] + h * e) - grad_at(states[frames] - h * e)) / (2 * h) for e in basis], axis=2
+    )
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
 
 
@@ -262,12 +282,18 @@ def test_reduced_hessian_is_exact_for_strongly_bent_hinges(block, energy):
     frames = np.arange(1, len(points) - 1)
     states = solver.encode(points)[frames]
     own = rest_targets(solver.positions(states, frames), solver.elements)
-    bent = dataclasses.replace(own, length_stiffness=0 * own.length_stiffness, area_stiffness=0 * own.area_stiffness,
-                               bend_target=own.bend_target + 0.05)
+    bent = dataclasses.replace(
+        own,
+        length_stiffness=0 * own.length_stiffness,
+        area_stiffness=0 * own.area_stiffness,
+        bend_target=own.bend_target + 0.05,
+    )
     _, _, _, hessian = solver._derivatives(states, frames, bent, None, hessian=True)
     h = 1e-6
     grad_at = lambda s: solver._derivatives(s, frames, bent, None, hessian=False)[2]  # noqa: E731
-    columns = np.stack([(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2)
+    columns = np.stack(
+        [(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2
+    )
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
 
 
@@ -281,10 +307,16 @@ def test_reduced_hessian_takes_the_hinge_term_per_frame_and_hinge(block):
     k = own.bend_target.shape[1]
     # Zero residual (no second-order term needed) except on a random third of the pairs.
     offset = 0.05 * (np.random.default_rng(2).random((frames.size, k)) < 1 / 3)
-    bent = dataclasses.replace(own, length_stiffness=0 * own.length_stiffness, area_stiffness=0 * own.area_stiffness,
-                               bend_target=own.bend_target + offset)
+    bent = dataclasses.replace(
+        own,
+        length_stiffness=0 * own.length_stiffness,
+        area_stiffness=0 * own.area_stiffness,
+        bend_target=own.bend_target + offset,
+    )
     _, _, _, hessian = solver._derivatives(states, frames, bent, None, hessian=True)
     h = 1e-6
     grad_at = lambda s: solver._derivatives(s, frames, bent, None, hessian=False)[2]  # noqa: E731
-    columns = np.stack([(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2)
+    columns = np.stack(
+        [(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2
+    )
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()

@@ -183,7 +183,9 @@ def test_summarize_quality_reports_unconverged_frames_and_large_displacements():
 
 
 def test_summarize_quality_flags_non_finite_displacements():
-    violations = summarize_quality(_report(_mesh(displacement_max=np.r_[np.nan, np.zeros(5)])), CleanConfig().qa_thresholds())
+    violations = summarize_quality(
+        _report(_mesh(displacement_max=np.r_[np.nan, np.zeros(5)])), CleanConfig().qa_thresholds()
+    )
     assert violations == ["/World/cow: displacement is not finite at times 1001"]
 
 
@@ -213,15 +215,25 @@ def test_a_rise_in_jitter_fails_the_verdict_and_flags_its_frames():
     assert mesh["frames"][3]["flags"] == []
     assert mesh["summary"]["flagged_times"] == {"jitter_rose": [1003.0], "gradient_norm_rose": [1002.0]}
     verdict = mesh["verdict"]
-    assert not verdict["passed"] and "jitter rose: output/input 1.15 (allowed 1.00), rising on 1 frames: times 1003" in verdict["line"]
+    assert (
+        not verdict["passed"]
+        and "jitter rose: output/input 1.15 (allowed 1.00), rising on 1 frames: times 1003" in verdict["line"]
+    )
     assert summarize_quality(_report(mesh), CleanConfig().qa_thresholds()) == [f"/World/cow: {verdict['reasons'][0]}"]
     assert summarize_quality(_report(mesh), {**CleanConfig().qa_thresholds(), "max_jitter_ratio": 1.2}) == []
 
 
 def test_unmeasured_jitter_passes_with_a_note():
     nan = np.full(6, np.nan)
-    mesh = _mesh(jitter_in=nan, jitter_out=nan, region_jitter_in=nan[:, None] * [1, 1], region_jitter_out=nan[:, None] * [1, 1],
-                 energy_in=nan[:5], energy_out=nan[:5], qa="none")
+    mesh = _mesh(
+        jitter_in=nan,
+        jitter_out=nan,
+        region_jitter_in=nan[:, None] * [1, 1],
+        region_jitter_out=nan[:, None] * [1, 1],
+        energy_in=nan[:5],
+        energy_out=nan[:5],
+        qa="none",
+    )
     validate_report(_report(mesh))
     assert mesh["summary"]["jitter_ratio"] is None and "not measured" in mesh["summary"]["notes"]["jitter_ratio"]
     assert mesh["summary"]["energy_scale"] is None and mesh["verdict"]["passed"]

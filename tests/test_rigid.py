@@ -1,6 +1,5 @@
 """Rigid channel: Kabsch split, recombination and smoothing on SO(3)."""
 
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -64,7 +63,9 @@ def test_rotations_are_proper_even_for_mirrored_frames(body):
     mirrored = shape * [-1.0, 1.0, 1.0]
     split = split_rigid(np.stack([shape, mirrored]), reference=shape)
     np.testing.assert_allclose(np.linalg.det(split.rotations), 1.0, atol=1e-12)
-    np.testing.assert_allclose(split.rotations @ np.swapaxes(split.rotations, 1, 2), np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(
+        split.rotations @ np.swapaxes(split.rotations, 1, 2), np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-12
+    )
 
 
 def test_the_registered_shape_is_the_best_rigid_fit(body):
@@ -80,10 +81,14 @@ def test_the_registered_shape_is_the_best_rigid_fit(body):
 def test_smoothing_reduces_rotation_and_translation_jitter():
     rotations, translations = _smooth_trajectory(120)
     rng = np.random.default_rng(7)
-    noisy_r = (Rotation.from_matrix(rotations) * Rotation.from_rotvec(rng.normal(scale=0.02, size=(120, 3)))).as_matrix()
+    noisy_r = (
+        Rotation.from_matrix(rotations) * Rotation.from_rotvec(rng.normal(scale=0.02, size=(120, 3)))
+    ).as_matrix()
     noisy_t = translations + rng.normal(scale=0.02, size=(120, 3))
     smooth_r, smooth_t = smooth_rigid(noisy_r, noisy_t, strength=3.0)
-    assert np.sqrt(np.mean(_angle_between(smooth_r, rotations) ** 2)) < 0.5 * np.sqrt(np.mean(_angle_between(noisy_r, rotations) ** 2))
+    assert np.sqrt(np.mean(_angle_between(smooth_r, rotations) ** 2)) < 0.5 * np.sqrt(
+        np.mean(_angle_between(noisy_r, rotations) ** 2)
+    )
     assert np.sqrt(np.mean((smooth_t - translations) ** 2)) < 0.5 * np.sqrt(np.mean((noisy_t - translations) ** 2))
     # No bias at the ends: the first and last frames improve too, on average over a few frames.
     ends = np.r_[0:4, 116:120]
@@ -148,7 +153,10 @@ def test_area_masses_weight_the_fit_toward_the_surface_that_carries_area():
     moved += rng.normal(scale=1e-6, size=moved.shape)
     weighted = split_rigid(moved[None], masses=masses, reference=points)
     uniform = split_rigid(moved[None], reference=points)
-    assert _angle_between(weighted.rotations, np.eye(3)[None])[0] < 0.01 * _angle_between(uniform.rotations, np.eye(3)[None])[0]
+    assert (
+        _angle_between(weighted.rotations, np.eye(3)[None])[0]
+        < 0.01 * _angle_between(uniform.rotations, np.eye(3)[None])[0]
+    )
 
 
 def test_split_of_a_batch_equals_the_split_of_each_frame():

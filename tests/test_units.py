@@ -39,7 +39,9 @@ def test_cleaning_is_the_same_in_any_units(grid, solver):
     # Before the solvers had a unit, the full solver converged on no frame at 1e6.
     for scale in (1e-3, 1.0, 1e3, 1e6):
         # A given strength, so that the flow runs whatever the noise (auto would leave this motion be).
-        result = clean_curve(points * scale, topology, CleanConfig(restore=0.05, rigid_strength=2.0), solver=solver, jobs=1)
+        result = clean_curve(
+            points * scale, topology, CleanConfig(restore=0.05, rigid_strength=2.0), solver=solver, jobs=1
+        )
         assert result.converged.all(), (scale, np.flatnonzero(~result.converged))
         outputs[scale] = result.points / scale
     # The flow did clean (the comparison is not of untouched inputs).
@@ -76,8 +78,11 @@ def test_clean_leaves_unreferenced_vertices_where_they_are(grid, tmp_path, solve
     moving = _with_loose_vertices(points)
     path = make_usd_cache(tmp_path, moving, topology.faces)
     output = tmp_path / "clean.usda"
-    result = CliRunner().invoke(cli, ["clean", str(path), "-o", str(output), "--solver", solver, "--sublayer-source", "--quiet"],
-                                catch_exceptions=False)
+    result = CliRunner().invoke(
+        cli,
+        ["clean", str(path), "-o", str(output), "--solver", solver, "--sublayer-source", "--quiet"],
+        catch_exceptions=False,
+    )
     assert result.exit_code == 0, result.output
     source = io.read_points(path, "/World/mesh")
     cleaned = io.read_points(output, "/World/mesh")

@@ -53,14 +53,17 @@ def test_saved_in_parts_equals_saved_once(long_usd, tmp_path, suffix, options):
         times, points = times[10:30], points[10:30]
     once, parts = tmp_path / f"once{suffix}", tmp_path / f"parts{suffix}"
     io.write_cleaned(source, once, {PRIM: (times, points)}, provenance={"alpha": 0.5}, flush_bytes=None, **options)
-    io.write_cleaned(source, parts, {PRIM: (times, windows(points, 7))}, provenance={"alpha": 0.5}, flush_bytes=1,
-                     **options)
+    io.write_cleaned(
+        source, parts, {PRIM: (times, windows(points, 7))}, provenance={"alpha": 0.5}, flush_bytes=1, **options
+    )
     assert parts.read_bytes()[:8] == b"PXR-USDC"
     # The same specs, samples (velocities across window borders included) and metadata.
     assert layer_text(parts) == layer_text(once)
     written = times if "keep" not in options else times[13:30]
-    np.testing.assert_array_equal(io.read_cleaned_points(source, parts, PRIM, written),
-                                  points[written.astype(int) - int(times[0])].astype(np.float32))
+    np.testing.assert_array_equal(
+        io.read_cleaned_points(source, parts, PRIM, written),
+        points[written.astype(int) - int(times[0])].astype(np.float32),
+    )
 
 
 def test_layer_saved_in_parts_keeps_paths_and_metadata(long_usd, tmp_path):
@@ -75,7 +78,12 @@ def test_layer_saved_in_parts_keeps_paths_and_metadata(long_usd, tmp_path):
     assert set(spec.attributes.keys()) == {"points", "extent", "normals", "velocities"}
     assert spec.attributes["points"].typeName == Sdf.ValueTypeNames.Point3fArray
     assert layer.ListTimeSamplesForPath(f"{PRIM}.points") == list(times)
-    assert (layer.timeCodesPerSecond, layer.startTimeCode, layer.endTimeCode, layer.defaultPrim) == (24, 1, N_FRAMES, "World")
+    assert (layer.timeCodesPerSecond, layer.startTimeCode, layer.endTimeCode, layer.defaultPrim) == (
+        24,
+        1,
+        N_FRAMES,
+        "World",
+    )
     assert layer.pseudoRoot.GetInfo("upAxis") == "Y" and layer.pseudoRoot.GetInfo("metersPerUnit") == 0.01
     data = layer.customLayerData["mocapclean"]
     assert data["version"] == __version__ and data["parameters"]["alpha"] == 0.5
@@ -115,8 +123,9 @@ def test_windows_are_taken_lazily_and_saved_as_they_come(long_usd, tmp_path):
     assert len(given) == N_FRAMES // 5
     # The samples went to disk window by window, not at the end.
     assert sizes == sorted(sizes) and len(set(sizes)) == len(sizes)
-    np.testing.assert_array_equal(io.read_cleaned_points(source, out, PRIM, np.arange(1.0, N_FRAMES + 1)),
-                                  points.astype(np.float32))
+    np.testing.assert_array_equal(
+        io.read_cleaned_points(source, out, PRIM, np.arange(1.0, N_FRAMES + 1)), points.astype(np.float32)
+    )
 
 
 def test_text_layer_takes_windows(long_usd, tmp_path):
@@ -141,11 +150,18 @@ def failing(points: np.ndarray, after: int):
     "frames, error, message",
     [
         (lambda p: failing(p, 4), Interrupted, "the producer failed"),
-        (lambda p: windows(np.where(np.arange(N_FRAMES)[:, None, None] == 33, np.nan, p), 5), MeshError,
-         "time 34: cleaned points are NaN or infinite"),
+        (
+            lambda p: windows(np.where(np.arange(N_FRAMES)[:, None, None] == 33, np.nan, p), 5),
+            MeshError,
+            "time 34: cleaned points are NaN or infinite",
+        ),
         (lambda p: windows(p[:-3], 5), MeshError, "37 frames of points for 40 times"),
         (lambda p: windows(np.concatenate([p, p[:2]]), 5), MeshError, "more frames of points than the 40 times"),
-        (lambda p: windows(p[:, :7], 5), MeshError, r"a window of points has shape \(5, 7, 3\), expected \(frames, 30, 3\)"),
+        (
+            lambda p: windows(p[:, :7], 5),
+            MeshError,
+            r"a window of points has shape \(5, 7, 3\), expected \(frames, 30, 3\)",
+        ),
     ],
     ids=["raises", "nan", "too-few", "too-many", "shape"],
 )
@@ -155,10 +171,11 @@ def test_failing_window_leaves_no_file_and_keeps_the_old_output(long_usd, tmp_pa
     out.write_bytes(b"the previous output")
     before = set(tmp_path.iterdir())
     with pytest.raises(error, match=message):
-        io.write_cleaned(source, out, {PRIM: (np.arange(1.0, N_FRAMES + 1), frames(points))}, provenance={}, flush_bytes=1)
+        io.write_cleaned(
+            source, out, {PRIM: (np.arange(1.0, N_FRAMES + 1), frames(points))}, provenance={}, flush_bytes=1
+        )
     assert set(tmp_path.iterdir()) == before
     assert out.read_bytes() == b"the previous output"
-
 
 
 def test_qa_layer_saved_in_parts_equals_saved_once(long_usd, tmp_path):
@@ -167,7 +184,11 @@ def test_qa_layer_saved_in_parts_equals_saved_once(long_usd, tmp_path):
     displacement = np.linalg.norm(points - points[:1], axis=2)
     colors = np.stack([displacement, 1 - displacement, np.zeros_like(displacement)], axis=2).clip(0, 1)
     for name, flush in (("once.usdc", None), ("parts.usdc", 1)):
-        usd.write_qa_layer(source, tmp_path / name, {PRIM: (times, displacement, colors)}, provenance={}, flush_bytes=flush)
+        usd.write_qa_layer(
+            source, tmp_path / name, {PRIM: (times, displacement, colors)}, provenance={}, flush_bytes=flush
+        )
     assert layer_text(tmp_path / "parts.usdc") == layer_text(tmp_path / "once.usdc")
     layer = Sdf.Layer.FindOrOpen(str(tmp_path / "parts.usdc"))
-    np.testing.assert_array_equal(layer.QueryTimeSample(f"{PRIM}.primvars:displayColor", 17.0), colors[16].astype(np.float32))
+    np.testing.assert_array_equal(
+        layer.QueryTimeSample(f"{PRIM}.primvars:displayColor", 17.0), colors[16].astype(np.float32)
+    )

@@ -67,8 +67,13 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
         except MocapCleanError as error:
             assets[name] = {"status": "failed", "error": str(error)}
     for shot in manifest.shots:
-        entry = shots[shot.name] = {"status": "pending", "output": str(shot.output), "report": str(shot.report),
-                                    "input": str(shot.input), "asset": shot.asset}
+        entry = shots[shot.name] = {
+            "status": "pending",
+            "output": str(shot.output),
+            "report": str(shot.report),
+            "input": str(shot.input),
+            "asset": shot.asset,
+        }
         if shot.asset is not None and shot.asset not in asset_plans:
             entry.update(status="failed", error=f"asset {shot.asset}: {assets[shot.asset]['error']}")
             continue
@@ -85,7 +90,9 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
         asset_future = None if asset_plan is None else prepare(shot.asset)
         chunk_futures = []
         for chunk in plan.chunks:
-            future = client.submit(tasks.clean_chunk, plan, chunk, asset_future, key=f"clean-{shot.name}-{chunk.index}-{run}")
+            future = client.submit(
+                tasks.clean_chunk, plan, chunk, asset_future, key=f"clean-{shot.name}-{chunk.index}-{run}"
+            )
             futures[future] = ("chunk", shot.name)
             chunk_futures.append(future)
         assembled = client.submit(tasks.assemble_shot, plan, chunk_futures, key=f"assemble-{shot.name}-{run}")
@@ -100,7 +107,11 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
         kind, name = futures[future]
         error = future.exception() if future.status == "error" else None
         if kind == "asset":
-            assets[name] = {"status": "failed", "error": str(error)} if error else {"status": "prepared" if future.result()["prepared"] else "kept"}
+            assets[name] = (
+                {"status": "failed", "error": str(error)}
+                if error
+                else {"status": "prepared" if future.result()["prepared"] else "kept"}
+            )
             log(f"asset {name}: {assets[name]['status']}" + (f": {error}" if error else ""))
             continue
         entry = shots[name]

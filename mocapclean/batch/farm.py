@@ -46,8 +46,12 @@ def job_template(manifest: Manifest, plans: list[ShotPlan], configs: dict[str, P
         "specificationVersion": SPECIFICATION,
         "name": f"mocapclean batch {manifest.path.stem}",
         "parameterDefinitions": [
-            {"name": "MocapClean", "type": "STRING", "default": "mocapclean",
-             "description": "The mocapclean executable on the workers."},
+            {
+                "name": "MocapClean",
+                "type": "STRING",
+                "default": "mocapclean",
+                "description": "The mocapclean executable on the workers.",
+            },
         ],
         "steps": steps,
     }
@@ -65,8 +69,22 @@ def _clean_step(manifest: Manifest, plan: ShotPlan, config: Path) -> dict:
     shot = plan.shot
     prims = [arg for prim in shot.prims for arg in ("--prim", prim)]
     asset = [] if shot.asset is None else ["--asset", manifest.assets[shot.asset].output]
-    args = ["clean", shot.input, *prims, "--config", config, "--solver", shot.solver, *asset,
-            "--frames", "{{Task.Param.Frames}}", "--handles", "{{Task.Param.Handles}}", "-o", "{{Task.Param.Chunk}}"]
+    args = [
+        "clean",
+        shot.input,
+        *prims,
+        "--config",
+        config,
+        "--solver",
+        shot.solver,
+        *asset,
+        "--frames",
+        "{{Task.Param.Frames}}",
+        "--handles",
+        "{{Task.Param.Handles}}",
+        "-o",
+        "{{Task.Param.Chunk}}",
+    ]
     step = {
         "name": f"Clean-{shot.name}",
         "parameterSpace": {
@@ -87,8 +105,11 @@ def _clean_step(manifest: Manifest, plan: ShotPlan, config: Path) -> dict:
 
 def _assemble_step(plan: ShotPlan) -> dict:
     args = ["assemble", *(c.output for c in plan.chunks), "-o", plan.shot.output]
-    return {"name": f"Assemble-{plan.shot.name}", "dependencies": [{"dependsOn": f"Clean-{plan.shot.name}"}],
-            "script": _run(args)}
+    return {
+        "name": f"Assemble-{plan.shot.name}",
+        "dependencies": [{"dependsOn": f"Clean-{plan.shot.name}"}],
+        "script": _run(args),
+    }
 
 
 def task_commands(template: dict, executable: str = "mocapclean") -> dict[str, list[str]]:
@@ -113,7 +134,9 @@ def task_commands(template: dict, executable: str = "mocapclean") -> dict[str, l
         action = step["script"]["actions"]["onRun"]
         definitions = step.get("parameterSpace", {}).get("taskParameterDefinitions", [])
         # The parameters are associated one to one (see _clean_step), so task k takes value k of each.
-        rows = [dict(zip((d["name"] for d in definitions), values)) for values in zip(*(d["range"] for d in definitions))] or [{}]
+        rows = [
+            dict(zip((d["name"] for d in definitions), values)) for values in zip(*(d["range"] for d in definitions))
+        ] or [{}]
         lines = []
         for row in rows:
             args = [action["command"], *action["args"]]

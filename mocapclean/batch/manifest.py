@@ -84,8 +84,19 @@ class Asset:
         """The arguments of ``mocapclean`` that prepare the asset."""
         p = self.prepare
         basis = [] if p.basis_size is None else ["--basis-size", str(p.basis_size)]
-        return ["prepare", *map(str, p.inputs), "--prim", p.prim, "-o", str(p.output),
-                "--ghost-vertices", str(p.ghost_vertices), "--energy", p.energy, *basis]
+        return [
+            "prepare",
+            *map(str, p.inputs),
+            "--prim",
+            p.prim,
+            "-o",
+            str(p.output),
+            "--ghost-vertices",
+            str(p.ghost_vertices),
+            "--energy",
+            p.energy,
+            *basis,
+        ]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,7 +194,9 @@ def load_manifest(path) -> Manifest:
     handles = batch.get("handles", "default")
     if handles != "default":
         handles = _integer(handles, 0, f"{where}: [batch] handles")
-    summary = _path(base, batch["summary"], f"{where}: [batch] summary") if "summary" in batch else work / "summary.json"
+    summary = (
+        _path(base, batch["summary"], f"{where}: [batch] summary") if "summary" in batch else work / "summary.json"
+    )
 
     defaults = _table(data, "defaults", where)
     _check_keys(defaults, "defaults", f"{where}: [defaults]")
@@ -202,7 +215,9 @@ def _asset(name: str, table, base: Path, work: Path, where: str) -> Asset:
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: must be a table")
     if not _NAME.fullmatch(name):
-        raise ConfigError(f"{where}: the name {name!r} must be 1-48 letters, digits, '.', '_' or '-' (it names files and farm steps)")
+        raise ConfigError(
+            f"{where}: the name {name!r} must be 1-48 letters, digits, '.', '_' or '-' (it names files and farm steps)"
+        )
     _check_keys(table, "asset", where)
     captures = table.get("captures")
     if not isinstance(captures, list) or not captures or not all(isinstance(c, str) for c in captures):
@@ -215,9 +230,17 @@ def _asset(name: str, table, base: Path, work: Path, where: str) -> Asset:
     output = _path(base, table["output"], f"{where} output") if "output" in table else work / "assets" / f"{name}.npz"
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"{where}: output {output} must be a .npz file")
-    return Asset(name, PrepareConfig(tuple(_path(base, c, f"{where} captures") for c in captures), prim, output,
-                                     _integer(table.get("ghost_vertices", 1250), 4, f"{where} ghost_vertices"),
-                                     None if basis is None else _integer(basis, 1, f"{where} basis_size"), energy))
+    return Asset(
+        name,
+        PrepareConfig(
+            tuple(_path(base, c, f"{where} captures") for c in captures),
+            prim,
+            output,
+            _integer(table.get("ghost_vertices", 1250), 4, f"{where} ghost_vertices"),
+            None if basis is None else _integer(basis, 1, f"{where} basis_size"),
+            energy,
+        ),
+    )
 
 
 def _shot(index: int, table: dict, defaults: dict, assets: dict, base: Path, manifest: str) -> Shot:
@@ -226,7 +249,9 @@ def _shot(index: int, table: dict, defaults: dict, assets: dict, base: Path, man
     input_path = _path(base, _string(table, "input", label, required=True), f"{label} input")
     name = _string(table, "name", label) or input_path.stem
     if not _NAME.fullmatch(name):
-        raise ConfigError(f"{label}: name {name!r} must be 1-48 letters, digits, '.', '_' or '-' (it names files and farm steps)")
+        raise ConfigError(
+            f"{label}: name {name!r} must be 1-48 letters, digits, '.', '_' or '-' (it names files and farm steps)"
+        )
     output = _path(base, _string(table, "output", label, required=True), f"{label} output")
     prims = table.get("prims", [])
     if not isinstance(prims, list) or not all(isinstance(p, str) and p.startswith("/") for p in prims):
@@ -246,8 +271,12 @@ def _shot(index: int, table: dict, defaults: dict, assets: dict, base: Path, man
     parameters = {**_table(defaults, "parameters", f"{manifest}: [defaults]"), **_table(table, "parameters", label)}
     from_file = load_config(config_path) if config_path is not None else {}
     try:
-        config = resolve_config(CleanConfig(), {**from_file, **parameters}, {"frames": table.get("frames")},
-                                config_path=f"{config_path or manifest} with the parameters of {label}")
+        config = resolve_config(
+            CleanConfig(),
+            {**from_file, **parameters},
+            {"frames": table.get("frames")},
+            config_path=f"{config_path or manifest} with the parameters of {label}",
+        )
     except ConfigError as error:
         raise ConfigError(f"{label}: {error}") from None
     return Shot(name, input_path, tuple(prims), asset, output, config, solver)

@@ -88,9 +88,14 @@ def plan_asset(asset: Asset) -> AssetPlan:
     from mocapclean.io import checks
 
     prepare = asset.prepare
-    record = {"version": __version__, "captures": [checks.fingerprint(checks.require_input_file(c)) for c in prepare.inputs],
-              "prim": prepare.prim, "ghost_vertices": prepare.ghost_vertices, "basis_size": prepare.basis_size,
-              "energy": prepare.energy}
+    record = {
+        "version": __version__,
+        "captures": [checks.fingerprint(checks.require_input_file(c)) for c in prepare.inputs],
+        "prim": prepare.prim,
+        "ghost_vertices": prepare.ghost_vertices,
+        "basis_size": prepare.basis_size,
+        "energy": prepare.energy,
+    }
     return AssetPlan(asset, _digest(record))
 
 
@@ -119,7 +124,9 @@ def plan_shot(manifest: Manifest, shot: Shot, asset: AssetPlan | None) -> ShotPl
     start, end = shot.config.frames or (None, None)
     inside = [i for i, t in enumerate(times) if (start is None or t >= start) and (end is None or t <= end)]
     if len(inside) < 3:
-        raise InputError(f"{shot.input}: {meshes[0].prim}: frames {start}:{end} select {len(inside)} samples; cleaning needs at least 3")
+        raise InputError(
+            f"{shot.input}: {meshes[0].prim}: frames {start}:{end} select {len(inside)} samples; cleaning needs at least 3"
+        )
     limit = (inside[0], inside[-1] + 1)
     handles = manifest.handles if manifest.handles is not None else chunks.reach(shot.config)
     plans = []
@@ -127,9 +134,16 @@ def plan_shot(manifest: Manifest, shot: Shot, asset: AssetPlan | None) -> ShotPl
         first, last = float(times[a]), float(times[b - 1])
         output = manifest.chunk_dir(shot) / f"{index:04d}_{first:g}-{last:g}.usdc"
         plans.append(ChunkPlan(index, (first, last), (min(handles, a - limit[0]), min(handles, limit[1] - b)), output))
-    record = {"version": __version__, "input": checks.fingerprint(shot.input), "prims": list(shot.prims),
-              "solver": shot.solver, "parameters": shot.config.to_dict(), "chunk_frames": manifest.chunk_frames,
-              "handles": handles, "asset": None if asset is None else asset.fingerprint}
+    record = {
+        "version": __version__,
+        "input": checks.fingerprint(shot.input),
+        "prims": list(shot.prims),
+        "solver": shot.solver,
+        "parameters": shot.config.to_dict(),
+        "chunk_frames": manifest.chunk_frames,
+        "handles": handles,
+        "asset": None if asset is None else asset.fingerprint,
+    }
     return ShotPlan(shot, tuple(plans), limit[1] - limit[0], _digest(record))
 
 

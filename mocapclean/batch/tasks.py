@@ -43,8 +43,11 @@ def prepare_asset(plan: AssetPlan, resume: bool = False) -> dict:
     if resume and asset_done(plan):
         return {"name": asset.name, "path": str(asset.output), "prepared": False}
     records.make_parent(asset.output)
-    child = subprocess.run([sys.executable, "-c", "from mocapclean.cli import main; main()", *asset.prepare_args()],
-                           capture_output=True, text=True)
+    child = subprocess.run(
+        [sys.executable, "-c", "from mocapclean.cli import main; main()", *asset.prepare_args()],
+        capture_output=True,
+        text=True,
+    )
     if child.returncode != 0:
         lines = child.stderr.strip().splitlines() or [f"exit code {child.returncode}"]
         raise MocapCleanError(f"asset {asset.name}: {lines[-1].removeprefix('mocapclean: error: ')}")
@@ -57,8 +60,12 @@ def asset_done(plan: AssetPlan) -> bool:
     from mocapclean.io import records
 
     record = records.read_json(_asset_record(plan.asset.output))
-    return (isinstance(record, dict) and record.get("fingerprint") == plan.fingerprint and plan.asset.output.is_file()
-            and record.get("sha256") == _sha256(plan.asset.output))
+    return (
+        isinstance(record, dict)
+        and record.get("fingerprint") == plan.fingerprint
+        and plan.asset.output.is_file()
+        and record.get("sha256") == _sha256(plan.asset.output)
+    )
 
 
 def clean_chunk(plan: ShotPlan, chunk: ChunkPlan, prepared: dict | None) -> dict:
@@ -80,9 +87,17 @@ def clean_chunk(plan: ShotPlan, chunk: ChunkPlan, prepared: dict | None) -> dict
     shot = plan.shot
     asset_path = None if prepared is None else prepared["path"]
     config = CleanConfig(**{**shot.config.to_dict(), "frames": chunk.frames, "jobs": 1})
-    job = CleanCommand(input=shot.input, output=chunk.output, config=config, prims=shot.prims, solver=shot.solver,
-                       asset=None if asset_path is None else Path(asset_path), quiet=True, handles=chunk.handles,
-                       command_line=_command_line(plan, chunk, asset_path))
+    job = CleanCommand(
+        input=shot.input,
+        output=chunk.output,
+        config=config,
+        prims=shot.prims,
+        solver=shot.solver,
+        asset=None if asset_path is None else Path(asset_path),
+        quiet=True,
+        handles=chunk.handles,
+        command_line=_command_line(plan, chunk, asset_path),
+    )
     buffer, cached = records.cached_bytes(asset_path) if asset_path is not None else (None, False)
     records.make_parent(chunk.output)
     warning = None
@@ -108,9 +123,13 @@ def assemble_shot(plan: ShotPlan, chunk_results: list[dict]) -> dict:
     records.make_parent(shot.output)
     warnings = [r["warning"] for r in chunk_results if r["warning"]]
     try:
-        run(tuple(c.output for c in plan.chunks), shot.output, shot.report,
+        run(
+            tuple(c.output for c in plan.chunks),
+            shot.output,
+            shot.report,
             command_line=["mocapclean", "assemble", *(str(c.output) for c in plan.chunks), "-o", str(shot.output)],
-            metadata={"shot": shot.name, "fingerprint": plan.fingerprint})
+            metadata={"shot": shot.name, "fingerprint": plan.fingerprint},
+        )
     except QualityWarning as error:
         warnings.append(str(error))
     return {"output": str(shot.output), "report": str(shot.report), "warning": warnings[-1] if warnings else None}
@@ -129,8 +148,21 @@ def _command_line(plan: ShotPlan, chunk: ChunkPlan, asset_path: str | None) -> l
     shot = plan.shot
     prims = [arg for prim in shot.prims for arg in ("--prim", prim)]
     asset = [] if asset_path is None else ["--asset", asset_path]
-    return ["mocapclean", "clean", str(shot.input), *prims, "--frames", chunk.frames_option, "--handles", chunk.handles_option,
-            "--solver", shot.solver, *asset, "-o", str(chunk.output)]
+    return [
+        "mocapclean",
+        "clean",
+        str(shot.input),
+        *prims,
+        "--frames",
+        chunk.frames_option,
+        "--handles",
+        chunk.handles_option,
+        "--solver",
+        shot.solver,
+        *asset,
+        "-o",
+        str(chunk.output),
+    ]
 
 
 def _asset_record(path: Path) -> Path:

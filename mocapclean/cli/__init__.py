@@ -26,13 +26,25 @@ FILE = click.Path(path_type=pathlib.Path, readable=False)
 
 #: command name -> (module, one-line help shown by ``mocapclean --help``)
 COMMANDS = {
-    "inspect": ("mocapclean.cli.inspect", "List animated meshes of a USD or Alembic cache and whether they can be cleaned."),
-    "prepare": ("mocapclean.cli.prepare", "Derive the PCA subspace and ghost mesh of an asset once, into an asset file."),
+    "inspect": (
+        "mocapclean.cli.inspect",
+        "List animated meshes of a USD or Alembic cache and whether they can be cleaned.",
+    ),
+    "prepare": (
+        "mocapclean.cli.prepare",
+        "Derive the PCA subspace and ghost mesh of an asset once, into an asset file.",
+    ),
     "clean": ("mocapclean.cli.clean", "Clean the motion of animated meshes; write a cleaned layer and a JSON report."),
     "report": ("mocapclean.cli.report", "Render QA pages, plots and EXR heat maps of clean's JSON reports."),
-    "assemble": ("mocapclean.cli.assemble", "Merge the chunk layers of a shot (clean --handles) into one cleaned layer."),
+    "assemble": (
+        "mocapclean.cli.assemble",
+        "Merge the chunk layers of a shot (clean --handles) into one cleaned layer.",
+    ),
     "batch": ("mocapclean.cli.batch", "Clean the shots of a batch manifest in chunks on Dask distributed."),
-    "farm-template": ("mocapclean.cli.farm_template", "Write an Open Job Description job bundle for a batch manifest (render farms)."),
+    "farm-template": (
+        "mocapclean.cli.farm_template",
+        "Write an Open Job Description job bundle for a batch manifest (render farms).",
+    ),
     "geodesic": ("mocapclean.cli.geodesic", "Compute a discrete geodesic (elastic in-between) between two poses."),
     "bezier": ("mocapclean.cli.bezier", "Compute a Bezier curve in shape space through control poses (de Casteljau)."),
 }

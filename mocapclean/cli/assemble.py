@@ -20,16 +20,28 @@ __all__ = ["command", "run"]
 
 @click.command(name="assemble")
 @click.argument("chunks", nargs=-1, required=True, type=click.Path(path_type=Path, dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path, dir_okay=False),
-              help="The assembled layer (.usda/.usdc/.usd).")
-@click.option("--report", "report_path", type=click.Path(path_type=Path, dir_okay=False), default=None,
-              help="The merged JSON report; default OUTPUT with .report.json.")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(path_type=Path, dir_okay=False),
+    help="The assembled layer (.usda/.usdc/.usd).",
+)
+@click.option(
+    "--report",
+    "report_path",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    help="The merged JSON report; default OUTPUT with .report.json.",
+)
 def command(chunks, output, report_path) -> None:
     """Merge the CHUNK layers of one shot (clean --handles) into one cleaned layer OUTPUT."""
     run(tuple(chunks), output, report_path, command_line=("mocapclean", *sys.argv[1:]))
 
 
-def run(chunks: tuple[Path, ...], output: Path, report_path: Path | None = None, *, command_line=(), metadata=None) -> dict:
+def run(
+    chunks: tuple[Path, ...], output: Path, report_path: Path | None = None, *, command_line=(), metadata=None
+) -> dict:
     """Assemble the layer, then write the merged report; return the report.
 
     ``metadata`` goes into the layer (see :func:`mocapclean.io.assemble_chunks`).
@@ -62,8 +74,12 @@ def run(chunks: tuple[Path, ...], output: Path, report_path: Path | None = None,
             raise InputError(f"{path}: not a readable report of chunk {chunk} ({error})") from None
     checks.refuse_overwrite(report_path, [*chunks, output, *(c.with_suffix(".report.json") for c in chunks)])
     summary = io.assemble_chunks(chunks, output, metadata=metadata)
-    report = report_json.merge_reports(reports, command_line=list(command_line) or ["mocapclean", "assemble", *map(str, chunks)],
-                                       output_path=output, parameters=summary["parameters"])
+    report = report_json.merge_reports(
+        reports,
+        command_line=list(command_line) or ["mocapclean", "assemble", *map(str, chunks)],
+        output_path=output,
+        parameters=summary["parameters"],
+    )
     report_json.write_report(report_path, report)
     thresholds = {name: summary["parameters"][name] for name in ("qa_max_displacement", "qa_max_unconverged")}
     violations = report_json.summarize_quality(report, CleanConfig(**thresholds).qa_thresholds())

@@ -18,21 +18,39 @@ __all__ = ["command", "run"]
 
 @click.command(name="batch")
 @click.argument("manifest_path", metavar="MANIFEST", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("--scheduler", default=None, metavar="ADDRESS", help="A running Dask scheduler (e.g. tcp://host:8786); default a local cluster.")
-@click.option("--workers", type=click.IntRange(min=1), default=None, metavar="N",
-              help="Worker processes of the local cluster (default: the CPU count).")
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help="A running Dask scheduler (e.g. tcp://host:8786); default a local cluster.",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    metavar="N",
+    help="Worker processes of the local cluster (default: the CPU count).",
+)
 @click.option("--resume", is_flag=True, help="Skip shots whose outputs exist with matching fingerprints.")
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def command(manifest_path, scheduler, workers, resume, quiet) -> None:
     """Clean every shot of the batch MANIFEST (TOML) in chunks on Dask; write a layer and report per shot."""
     if scheduler is not None and workers is not None:
-        raise click.UsageError("--workers sizes the local cluster; with --scheduler the cluster's own workers run the batch")
-    run(manifest_path, scheduler=scheduler, workers=workers, resume=resume,
-        log=(lambda line: None) if quiet else (lambda line: click.echo(f"batch: {line}", err=True)))
+        raise click.UsageError(
+            "--workers sizes the local cluster; with --scheduler the cluster's own workers run the batch"
+        )
+    run(
+        manifest_path,
+        scheduler=scheduler,
+        workers=workers,
+        resume=resume,
+        log=(lambda line: None) if quiet else (lambda line: click.echo(f"batch: {line}", err=True)),
+    )
 
 
-def run(manifest_path: Path, *, scheduler: str | None = None, workers: int | None = None, resume: bool = False,
-        log=print) -> dict:
+def run(
+    manifest_path: Path, *, scheduler: str | None = None, workers: int | None = None, resume: bool = False, log=print
+) -> dict:
     """Load the manifest, connect to (or start) a cluster, run the batch; return the summary.
 
     Raises
@@ -62,14 +80,19 @@ def run(manifest_path: Path, *, scheduler: str | None = None, workers: int | Non
     else:
         # One thread per process: the flow's numpy already uses the cores it is given.
         # A free port for the dashboard: the default one may be another user's.
-        with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                          dashboard_address=":0") as cluster, Client(cluster) as client:
+        with (
+            LocalCluster(
+                n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True, dashboard_address=":0"
+            ) as cluster,
+            Client(cluster) as client,
+        ):
             log(f"local cluster of {len(cluster.workers)} workers, dashboard {client.dashboard_link}")
             summary = run_batch(manifest, client, resume=resume, log=log)
     failed = [f"{name}: {entry['error']}" for name, entry in summary["shots"].items() if entry["status"] == "failed"]
     if failed:
-        raise MocapCleanError(f"{len(failed)} of {len(summary['shots'])} shots failed (summary {manifest.summary}): "
-                              + "; ".join(failed))
+        raise MocapCleanError(
+            f"{len(failed)} of {len(summary['shots'])} shots failed (summary {manifest.summary}): " + "; ".join(failed)
+        )
     warned = [name for name, entry in summary["shots"].items() if entry["status"] == "warning"]
     if warned:
         raise QualityWarning(f"shots written with QA warnings (see their reports): {', '.join(warned)}")

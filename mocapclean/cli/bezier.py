@@ -68,28 +68,62 @@ def _frames(ctx, param, value: str) -> tuple:
 
 @click.command(name="bezier")
 @click.argument("input", type=FILE)
-@click.option("--control", "controls", required=True, callback=_frames, metavar="FRAME,FRAME,...",
-              help="Time codes of the control poses (four for a cubic).")
+@click.option(
+    "--control",
+    "controls",
+    required=True,
+    callback=_frames,
+    metavar="FRAME,FRAME,...",
+    help="Time codes of the control poses (four for a cubic).",
+)
 @click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the curve.")
-@click.option("--auxiliary-shapes", type=click.IntRange(min=2), default=None,
-              help="Shapes of every auxiliary geodesic (default --shapes; fewer is faster).")
+@click.option(
+    "--auxiliary-shapes",
+    type=click.IntRange(min=2),
+    default=None,
+    help="Shapes of every auxiliary geodesic (default --shapes; fewer is faster).",
+)
 @click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
 @click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
 @click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True)
-@click.option("--basis-size", type=click.IntRange(min=1), default=20, show_default=True, help="Dimension of the shared reduced space.")
+@click.option(
+    "--basis-size",
+    type=click.IntRange(min=1),
+    default=20,
+    show_default=True,
+    help="Dimension of the shared reduced space.",
+)
 @energy_option
 @ghost_option
-@click.option("--layer", is_flag=True, help="Write a layer over the source's frames first..last control instead of a new animation.")
+@click.option(
+    "--layer",
+    is_flag=True,
+    help="Write a layer over the source's frames first..last control instead of a new animation.",
+)
 @click.option("--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's).")
-def command(input, controls, shapes, auxiliary_shapes, output, prim, averaging, basis_size, energy, ghost_vertices, layer,
-            fps) -> None:
+def command(
+    input, controls, shapes, auxiliary_shapes, output, prim, averaging, basis_size, energy, ghost_vertices, layer, fps
+) -> None:
     """Compute the Bezier curve in shape space of the control poses of INPUT and write it.
 
     Exits 3 (after writing) when a geodesic did not meet its stopping rule.
     """
-    run(BezierConfig(input=input, output=output, controls=controls, shapes=shapes, auxiliary_shapes=auxiliary_shapes,
-                     prim=prim, averaging=averaging, basis_size=basis_size, energy=energy, ghost_vertices=ghost_vertices,
-                     layer=layer, fps=fps))
+    run(
+        BezierConfig(
+            input=input,
+            output=output,
+            controls=controls,
+            shapes=shapes,
+            auxiliary_shapes=auxiliary_shapes,
+            prim=prim,
+            averaging=averaging,
+            basis_size=basis_size,
+            energy=energy,
+            ghost_vertices=ghost_vertices,
+            layer=layer,
+            fps=fps,
+        )
+    )
 
 
 def run(config: BezierConfig):
@@ -111,22 +145,46 @@ def run(config: BezierConfig):
     from mocapclean.geodesic.geodesic import resolved_energy
 
     topology = topology_of(polygons, controls.shape[1])
-    result = bezier_curve(controls, topology=topology, shapes=config.shapes,
-                          auxiliary_shapes=config.auxiliary_shapes, size=config.basis_size, averaging=config.averaging,
-                          energy=config.energy, ghost_vertices=config.ghost_vertices)
-    provenance = {"command": "bezier", "input": str(config.input), "controls": list(config.controls), "shapes": config.shapes,
-                  "auxiliary_shapes": config.auxiliary_shapes or config.shapes, "averaging": config.averaging,
-                  "energy_elements": resolved_energy(config.energy, controls.shape[1]), "basis_size": result.dim,
-                  "geodesics": result.geodesics, "converged": result.converged}
+    result = bezier_curve(
+        controls,
+        topology=topology,
+        shapes=config.shapes,
+        auxiliary_shapes=config.auxiliary_shapes,
+        size=config.basis_size,
+        averaging=config.averaging,
+        energy=config.energy,
+        ghost_vertices=config.ghost_vertices,
+    )
+    provenance = {
+        "command": "bezier",
+        "input": str(config.input),
+        "controls": list(config.controls),
+        "shapes": config.shapes,
+        "auxiliary_shapes": config.auxiliary_shapes or config.shapes,
+        "averaging": config.averaging,
+        "energy_elements": resolved_energy(config.energy, controls.shape[1]),
+        "basis_size": result.dim,
+        "geodesics": result.geodesics,
+        "converged": result.converged,
+    }
     from mocapclean.energy.geometry import vertex_masses
     from mocapclean.geodesic.placement import placed_curve
 
     # The averagings leave each shape's rigid placement free: least kinetic energy, what the controls share weighing most.
     points = placed_curve(result.points, vertex_masses(controls[0], topology.faces), controls)
-    write(config.output, points, polygons, provenance=provenance, fps=config.fps, source=(config.input, prim),
-          layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None)
-    click.echo(f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "
-               f"{result.geodesics} geodesics, reduced dimension {result.dim}")
+    write(
+        config.output,
+        points,
+        polygons,
+        provenance=provenance,
+        fps=config.fps,
+        source=(config.input, prim),
+        layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None,
+    )
+    click.echo(
+        f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "
+        f"{result.geodesics} geodesics, reduced dimension {result.dim}"
+    )
     if not result.converged:
         raise QualityWarning(f"{config.output}: written, but a geodesic did not meet its stopping rule")
     return result

@@ -100,57 +100,178 @@ class _RestoreType(click.ParamType):
 
 @click.command(name="clean")
 @click.argument("input_path", metavar="INPUT", type=FILE)
-@click.option("-o", "--output", required=True, type=FILE,
-              help="Cleaned layer: .usda/.usdc/.usd over a USD input, .abc for Alembic.")
-@click.option("--prim", "prims", multiple=True, metavar="PATH", help="Only this mesh (repeatable); default all animated meshes.")
-@click.option("--config", "config_path", type=FILE, default=None,
-              help="TOML config (see sample_configs/); options given here override it.")
-@click.option("--frames", default=None, metavar="START:END", help="Clean only time codes START..END (inclusive; an end may be open).")
-@click.option("--handles", default=None, metavar="N|BEFORE:AFTER",
-              help="Read N extra samples each side of --frames as context and write only the range (a chunk for assemble); "
-                   "'default' for the flow's reach.")
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=FILE,
+    help="Cleaned layer: .usda/.usdc/.usd over a USD input, .abc for Alembic.",
+)
+@click.option(
+    "--prim", "prims", multiple=True, metavar="PATH", help="Only this mesh (repeatable); default all animated meshes."
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=FILE,
+    default=None,
+    help="TOML config (see sample_configs/); options given here override it.",
+)
+@click.option(
+    "--frames",
+    default=None,
+    metavar="START:END",
+    help="Clean only time codes START..END (inclusive; an end may be open).",
+)
+@click.option(
+    "--handles",
+    default=None,
+    metavar="N|BEFORE:AFTER",
+    help="Read N extra samples each side of --frames as context and write only the range (a chunk for assemble); "
+    "'default' for the flow's reach.",
+)
 @click.option("--steps", type=int, default=None, help="Flow iterations.")
 @click.option("--tau", type=float, default=None, help="Flow step size in (0, 1].")
-@click.option("--restore", type=_RestoreType(), default=None, metavar="RHO|auto",
-              help="Restoring force in [0, 1] (1 = no change), or auto: chosen from the capture's noise.")
-@click.option("--pin-frames", "pin_frames", default=None, metavar="LIST", help="Keyframes held with pin_restore, e.g. 1001,1040-1045.")
+@click.option(
+    "--restore",
+    type=_RestoreType(),
+    default=None,
+    metavar="RHO|auto",
+    help="Restoring force in [0, 1] (1 = no change), or auto: chosen from the capture's noise.",
+)
+@click.option(
+    "--pin-frames",
+    "pin_frames",
+    default=None,
+    metavar="LIST",
+    help="Keyframes held with pin_restore, e.g. 1001,1040-1045.",
+)
 @click.option("--window", type=int, default=None, metavar="W", help="Frames per processing window (bounds memory).")
 @click.option("--overlap", type=int, default=None, metavar="O", help="Frames shared by consecutive windows.")
-@click.option("--rigid", type=click.Choice(["keep", "smooth"]), default=None, help="Keep or smooth the rigid (whole-body) motion.")
-@click.option("--ghost-vertices", "ghost_vertices", type=int, default=None, metavar="N",
-              help="Vertices of the coarse mesh the reduced solver evaluates the energy on.")
-@click.option("--solver", type=click.Choice(["reduced", "full"]), default="reduced", show_default=True,
-              help="Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).")
-@click.option("--asset", "asset", type=FILE, default=None,
-              help="Reuse the subspace and ghost mesh of this asset file (mocapclean prepare) instead of deriving them.")
-@click.option("--report", "report_path", type=FILE, default=None,
-              help="JSON QA report; default OUTPUT with .report.json.")
-@click.option("--sublayer-source", "sublayer_source", is_flag=True, default=None,
-              help="Sublayer the source in the output, so that it opens on its own.")
+@click.option(
+    "--rigid", type=click.Choice(["keep", "smooth"]), default=None, help="Keep or smooth the rigid (whole-body) motion."
+)
+@click.option(
+    "--ghost-vertices",
+    "ghost_vertices",
+    type=int,
+    default=None,
+    metavar="N",
+    help="Vertices of the coarse mesh the reduced solver evaluates the energy on.",
+)
+@click.option(
+    "--solver",
+    type=click.Choice(["reduced", "full"]),
+    default="reduced",
+    show_default=True,
+    help="Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).",
+)
+@click.option(
+    "--asset",
+    "asset",
+    type=FILE,
+    default=None,
+    help="Reuse the subspace and ghost mesh of this asset file (mocapclean prepare) instead of deriving them.",
+)
+@click.option(
+    "--report", "report_path", type=FILE, default=None, help="JSON QA report; default OUTPUT with .report.json."
+)
+@click.option(
+    "--sublayer-source",
+    "sublayer_source",
+    is_flag=True,
+    default=None,
+    help="Sublayer the source in the output, so that it opens on its own.",
+)
 @click.option("--jobs", type=int, default=None, metavar="N", help="Worker processes for windows.")
-@click.option("--qa", "qa_directory", type=click.Path(path_type=Path, file_okay=False), default=None, metavar="DIR",
-              help="Also render the QA pages, plots and EXR heat maps into DIR (as mocapclean report).")
-@click.option("--qa-level", "qa_level", type=click.Choice(["full", "fast", "none"]), default="full", show_default=True,
-              help="QA metrics: every frame, every 8th frame's energies and gradients, or only displacement and convergence.")
-@click.option("--qa-layer", "qa_layer", type=click.Path(path_type=Path, dir_okay=False), default=None, metavar="PATH",
-              help="Also write a USD layer of per-vertex displacement primvars and heat-map displayColor.")
+@click.option(
+    "--qa",
+    "qa_directory",
+    type=click.Path(path_type=Path, file_okay=False),
+    default=None,
+    metavar="DIR",
+    help="Also render the QA pages, plots and EXR heat maps into DIR (as mocapclean report).",
+)
+@click.option(
+    "--qa-level",
+    "qa_level",
+    type=click.Choice(["full", "fast", "none"]),
+    default="full",
+    show_default=True,
+    help="QA metrics: every frame, every 8th frame's energies and gradients, or only displacement and convergence.",
+)
+@click.option(
+    "--qa-layer",
+    "qa_layer",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=None,
+    metavar="PATH",
+    help="Also write a USD layer of per-vertex displacement primvars and heat-map displayColor.",
+)
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
-def command(input_path: Path, output: Path, prims, config_path, frames, handles, steps, tau, restore, pin_frames, window,
-            overlap, rigid, ghost_vertices, solver, asset, report_path, sublayer_source, jobs, qa_directory, qa_level, qa_layer,
-            quiet) -> None:
+def command(
+    input_path: Path,
+    output: Path,
+    prims,
+    config_path,
+    frames,
+    handles,
+    steps,
+    tau,
+    restore,
+    pin_frames,
+    window,
+    overlap,
+    rigid,
+    ghost_vertices,
+    solver,
+    asset,
+    report_path,
+    sublayer_source,
+    jobs,
+    qa_directory,
+    qa_level,
+    qa_layer,
+    quiet,
+) -> None:
     """Clean the motion of the animated meshes of INPUT and write the cleaned layer to OUTPUT.
 
     Exit codes: 0 success, 1 bad input or failure (nothing written), 2 usage error,
     3 written but some frames did not converge or exceeded the QA thresholds.
     """
-    options = dict(steps=steps, tau=tau, restore=restore, pin_frames=pin_frames, window=window, overlap=overlap,
-                   jobs=jobs, rigid=rigid, ghost_vertices=ghost_vertices, frames=frames, sublayer_source=sublayer_source)
+    options = dict(
+        steps=steps,
+        tau=tau,
+        restore=restore,
+        pin_frames=pin_frames,
+        window=window,
+        overlap=overlap,
+        jobs=jobs,
+        rigid=rigid,
+        ghost_vertices=ghost_vertices,
+        frames=frames,
+        sublayer_source=sublayer_source,
+    )
     toml = load_config(config_path) if config_path is not None else None
     config = resolve_config(CleanConfig(), toml, options, config_path=config_path)
-    run(CleanCommand(input=input_path, output=output, config=config, prims=tuple(prims), report=report_path,
-                     solver=solver, asset=asset, quiet=quiet, qa_level=qa_level, qa_directory=qa_directory, qa_layer=qa_layer,
-                     command_line=("mocapclean", *sys.argv[1:]), config_path=config_path,
-                     handles=None if handles is None else parse_handles(handles, config)))
+    run(
+        CleanCommand(
+            input=input_path,
+            output=output,
+            config=config,
+            prims=tuple(prims),
+            report=report_path,
+            solver=solver,
+            asset=asset,
+            quiet=quiet,
+            qa_level=qa_level,
+            qa_directory=qa_directory,
+            qa_layer=qa_layer,
+            command_line=("mocapclean", *sys.argv[1:]),
+            config_path=config_path,
+            handles=None if handles is None else parse_handles(handles, config),
+        )
+    )
 
 
 def parse_handles(text: str, config: CleanConfig) -> tuple[int, int]:
@@ -224,7 +345,7 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
     with Progress(sum(r.read[1] - r.read[0] for _, r in selected), stream=progress_stream, quiet=job.quiet) as progress:
         for mesh, span in selected:
             topology = MeshTopology.from_polygons(mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.n_vertices)
-            times = mesh.times[span.read[0]:span.read[1]]
+            times = mesh.times[span.read[0] : span.read[1]]
 
             def read(start, stop, mesh=mesh, times=times):
                 return io.read_points(job.input, mesh.prim, times[start:stop], n_vertices=mesh.n_vertices)
@@ -233,9 +354,18 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
                 # Each mesh reads the asset from its start.
                 asset_file.seek(0)
             try:
-                result = clean_frames(read, times, topology, config, solver=job.solver,
-                                      asset=asset_file if asset_file is not None else job.asset,
-                                      out_dtype=np.float32, progress=progress, label=mesh.prim, qa=job.qa_level)
+                result = clean_frames(
+                    read,
+                    times,
+                    topology,
+                    config,
+                    solver=job.solver,
+                    asset=asset_file if asset_file is not None else job.asset,
+                    out_dtype=np.float32,
+                    progress=progress,
+                    label=mesh.prim,
+                    qa=job.qa_level,
+                )
             except InputError as error:
                 # Messages of the computation name the prim; the file is named here.
                 if str(error).startswith(str(job.input)):
@@ -243,10 +373,14 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
                 raise type(error)(f"{job.input}: {error}") from None
             except (ValueError, np.linalg.LinAlgError) as error:
                 # A degenerate mesh or motion that the checks above let through: still one line.
-                raise MeshError(f"{job.input}: {mesh.prim}: cannot be cleaned (degenerate mesh or motion): "
-                                f"{' '.join(str(error).split())}") from None
+                raise MeshError(
+                    f"{job.input}: {mesh.prim}: cannot be cleaned (degenerate mesh or motion): "
+                    f"{' '.join(str(error).split())}"
+                ) from None
             # Ends inside the capture meet the source there: cross-fade into it over the flow's reach.
-            weights = chunks.blend_weights(times.size, chunks.reach(config), at_start=span.blend_start, at_end=span.blend_end)
+            weights = chunks.blend_weights(
+                times.size, chunks.reach(config), at_start=span.blend_start, at_end=span.blend_end
+            )
             result = chunks.blend_into_source(result, read, topology, weights)
             results[mesh.prim] = (span, times, result)
         parameters = _parameters(job)
@@ -257,48 +391,73 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
             a, b = span.keep[0] - span.read[0], span.keep[1] - span.read[0]
             kept[prim] = (times[a:b], chunks.crop(result, a, b))
         # The report comes first: the layers record each mesh's failed frames and verdict.
-        mesh_reports = [_mesh_report(prim, times, result, parameters, thresholds, job.qa_level)
-                        for prim, (times, result) in kept.items()]
+        mesh_reports = [
+            _mesh_report(prim, times, result, parameters, thresholds, job.qa_level)
+            for prim, (times, result) in kept.items()
+        ]
         report = report_json.build_report(
             meshes=mesh_reports,
             command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
-            input_path=job.input, input_fingerprint=info.fingerprint, output_path=job.output, parameters=parameters,
-            frames_per_second=info.frames_per_second, qa_layer_path=job.qa_layer,
+            input_path=job.input,
+            input_fingerprint=info.fingerprint,
+            output_path=job.output,
+            parameters=parameters,
+            frames_per_second=info.frames_per_second,
+            qa_layer_path=job.qa_layer,
         )
         status = qa.frame_status(report)
         if job.handles is not None:
             # A chunk holds its own frames; the handles stay as context of the velocities at its ends.
-            options = {"keep": {mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1]))
-                                for mesh, span in selected}}
+            options = {
+                "keep": {
+                    mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1]))
+                    for mesh, span in selected
+                }
+            }
         else:
             options = {"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}
         values = {}
         if job.qa_layer is not None or job.qa_directory is not None:
             energies = job.qa_directory is not None and job.qa_level != "none"
             sources = (job.input, job.output, info)
-            values = {mesh["prim"]: qa.mesh_values(sources, mesh, energies=energies, progress=progress,
-                                                   cleaned_points=kept[mesh["prim"]][1].points)
-                      for mesh in report["meshes"]}
+            values = {
+                mesh["prim"]: qa.mesh_values(
+                    sources, mesh, energies=energies, progress=progress, cleaned_points=kept[mesh["prim"]][1].points
+                )
+                for mesh in report["meshes"]
+            }
         # The layer, the QA layer and the report appear together or not at all.
         progress.log(f"writing {job.output}")
         with atomic.transaction():
             clock = time.perf_counter()
-            dropped = io.write_cleaned(job.input, job.output,
-                                       {prim: (times, r.points) for prim, (_, times, r) in results.items()},
-                                       provenance=parameters, sublayer_source=config.sublayer_source, frame_status=status,
-                                       **options)
+            dropped = io.write_cleaned(
+                job.input,
+                job.output,
+                {prim: (times, r.points) for prim, (_, times, r) in results.items()},
+                provenance=parameters,
+                sublayer_source=config.sublayer_source,
+                frame_status=status,
+                **options,
+            )
             write_s = time.perf_counter() - clock
             for mesh in report["meshes"]:
                 mesh["summary"]["timings"]["write_s"] = write_s / len(results)
             if job.qa_layer is not None:
-                io.write_qa_layer(job.input, job.qa_layer, qa.qa_layer_meshes(report, values), provenance=parameters,
-                                  frame_status=status)
+                io.write_qa_layer(
+                    job.input,
+                    job.qa_layer,
+                    qa.qa_layer_meshes(report, values),
+                    provenance=parameters,
+                    frame_status=status,
+                )
             report_json.write_report(report_path, report)
         progress.log(f"wrote {job.output} and {report_path} in {write_s:.1f}s")
         for prim, names in dropped.items():
             if names:
-                progress.log(f"{prim}: {', '.join(names)} "
-                             f"{'blocked at the cleaned times' if info.format == 'usd' else 'not copied'} (they follow the points)")
+                progress.log(
+                    f"{prim}: {', '.join(names)} "
+                    f"{'blocked at the cleaned times' if info.format == 'usd' else 'not copied'} (they follow the points)"
+                )
         if job.qa_directory is not None:
             job.qa_directory.mkdir(parents=True, exist_ok=True)
             qa.render_shot(report, report_path, qa.shot_name(report_path), job.qa_directory, values, progress=progress)
@@ -357,14 +516,18 @@ def _mesh_report(prim: str, times: np.ndarray, result, parameters: dict, thresho
         "qa_s": result.timings["qa_s"],
     }
     # energy_in, energy_out, gradient_norm_in, ...: the FrameMetrics of the input and of the output.
-    metrics = {f"{name}_{side}": getattr(frame_metrics, name)
-               for side, frame_metrics in (("in", result.metrics_in), ("out", result.metrics_out))
-               for name in ("energy", "gradient_norm", "jitter", "region_jitter", "curve_length")}
+    metrics = {
+        f"{name}_{side}": getattr(frame_metrics, name)
+        for side, frame_metrics in (("in", result.metrics_in), ("out", result.metrics_out))
+        for name in ("energy", "gradient_norm", "jitter", "region_jitter", "curve_length")
+    }
     return build_mesh_report(
         prim,
         times=times,
         **metrics,
-        regions=list(zip(result.region_names, np.bincount(result.regions, minlength=len(result.region_names)).tolist())),
+        regions=list(
+            zip(result.region_names, np.bincount(result.regions, minlength=len(result.region_names)).tolist())
+        ),
         displacement_rms=result.displacement_rms,
         displacement_max=result.displacement_max,
         converged=result.converged,

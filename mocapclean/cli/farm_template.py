@@ -18,13 +18,21 @@ __all__ = ["command", "run"]
 
 @click.command(name="farm-template")
 @click.argument("manifest_path", metavar="MANIFEST", type=click.Path(path_type=Path, dir_okay=False))
-@click.option("-o", "--output", "directory", required=True, type=click.Path(path_type=Path, file_okay=False),
-              help="The job bundle directory to write.")
+@click.option(
+    "-o",
+    "--output",
+    "directory",
+    required=True,
+    type=click.Path(path_type=Path, file_okay=False),
+    help="The job bundle directory to write.",
+)
 def command(manifest_path, directory) -> None:
     """Write the Open Job Description job bundle of the batch MANIFEST (TOML) into DIRECTORY."""
     template = run(manifest_path, directory)
     steps = template["steps"]
-    tasks = sum(len(s["parameterSpace"]["taskParameterDefinitions"][0]["range"]) if "parameterSpace" in s else 1 for s in steps)
+    tasks = sum(
+        len(s["parameterSpace"]["taskParameterDefinitions"][0]["range"]) if "parameterSpace" in s else 1 for s in steps
+    )
     click.echo(f"{directory / 'template.json'}: {len(steps)} steps, {tasks} tasks")
 
 
@@ -48,12 +56,21 @@ def run(manifest_path: Path, directory: Path) -> dict:
     manifest = load_manifest(manifest_path)
     plans = [plan_shot(manifest, shot, None) for shot in manifest.shots]
     configs = {shot.name: (directory / "configs" / f"{shot.name}.toml").resolve() for shot in manifest.shots}
-    for path in [directory / "tasks" / "step.txt", *configs.values(), *(a.output for a in manifest.assets.values()), *(p.shot.output for p in plans),
-                 *(c.output for p in plans for c in p.chunks)]:
+    for path in [
+        directory / "tasks" / "step.txt",
+        *configs.values(),
+        *(a.output for a in manifest.assets.values()),
+        *(p.shot.output for p in plans),
+        *(c.output for p in plans for c in p.chunks),
+    ]:
         records.make_parent(path)
     for shot in manifest.shots:
         parameters = {**shot.config.to_dict(), "frames": None}
-        records.write_toml(configs[shot.name], parameters, header=f"Parameters of shot {shot.name} ({manifest.path}), for its Clean tasks.")
+        records.write_toml(
+            configs[shot.name],
+            parameters,
+            header=f"Parameters of shot {shot.name} ({manifest.path}), for its Clean tasks.",
+        )
     template = job_template(manifest, plans, configs)
     for step, lines in task_commands(template).items():
         records.write_text(directory / "tasks" / f"{step}.txt", "\n".join(lines) + "\n")

@@ -121,11 +121,20 @@ def same_mesh(polygons, other, n_a: int, n_b: int, where: str) -> None:
 
 #: The elements the reduced solves evaluate (shared with ``mocapclean bezier``).
 energy_option = click.option(
-    "--energy", type=click.Choice(["auto", "full", "ghost", "cubature"]), default="auto", show_default=True,
+    "--energy",
+    type=click.Choice(["auto", "full", "ghost", "cubature"]),
+    default="auto",
+    show_default=True,
     help="Reduced solves on all mesh elements, a ghost mesh, or cubature elements fitted to the geodesic "
-         "(approximate); auto: the ghost mesh above 5,000 vertices.")
-ghost_option = click.option("--ghost-vertices", type=click.IntRange(min=4), default=1250, show_default=True,
-                            help="Wanted vertices of the ghost mesh.")
+    "(approximate); auto: the ghost mesh above 5,000 vertices.",
+)
+ghost_option = click.option(
+    "--ghost-vertices",
+    type=click.IntRange(min=4),
+    default=1250,
+    show_default=True,
+    help="Wanted vertices of the ghost mesh.",
+)
 
 
 @click.command(name="geodesic")
@@ -136,26 +145,81 @@ ghost_option = click.option("--ghost-vertices", type=click.IntRange(min=4), defa
 @click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the geodesic, ends included.")
 @click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
 @click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
-@click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True,
-              help="Elastic averaging (10) or (1) of the flow.")
-@click.option("--basis-size", type=click.IntRange(min=1), default=14, show_default=True, help="Dimension of the reduced space.")
-@click.option("--insert", type=click.IntRange(min=1), default=2, show_default=True, help="Most shapes inserted per pair and level.")
+@click.option(
+    "--averaging",
+    type=click.Choice(["asymmetric", "symmetric"]),
+    default="asymmetric",
+    show_default=True,
+    help="Elastic averaging (10) or (1) of the flow.",
+)
+@click.option(
+    "--basis-size", type=click.IntRange(min=1), default=14, show_default=True, help="Dimension of the reduced space."
+)
+@click.option(
+    "--insert",
+    type=click.IntRange(min=1),
+    default=2,
+    show_default=True,
+    help="Most shapes inserted per pair and level.",
+)
 @click.option("--full-order", is_flag=True, help="Solve on all vertex coordinates (slow; the reference).")
-@click.option("--method", type=click.Choice(["newton", "flow"]), default="newton", show_default=True,
-              help="Solve for the flow's limit directly (Gauss-Newton) or run the flow to it.")
+@click.option(
+    "--method",
+    type=click.Choice(["newton", "flow"]),
+    default="newton",
+    show_default=True,
+    help="Solve for the flow's limit directly (Gauss-Newton) or run the flow to it.",
+)
 @energy_option
 @ghost_option
-@click.option("--layer", is_flag=True, help="Write a layer over the source's frames --from..--to instead of a new animation.")
-@click.option("--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's; 24 for mesh files).")
-def command(input, start, end, to_file, shapes, output, prim, averaging, basis_size, insert, full_order, method, energy,
-            ghost_vertices, layer, fps) -> None:
+@click.option(
+    "--layer", is_flag=True, help="Write a layer over the source's frames --from..--to instead of a new animation."
+)
+@click.option(
+    "--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's; 24 for mesh files)."
+)
+def command(
+    input,
+    start,
+    end,
+    to_file,
+    shapes,
+    output,
+    prim,
+    averaging,
+    basis_size,
+    insert,
+    full_order,
+    method,
+    energy,
+    ghost_vertices,
+    layer,
+    fps,
+) -> None:
     """Compute the discrete geodesic with SHAPES shapes from one pose of INPUT to another and write it.
 
     Exits 3 (after writing) when the flow did not meet its stopping rule.
     """
-    run(GeodesicConfig(input=input, output=output, shapes=shapes, start=start, end=end, to_file=to_file, prim=prim,
-                       averaging=averaging, basis_size=basis_size, insert=insert, full_order=full_order, method=method, energy=energy,
-                       ghost_vertices=ghost_vertices, layer=layer, fps=fps))
+    run(
+        GeodesicConfig(
+            input=input,
+            output=output,
+            shapes=shapes,
+            start=start,
+            end=end,
+            to_file=to_file,
+            prim=prim,
+            averaging=averaging,
+            basis_size=basis_size,
+            insert=insert,
+            full_order=full_order,
+            method=method,
+            energy=energy,
+            ghost_vertices=ghost_vertices,
+            layer=layer,
+            fps=fps,
+        )
+    )
 
 
 def run(config: GeodesicConfig):
@@ -174,7 +238,9 @@ def run(config: GeodesicConfig):
         same_mesh(polygons, other, len(first), len(last), str(config.to_file))
     elif config.end is not None and prim is not None:
         if config.end == config.start:
-            raise InputError(f"{config.input}: --from and --to are both {config.start:g}: a geodesic joins two different poses")
+            raise InputError(
+                f"{config.input}: --from and --to are both {config.start:g}: a geodesic joins two different poses"
+            )
         last, _, _ = load_pose(config.input, config.end, prim)
     else:
         raise InputError("the second pose: give --to FRAME (a cache) or --to-file FILE")
@@ -184,26 +250,59 @@ def run(config: GeodesicConfig):
     from mocapclean.geodesic.subspace import geodesic_subspace
 
     topology = topology_of(polygons, len(first))
-    basis = None if config.full_order else geodesic_subspace(np.stack([first, last]), topology, size=config.basis_size,
-                                                                averaging=config.averaging)
-    result = geodesic(first, last, topology=topology, shapes=config.shapes, basis=basis, full_order=config.full_order,
-                      method=config.method, averaging=config.averaging, insert=config.insert, energy=config.energy,
-                      ghost_vertices=config.ghost_vertices)
-    provenance = {"command": "geodesic", "input": str(config.input), "to_file": str(config.to_file or ""),
-                  "from": config.start, "to": config.end, "shapes": config.shapes, "averaging": config.averaging,
-                  "basis_size": result.dim, "insert": config.insert, "full_order": config.full_order, "method": config.method,
-                  "energy_elements": result.evaluation,
-                  "energy": float(result.energy[0]), "length": float(result.length[0]), "converged": bool(result.converged[0])}
+    basis = (
+        None
+        if config.full_order
+        else geodesic_subspace(np.stack([first, last]), topology, size=config.basis_size, averaging=config.averaging)
+    )
+    result = geodesic(
+        first,
+        last,
+        topology=topology,
+        shapes=config.shapes,
+        basis=basis,
+        full_order=config.full_order,
+        method=config.method,
+        averaging=config.averaging,
+        insert=config.insert,
+        energy=config.energy,
+        ghost_vertices=config.ghost_vertices,
+    )
+    provenance = {
+        "command": "geodesic",
+        "input": str(config.input),
+        "to_file": str(config.to_file or ""),
+        "from": config.start,
+        "to": config.end,
+        "shapes": config.shapes,
+        "averaging": config.averaging,
+        "basis_size": result.dim,
+        "insert": config.insert,
+        "full_order": config.full_order,
+        "method": config.method,
+        "energy_elements": result.evaluation,
+        "energy": float(result.energy[0]),
+        "length": float(result.length[0]),
+        "converged": bool(result.converged[0]),
+    }
     from mocapclean.energy.geometry import vertex_masses
     from mocapclean.geodesic.placement import placed_inbetweens
 
     # The averagings leave each in-between's rigid placement free: what the poses share stays put.
     points = placed_inbetweens(result.points[0], vertex_masses(first, topology.faces))
-    write(config.output, points, polygons, provenance=provenance, fps=config.fps,
-          source=(config.input, prim) if prim is not None else None,
-          layer=(config.input, prim, config.start, config.end) if config.layer else None)
-    click.echo(f"{config.output}: geodesic of {config.shapes} shapes, energy (4) {result.energy[0]:.6g}, "
-               f"length {result.length[0]:.6g}, {sum(result.steps)} {'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}")
+    write(
+        config.output,
+        points,
+        polygons,
+        provenance=provenance,
+        fps=config.fps,
+        source=(config.input, prim) if prim is not None else None,
+        layer=(config.input, prim, config.start, config.end) if config.layer else None,
+    )
+    click.echo(
+        f"{config.output}: geodesic of {config.shapes} shapes, energy (4) {result.energy[0]:.6g}, "
+        f"length {result.length[0]:.6g}, {sum(result.steps)} {'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}"
+    )
     if not result.converged.all():
         raise QualityWarning(f"{config.output}: written, but the geodesic did not meet its stopping rule")
     return result
@@ -217,7 +316,9 @@ def check_output(output: Path, layer_source: Path | None) -> None:
     if layer_source is not None:
         io.check_cleaned_output(layer_source, output)
     elif output.suffix.lower() not in (".usda", ".usdc", ".usd"):
-        raise OutputError(f"{output}: a curve of shapes is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+        raise OutputError(
+            f"{output}: a curve of shapes is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
+        )
 
 
 def write(output: Path, points, polygons, *, provenance: dict, fps: float | None, source=None, layer=None) -> None:
@@ -235,8 +336,16 @@ def write(output: Path, points, polygons, *, provenance: dict, fps: float | None
         usd_source = source if source is not None and Path(source[0]).suffix.lower() in EXTENSIONS else None
         if source is not None and usd_source is None:
             fps = io.read_info(source[0]).frames_per_second if fps is None else fps
-        write_animation(output, points, polygons[0], polygons[1], fps=fps, provenance=provenance, source=usd_source,
-                        **({} if source is None else {"prim": source[1]}))
+        write_animation(
+            output,
+            points,
+            polygons[0],
+            polygons[1],
+            fps=fps,
+            provenance=provenance,
+            source=usd_source,
+            **({} if source is None else {"prim": source[1]}),
+        )
         return
     from mocapclean import io
 

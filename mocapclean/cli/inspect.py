@@ -49,7 +49,9 @@ class InspectConfig:
 
 @click.command(name="inspect")
 @click.argument("path", type=FILE)
-@click.option("--prim", "prims", multiple=True, metavar="PRIM", help="Only this mesh (repeatable); an unknown prim is an error.")
+@click.option(
+    "--prim", "prims", multiple=True, metavar="PRIM", help="Only this mesh (repeatable); an unknown prim is an error."
+)
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON document instead of the listing.")
 @click.option(
     "--verify",
@@ -122,7 +124,9 @@ def _verified(path: Path, mesh):
 
 def _verdict(mesh) -> str:
     if mesh.problems:
-        return f"not cleanable: {mesh.problems[0]}" + (f" (and {len(mesh.problems) - 1} more)" if len(mesh.problems) > 1 else "")
+        return f"not cleanable: {mesh.problems[0]}" + (
+            f" (and {len(mesh.problems) - 1} more)" if len(mesh.problems) > 1 else ""
+        )
     return "cleanable"
 
 
@@ -163,8 +167,11 @@ def _document(info, verified: bool) -> dict:
 
 
 def _listing(info, verified: bool) -> str:
-    units = (f", up {info.up_axis}, {info.meters_per_unit:g} m/unit" if info.up_axis is not None
-             else ", up axis and units not stored")
+    units = (
+        f", up {info.up_axis}, {info.meters_per_unit:g} m/unit"
+        if info.up_axis is not None
+        else ", up axis and units not stored"
+    )
     lines = [
         f"{info.path}  ({info.format}, {info.frames_per_second:g} fps, {info.time_codes_per_second:g} time codes/s, "
         f"time codes {info.start_time:g}..{info.end_time:g}{units})",
@@ -182,7 +189,9 @@ def _listing(info, verified: bool) -> str:
             f"  {_verdict(mesh)}",
         ]
         if verified and mesh.cleanable:
-            lines.append(f"  verified: all {mesh.times.size} samples read, {mesh.n_vertices} vertices each, no NaN or infinite point")
+            lines.append(
+                f"  verified: all {mesh.times.size} samples read, {mesh.n_vertices} vertices each, no NaN or infinite point"
+            )
     if not info.meshes:
         lines += ["", "no animated mesh"]
     if info.skipped:

@@ -49,10 +49,26 @@ class PrepareConfig:
 @click.argument("inputs", nargs=-1, required=True, type=FILE)
 @click.option("--prim", required=True, metavar="PATH", help="The animated mesh (same prim path in every input).")
 @click.option("-o", "--output", required=True, type=FILE, help="Asset file to write (.npz).")
-@click.option("--ghost-vertices", type=click.IntRange(min=4), default=1250, show_default=True, help="Target size of the ghost mesh.")
-@click.option("--basis-size", type=click.IntRange(min=1), default=None, help="Shared basis size (default: from explained variance, 10..30).")
-@click.option("--energy", type=click.Choice(["cubature", "ghost"]), default="cubature", show_default=True,
-              help="Evaluate the reduced energy on fitted cubature elements of the ghost mesh, or on the whole ghost mesh.")
+@click.option(
+    "--ghost-vertices",
+    type=click.IntRange(min=4),
+    default=1250,
+    show_default=True,
+    help="Target size of the ghost mesh.",
+)
+@click.option(
+    "--basis-size",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Shared basis size (default: from explained variance, 10..30).",
+)
+@click.option(
+    "--energy",
+    type=click.Choice(["cubature", "ghost"]),
+    default="cubature",
+    show_default=True,
+    help="Evaluate the reduced energy on fitted cubature elements of the ghost mesh, or on the whole ghost mesh.",
+)
 def command(inputs, prim, output, ghost_vertices, basis_size, energy) -> None:
     """Derive the PCA subspace and ghost mesh of an asset from INPUT captures of it, into an asset file."""
     model = run(PrepareConfig(tuple(inputs), prim, output, ghost_vertices, basis_size, energy))
@@ -96,7 +112,12 @@ def run(config: PrepareConfig):
                 f"vs {topology.fingerprint()}): an asset file is prepared from captures of one mesh"
             )
         frames.append(read_points(path, config.prim))
-    model = ReducedModel.from_curve(np.concatenate(frames), topology, ghost_vertices=config.ghost_vertices,
-                                    basis_size=config.basis_size, energy=config.energy)
+    model = ReducedModel.from_curve(
+        np.concatenate(frames),
+        topology,
+        ghost_vertices=config.ghost_vertices,
+        basis_size=config.basis_size,
+        energy=config.energy,
+    )
     model.save_asset(config.output)
     return model

@@ -16,15 +16,30 @@ from pathlib import Path
 import click
 import numpy as np
 
-__all__ = ["command", "render_reports", "render_shot", "shot_sources", "mesh_values", "shot_name", "qa_layer_meshes",
-           "frame_status"]
+__all__ = [
+    "command",
+    "render_reports",
+    "render_shot",
+    "shot_sources",
+    "mesh_values",
+    "shot_name",
+    "qa_layer_meshes",
+    "frame_status",
+]
 
 
 @click.command(name="report")
-@click.argument("reports", metavar="REPORT.json...", nargs=-1, required=True,
-                type=click.Path(path_type=Path, dir_okay=False))
-@click.option("-o", "--output", "directory", required=True, type=click.Path(path_type=Path, file_okay=False),
-              help="Directory for the pages, plots and heat maps (created if missing).")
+@click.argument(
+    "reports", metavar="REPORT.json...", nargs=-1, required=True, type=click.Path(path_type=Path, dir_okay=False)
+)
+@click.option(
+    "-o",
+    "--output",
+    "directory",
+    required=True,
+    type=click.Path(path_type=Path, file_okay=False),
+    help="Directory for the pages, plots and heat maps (created if missing).",
+)
 @click.option("--quiet", is_flag=True, help="No progress on stderr.")
 def command(reports, directory: Path, quiet: bool) -> None:
     """Render QA pages, plots and EXR heat maps of the JSON reports of `mocapclean clean`.
@@ -76,8 +91,10 @@ def render_reports(report_paths: list[Path], directory: Path, *, progress) -> li
         progress.log(f"QA shot {k + 1}/{len(report_paths)}: {path}")
         report = read_report(path)
         sources = shot_sources(report, path)
-        values = {mesh["prim"]: mesh_values(sources, mesh, energies=mesh["summary"]["qa"] != "none", progress=progress)
-                  for mesh in report["meshes"]}
+        values = {
+            mesh["prim"]: mesh_values(sources, mesh, energies=mesh["summary"]["qa"] != "none", progress=progress)
+            for mesh in report["meshes"]
+        }
         page = render_shot(report, path, name, directory, values, progress=progress)
         pages.append((page, [mesh["verdict"]["line"] for mesh in report["meshes"]]))
         rows.append(html.shot_row(report, name, page.name))
@@ -121,8 +138,10 @@ def shot_sources(report: dict, report_path: Path) -> tuple[Path, Path, object]:
     info = io.read_info(source)
     expected = report["input"]["fingerprint"]
     if expected is not None and info.fingerprint != expected:
-        raise InputError(f"{source}: its sha256 is not the one in {report_path} ({expected[:12]}...): "
-                         "the input changed since it was cleaned")
+        raise InputError(
+            f"{source}: its sha256 is not the one in {report_path} ({expected[:12]}...): "
+            "the input changed since it was cleaned"
+        )
     return source, cleaned, info
 
 
@@ -157,11 +176,19 @@ def mesh_values(sources: tuple, mesh: dict, *, energies: bool, progress, cleaned
 
     def step(done, total):
         elapsed = time.perf_counter() - clock
-        progress.log(f"{prim} QA per-vertex values: frames {done}/{total} in {elapsed:.1f}s, "
-                     f"ETA {elapsed / done * (total - done):.0f}s")
+        progress.log(
+            f"{prim} QA per-vertex values: frames {done}/{total} in {elapsed:.1f}s, "
+            f"ETA {elapsed / done * (total - done):.0f}s"
+        )
 
-    return vertex_values(lambda a, b: io.read_points(source, prim, times[a:b], n_vertices=info.n_vertices),
-                         lambda a, b: cleaned_points[a:b], times.size, topology, energies=energies, progress=step)
+    return vertex_values(
+        lambda a, b: io.read_points(source, prim, times[a:b], n_vertices=info.n_vertices),
+        lambda a, b: cleaned_points[a:b],
+        times.size,
+        topology,
+        energies=energies,
+        progress=step,
+    )
 
 
 def render_shot(report: dict, report_path: Path, name: str, directory: Path, values: dict, *, progress) -> Path:
@@ -186,12 +213,21 @@ def render_shot(report: dict, report_path: Path, name: str, directory: Path, val
             checks.refuse_overwrite(path, inputs)
         value = values[prim]
         times = [frame["time"] for frame in mesh["frames"]]
-        io.write_heatmap(paths["heatmap.exr"], {"displacement": value.displacement, "energy_in": value.energy_in,
-                                                "energy_out": value.energy_out}, _exr_metadata(report, mesh))
-        assets[prim] = {"plots": plots.qa_figure_png(mesh),
-                        "heatmap": plots.heatmap_png(value.displacement, np.array(times), title=f"{prim}: displacement",
-                                                     label="|cleaned - input| (scene units)"),
-                        "exr": f"{name}/{paths['heatmap.exr'].name}"}
+        io.write_heatmap(
+            paths["heatmap.exr"],
+            {"displacement": value.displacement, "energy_in": value.energy_in, "energy_out": value.energy_out},
+            _exr_metadata(report, mesh),
+        )
+        assets[prim] = {
+            "plots": plots.qa_figure_png(mesh),
+            "heatmap": plots.heatmap_png(
+                value.displacement,
+                np.array(times),
+                title=f"{prim}: displacement",
+                label="|cleaned - input| (scene units)",
+            ),
+            "exr": f"{name}/{paths['heatmap.exr'].name}",
+        }
         plots.write_png(paths["plots.png"], assets[prim]["plots"])
         plots.write_png(paths["heatmap.png"], assets[prim]["heatmap"])
         progress.log(f"{prim} QA heat map, plots: {folder} in {time.perf_counter() - clock:.1f}s")
@@ -212,9 +248,9 @@ def _exr_metadata(report: dict, mesh: dict) -> dict:
         "mocapclean:frameRange": json.dumps([times[0], times[-1]]),
         "mocapclean:timeCodes": json.dumps(times),
         "mocapclean:vertexOrder": f"column k is point k of {mesh['prim']} (the order of its points attribute), "
-                                  f"{mesh['summary']['n_vertices']} columns; row i is time code i of mocapclean:timeCodes",
+        f"{mesh['summary']['n_vertices']} columns; row i is time code i of mocapclean:timeCodes",
         "mocapclean:channels": "displacement: |cleaned - input| (scene units); energy_in, energy_out: the vertex's "
-                               "share of E(x_i, x_i+1) of the input and of the cleaned layer (NaN on the last frame)",
+        "share of E(x_i, x_i+1) of the input and of the cleaned layer (NaN on the last frame)",
     }
 
 
@@ -232,8 +268,11 @@ def qa_layer_meshes(report: dict, values: dict) -> dict:
 
 def frame_status(report: dict) -> dict:
     """Per prim, its failed and flagged frames and verdict, for the layers' ``customLayerData``."""
-    return {mesh["prim"]: {"not_converged": mesh["summary"]["not_converged_times"], **mesh["summary"]["flagged_times"],
-                           "verdict": "PASS" if mesh["verdict"]["passed"] else "FAIL"}
-            for mesh in report["meshes"]}
-
-
+    return {
+        mesh["prim"]: {
+            "not_converged": mesh["summary"]["not_converged_times"],
+            **mesh["summary"]["flagged_times"],
+            "verdict": "PASS" if mesh["verdict"]["passed"] else "FAIL",
+        }
+        for mesh in report["meshes"]
+    }

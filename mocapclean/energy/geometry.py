@@ -47,7 +47,6 @@ _HESSIAN_TINY = 1e-100
 _HESSIAN_CHUNK = 2048
 
 
-
 def angle_difference(theta: np.ndarray, target: np.ndarray) -> np.ndarray:
     """``theta - target`` wrapped to ``[-pi, pi)``.
 
@@ -63,6 +62,7 @@ def angle_difference(theta: np.ndarray, target: np.ndarray) -> np.ndarray:
     if outside.any():
         difference[outside] = np.remainder(difference[outside] + np.pi, 2.0 * np.pi) - np.pi
     return difference
+
 
 def _coordinates(X: np.ndarray) -> np.ndarray:
     """Components-first copy ``(3, ..., n)`` of positions ``(..., n, 3)``.

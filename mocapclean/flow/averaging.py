@@ -63,8 +63,15 @@ class FullOrderSolver:
         points' own units.
     """
 
-    def __init__(self, topology: MeshTopology, *, material: ShellsMaterial = DEFAULT_MATERIAL,
-                 tolerance: float = 1e-7, max_iterations: int = 30, unit: float = 1.0):
+    def __init__(
+        self,
+        topology: MeshTopology,
+        *,
+        material: ShellsMaterial = DEFAULT_MATERIAL,
+        tolerance: float = 1e-7,
+        max_iterations: int = 30,
+        unit: float = 1.0,
+    ):
         self.topology = topology
         self.elements = topology.elements
         self.material = material
@@ -91,7 +98,9 @@ class FullOrderSolver:
             energy, grad = targets_energy(Y, self.elements, targets), None
         if symmetric is not None:
             rest = Y[:, None]
-            energy = energy + (symmetric.weights * shells_energy(rest, symmetric.positions, self.elements, self.material)).sum(1)
+            energy = energy + (
+                symmetric.weights * shells_energy(rest, symmetric.positions, self.elements, self.material)
+            ).sum(1)
             if gradient:
                 grad = grad + np.einsum(
                     "bj,bjnc->bnc",
@@ -100,8 +109,14 @@ class FullOrderSolver:
                 )
         return energy, grad
 
-    def minimize(self, targets: ElasticTargets, init: np.ndarray, *, frames: np.ndarray | None = None,
-                 symmetric: SymmetricTerms | None = None) -> AverageResult:
+    def minimize(
+        self,
+        targets: ElasticTargets,
+        init: np.ndarray,
+        *,
+        frames: np.ndarray | None = None,
+        symmetric: SymmetricTerms | None = None,
+    ) -> AverageResult:
         """Minimize every problem of the batch from ``init`` ``(B, n, 3)``; see :class:`AveragingSolver`."""
         Y = np.array(init, dtype=np.float64)
         batch = Y.shape[0]
@@ -116,7 +131,9 @@ class FullOrderSolver:
             if active.size == 0:
                 break
             sub_targets = targets.take(active)
-            sub_sym = None if symmetric is None else SymmetricTerms(symmetric.positions[active], symmetric.weights[active])
+            sub_sym = (
+                None if symmetric is None else SymmetricTerms(symmetric.positions[active], symmetric.weights[active])
+            )
             Ya = Y[active]
             energy, grad = self._objective(Ya, sub_targets, sub_sym, gradient=True)
             step = self._newton_step(Ya, sub_targets, grad, hessian_factor, damping[active])
@@ -130,7 +147,9 @@ class FullOrderSolver:
             for _ in range(40):
                 trial = Ya + alpha[:, None, None] * step
                 trial_energy, _ = self._objective(trial, sub_targets, sub_sym, gradient=False)
-                ok = np.isfinite(trial_energy) & (trial_energy <= energy + 1e-4 * alpha * slope + 1e-14 * np.abs(energy))
+                ok = np.isfinite(trial_energy) & (
+                    trial_energy <= energy + 1e-4 * alpha * slope + 1e-14 * np.abs(energy)
+                )
                 newly = ok & ~accepted
                 Y[active[newly]] = trial[newly]
                 accepted |= ok
@@ -156,9 +175,18 @@ class FullOrderSolver:
         H = H + sp.diags(np.repeat(shift, Y.shape[1] * 3))
         return spla.spsolve(H.tocsc(), -grad.reshape(-1)).reshape(Y.shape)
 
-def elastic_average(examples: np.ndarray, weights: np.ndarray, *, topology: MeshTopology, init: np.ndarray | None = None,
-                    averaging: str = "asymmetric", material: ShellsMaterial = DEFAULT_MATERIAL,
-                    tolerance: float = 1e-8, max_iterations: int = 50) -> np.ndarray:
+
+def elastic_average(
+    examples: np.ndarray,
+    weights: np.ndarray,
+    *,
+    topology: MeshTopology,
+    init: np.ndarray | None = None,
+    averaging: str = "asymmetric",
+    material: ShellsMaterial = DEFAULT_MATERIAL,
+    tolerance: float = 1e-8,
+    max_iterations: int = 50,
+) -> np.ndarray:
     """Weighted elastic average of shapes, (10) by default or (1) with ``averaging='symmetric'``.
 
     Parameters
@@ -184,7 +212,9 @@ def elastic_average(examples: np.ndarray, weights: np.ndarray, *, topology: Mesh
         examples, weights = examples[None], weights[None]
         init = None if init is None else np.asarray(init)[None]
     if examples.ndim != 4 or examples.shape[-1] != 3 or weights.shape != examples.shape[:2]:
-        raise ValueError(f"examples must be (J, n, 3) or (B, J, n, 3) with weights (J,) or (B, J); got {examples.shape}, {weights.shape}")
+        raise ValueError(
+            f"examples must be (J, n, 3) or (B, J, n, 3) with weights (J,) or (B, J); got {examples.shape}, {weights.shape}"
+        )
     if np.any(weights < 0) or np.any(weights.sum(1) <= 0):
         raise ValueError("weights must be non-negative with a positive sum")
     if averaging not in ("asymmetric", "symmetric"):

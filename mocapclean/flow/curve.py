@@ -21,7 +21,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial, shells_energy, shells_gradient, shells_rest_gradient
+from mocapclean.energy import (
+    DEFAULT_MATERIAL,
+    ElementSet,
+    ShellsMaterial,
+    shells_energy,
+    shells_gradient,
+    shells_rest_gradient,
+)
 
 __all__ = ["segment_energies", "geodesic_energy", "geodesic_gradient", "gradient_norms"]
 
@@ -38,22 +45,25 @@ def _pairs(points: np.ndarray, closed: bool):
     return (points if closed else points[:-1]), following
 
 
-def segment_energies(points: np.ndarray, elements: ElementSet, *, closed: bool = False,
-                     material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+def segment_energies(
+    points: np.ndarray, elements: ElementSet, *, closed: bool = False, material: ShellsMaterial = DEFAULT_MATERIAL
+) -> np.ndarray:
     """Energies ``E(x_i, x_{i+1})`` of the curve's segments, ``(T - 1,)`` (``(T,)`` if closed)."""
     a, b = _pairs(_validate(points), closed)
     return shells_energy(a, b, elements, material)
 
 
-def geodesic_energy(points: np.ndarray, elements: ElementSet, *, closed: bool = False,
-                    material: ShellsMaterial = DEFAULT_MATERIAL) -> float:
+def geodesic_energy(
+    points: np.ndarray, elements: ElementSet, *, closed: bool = False, material: ShellsMaterial = DEFAULT_MATERIAL
+) -> float:
     """The symmetric geodesic energy (4) of a curve ``(T, n, 3)``."""
     a, b = _pairs(_validate(points), closed)
     return float(shells_energy(a, b, elements, material).sum() + shells_energy(b, a, elements, material).sum())
 
 
-def geodesic_gradient(points: np.ndarray, elements: ElementSet, *, closed: bool = False,
-                      material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+def geodesic_gradient(
+    points: np.ndarray, elements: ElementSet, *, closed: bool = False, material: ShellsMaterial = DEFAULT_MATERIAL
+) -> np.ndarray:
     """Gradient ``(T, n, 3)`` of (4) by every frame: the left-hand side of (3); zero at fixed ends."""
     points = _validate(points)
     a, b = _pairs(points, closed)
@@ -71,8 +81,9 @@ def geodesic_gradient(points: np.ndarray, elements: ElementSet, *, closed: bool 
     return grad
 
 
-def gradient_norms(points: np.ndarray, elements: ElementSet, *, closed: bool = False,
-                   material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+def gradient_norms(
+    points: np.ndarray, elements: ElementSet, *, closed: bool = False, material: ShellsMaterial = DEFAULT_MATERIAL
+) -> np.ndarray:
     """Per-frame norms ``(T,)`` of the left-hand side of (3) (the paper's Figure 7)."""
     grad = geodesic_gradient(points, elements, closed=closed, material=material)
     return np.sqrt(np.einsum("tnc,tnc->t", grad, grad))

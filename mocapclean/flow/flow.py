@@ -64,8 +64,16 @@ class FlowResult:
     history: dict = field(default_factory=dict)
 
 
-def flow_weights(segment_lengths: np.ndarray | None, n_frames: int, *, tau: float, restore: np.ndarray,
-                 closed: bool, free_ends: bool, length_weights: bool):
+def flow_weights(
+    segment_lengths: np.ndarray | None,
+    n_frames: int,
+    *,
+    tau: float,
+    restore: np.ndarray,
+    closed: bool,
+    free_ends: bool,
+    length_weights: bool,
+):
     """Weights of one step's averages: previous, self, next, original; and the frames updated.
 
     Parameters
@@ -213,8 +221,13 @@ def smoothing_flow(
         if step == steps:
             break
         neighbours, w, frames = flow_weights(
-            np.sqrt(np.maximum(segments, 0.0)), T, tau=tau, restore=restore,
-            closed=closed, free_ends=free_ends, length_weights=weights == "length",
+            np.sqrt(np.maximum(segments, 0.0)),
+            T,
+            tau=tau,
+            restore=restore,
+            closed=closed,
+            free_ends=free_ends,
+            length_weights=weights == "length",
         )
         stacked = ElasticTargets.concatenate([current.take(neighbours), original.take(frames[:, None])], axis=1)
         combined = combine_targets(stacked, w)
@@ -237,4 +250,3 @@ def smoothing_flow(
         "iterations": np.asarray(iterations, dtype=np.int64).reshape(steps, T),
     }
     return FlowResult(solver.decode(states), states, converged, history)
-

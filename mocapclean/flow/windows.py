@@ -166,7 +166,9 @@ def stitch(windows, results, *, frames=None):
         raise ValueError(f"need one result per window, got {len(windows)} windows and {len(results)} results")
     for w, result in zip(windows, results):
         if result.shape[:1] != (w.read[1] - w.read[0],) or result.shape[1:] != results[0].shape[1:]:
-            raise ValueError(f"window {w.index} reads {w.read[1] - w.read[0]} frames, its result has shape {result.shape}")
+            raise ValueError(
+                f"window {w.index} reads {w.read[1] - w.read[0]} frames, its result has shape {result.shape}"
+            )
     if frames is None:
         frames = (min(w.contribute[0] for w in windows), max(w.contribute[1] for w in windows))
     start, stop = int(frames[0]), int(frames[1])
@@ -215,7 +217,9 @@ def influence_radius(*, steps, tau, restore, tol=1e-3):
     """
     steps, tau, restore, tol = int(steps), float(tau), float(restore), float(tol)
     if steps < 0 or not 0.0 < tau <= 1.0 or not 0.0 <= restore <= 1.0 or not 0.0 < tol < 1.0:
-        raise ValueError(f"need steps >= 0, 0 < tau <= 1, 0 <= restore <= 1, 0 < tol < 1; got {steps}, {tau}, {restore}, {tol}")
+        raise ValueError(
+            f"need steps >= 0, 0 < tau <= 1, 0 <= restore <= 1, 0 < tol < 1; got {steps}, {tau}, {restore}, {tol}"
+        )
     # The discrepancy moves at most one frame per step, so steps + 2 frames hold all of it.
     error = np.zeros(steps + 2)
     error[0] = 1.0

@@ -103,21 +103,25 @@ def bezier_curve(
     M = shapes if auxiliary_shapes is None else int(auxiliary_shapes)
     if M < 2:
         raise InputError(f"auxiliary geodesics need at least 2 shapes, got {M}")
-    basis = geodesic_subspace(controls, topology, size=size, averaging=options.get("averaging", "asymmetric"),
-                              material=material)
+    basis = geodesic_subspace(
+        controls, topology, size=size, averaging=options.get("averaging", "asymmetric"), material=material
+    )
     # One ghost mesh (when the solves use one) for all levels.
     options["energy"] = resolved_energy(options.get("energy", "auto"), topology.n_vertices)
     if options["energy"] == "ghost" and not options.get("full_order", False):
         from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES, ghost_mesh
 
-        options["ghost"] = ghost_mesh(basis.reference, topology,
-                                      target_vertices=options.get("ghost_vertices", DEFAULT_GHOST_VERTICES))
+        options["ghost"] = ghost_mesh(
+            basis.reference, topology, target_vertices=options.get("ghost_vertices", DEFAULT_GHOST_VERTICES)
+        )
     # The curve's ends are the first and last control shapes: only the inner parameters are solved.
     t = np.arange(1, shapes - 1) / (shapes - 1)
     if not len(t):
         return BezierResult(controls[[0, -1]].copy(), 0, True, basis.dim)
     K = len(controls)
-    first = geodesics(controls[:-1], controls[1:], topology=topology, shapes=M, basis=basis, material=material, **options)
+    first = geodesics(
+        controls[:-1], controls[1:], topology=topology, shapes=M, basis=basis, material=material, **options
+    )
     count, converged = K - 1, bool(first.converged.all())
     # points[a, j]: level point a at parameter t_j, (K - 1, N - 2, n, 3).
     points = np.stack([_at(np.repeat(first.points[a][None], len(t), axis=0), t) for a in range(K - 1)])

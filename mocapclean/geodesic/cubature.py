@@ -104,8 +104,9 @@ def geodesic_cubature(
     S = len(rests)
     norms = np.linalg.norm(sum(c.sum(axis=1) for c in columns.values()).reshape(S, d), axis=1)
     scale = np.repeat(1.0 / np.where(norms > 0.0, norms, 1.0), d)[:, None]
-    return fit_cubature({kind: scale * c for kind, c in columns.items()}, tolerance=tolerance, max_elements=max_elements,
-                        batch=batch)
+    return fit_cubature(
+        {kind: scale * c for kind, c in columns.items()}, tolerance=tolerance, max_elements=max_elements, batch=batch
+    )
 
 
 def _directions(rng: np.random.Generator, count: int, d: int) -> np.ndarray:

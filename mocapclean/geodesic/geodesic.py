@@ -57,8 +57,15 @@ ENERGIES = ("auto", "full", "ghost", "cubature")
 #: With ``energy='auto'``, meshes of more vertices are solved on a ghost mesh.
 GHOST_ABOVE = 5000
 
-__all__ = ["GeodesicResult", "geodesic", "geodesics", "refinement_levels", "resolved_energy", "curve_length",
-           "registered_error"]
+__all__ = [
+    "GeodesicResult",
+    "geodesic",
+    "geodesics",
+    "refinement_levels",
+    "resolved_energy",
+    "curve_length",
+    "registered_error",
+]
 
 
 @dataclass(frozen=True)
@@ -225,7 +232,9 @@ def _residuals(positions, interior, elements, material, symmetric):
     targets = combine_targets(rest_targets(positions[neighbours], elements, material), np.ones(neighbours.shape))
     grad = targets_gradient(positions[interior], elements, targets)
     if symmetric:
-        grad = grad + shells_rest_gradient(positions[interior][:, None], positions[neighbours], elements, material).sum(1)
+        grad = grad + shells_rest_gradient(positions[interior][:, None], positions[neighbours], elements, material).sum(
+            1
+        )
     return grad
 
 
@@ -326,7 +335,9 @@ def geodesics(
     if not 0.0 < tau <= 1.0:
         raise InputError(f"tau must lie in (0, 1], got {tau}")
     if newton_iterations < 1 or max_iterations < 1:
-        raise InputError(f"newton_iterations and max_iterations must be at least 1, got {newton_iterations} and {max_iterations}")
+        raise InputError(
+            f"newton_iterations and max_iterations must be at least 1, got {newton_iterations} and {max_iterations}"
+        )
     if tolerance <= 0 or max_steps < 1:
         raise InputError(f"tolerance must be positive and max_steps at least 1, got {tolerance} and {max_steps}")
     splits = refinement_levels(shapes, insert=insert)
@@ -372,15 +383,37 @@ def geodesics(
         elements, vertices = cubature.elements(topology.elements)
     run = _newton_levels if method == "newton" else _flow_levels
     states, converged, levels, steps, energy_history, residual_history = run(
-        states, splits, elements=elements, vertices=vertices, basis=None if full_order else basis, averaging=averaging,
-        tolerance=tolerance, max_iterations=max_iterations, tau=tau, max_steps=max_steps,
-        newton_iterations=newton_iterations, topology=topology, material=material)
+        states,
+        splits,
+        elements=elements,
+        vertices=vertices,
+        basis=None if full_order else basis,
+        averaging=averaging,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        tau=tau,
+        max_steps=max_steps,
+        newton_iterations=newton_iterations,
+        topology=topology,
+        material=material,
+    )
     points = decode(states.reshape((-1,) + states.shape[2:])).reshape(G, -1, n, 3)
     # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
     points[:, 0], points[:, -1] = firsts, lasts
     energy, length = curve_length(points, topology, material=material)
-    return GeodesicResult(points, energy, length, tuple(levels), tuple(steps), energy_history, residual_history, converged, dim,
-                          cubature, ghost)
+    return GeodesicResult(
+        points,
+        energy,
+        length,
+        tuple(levels),
+        tuple(steps),
+        energy_history,
+        residual_history,
+        converged,
+        dim,
+        cubature,
+        ghost,
+    )
 
 
 #: Most edge-vector coordinates (shapes x 3 x edge vectors) of a reduced solve on the fast path.
@@ -416,8 +449,9 @@ def _blend_refine(states, split, decode, encode, masses):
     return np.stack(out)
 
 
-def _newton_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material,
-                   **_):
+def _newton_levels(
+    states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material, **_
+):
     """Coarse to fine, each level solved by :func:`~mocapclean.geodesic.newton.solve_curves`."""
     from mocapclean.energy import geometry as geo
     from mocapclean.geodesic.newton import CurveSpace, solve_curves
@@ -433,8 +467,13 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
 
         space = ReducedCurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
     else:
-        space = CurveSpace(elements, vertices, np.zeros((n, 3)) if basis is None else basis.reference,
-                           None if basis is None else basis.basis, material=material)
+        space = CurveSpace(
+            elements,
+            vertices,
+            np.zeros((n, 3)) if basis is None else basis.reference,
+            None if basis is None else basis.basis,
+            material=material,
+        )
     if basis is None:
         decode = lambda s: s.reshape(len(s), n, 3)  # noqa: E731
         encode = lambda X: X.reshape(len(X), -1)  # noqa: E731
@@ -460,24 +499,37 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
             # exact Newton steps from the start and the stall, which this replaces). Curves still
             # stalled go on with Newton's steps on the exact Jacobian (each a descent direction of
             # |F|^2) from where they stalled. A curve keeps whichever state has the smaller residual.
-            for origin in ((None,) if symmetric else (initial, None)):
+            for origin in (None,) if symmetric else (initial, None):
                 stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
                 if stalled.size == 0:
                     break
                 if origin is None:
-                    rescue = solve_curves(space, states[stalled], symmetric=symmetric, tolerance=tolerance,
-                                          max_iterations=max_iterations, definite=False, handover=0.0)
+                    rescue = solve_curves(
+                        space,
+                        states[stalled],
+                        symmetric=symmetric,
+                        tolerance=tolerance,
+                        max_iterations=max_iterations,
+                        definite=False,
+                        handover=0.0,
+                    )
                 else:
-                    through = solve_curves(space, origin[stalled], symmetric=True, tolerance=tolerance,
-                                           max_iterations=max_iterations)
+                    through = solve_curves(
+                        space, origin[stalled], symmetric=True, tolerance=tolerance, max_iterations=max_iterations
+                    )
                     iterations += through.iterations
-                    rescue = solve_curves(space, through.states, symmetric=False, tolerance=tolerance,
-                                          max_iterations=max_iterations)
+                    rescue = solve_curves(
+                        space, through.states, symmetric=False, tolerance=tolerance, max_iterations=max_iterations
+                    )
                 # The level's histories go on over all curves; the converged ones' terms stay fixed.
                 kept_energy, kept_ratio = energy[kept].sum(), ratio[kept].max(initial=0.0)
                 better = rescue.converged | (rescue.ratio < ratio[stalled])
                 chosen = stalled[better]
-                states[chosen], energy[chosen], ratio[chosen] = rescue.states[better], rescue.energy[better], rescue.ratio[better]
+                states[chosen], energy[chosen], ratio[chosen] = (
+                    rescue.states[better],
+                    rescue.energy[better],
+                    rescue.ratio[better],
+                )
                 done[stalled] = rescue.converged
                 iterations += rescue.iterations
                 energies.append(rescue.energy_history + kept_energy)
@@ -490,8 +542,22 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     return states, converged, levels, steps, energy_history, residual_history
 
 
-def _flow_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, tau, max_steps,
-                 newton_iterations, material, **_):
+def _flow_levels(
+    states,
+    splits,
+    *,
+    elements,
+    vertices,
+    topology,
+    basis,
+    averaging,
+    tolerance,
+    tau,
+    max_steps,
+    newton_iterations,
+    material,
+    **_,
+):
     """Coarse to fine, each level by the smoothing flow on the concatenated curves (see the module docstring)."""
     from mocapclean.flow.flow import smoothing_flow
 
@@ -506,8 +572,9 @@ def _flow_levels(states, splits, *, elements, vertices, topology, basis, averagi
     else:
         from mocapclean.reduce.solver import ReducedSolver
 
-        solver = ReducedSolver(elements, vertices, basis.reference, basis.basis, None, material=material,
-                               max_iterations=newton_iterations)
+        solver = ReducedSolver(
+            elements, vertices, basis.reference, basis.basis, None, material=material, max_iterations=newton_iterations
+        )
         # The basis on the evaluation vertices (all, or the cubature's) projects their gradients.
         U = basis.basis.reshape(n, 3, -1)[vertices].reshape(-1, basis.dim)
         project = lambda grad: grad.reshape(len(grad), -1) @ U  # noqa: E731 - reduced gradient
@@ -538,8 +605,13 @@ def _flow_levels(states, splits, *, elements, vertices, topology, basis, averagi
             restore[:, [0, -1]] = 1.0
             restore[done] = 1.0
             result = smoothing_flow(
-                solver.decode(flat_states), topology=topology, steps=1, solver=solver, tau=tau,
-                restore=restore.ravel(), averaging=averaging,
+                solver.decode(flat_states),
+                topology=topology,
+                steps=1,
+                solver=solver,
+                tau=tau,
+                restore=restore.ravel(),
+                averaging=averaging,
             )
             if step == 0:
                 level_energy.append(result.history["geodesic_energy"][0])

@@ -94,7 +94,11 @@ _FEATURES = (
     ("faces", geo.triangle_area_gradients, "area"),
     ("hinges", geo.dihedral_angle_gradients, "bend"),
 )
-_HESSIANS = {"edges": geo.edge_length_hessians, "faces": geo.triangle_area_hessians, "hinges": geo.dihedral_angle_hessians}
+_HESSIANS = {
+    "edges": geo.edge_length_hessians,
+    "faces": geo.triangle_area_hessians,
+    "hinges": geo.dihedral_angle_hessians,
+}
 _WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}
 
 
@@ -115,7 +119,9 @@ def _strided(elements: ElementSet, budget: int) -> ElementSet:
         picks.append(pick)
         # Weighted so that the subset's sum estimates the whole set's.
         weights.append(getattr(elements, _WEIGHTS[kind])[pick] * (count / len(pick)))
-    return elements.subset(picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2])
+    return elements.subset(
+        picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2]
+    )
 
 
 def _positive(values: np.ndarray) -> np.ndarray:
@@ -140,8 +146,15 @@ class CurveSpace:
     material : ShellsMaterial, optional
     """
 
-    def __init__(self, elements: ElementSet, vertices: np.ndarray, reference: np.ndarray, basis: np.ndarray | None,
-                 *, material: ShellsMaterial = DEFAULT_MATERIAL):
+    def __init__(
+        self,
+        elements: ElementSet,
+        vertices: np.ndarray,
+        reference: np.ndarray,
+        basis: np.ndarray | None,
+        *,
+        material: ShellsMaterial = DEFAULT_MATERIAL,
+    ):
         self.elements = elements
         self.material = material
         self.full_order = basis is None
@@ -157,8 +170,10 @@ class CurveSpace:
         self._basis = U.reshape(-1, d)
         self.metric_elements = _strided(elements, METRIC_ELEMENTS)
         # Element Jacobians of the metric elements by the reduced coordinates, (k, 3p, d).
-        self._jacobian = {kind: U[getattr(self.metric_elements, kind)].reshape(len(getattr(self.metric_elements, kind)), -1, d)
-                          for kind, _, _ in _FEATURES}
+        self._jacobian = {
+            kind: U[getattr(self.metric_elements, kind)].reshape(len(getattr(self.metric_elements, kind)), -1, d)
+            for kind, _, _ in _FEATURES
+        }
 
     def positions(self, states: np.ndarray) -> np.ndarray:
         """Evaluation-mesh positions ``(..., m, 3)`` of states ``(..., r)``."""
@@ -193,7 +208,9 @@ class CurveSpace:
         X = self.positions(states)
         own = rest_targets(X, self.elements, self.material)  # batch (G, T)
         before, after = own.take((slice(None), slice(None, -1))), own.take((slice(None), slice(1, None)))
-        energy = (targets_energy(X[:, 1:], self.elements, before) + targets_energy(X[:, :-1], self.elements, after)).sum(-1)
+        energy = (
+            targets_energy(X[:, 1:], self.elements, before) + targets_energy(X[:, :-1], self.elements, after)
+        ).sum(-1)
         # sum_j d2 E(x_j, x_i) over both neighbours j: one combined energy of x_i.
         neighbours = own.take((slice(None), np.stack([np.arange(T - 2), np.arange(2, T)], axis=1)))  # (G, T - 2, 2)
         combined = combine_targets(neighbours, np.ones((G, T - 2, 2)))
@@ -331,9 +348,17 @@ class SolveResult:
     ratio: np.ndarray
 
 
-def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tolerance: float = 1e-8,
-                 max_iterations: int = 60, memory: int = 8, definite: bool = True,
-                 handover: float = HANDOVER) -> SolveResult:
+def solve_curves(
+    space: CurveSpace,
+    states: np.ndarray,
+    *,
+    symmetric: bool,
+    tolerance: float = 1e-8,
+    max_iterations: int = 60,
+    memory: int = 8,
+    definite: bool = True,
+    handover: float = HANDOVER,
+) -> SolveResult:
     """Solve the fixed-point equations of the flow for curves ``(G, T, r)`` with fixed ends (module docstring).
 
     Parameters
@@ -391,14 +416,31 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     # one) goes straight to the accelerated iteration: one matrix, where a globalized step and the
     # hand-over built two (a Bezier curve's auxiliary geodesics of 32 shapes, 30.3 -> 24.9 s).
     close = ~done & (ratio < _CLOSE * tolerance) if handover > 0.0 else np.zeros(G, dtype=bool)
-    stuck = _descend(space, states, merit, energy, residual, done, count, damping, symmetric=symmetric, dofs=dofs,
-                     tolerance=tolerance, max_iterations=max_iterations, definite=definite, handover=handover,
-                     skip=close, energy_history=energy_history, residual_history=residual_history)
+    stuck = _descend(
+        space,
+        states,
+        merit,
+        energy,
+        residual,
+        done,
+        count,
+        damping,
+        symmetric=symmetric,
+        dofs=dofs,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        definite=definite,
+        handover=handover,
+        skip=close,
+        energy_history=energy_history,
+        residual_history=residual_history,
+    )
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     todo = np.flatnonzero(~done & ~stuck & (count < max_iterations))
     if todo.size == 0:
-        return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy,
-                           ratio)
+        return SolveResult(
+            states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy, ratio
+        )
     # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
     # approximation changes little there, and a fixed one keeps the Anderson history consistent).
     matrices = [None] * G
@@ -479,12 +521,31 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
             since_ratio[slow], since[slow] = best_ratio[slow], count[slow]
         energy_history.append(energy.sum())
         residual_history.append(ratio.max())
-    return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy,
-                       ratio)
+    return SolveResult(
+        states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy, ratio
+    )
 
 
-def _descend(space, states, merit, energy, residual, done, count, damping, *, symmetric, dofs, tolerance, max_iterations,
-             definite, handover, skip, energy_history, residual_history) -> np.ndarray:
+def _descend(
+    space,
+    states,
+    merit,
+    energy,
+    residual,
+    done,
+    count,
+    damping,
+    *,
+    symmetric,
+    dofs,
+    tolerance,
+    max_iterations,
+    definite,
+    handover,
+    skip,
+    energy_history,
+    residual_history,
+) -> np.ndarray:
     """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
 
     Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
@@ -561,8 +622,15 @@ def _shift(D: np.ndarray, damping: np.ndarray) -> np.ndarray:
     return D + shift[..., :, None] * np.eye(D.shape[-1])
 
 
-def _refresh(matrices: list, space: CurveSpace, states: np.ndarray, curves: np.ndarray, symmetric: bool, definite: bool,
-             damping: np.ndarray):
+def _refresh(
+    matrices: list,
+    space: CurveSpace,
+    states: np.ndarray,
+    curves: np.ndarray,
+    symmetric: bool,
+    definite: bool,
+    damping: np.ndarray,
+):
     """Each curve of ``curves`` gets its entry ``(solve, index)`` in ``matrices``: one matrix built at their ``states``."""
     solve = _matrix(space, states[curves], symmetric, definite, damping[curves])
     for k, c in enumerate(curves):
@@ -602,11 +670,14 @@ def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, damp
         coupling = upper[:, :-1] + np.swapaxes(lower[:, 1:], -1, -2)
         return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], coupling[curves], residual)
     diagonal = _shift(diagonal, damping)
-    return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], upper[curves, :-1], residual,
-                                                            lower=lower[curves, 1:])
+    return lambda residual, curves: block_tridiagonal_solve(
+        diagonal[curves], upper[curves, :-1], residual, lower=lower[curves, 1:]
+    )
 
 
-def block_tridiagonal_solve(diagonal: np.ndarray, upper: np.ndarray, rhs: np.ndarray, *, lower: np.ndarray | None = None) -> np.ndarray:
+def block_tridiagonal_solve(
+    diagonal: np.ndarray, upper: np.ndarray, rhs: np.ndarray, *, lower: np.ndarray | None = None
+) -> np.ndarray:
     """Solve block-tridiagonal systems by block elimination (block Thomas), batched.
 
     Parameters
@@ -655,7 +726,9 @@ def _sparse_preconditioner(space: CurveSpace, states: np.ndarray, symmetric: boo
         H = (step.T @ K2 @ step) * (1.0 if symmetric else 0.5)
         diagonal = H.diagonal()
         H = H + sp.diags(1e-8 * diagonal + 1e-10 * diagonal.max() + np.finfo(float).tiny)
-        factors.append(spla.splu(H.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}))
+        factors.append(
+            spla.splu(H.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        )
 
     def solve(residual, curves):
         return np.stack([factors[g].solve(res.ravel()).reshape(T - 2, dof) for g, res in zip(curves, residual)])

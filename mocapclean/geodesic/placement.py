@@ -41,10 +41,13 @@ __all__ = ["placed_curve", "placed_inbetweens"]
 _STEPS, _SETTLED = 100, 1e-10
 
 #: The generators of rotations ``e_k^`` (``e_k^ v = e_k x v``) and their symmetrized products.
-_GENERATORS = np.array([[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]],
-                        [[0, -1, 0], [1, 0, 0], [0, 0, 0]]], dtype=np.float64)
-_PRODUCTS = 0.5 * (np.einsum("kab,lbc->klac", _GENERATORS, _GENERATORS)
-                   + np.einsum("lab,kbc->klac", _GENERATORS, _GENERATORS))
+_GENERATORS = np.array(
+    [[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]], [[0, -1, 0], [1, 0, 0], [0, 0, 0]]],
+    dtype=np.float64,
+)
+_PRODUCTS = 0.5 * (
+    np.einsum("kab,lbc->klac", _GENERATORS, _GENERATORS) + np.einsum("lab,kbc->klac", _GENERATORS, _GENERATORS)
+)
 
 
 def _weights(masses: np.ndarray, poses: np.ndarray):

@@ -74,11 +74,48 @@ _TINY = 1e-300
 JACOBIAN_ELEMENTS = 1 << 14
 _GROUPS = ("edge", "side1", "side2", "hinge", "opposite2", "opposite3")
 #: Element kind of each geometry entry and edge-vector group.
-_KIND_OF = dict(edge="edges", side1="faces", side2="faces", hinge="hinges", opposite2="hinges", opposite3="hinges",
-                L="edges", aL="edges", L_div="edges", L_low="edges", n="faces", nn="faces", A="faces", aA="faces",
-                A_div="faces", A_low="faces", **{key: "hinges" for key in (
-                    "theta", "aB", "n1", "n2", "l", "ll", "m1", "m2", "r1", "r2", "S_div", "S_low", "s2", "s3", "t2",
-                    "t3", "b2", "b3", "inv_ll")})
+_KIND_OF = dict(
+    edge="edges",
+    side1="faces",
+    side2="faces",
+    hinge="hinges",
+    opposite2="hinges",
+    opposite3="hinges",
+    L="edges",
+    aL="edges",
+    L_div="edges",
+    L_low="edges",
+    n="faces",
+    nn="faces",
+    A="faces",
+    aA="faces",
+    A_div="faces",
+    A_low="faces",
+    **{
+        key: "hinges"
+        for key in (
+            "theta",
+            "aB",
+            "n1",
+            "n2",
+            "l",
+            "ll",
+            "m1",
+            "m2",
+            "r1",
+            "r2",
+            "S_div",
+            "S_low",
+            "s2",
+            "s3",
+            "t2",
+            "t3",
+            "b2",
+            "b3",
+            "inv_ll",
+        )
+    },
+)
 #: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian (in
 #: single precision twice as many fit the same cache as in double: the finger's 8-shape Jacobian
 #: 45 -> 42 ms against 1 << 16, the same for a Bezier level's 60 curves).
@@ -97,9 +134,19 @@ class _Kernel:
         self.d = d = U.shape[-1]
         E, F, H = elements.edges, elements.faces, elements.hinges
         self.counts = {"edges": len(E), "faces": len(F), "hinges": len(H)}
-        self.weights = {"edges": elements.edge_weights, "faces": elements.face_weights, "hinges": elements.hinge_weights}
-        pairs = [(E[:, 0], E[:, 1]), (F[:, 0], F[:, 1]), (F[:, 0], F[:, 2]), (H[:, 0], H[:, 1]), (H[:, 0], H[:, 2]),
-                 (H[:, 0], H[:, 3])]
+        self.weights = {
+            "edges": elements.edge_weights,
+            "faces": elements.face_weights,
+            "hinges": elements.hinge_weights,
+        }
+        pairs = [
+            (E[:, 0], E[:, 1]),
+            (F[:, 0], F[:, 1]),
+            (F[:, 0], F[:, 2]),
+            (H[:, 0], H[:, 1]),
+            (H[:, 0], H[:, 2]),
+            (H[:, 0], H[:, 3]),
+        ]
         self.D = {}
         blocks, bases = [], []
         self.slices = {}
@@ -125,8 +172,10 @@ class _Kernel:
         """Edge vectors ``(3, B, k)`` (components first) of every group for states ``q`` ``(B, r)``."""
         V = q @ self.MT
         V += self.base
-        return {name: V[:, start : start + 3 * k].reshape(len(q), 3, k).transpose(1, 0, 2)
-                for name, (start, k) in self.slices.items()}
+        return {
+            name: V[:, start : start + 3 * k].reshape(len(q), 3, k).transpose(1, 0, 2)
+            for name, (start, k) in self.slices.items()
+        }
 
     def geometry(self, q: np.ndarray) -> dict:
         """Features (lengths, areas, angles), stiffnesses and derivative ingredients of states ``(B, r)``.
@@ -258,8 +307,15 @@ class _Kernel:
 
             D = self.D
             # Largest first, so the threads finish together.
-            tasks = [(cross, "hinge", "opposite2"), (cross, "hinge", "opposite3"), (cross, "side1", "side2"),
-                     (gram, "edge", "edge"), (gram, "side1", "side1"), (gram, "side2", "side2"), (gram, "side1", "side2")]
+            tasks = [
+                (cross, "hinge", "opposite2"),
+                (cross, "hinge", "opposite3"),
+                (cross, "side1", "side2"),
+                (gram, "edge", "edge"),
+                (gram, "side1", "side1"),
+                (gram, "side2", "side2"),
+                (gram, "side1", "side2"),
+            ]
             values = thread_map(lambda task: task[0](D[task[1]], D[task[2]]), tasks, threads=threads)
             hinge2, hinge3, face_cross, edge, side1, side2, sides = values
             self._constants = {
@@ -280,8 +336,14 @@ def _single(values: dict) -> dict:
     iteration count, and its element arrays, which memory bandwidth bounds, take half the time
     (the finger's 8-shape Jacobian 0.12-0.16 -> 0.07-0.09 s on one thread).
     """
-    return {key: _single(value) if isinstance(value, dict) else value.astype(np.float32, copy=False)
-            if value.dtype == np.float64 else value for key, value in values.items()}
+    return {
+        key: _single(value)
+        if isinstance(value, dict)
+        else value.astype(np.float32, copy=False)
+        if value.dtype == np.float64
+        else value
+        for key, value in values.items()
+    }
 
 
 def _reduced(D: np.ndarray, vectors: list) -> list:
@@ -339,9 +401,17 @@ class ReducedCurveSpace:
 
     full_order = False
 
-    def __init__(self, elements: ElementSet, vertices: np.ndarray, reference: np.ndarray, basis: np.ndarray, *,
-                 material: ShellsMaterial = DEFAULT_MATERIAL, jacobian_elements: int = JACOBIAN_ELEMENTS,
-                 threads: int | None = None):
+    def __init__(
+        self,
+        elements: ElementSet,
+        vertices: np.ndarray,
+        reference: np.ndarray,
+        basis: np.ndarray,
+        *,
+        material: ShellsMaterial = DEFAULT_MATERIAL,
+        jacobian_elements: int = JACOBIAN_ELEMENTS,
+        threads: int | None = None,
+    ):
         n, d = reference.shape[0], basis.shape[1]
         vertices = np.asarray(vertices, dtype=np.int64)
         U = basis.reshape(n, 3, d)[vertices]
@@ -390,8 +460,11 @@ class ReducedCurveSpace:
         # Many curves: groups of them on threads, each group's temporaries in cache.
         per_group = max(1, _EVALUATION_CHUNK // (T * max(self.kernel.counts.values(), default=1)))
         if G > per_group:
-            parts = thread_map(lambda g: self._evaluate(states[g : g + per_group], symmetric), range(0, G, per_group),
-                               threads=self.threads)
+            parts = thread_map(
+                lambda g: self._evaluate(states[g : g + per_group], symmetric),
+                range(0, G, per_group),
+                threads=self.threads,
+            )
             energy, F, averaging = (np.concatenate([part[k] for part in parts]) for k in range(3))
         else:
             energy, F, averaging = self._evaluate(states, symmetric)
@@ -442,19 +515,26 @@ class ReducedCurveSpace:
 
         def part(task):
             (g0, g1), chunk = task
-            parts = {kind: slice(chunk * count // chunks, (chunk + 1) * count // chunks) for kind, count in K.counts.items()}
+            parts = {
+                kind: slice(chunk * count // chunks, (chunk + 1) * count // chunks) for kind, count in K.counts.items()
+            }
             rows, inner = slice(g0 * T, g1 * T), slice(g0 * (T - 2), g1 * (T - 2))
             geo = {key: value[..., rows, parts[_KIND_OF[key]]] for key, value in geometry.items() if key != "V"}
             geo["V"] = {name: value[..., rows, parts[_KIND_OF[name]]] for name, value in geometry["V"].items()}
             c = {kind: value[inner, parts[kind]] for kind, value in weights.items()}
             D = {name: K.D[name][parts[_KIND_OF[name]]] for name in _GROUPS}
-            constants = {"edge_gram": C["edge_gram"][parts["edges"]], "face_grams": C["face_grams"][:, parts["faces"]],
-                         "face_cross": C["face_cross"][:, parts["faces"]],
-                         "hinge_cross": C["hinge_cross"][:, :, parts["hinges"]]}
+            constants = {
+                "edge_gram": C["edge_gram"][parts["edges"]],
+                "face_grams": C["face_grams"][:, parts["faces"]],
+                "face_cross": C["face_cross"][:, parts["faces"]],
+                "hinge_cross": C["hinge_cross"][:, :, parts["hinges"]],
+            }
             out = self._jacobian_part(_single(geo), _single(c), D, constants, g1 - g0, T, r, use_curvature)
             return tuple(x.astype(np.float64) if np.ndim(x) else x for x in out)
 
-        results = thread_map(part, [(group, chunk) for group in groups for chunk in range(chunks)], threads=self.threads)
+        results = thread_map(
+            part, [(group, chunk) for group in groups for chunk in range(chunks)], threads=self.threads
+        )
         sums = []
         for g in range(len(groups)):
             total = results[g * chunks]
@@ -503,7 +583,8 @@ class ReducedCurveSpace:
         gA = 0.5 * (a1 + a2)
         he, d2, d3, n1, n2 = V["hinge"], V["opposite2"], V["opposite3"], geo["n1"], geo["n2"]
         En1, En2, Ee, Ed2, Ed3, Ed2n1, En2d3 = _reduced(
-            Dm["hinge"], [n1, n2, he, d2, d3, np.stack(_cross(d2, n1)), np.stack(_cross(n2, d3))])
+            Dm["hinge"], [n1, n2, he, d2, d3, np.stack(_cross(d2, n1)), np.stack(_cross(n2, d3))]
+        )
         Dn1, De2, Dn1e = _reduced(Dm["opposite2"], [n1, he, np.stack(_cross(n1, he))])
         Fn2, De3, Fen2 = _reduced(Dm["opposite3"], [n2, he, np.stack(_cross(he, n2))])
         gB = x("b2") * En1 + x("s2") * Dn1 + x("b3") * En2 + x("s3") * Fn2
@@ -519,7 +600,9 @@ class ReducedCurveSpace:
         inv_r1 = (1.0 / np.maximum(geo["r1"], tiny)).T[:, :, None]
         inv_r2 = (1.0 / np.maximum(geo["r2"], tiny)).T[:, :, None]
         aB = x("aB")
-        daB = (2.0 * aB / l) * dl - (0.25 * aB / np.maximum(geo["S_div"], tiny).T[:, :, None]) * (dm1 * inv_r1 + dm2 * inv_r2)
+        daB = (2.0 * aB / l) * dl - (0.25 * aB / np.maximum(geo["S_div"], tiny).T[:, :, None]) * (
+            dm1 * inv_r1 + dm2 * inv_r2
+        )
         for da, low in ((daL, "L_low"), (daA, "A_low"), (daB, "S_low")):
             if geo[low].any():
                 da[geo[low].T] = 0.0
@@ -533,8 +616,11 @@ class ReducedCurveSpace:
         flat4 = lambda a: a.reshape(a.shape[0], int(np.prod(a.shape[1:-1])), a.shape[-1])  # noqa: E731
         left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
         later, earlier = slice(2, -1), slice(1, -2)  # shapes 2..T-2 and 1..T-3
-        for g, da, f, a, wrap in ((gL, daL, "L", "aL", False), (gA, daA, "A", "aA", False),
-                                  (gB, daB, "theta", "aB", True)):
+        for g, da, f, a, wrap in (
+            (gL, daL, "L", "aL", False),
+            (gA, daA, "A", "aA", False),
+            (gB, daB, "theta", "aB", True),
+        ):
             f, a = full[f], full[a]
             g4, da4 = k_of(g), k_of(da)
             left.append(flat4((2.0 * (col(a, slice(None, -2)) + col(a, slice(2, None)))) * g4))
@@ -579,9 +665,20 @@ class ReducedCurveSpace:
         cl = (ce / L).T[:, :, None]
         chh = ch.T[:, :, None]
         curvature = _outer_sum(
-            [-cl * gL, -bf * p2, -bf * p3, bf * p1, bf * p4, (-4.0 * bf) * gA,
-             chh * En1, chh * En2, chh * Dn1, chh * Fn2],
-            [gL, p2, p3, p4, p1, gA, db2, db3, ds2, ds3])
+            [
+                -cl * gL,
+                -bf * p2,
+                -bf * p3,
+                bf * p1,
+                bf * p4,
+                (-4.0 * bf) * gA,
+                chh * En1,
+                chh * En2,
+                chh * Dn1,
+                chh * Fn2,
+            ],
+            [gL, p2, p3, p4, p1, gA, db2, db3, ds2, ds3],
+        )
         rows, cols = np.triu_indices(r)
         curvature[:, rows, cols] += packed
         curvature[:, cols, rows] += np.where(rows == cols, 0.0, packed)

@@ -45,8 +45,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocapclean.energy import (DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets, shells_gradient,
-                               shells_rest_gradient, targets_hessian)
+from mocapclean.energy import (
+    DEFAULT_MATERIAL,
+    MeshTopology,
+    ShellsMaterial,
+    rest_targets,
+    shells_gradient,
+    shells_rest_gradient,
+    targets_hessian,
+)
 from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
 from mocapclean.parallel import thread_map
@@ -247,8 +254,14 @@ def geodesic_subspace(
     moving = np.any(shapes[1:] != shapes[:-1], axis=(1, 2))
     if len(basis) < size and moving.any():
         used = np.unique(np.concatenate([np.flatnonzero(moving), np.flatnonzero(moving) + 1]))
-        operators = dict(zip(used, thread_map(lambda a: _RestOperator(_rest_hessian(shapes[a], elements, material), shapes[a],
-                                                                     masses[a]), used)))
+        operators = dict(
+            zip(
+                used,
+                thread_map(
+                    lambda a: _RestOperator(_rest_hessian(shapes[a], elements, material), shapes[a], masses[a]), used
+                ),
+            )
+        )
         pairs = np.flatnonzero(moving)
         # d2 E(x_b, x_a): the force at x_a of the material at rest in x_b, both ways for every moving pair.
         at = np.concatenate([shapes[pairs], shapes[pairs + 1]])
@@ -276,7 +289,9 @@ def geodesic_subspace(
         while len(basis) < size:
             before = len(basis)
             inputs = newest if orthogonal else chains
-            chains = [op.solve(op.mass * v / max(np.linalg.norm(v), np.finfo(float).tiny)) for op, v in zip(chain_ops, inputs)]
+            chains = [
+                op.solve(op.mass * v / max(np.linalg.norm(v), np.finfo(float).tiny)) for op, v in zip(chain_ops, inputs)
+            ]
             add(chains, "krylov")
             if len(basis) == before:
                 if orthogonal:

@@ -121,11 +121,14 @@ def check_cleaned_output(source_path: str | os.PathLike, output_path: str | os.P
     """
     family = _family(source_path)
     if Path(output_path).suffix.lower() not in _WRITTEN[family]:
-        raise OutputError(f"{output_path}: the cleaned output of {source_path} must be one of {', '.join(_WRITTEN[family])}")
+        raise OutputError(
+            f"{output_path}: the cleaned output of {source_path} must be one of {', '.join(_WRITTEN[family])}"
+        )
 
 
-def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublayer_source: bool = False,
-                  **options) -> dict[str, list[str]]:
+def write_cleaned(
+    source_path, output_path, meshes, *, provenance: dict, sublayer_source: bool = False, **options
+) -> dict[str, list[str]]:
     """Write cleaned points in the source's format, atomically; return per prim what the output drops.
 
     The output's format must match the source's (:func:`check_cleaned_output`);
@@ -142,8 +145,9 @@ def write_cleaned(source_path, output_path, meshes, *, provenance: dict, sublaye
     """
     adapter = adapter_for(source_path)
     check_cleaned_output(source_path, output_path)
-    return adapter.write_cleaned(source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source,
-                                 **options)
+    return adapter.write_cleaned(
+        source_path, output_path, meshes, provenance=provenance, sublayer_source=sublayer_source, **options
+    )
 
 
 def read_cleaned_points(source_path, output_path, prim: str, times):
@@ -167,7 +171,9 @@ def write_qa_layer(source_path, output_path, meshes, *, provenance: dict, frame_
     """
     if Path(source_path).suffix.lower() not in _USD:
         raise OutputError(f"{output_path}: a QA layer composes over a USD source only, not {source_path}")
-    adapter_for(source_path).write_qa_layer(source_path, output_path, meshes, provenance=provenance, frame_status=frame_status)
+    adapter_for(source_path).write_qa_layer(
+        source_path, output_path, meshes, provenance=provenance, frame_status=frame_status
+    )
 
 
 def assemble_chunks(chunk_paths, output_path, *, metadata=None) -> dict:

@@ -221,7 +221,9 @@ def write_cleaned(
     output = Path(output_path)
     checks.refuse_overwrite(output, [source])
     if output.suffix.lower() not in EXTENSIONS:
-        raise OutputError(f"{output}: a cleaned Alembic cache is written as .abc, not {output.suffix or 'no extension'}")
+        raise OutputError(
+            f"{output}: a cleaned Alembic cache is written as .abc, not {output.suffix or 'no extension'}"
+        )
     info = read_info(source)
     counts = {m.prim: m.n_vertices for m in info.meshes}
     requests = checks.check_write_request(meshes, counts, path=str(source))
@@ -231,14 +233,26 @@ def write_cleaned(
                 "version": __version__,
                 "parameters": provenance,
                 "source": {"path": str(source.resolve()), "sha256": info.fingerprint},
-                "meshes": {prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size), **(frame_status or {}).get(prim, {})}
-                           for prim, (t, _) in requests.items()},
+                "meshes": {
+                    prim: {
+                        "first": float(t[0]),
+                        "last": float(t[-1]),
+                        "samples": int(t.size),
+                        **(frame_status or {}).get(prim, {}),
+                    }
+                    for prim, (t, _) in requests.items()
+                },
             }
         },
         default=str,
     )
     # The archive holds at most the source's samples and the new positions (float32).
-    estimate = source.stat().st_size + sum(12 * t.size * counts[prim] for prim, (t, _) in requests.items()) + len(description) + _SLACK
+    estimate = (
+        source.stat().st_size
+        + sum(12 * t.size * counts[prim] for prim, (t, _) in requests.items())
+        + len(description)
+        + _SLACK
+    )
     with atomic_output(output) as tmp:
         require_space(tmp, estimate)
         _write_archive(tmp, source, requests, info.frames_per_second, description)
@@ -300,8 +314,14 @@ def _mesh_info(name: str, schema, fps: float) -> MeshInfo:
     first = np.asarray(positions.getValue(0), dtype=np.float64)
     n_last = len(positions.getValue(len(times) - 1))
     return checks.mesh_info(
-        name, counts, indices, times, first=first, n_last=n_last,
-        topology_changed_at=_topology_change(counts_prop, indices_prop, counts, indices, times), topology_names="face counts/indices",
+        name,
+        counts,
+        indices,
+        times,
+        first=first,
+        n_last=n_last,
+        topology_changed_at=_topology_change(counts_prop, indices_prop, counts, indices, times),
+        topology_names="face counts/indices",
     )
 
 
@@ -333,7 +353,9 @@ def _sample_indices(schema, fps: float, times: np.ndarray | None, *, where: str)
         return np.arange(samples.size)
     wanted = np.atleast_1d(np.asarray(times, dtype=np.float64))
     nearest = np.clip(np.searchsorted(samples, wanted), 1, max(samples.size - 1, 1))
-    left_closer = np.abs(samples[nearest - 1] - wanted) <= np.abs(samples[np.minimum(nearest, samples.size - 1)] - wanted)
+    left_closer = np.abs(samples[nearest - 1] - wanted) <= np.abs(
+        samples[np.minimum(nearest, samples.size - 1)] - wanted
+    )
     index = np.where(left_closer, nearest - 1, nearest)
     missing = np.abs(samples[index] - wanted) > _TIME_TOLERANCE * fps
     if missing.any():

@@ -20,8 +20,14 @@ from pathlib import Path
 
 from mocapclean.errors import OutputError
 
-__all__ = ["atomic_output", "remove_live_temporaries", "remove_stale_temporaries", "require_space", "transaction",
-           "write_error"]
+__all__ = [
+    "atomic_output",
+    "remove_live_temporaries",
+    "remove_stale_temporaries",
+    "require_space",
+    "transaction",
+    "write_error",
+]
 
 #: Marks the temporary files of this tool; the PID after it says which run owns the file.
 TEMP_MARK = ".mocapclean-"
@@ -51,8 +57,10 @@ def require_space(target: str | os.PathLike, nbytes: int) -> None:
     target = Path(target)
     free = shutil.disk_usage(target.parent).free
     if free < nbytes:
-        raise OutputError(f"{target}: no space left on the device (about {_mib(nbytes)} needed, {_mib(free)} free); "
-                          "nothing was written")
+        raise OutputError(
+            f"{target}: no space left on the device (about {_mib(nbytes)} needed, {_mib(free)} free); "
+            "nothing was written"
+        )
 
 
 def _mib(nbytes: int) -> str:
@@ -96,8 +104,9 @@ def _reserve(target: Path, kind: str = "tmp") -> Path:
     remove_stale_temporaries(target.parent)
     suffix = "".join(target.suffixes[-2:])
     try:
-        fd, name = tempfile.mkstemp(prefix=f".{target.stem}{TEMP_MARK}{os.getpid()}-", suffix=f".{kind}{suffix}",
-                                    dir=target.parent)
+        fd, name = tempfile.mkstemp(
+            prefix=f".{target.stem}{TEMP_MARK}{os.getpid()}-", suffix=f".{kind}{suffix}", dir=target.parent
+        )
     except OSError as error:
         raise OutputError(f"{target}: cannot create a file in {target.parent}: {error.strerror}") from None
     tmp = Path(name)
@@ -213,7 +222,9 @@ def _commit(staged: list[tuple[Path, Path]]) -> None:
                 break
             done.append((target, backup))
         if failure is None and set(signal.sigpending()) & set(CANCEL_SIGNALS):
-            failure = OutputError(f"{staged[0][1]}: cancelled by a signal while the outputs were renamed; nothing was written")
+            failure = OutputError(
+                f"{staged[0][1]}: cancelled by a signal while the outputs were renamed; nothing was written"
+            )
         for target, backup in reversed(done) if failure is not None else ():
             if backup is not None:
                 os.replace(backup, target)

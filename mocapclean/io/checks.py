@@ -141,7 +141,9 @@ def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) 
         return ["the mesh has no faces"]
     small = np.flatnonzero(counts < 3)
     if small.size:
-        problems.append(f"{small.size} faces have fewer than 3 vertices (first: face {small[0]}, {counts[small[0]]} vertices)")
+        problems.append(
+            f"{small.size} faces have fewer than 3 vertices (first: face {small[0]}, {counts[small[0]]} vertices)"
+        )
         return problems
     if int(counts.sum()) != indices.size:
         return [f"faceVertexCounts sum to {int(counts.sum())} but there are {indices.size} faceVertexIndices"]
@@ -160,8 +162,10 @@ def topology_problems(counts: np.ndarray, indices: np.ndarray, n_vertices: int) 
             f"{np.unique(faces[dup]).size} faces repeat a vertex (first: face {faces[dup[0]]}, vertex {verts[dup[0]]})"
         )
     if not problems and counts.max() == 3 and not _has_a_hinge(indices.reshape(-1, 3)):
-        problems.append("no edge is shared by exactly two triangles: the bending energy needs at least one hinge "
-                        "(a single triangle, or triangles joined at vertices or non-manifold edges only)")
+        problems.append(
+            "no edge is shared by exactly two triangles: the bending energy needs at least one hinge "
+            "(a single triangle, or triangles joined at vertices or non-manifold edges only)"
+        )
     return problems
 
 
@@ -171,8 +175,17 @@ def _has_a_hinge(triangles: np.ndarray) -> bool:
     return bool(np.any(np.unique(edges, axis=0, return_counts=True)[1] == 2))
 
 
-def mesh_info(prim: str, counts: np.ndarray, indices: np.ndarray, times: np.ndarray, *, first: np.ndarray, n_last: int,
-              topology_changed_at: float | None, topology_names: str) -> MeshInfo:
+def mesh_info(
+    prim: str,
+    counts: np.ndarray,
+    indices: np.ndarray,
+    times: np.ndarray,
+    *,
+    first: np.ndarray,
+    n_last: int,
+    topology_changed_at: float | None,
+    topology_names: str,
+) -> MeshInfo:
     """The :class:`~mocapclean.io.types.MeshInfo` of a mesh read by an adapter, with its problems.
 
     ``first``: the points ``(n, 3)`` of the first sample; ``n_last``: the vertex count of the

@@ -48,4 +48,3 @@ def write_heatmap(path: str | os.PathLike, channels: Mapping[str, np.ndarray], m
                 image.write(str(tmp))
         except (RuntimeError, TypeError, ValueError) as error:
             raise OutputError(f"{path}: writing the EXR failed: {error}") from None
-

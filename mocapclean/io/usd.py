@@ -257,14 +257,18 @@ def write_cleaned(
     checks.refuse_overwrite(output, files_read(source))
     fmt = _WRITE_FORMATS.get(output.suffix.lower())
     if fmt is None:
-        raise OutputError(f"{output}: a cleaned USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+        raise OutputError(
+            f"{output}: a cleaned USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
+        )
     attrs = {prim: _points_attr(stage, source, prim) for prim in meshes}
     counts = {prim: _vertex_count(attr, source, prim) for prim, attr in attrs.items()}
     requests = checks.check_write_request(meshes, counts, path=str(source))
     source_abs = source.resolve()
     blocked = {prim: [attr.GetName() for attr in _blocked_attributes(attr.GetPrim())] for prim, attr in attrs.items()}
-    n_points = sum((len(attrs[prim].GetTimeSamples()) if fill_from_source else t.size) * counts[prim]
-                   for prim, (t, _) in requests.items())
+    n_points = sum(
+        (len(attrs[prim].GetTimeSamples()) if fill_from_source else t.size) * counts[prim]
+        for prim, (t, _) in requests.items()
+    )
     with atomic_output(output) as tmp:
         layer = _new_layer(tmp, output, fmt, n_points)
         _copy_layer_metadata(stage, layer)
@@ -273,8 +277,16 @@ def write_cleaned(
         layer.customLayerData = _provenance(provenance, source, requests, frame_status, keep, blocked)
         with _Flusher(layer, output, flush_bytes if fmt == "usdc" else None) as flusher:
             for prim, (times, frames) in requests.items():
-                _author_mesh(layer, stage, attrs[prim], times, frames, flusher=flusher, fill_from_source=fill_from_source,
-                             keep=(keep or {}).get(prim))
+                _author_mesh(
+                    layer,
+                    stage,
+                    attrs[prim],
+                    times,
+                    frames,
+                    flusher=flusher,
+                    fill_from_source=fill_from_source,
+                    keep=(keep or {}).get(prim),
+                )
         _save(layer, output)
         del layer
     return {prim: blocked[prim] for prim in requests}
@@ -371,13 +383,17 @@ def write_qa_layer(
     stage = _stage(source)
     checks.refuse_overwrite(output, files_read(source))
     if output.suffix.lower() not in _WRITE_FORMATS:
-        raise OutputError(f"{output}: a QA layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+        raise OutputError(
+            f"{output}: a QA layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
+        )
     counts = {prim: _vertex_count(_points_attr(stage, source, prim), source, prim) for prim in meshes}
     for prim, (times, displacement, colors) in meshes.items():
         expected = (len(times), counts[prim])
         if np.shape(displacement) != expected or np.shape(colors) != (*expected, 3):
-            raise MeshError(f"{source}: {prim}: QA values of shapes {np.shape(displacement)} and {np.shape(colors)}, "
-                            f"expected {expected} and {(*expected, 3)}")
+            raise MeshError(
+                f"{source}: {prim}: QA values of shapes {np.shape(displacement)} and {np.shape(colors)}, "
+                f"expected {expected} and {(*expected, 3)}"
+            )
     requests = {prim: (np.asarray(times, dtype=np.float64), None) for prim, (times, _, _) in meshes.items()}
     fmt = _WRITE_FORMATS[output.suffix.lower()]
     with atomic_output(output) as tmp:
@@ -402,8 +418,14 @@ def write_qa_layer(
         del layer
 
 
-def _provenance(provenance: dict, source: Path, requests: Mapping, frame_status: Mapping[str, dict] | None,
-                keep: Mapping[str, tuple[float, float]] | None = None, blocked: Mapping[str, list] | None = None) -> dict:
+def _provenance(
+    provenance: dict,
+    source: Path,
+    requests: Mapping,
+    frame_status: Mapping[str, dict] | None,
+    keep: Mapping[str, tuple[float, float]] | None = None,
+    blocked: Mapping[str, list] | None = None,
+) -> dict:
     """The ``customLayerData`` of a written layer: tool, parameters, source, each mesh's frames, QA and blocked attributes."""
     status, keep = frame_status or {}, keep or {}
     dropped = {prim: {"blocked": _dictionary(names)} for prim, names in (blocked or {}).items()}
@@ -422,12 +444,15 @@ def _provenance(provenance: dict, source: Path, requests: Mapping, frame_status:
 
 def _status(status: Mapping) -> dict:
     # Lists of time codes stay double arrays when empty (a VtDictionary cannot hold an empty Python list).
-    return {key: Vt.DoubleArray([float(t) for t in value]) if isinstance(value, (list, tuple)) else _dictionary(value)
-            for key, value in status.items()}
+    return {
+        key: Vt.DoubleArray([float(t) for t in value]) if isinstance(value, (list, tuple)) else _dictionary(value)
+        for key, value in status.items()
+    }
 
 
-def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str | os.PathLike, *,
-                    metadata: Mapping | None = None) -> dict:
+def assemble_chunks(
+    chunk_paths: Sequence[str | os.PathLike], output_path: str | os.PathLike, *, metadata: Mapping | None = None
+) -> dict:
     """Merge chunk layers of one shot (``clean --handles``) into one cleaned layer, atomically.
 
     The chunks' time samples are copied into one layer (``UsdUtils.StitchLayers``); where they
@@ -467,20 +492,30 @@ def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str |
     for chunk in chunks[1:]:
         for key, what in (("sha256", "source"), ("parameters", "parameters"), ("prims", "meshes")):
             if chunk[key] != first[key]:
-                raise InputError(f"{chunk['path']}: cleaned with other {what} than {first['path']}"
-                                 + (f" ({_difference(chunk[key], first[key])})" if key == "parameters" else ""))
+                raise InputError(
+                    f"{chunk['path']}: cleaned with other {what} than {first['path']}"
+                    + (f" ({_difference(chunk[key], first[key])})" if key == "parameters" else "")
+                )
     source = checks.require_input_file(first["source"])
     if checks.fingerprint(source) != first["sha256"]:
-        raise InputError(f"{first['path']}: its source {source} has changed since the chunk was cleaned (sha256 differs)")
+        raise InputError(
+            f"{first['path']}: its source {source} has changed since the chunk was cleaned (sha256 differs)"
+        )
     output = Path(output_path)
     stage = _stage(source)
-    checks.refuse_overwrite(output, [source, *(c["path"] for c in chunks)]
-                            + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath])
+    checks.refuse_overwrite(
+        output,
+        [source, *(c["path"] for c in chunks)] + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath],
+    )
     fmt = _WRITE_FORMATS.get(output.suffix.lower())
     if fmt is None:
-        raise OutputError(f"{output}: an assembled USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
-    covered = {prim: _check_cover(chunks, prim, _sample_times(_points_attr(stage, source, prim), source, prim, None))
-               for prim in first["prims"]}
+        raise OutputError(
+            f"{output}: an assembled USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
+        )
+    covered = {
+        prim: _check_cover(chunks, prim, _sample_times(_points_attr(stage, source, prim), source, prim, None))
+        for prim in first["prims"]
+    }
     with atomic_output(output) as tmp:
         layer = Sdf.Layer.CreateNew(str(tmp), {"format": fmt} if output.suffix.lower() == ".usd" else {})
         if layer is None:
@@ -492,10 +527,15 @@ def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str |
             for prim, (times, all_covered) in covered.items():
                 if not all_covered:
                     points_attr = _points_attr(stage, source, prim)
-                    _fill_from_source(layer, points_attr, _mesh_specs(layer, points_attr), (float(times.min()), float(times.max())))
+                    _fill_from_source(
+                        layer, points_attr, _mesh_specs(layer, points_attr), (float(times.min()), float(times.max()))
+                    )
         data = dict(first["layer"].customLayerData["mocapclean"])
         data["parameters"] = _dictionary(first["parameters"])
-        data["meshes"] = {prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)} for prim, (t, _) in covered.items()}
+        data["meshes"] = {
+            prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)}
+            for prim, (t, _) in covered.items()
+        }
         data["chunks"] = Vt.StringArray([str(c["path"].resolve()) for c in sorted(chunks, key=lambda c: c["start"])])
         if metadata is not None:
             data["batch"] = _dictionary(metadata)
@@ -503,8 +543,11 @@ def assemble_chunks(chunk_paths: Sequence[str | os.PathLike], output_path: str |
         if not layer.Save():
             raise OutputError(f"{output}: saving the USD layer failed")
         del layer
-    return {"source": str(source), "parameters": first["parameters"],
-            "meshes": {prim: [float(t[0]), float(t[-1])] for prim, (t, _) in covered.items()}}
+    return {
+        "source": str(source),
+        "parameters": first["parameters"],
+        "meshes": {prim: [float(t[0]), float(t[-1])] for prim, (t, _) in covered.items()},
+    }
 
 
 def layer_metadata(path: str | os.PathLike) -> dict | None:
@@ -530,8 +573,16 @@ def _chunk_record(path: Path) -> dict:
     parameters.pop("handles")
     parameters.pop("frames")
     meshes = {prim: (float(span["first"]), float(span["last"])) for prim, span in data["meshes"].items()}
-    return {"path": path, "layer": layer, "source": data["source"]["path"], "sha256": data["source"]["sha256"],
-            "parameters": parameters, "prims": sorted(meshes), "meshes": meshes, "start": min(a for a, _ in meshes.values())}
+    return {
+        "path": path,
+        "layer": layer,
+        "source": data["source"]["path"],
+        "sha256": data["source"]["sha256"],
+        "parameters": parameters,
+        "prims": sorted(meshes),
+        "meshes": meshes,
+        "start": min(a for a, _ in meshes.values()),
+    }
 
 
 def _difference(a: dict, b: dict) -> str:
@@ -541,16 +592,25 @@ def _difference(a: dict, b: dict) -> str:
 
 def _check_cover(chunks: list[dict], prim: str, samples: np.ndarray) -> tuple[np.ndarray, bool]:
     """The samples the chunks cover, and whether that is all of them; a gap or an overlap is an InputError."""
-    spans = sorted(((np.searchsorted(samples, c["meshes"][prim][0]), np.searchsorted(samples, c["meshes"][prim][1]), c)
-                    for c in chunks), key=lambda item: item[0])
+    spans = sorted(
+        (
+            (np.searchsorted(samples, c["meshes"][prim][0]), np.searchsorted(samples, c["meshes"][prim][1]), c)
+            for c in chunks
+        ),
+        key=lambda item: item[0],
+    )
     for (_, prev_last, prev), (next_first, _, chunk) in zip(spans, spans[1:]):
-        where = f"{prim}: chunks {prev['path']} ({prev['meshes'][prim][0]:g}..{prev['meshes'][prim][1]:g}) and " \
-                f"{chunk['path']} ({chunk['meshes'][prim][0]:g}..{chunk['meshes'][prim][1]:g})"
+        where = (
+            f"{prim}: chunks {prev['path']} ({prev['meshes'][prim][0]:g}..{prev['meshes'][prim][1]:g}) and "
+            f"{chunk['path']} ({chunk['meshes'][prim][0]:g}..{chunk['meshes'][prim][1]:g})"
+        )
         if next_first <= prev_last:
             raise InputError(f"{where} overlap")
         if next_first > prev_last + 1:
-            raise InputError(f"{where} leave a gap: samples {samples[prev_last + 1]:g}..{samples[next_first - 1]:g} are in neither")
-    times = samples[spans[0][0]:spans[-1][1] + 1]
+            raise InputError(
+                f"{where} leave a gap: samples {samples[prev_last + 1]:g}..{samples[next_first - 1]:g} are in neither"
+            )
+    times = samples[spans[0][0] : spans[-1][1] + 1]
     return times, times.size == samples.size
 
 
@@ -602,7 +662,9 @@ def write_animation(
     output = Path(path)
     fmt = _WRITE_FORMATS.get(output.suffix.lower())
     if fmt is None:
-        raise OutputError(f"{output}: an animation is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+        raise OutputError(
+            f"{output}: an animation is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
+        )
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 3 or points.shape[-1] != 3 or len(points) == 0:
         raise InputError(f"{output}: points must have shape (T >= 1, n, 3), got {points.shape}")
@@ -632,7 +694,9 @@ def write_animation(
         layer.timeCodesPerSecond = fps
         layer.framesPerSecond = fps
         layer.startTimeCode, layer.endTimeCode = float(times[0]), float(times[-1])
-        layer.pseudoRoot.SetInfo(UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y if source is None else UsdGeom.GetStageUpAxis(stage))
+        layer.pseudoRoot.SetInfo(
+            UsdGeom.Tokens.upAxis, UsdGeom.Tokens.y if source is None else UsdGeom.GetStageUpAxis(stage)
+        )
         if source is not None:
             layer.pseudoRoot.SetInfo(UsdGeom.Tokens.metersPerUnit, UsdGeom.GetStageMetersPerUnit(stage))
         layer.defaultPrim = mesh_path.GetPrefixes()[0].name
@@ -645,11 +709,21 @@ def write_animation(
             spec.specifier = Sdf.SpecifierDef
             spec.typeName = "Mesh"
             for name, type_name, value in (
-                (UsdGeom.Tokens.faceVertexCounts, Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(counts.astype(np.int32))),
-                (UsdGeom.Tokens.faceVertexIndices, Sdf.ValueTypeNames.IntArray, Vt.IntArray.FromNumpy(indices.astype(np.int32))),
+                (
+                    UsdGeom.Tokens.faceVertexCounts,
+                    Sdf.ValueTypeNames.IntArray,
+                    Vt.IntArray.FromNumpy(counts.astype(np.int32)),
+                ),
+                (
+                    UsdGeom.Tokens.faceVertexIndices,
+                    Sdf.ValueTypeNames.IntArray,
+                    Vt.IntArray.FromNumpy(indices.astype(np.int32)),
+                ),
             ):
                 Sdf.AttributeSpec(spec, name, type_name).default = value
-            Sdf.AttributeSpec(spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform).default = UsdGeom.Tokens.none
+            Sdf.AttributeSpec(
+                spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform
+            ).default = UsdGeom.Tokens.none
             if source_prim is not None:
                 _copy_primvars(source_prim, spec)
             points_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
@@ -765,8 +839,14 @@ def _mesh_info(mesh: UsdGeom.Mesh, times: np.ndarray) -> MeshInfo:
     first = np.asarray(points.Get(times[0]), dtype=np.float64).reshape(-1, 3)
     n_last = len(points.Get(times[-1]))
     return checks.mesh_info(
-        prim, counts, indices, times, first=first, n_last=n_last,
-        topology_changed_at=_topology_change(counts_attr, indices_attr, counts, indices), topology_names="faceVertexCounts/Indices",
+        prim,
+        counts,
+        indices,
+        times,
+        first=first,
+        n_last=n_last,
+        topology_changed_at=_topology_change(counts_attr, indices_attr, counts, indices),
+        topology_names="faceVertexCounts/Indices",
     )
 
 
@@ -877,7 +957,9 @@ def _author_mesh(
         if velocity_spec is not None:
             velocity = _velocity(before, frame, after, times, i, tcps)
             layer.SetTimeSample(
-                velocity_spec.path, t, Sdf.ValueBlock() if velocity is None else velocity_spec.typeName.type.pythonClass.FromNumpy(velocity)
+                velocity_spec.path,
+                t,
+                Sdf.ValueBlock() if velocity is None else velocity_spec.typeName.type.pythonClass.FromNumpy(velocity),
             )
             authored *= 2
         for blocked_spec, _ in specs.blocked:
@@ -952,17 +1034,27 @@ def _mesh_specs(layer: Sdf.Layer, points_attr: Usd.Attribute) -> _MeshSpecs:
     velocity = prim.GetAttribute(_VELOCITY)
     return _MeshSpecs(
         points=_attribute_spec(spec, points_attr),
-        extent=spec.attributes.get(UsdGeom.Tokens.extent) or Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array),
+        extent=spec.attributes.get(UsdGeom.Tokens.extent)
+        or Sdf.AttributeSpec(spec, UsdGeom.Tokens.extent, Sdf.ValueTypeNames.Float3Array),
         velocity=(_attribute_spec(spec, velocity) if velocity.HasAuthoredValue() else None, velocity),
         blocked=[(_attribute_spec(spec, attr), attr) for attr in _blocked_attributes(prim)],
     )
 
 
-def _fill_from_source(layer: Sdf.Layer, points_attr: Usd.Attribute, specs: _MeshSpecs, skip: tuple[float, float],
-                      flusher: _Flusher | None = None) -> None:
+def _fill_from_source(
+    layer: Sdf.Layer,
+    points_attr: Usd.Attribute,
+    specs: _MeshSpecs,
+    skip: tuple[float, float],
+    flusher: _Flusher | None = None,
+) -> None:
     """Copy the source's points, extent, velocities and blocked attributes at its samples outside ``skip`` (inclusive)."""
     velocity_spec, velocity = specs.velocity
-    copied = [(specs.points, points_attr)] + ([(velocity_spec, velocity)] if velocity_spec is not None else []) + specs.blocked
+    copied = (
+        [(specs.points, points_attr)]
+        + ([(velocity_spec, velocity)] if velocity_spec is not None else [])
+        + specs.blocked
+    )
     for t in points_attr.GetTimeSamples():
         if skip[0] <= t <= skip[1]:
             continue
@@ -993,8 +1085,9 @@ def _attribute_spec(spec: Sdf.PrimSpec, attr: Usd.Attribute) -> Sdf.AttributeSpe
     return spec.attributes.get(attr.GetName()) or Sdf.AttributeSpec(spec, attr.GetName(), attr.GetTypeName())
 
 
-def _velocity(before: np.ndarray | None, frame: np.ndarray, after: np.ndarray | None, times: np.ndarray, i: int,
-              tcps: float) -> np.ndarray | None:
+def _velocity(
+    before: np.ndarray | None, frame: np.ndarray, after: np.ndarray | None, times: np.ndarray, i: int, tcps: float
+) -> np.ndarray | None:
     """Velocity at sample ``i``, ``frame`` between ``before`` and ``after``, in units per second (as numpy.gradient)."""
     if times.size < 2:
         return None

@@ -46,7 +46,9 @@ class GhostMesh:
         return len(self.vertices)
 
 
-def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices: int = DEFAULT_GHOST_VERTICES) -> GhostMesh:
+def ghost_mesh(
+    reference: np.ndarray, topology: MeshTopology, *, target_vertices: int = DEFAULT_GHOST_VERTICES
+) -> GhostMesh:
     """Coarsen a mesh by quadric edge collapse, keeping coarse vertices on fine vertices.
 
     Parameters
@@ -99,7 +101,9 @@ def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices
     faces = rank[faces]
     ghost = MeshTopology.from_triangles(faces, len(order))
     if len(ghost.nonmanifold_edges) > len(topology.nonmanifold_edges):
-        raise MeshError(f"the ghost mesh has {len(ghost.nonmanifold_edges)} non-manifold edges (fine mesh: {len(topology.nonmanifold_edges)})")
+        raise MeshError(
+            f"the ghost mesh has {len(ghost.nonmanifold_edges)} non-manifold edges (fine mesh: {len(topology.nonmanifold_edges)})"
+        )
     return GhostMesh(fine_index[order], ghost)
 
 
@@ -134,8 +138,11 @@ def _collapse(reference: np.ndarray, topology: MeshTopology, target_vertices: in
     )
     ms.meshing_remove_unreferenced_vertices()
     coarse = ms.current_mesh()
-    return (np.rint(coarse.vertex_scalar_array()).astype(np.int64), np.array(coarse.vertex_matrix(), dtype=np.float64),
-            np.array(coarse.face_matrix(), dtype=np.int64))
+    return (
+        np.rint(coarse.vertex_scalar_array()).astype(np.int64),
+        np.array(coarse.vertex_matrix(), dtype=np.float64),
+        np.array(coarse.face_matrix(), dtype=np.int64),
+    )
 
 
 def _sliver_ratio(X: np.ndarray, faces: np.ndarray) -> float:

@@ -135,19 +135,40 @@ class ReducedModel:
             raise InputError(f"frames of shape {points.shape} do not match a mesh of {topology.n_vertices} vertices")
         if energy not in ("ghost", "cubature"):
             raise InputError(f"energy must be 'ghost' or 'cubature', not {energy!r}")
-        extra = flow_tangents(points, topology, closed=closed, material=material) if len(points) < COARSE_CURVE else None
+        extra = (
+            flow_tangents(points, topology, closed=closed, material=material) if len(points) < COARSE_CURVE else None
+        )
         subspace = pca_subspace(points, basis_size=basis_size, variance=variance, extra=extra)
         ghost = ghost_mesh(subspace.reference, topology, target_vertices=ghost_vertices)
-        parameters = dict(ghost_vertices=int(ghost_vertices), basis_size=basis_size, variance=float(variance),
-                          energy="ghost", augment=bool(augment), closed=bool(closed), frames=int(len(points)))
+        parameters = dict(
+            ghost_vertices=int(ghost_vertices),
+            basis_size=basis_size,
+            variance=float(variance),
+            energy="ghost",
+            augment=bool(augment),
+            closed=bool(closed),
+            frames=int(len(points)),
+        )
         model = cls(topology, subspace, ghost, None, bool(augment), parameters, material)
         if energy == "cubature":
-            model = model.with_cubature(points, tolerance=cubature_tolerance, max_elements=cubature_max_elements,
-                                        samples=cubature_samples, seed=seed)
+            model = model.with_cubature(
+                points,
+                tolerance=cubature_tolerance,
+                max_elements=cubature_max_elements,
+                samples=cubature_samples,
+                seed=seed,
+            )
         return model
 
-    def with_cubature(self, points: np.ndarray, *, tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
-                      max_elements: int = 400, samples: int = DEFAULT_CUBATURE_SAMPLES, seed: int = 0) -> "ReducedModel":
+    def with_cubature(
+        self,
+        points: np.ndarray,
+        *,
+        tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
+        max_elements: int = 400,
+        samples: int = DEFAULT_CUBATURE_SAMPLES,
+        seed: int = 0,
+    ) -> "ReducedModel":
         """This model with cubature elements of its ghost fitted to frames ``(T, n, 3)`` of the asset.
 
         Parameters
@@ -167,11 +188,28 @@ class ReducedModel:
         """
         points = np.ascontiguousarray(points, dtype=np.float64)
         if points.ndim != 3 or points.shape[1:] != (self.topology.n_vertices, 3):
-            raise InputError(f"frames of shape {points.shape} do not match a mesh of {self.topology.n_vertices} vertices")
-        cubature = _fit(points, self.subspace, self.ghost, augment=self.augment, samples=samples, seed=seed,
-                        tolerance=tolerance, max_elements=max_elements, material=self.material)
-        parameters = dict(self.parameters, energy="cubature", cubature_tolerance=float(tolerance),
-                          cubature_max_elements=int(max_elements), cubature_samples=int(samples), seed=int(seed))
+            raise InputError(
+                f"frames of shape {points.shape} do not match a mesh of {self.topology.n_vertices} vertices"
+            )
+        cubature = _fit(
+            points,
+            self.subspace,
+            self.ghost,
+            augment=self.augment,
+            samples=samples,
+            seed=seed,
+            tolerance=tolerance,
+            max_elements=max_elements,
+            material=self.material,
+        )
+        parameters = dict(
+            self.parameters,
+            energy="cubature",
+            cubature_tolerance=float(tolerance),
+            cubature_max_elements=int(max_elements),
+            cubature_samples=int(samples),
+            seed=int(seed),
+        )
         return dataclasses.replace(self, cubature=cubature, parameters=parameters)
 
     @property
@@ -183,18 +221,31 @@ class ReducedModel:
         subset, used = self.cubature.elements(elements)
         return subset, self.ghost.vertices[used]
 
-    def solver_for(self, points: np.ndarray, *, method: str = "newton", tolerance: float = 1e-7,
-                   max_iterations: int = 30) -> ReducedSolver:
+    def solver_for(
+        self, points: np.ndarray, *, method: str = "newton", tolerance: float = 1e-7, max_iterations: int = 30
+    ) -> ReducedSolver:
         """The solver of a window of frames ``(T, n, 3)`` (each frame exactly representable with augmentation)."""
         points = np.ascontiguousarray(points, dtype=np.float64)
         if points.ndim != 3 or points.shape[1:] != (self.topology.n_vertices, 3):
-            raise InputError(f"frames of shape {points.shape} do not match the asset's mesh of {self.topology.n_vertices} vertices")
+            raise InputError(
+                f"frames of shape {points.shape} do not match the asset's mesh of {self.topology.n_vertices} vertices"
+            )
         elements, vertices = self.evaluation
         aug = augmentation(self.subspace, points) if self.augment else None
         loose = self.topology.unreferenced
-        return ReducedSolver(elements, vertices, self.subspace.reference, self.subspace.basis, aug,
-                             material=self.material, method=method, tolerance=tolerance, max_iterations=max_iterations,
-                             unit=unit_length(self.subspace.reference), held=(loose, points[:, loose]) if loose.size else None)
+        return ReducedSolver(
+            elements,
+            vertices,
+            self.subspace.reference,
+            self.subspace.basis,
+            aug,
+            material=self.material,
+            method=method,
+            tolerance=tolerance,
+            max_iterations=max_iterations,
+            unit=unit_length(self.subspace.reference),
+            held=(loose, points[:, loose]) if loose.size else None,
+        )
 
     # -- asset files --------------------------------------------------------------------------
 
@@ -202,11 +253,21 @@ class ReducedModel:
         """Write the model to an ``.npz`` asset file, atomically."""
         from mocapclean.io.atomic import atomic_output
 
-        meta = dict(format=ASSET_FORMAT, fingerprint=self.topology.fingerprint(), n_vertices=self.topology.n_vertices,
-                    version=_tool_version(), parameters=self.parameters, explained=self.subspace.explained,
-                    material=dict(k_length=self.material.k_length, k_area=self.material.k_area,
-                                  k_bending=self.material.k_bending, floor=self.material.floor),
-                    cubature_errors=None if self.cubature is None else self.cubature.errors)
+        meta = dict(
+            format=ASSET_FORMAT,
+            fingerprint=self.topology.fingerprint(),
+            n_vertices=self.topology.n_vertices,
+            version=_tool_version(),
+            parameters=self.parameters,
+            explained=self.subspace.explained,
+            material=dict(
+                k_length=self.material.k_length,
+                k_area=self.material.k_area,
+                k_bending=self.material.k_bending,
+                floor=self.material.floor,
+            ),
+            cubature_errors=None if self.cubature is None else self.cubature.errors,
+        )
         arrays = dict(
             meta=np.array(json.dumps(meta)),
             reference=self.subspace.reference,
@@ -236,7 +297,9 @@ class ReducedModel:
         if isinstance(path, (str, os.PathLike)):
             require_input_file(path)
         if not zipfile.is_zipfile(path):
-            raise InputError(f"{path}: not a readable mocapclean asset file (not a .npz archive written by mocapclean prepare)")
+            raise InputError(
+                f"{path}: not a readable mocapclean asset file (not a .npz archive written by mocapclean prepare)"
+            )
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {name: data[name] for name in data.files}
@@ -258,11 +321,17 @@ class ReducedModel:
         ghost = GhostMesh(ghost_vertices, MeshTopology.from_triangles(arrays["ghost_faces"], len(ghost_vertices)))
         cubature = None
         if "cubature_edges" in arrays:
-            cubature = Cubature(*(arrays[f"cubature_{name}"] for name in
-                                  ("edges", "faces", "hinges", "edge_weights", "face_weights", "hinge_weights")),
-                                errors=meta["cubature_errors"])
+            cubature = Cubature(
+                *(
+                    arrays[f"cubature_{name}"]
+                    for name in ("edges", "faces", "hinges", "edge_weights", "face_weights", "hinge_weights")
+                ),
+                errors=meta["cubature_errors"],
+            )
         params = meta["parameters"]
-        return cls(topology, subspace, ghost, cubature, bool(params["augment"]), params, ShellsMaterial(**meta["material"]))
+        return cls(
+            topology, subspace, ghost, cubature, bool(params["augment"]), params, ShellsMaterial(**meta["material"])
+        )
 
 
 def _fit(points, subspace, ghost, *, augment, samples, seed, tolerance, max_elements, material) -> Cubature:

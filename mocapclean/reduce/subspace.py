@@ -174,7 +174,9 @@ def augmentation(subspace: Subspace, points: np.ndarray) -> np.ndarray:
     """
     points = _check_points(points)
     if points.shape[1:] != subspace.reference.shape:
-        raise InputError(f"frames of shape {points.shape[1:]} do not match the subspace's mesh {subspace.reference.shape}")
+        raise InputError(
+            f"frames of shape {points.shape[1:]} do not match the subspace's mesh {subspace.reference.shape}"
+        )
     U = subspace.basis
     R = (points - subspace.reference).reshape(len(points), -1)
     scale = max(float(np.sqrt(np.einsum("ti,ti->t", R, R).max())), np.finfo(float).tiny)

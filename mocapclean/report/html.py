@@ -86,16 +86,23 @@ def shot_page(report: Mapping, name: str, assets: Mapping[str, Mapping]) -> str:
     fps = report["input"]["frames_per_second"]
     parts = [
         f"<h1>QA report: {_e(name)}</h1>",
-        _table(None, [
-            ("input", f"<code>{_e(report['input']['path'])}</code>"),
-            ("input sha256", f"<code>{_e(report['input']['fingerprint'])}</code>"),
-            ("cleaned layer", f"<code>{_e(report['output']['path'])}</code>"),
-            ("created", _e(report["created"])),
-            ("command", f"<code>{_e(report['command_line'])}</code>"),
-        ]),
+        _table(
+            None,
+            [
+                ("input", f"<code>{_e(report['input']['path'])}</code>"),
+                ("input sha256", f"<code>{_e(report['input']['fingerprint'])}</code>"),
+                ("cleaned layer", f"<code>{_e(report['output']['path'])}</code>"),
+                ("created", _e(report["created"])),
+                ("command", f"<code>{_e(report['command_line'])}</code>"),
+            ],
+        ),
         "<h2>Verdict</h2>",
-        "<ul>" + "".join(f'<li class="{"pass" if m["verdict"]["passed"] else "fail"}">{_e(m["verdict"]["line"])}</li>'
-                         for m in report["meshes"]) + "</ul>",
+        "<ul>"
+        + "".join(
+            f'<li class="{"pass" if m["verdict"]["passed"] else "fail"}">{_e(m["verdict"]["line"])}</li>'
+            for m in report["meshes"]
+        )
+        + "</ul>",
     ]
     for mesh in report["meshes"]:
         parts.append(_mesh_section(mesh, assets[mesh["prim"]], fps))
@@ -107,28 +114,55 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
     thresholds = summary["thresholds"]
     ratio = summary["jitter_ratio"]
     rows = [
-        ("frames", f"{summary['n_frames']} ({timecode(summary['frame_range'][0], fps)} to {timecode(summary['frame_range'][1], fps)})"),
-        ("vertices", f"{summary['n_vertices']}" + (f", ghost mesh {summary['n_ghost_vertices']}" if summary["n_ghost_vertices"] else "")),
+        (
+            "frames",
+            f"{summary['n_frames']} ({timecode(summary['frame_range'][0], fps)} to {timecode(summary['frame_range'][1], fps)})",
+        ),
+        (
+            "vertices",
+            f"{summary['n_vertices']}"
+            + (f", ghost mesh {summary['n_ghost_vertices']}" if summary["n_ghost_vertices"] else ""),
+        ),
         ("QA metrics", _e(summary["qa"])),
         ("jitter in / out (of the diagonal)", f"{_number(summary['jitter_in'])} / {_number(summary['jitter_out'])}"),
         ("jitter ratio out / in", f"{_number(ratio, '{:.3f}')} (allowed {thresholds['max_jitter_ratio']:.3f})"),
-        ("curve length (4) in / out", f"{_number(summary['curve_length_in'])} / {_number(summary['curve_length_out'])} "
-                                      f"(ratio {_number(summary['curve_length_ratio'], '{:.3f}')})"),
-        ("largest displacement", f"{_number(summary['displacement_max_rel'], '{:.3%}')} of the frame's diagonal "
-                                 f"(allowed {thresholds['max_displacement']:.3%})"),
+        (
+            "curve length (4) in / out",
+            f"{_number(summary['curve_length_in'])} / {_number(summary['curve_length_out'])} "
+            f"(ratio {_number(summary['curve_length_ratio'], '{:.3f}')})",
+        ),
+        (
+            "largest displacement",
+            f"{_number(summary['displacement_max_rel'], '{:.3%}')} of the frame's diagonal "
+            f"(allowed {thresholds['max_displacement']:.3%})",
+        ),
         ("frames not converged", f"{summary['n_not_converged']} (allowed {thresholds['max_unconverged']})"),
         ("frames whose jitter rose", str(len(summary["flagged_times"]["jitter_rose"]))),
         ("frames whose gradient norm rose", str(len(summary["flagged_times"]["gradient_norm_rose"]))),
-        ("bounding-box diagonal", f"{summary['bbox_diagonal']:.4g} (per frame {summary['frame_bbox_diagonal_range'][0]:.4g}"
-                                  f" to {summary['frame_bbox_diagonal_range'][1]:.4g})"),
+        (
+            "bounding-box diagonal",
+            f"{summary['bbox_diagonal']:.4g} (per frame {summary['frame_bbox_diagonal_range'][0]:.4g}"
+            f" to {summary['frame_bbox_diagonal_range'][1]:.4g})",
+        ),
         ("timings", _e(", ".join(f"{k} {v:.2f}s" for k, v in summary["timings"].items()))),
     ]
-    regions = _table(("region", "vertices", "jitter in", "jitter out", "ratio"), [
-        (_e(r["name"]), str(r["n_vertices"]), _number(r["jitter_in"]), _number(r["jitter_out"]), _number(r["jitter_ratio"], "{:.3f}"))
-        for r in summary["regions"]
-    ])
+    regions = _table(
+        ("region", "vertices", "jitter in", "jitter out", "ratio"),
+        [
+            (
+                _e(r["name"]),
+                str(r["n_vertices"]),
+                _number(r["jitter_in"]),
+                _number(r["jitter_out"]),
+                _number(r["jitter_ratio"], "{:.3f}"),
+            )
+            for r in summary["regions"]
+        ],
+    )
     not_converged = [f for f in frames if not f["converged"]]
-    moved = sorted((f for f in frames if f["displacement_max_rel"] is not None), key=lambda f: -f["displacement_max_rel"])
+    moved = sorted(
+        (f for f in frames if f["displacement_max_rel"] is not None), key=lambda f: -f["displacement_max_rel"]
+    )
     flagged = [f for f in frames if f["flags"]]
     verdict = mesh["verdict"]
     parts = [
@@ -138,19 +172,51 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
         "<h3>Regions</h3>",
         regions,
         "<h3>Frames that did not converge</h3>",
-        (_table(("time code", "max displacement"), [(timecode(f["time"], fps), _number(f["displacement_max_rel"], "{:.3%}"))
-                                                   for f in not_converged[:LISTED_FRAMES]]) + _more(not_converged))
-        if not_converged else "<p>None: every frame converged.</p>",
+        (
+            _table(
+                ("time code", "max displacement"),
+                [
+                    (timecode(f["time"], fps), _number(f["displacement_max_rel"], "{:.3%}"))
+                    for f in not_converged[:LISTED_FRAMES]
+                ],
+            )
+            + _more(not_converged)
+        )
+        if not_converged
+        else "<p>None: every frame converged.</p>",
         "<h3>Frames that moved most</h3>",
-        _table(("time code", "max displacement", "RMS displacement", "converged"), [
-            (timecode(f["time"], fps), _number(f["displacement_max_rel"], "{:.3%}"), _number(f["displacement_rms_rel"], "{:.3%}"),
-             "yes" if f["converged"] else '<span class="fail">no</span>') for f in moved[:MOST_MOVED]]),
+        _table(
+            ("time code", "max displacement", "RMS displacement", "converged"),
+            [
+                (
+                    timecode(f["time"], fps),
+                    _number(f["displacement_max_rel"], "{:.3%}"),
+                    _number(f["displacement_rms_rel"], "{:.3%}"),
+                    "yes" if f["converged"] else '<span class="fail">no</span>',
+                )
+                for f in moved[:MOST_MOVED]
+            ],
+        ),
         "<h3>Flagged frames</h3>",
-        (_table(("time code", "flags", "jitter in", "jitter out", "gradient norm in", "gradient norm out"), [
-            (timecode(f["time"], fps), _e(", ".join(f["flags"])), _number(f["jitter_in"]), _number(f["jitter_out"]),
-             _number(f["gradient_norm_in"]), _number(f["gradient_norm_out"])) for f in flagged[:LISTED_FRAMES]])
-         + _more(flagged))
-        if flagged else "<p>None: no frame's jitter or gradient norm rose.</p>",
+        (
+            _table(
+                ("time code", "flags", "jitter in", "jitter out", "gradient norm in", "gradient norm out"),
+                [
+                    (
+                        timecode(f["time"], fps),
+                        _e(", ".join(f["flags"])),
+                        _number(f["jitter_in"]),
+                        _number(f["jitter_out"]),
+                        _number(f["gradient_norm_in"]),
+                        _number(f["gradient_norm_out"]),
+                    )
+                    for f in flagged[:LISTED_FRAMES]
+                ],
+            )
+            + _more(flagged)
+        )
+        if flagged
+        else "<p>None: no frame's jitter or gradient norm rose.</p>",
         "<h3>Plots</h3>",
         _image(assets["plots"], f"QA plots of {prim}"),
         "<h3>Displacement heat map</h3>",
@@ -162,7 +228,11 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
 
 
 def _more(frames: Sequence) -> str:
-    return f"<p>and {len(frames) - LISTED_FRAMES} more (all in the JSON report).</p>" if len(frames) > LISTED_FRAMES else ""
+    return (
+        f"<p>and {len(frames) - LISTED_FRAMES} more (all in the JSON report).</p>"
+        if len(frames) > LISTED_FRAMES
+        else ""
+    )
 
 
 def shot_row(report: Mapping, name: str, page: str) -> dict:
@@ -194,18 +264,31 @@ def index_page(rows: Sequence[Mapping]) -> str:
     for row in sorted(rows, key=_badness):
         cells = [
             (row["shot"], f'<a href="{_e(row["page"])}">{_e(row["shot"])}</a>'),
-            (int(row["passed"]), '<span class="pass">PASS</span>' if row["passed"] else '<span class="fail">FAIL</span>'),
+            (
+                int(row["passed"]),
+                '<span class="pass">PASS</span>' if row["passed"] else '<span class="fail">FAIL</span>',
+            ),
             (row["jitter_ratio"] if row["jitter_ratio"] is not None else "", _number(row["jitter_ratio"], "{:.3f}")),
-            (row["displacement_max_rel"] if row["displacement_max_rel"] is not None else "", _number(row["displacement_max_rel"], "{:.3%}")),
+            (
+                row["displacement_max_rel"] if row["displacement_max_rel"] is not None else "",
+                _number(row["displacement_max_rel"], "{:.3%}"),
+            ),
             (row["not_converged"], str(row["not_converged"])),
             (row["meshes"], str(row["meshes"])),
             (row["frames"], str(row["frames"])),
             ("; ".join(row["reasons"]), _e("; ".join(row["reasons"]))),
         ]
-        body.append("<tr>" + "".join(f'<td data-key="{_e(json.dumps(key))}">{cell}</td>' for key, cell in cells) + "</tr>")
+        body.append(
+            "<tr>" + "".join(f'<td data-key="{_e(json.dumps(key))}">{cell}</td>' for key, cell in cells) + "</tr>"
+        )
     header = ("shot", "verdict", "jitter ratio", "max displacement", "not converged", "meshes", "frames", "why")
-    table = ('<table id="shots"><thead><tr>' + "".join(f'<th onclick="sortBy({k})">{_e(h)}</th>' for k, h in enumerate(header))
-             + "</tr></thead><tbody>" + "".join(body) + "</tbody></table>")
+    table = (
+        '<table id="shots"><thead><tr>'
+        + "".join(f'<th onclick="sortBy({k})">{_e(h)}</th>' for k, h in enumerate(header))
+        + "</tr></thead><tbody>"
+        + "".join(body)
+        + "</tbody></table>"
+    )
     script = """<script>
 function sortBy(column) {
   const body = document.querySelector('#shots tbody');
@@ -222,8 +305,10 @@ function sortBy(column) {
 
 
 def _document(title: str, body: str) -> str:
-    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>'
-            f"<style>{_STYLE}</style></head><body>\n{body}\n</body></html>\n")
+    return (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>'
+        f"<style>{_STYLE}</style></head><body>\n{body}\n</body></html>\n"
+    )
 
 
 def write_page(path, text: str) -> Path:

@@ -124,7 +124,11 @@ def build_mesh_report(
     if n_frames < 1 or not np.all(np.isfinite(times)):
         raise ValueError(f"times must be a non-empty 1-D array of finite time codes, got shape {times.shape}")
     # Segment energies given for T - 1 segments leave the last frame without a value.
-    segments_padded = {name for name, values in (("energy_in", energy_in), ("energy_out", energy_out)) if np.size(values) == n_frames - 1}
+    segments_padded = {
+        name
+        for name, values in (("energy_in", energy_in), ("energy_out", energy_out))
+        if np.size(values) == n_frames - 1
+    }
     energy_in = _segment_values(energy_in, n_frames, "energy_in")
     energy_out = _segment_values(energy_out, n_frames, "energy_out")
     # Energies over the input's mean segment energy: shots of any size and stiffness compare.
@@ -136,7 +140,10 @@ def build_mesh_report(
     diagonals = _frame_values(frame_diagonals, n_frames, "frame_diagonals")
     if not np.all(diagonals > 0):
         raise ValueError("frame_diagonals must be positive")
-    absolute_jitter = {"in": _frame_values(jitter_in, n_frames, "jitter_in"), "out": _frame_values(jitter_out, n_frames, "jitter_out")}
+    absolute_jitter = {
+        "in": _frame_values(jitter_in, n_frames, "jitter_in"),
+        "out": _frame_values(jitter_out, n_frames, "jitter_out"),
+    }
     regions = [(str(name), int(size)) for name, size in regions]
     region_jitter = {}
     for side, values in (("in", region_jitter_in), ("out", region_jitter_out)):
@@ -161,12 +168,16 @@ def build_mesh_report(
     per_frame["displacement_max_rel"] = per_frame["displacement_max"] / diagonals
     converged = np.asarray(converged)
     if converged.shape != (n_frames,) or converged.dtype != bool:
-        raise ValueError(f"converged must be a boolean array of shape ({n_frames},), got {converged.dtype} {converged.shape}")
+        raise ValueError(
+            f"converged must be a boolean array of shape ({n_frames},), got {converged.dtype} {converged.shape}"
+        )
     missing = [name for name in _TIMINGS if name not in timings]
     if missing:
         raise ValueError(f"timings lacks {', '.join(missing)}")
-    flags = {name: _rose(per_frame[f"{quantity}_in"], per_frame[f"{quantity}_out"])
-             for name, quantity in (("jitter_rose", "jitter"), ("gradient_norm_rose", "gradient_norm"))}
+    flags = {
+        name: _rose(per_frame[f"{quantity}_in"], per_frame[f"{quantity}_out"])
+        for name, quantity in (("jitter_rose", "jitter"), ("gradient_norm_rose", "gradient_norm"))
+    }
 
     frames = []
     for i in range(n_frames):
@@ -194,14 +205,16 @@ def build_mesh_report(
     for k, (name, size) in enumerate(regions):
         notes = {}
         j_in, j_out = (_rms(region_jitter[side][:, k]) / bbox_diagonal for side in ("in", "out"))
-        region_summary.append({
-            "name": name,
-            "n_vertices": size,
-            "jitter_in": _json_number(j_in, "jitter_in", notes, unmeasured),
-            "jitter_out": _json_number(j_out, "jitter_out", notes, unmeasured),
-            "jitter_ratio": _json_number(_ratio(j_out, j_in), "jitter_ratio", notes, unmeasured),
-            "notes": notes,
-        })
+        region_summary.append(
+            {
+                "name": name,
+                "n_vertices": size,
+                "jitter_in": _json_number(j_in, "jitter_in", notes, unmeasured),
+                "jitter_out": _json_number(j_out, "jitter_out", notes, unmeasured),
+                "jitter_ratio": _json_number(_ratio(j_out, j_in), "jitter_ratio", notes, unmeasured),
+                "notes": notes,
+            }
+        )
     summary = {
         "frame_range": [float(times[0]), float(times[-1])],
         "n_frames": n_frames,
@@ -211,39 +224,66 @@ def build_mesh_report(
         "qa": str(qa),
         "bbox_diagonal": bbox_diagonal,
         "frame_bbox_diagonal_range": [float(diagonals.min()), float(diagonals.max())],
-        "energy_scale": _json_number(energy_scale, "energy_scale", summary_notes, "no finite positive input energy "
-                                     "(not measured, or a motionless input)"),
+        "energy_scale": _json_number(
+            energy_scale,
+            "energy_scale",
+            summary_notes,
+            "no finite positive input energy (not measured, or a motionless input)",
+        ),
         "curve_length_in": _json_number(curve_length_in, "curve_length_in", summary_notes, _partial(curve_length_in)),
-        "curve_length_out": _json_number(curve_length_out, "curve_length_out", summary_notes, _partial(curve_length_out)),
-        "curve_length_ratio": _json_number(_ratio(curve_length_out, curve_length_in), "curve_length_ratio",
-                                           summary_notes, "undefined: the input's curve length is 0 or not measured"),
+        "curve_length_out": _json_number(
+            curve_length_out, "curve_length_out", summary_notes, _partial(curve_length_out)
+        ),
+        "curve_length_ratio": _json_number(
+            _ratio(curve_length_out, curve_length_in),
+            "curve_length_ratio",
+            summary_notes,
+            "undefined: the input's curve length is 0 or not measured",
+        ),
         "jitter_in": _json_number(jitter["in"], "jitter_in", summary_notes, unmeasured),
         "jitter_out": _json_number(jitter["out"], "jitter_out", summary_notes, unmeasured),
         "jitter_ratio": _json_number(_ratio(jitter["out"], jitter["in"]), "jitter_ratio", summary_notes, unmeasured),
         "regions": region_summary,
         "displacement_rms": _json_number(np.sqrt(np.mean(rms**2)), "displacement_rms", summary_notes, aggregate),
-        "displacement_max": _json_number(np.max(per_frame["displacement_max"]), "displacement_max", summary_notes, aggregate),
+        "displacement_max": _json_number(
+            np.max(per_frame["displacement_max"]), "displacement_max", summary_notes, aggregate
+        ),
         "displacement_max_rel": _json_number(
             np.max(per_frame["displacement_max_rel"]), "displacement_max_rel", summary_notes, aggregate
         ),
         "n_not_converged": int(np.count_nonzero(~converged)),
         "not_converged_times": [float(t) for t in times[~converged]],
         "flagged_times": {name: [float(t) for t in times[rose]] for name, rose in flags.items()},
-        "thresholds": {name: float(thresholds[name]) if name != "max_unconverged" else int(thresholds[name])
-                       for name in _THRESHOLDS},
+        "thresholds": {
+            name: float(thresholds[name]) if name != "max_unconverged" else int(thresholds[name])
+            for name in _THRESHOLDS
+        },
         "parameters": dict(parameters),
         "timings": {name: float(seconds) for name, seconds in timings.items()},
         "notes": summary_notes,
     }
     mesh = {"prim": str(prim), "frames": frames, "summary": summary}
     reasons = _violations(mesh, thresholds)
-    mesh["verdict"] = {"passed": not reasons, "reasons": reasons,
-                       "line": f"{'PASS' if not reasons else 'FAIL'} {prim}: " + ("; ".join(reasons) or _pass_line(summary))}
+    mesh["verdict"] = {
+        "passed": not reasons,
+        "reasons": reasons,
+        "line": f"{'PASS' if not reasons else 'FAIL'} {prim}: " + ("; ".join(reasons) or _pass_line(summary)),
+    }
     return mesh
 
 
-def build_report(*, meshes, command_line, input_path, input_fingerprint, output_path, parameters, frames_per_second=None,
-                 qa_layer_path=None, created=None):
+def build_report(
+    *,
+    meshes,
+    command_line,
+    input_path,
+    input_fingerprint,
+    output_path,
+    parameters,
+    frames_per_second=None,
+    qa_layer_path=None,
+    created=None,
+):
     """The whole report of a run.
 
     Parameters
@@ -280,10 +320,15 @@ def build_report(*, meshes, command_line, input_path, input_fingerprint, output_
         "tool_version": __version__,
         "created": created.isoformat(timespec="seconds"),
         "command_line": command_line,
-        "input": {"path": str(input_path), "fingerprint": input_fingerprint,
-                  "frames_per_second": None if frames_per_second is None else float(frames_per_second)},
-        "output": {"path": None if output_path is None else str(output_path),
-                   "qa_layer": None if qa_layer_path is None else str(qa_layer_path)},
+        "input": {
+            "path": str(input_path),
+            "fingerprint": input_fingerprint,
+            "frames_per_second": None if frames_per_second is None else float(frames_per_second),
+        },
+        "output": {
+            "path": None if output_path is None else str(output_path),
+            "qa_layer": None if qa_layer_path is None else str(qa_layer_path),
+        },
         "parameters": dict(parameters),
         "meshes": list(meshes),
     }
@@ -325,27 +370,50 @@ def merge_reports(reports, *, command_line, output_path, parameters):
             return np.array([[np.nan if v is None else v for v in frame[name]] for frame in frames], dtype=np.float64)
 
         first = parts[0]["summary"]
-        timings = {name: sum(part["summary"]["timings"].get(name, 0.0) for part in parts) for name in parts[0]["summary"]["timings"]}
+        timings = {
+            name: sum(part["summary"]["timings"].get(name, 0.0) for part in parts)
+            for name in parts[0]["summary"]["timings"]
+        }
         # Frame records hold jitter relative to the frame's own diagonal.
         diagonals = values("bbox_diagonal")
-        meshes.append(build_mesh_report(
-            prim, times=values("time"), energy_in=values("energy_in"), energy_out=values("energy_out"),
-            gradient_norm_in=values("gradient_norm_in"), gradient_norm_out=values("gradient_norm_out"),
-            jitter_in=values("jitter_in") * diagonals, jitter_out=values("jitter_out") * diagonals,
-            region_jitter_in=regional("region_jitter_in") * diagonals[:, None],
-            region_jitter_out=regional("region_jitter_out") * diagonals[:, None],
-            regions=[(region["name"], region["n_vertices"]) for region in first["regions"]],
-            displacement_rms=values("displacement_rms"), displacement_max=values("displacement_max"),
-            converged=np.array([frame["converged"] for frame in frames], dtype=bool),
-            bbox_diagonal=max(part["summary"]["bbox_diagonal"] for part in parts), frame_diagonals=diagonals,
-            curve_length_in=total("curve_length_in"), curve_length_out=total("curve_length_out"),
-            n_vertices=first["n_vertices"], n_ghost_vertices=first["n_ghost_vertices"], subspace_size=first["subspace_size"],
-            qa=first["qa"], thresholds=first["thresholds"],
-            parameters={**parameters, "n_chunks": len(parts)}, timings=timings,
-        ))
+        meshes.append(
+            build_mesh_report(
+                prim,
+                times=values("time"),
+                energy_in=values("energy_in"),
+                energy_out=values("energy_out"),
+                gradient_norm_in=values("gradient_norm_in"),
+                gradient_norm_out=values("gradient_norm_out"),
+                jitter_in=values("jitter_in") * diagonals,
+                jitter_out=values("jitter_out") * diagonals,
+                region_jitter_in=regional("region_jitter_in") * diagonals[:, None],
+                region_jitter_out=regional("region_jitter_out") * diagonals[:, None],
+                regions=[(region["name"], region["n_vertices"]) for region in first["regions"]],
+                displacement_rms=values("displacement_rms"),
+                displacement_max=values("displacement_max"),
+                converged=np.array([frame["converged"] for frame in frames], dtype=bool),
+                bbox_diagonal=max(part["summary"]["bbox_diagonal"] for part in parts),
+                frame_diagonals=diagonals,
+                curve_length_in=total("curve_length_in"),
+                curve_length_out=total("curve_length_out"),
+                n_vertices=first["n_vertices"],
+                n_ghost_vertices=first["n_ghost_vertices"],
+                subspace_size=first["subspace_size"],
+                qa=first["qa"],
+                thresholds=first["thresholds"],
+                parameters={**parameters, "n_chunks": len(parts)},
+                timings=timings,
+            )
+        )
     head = reports[0]
-    return build_report(meshes=meshes, command_line=command_line, input_path=head["input"]["path"],
-                        input_fingerprint=head["input"]["fingerprint"], output_path=output_path, parameters=parameters)
+    return build_report(
+        meshes=meshes,
+        command_line=command_line,
+        input_path=head["input"]["path"],
+        input_fingerprint=head["input"]["fingerprint"],
+        output_path=output_path,
+        parameters=parameters,
+    )
 
 
 def validate_report(report):
@@ -431,7 +499,11 @@ def _violations(mesh, thresholds):
             f"jitter {'rose' if ratio > 1 else 'fell too little'}: output/input {ratio:.2f} (allowed {max_jitter_ratio:.2f}), "
             f"rising on {len(rose)} frames" + (f": times {_list_times(rose)}" if rose else "")
         )
-    over = [f for f in mesh["frames"] if f["displacement_max_rel"] is not None and f["displacement_max_rel"] > max_displacement]
+    over = [
+        f
+        for f in mesh["frames"]
+        if f["displacement_max_rel"] is not None and f["displacement_max_rel"] > max_displacement
+    ]
     if over:
         worst = max(over, key=lambda f: f["displacement_max_rel"])
         violations.append(
@@ -526,8 +598,10 @@ def read_report(path):
         raise InputError(f"{path}: not a JSON report: {error}") from None
     version = report.get("schema_version") if isinstance(report, dict) else None
     if version != SCHEMA_VERSION:
-        raise InputError(f"{path}: a report of schema {version!r}; this mocapclean reads schema {SCHEMA_VERSION} "
-                         "(clean the shot again to get one)")
+        raise InputError(
+            f"{path}: a report of schema {version!r}; this mocapclean reads schema {SCHEMA_VERSION} "
+            "(clean the shot again to get one)"
+        )
     try:
         validate_report(report)
     except MissingExtraError:

@@ -75,7 +75,9 @@ def qa_figure_png(mesh: dict) -> bytes:
             values = series(f"{name}_{side}{suffix}")
             # A log axis cannot show zeros or unmeasured frames: they are left out, the measured ones joined.
             shown = np.isfinite(values) & (values > 0)
-            axis.semilogy(times[shown], values[shown], color=color, label=text, marker="." if shown.sum() < 60 else None)
+            axis.semilogy(
+                times[shown], values[shown], color=color, label=text, marker="." if shown.sum() < 60 else None
+            )
             drawn |= bool(shown.any())
         if not drawn:
             _not_measured(axis, mesh)
@@ -86,8 +88,9 @@ def qa_figure_png(mesh: dict) -> bytes:
     axes[2].set_title("positional jitter (RMS second difference) per frame")
     flagged = [f["time"] for f in frames if "jitter_rose" in f["flags"]]
     if flagged:
-        axes[2].scatter(flagged, series("jitter_out")[np.isin(times, flagged)], color="black", zorder=3, s=12,
-                        label="jitter rose")
+        axes[2].scatter(
+            flagged, series("jitter_out")[np.isin(times, flagged)], color="black", zorder=3, s=12, label="jitter rose"
+        )
         axes[2].legend(loc="upper right")
     axes[3].plot(times, series("displacement_max_rel"), color="tab:purple", label="max")
     axes[3].plot(times, series("displacement_rms_rel"), color="tab:green", label="RMS")
@@ -108,8 +111,11 @@ def qa_figure_png(mesh: dict) -> bytes:
             _not_measured(axes[4], mesh)
     axes[4].set_ylabel("E(x_i, x_i+1) summed")
     lengths = [mesh["summary"][f"curve_length_{side}"] for side in ("in", "out")]
-    axes[4].set_title("curve length (4): input " + ", cleaned ".join("n/a" if v is None else f"{v:.4g}" for v in lengths)
-                      + " (E(x_i, x_i+1) accumulated)")
+    axes[4].set_title(
+        "curve length (4): input "
+        + ", cleaned ".join("n/a" if v is None else f"{v:.4g}" for v in lengths)
+        + " (E(x_i, x_i+1) accumulated)"
+    )
     axes[4].set_xlabel("time code")
     if axes[4].lines:
         axes[4].legend(loc="upper left")
@@ -117,8 +123,15 @@ def qa_figure_png(mesh: dict) -> bytes:
 
 
 def _not_measured(axis, mesh: dict) -> None:
-    axis.text(0.5, 0.5, f"not measured on every frame (--qa-level {mesh['summary']['qa']})", transform=axis.transAxes,
-              ha="center", va="center", color="gray")
+    axis.text(
+        0.5,
+        0.5,
+        f"not measured on every frame (--qa-level {mesh['summary']['qa']})",
+        transform=axis.transAxes,
+        ha="center",
+        va="center",
+        color="gray",
+    )
 
 
 def heatmap_png(values: np.ndarray, times: np.ndarray, *, title: str, label: str) -> bytes:
@@ -132,8 +145,13 @@ def heatmap_png(values: np.ndarray, times: np.ndarray, *, title: str, label: str
     plt = _pyplot()
     times = np.asarray(times, dtype=np.float64)
     figure, axis = plt.subplots(figsize=(9, 4), constrained_layout=True)
-    image = axis.imshow(np.asarray(values, dtype=np.float32), aspect="auto", interpolation="nearest", cmap="inferno",
-                        extent=(-0.5, values.shape[1] - 0.5, times[-1] + 0.5, times[0] - 0.5))
+    image = axis.imshow(
+        np.asarray(values, dtype=np.float32),
+        aspect="auto",
+        interpolation="nearest",
+        cmap="inferno",
+        extent=(-0.5, values.shape[1] - 0.5, times[-1] + 0.5, times[0] - 0.5),
+    )
     figure.colorbar(image, ax=axis, label=label)
     axis.set_xlabel("vertex (order of the mesh's points)")
     axis.set_ylabel("time code")
@@ -173,5 +191,7 @@ def write_qa_plots(report: dict, directory, *, stem: str) -> list[Path]:
     """
     meshes = report["meshes"]
     directory = Path(directory)
-    return [write_png(directory / (f"{stem}.qa.png" if len(meshes) == 1 else f"{stem}.qa.{k}.png"), qa_figure_png(mesh))
-            for k, mesh in enumerate(meshes)]
+    return [
+        write_png(directory / (f"{stem}.qa.png" if len(meshes) == 1 else f"{stem}.qa.{k}.png"), qa_figure_png(mesh))
+        for k, mesh in enumerate(meshes)
+    ]

@@ -76,12 +76,20 @@ def _share_matrix(topology: MeshTopology) -> sp.csr_matrix:
         columns.append(np.repeat(np.arange(offset, offset + k), p))
         shares.append(np.full(k * p, 1.0 / p))
         offset += k
-    return sp.csr_matrix((np.concatenate(shares), (np.concatenate(rows), np.concatenate(columns))),
-                         shape=(topology.n_vertices, offset))
+    return sp.csr_matrix(
+        (np.concatenate(shares), (np.concatenate(rows), np.concatenate(columns))), shape=(topology.n_vertices, offset)
+    )
 
 
-def vertex_values(read_input: Callable[[int, int], np.ndarray], read_output: Callable[[int, int], np.ndarray],
-                  n_frames: int, topology: MeshTopology, *, energies: bool = True, progress=None) -> VertexValues:
+def vertex_values(
+    read_input: Callable[[int, int], np.ndarray],
+    read_output: Callable[[int, int], np.ndarray],
+    n_frames: int,
+    topology: MeshTopology,
+    *,
+    energies: bool = True,
+    progress=None,
+) -> VertexValues:
     """Displacement and local energies of every frame and vertex, read chunk by chunk.
 
     Parameters
@@ -108,8 +116,10 @@ def vertex_values(read_input: Callable[[int, int], np.ndarray], read_output: Cal
         stop = min(start + CHUNK, n_frames)
         # One frame more: the last segment of the chunk ends in the next chunk's first frame.
         end = min(stop + 1, n_frames)
-        frames = {"in": np.asarray(read_input(start, end), dtype=np.float64),
-                  "out": np.asarray(read_output(start, end), dtype=np.float64)}
+        frames = {
+            "in": np.asarray(read_input(start, end), dtype=np.float64),
+            "out": np.asarray(read_output(start, end), dtype=np.float64),
+        }
         displacement[start:stop] = np.linalg.norm(frames["out"][: stop - start] - frames["in"][: stop - start], axis=2)
         if energies and end - start >= 2:
             for side, points in frames.items():
@@ -129,7 +139,9 @@ def heat_colors(values: np.ndarray, maximum: float) -> np.ndarray:
 
     ``maximum <= 0`` (nothing moved) maps everything to the colour of 0.
     """
-    scaled = np.clip(np.asarray(values, dtype=np.float64) / maximum, 0.0, 1.0) if maximum > 0 else np.zeros(np.shape(values))
+    scaled = (
+        np.clip(np.asarray(values, dtype=np.float64) / maximum, 0.0, 1.0) if maximum > 0 else np.zeros(np.shape(values))
+    )
     position = scaled * (len(_STOPS) - 1)
     low = np.minimum(position.astype(np.int64), len(_STOPS) - 2)
     blend = (position - low)[..., None]

@@ -81,8 +81,9 @@ class CaseRunner:
 
     def __init__(self):
         env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        self._driver = subprocess.Popen([sys.executable, "-c", _DRIVER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                        text=True, env=env)
+        self._driver = subprocess.Popen(
+            [sys.executable, "-c", _DRIVER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env
+        )
 
     def run(self, *argv, timeout: float = CASE_TIMEOUT) -> CaseResult:
         self._driver.stdin.write(json.dumps({"argv": [str(a) for a in argv], "timeout": timeout}) + "\n")

@@ -23,8 +23,13 @@ from hypothesis import strategies as st
 from tests.conftest import grid_mesh, make_usd_cache
 from tests.robustness.runner import EXAMPLES, CaseRunner, assert_handled
 
-SETTINGS = settings(max_examples=EXAMPLES, derandomize=True, deadline=None, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+SETTINGS = settings(
+    max_examples=EXAMPLES,
+    derandomize=True,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +42,9 @@ def cases():
 @st.composite
 def meshes(draw):
     """(rest points (n, 3), faces (m, k)) of a small mesh, sound or degenerate."""
-    kind = draw(st.sampled_from(["grid", "triangles", "one-triangle", "needle", "duplicated", "isolated", "non-manifold"]))
+    kind = draw(
+        st.sampled_from(["grid", "triangles", "one-triangle", "needle", "duplicated", "isolated", "non-manifold"])
+    )
     if kind == "one-triangle":
         return np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]])
     if kind == "non-manifold":
@@ -146,4 +153,6 @@ def test_inspect_agrees_with_clean_on_any_mesh(cases, data):
         cleaned = cases.run("clean", cache, "-o", directory / "out.usda", "--solver", "full", "--steps", "2", "--quiet")
         assert_handled(cleaned, "clean")
         # A mesh inspect calls cleanable is cleaned; one it refuses, clean refuses too.
-        assert (inspected.code == 0) == (cleaned.code in (0, 3)), f"inspect {inspected.code}, clean {cleaned.code}:\n{cleaned.stderr}"
+        assert (inspected.code == 0) == (cleaned.code in (0, 3)), (
+            f"inspect {inspected.code}, clean {cleaned.code}:\n{cleaned.stderr}"
+        )
