@@ -18,11 +18,13 @@ import sys
 import tempfile
 
 import mocapclean  # noqa: F401  (first: it sets the BLAS threads before numpy loads)
+
+# isort: split
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-from conftest import make_usd_cache  # noqa: E402
-from shapes import bent_mesh_sequence, box_mesh  # noqa: E402
+from conftest import make_usd_cache
+from shapes import bent_mesh_sequence, box_mesh
 
 
 def write_inputs(directory: pathlib.Path, shots: int, frames: int, chunk: int, ghost: int) -> None:

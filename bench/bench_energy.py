@@ -28,7 +28,7 @@ from mocapclean.flow.flow import smoothing_flow
 
 # The test shapes' smooth bend animates the flow's mesh.
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-from shapes import bent_mesh_sequence  # noqa: E402
+from shapes import bent_mesh_sequence
 
 FRAMES = 64
 SPHERE_SUBDIV = 6  # 40,962 vertices, 81,920 triangles

@@ -48,6 +48,8 @@ import sys
 import time
 
 import mocapclean  # noqa: F401  (first: it sets the BLAS threads before numpy loads)
+
+# isort: split
 import numpy as np
 
 from mocapclean import demo_data

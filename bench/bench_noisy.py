@@ -18,13 +18,15 @@ import sys
 import time
 
 import mocapclean  # noqa: F401  (first: it sets the BLAS threads before numpy loads)
+
+# isort: split
 import numpy as np
 
 from mocapclean.flow import denoise
 from mocapclean.reduce.model import ReducedModel
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from bench_reduced_flow import SOLVER, _load, _mesh, _step_time  # noqa: E402
+from bench_reduced_flow import SOLVER, _load, _mesh, _step_time
 
 
 def _prepare(points, topology, *, noisy):

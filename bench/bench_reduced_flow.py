@@ -22,6 +22,8 @@ import sys
 import time
 
 import mocapclean  # noqa: F401  (first: it sets the BLAS threads before numpy loads)
+
+# isort: split
 import numpy as np
 
 from mocapclean.config import CleanConfig
@@ -31,7 +33,7 @@ from mocapclean.reduce.ghost import ghost_mesh
 from mocapclean.reduce.model import ReducedModel
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-from shapes import bent_mesh_sequence, sample_mesh  # noqa: E402
+from shapes import bent_mesh_sequence, sample_mesh
 
 PAPER = {"centaur": (15768, 1252, 138, 15, 2.13, 12.08), "elephant": (39969, 1246, 256, 14, 1.09, 82.18)}
 STEPS = 10

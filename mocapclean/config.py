@@ -14,7 +14,6 @@ import difflib
 import math
 import re
 import tomllib
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 

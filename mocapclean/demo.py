@@ -43,8 +43,8 @@ def main(argv=None, *, directory=Path("demo_output"), stream=None, n_frames: int
     import json
 
     from mocapclean import io
-    from mocapclean.cli.clean import CleanCommand, run
     from mocapclean.clean import jitter
+    from mocapclean.cli.clean import CleanCommand, run
     from mocapclean.config import CleanConfig, load_config, resolve_config
     from mocapclean.demo_data import sample_capture
     from mocapclean.errors import MissingExtraError, MocapCleanError, QualityWarning

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import grid_mesh, make_usd_cache, wave_motion
-from test_chunks import _diagonal, composed
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean import io
 from mocapclean.cli import cli
+from test_chunks import _diagonal, composed
 
 distributed = pytest.importorskip("distributed")
 

@@ -10,8 +10,8 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import grid_mesh, make_usd_cache, wave_motion
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean import chunks
 from mocapclean.cli import cli
 from mocapclean.config import CleanConfig

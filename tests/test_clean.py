@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import grid_mesh
 
+from conftest import grid_mesh
 from mocapclean.clean import clean_curve, jitter
 from mocapclean.config import CleanConfig
 from mocapclean.energy import MeshTopology

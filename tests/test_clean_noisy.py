@@ -58,7 +58,7 @@ def new_jumps(output, source, *, reach=3, margin=1.05):
     return np.flatnonzero(a_out > margin * local) + 1
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _cleaned(kind):
     clean, faces = _motion()
     noisy = demo_data.corrupt(clean, faces, kind, LEVEL, seed=1)

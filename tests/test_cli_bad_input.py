@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from conftest import grid_mesh, make_usd_cache, wave_motion
 
 EXE = str(Path(sys.executable).with_name("mocapclean"))

@@ -13,15 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import grid_mesh, make_abc_cache, make_usd_cache, wave_motion
-from shapes import bend, box_mesh
 
+from conftest import grid_mesh, make_abc_cache, make_usd_cache, wave_motion
 from mocapclean import io
 from mocapclean.clean import build_model, clean_curve, jitter
 from mocapclean.cli import cli
 from mocapclean.config import CleanConfig
 from mocapclean.energy import MeshTopology
 from mocapclean.report.json import validate_report
+from shapes import bend, box_mesh
 
 CONFIGS = Path(__file__).resolve().parent.parent / "sample_configs"
 

@@ -124,8 +124,9 @@ def test_bezier_through_four_frames_of_a_cache(tmp_path):
 
 
 def test_a_layer_over_a_range_plays_the_source_outside_it(tmp_path):
-    from conftest import grid_mesh, make_usd_cache, wave_motion
     from pxr import Sdf, Usd, UsdGeom
+
+    from conftest import grid_mesh, make_usd_cache, wave_motion
 
     rest, faces = grid_mesh(4, 3, quads=False)
     points = wave_motion(rest, 30, seed=6)

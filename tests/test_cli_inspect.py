@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import grid_mesh, make_usd_cache, wave_motion
 from pxr import Usd, UsdGeom, Vt
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean.cli import cli
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from conftest import grid_mesh, make_abc_cache, make_usd_cache, wave_motion
 from shapes import bend, box_mesh
 

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from conftest import grid_mesh, make_usd_cache, wave_motion
 
 EXE = str(Path(sys.executable).with_name("mocapclean"))

@@ -12,10 +12,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
-from conftest import grid_mesh, make_usd_cache, wave_motion
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean.errors import OutputError
 from mocapclean.io import atomic
 

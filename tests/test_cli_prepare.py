@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 from click.testing import CliRunner
-from conftest import make_usd_cache
-from shapes import bending_block, twisting_block
 
+from conftest import make_usd_cache
 from mocapclean.cli import cli
 from mocapclean.reduce.model import ReducedModel
+from shapes import bending_block, twisting_block
 
 
 def prepare(*args):

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import grid_mesh, make_usd_cache, wave_motion
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean import io
 from mocapclean.cli import cli
 from mocapclean.cli.clean import CleanCommand, run
@@ -300,6 +300,7 @@ def test_pages_render_in_headless_chromium_with_every_image(tmp_path, monkeypatc
 
 def test_an_alembic_shot_renders_its_pages_and_refuses_a_qa_layer(tmp_path, monkeypatch):
     import OpenEXR
+
     from conftest import make_abc_cache
 
     pytest.importorskip("alembic3d")

@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import grid_mesh, make_usd_cache, wave_motion
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean.io import atomic
 
 EXE = str(Path(sys.executable).with_name("mocapclean"))

@@ -361,9 +361,8 @@ def test_one_rest_shape_broadcasts_over_frames():
 
 
 def test_features_energy_is_the_energy_between_the_shapes():
-    from shapes import bending_block
-
     from mocapclean.energy import features_energy
+    from shapes import bending_block
 
     points, topology = bending_block(5)
     targets = rest_targets(points, topology.elements)

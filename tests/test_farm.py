@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from test_batch import _write_batch
-from test_chunks import _diagonal, composed
 
 from mocapclean.cli import cli
+from test_batch import _write_batch
+from test_chunks import _diagonal, composed
 
 
 def _bundle(tmp_path, shots):

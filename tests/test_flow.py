@@ -7,7 +7,6 @@ from mocapclean.energy import MeshTopology, shells_energy
 from mocapclean.flow.averaging import elastic_average
 from mocapclean.flow.curve import geodesic_energy, geodesic_gradient, gradient_norms, segment_energies
 from mocapclean.flow.flow import flow_weights, smoothing_flow
-
 from shapes import bend, box_mesh, twisting_block
 
 

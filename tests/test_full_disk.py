@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from conftest import grid_mesh, make_abc_cache, make_usd_cache, wave_motion
 
 EXE = str(Path(sys.executable).with_name("mocapclean"))

@@ -6,8 +6,8 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import grid_mesh, make_abc_cache, wave_motion
 
+from conftest import grid_mesh, make_abc_cache, wave_motion
 from mocapclean import io
 from mocapclean.errors import InputError, MeshError, MissingExtraError, OutputError
 

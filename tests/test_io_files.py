@@ -6,8 +6,8 @@ import gzip
 
 import numpy as np
 import pytest
-from conftest import grid_mesh
 
+from conftest import grid_mesh
 from mocapclean.errors import InputError, MeshError, OutputError
 from mocapclean.io import atomic_output
 from mocapclean.io.mesh_files import read_mesh_file, read_obj_sequence

@@ -6,9 +6,9 @@ import os
 
 import numpy as np
 import pytest
-from conftest import grid_mesh, make_usd_cache, wave_motion
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean import __version__, io
 from mocapclean.errors import InputError, MeshError, OutputError
 from mocapclean.io import usd

@@ -6,7 +6,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from shapes import bending_block, bent_mesh_sequence, sample_mesh
 
 from mocapclean.energy import MeshTopology, combine_targets, rest_targets
 from mocapclean.errors import InputError
@@ -16,6 +15,7 @@ from mocapclean.flow.solver import SymmetricTerms
 from mocapclean.reduce.ghost import ghost_mesh
 from mocapclean.reduce.model import ReducedModel
 from mocapclean.reduce.subspace import augmentation, pca_subspace
+from shapes import bending_block, bent_mesh_sequence, sample_mesh
 
 
 def _diagonal(points):
@@ -95,9 +95,8 @@ def test_small_meshes_are_their_own_ghost(block):
 
 
 def test_ghost_of_flat_regions_has_no_slivers():
-    from shapes import bend, box_mesh
-
     from mocapclean.reduce import ghost as ghosts
+    from shapes import bend, box_mesh
 
     V, F = box_mesh(segments=(20, 20, 60), size=(1.0, 1.0, 3.0))
     bent = bend(V, [np.pi / 3], direction=0)[0]

@@ -2,7 +2,7 @@
 
 import copy
 import json
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 import pytest
@@ -61,7 +61,7 @@ def _report(*meshes):
         output_path="out.usda",
         parameters=CleanConfig().to_dict(),
         frames_per_second=24.0,
-        created=datetime(2026, 12, 13, 10, 0, tzinfo=timezone.utc),
+        created=datetime(2026, 12, 13, 10, 0, tzinfo=UTC),
     )
 
 

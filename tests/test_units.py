@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import grid_mesh, make_usd_cache, wave_motion
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean import io
 from mocapclean.clean import clean_curve
 from mocapclean.cli import cli

@@ -11,9 +11,9 @@ import weakref
 
 import numpy as np
 import pytest
-from conftest import grid_mesh, make_usd_cache, wave_motion
 from pxr import Sdf, Usd, UsdGeom
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean import __version__, io
 from mocapclean.errors import MeshError
 from mocapclean.io import usd

@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 import uuid
 from collections.abc import Callable
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 from mocapclean import __version__
 from mocapclean.batch import tasks
@@ -139,7 +139,7 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
     cleaned = sum(e.get("frames", 0) for e in shots.values() if e["status"] in ("ok", "warning"))
     summary = {
         "tool_version": __version__,
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "manifest": str(manifest.path),
         "workers": len(client.scheduler_info()["workers"]),
         "assets": assets,

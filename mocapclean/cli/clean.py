@@ -317,9 +317,9 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
         After writing, when frames did not converge or QA thresholds were exceeded (exit 3).
     """
     from mocapclean import chunks, io
+    from mocapclean.clean import clean_frames
     from mocapclean.cli import report as qa
     from mocapclean.cli.progress import Progress
-    from mocapclean.clean import clean_frames
     from mocapclean.energy import MeshTopology
     from mocapclean.errors import InputError, MeshError, OutputError, QualityWarning
     from mocapclean.io import atomic, checks

@@ -305,13 +305,13 @@ class _Dual:
         self.v = v
         self.d = d
 
-    def __sub__(self, other: "_Dual") -> "_Dual":
+    def __sub__(self, other: _Dual) -> _Dual:
         return _Dual(_sub(self.v, other.v), _sub(self.d, other.d))
 
-    def __add__(self, other: "_Dual") -> "_Dual":
+    def __add__(self, other: _Dual) -> _Dual:
         return _Dual(tuple(a + b for a, b in zip(self.v, other.v)), tuple(a + b for a, b in zip(self.d, other.d)))
 
-    def __neg__(self) -> "_Dual":
+    def __neg__(self) -> _Dual:
         return _Dual(tuple(-a for a in self.v), tuple(-a for a in self.d))
 
 

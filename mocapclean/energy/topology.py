@@ -194,13 +194,13 @@ class MeshTopology:
     elements: ElementSet = field(repr=False)
 
     @classmethod
-    def from_polygons(cls, face_vertex_counts, face_vertex_indices, n_vertices: int) -> "MeshTopology":
+    def from_polygons(cls, face_vertex_counts, face_vertex_indices, n_vertices: int) -> MeshTopology:
         """Topology of a polygon mesh given as USD-style counts and indices."""
         triangles, polygon = triangulate_polygons(face_vertex_counts, face_vertex_indices)
         return cls._build(triangles, polygon, n_vertices)
 
     @classmethod
-    def from_triangles(cls, faces, n_vertices: int | None = None) -> "MeshTopology":
+    def from_triangles(cls, faces, n_vertices: int | None = None) -> MeshTopology:
         """Topology of a triangle mesh ``faces`` ``(m, 3)``."""
         faces = np.asarray(faces, dtype=np.int64)
         if faces.ndim != 2 or faces.shape[1] != 3:
@@ -210,7 +210,7 @@ class MeshTopology:
         return cls._build(faces, np.arange(len(faces)), n_vertices)
 
     @classmethod
-    def _build(cls, faces: np.ndarray, polygon: np.ndarray, n_vertices: int) -> "MeshTopology":
+    def _build(cls, faces: np.ndarray, polygon: np.ndarray, n_vertices: int) -> MeshTopology:
         if faces.size == 0:
             raise MeshError("the mesh has no faces")
         if faces.min() < 0 or faces.max() >= n_vertices:

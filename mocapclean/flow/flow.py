@@ -29,8 +29,8 @@ All averages of a step are independent (each uses the previous iterate), so a so
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 

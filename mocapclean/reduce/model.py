@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import zipfile
 import os
+import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,7 +96,7 @@ class ReducedModel:
         cubature_samples: int = DEFAULT_CUBATURE_SAMPLES,
         seed: int = 0,
         material: ShellsMaterial = DEFAULT_MATERIAL,
-    ) -> "ReducedModel":
+    ) -> ReducedModel:
         """Build the model of an asset from one or several of its captures (frames stacked).
 
         Parameters
@@ -168,7 +168,7 @@ class ReducedModel:
         max_elements: int = 400,
         samples: int = DEFAULT_CUBATURE_SAMPLES,
         seed: int = 0,
-    ) -> "ReducedModel":
+    ) -> ReducedModel:
         """This model with cubature elements of its ghost fitted to frames ``(T, n, 3)`` of the asset.
 
         Parameters
@@ -284,7 +284,7 @@ class ReducedModel:
                 np.savez(handle, **arrays)
 
     @classmethod
-    def load_asset(cls, path: str | os.PathLike, topology: MeshTopology) -> "ReducedModel":
+    def load_asset(cls, path: str | os.PathLike, topology: MeshTopology) -> ReducedModel:
         """Read an asset file (a path, or a binary file object already read) for a cache of mesh ``topology``.
 
         Raises

@@ -20,8 +20,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.linalg.blas import dgemm
 
-from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets
-from mocapclean.energy import shells
+from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets, shells
 from mocapclean.errors import InputError
 
 __all__ = ["Subspace", "pca_subspace", "augmentation", "flow_tangents"]

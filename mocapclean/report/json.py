@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import json
 import shlex
-from collections.abc import Mapping, Sequence
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -314,7 +313,7 @@ def build_report(
     """
     if not isinstance(command_line, str):
         command_line = shlex.join(str(arg) for arg in command_line)
-    created = created or datetime.now(timezone.utc)
+    created = created or datetime.now(UTC)
     return {
         "schema_version": SCHEMA_VERSION,
         "tool_version": __version__,
