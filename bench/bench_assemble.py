@@ -151,8 +151,9 @@ def main() -> None:
             result = json.loads(run.stdout)
             checksums.append(result["checksum"])
             print(
-                f"{mode:5s}: assemble {result['assemble_s']:.2f} s, read every frame composed {result['read_s']:.2f} s, "
-                f"peak RSS {result['assemble_rss_mib']:.0f} MiB assembling, {result['peak_rss_mib']:.0f} MiB after reading, layer {result['layer_mib']:.1f} MiB"
+                f"{mode:5s}: assemble {result['assemble_s']:.2f} s, read every frame composed {result['read_s']:.2f} "
+                f"s, peak RSS {result['assemble_rss_mib']:.0f} MiB assembling, {result['peak_rss_mib']:.0f} MiB after "
+                f"reading, layer {result['layer_mib']:.1f} MiB"
             )
         # Both must play the same points, or the comparison means nothing.
         assert checksums[0] == checksums[1], checksums

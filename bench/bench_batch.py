@@ -87,7 +87,8 @@ def main() -> None:
                 sys.exit(f"shots failed: {failed}: {summary['shots']}")
             rates[workers] = summary["frames_per_second"]
             print(
-                f"{workers} worker{'s' if workers > 1 else ''}: {summary['frames_cleaned']} frames in {summary['seconds']:.1f} s, "
+                f"{workers} worker{'s' if workers > 1 else ''}: {summary['frames_cleaned']} frames in "
+                f"{summary['seconds']:.1f} s, "
                 f"{rates[workers]:.2f} frames/s"
             )
         print(f"scaling 2 / 1 workers: {rates[2] / rates[1]:.2f}x (load {os.getloadavg()[0]:.1f})")

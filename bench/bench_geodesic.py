@@ -97,7 +97,8 @@ def inprocess():
         cubature = geodesic(a, b, topology=topology, shapes=shapes, basis=basis, energy="cubature")
         c = cubature.cubature
         print(
-            f"  --energy cubature: {time.perf_counter() - start:.2f} s with the fit ({len(c.edges) + len(c.faces) + len(c.hinges)} "
+            f"  --energy cubature: {time.perf_counter() - start:.2f} s with the fit "
+            f"({len(c.edges) + len(c.faces) + len(c.hinges)} "
             f"elements, {sum(cubature.steps)} iterations, converged {bool(cubature.converged.all())}), length "
             f"{cubature.length[0] / newton.length[0] - 1:+.2e} relative to all elements (load {_load():.1f})"
         )
@@ -119,7 +120,8 @@ def bezier():
         curves[auxiliary] = curve.points
         print(
             f"Bezier 32 shapes, 4 block poses ({len(V)} vertices), {curve.geodesics} geodesics of {auxiliary} shapes: "
-            f"{time.perf_counter() - start:.2f} s, converged {curve.converged} (paper 241 s, target 20 s; load {_load():.1f})"
+            f"{time.perf_counter() - start:.2f} s, converged {curve.converged} (paper 241 s, target 20 s; load "
+            f"{_load():.1f})"
         )
     from mocapclean.energy.geometry import vertex_masses
     from mocapclean.geodesic.placement import placed_curve
@@ -133,8 +135,8 @@ def bezier():
         motion = np.linalg.norm(placed[32] - placed[32].mean(axis=0))
         swing = max(np.linalg.norm(c[:, base] - V[base], axis=-1).max() for c in placed.values())
         print(
-            f"  {name}: auxiliary 8 vs 32 shapes relative L2 {np.linalg.norm(placed[8] - placed[32]) / motion:.2e} of the "
-            f"motion, the shared base moves up to {swing:.3f}"
+            f"  {name}: auxiliary 8 vs 32 shapes relative L2 {np.linalg.norm(placed[8] - placed[32]) / motion:.2e} of "
+            f"the motion, the shared base moves up to {swing:.3f}"
         )
 
 
@@ -156,8 +158,8 @@ def large():
     print(
         f"256 shapes, bent box of {len(V)} vertices on a {result.ghost.n_vertices}-vertex ghost mesh: {total:.2f} s "
         f"(subspace {subspace:.2f} s), levels {result.levels}, iterations {result.steps}, converged "
-        f"{bool(result.converged.all())}, length {result.length[0]:.5f} (paper 376 s for the 40k elephant, target 30 s; "
-        f"load {_load():.1f})"
+        f"{bool(result.converged.all())}, length {result.length[0]:.5f} (paper 376 s for the 40k elephant, target 30 "
+        f"s; load {_load():.1f})"
     )
 
 

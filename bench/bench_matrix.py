@@ -292,8 +292,8 @@ def real(name, n_frames):
     versus = "-" if gauss is None or gauss[1] == 0 else f"{change / gauss[1]:.3f} (Gaussian sigma {gauss[0]:.2f})"
     print(
         f"{name}: {len(points)} frames, {points.shape[1]} vertices: jitter out/in {j:.3f}, new jumps "
-        f"{new_jumps(ours, points).size}, unconverged {int((~result.converged).sum())}, shape change vs Gaussian at the "
-        f"same jitter {versus}, chosen {result.choices}, {seconds:.1f} s",
+        f"{new_jumps(ours, points).size}, unconverged {int((~result.converged).sum())}, shape change vs Gaussian at "
+        f"the same jitter {versus}, chosen {result.choices}, {seconds:.1f} s",
         flush=True,
     )
 

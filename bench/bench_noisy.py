@@ -64,7 +64,8 @@ def main(argv=None):
             flush=True,
         )
     print(
-        f"noisy / smooth: prepare {rows['noisy'][0] / rows['smooth'][0]:.2f}x, step {rows['noisy'][1] / rows['smooth'][1]:.2f}x "
+        f"noisy / smooth: prepare {rows['noisy'][0] / rows['smooth'][0]:.2f}x, step "
+        f"{rows['noisy'][1] / rows['smooth'][1]:.2f}x "
         f"(targets: step <= 100 ms, prepare <= 3 s)"
     )
 

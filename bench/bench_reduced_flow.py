@@ -79,7 +79,8 @@ def centaur():
     points, topology = _mesh(15768)
     n, ghost_n, frames, dim, paper_step, paper_pre = PAPER["centaur"]
     print(
-        f"centaur-sized: {topology.n_vertices} vertices, {len(points)} frames (paper: {n}, ghost {ghost_n}, {frames} shapes, |V|={dim})"
+        f"centaur-sized: {topology.n_vertices} vertices, {len(points)} frames (paper: {n}, ghost {ghost_n}, {frames} "
+        f"shapes, |V|={dim})"
     )
     for energy in ("cubature", "ghost"):
         pre = []
@@ -92,10 +93,12 @@ def centaur():
         step, least, iterations, ok = _step_time(points, topology, solver, STEPS if energy == "cubature" else 2)
         count = len(elements.edges) + len(elements.faces) + len(elements.hinges)
         print(
-            f"  {energy:8s} basis {model.subspace.dim}+1, ghost {model.ghost.n_vertices} v, {count} elements on {len(vertices)} v: "
-            f"precompute {np.median(pre):5.2f} s (least {min(pre):.2f}; paper {paper_pre} s, target 2 s), step {1000 * step:7.1f} ms "
-            f"(least {1000 * least:.1f}; paper {1000 * paper_step:.0f} ms, target 50 ms), {iterations:.2f} iterations/frame, "
-            f"converged {ok}, load {_load():.1f}"
+            f"  {energy:8s} basis {model.subspace.dim}+1, ghost {model.ghost.n_vertices} v, {count} elements on "
+            f"{len(vertices)} v: "
+            f"precompute {np.median(pre):5.2f} s (least {min(pre):.2f}; paper {paper_pre} s, target 2 s), step "
+            f"{1000 * step:7.1f} ms "
+            f"(least {1000 * least:.1f}; paper {1000 * paper_step:.0f} ms, target 50 ms), {iterations:.2f} "
+            f"iterations/frame, converged {ok}, load {_load():.1f}"
         )
 
 

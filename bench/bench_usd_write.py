@@ -105,15 +105,18 @@ def main() -> None:
         size = out.stat().st_size
     naive_full = naive_k * args.frames / k
     print(
-        f"write_cleaned, {args.frames} frames x {args.vertices} vertices ({args.format}, {size / 1e9:.2f} GB): {fast_full:.2f} s"
+        f"write_cleaned, {args.frames} frames x {args.vertices} vertices ({args.format}, {size / 1e9:.2f} GB): "
+        f"{fast_full:.2f} s"
     )
     print(
-        f"on the first {k} frames: write_cleaned {fast_k:.3f} s, naive Usd Set per sample {naive_k:.3f} s, ratio {naive_k / fast_k:.2f}x"
+        f"on the first {k} frames: write_cleaned {fast_k:.3f} s, naive Usd Set per sample {naive_k:.3f} s, ratio "
+        f"{naive_k / fast_k:.2f}x"
     )
     print(f"naive extrapolated to {args.frames} frames: {naive_full:.1f} s, ratio {naive_full / fast_full:.2f}x")
     python_full = python_j * args.frames / j
     print(
-        f"per-vertex Python Gf.Vec3f baseline ({j} frames, extrapolated): {python_full:.1f} s, ratio {python_full / fast_full:.1f}x"
+        f"per-vertex Python Gf.Vec3f baseline ({j} frames, extrapolated): {python_full:.1f} s, ratio "
+        f"{python_full / fast_full:.1f}x"
     )
 
 

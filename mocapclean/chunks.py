@@ -181,7 +181,10 @@ def _runs(indices: np.ndarray) -> list[tuple[int, int]]:
 
 
 def crop(result: CleanResult, start: int, stop: int) -> CleanResult:
-    """The frames ``start .. stop - 1`` of a result (its per-frame arrays sliced, pops renumbered; the model and bbox kept)."""
+    """The frames ``start .. stop - 1`` of a result.
+
+    Its per-frame arrays are sliced and its pops renumbered; the model and the bounding box are kept.
+    """
     part = slice(start, stop)
 
     def metrics(m: FrameMetrics) -> FrameMetrics:

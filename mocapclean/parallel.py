@@ -1,4 +1,5 @@
-"""Threads for array work that releases the GIL (numpy's array loops, sparse assembly, SuperLU), and worker processes' lifetime."""
+"""Threads for array work that releases the GIL (numpy's array loops, sparse assembly, SuperLU), and
+worker processes' lifetime."""
 
 from __future__ import annotations
 

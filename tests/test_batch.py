@@ -61,7 +61,10 @@ def _write_batch(directory, *, shots=(0, 1, 2), corrupt=False, restore=0.3):
         make_usd_cache(directory, bad, tri_faces, name="sh040.usda")
     entries = {
         0: 'input = "sh010.usda"\nasset = "grid"\noutput = "out/sh010.usdc"',
-        1: f'input = "sh020.usda"\nasset = "grid"\noutput = "out/sh020.usdc"\nframes = "5:25"\nparameters = {{ restore = {restore} }}',
+        1: (
+            f'input = "sh020.usda"\nasset = "grid"\noutput = "out/sh020.usdc"\nframes = "5:25"\n'
+            f"parameters = {{ restore = {restore} }}"
+        ),
         2: 'input = "sh030.usda"\nasset = "quads"\noutput = "out/sh030.usdc"',
         3: 'input = "sh040.usda"\nasset = "grid"\noutput = "out/sh040.usdc"',
     }

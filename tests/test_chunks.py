@@ -63,7 +63,7 @@ def _chunked(path, tmp_path, ranges, shot_range):
 def test_chunked_and_assembled_equals_cleaning_the_whole_shot(shot, tmp_path, frames):
     path, points = shot
     whole = tmp_path / "whole.usda"
-    result = _invoke("clean", path, "-o", whole, *FAST, *(["--frames", "%d:%d" % frames] if frames else []))
+    result = _invoke("clean", path, "-o", whole, *FAST, *(["--frames", f"{frames[0]}:{frames[1]}"] if frames else []))
     assert result.exit_code == 0, result.output
     lo, hi = frames or (1, 40)
     edges = np.linspace(lo, hi + 1, 4).round().astype(int)

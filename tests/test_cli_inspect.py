@@ -32,8 +32,8 @@ def test_listing(quad_usd):
     assert result.exit_code == 0, result.output
     assert f"{quad_usd.path}  (usd, 24 fps, 24 time codes/s, time codes 1..8, up Y, 0.01 m/unit)" in result.stdout
     assert (
-        "/Asset/geo/body\n  20 vertices, 12 faces, polygon sizes 4\n  frames 1..8 (8 samples), topology constant\n  cleanable"
-        in result.stdout
+        "/Asset/geo/body\n  20 vertices, 12 faces, polygon sizes 4\n  frames 1..8 (8 samples), topology constant\n  "
+        "cleanable" in result.stdout
     )
 
 

@@ -1,4 +1,5 @@
-"""Options bounded by the capture: pinned frame ranges stay ranges, and the window overlap matters only between windows."""
+"""Options bounded by the capture: pinned frame ranges stay ranges, and the window overlap matters
+only between windows."""
 
 from __future__ import annotations
 

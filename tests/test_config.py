@@ -238,7 +238,9 @@ def test_sample_configs_load_resolve_and_set_every_knob(name):
 
 
 def test_sample_configs_differ_as_intended():
-    load = lambda name: resolve_config(CleanConfig(), load_config(SAMPLES / f"{name}.toml"), {})
+    def load(name):
+        return resolve_config(CleanConfig(), load_config(SAMPLES / f"{name}.toml"), {})
+
     denoise, transition, fairing = load("mocap_denoise"), load("transition_smoothing"), load("strong_fairing")
     assert denoise.restore == "auto" and denoise.rigid == "smooth" and denoise.denoise == "auto"
     assert transition.restore == 0 and transition.rigid == "keep" and transition.denoise == "off"

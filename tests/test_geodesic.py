@@ -116,7 +116,7 @@ def test_bending_geodesic_beats_interpolation_and_decreases(block, block_geodesi
     for name, result in block_geodesics.items():
         assert result.converged.all(), name
         assert result.energy[0] < 0.9 * interpolation, name
-    for name, result in block_geodesics.items():
+    for result in block_geodesics.values():
         assert np.allclose(result.points[0, [0, -1]], poses)
 
 

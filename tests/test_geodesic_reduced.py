@@ -1,4 +1,5 @@
-"""The fast reduced-coordinate curve evaluation: residual against the general one, exact Jacobian against finite differences."""
+"""The fast reduced-coordinate curve evaluation: residual against the general one, exact Jacobian
+against finite differences."""
 
 import dataclasses
 

@@ -36,6 +36,12 @@ def _length(points, topology):
     return float(np.sqrt(segment_energies(points, topology.elements)).sum())
 
 
+def _central_differences(function, x, h, *, axis):
+    """``(function(x + h e) - function(x - h e)) / 2h`` along each unit vector ``e`` of the last axis of ``x``,
+    stacked on ``axis``."""
+    return np.stack([(function(x + h * e) - function(x - h * e)) / (2 * h) for e in np.eye(x.shape[-1])], axis=axis)
+
+
 @pytest.fixture(scope="module")
 def block():
     return bending_block(31)
@@ -156,23 +162,12 @@ def test_symmetric_average_is_stationary(block):
     assert result.converged.all()
     # Central differences of the objective in reduced coordinates vanish at the solution.
     h = 1e-6
-    energy = lambda q: solver._energy(q, frames, targets, symmetric)  # noqa: E731
-    slopes = np.stack(
-        [
-            (energy(result.states + h * np.eye(solver.dim)[i]) - energy(result.states - h * np.eye(solver.dim)[i]))
-            / (2 * h)
-            for i in range(solver.dim)
-        ],
-        axis=1,
-    )
-    start = np.stack(
-        [
-            (energy(states[frames] + h * np.eye(solver.dim)[i]) - energy(states[frames] - h * np.eye(solver.dim)[i]))
-            / (2 * h)
-            for i in range(solver.dim)
-        ],
-        axis=1,
-    )
+
+    def energy(q):
+        return solver._energy(q, frames, targets, symmetric)
+
+    slopes = _central_differences(energy, result.states, h, axis=1)
+    start = _central_differences(energy, states[frames], h, axis=1)
     assert np.abs(slopes).max() < 1e-4 * np.abs(start).max()
     assert np.all(energy(result.states) < energy(states[frames]))
 
@@ -229,18 +224,21 @@ def test_reduced_gradient_and_hessian_match_finite_differences(block, energy):
     )
     q = states[frames] + 1e-3 * np.random.default_rng(0).standard_normal((frames.size, solver.dim))
     _, _, gradient, _ = solver._derivatives(q, frames, averages, None, hessian=False)
-    energy_of = lambda s: solver._energy(s, frames, averages, None)  # noqa: E731
+
+    def energy_of(s):
+        return solver._energy(s, frames, averages, None)
+
     h = 1e-6
-    basis = np.eye(solver.dim)
-    slopes = np.stack([(energy_of(q + h * e) - energy_of(q - h * e)) / (2 * h) for e in basis], axis=1)
+    slopes = _central_differences(energy_of, q, h, axis=1)
     assert np.abs(slopes - gradient).max() < 1e-6 * np.abs(gradient).max()
     # At zero residual (each frame its own rest shape) Gauss-Newton is the exact Hessian.
     own = rest_targets(X[frames], solver.elements)
     _, _, _, hessian = solver._derivatives(states[frames], frames, own, None, hessian=True)
-    grad_at = lambda s: solver._derivatives(s, frames, own, None, hessian=False)[2]  # noqa: E731
-    columns = np.stack(
-        [(grad_at(states[frames] + h * e) - grad_at(states[frames] - h * e)) / (2 * h) for e in basis], axis=2
-    )
+
+    def grad_at(s):
+        return solver._derivatives(s, frames, own, None, hessian=False)[2]
+
+    columns = _central_differences(grad_at, states[frames], h, axis=2)
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
 
 
@@ -289,10 +287,11 @@ def test_reduced_hessian_is_exact_for_strongly_bent_hinges(block, energy):
     )
     _, _, _, hessian = solver._derivatives(states, frames, bent, None, hessian=True)
     h = 1e-6
-    grad_at = lambda s: solver._derivatives(s, frames, bent, None, hessian=False)[2]  # noqa: E731
-    columns = np.stack(
-        [(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2
-    )
+
+    def grad_at(s):
+        return solver._derivatives(s, frames, bent, None, hessian=False)[2]
+
+    columns = _central_differences(grad_at, states, h, axis=2)
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
 
 
@@ -314,8 +313,9 @@ def test_reduced_hessian_takes_the_hinge_term_per_frame_and_hinge(block):
     )
     _, _, _, hessian = solver._derivatives(states, frames, bent, None, hessian=True)
     h = 1e-6
-    grad_at = lambda s: solver._derivatives(s, frames, bent, None, hessian=False)[2]  # noqa: E731
-    columns = np.stack(
-        [(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2
-    )
+
+    def grad_at(s):
+        return solver._derivatives(s, frames, bent, None, hessian=False)[2]
+
+    columns = _central_differences(grad_at, states, h, axis=2)
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()

@@ -125,7 +125,8 @@ def plan_shot(manifest: Manifest, shot: Shot, asset: AssetPlan | None) -> ShotPl
     inside = [i for i, t in enumerate(times) if (start is None or t >= start) and (end is None or t <= end)]
     if len(inside) < 3:
         raise InputError(
-            f"{shot.input}: {meshes[0].prim}: frames {start}:{end} select {len(inside)} samples; cleaning needs at least 3"
+            f"{shot.input}: {meshes[0].prim}: frames {start}:{end} select {len(inside)} samples; cleaning "
+            "needs at least 3"
         )
     limit = (inside[0], inside[-1] + 1)
     handles = manifest.handles if manifest.handles is not None else chunks.reach(shot.config)

@@ -170,7 +170,8 @@ def run(config: BezierConfig):
     from mocapclean.energy.geometry import vertex_masses
     from mocapclean.geodesic.placement import placed_curve
 
-    # The averagings leave each shape's rigid placement free: least kinetic energy, what the controls share weighing most.
+    # The averagings leave each shape's rigid placement free: least kinetic energy, what the
+    # controls share weighing most.
     points = placed_curve(result.points, vertex_masses(controls[0], topology.faces), controls)
     write(
         config.output,

@@ -456,7 +456,8 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
             if names:
                 progress.log(
                     f"{prim}: {', '.join(names)} "
-                    f"{'blocked at the cleaned times' if info.format == 'usd' else 'not copied'} (they follow the points)"
+                    f"{'blocked at the cleaned times' if info.format == 'usd' else 'not copied'} (they "
+                    "follow the points)"
                 )
         if job.qa_directory is not None:
             job.qa_directory.mkdir(parents=True, exist_ok=True)

@@ -301,7 +301,8 @@ def run(config: GeodesicConfig):
     )
     click.echo(
         f"{config.output}: geodesic of {config.shapes} shapes, energy (4) {result.energy[0]:.6g}, "
-        f"length {result.length[0]:.6g}, {sum(result.steps)} {'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}"
+        f"length {result.length[0]:.6g}, {sum(result.steps)} "
+        f"{'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}"
     )
     if not result.converged.all():
         raise QualityWarning(f"{config.output}: written, but the geodesic did not meet its stopping rule")

@@ -173,8 +173,10 @@ def _listing(info, verified: bool) -> str:
         else ", up axis and units not stored"
     )
     lines = [
-        f"{info.path}  ({info.format}, {info.frames_per_second:g} fps, {info.time_codes_per_second:g} time codes/s, "
-        f"time codes {info.start_time:g}..{info.end_time:g}{units})",
+        (
+            f"{info.path}  ({info.format}, {info.frames_per_second:g} fps, {info.time_codes_per_second:g} time "
+            f"codes/s, time codes {info.start_time:g}..{info.end_time:g}{units})"
+        ),
         f"  sha256 {info.fingerprint}",
     ]
     for mesh in info.meshes:
@@ -183,14 +185,20 @@ def _listing(info, verified: bool) -> str:
         lines += [
             "",
             mesh.prim,
-            f"  {mesh.n_vertices} vertices, {mesh.n_faces} faces, polygon sizes {', '.join(map(str, mesh.polygon_sizes)) or 'none'}",
-            f"  frames {first:g}..{last:g} ({mesh.times.size} samples{subframe}), "
-            f"topology {'constant' if mesh.constant_topology else 'changes'}",
+            (
+                f"  {mesh.n_vertices} vertices, {mesh.n_faces} faces, polygon sizes "
+                f"{', '.join(map(str, mesh.polygon_sizes)) or 'none'}"
+            ),
+            (
+                f"  frames {first:g}..{last:g} ({mesh.times.size} samples{subframe}), "
+                f"topology {'constant' if mesh.constant_topology else 'changes'}"
+            ),
             f"  {_verdict(mesh)}",
         ]
         if verified and mesh.cleanable:
             lines.append(
-                f"  verified: all {mesh.times.size} samples read, {mesh.n_vertices} vertices each, no NaN or infinite point"
+                f"  verified: all {mesh.times.size} samples read, {mesh.n_vertices} vertices each, no NaN or "
+                "infinite point"
             )
     if not info.meshes:
         lines += ["", "no animated mesh"]

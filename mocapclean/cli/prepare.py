@@ -74,10 +74,11 @@ def command(inputs, prim, output, ghost_vertices, basis_size, energy) -> None:
     model = run(PrepareConfig(tuple(inputs), prim, output, ghost_vertices, basis_size, energy))
     elements, vertices = model.evaluation
     click.echo(
-        f"{output}: {model.parameters['frames']} frames of {model.topology.n_vertices} vertices; basis {model.subspace.dim} "
+        f"{output}: {model.parameters['frames']} frames of {model.topology.n_vertices} vertices; basis "
+        f"{model.subspace.dim} "
         f"({100 * model.subspace.explained:.3f}% of the displacements); ghost {model.ghost.n_vertices} vertices; "
-        f"energy on {len(elements.edges) + len(elements.faces) + len(elements.hinges)} elements over {len(vertices)} vertices "
-        f"({energy}); topology {model.topology.fingerprint()}"
+        f"energy on {len(elements.edges) + len(elements.faces) + len(elements.hinges)} elements over {len(vertices)} "
+        f"vertices ({energy}); topology {model.topology.fingerprint()}"
     )
 
 

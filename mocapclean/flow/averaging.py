@@ -213,7 +213,8 @@ def elastic_average(
         init = None if init is None else np.asarray(init)[None]
     if examples.ndim != 4 or examples.shape[-1] != 3 or weights.shape != examples.shape[:2]:
         raise ValueError(
-            f"examples must be (J, n, 3) or (B, J, n, 3) with weights (J,) or (B, J); got {examples.shape}, {weights.shape}"
+            f"examples must be (J, n, 3) or (B, J, n, 3) with weights (J,) or (B, J); got {examples.shape}, "
+            f"{weights.shape}"
         )
     if np.any(weights < 0) or np.any(weights.sum(1) <= 0):
         raise ValueError("weights must be non-negative with a positive sum")

@@ -205,7 +205,8 @@ def _radius(n_frames, sigma):
 
 
 def _local_linear_weights(n_frames, sigma, frames):
-    """Neighbour indices (B, K) and equivalent-kernel weights (B, K) of a Gaussian local-linear fit at ``frames`` (B,)."""
+    """Neighbour indices (B, K) and equivalent-kernel weights (B, K) of a Gaussian local-linear fit at
+    ``frames`` (B,)."""
     radius = _radius(n_frames, sigma)
     offsets = np.arange(-radius, radius + 1)
     index = frames[:, None] + offsets[None, :]

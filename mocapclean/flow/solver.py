@@ -30,7 +30,8 @@ __all__ = ["AveragingSolver", "AverageResult", "SymmetricTerms", "unit_length"]
 
 
 def unit_length(reference: np.ndarray) -> float:
-    """The bounding-box diagonal of a shape ``(n, 3)``: the unit in which a solver's problems do not depend on the mesh's units.
+    """The bounding-box diagonal of a shape ``(n, 3)``: the unit in which a solver's problems do not
+    depend on the mesh's units.
 
     The Discrete Shells terms scale differently with length (edges as the length, triangles as
     its square, hinges not at all), so the balance of membrane and bending, and with it the

@@ -1,4 +1,6 @@
-r"""Bezier curves in shape space: de Casteljau's algorithm with geodesics for straight lines (Brandt et al. 2016, section 7).
+r"""Bezier curves in shape space: de Casteljau's algorithm with geodesics for straight lines.
+
+Brandt et al. 2016, section 7.
 
 For control shapes :math:`P_0, \dots, P_k` and a parameter :math:`t`, de Casteljau replaces each
 pair of successive points by the point at :math:`t` on the segment between them, ``k`` times. In
@@ -125,7 +127,7 @@ def bezier_curve(
     count, converged = K - 1, bool(first.converged.all())
     # points[a, j]: level point a at parameter t_j, (K - 1, N - 2, n, 3).
     points = np.stack([_at(np.repeat(first.points[a][None], len(t), axis=0), t) for a in range(K - 1)])
-    for level in range(2, K):
+    for _level in range(2, K):
         a = len(points) - 1
         # One geodesic per pair of successive points and per t: a * (N - 2) geodesics in one batch.
         starts = points[:-1].reshape((-1,) + points.shape[2:])

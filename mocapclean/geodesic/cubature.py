@@ -97,7 +97,11 @@ def geodesic_cubature(
         q_deformed, q_rest = q[: h.size] + shift + wobble, q[h.size :] + shift
         deformed.append(q_deformed)
         rests.append(q_rest)
-    decode = lambda q: reference + (q @ U.T).reshape(len(q), n, 3)  # noqa: E731 - reduced to full coordinates
+
+    def decode(q):
+        """Reduced to full coordinates."""
+        return reference + (q @ U.T).reshape(len(q), n, 3)
+
     rests, deformed = np.concatenate(rests), np.concatenate(deformed)
     columns = reduced_force_columns(decode(rests), decode(deformed), topology.elements, U, material=material)
     # Rows are (sample, coordinate): scale every sample's rows to unit total force.

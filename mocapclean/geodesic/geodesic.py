@@ -1,4 +1,6 @@
-r"""Discrete geodesics in shape space, the limits of the smoothing flow, coarse to fine in time (Brandt et al. 2016, sections 5-6).
+r"""Discrete geodesics in shape space, the limits of the smoothing flow, coarse to fine in time.
+
+Brandt et al. 2016, sections 5-6.
 
 A discrete geodesic :math:`(x_0, \dots, x_m)` between fixed ends minimizes the energy (4),
 :math:`\sum_i E(x_{i-1}, x_i) + E(x_i, x_{i-1})`; its interior shapes are stationary points of the
@@ -357,11 +359,11 @@ def geodesics(
         basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, averaging=averaging, material=material)
     if full_order:
         states = np.stack([firsts, lasts], axis=1).reshape(G, 2, -1)
-        decode = lambda s: s.reshape(len(s), n, 3)  # noqa: E731 - states are the flattened coordinates
+        decode, _ = _coordinates(None, n)
         dim = 3 * n
     else:
         ends = (np.concatenate([firsts, lasts]) - basis.reference).reshape(2 * G, -1) @ basis.basis
-        decode = lambda s: basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)  # noqa: E731
+        decode, _ = _coordinates(basis, n)
         miss = np.linalg.norm(decode(ends) - np.concatenate([firsts, lasts]), axis=(1, 2))
         scale = np.linalg.norm(np.ptp(basis.reference, axis=0)) * np.sqrt(n)
         if miss.max() > 1e-8 * scale:
@@ -420,8 +422,33 @@ def geodesics(
 FAST_PATH_VALUES = 60_000_000
 
 
+def _coordinates(basis, n: int):
+    """``(decode, encode)`` between curve states and positions ``(k, n, 3)``.
+
+    Without a basis the states are the flattened coordinates; with one, its coefficients.
+    """
+    if basis is None:
+
+        def decode(s):
+            return s.reshape(len(s), n, 3)
+
+        def encode(X):
+            return X.reshape(len(X), -1)
+
+    else:
+
+        def decode(s):
+            return basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)
+
+        def encode(X):
+            return (X - basis.reference).reshape(len(X), -1) @ basis.basis
+
+    return decode, encode
+
+
 def _blend_refine(states, split, decode, encode, masses):
-    """:func:`_refine` with the rotation-aware blend of each segment's ends (:func:`~mocapclean.geodesic.blend.blend_path`).
+    """:func:`_refine` with the rotation-aware blend of each segment's ends
+    (:func:`~mocapclean.geodesic.blend.blend_path`).
 
     A bending motion rotates the shapes: the chord between two of them shrinks the shape in
     between (its membrane far from rest, a residual of the order of 1e4 per degree of freedom on
@@ -474,12 +501,7 @@ def _newton_levels(
             None if basis is None else basis.basis,
             material=material,
         )
-    if basis is None:
-        decode = lambda s: s.reshape(len(s), n, 3)  # noqa: E731
-        encode = lambda X: X.reshape(len(X), -1)  # noqa: E731
-    else:
-        decode = lambda s: basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)  # noqa: E731
-        encode = lambda X: (X - basis.reference).reshape(len(X), -1) @ basis.basis  # noqa: E731
+    decode, encode = _coordinates(basis, n)
     # Each curve's own (first shape's) masses: a curve's start does not depend on its batch.
     masses = geo.vertex_masses(decode(states[:, 0]), topology.faces)
     converged = np.ones(len(states), dtype=bool)
@@ -566,7 +588,11 @@ def _flow_levels(
         from mocapclean.flow.averaging import FullOrderSolver
 
         solver = FullOrderSolver(topology, material=material, max_iterations=newton_iterations)
-        project = lambda grad: grad.reshape(len(grad), -1)  # noqa: E731 - the identity on flattened gradients
+
+        def project(grad):
+            """The identity on flattened gradients."""
+            return grad.reshape(len(grad), -1)
+
         dim = 3 * n
         states = states.reshape(G, states.shape[1], n, 3)
     else:
@@ -577,7 +603,11 @@ def _flow_levels(
         )
         # The basis on the evaluation vertices (all, or the cubature's) projects their gradients.
         U = basis.basis.reshape(n, 3, -1)[vertices].reshape(-1, basis.dim)
-        project = lambda grad: grad.reshape(len(grad), -1) @ U  # noqa: E731 - reduced gradient
+
+        def project(grad):
+            """The reduced gradient."""
+            return grad.reshape(len(grad), -1) @ U
+
         dim = basis.dim
     symmetric = averaging == "symmetric"
     converged = np.ones(G, dtype=bool)

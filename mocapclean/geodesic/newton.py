@@ -46,6 +46,7 @@ elements).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,7 +104,8 @@ _WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_w
 
 
 def _one_average(T: int) -> bool:
-    """Whether curves of ``T`` shapes have one interior shape, whose asymmetric residual is the gradient of its averaging energy."""
+    """Whether curves of ``T`` shapes have one interior shape (whose asymmetric residual is the
+    gradient of its averaging energy)."""
     return T == 3
 
 
@@ -288,17 +290,18 @@ class CurveSpace:
                 rows[..., [0, 1, 2], :] -= d_a1 / area_sum
                 rows[..., [1, 0, 3], :] -= d_a2 / area_sum
                 da = a[..., None] * self._reduced(rows, kind)
-                residual = lambda j: geo.angle_difference(value[i], value[j])  # noqa: E731
+                difference = geo.angle_difference  # hinge angles wrap around
             else:
                 # a = k w / L (or / A): the feature is its own rest quantity.
                 da = -(a / _positive(value))[..., None] * g
-                residual = lambda j: value[i] - value[j]  # noqa: E731
+                difference = np.subtract
             twice = 2.0 * g[i]
             weight = 0.0
             for j, block in ((i - 1, lower), (i + 1, upper)):
+                residual = difference(value[i], value[j])
                 diagonal += np.matmul((a[j][..., None] * twice).transpose(0, 2, 1), g[i])
-                block += np.matmul(twice.transpose(0, 2, 1), residual(j)[..., None] * da[j] - a[j][..., None] * g[j])
-                weight = weight + 2.0 * a[j] * residual(j)
+                block += np.matmul(twice.transpose(0, 2, 1), residual[..., None] * da[j] - a[j][..., None] * g[j])
+                weight = weight + 2.0 * a[j] * residual
             if curvature:
                 # sum_k c_k J_k^T H_k J_k, one small product per element.
                 J = self._jacobian[kind]
@@ -445,7 +448,7 @@ def solve_curves(
     # approximation changes little there, and a fixed one keeps the Anderson history consistent).
     matrices = [None] * G
     _refresh(matrices, space, states, todo, symmetric, definite, damping)
-    solve = lambda residual, curves: _apply(matrices, residual, curves)  # noqa: E731
+    solve = functools.partial(_apply, matrices)  # solve(residual, curves)
     x = states[:, 1:-1].reshape(G, -1)
     f = np.zeros_like(x)
     f[todo] = -solve(residual[todo], todo).reshape(todo.size, -1)
@@ -631,7 +634,8 @@ def _refresh(
     definite: bool,
     damping: np.ndarray,
 ):
-    """Each curve of ``curves`` gets its entry ``(solve, index)`` in ``matrices``: one matrix built at their ``states``."""
+    """Each curve of ``curves`` gets its entry ``(solve, index)`` in ``matrices``: one matrix built at
+    their ``states``."""
     solve = _matrix(space, states[curves], symmetric, definite, damping[curves])
     for k, c in enumerate(curves):
         matrices[c] = (solve, k)
@@ -659,7 +663,8 @@ def _matrix(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bo
 
 
 def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, damping: np.ndarray, definite: bool = True):
-    """``solve(residual, curves)``: the block-tridiagonal approximate Jacobian at ``states`` ``(G, T, r)`` applied inverse.
+    """``solve(residual, curves)``: the inverse of the block-tridiagonal approximate Jacobian at
+    ``states`` ``(G, T, r)``.
 
     The asymmetric residual's Jacobian ``J`` is :meth:`CurveSpace.jacobian`; the symmetric one's
     (the Hessian of (4)) is approximated by ``J + J^T`` (module docstring).

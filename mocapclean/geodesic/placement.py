@@ -51,7 +51,8 @@ _PRODUCTS = 0.5 * (
 
 
 def _weights(masses: np.ndarray, poses: np.ndarray):
-    """``m_v / (s_v^2 + eps^2)`` ``(n,)``, ``s_v`` the largest distance of vertex ``v`` from its mean over ``poses``; None if nothing moves."""
+    """``m_v / (s_v^2 + eps^2)`` ``(n,)``, ``s_v`` the largest distance of vertex ``v`` from its mean
+    over ``poses``; None if nothing moves."""
     spread = np.linalg.norm(poses - poses.mean(axis=0), axis=-1).max(axis=0)
     floor = max(0.1 * np.median(spread), 1e-12 * np.linalg.norm(np.ptp(poses[0], axis=0)))
     return None if floor == 0.0 else masses / (spread**2 + floor**2)
@@ -118,7 +119,8 @@ def placed_curve(points: np.ndarray, masses: np.ndarray, controls: np.ndarray) -
 
 
 def _least_kinetic_rotations(X: np.ndarray) -> np.ndarray:
-    """Rotations ``(N, 3, 3)``, the ends the identity, maximizing ``sum_i tr(R_{i+1}^T R_i X_i)`` for ``X`` ``(N - 1, 3, 3)``.
+    """Rotations ``(N, 3, 3)``, the ends the identity, maximizing ``sum_i tr(R_{i+1}^T R_i X_i)`` for
+    ``X`` ``(N - 1, 3, 3)``.
 
     With ``A_i = R_{i+1}^T R_i`` a term is ``h = tr(exp(-b^) A exp(a^) X)`` for the steps ``a`` of
     ``R_i`` and ``b`` of ``R_{i+1}``; at zero its derivatives are ``tr(E_k X A)``, ``-tr(E_k A X)``,
@@ -156,7 +158,8 @@ def _kinetic_energy(R: np.ndarray, X: np.ndarray) -> float:
 
 
 def _kinetic_derivatives(R: np.ndarray, X: np.ndarray):
-    """Gradient ``(N - 2, 3)``, diagonal ``(N - 2, 3, 3)`` and upper ``(N - 3, 3, 3)`` Hessian blocks of :func:`_kinetic_energy`.
+    """Gradient ``(N - 2, 3)``, diagonal ``(N - 2, 3, 3)`` and upper ``(N - 3, 3, 3)`` Hessian blocks
+    of :func:`_kinetic_energy`.
 
     By the steps ``R_j <- R_j exp(delta_j^)`` of the interior rotations, at zero (shape ``j`` is
     the ``a`` of term ``j`` and the ``b`` of term ``j - 1``; see :func:`_least_kinetic_rotations`).

@@ -20,12 +20,14 @@ with :math:`c_{ik} = \sum_j 2 a_k(x_j) (f_k(x_i) - f_k(x_j))` (``a`` the rest sh
 * :math:`\partial F_i / \partial q_i = \sum_k A_{ik} g_k g_k^T + c_{ik} H_k` with
   :math:`A_{ik} = \sum_j 2 a_k(x_j)`, ``g_k`` the reduced feature gradient and ``H_k`` the
   reduced feature Hessian at :math:`x_i`;
-* :math:`\partial F_i / \partial q_j = \sum_k g_k(x_i) [2 (f_k(x_i) - f_k(x_j)) \nabla a_k(x_j) - 2 a_k(x_j) g_k(x_j)]^T`.
+* :math:`\partial F_i / \partial q_j = \sum_k g_k(x_i)
+  [2 (f_k(x_i) - f_k(x_j)) \nabla a_k(x_j) - 2 a_k(x_j) g_k(x_j)]^T`.
 
 The symmetric residual (averaging (1)) is the reduced gradient of (4),
 :math:`E = \sum_t \sum_k (a_k(x_t) + a_k(x_{t+1})) (f_k(x_{t+1}) - f_k(x_t))^2`:
 :math:`\sum_k c_{ik} \nabla_q f_k(x_i) + s_{ik} \nabla_q a_k(x_i)` with
-:math:`c_{ik} = 2 (a_k(x_{i-1}) + a_k(x_i)) (f_k(x_i) - f_k(x_{i-1})) - 2 (a_k(x_i) + a_k(x_{i+1})) (f_k(x_{i+1}) - f_k(x_i))`
+:math:`c_{ik} = 2 (a_k(x_{i-1}) + a_k(x_i)) (f_k(x_i) - f_k(x_{i-1}))
+- 2 (a_k(x_i) + a_k(x_{i+1})) (f_k(x_{i+1}) - f_k(x_i))`
 and :math:`s_{ik} = (f_k(x_i) - f_k(x_{i-1}))^2 + (f_k(x_{i+1}) - f_k(x_i))^2`; a stiffness
 depends on its divisor (length, area, a hinge's area sum; floored ones through the mean of their
 set) and, for a hinge, on its edge's length. Its Hessian is approximated by ``J + J^T``
@@ -229,7 +231,8 @@ class _Kernel:
         return g
 
     def forces(self, geometry: dict, take, c: dict, stiffness: dict | None = None) -> np.ndarray:
-        r"""Reduced forces :math:`\sum_k c_k \nabla_q f_k + s_k \nabla_q a_k` ``(b, r)`` of shapes ``take`` of a geometry.
+        r"""Reduced forces :math:`\sum_k c_k \nabla_q f_k + s_k \nabla_q a_k` ``(b, r)`` of shapes
+        ``take`` of a geometry.
 
         ``c`` ``(b, k)`` per kind weights the features' gradients; ``stiffness`` (optional, the
         same shapes) the stiffnesses' gradients, through their divisors (floored ones by the mean
@@ -347,7 +350,8 @@ def _single(values: dict) -> dict:
 
 
 def _reduced(D: np.ndarray, vectors: list) -> list:
-    """Per-element reduced vectors ``D_v^T u`` ``(k, B, r)`` for constant ``D`` ``(k, 3, r)`` and vectors ``u`` ``(3, B, k)``.
+    """Per-element reduced vectors ``D_v^T u`` ``(k, B, r)`` for constant ``D`` ``(k, 3, r)`` and
+    vectors ``u`` ``(3, B, k)``.
 
     Element-major, so that the products with ``D`` are one batched ``(m B, 3) x (3, r)`` product
     per element and every result is a contiguous ``(B, r)`` block per element.
@@ -379,7 +383,8 @@ def _outer_sum(left: list, right: list) -> np.ndarray:
 
 
 class ReducedCurveSpace:
-    """Curves ``(G, T, r)`` of reduced states on an element set: energy (4), both residuals, the asymmetric one's exact Jacobian.
+    """Curves ``(G, T, r)`` of reduced states on an element set: energy (4), both residuals, the
+    asymmetric one's exact Jacobian.
 
     Parameters
     ----------
@@ -425,8 +430,9 @@ class ReducedCurveSpace:
     # -- residual -------------------------------------------------------------------------
 
     def _curve_terms(self, geometry: dict, G: int, T: int, symmetric: bool = False):
-        """Energy (4) per curve, the residual's feature weights ``c`` and (symmetric) stiffness weights of the interior shapes,
-        and (asymmetric, one interior shape) its averaging energy ``E(x_0, x_1) + E(x_2, x_1)`` per curve (else zeros)."""
+        """Energy (4) per curve, the residual's feature weights ``c`` and (symmetric) stiffness weights
+        of the interior shapes, and (asymmetric, one interior shape) its averaging energy
+        ``E(x_0, x_1) + E(x_2, x_1)`` per curve (else zeros)."""
         energy, averaging = np.zeros(G), np.zeros(G)
         weights, stiffness = {}, {}
         for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
@@ -475,7 +481,8 @@ class ReducedCurveSpace:
         return merit, energy, F
 
     def _evaluate(self, states, symmetric):
-        """Energy (4) ``(G,)``, residual ``(G, T - 2, r)`` and averaging energy ``(G,)`` (see ``_curve_terms``) of one group of curves."""
+        """Energy (4) ``(G,)``, residual ``(G, T - 2, r)`` and averaging energy ``(G,)`` (see
+        ``_curve_terms``) of one group of curves."""
         G, T, r = states.shape
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             geometry = self.kernel.geometry(states.reshape(G * T, r))
@@ -490,8 +497,8 @@ class ReducedCurveSpace:
 
         ``lower[:, 0]`` and ``upper[:, -1]``, the derivatives by the fixed ends, are zero.
 
-        Exact (to single precision) with ``curvature`` and ``definite=False``. ``definite=True`` keeps a diagonal block's
-        curvature terms only where the block stays positive definite with them (far from the
+        Exact (to single precision) with ``curvature`` and ``definite=False``. ``definite=True``
+        keeps a diagonal block's curvature terms only where the block stays positive definite with them (far from the
         solution an indefinite block steers the iteration toward other zeros of ``|F|^2``);
         ``curvature=False`` leaves them out (Gauss-Newton diagonal blocks).
         """
@@ -571,8 +578,11 @@ class ReducedCurveSpace:
         # Scalars are (B, k), vectors (3, B, k).
         geo = {key: value[:, i] if value.ndim == 3 else value[i] for key, value in full.items() if key != "V"}
         V = {name: value[:, i] for name, value in full["V"].items()}
-        # Per-element scalars of the interior shapes, element-major (k, b, 1), against the reduced vectors.
-        x = lambda name: geo[name].T[:, :, None]  # noqa: E731
+
+        def x(name):
+            """Per-element scalars of the interior shapes, element-major (k, b, 1), against the reduced vectors."""
+            return geo[name].T[:, :, None]
+
         e = V["edge"]
         L = np.maximum(geo["L"], tiny)
         (gL,) = _reduced(Dm["edge"], [e / L])  # (k, b, r)
@@ -610,10 +620,19 @@ class ReducedCurveSpace:
         # views of the interior shapes: neighbours are slices, not gathers. Shape j of a curve is
         # interior position j - 1; `before`/`after` pair interior shapes with their interior
         # predecessors/successors.
-        k_of = lambda a: a.reshape((a.shape[0], G, T - 2) + a.shape[2:])  # noqa: E731 - element-major, by curve
-        col = lambda a, part: a.reshape(G, T, a.shape[-1])[:, part].transpose(2, 0, 1)[..., None]  # noqa: E731 - scalars
-        # Explicit sizes: a chunk may hold no element of a kind.
-        flat4 = lambda a: a.reshape(a.shape[0], int(np.prod(a.shape[1:-1])), a.shape[-1])  # noqa: E731
+
+        def k_of(a):
+            """Element-major, by curve."""
+            return a.reshape((a.shape[0], G, T - 2) + a.shape[2:])
+
+        def col(a, part):
+            """Scalars of shapes ``part`` of each curve, element-major."""
+            return a.reshape(G, T, a.shape[-1])[:, part].transpose(2, 0, 1)[..., None]
+
+        def flat4(a):
+            # Explicit sizes: a chunk may hold no element of a kind.
+            return a.reshape(a.shape[0], int(np.prod(a.shape[1:-1])), a.shape[-1])
+
         left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
         later, earlier = slice(2, -1), slice(1, -2)  # shapes 2..T-2 and 1..T-3
         for g, da, f, a, wrap in (
@@ -647,7 +666,11 @@ class ReducedCurveSpace:
         coefficients = np.concatenate([beta * _dot(e2, e2), beta * _dot(e1, e1), -beta * _dot(e1, e2)], axis=1)
         P = C["edge_gram"].shape[-1]
         packed += _rows(coefficients, C["face_grams"].reshape(-1, P))
-        flat = lambda v: v.transpose(1, 0, 2).reshape(len(i), 3 * v.shape[-1])  # noqa: E731 - (3, b, k) -> (b, 3k)
+
+        def flat(v):
+            """``(3, b, k)`` to ``(b, 3k)``."""
+            return v.transpose(1, 0, 2).reshape(len(i), 3 * v.shape[-1])
+
         packed += _rows(flat(cf * nhat), C["face_cross"].reshape(-1, P))
         w2 = -(geo["b2"] * he + geo["s2"] * d2)
         w3 = geo["b3"] * he + geo["s3"] * d3

@@ -110,7 +110,8 @@ def rigid_fit(source: np.ndarray, target: np.ndarray, masses: np.ndarray):
 
 
 def nearest_rotation(C: np.ndarray) -> np.ndarray:
-    """The proper rotations ``(..., 3, 3)`` maximizing ``trace(R^T C)`` for covariances ``C`` ``(..., 3, 3)`` (Kabsch)."""
+    """The proper rotations ``(..., 3, 3)`` maximizing ``trace(R^T C)`` for covariances ``C``
+    ``(..., 3, 3)`` (Kabsch)."""
     u, _, vt = np.linalg.svd(C)
     # Flip the last axis where the best orthogonal fit is a reflection.
     sign = np.sign(np.linalg.det(u @ vt))

@@ -360,7 +360,8 @@ def _sample_indices(schema, fps: float, times: np.ndarray | None, *, where: str)
     missing = np.abs(samples[index] - wanted) > _TIME_TOLERANCE * fps
     if missing.any():
         raise InputError(
-            f"{where}: time {wanted[missing][0]:g} is not a sample time (samples {samples[0]:g}..{samples[-1]:g}, {samples.size} of them)"
+            f"{where}: time {wanted[missing][0]:g} is not a sample time (samples {samples[0]:g}..{samples[-1]:g}, "
+            f"{samples.size} of them)"
         )
     return index
 

@@ -1,7 +1,7 @@
 """Atomic file output: a file appears complete under its name, or not at all.
 
-Temporary files are named ``.STEM.mocapclean-PID-RANDOM.tmpSUFFIX`` (RANDOM from :mod:`tempfile`) next to their target, so that
-one left behind by a killed run is recognisable: the next output into the same directory
+Temporary files are named ``.STEM.mocapclean-PID-RANDOM.tmpSUFFIX`` (RANDOM from :mod:`tempfile`)
+next to their target, so that one left behind by a killed run is recognisable: the next output into the same directory
 removes those whose process is gone. :func:`transaction` makes several outputs one unit (all
 renamed into place, or none).
 """

@@ -1,4 +1,5 @@
-"""Small files of a batch: JSON records and flat TOML configs written atomically, and a per-process cache of asset files.
+"""Small files of a batch: JSON records and flat TOML configs written atomically, and a
+per-process cache of asset files.
 
 A worker of a batch cleans many chunks with the same asset; :func:`cached_bytes` reads each
 asset file once per process (keyed on its path, modification time and size, so a file prepared

@@ -426,7 +426,8 @@ def _provenance(
     keep: Mapping[str, tuple[float, float]] | None = None,
     blocked: Mapping[str, list] | None = None,
 ) -> dict:
-    """The ``customLayerData`` of a written layer: tool, parameters, source, each mesh's frames, QA and blocked attributes."""
+    """The ``customLayerData`` of a written layer: tool, parameters, source, each mesh's frames, QA and
+    blocked attributes."""
     status, keep = frame_status or {}, keep or {}
     dropped = {prim: {"blocked": _dictionary(names)} for prim, names in (blocked or {}).items()}
     return {
@@ -510,7 +511,8 @@ def assemble_chunks(
     fmt = _WRITE_FORMATS.get(output.suffix.lower())
     if fmt is None:
         raise OutputError(
-            f"{output}: an assembled USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
+            f"{output}: an assembled USD layer is written as .usda, .usdc or .usd, not "
+            f"{output.suffix or 'no extension'}"
         )
     covered = {
         prim: _check_cover(chunks, prim, _sample_times(_points_attr(stage, source, prim), source, prim, None))
@@ -825,8 +827,14 @@ def _not_cleanable_note(prim: Usd.Prim) -> str:
         animation = binding.GetInheritedAnimationSource()
         if not animation and skeleton:
             animation = UsdSkel.BindingAPI(skeleton.GetPrim()).GetInheritedAnimationSource()
-        where = f"skeleton {skeleton.GetPath() if skeleton else 'unbound'}, animation {animation.GetPath() if animation else 'none'}"
-        return f"UsdSkel-skinned ({where}): its points are the rest pose and the motion is in the SkelAnimation; bake the skinning to points to clean it"
+        where = (
+            f"skeleton {skeleton.GetPath() if skeleton else 'unbound'}, "
+            f"animation {animation.GetPath() if animation else 'none'}"
+        )
+        return (
+            f"UsdSkel-skinned ({where}): its points are the rest pose and the motion is in the SkelAnimation; "
+            "bake the skinning to points to clean it"
+        )
     return ""
 
 
@@ -1048,7 +1056,8 @@ def _fill_from_source(
     skip: tuple[float, float],
     flusher: _Flusher | None = None,
 ) -> None:
-    """Copy the source's points, extent, velocities and blocked attributes at its samples outside ``skip`` (inclusive)."""
+    """Copy the source's points, extent, velocities and blocked attributes at its samples outside
+    ``skip`` (inclusive)."""
     velocity_spec, velocity = specs.velocity
     copied = (
         [(specs.points, points_attr)]

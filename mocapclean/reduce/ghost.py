@@ -102,7 +102,8 @@ def ghost_mesh(
     ghost = MeshTopology.from_triangles(faces, len(order))
     if len(ghost.nonmanifold_edges) > len(topology.nonmanifold_edges):
         raise MeshError(
-            f"the ghost mesh has {len(ghost.nonmanifold_edges)} non-manifold edges (fine mesh: {len(topology.nonmanifold_edges)})"
+            f"the ghost mesh has {len(ghost.nonmanifold_edges)} non-manifold edges (fine mesh: "
+            f"{len(topology.nonmanifold_edges)})"
         )
     return GhostMesh(fine_index[order], ghost)
 

@@ -116,7 +116,10 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
     rows = [
         (
             "frames",
-            f"{summary['n_frames']} ({timecode(summary['frame_range'][0], fps)} to {timecode(summary['frame_range'][1], fps)})",
+            (
+                f"{summary['n_frames']} ({timecode(summary['frame_range'][0], fps)} to "
+                f"{timecode(summary['frame_range'][1], fps)})"
+            ),
         ),
         (
             "vertices",
@@ -128,21 +131,27 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
         ("jitter ratio out / in", f"{_number(ratio, '{:.3f}')} (allowed {thresholds['max_jitter_ratio']:.3f})"),
         (
             "curve length (4) in / out",
-            f"{_number(summary['curve_length_in'])} / {_number(summary['curve_length_out'])} "
-            f"(ratio {_number(summary['curve_length_ratio'], '{:.3f}')})",
+            (
+                f"{_number(summary['curve_length_in'])} / {_number(summary['curve_length_out'])} "
+                f"(ratio {_number(summary['curve_length_ratio'], '{:.3f}')})"
+            ),
         ),
         (
             "largest displacement",
-            f"{_number(summary['displacement_max_rel'], '{:.3%}')} of the frame's diagonal "
-            f"(allowed {thresholds['max_displacement']:.3%})",
+            (
+                f"{_number(summary['displacement_max_rel'], '{:.3%}')} of the frame's diagonal "
+                f"(allowed {thresholds['max_displacement']:.3%})"
+            ),
         ),
         ("frames not converged", f"{summary['n_not_converged']} (allowed {thresholds['max_unconverged']})"),
         ("frames whose jitter rose", str(len(summary["flagged_times"]["jitter_rose"]))),
         ("frames whose gradient norm rose", str(len(summary["flagged_times"]["gradient_norm_rose"]))),
         (
             "bounding-box diagonal",
-            f"{summary['bbox_diagonal']:.4g} (per frame {summary['frame_bbox_diagonal_range'][0]:.4g}"
-            f" to {summary['frame_bbox_diagonal_range'][1]:.4g})",
+            (
+                f"{summary['bbox_diagonal']:.4g} (per frame {summary['frame_bbox_diagonal_range'][0]:.4g}"
+                f" to {summary['frame_bbox_diagonal_range'][1]:.4g})"
+            ),
         ),
         ("timings", _e(", ".join(f"{k} {v:.2f}s" for k, v in summary["timings"].items()))),
     ]
@@ -220,8 +229,10 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
         "<h3>Plots</h3>",
         _image(assets["plots"], f"QA plots of {prim}"),
         "<h3>Displacement heat map</h3>",
-        f'<p>Rows are frames, columns vertices. Full values: <a href="{_e(assets["exr"])}">{_e(assets["exr"])}</a> '
-        "(OpenEXR, float32: displacement, energy_in, energy_out).</p>",
+        (
+            f'<p>Rows are frames, columns vertices. Full values: <a href="{_e(assets["exr"])}">{_e(assets["exr"])}</a> '
+            "(OpenEXR, float32: displacement, energy_in, energy_out).</p>"
+        ),
         _image(assets["heatmap"], f"displacement heat map of {prim}"),
     ]
     return "\n".join(parts)

@@ -8,6 +8,7 @@ segment to a next frame, or the solver diverged).
 
 from __future__ import annotations
 
+import functools
 import json
 import shlex
 from datetime import UTC, datetime
@@ -358,16 +359,9 @@ def merge_reports(reports, *, command_line, output_path, parameters):
     for index, prim in enumerate(mesh["prim"] for mesh in reports[0]["meshes"]):
         parts = [report["meshes"][index] for report in reports]
         frames = [frame for part in parts for frame in part["frames"]]
-
-        def values(name):
-            return np.array([np.nan if frame[name] is None else frame[name] for frame in frames], dtype=np.float64)
-
-        def total(name):
-            return float(sum(np.nan if part["summary"][name] is None else part["summary"][name] for part in parts))
-
-        def regional(name):
-            return np.array([[np.nan if v is None else v for v in frame[name]] for frame in frames], dtype=np.float64)
-
+        values = functools.partial(_record_values, frames)
+        regional = functools.partial(_record_regions, frames)
+        total = functools.partial(_summary_total, parts)
         first = parts[0]["summary"]
         timings = {
             name: sum(part["summary"]["timings"].get(name, 0.0) for part in parts)
@@ -495,7 +489,8 @@ def _violations(mesh, thresholds):
     if ratio is not None and ratio > max_jitter_ratio:
         rose = summary["flagged_times"]["jitter_rose"]
         violations.append(
-            f"jitter {'rose' if ratio > 1 else 'fell too little'}: output/input {ratio:.2f} (allowed {max_jitter_ratio:.2f}), "
+            f"jitter {'rose' if ratio > 1 else 'fell too little'}: output/input {ratio:.2f} (allowed "
+            f"{max_jitter_ratio:.2f}), "
             f"rising on {len(rose)} frames" + (f": times {_list_times(rose)}" if rose else "")
         )
     over = [
@@ -575,6 +570,21 @@ def _json_number(value, name, notes, reason=None):
     else:
         notes[name] = f"not finite ({value}): the computation diverged"
     return None
+
+
+def _record_values(frames, name):
+    """Field ``name`` of frame records, null as NaN."""
+    return np.array([np.nan if frame[name] is None else frame[name] for frame in frames], dtype=np.float64)
+
+
+def _record_regions(frames, name):
+    """Per-region field ``name`` of frame records ``(frames, regions)``, null as NaN."""
+    return np.array([[np.nan if v is None else v for v in frame[name]] for frame in frames], dtype=np.float64)
+
+
+def _summary_total(parts, name):
+    """The sum of summary field ``name`` over chunks' mesh reports (NaN if one is null)."""
+    return float(sum(np.nan if part["summary"][name] is None else part["summary"][name] for part in parts))
 
 
 def read_report(path):
