@@ -319,7 +319,7 @@ def _parse_pin_frames(text, where):
 
 def _merged(ranges):
     """Inclusive integer ranges sorted, with overlapping and adjacent ones joined."""
-    merged = []
+    merged: list[tuple[int, int]] = []
     for first, last in sorted(ranges):
         if merged and first <= merged[-1][1] + 1:
             merged[-1] = (merged[-1][0], max(merged[-1][1], last))

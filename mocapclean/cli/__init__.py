@@ -9,6 +9,7 @@ Exceptions of :mod:`mocapclean.errors` are mapped to exit codes here and nowhere
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
 import pathlib
 import signal

@@ -294,7 +294,8 @@ def parse_handles(text: str, config: CleanConfig) -> tuple[int, int]:
         counts = ()
     if len(counts) not in (1, 2) or min(counts) < 0:
         raise ConfigError(f"--handles '{text}': expected a number of samples N >= 0, BEFORE:AFTER or 'default'")
-    return (counts * 2)[:2]
+    before, after = (counts * 2)[:2]
+    return before, after
 
 
 def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
@@ -408,7 +409,7 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
         status = qa.frame_status(report)
         if job.handles is not None:
             # A chunk holds its own frames; the handles stay as context of the velocities at its ends.
-            options = {
+            options: dict[str, object] = {
                 "keep": {
                     mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1]))
                     for mesh, span in selected

@@ -113,6 +113,8 @@ def run(config: PrepareConfig):
                 f"vs {topology.fingerprint()}): an asset file is prepared from captures of one mesh"
             )
         frames.append(read_points(path, config.prim))
+    if topology is None:
+        raise InputError("prepare: no capture given")
     model = ReducedModel.from_curve(
         np.concatenate(frames),
         topology,

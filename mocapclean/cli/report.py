@@ -204,7 +204,7 @@ def render_shot(report: dict, report_path: Path, name: str, directory: Path, val
     folder = directory / name
     folder.mkdir(parents=True, exist_ok=True)
     inputs = [report_path, Path(report["input"]["path"]), Path(report["output"]["path"])]
-    assets = {}
+    assets: dict[str, dict] = {}
     for mesh in report["meshes"]:
         prim, clock = mesh["prim"], time.perf_counter()
         slug = prim.strip("/").replace("/", "_") or "mesh"

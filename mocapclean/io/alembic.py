@@ -369,14 +369,14 @@ def _sample_indices(schema, fps: float, times: np.ndarray | None, *, where: str)
 def _read_positions(schema, indices: np.ndarray, fps: float, n_vertices: int | None, *, where: str) -> np.ndarray:
     positions = schema.getPositionsProperty()
     times = _time_codes(schema, fps)
-    out = None
+    out = np.empty((0, n_vertices or 0, 3), dtype=np.float64)
     for row, index in enumerate(indices):
         # np.array copies: the buffer belongs to Alembic's sample cache.
         sample = np.array(positions.getValue(int(index)), dtype=np.float64)
-        if out is None:
+        if row == 0:
             n_vertices = sample.shape[0] if n_vertices is None else n_vertices
             out = np.empty((indices.size, n_vertices, 3), dtype=np.float64)
-        checks.check_points(sample, n_vertices, where=f"{where}: time {times[index]:g}")
+        checks.check_points(sample, out.shape[1], where=f"{where}: time {times[index]:g}")
         out[row] = sample
     return out
 

@@ -67,7 +67,7 @@ def _mib(nbytes: int) -> str:
     return f"{nbytes / 2**20:.2f} MiB"
 
 
-def remove_stale_temporaries(directory: str | os.PathLike) -> None:
+def remove_stale_temporaries(directory: str | os.PathLike[str]) -> None:
     """Remove from ``directory`` the temporary files of runs that no longer exist.
 
     A file is stale when its name has the pattern of :data:`TEMP_MARK` and the PID in it is not

@@ -9,7 +9,7 @@ import errno
 import hashlib
 import os
 import stat
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +58,7 @@ def fingerprint(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
-def refuse_overwrite(output: str | os.PathLike, inputs: list[str | os.PathLike]) -> None:
+def refuse_overwrite(output: str | os.PathLike, inputs: Sequence[str | os.PathLike]) -> None:
     """Raise :class:`OutputError` when ``output`` is (the same file as) one of ``inputs``.
 
     Paths are compared resolved, and with :func:`os.path.samefile` when both exist, so a
@@ -85,7 +85,7 @@ def resolved_path(path: str | os.PathLike, error: type = InputError) -> Path:
         raise error(f"{path}: cannot be resolved: {failure.strerror}") from None
 
 
-def check_outputs(outputs: list[str | os.PathLike], reads: list[str | os.PathLike]) -> None:
+def check_outputs(outputs: Sequence[str | os.PathLike], reads: Sequence[str | os.PathLike]) -> None:
     """Check, before anything is computed, that every output can be written without losing data.
 
     Parameters
@@ -101,7 +101,7 @@ def check_outputs(outputs: list[str | os.PathLike], reads: list[str | os.PathLik
         An output that is a file read, two outputs that are one file, an output that is a
         directory, or an output directory that is missing or not writable.
     """
-    seen = {}
+    seen: dict[Path, Path] = {}
     for output in outputs:
         out = Path(output)
         refuse_overwrite(out, reads)

@@ -102,7 +102,8 @@ def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray] | None:
     if not data.startswith(b"ply") or end < 0:
         raise InputError(f"{path}: not a PLY file (no 'ply' magic or 'end_header')")
     body = data[data.index(b"\n", end) + 1 :]
-    fmt, elements = None, []
+    fmt: str | None = None
+    elements: list[tuple[str, int, list[list[str]]]] = []  # (name, count, properties)
     for line in data[:end].decode("ascii", "replace").splitlines()[1:]:
         words = line.split()
         if not words or words[0] in ("comment", "obj_info"):
@@ -197,6 +198,7 @@ def read_obj_sequence(paths: Sequence[str | os.PathLike]) -> tuple[np.ndarray, n
     bad = ~np.isfinite(stacked).all(axis=(1, 2))
     if bad.any():
         raise MeshError(f"{paths[int(np.flatnonzero(bad)[0])]}: NaN or infinite points")
+    assert faces is not None  # read from the first of the (non-empty) paths
     return stacked, faces
 
 

@@ -337,7 +337,7 @@ def read_cleaned_points(path: str | os.PathLike, prim: str, times: np.ndarray) -
             out = np.empty((len(times), len(sample), 3))
         checks.check_points(sample, out.shape[1], where=f"{file}: {prim}: time {t:g}")
         out[i] = sample
-    return out
+    return np.empty((0, 0, 3)) if out is None else out
 
 
 def write_qa_layer(
@@ -622,7 +622,7 @@ def write_animation(
     face_vertex_counts: np.ndarray,
     face_vertex_indices: np.ndarray,
     *,
-    fps: float,
+    fps: float | None,
     times: np.ndarray | None = None,
     provenance: dict,
     prim: str = "/World/mesh",
@@ -910,13 +910,13 @@ def _span(samples: np.ndarray) -> str:
 
 
 def _read_samples(attr: Usd.Attribute, times: np.ndarray, n_vertices: int | None, *, where: str) -> np.ndarray:
-    out = None
+    out = np.empty((0, n_vertices or 0, 3), dtype=np.float64)
     for i, t in enumerate(times):
         sample = np.asarray(attr.Get(t))
-        if out is None:
+        if i == 0:
             n_vertices = sample.shape[0] if n_vertices is None else n_vertices
             out = np.empty((times.size, n_vertices, 3), dtype=np.float64)
-        checks.check_points(sample, n_vertices, where=f"{where}: time {t:g}")
+        checks.check_points(sample, out.shape[1], where=f"{where}: time {t:g}")
         out[i] = sample
     return out
 
