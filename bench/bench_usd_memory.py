@@ -143,13 +143,16 @@ def _in_child(*args: str) -> dict:
 
 
 def main() -> None:
+    from mocapclean.config import DEFAULT_WINDOW
     from mocapclean.io.usd import FLUSH_BYTES
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=10_000)
     parser.add_argument("--vertices", type=int, default=40_000)
     parser.add_argument("--clean-frames", type=int, default=100)
-    parser.add_argument("--window", type=int, default=240, help="frames per window of the stream")
+    parser.add_argument(
+        "--window", type=int, default=DEFAULT_WINDOW, help="frames per window of the stream (clean's default window)"
+    )
     parser.add_argument(
         "--flush-mib",
         type=float,

@@ -19,7 +19,30 @@ from pathlib import Path
 
 from mocapclean.errors import ConfigError
 
-__all__ = ["CleanConfig", "load_config", "resolve_config", "parse_frames", "parse_pin_frames"]
+__all__ = [
+    "CleanConfig",
+    "load_config",
+    "resolve_config",
+    "parse_frames",
+    "parse_pin_frames",
+    "DEFAULT_GHOST_VERTICES",
+    "DEFAULT_WINDOW",
+    "DEFAULT_OVERLAP",
+    "DEFAULT_SUBSPACE_RANGE",
+    "DEFAULT_FPS",
+]
+
+# Defaults that the commands' options and the library's keyword arguments share with CleanConfig:
+# one definition each, imported where they are used (sample_configs/*.toml restate them for readers).
+#: Target vertices of the ghost mesh that evaluates the reduced energy (the paper's size, Table 1).
+DEFAULT_GHOST_VERTICES = 1250
+#: Frames per processing window, and frames shared by consecutive windows.
+DEFAULT_WINDOW = 240
+DEFAULT_OVERLAP = 64
+#: Bounds (inclusive) on the dimension of the PCA subspace.
+DEFAULT_SUBSPACE_RANGE = (10, 30)
+#: Playback rate (frames per second) assumed where neither a file nor the caller gives one.
+DEFAULT_FPS = 24.0
 
 
 @dataclass(frozen=True)
@@ -89,7 +112,8 @@ class CleanConfig:
         Whether the output layer sublayers the source.
     """
 
-    # Defaults = sample_configs/mocap_denoise.toml: strengths chosen from each capture's noise.
+    # As sample_configs/mocap_denoise.toml (which allows qa_max_displacement 0.08): strengths
+    # chosen from each capture's noise.
     steps: int = 8
     tau: float = 0.5
     restore: float | str = "auto"
@@ -100,13 +124,13 @@ class CleanConfig:
     rigid: str = "smooth"
     rigid_strength: float | str = "auto"
     denoise: str = "auto"
-    window: int = 240
-    overlap: int = 64
+    window: int = DEFAULT_WINDOW
+    overlap: int = DEFAULT_OVERLAP
     jobs: int = 1
-    ghost_vertices: int = 1250
+    ghost_vertices: int = DEFAULT_GHOST_VERTICES
     reduced_energy: str = "cubature"
-    subspace_min: int = 10
-    subspace_max: int = 30
+    subspace_min: int = DEFAULT_SUBSPACE_RANGE[0]
+    subspace_max: int = DEFAULT_SUBSPACE_RANGE[1]
     subspace_variance: float = 0.999
     solver_tol: float = 1e-5
     solver_max_iter: int = 100

@@ -17,6 +17,7 @@ import numpy as np
 import scipy.sparse
 from scipy.spatial.transform import Rotation
 
+from mocapclean.config import DEFAULT_FPS
 from mocapclean.errors import MissingExtraError
 
 __all__ = ["BENCH_NOISE_KINDS", "NOISE_KINDS", "SampleCapture", "corrupt", "sample_mesh", "sample_capture"]
@@ -78,7 +79,7 @@ def _read_obj(text):
     return points.reshape(-1, 3), faces.reshape(-1, 3)
 
 
-def sample_capture(n_frames=96, *, seed=0, noise=0.004, rigid_noise=0.002, spikes=2, fps=24.0):
+def sample_capture(n_frames=96, *, seed=0, noise=0.004, rigid_noise=0.002, spikes=2, fps=DEFAULT_FPS):
     """Animate the sample mesh and corrupt it with capture-like noise.
 
     Parameters

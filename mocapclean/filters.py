@@ -23,6 +23,8 @@ import numpy as np
 import scipy.ndimage
 import scipy.signal
 
+from mocapclean.config import DEFAULT_FPS
+
 __all__ = [
     "FILTERS",
     "bilateral_filter",
@@ -187,7 +189,7 @@ def butterworth_filter(points: np.ndarray, *, order: int, cutoff: float) -> np.n
 
 
 def one_euro_filter(
-    points: np.ndarray, *, min_cutoff: float, beta: float, d_cutoff: float = 1.0, fps: float = 24.0
+    points: np.ndarray, *, min_cutoff: float, beta: float, d_cutoff: float = 1.0, fps: float = DEFAULT_FPS
 ) -> np.ndarray:
     """The One Euro filter (Casiez, Roussel and Vogel 2012) of every vertex trajectory.
 

@@ -42,7 +42,7 @@ import tomllib
 from pathlib import Path
 
 from mocapclean.cli.prepare import PrepareConfig
-from mocapclean.config import CleanConfig, load_config, resolve_config
+from mocapclean.config import DEFAULT_GHOST_VERTICES, CleanConfig, load_config, resolve_config
 from mocapclean.errors import ConfigError
 
 __all__ = ["Asset", "Manifest", "Shot", "load_manifest"]
@@ -236,7 +236,7 @@ def _asset(name: str, table, base: Path, work: Path, where: str) -> Asset:
             tuple(_path(base, c, f"{where} captures") for c in captures),
             prim,
             output,
-            _integer(table.get("ghost_vertices", 1250), 4, f"{where} ghost_vertices"),
+            _integer(table.get("ghost_vertices", DEFAULT_GHOST_VERTICES), 4, f"{where} ghost_vertices"),
             None if basis is None else _integer(basis, 1, f"{where} basis_size"),
             energy,
         ),

@@ -13,6 +13,7 @@ import click
 
 from mocapclean.cli import FILE
 from mocapclean.cli.geodesic import energy_option, ghost_option
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.errors import InputError, QualityWarning
 
 
@@ -51,7 +52,7 @@ class BezierConfig:
     averaging: str = "asymmetric"
     basis_size: int = 20
     energy: str = "auto"
-    ghost_vertices: int = 1250
+    ghost_vertices: int = DEFAULT_GHOST_VERTICES
     layer: bool = False
     fps: float | None = None
 

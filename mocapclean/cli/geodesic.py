@@ -17,6 +17,7 @@ from pathlib import Path
 import click
 
 from mocapclean.cli import FILE
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.errors import InputError, QualityWarning
 
 _MESH_FILES = (".ply", ".obj", ".off")
@@ -72,7 +73,7 @@ class GeodesicConfig:
     full_order: bool = False
     method: str = "newton"
     energy: str = "auto"
-    ghost_vertices: int = 1250
+    ghost_vertices: int = DEFAULT_GHOST_VERTICES
     layer: bool = False
     fps: float | None = None
 
@@ -131,7 +132,7 @@ energy_option = click.option(
 ghost_option = click.option(
     "--ghost-vertices",
     type=click.IntRange(min=4),
-    default=1250,
+    default=DEFAULT_GHOST_VERTICES,
     show_default=True,
     help="Wanted vertices of the ghost mesh.",
 )

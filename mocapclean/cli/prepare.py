@@ -14,6 +14,7 @@ import click
 import numpy as np
 
 from mocapclean.cli import FILE
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.errors import InputError
 
 
@@ -40,7 +41,7 @@ class PrepareConfig:
     inputs: tuple[Path, ...]
     prim: str
     output: Path
-    ghost_vertices: int = 1250
+    ghost_vertices: int = DEFAULT_GHOST_VERTICES
     basis_size: int | None = None
     energy: str = "cubature"
 
@@ -52,7 +53,7 @@ class PrepareConfig:
 @click.option(
     "--ghost-vertices",
     type=click.IntRange(min=4),
-    default=1250,
+    default=DEFAULT_GHOST_VERTICES,
     show_default=True,
     help="Target size of the ghost mesh.",
 )

@@ -111,7 +111,8 @@ def bezier_curve(
     # One ghost mesh (when the solves use one) for all levels.
     options["energy"] = resolved_energy(options.get("energy", "auto"), topology.n_vertices)
     if options["energy"] == "ghost" and not options.get("full_order", False):
-        from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES, ghost_mesh
+        from mocapclean.config import DEFAULT_GHOST_VERTICES
+        from mocapclean.reduce.ghost import ghost_mesh
 
         options["ghost"] = ghost_mesh(
             basis.reference, topology, target_vertices=options.get("ghost_vertices", DEFAULT_GHOST_VERTICES)

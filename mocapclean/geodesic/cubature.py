@@ -28,6 +28,7 @@ from mocapclean.energy import geometry as geo
 from mocapclean.geodesic.blend import blend_path
 from mocapclean.geodesic.subspace import GeodesicSubspace
 from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
+from mocapclean.reduce.model import DEFAULT_CUBATURE_MAX_ELEMENTS, DEFAULT_CUBATURE_TOLERANCE
 
 __all__ = ["geodesic_cubature", "blend_path"]
 
@@ -42,8 +43,8 @@ def geodesic_cubature(
     samples: int = 32,
     offset: float = 0.1,
     jitter: float = 0.01,
-    tolerance: float = 3e-3,
-    max_elements: int = 400,
+    tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
+    max_elements: int = DEFAULT_CUBATURE_MAX_ELEMENTS,
     batch: int = 50,
     seed: int = 0,
     material: ShellsMaterial = DEFAULT_MATERIAL,

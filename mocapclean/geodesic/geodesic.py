@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import (
     DEFAULT_MATERIAL,
     MeshTopology,
@@ -52,7 +53,6 @@ from mocapclean.energy import (
 )
 from mocapclean.errors import InputError
 from mocapclean.parallel import thread_map
-from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES
 
 #: Energies a reduced solve can be evaluated on (see :func:`geodesics`).
 ENERGIES = ("auto", "full", "ghost", "cubature")

@@ -64,14 +64,13 @@ from __future__ import annotations
 import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
-from mocapclean.energy.geometry import _cross, _dot, angle_difference
+from mocapclean.energy.geometry import _TINY, _cross, _dot, angle_difference
 from mocapclean.energy.shells import _divisor_derivative, _floored
 from mocapclean.geodesic.newton import _one_average, _strided
 from mocapclean.parallel import thread_map
 
 __all__ = ["ReducedCurveSpace"]
 
-_TINY = 1e-300
 #: Elements per kind on which the Jacobian is evaluated (a strided, reweighted subset beyond).
 JACOBIAN_ELEMENTS = 1 << 14
 _GROUPS = ("edge", "side1", "side2", "hinge", "opposite2", "opposite3")

@@ -29,6 +29,7 @@ from alembic3d.AbcGeom import (
 )
 
 from mocapclean import __version__
+from mocapclean.config import DEFAULT_FPS  # when neither the archive (dccFPS) nor its sampling gives one
 from mocapclean.errors import InputError, OutputError
 from mocapclean.io import checks
 from mocapclean.io.atomic import atomic_output, require_space
@@ -36,8 +37,6 @@ from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as Alembic.
 EXTENSIONS = (".abc",)
-#: Playback rate assumed when neither the archive (dccFPS) nor a uniform sampling gives one.
-DEFAULT_FPS = 24.0
 #: Two sample times closer than this (seconds) are the same sample.
 _TIME_TOLERANCE = 1e-6
 #: Bytes of an archive beyond its samples (headers, object and property descriptions, indices).

@@ -24,6 +24,7 @@ import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from mocapclean import __version__
+from mocapclean.config import DEFAULT_FPS
 from mocapclean.errors import InputError, MeshError, OutputError
 from mocapclean.io import checks
 from mocapclean.io.atomic import atomic_output, require_space
@@ -687,7 +688,7 @@ def write_animation(
         source_prim = UsdGeom.Mesh(_points_attr(stage, file, source[1]).GetPrim())
         prim = source[1]
         fps = float(stage.GetTimeCodesPerSecond()) if fps is None else fps
-    fps = 24.0 if fps is None else fps
+    fps = DEFAULT_FPS if fps is None else fps
     if not fps > 0:
         raise InputError(f"{output}: fps must be positive, got {fps}")
     mesh_path = Sdf.Path(prim)

@@ -15,13 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import MeshTopology
 from mocapclean.errors import MeshError
 
 __all__ = ["GhostMesh", "ghost_mesh"]
 
-#: The paper's ghost size (Table 1).
-DEFAULT_GHOST_VERTICES = 1250
 #: A ghost triangle below this fraction of the mean area is a sliver (the demo cow's smallest: 0.038).
 _SLIVER = 1e-3
 

@@ -18,13 +18,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
 from mocapclean.errors import InputError
 from mocapclean.flow.solver import unit_length
 from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
-from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES, GhostMesh, ghost_mesh
+from mocapclean.reduce.ghost import GhostMesh, ghost_mesh
 from mocapclean.reduce.solver import ReducedSolver
-from mocapclean.reduce.subspace import Subspace, augmentation, flow_tangents, pca_subspace
+from mocapclean.reduce.subspace import DEFAULT_VARIANCE, Subspace, augmentation, flow_tangents, pca_subspace
 
 __all__ = ["ReducedModel", "ASSET_FORMAT"]
 
@@ -37,6 +38,8 @@ ASSET_FORMAT = 1
 #: fewer elements at the larger tolerance; 32 training energies fit as well as 48 in 2/3 of the time.
 DEFAULT_CUBATURE_TOLERANCE = 3e-3
 DEFAULT_CUBATURE_SAMPLES = 32
+#: Cap on the cubature elements chosen per element kind.
+DEFAULT_CUBATURE_MAX_ELEMENTS = 400
 
 #: Curves with fewer frames than this get the flow tangents (9) in their basis (paper, section 6).
 COARSE_CURVE = 20
@@ -87,12 +90,12 @@ class ReducedModel:
         *,
         ghost_vertices: int = DEFAULT_GHOST_VERTICES,
         basis_size: int | None = None,
-        variance: float = 0.9999,
+        variance: float = DEFAULT_VARIANCE,
         energy: str = "cubature",
         augment: bool = True,
         closed: bool = False,
         cubature_tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
-        cubature_max_elements: int = 400,
+        cubature_max_elements: int = DEFAULT_CUBATURE_MAX_ELEMENTS,
         cubature_samples: int = DEFAULT_CUBATURE_SAMPLES,
         seed: int = 0,
         material: ShellsMaterial = DEFAULT_MATERIAL,
@@ -107,7 +110,7 @@ class ReducedModel:
         ghost_vertices : int
             Target size of the ghost mesh (meshes not larger are used as they are).
         basis_size : int, optional
-            Shared basis size ``d``; default from ``variance``, clamped to [10, 30].
+            Shared basis size ``d``; default from ``variance``, clamped to ``DEFAULT_SUBSPACE_RANGE``.
         variance : float
             Explained fraction of the squared displacements for the automatic size.
         energy : {'cubature', 'ghost'}
@@ -165,7 +168,7 @@ class ReducedModel:
         points: np.ndarray,
         *,
         tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
-        max_elements: int = 400,
+        max_elements: int = DEFAULT_CUBATURE_MAX_ELEMENTS,
         samples: int = DEFAULT_CUBATURE_SAMPLES,
         seed: int = 0,
     ) -> ReducedModel:

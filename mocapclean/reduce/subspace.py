@@ -20,6 +20,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.linalg.blas import dgemm
 
+from mocapclean.config import DEFAULT_SUBSPACE_RANGE
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial, rest_targets, shells
 from mocapclean.errors import InputError
 
@@ -28,6 +29,8 @@ __all__ = ["Subspace", "pca_subspace", "augmentation", "flow_tangents"]
 #: Residuals of a frame smaller than this fraction of the largest displacement of the curve are
 #: already represented by ``U``: the frame gets no augmentation vector (a zero column).
 _AUGMENT_TOL = 1e-9
+#: Explained fraction of the squared displacements that sets a shared basis' size by default.
+DEFAULT_VARIANCE = 0.9999
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,8 +73,8 @@ def pca_subspace(
     *,
     reference: np.ndarray | None = None,
     basis_size: int | None = None,
-    variance: float = 0.9999,
-    size_range: tuple[int, int] = (10, 30),
+    variance: float = DEFAULT_VARIANCE,
+    size_range: tuple[int, int] = DEFAULT_SUBSPACE_RANGE,
     extra: np.ndarray | None = None,
 ) -> Subspace:
     """Principal components of the displacements of frames to a reference shape.
