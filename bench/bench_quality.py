@@ -19,7 +19,7 @@ each mocapclean setting's ratio to the filters' front at its own accuracy (log-l
 Datasets: ``cow``, :func:`mocapclean.demo_data.sample_capture`; ``samba``, an excerpt of the Vlasic
 et al. 2008 capture in ``/work/shared/data/raw/vlasic2008_samba`` (read in place, when present)
 taken as clean and corrupted with the sample capture's noise model. The reduced solver runs with
-the demo's small ghost mesh and loose tolerance (the flow is slow on this 2-core machine); frames
+the demo's small ghost mesh and loose tolerance (to keep the run short); frames
 whose solve did not converge keep their input and are counted.
 """
 

@@ -9,10 +9,9 @@ only ``io`` touches files.
 import os
 
 # Set before numpy loads its BLAS (import mocapclean before numpy to get it): the flow's linear
-# algebra is thousands of small batched systems, which run several times faster on one BLAS thread
-# than on OpenBLAS's thread pool (measured: 138 batched 31 x 31 eigh, 0.19 s on two threads, 0.04 s
-# on one), and farm jobs share their machine; parallelism comes from `clean --jobs` processes.
-# A user's own setting wins.
+# algebra is thousands of small batched systems, which run faster on one BLAS thread than on a
+# thread pool (docs/method.md), and farm jobs share their machine; parallelism comes from
+# `clean --jobs` processes. A user's own setting wins.
 for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 del _variable

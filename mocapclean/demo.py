@@ -21,7 +21,7 @@ __all__ = ["main", "DEMO_FRAMES", "DEMO_OVERRIDES"]
 #: Frames of the demo capture (1.3 seconds at 24 fps).
 DEMO_FRAMES = 32
 #: Parameters of the demo run on top of sample_configs/mocap_denoise.toml: a smaller ghost mesh
-#: and fewer solver iterations keep the demo well under a minute on a 2-core machine.
+#: keeps the demo short, and the solver settings are pinned so that it stays so if the config changes.
 DEMO_OVERRIDES = {"ghost_vertices": 400, "solver_tol": 1e-5, "solver_max_iter": 100, "sublayer_source": True}
 
 

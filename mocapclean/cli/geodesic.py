@@ -49,8 +49,8 @@ class GeodesicConfig:
         Solve each level's fixed point directly (default) or run the flow to it.
     energy : {'auto', 'full', 'ghost', 'cubature'}
         Evaluate the reduced solver on all elements, on a ghost mesh of ``ghost_vertices``
-        vertices, or on cubature elements fitted to this geodesic (faster, but a 1.6% longer
-        geodesic on the finger); ``auto`` (default): the ghost mesh above 5,000 vertices, all
+        vertices, or on cubature elements fitted to this geodesic (faster, but approximate:
+        docs/method.md); ``auto`` (default): the ghost mesh above 5,000 vertices, all
         elements below.
     ghost_vertices : int
         Wanted vertices of the ghost mesh.

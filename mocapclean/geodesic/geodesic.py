@@ -512,15 +512,13 @@ def _newton_levels(
         states, done, energy, ratio = result.states, result.converged, result.energy, result.ratio
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
         if not done.all() and not isinstance(space, CurveSpace):
-            # The guarded Jacobian stalls at other minima of |F|^2 on some curves (of a Bezier
-            # level, the finger's 22- and 64-shape levels). An asymmetric curve is then solved
-            # again from the level's start through the symmetric geodesic: (4) is minimized (a
-            # descent on the energy, not on |F|^2) and its minimizer, about 1e-3 away,
-            # starts the asymmetric solve (one iteration on a Bezier curve that stalled at 3e-5 per
-            # degree of freedom; 20 on the finger's 22- and 64-shape levels, 2.6x faster than
-            # exact Newton steps from the start and the stall, which this replaces). Curves still
-            # stalled go on with Newton's steps on the exact Jacobian (each a descent direction of
-            # |F|^2) from where they stalled. A curve keeps whichever state has the smaller residual.
+            # The guarded Jacobian stalls at other minima of |F|^2 on some curves. An asymmetric
+            # curve is then solved again from the level's start through the symmetric geodesic:
+            # (4) is minimized (a descent on the energy, not on |F|^2, whose spurious minima are
+            # the trap) and its minimizer, close to the asymmetric one, starts the asymmetric
+            # solve (docs/method.md has the iterations this saves). Curves still stalled go on
+            # with Newton's steps on the exact Jacobian (each a descent direction of |F|^2) from
+            # where they stalled. A curve keeps whichever state has the smaller residual.
             for origin in (None,) if symmetric else (initial, None):
                 stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
                 if stalled.size == 0:

@@ -30,8 +30,8 @@ symmetric residual (the gradient of (4)) the Hessian is approximated by :math:`J
 that Jacobian: the gradient adds :math:`\partial_1 E(x_i, x_j)` to :math:`\partial_2 E(x_j, x_i)`,
 and the two agree to first order in :math:`x_i - x_j` (:math:`\partial_1 E(x, y) = -\partial_2
 E(x, y)` to that order, and :math:`\partial_2\partial_2 E(x, x) = \partial_1\partial_1 E(x, x)`).
-On the finger this takes 34 iterations instead of the 70 of a "second difference times metric"
-matrix, which misses the rotation between neighbours. A Levenberg-Marquardt shift of the
+It converges in fewer iterations than a "second difference times metric" matrix, which misses
+the rotation between neighbours (docs/method.md). A Levenberg-Marquardt shift of the
 diagonal blocks, adapted per curve (less after a full step, more after a cut one), keeps the
 steps out of the reduced space's flat directions. With one interior shape the asymmetric
 residual is the gradient of that shape's averaging energy, which its line search then descends.
@@ -78,10 +78,8 @@ _REFRESH, _REFRESH_GAIN = 4, 1e-2
 
 #: Levenberg-Marquardt damping of a curve's preconditioner, relative to its mean diagonal entry:
 #: the first (of the guarded asymmetric iteration), and the range in which each descent step
-#: adapts it (halved after a full step, tripled after a cut one). Measured: a fixed 1e-10 of the
-#: largest entry let the iteration chase the reduced space's flat directions (the Bezier curve:
-#: 45 s, not converged); 1e-5 of the largest, fixed, stalled the finger's geodesics, 1e-6 the
-#: Bezier curve.
+#: adapts it (halved after a full step, tripled after a cut one): too little lets the iteration
+#: chase the reduced space's flat directions, and no fixed amount suited every curve (docs/method.md).
 _DAMPING_START, _DAMPING = 1e-5, (1e-10, 1e-2)
 
 #: Curves whose first residual ratio is below this many times the tolerance skip the globalized phase.
@@ -401,8 +399,7 @@ def solve_curves(
     if not symmetric and _one_average(T):
         # One interior shape: its average, a minimization. Newton's steps backtracking on its
         # averaging energy converge where the accelerated iteration, which no merit guards,
-        # wandered and stalled (the finger's 3-shape geodesic: 13 iterations instead of 37 and a
-        # rescue; before the averaging energy was the merit, no convergence in 87).
+        # wanders and stalls, and where |F|^2 as the merit has other minima.
         handover = 0.0
     merit, energy, residual = space.evaluate(states, symmetric)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
@@ -412,12 +409,12 @@ def solve_curves(
     # depend on the other curves of the batch.
     count = np.zeros(G, dtype=np.int64)
     # The guarded asymmetric iteration starts damped; the symmetric one, which descends (4), and
-    # Newton's steps on the exact Jacobian (the last rescue) start undamped (on the finger the
-    # symmetric iteration started damped stalled, at 1e-5, and went astray).
+    # Newton's steps on the exact Jacobian (the last rescue) start undamped: damped, the symmetric
+    # iteration can stall and go astray.
     damping = np.full(G, _DAMPING_START if definite and not symmetric else _DAMPING[0])
     # A curve that starts close to the solution (a fine level refined from a converged coarser
     # one) goes straight to the accelerated iteration: one matrix, where a globalized step and the
-    # hand-over built two (a Bezier curve's auxiliary geodesics of 32 shapes, 30.3 -> 24.9 s).
+    # hand-over would build two.
     close = ~done & (ratio < _CLOSE * tolerance) if handover > 0.0 else np.zeros(G, dtype=bool)
     stuck = _descend(
         space,
@@ -569,11 +566,8 @@ def _descend(
     while searching.any():
         active = np.flatnonzero(searching)
         qa = states[active]
-        # A new matrix every step: reusing one for a chord step after a full step that cut |F|^2
-        # 4x cost more than it saved (its step was cut to a quarter; without it the finger's
-        # 8-shape geodesic takes the same seven Jacobians and fewer evaluations, finger1 ->
-        # finger0 15 iterations instead of 41, the 64-shape one 3.5 s instead of 4.2, the Bezier
-        # curve 10.3 s instead of 12.4).
+        # A new matrix every step: reusing one for a chord step after a full step costs more than
+        # it saves, as the reused step gets cut back (docs/method.md).
         direction = _matrix(space, qa, symmetric, definite, damping[active])(-residual[active], np.arange(len(active)))
         # The derivative of a potential along the direction, or of |F|^2 along a Newton step: -2 |F|^2.
         slope = np.einsum("gir,gir->g", residual[active], direction) if potential else -2.0 * merit[active]

@@ -2,9 +2,8 @@ r"""Rigid placement of a geodesic's in-between shapes.
 
 Discrete Shells is invariant under a rigid motion of either of its arguments, so (4), the
 averagings (1) and (10) and their fixed points leave every in-between's rigid placement free: a
-solver's is whatever its iteration drifted to. On the finger's geodesic the base, which the two
-poses share (its vertices move 0.03 between them), swings by up to 0.27 (5% of the finger) in the
-in-betweens, and two solves of a Bezier curve differ by several degrees.
+solver's is whatever its iteration drifted to: a part that the two poses share (a finger's base)
+swings in the in-betweens, and two solves of a Bezier curve differ by degrees (docs/method.md).
 
 :func:`placed_inbetweens` fixes the placement without changing any shape: each in-between is
 moved by its best rigid fit onto the rotation-aware blend of the two ends

@@ -117,9 +117,8 @@ _KIND_OF = dict(
         )
     },
 )
-#: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian (in
-#: single precision twice as many fit the same cache as in double: the finger's 8-shape Jacobian
-#: 45 -> 42 ms against 1 << 16, the same for a Bezier level's 60 curves).
+#: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian: in
+#: single precision twice as many fit the same cache as in double.
 _JACOBIAN_CHUNK = 1 << 17
 #: Fewest elements per chunk of the Jacobian (many curves: per-chunk overhead would win).
 _CHUNK_ELEMENTS = 256
@@ -333,10 +332,9 @@ def _single(values: dict) -> dict:
     """``values`` (nested one level) in single precision: the Jacobian's inputs.
 
     The Jacobian is the Newton matrix, not the residual (evaluated in double precision, so the
-    stopping rule and the solution are untouched): its entries to about 1e-7 (1.2e-7 against central
-    differences; 7e-7 of the largest from the double-precision one on the finger) change no
-    iteration count, and its element arrays, which memory bandwidth bounds, take half the time
-    (the finger's 8-shape Jacobian 0.12-0.16 -> 0.07-0.09 s on one thread).
+    stopping rule and the solution are untouched): entries to about 1e-7 (tested against central
+    differences) cost no iterations, and its element arrays, which memory bandwidth bounds, take
+    about half the time (docs/method.md).
     """
     return {
         key: _single(value)

@@ -20,16 +20,15 @@ Every shape of the geodesic from :math:`x_0` to :math:`x_1` varies in the affine
    objective also holds :math:`E(y, x_j)`, the right-hand side gains the force on the rest shape,
    :math:`H_0 v_1 = \partial_2 E(x_1, x_0) + \partial_1 E(x_0, x_1)` (the Hessian doubles:
    :math:`\partial_1\partial_1 E(x, x) = \partial_2\partial_2 E(x, x)`). These are the directions in which
-   the curve leaves its ends, bending included. Measured on a bent 58-vertex block, 14 vectors:
-   the reduced geodesic's length is within 3e-5 of the full-order one for (10) and 9e-6 for (1).
-   The force of the deformation to the other shape answered linearly, :math:`H_0^{-1}
-   \partial_2 E(x_0, x_1)`, misses the bending: 2.1% (1.1% with 25 vectors);
+   the curve leaves its ends, bending included (the accuracy this buys: docs/method.md). The
+   force of the deformation to the other shape answered linearly, :math:`H_0^{-1}
+   \partial_2 E(x_0, x_1)`, misses the bending;
 4. Krylov vectors :math:`(H_a^{-1} M)^k v_{1,2}`, alternating between the two chains, until the basis
    has ``size`` columns. :math:`M` is the lumped (barycentric) mass matrix of the rest shape.
    :math:`H^{-1} M` is the inverse iteration of the generalized eigenproblem :math:`H u = \lambda M u`:
    it adds smooth, low-energy directions, unlike :math:`M^{-1} H`, which amplifies the stiffest ones.
-   Its iterates turn toward the lowest modes, so they stop adding columns (18 on the finger); the
-   chains then go on from their newest orthonormal columns (an Arnoldi-like continuation).
+   Its iterates turn toward the lowest modes, so they stop adding columns; the chains then go on
+   from their newest orthonormal columns (an Arnoldi-like continuation).
 
 The six rigid modes of the rest shape span the null space of :math:`H_a`: every right-hand side is
 made Euclidean-orthogonal to them (so the regularized system is consistent) and every solution
@@ -275,7 +274,7 @@ def geodesic_subspace(
         chain_ops = [operators[a] for a in np.concatenate([pairs, pairs + 1])]
         chains = [op.solve(f) for op, f in zip(chain_ops, forces)]
         # Each chain's newest basis column: where it goes on once its own iterates, which inverse
-        # iteration turns toward the lowest modes, stop adding columns (18 on the finger).
+        # iteration turns toward the lowest modes, stop adding columns.
         newest, orthogonal = list(chains), False
 
         def add(vectors, source):

@@ -959,8 +959,8 @@ def _author_mesh(
         data = np.asarray(frame, dtype=dtype)
         value = vec.FromNumpy(data)
         layer.SetTimeSample(points_spec.path, t, value)
-        # The extent of the array just built, in C++: two to three times faster than a numpy
-        # min/max over the vertex axis of all frames (numpy reduces an (n, 3) axis slowly).
+        # The extent of the array just built, in C++: faster than a numpy min/max over the vertex
+        # axis of all frames (numpy reduces an (n, 3) axis slowly).
         layer.SetTimeSample(extent_spec.path, t, UsdGeom.PointBased.ComputeExtent(value))
         authored = data.nbytes
         if velocity_spec is not None:

@@ -21,7 +21,7 @@ from mocapclean.errors import MeshError
 
 __all__ = ["GhostMesh", "ghost_mesh"]
 
-#: A ghost triangle below this fraction of the mean area is a sliver (the demo cow's smallest: 0.038).
+#: A ghost triangle below this fraction of the mean area is a sliver (well below a scanned mesh's smallest).
 _SLIVER = 1e-3
 
 
@@ -79,12 +79,10 @@ def ghost_mesh(
         return GhostMesh(np.arange(topology.n_vertices), topology)
     fine_index, coordinates, faces = _collapse(reference, topology, target_vertices, planar=False)
     if _sliver_ratio(reference[fine_index], faces) < _SLIVER:
-        # Flat regions have zero quadric error for any collapse and can end as slivers (a bent
-        # box's ghost: a triangle of 1e-4 times the mean area, on which no geodesic converges):
-        # collapse again with pymeshlab's planar term and a higher quality threshold (0.5: the
-        # bent box's 256-shape geodesic then takes 4, 5, 5, 6, 2 and 0 iterations per level
-        # instead of 7, 21, 14, 6, 6 and 1, 16 s instead of 24). Only then: elsewhere it moves
-        # the ghost vertices and changed the demo's result (RMS 0.00413 -> 0.00463).
+        # Flat regions have zero quadric error for any collapse and can end as slivers, on which
+        # geodesics do not converge: collapse again with pymeshlab's planar term and a higher
+        # quality threshold. Only then: elsewhere the planar term moves the ghost vertices and
+        # makes the cleaning worse (docs/method.md).
         fine_index, coordinates, faces = _collapse(reference, topology, target_vertices, planar=True)
     if (
         fine_index.min() < 0
@@ -129,8 +127,8 @@ def _collapse(reference: np.ndarray, topology: MeshTopology, target_vertices: in
         targetfacenum=max(4, int(round(target_vertices * faces_per_vertex))),
         optimalplacement=False,
         planarquadric=planar,
-        # With the planar term, a higher quality threshold than pymeshlab's default 0.3: measured
-        # on the bent box (see ghost_mesh), not derived.
+        # With the planar term, a higher quality threshold than pymeshlab's default 0.3: chosen on
+        # the bent box (docs/method.md), not derived.
         qualitythr=0.5 if planar else 0.3,
         preservetopology=True,
         preserveboundary=True,

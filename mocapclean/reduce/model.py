@@ -32,10 +32,9 @@ __all__ = ["ReducedModel", "ASSET_FORMAT"]
 #: Version of the asset file layout.
 ASSET_FORMAT = 1
 
-#: Relative training-force residual of the cubature fit, and its number of training energies:
-#: on the bending block, the scanned cow and the Centaur-sized bunny the cubature flow is as close
-#: to the full-order flow as the ghost's (the subspace limits both) from 1e-3 to 4e-3, with 20-35%
-#: fewer elements at the larger tolerance; 32 training energies fit as well as 48 in 2/3 of the time.
+#: Relative training-force residual of the cubature fit, and its number of training energies: the
+#: loosest tolerance and fewest samples at which the cubature flow stays as close to the full-order
+#: flow as the whole ghost's (docs/method.md).
 DEFAULT_CUBATURE_TOLERANCE = 3e-3
 DEFAULT_CUBATURE_SAMPLES = 32
 #: Cap on the cubature elements chosen per element kind.
@@ -115,8 +114,8 @@ class ReducedModel:
             Explained fraction of the squared displacements for the automatic size.
         energy : {'cubature', 'ghost'}
             Evaluate the reduced energy on cubature elements of the ghost mesh fitted to the
-            ghost's reduced forces (default: as accurate against full order, and 10x faster per
-            step) or on the whole ghost mesh (the paper).
+            ghost's reduced forces (default: as accurate against full order, and much faster per
+            step; docs/method.md) or on the whole ghost mesh (the paper).
         augment : bool
             Per-frame augmentation of the basis (off for curves whose frames change, e.g. geodesics).
         closed : bool
