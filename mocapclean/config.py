@@ -78,10 +78,12 @@ class CleanConfig:
         Take the noise that the capture's principal components tell apart out of the frames the
         flow averages, and let single-frame pops be replaced by their neighbours' average
         (:mod:`mocapclean.flow.denoise`); ``'off'`` averages the frames as they are.
-    window, overlap : int
-        Frames per processing window (>= 4) and frames shared by consecutive windows
-        (0 <= overlap < window; a capture longer than a window needs an overlap above twice the
-        flow's reach, at least 3); see :mod:`mocapclean.flow.windows`.
+    window : int
+        Frames per processing window (>= 4): a capture is read and flowed window by window, so
+        this bounds the memory; see :mod:`mocapclean.flow.windows`.
+    overlap : int
+        Frames shared by consecutive windows (0 <= overlap < window); a capture longer than a
+        window needs an overlap above twice the flow's reach, at least 3.
     jobs : int
         Worker processes for windows (>= 1).
     ghost_vertices : int
@@ -89,8 +91,10 @@ class CleanConfig:
     reduced_energy : {'cubature', 'ghost'}
         Evaluate the reduced energy on cubature elements fitted to the ghost mesh (fast) or on
         the whole ghost mesh (the paper's scheme).
-    subspace_min, subspace_max : int
-        Bounds on the PCA subspace dimension (1 <= min <= max).
+    subspace_min : int
+        Smallest dimension of the PCA subspace (>= 1, <= ``subspace_max``).
+    subspace_max : int
+        Largest dimension of the PCA subspace (>= ``subspace_min``).
     subspace_variance : float
         Fraction in (0, 1] of the variance of the capture the subspace must explain.
     solver_tol : float
@@ -100,7 +104,7 @@ class CleanConfig:
         Iterations (>= 1) of the averaging solver before a frame counts as not converged.
     qa_max_displacement : float
         QA threshold (> 0): largest allowed displacement of a vertex, relative to the
-        bounding-box diagonal of the mesh.
+        bounding-box diagonal of its frame.
     qa_max_unconverged : int
         QA threshold (>= 0): frames per mesh allowed not to converge.
     qa_max_jitter_ratio : float

@@ -14,7 +14,7 @@ import click
 import numpy as np
 
 from mocapclean.cli import FILE
-from mocapclean.config import DEFAULT_GHOST_VERTICES
+from mocapclean.config import DEFAULT_GHOST_VERTICES, DEFAULT_SUBSPACE_RANGE
 from mocapclean.errors import InputError
 
 
@@ -61,7 +61,8 @@ class PrepareConfig:
     "--basis-size",
     type=click.IntRange(min=1),
     default=None,
-    help="Shared basis size (default: from explained variance, 10..30).",
+    help="Shared basis size (default: from explained variance, "
+    f"{DEFAULT_SUBSPACE_RANGE[0]}..{DEFAULT_SUBSPACE_RANGE[1]}).",
 )
 @click.option(
     "--energy",
