@@ -41,7 +41,7 @@ from mocapclean.energy import (
     targets_gradient,
     targets_hessian,
 )
-from mocapclean.flow.solver import AverageResult, SymmetricTerms
+from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
 
 __all__ = ["FullOrderSolver", "elastic_average"]
 
@@ -68,8 +68,8 @@ class FullOrderSolver:
         topology: MeshTopology,
         *,
         material: ShellsMaterial = DEFAULT_MATERIAL,
-        tolerance: float = 1e-7,
-        max_iterations: int = 30,
+        tolerance: float = DEFAULT_TOLERANCE,
+        max_iterations: int = DEFAULT_MAX_ITERATIONS,
         unit: float = 1.0,
     ):
         self.topology = topology

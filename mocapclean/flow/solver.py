@@ -26,7 +26,19 @@ import numpy as np
 
 from mocapclean.energy import ElasticTargets, ElementSet, ShellsMaterial
 
-__all__ = ["AveragingSolver", "AverageResult", "SymmetricTerms", "unit_length"]
+__all__ = [
+    "AveragingSolver",
+    "AverageResult",
+    "SymmetricTerms",
+    "unit_length",
+    "DEFAULT_TOLERANCE",
+    "DEFAULT_MAX_ITERATIONS",
+]
+
+#: Defaults of the averaging solvers (full and reduced order) where a caller gives none: the step
+#: below which a frame has converged, relative to the unit length, and iterations per frame.
+DEFAULT_TOLERANCE = 1e-7
+DEFAULT_MAX_ITERATIONS = 30
 
 
 def unit_length(reference: np.ndarray) -> float:

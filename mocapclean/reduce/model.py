@@ -21,7 +21,7 @@ import numpy as np
 from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
 from mocapclean.errors import InputError
-from mocapclean.flow.solver import unit_length
+from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, unit_length
 from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
 from mocapclean.reduce.ghost import GhostMesh, ghost_mesh
 from mocapclean.reduce.solver import ReducedSolver
@@ -224,7 +224,12 @@ class ReducedModel:
         return subset, self.ghost.vertices[used]
 
     def solver_for(
-        self, points: np.ndarray, *, method: str = "newton", tolerance: float = 1e-7, max_iterations: int = 30
+        self,
+        points: np.ndarray,
+        *,
+        method: str = "newton",
+        tolerance: float = DEFAULT_TOLERANCE,
+        max_iterations: int = DEFAULT_MAX_ITERATIONS,
     ) -> ReducedSolver:
         """The solver of a window of frames ``(T, n, 3)`` (each frame exactly representable with augmentation)."""
         points = np.ascontiguousarray(points, dtype=np.float64)
