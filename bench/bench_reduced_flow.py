@@ -22,6 +22,8 @@ import sys
 import time
 
 import mocapclean  # noqa: F401  (first: it sets the BLAS threads before numpy loads)
+
+# isort: split
 import numpy as np
 
 from mocapclean.config import CleanConfig
@@ -31,7 +33,7 @@ from mocapclean.reduce.ghost import ghost_mesh
 from mocapclean.reduce.model import ReducedModel
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-from shapes import bent_mesh_sequence, sample_mesh  # noqa: E402
+from shapes import bent_mesh_sequence, sample_mesh
 
 PAPER = {"centaur": (15768, 1252, 138, 15, 2.13, 12.08), "elephant": (39969, 1246, 256, 14, 1.09, 82.18)}
 STEPS = 10
@@ -57,16 +59,29 @@ def _step_time(points, topology, solver, steps=STEPS):
     frame and whether every frame converged."""
     smoothing_flow(points, topology=topology, solver=solver, steps=1)  # warm-up (caches, allocation)
     stamps = []
-    result = smoothing_flow(points, topology=topology, solver=solver, steps=steps + 1,
-                            callback=lambda step, states: stamps.append(time.perf_counter()))
+    result = smoothing_flow(
+        points,
+        topology=topology,
+        solver=solver,
+        steps=steps + 1,
+        callback=lambda step, states: stamps.append(time.perf_counter()),
+    )
     times = np.diff(stamps)
-    return float(np.median(times)), float(times.min()), result.history["iterations"][:, 1:-1].mean(), result.converged.all()
+    return (
+        float(np.median(times)),
+        float(times.min()),
+        result.history["iterations"][:, 1:-1].mean(),
+        result.converged.all(),
+    )
 
 
 def centaur():
     points, topology = _mesh(15768)
     n, ghost_n, frames, dim, paper_step, paper_pre = PAPER["centaur"]
-    print(f"centaur-sized: {topology.n_vertices} vertices, {len(points)} frames (paper: {n}, ghost {ghost_n}, {frames} shapes, |V|={dim})")
+    print(
+        f"centaur-sized: {topology.n_vertices} vertices, {len(points)} frames (paper: {n}, ghost {ghost_n}, {frames} "
+        f"shapes, |V|={dim})"
+    )
     for energy in ("cubature", "ghost"):
         pre = []
         for _ in range(3 if energy == "cubature" else 1):
@@ -77,10 +92,14 @@ def centaur():
         elements, vertices = model.evaluation
         step, least, iterations, ok = _step_time(points, topology, solver, STEPS if energy == "cubature" else 2)
         count = len(elements.edges) + len(elements.faces) + len(elements.hinges)
-        print(f"  {energy:8s} basis {model.subspace.dim}+1, ghost {model.ghost.n_vertices} v, {count} elements on {len(vertices)} v: "
-              f"precompute {np.median(pre):5.2f} s (least {min(pre):.2f}; paper {paper_pre} s, target 2 s), step {1000 * step:7.1f} ms "
-              f"(least {1000 * least:.1f}; paper {1000 * paper_step:.0f} ms, target 50 ms), {iterations:.2f} iterations/frame, "
-              f"converged {ok}, load {_load():.1f}")
+        print(
+            f"  {energy:8s} basis {model.subspace.dim}+1, ghost {model.ghost.n_vertices} v, {count} elements on "
+            f"{len(vertices)} v: "
+            f"precompute {np.median(pre):5.2f} s (least {min(pre):.2f}; paper {paper_pre} s, target 2 s), step "
+            f"{1000 * step:7.1f} ms "
+            f"(least {1000 * least:.1f}; paper {1000 * paper_step:.0f} ms, target 50 ms), {iterations:.2f} "
+            f"iterations/frame, converged {ok}, load {_load():.1f}"
+        )
 
 
 def scaling():
@@ -98,8 +117,10 @@ def solvers():
     model = ReducedModel.from_curve(points, topology)
     for method in ("newton", "bfgs"):
         step, least, iterations, ok = _step_time(points, topology, model.solver_for(points, method=method, **SOLVER))
-        print(f"  {method:6s}: {iterations:.2f} iterations/frame, step {1000 * step:7.1f} ms (least {1000 * least:.1f}), "
-              f"converged {ok}, load {_load():.1f}")
+        print(
+            f"  {method:6s}: {iterations:.2f} iterations/frame, step {1000 * step:7.1f} ms (least {1000 * least:.1f}), "
+            f"converged {ok}, load {_load():.1f}"
+        )
 
 
 CASES = {"centaur": centaur, "scaling": scaling, "solvers": solvers}

@@ -14,13 +14,35 @@ import difflib
 import math
 import re
 import tomllib
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from mocapclean.errors import ConfigError
 
-__all__ = ["CleanConfig", "load_config", "resolve_config", "parse_frames", "parse_pin_frames"]
+__all__ = [
+    "CleanConfig",
+    "load_config",
+    "resolve_config",
+    "parse_frames",
+    "parse_pin_frames",
+    "DEFAULT_GHOST_VERTICES",
+    "DEFAULT_WINDOW",
+    "DEFAULT_OVERLAP",
+    "DEFAULT_SUBSPACE_RANGE",
+    "DEFAULT_FPS",
+]
+
+# Defaults that the commands' options and the library's keyword arguments share with CleanConfig:
+# one definition each, imported where they are used (sample_configs/*.toml restate them for readers).
+#: Target vertices of the ghost mesh that evaluates the reduced energy (the paper's size, Table 1).
+DEFAULT_GHOST_VERTICES = 1250
+#: Frames per processing window, and frames shared by consecutive windows.
+DEFAULT_WINDOW = 240
+DEFAULT_OVERLAP = 64
+#: Bounds (inclusive) on the dimension of the PCA subspace.
+DEFAULT_SUBSPACE_RANGE = (10, 30)
+#: Playback rate (frames per second) assumed where neither a file nor the caller gives one.
+DEFAULT_FPS = 24.0
 
 
 @dataclass(frozen=True)
@@ -56,10 +78,12 @@ class CleanConfig:
         Take the noise that the capture's principal components tell apart out of the frames the
         flow averages, and let single-frame pops be replaced by their neighbours' average
         (:mod:`mocapclean.flow.denoise`); ``'off'`` averages the frames as they are.
-    window, overlap : int
-        Frames per processing window (>= 4) and frames shared by consecutive windows
-        (0 <= overlap < window; a capture longer than a window needs an overlap above twice the
-        flow's reach, at least 3); see :mod:`mocapclean.flow.windows`.
+    window : int
+        Frames per processing window (>= 4): a capture is read and flowed window by window, so
+        this bounds the memory; see :mod:`mocapclean.flow.windows`.
+    overlap : int
+        Frames shared by consecutive windows (0 <= overlap < window); a capture longer than a
+        window needs an overlap above twice the flow's reach, at least 3.
     jobs : int
         Worker processes for windows (>= 1).
     ghost_vertices : int
@@ -67,8 +91,10 @@ class CleanConfig:
     reduced_energy : {'cubature', 'ghost'}
         Evaluate the reduced energy on cubature elements fitted to the ghost mesh (fast) or on
         the whole ghost mesh (the paper's scheme).
-    subspace_min, subspace_max : int
-        Bounds on the PCA subspace dimension (1 <= min <= max).
+    subspace_min : int
+        Smallest dimension of the PCA subspace (>= 1, <= ``subspace_max``).
+    subspace_max : int
+        Largest dimension of the PCA subspace (>= ``subspace_min``).
     subspace_variance : float
         Fraction in (0, 1] of the variance of the capture the subspace must explain.
     solver_tol : float
@@ -78,7 +104,7 @@ class CleanConfig:
         Iterations (>= 1) of the averaging solver before a frame counts as not converged.
     qa_max_displacement : float
         QA threshold (> 0): largest allowed displacement of a vertex, relative to the
-        bounding-box diagonal of the mesh.
+        bounding-box diagonal of its frame.
     qa_max_unconverged : int
         QA threshold (>= 0): frames per mesh allowed not to converge.
     qa_max_jitter_ratio : float
@@ -90,7 +116,8 @@ class CleanConfig:
         Whether the output layer sublayers the source.
     """
 
-    # Defaults = sample_configs/mocap_denoise.toml: strengths chosen from each capture's noise.
+    # As sample_configs/mocap_denoise.toml (which allows qa_max_displacement 0.08): strengths
+    # chosen from each capture's noise.
     steps: int = 8
     tau: float = 0.5
     restore: float | str = "auto"
@@ -101,13 +128,13 @@ class CleanConfig:
     rigid: str = "smooth"
     rigid_strength: float | str = "auto"
     denoise: str = "auto"
-    window: int = 240
-    overlap: int = 64
+    window: int = DEFAULT_WINDOW
+    overlap: int = DEFAULT_OVERLAP
     jobs: int = 1
-    ghost_vertices: int = 1250
+    ghost_vertices: int = DEFAULT_GHOST_VERTICES
     reduced_energy: str = "cubature"
-    subspace_min: int = 10
-    subspace_max: int = 30
+    subspace_min: int = DEFAULT_SUBSPACE_RANGE[0]
+    subspace_max: int = DEFAULT_SUBSPACE_RANGE[1]
     subspace_variance: float = 0.999
     solver_tol: float = 1e-5
     solver_max_iter: int = 100
@@ -126,14 +153,19 @@ class CleanConfig:
     def to_dict(self) -> dict:
         """The parameters as JSON-ready plain types (lists for tuples), for reports and provenance."""
         return {
-            name: [list(item) if isinstance(item, tuple) else item for item in value] if isinstance(value, tuple) else value
+            name: [list(item) if isinstance(item, tuple) else item for item in value]
+            if isinstance(value, tuple)
+            else value
             for name, value in dataclasses.asdict(self).items()
         }
 
     def qa_thresholds(self) -> dict:
         """The QA thresholds in the form :func:`mocapclean.report.json.summarize_quality` takes."""
-        return {"max_displacement": self.qa_max_displacement, "max_unconverged": self.qa_max_unconverged,
-                "max_jitter_ratio": self.qa_max_jitter_ratio}
+        return {
+            "max_displacement": self.qa_max_displacement,
+            "max_unconverged": self.qa_max_unconverged,
+            "max_jitter_ratio": self.qa_max_jitter_ratio,
+        }
 
 
 _FIELDS = {field.name: field for field in dataclasses.fields(CleanConfig)}
@@ -270,7 +302,9 @@ def _parse_frames(text, where):
     try:
         return tuple(float(part) if part.strip() else None for part in parts)
     except ValueError:
-        raise ConfigError(f"frames '{text}'{where}: START and END must be numbers (time codes), e.g. 1001:1100") from None
+        raise ConfigError(
+            f"frames '{text}'{where}: START and END must be numbers (time codes), e.g. 1001:1100"
+        ) from None
 
 
 _PIN_ITEM = re.compile(r"^\s*(\d+)\s*(?:-\s*(\d+)\s*)?$")
@@ -313,7 +347,7 @@ def _parse_pin_frames(text, where):
 
 def _merged(ranges):
     """Inclusive integer ranges sorted, with overlapping and adjacent ones joined."""
-    merged = []
+    merged: list[tuple[int, int]] = []
     for first, last in sorted(ranges):
         if merged and first <= merged[-1][1] + 1:
             merged[-1] = (merged[-1][0], max(merged[-1][1], last))
@@ -365,7 +399,7 @@ def _check_frames(value, where):
     if isinstance(value, str):
         value = _parse_frames(value, where)
     if not isinstance(value, (list, tuple)) or len(value) != 2:
-        raise ConfigError(f"frames = {value!r}{where} must be \"START:END\" or [START, END]")
+        raise ConfigError(f'frames = {value!r}{where} must be "START:END" or [START, END]')
     ends = []
     for end in value:
         if end is not None and (isinstance(end, bool) or not isinstance(end, (int, float)) or not math.isfinite(end)):
@@ -380,11 +414,19 @@ def _check_pin_frames(value, where):
     if isinstance(value, str):
         return _parse_pin_frames(value, where)
     # Frame numbers, or [first, last] ranges (as to_dict writes them).
-    ranges = [tuple(v) if isinstance(v, (list, tuple)) else (v, v) for v in value] if isinstance(value, (list, tuple)) else None
-    if ranges is None or any(len(r) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in r) for r in ranges):
-        raise ConfigError(f"pin_frames = {value!r}{where} must be a list of frame numbers or a string like \"1,5,10-20\"")
+    ranges = (
+        [tuple(v) if isinstance(v, (list, tuple)) else (v, v) for v in value]
+        if isinstance(value, (list, tuple))
+        else None
+    )
+    if ranges is None or any(
+        len(r) != 2 or any(isinstance(v, bool) or not isinstance(v, int) for v in r) for r in ranges
+    ):
+        raise ConfigError(f'pin_frames = {value!r}{where} must be a list of frame numbers or a string like "1,5,10-20"')
     if any(first < 0 or last < first for first, last in ranges):
-        raise ConfigError(f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0 (ranges first <= last)")
+        raise ConfigError(
+            f"pin_frames = {value!r}{where} is out of range: allowed frame numbers >= 0 (ranges first <= last)"
+        )
     return _merged(ranges)
 
 

@@ -10,8 +10,8 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import grid_mesh, make_usd_cache, wave_motion
 
+from conftest import grid_mesh, make_usd_cache, wave_motion
 from mocapclean import chunks
 from mocapclean.cli import cli
 from mocapclean.config import CleanConfig
@@ -63,7 +63,7 @@ def _chunked(path, tmp_path, ranges, shot_range):
 def test_chunked_and_assembled_equals_cleaning_the_whole_shot(shot, tmp_path, frames):
     path, points = shot
     whole = tmp_path / "whole.usda"
-    result = _invoke("clean", path, "-o", whole, *FAST, *(["--frames", "%d:%d" % frames] if frames else []))
+    result = _invoke("clean", path, "-o", whole, *FAST, *(["--frames", f"{frames[0]}:{frames[1]}"] if frames else []))
     assert result.exit_code == 0, result.output
     lo, hi = frames or (1, 40)
     edges = np.linspace(lo, hi + 1, 4).round().astype(int)
@@ -112,10 +112,14 @@ def test_a_range_blends_into_the_source_at_both_ends(shot, tmp_path):
     assert step[9:25].max() <= source_step[9:25].max() + 1e-6
 
 
-@pytest.mark.parametrize("ranges, message", [
-    ([(1, 15), (17, 40)], "leave a gap: samples 16..16 are in neither"),
-    ([(1, 20), (18, 40)], "overlap"),
-], ids=["gap", "overlap"])
+@pytest.mark.parametrize(
+    "ranges, message",
+    [
+        ([(1, 15), (17, 40)], "leave a gap: samples 16..16 are in neither"),
+        ([(1, 20), (18, 40)], "overlap"),
+    ],
+    ids=["gap", "overlap"],
+)
 def test_chunks_with_a_gap_or_an_overlap_are_refused_in_one_line(shot, tmp_path, ranges, message):
     path, _ = shot
     layers = _chunked(path, tmp_path, ranges, (1, 40))

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from conftest import grid_mesh, make_abc_cache, make_usd_cache, wave_motion
 
 EXE = str(Path(sys.executable).with_name("mocapclean"))
@@ -54,7 +55,18 @@ def caches(tmp_path):
         ["clean", "{usd}", "-o", "{out}/clean.usdc", *FAST],
         ["clean", "{abc}", "-o", "{out}/clean.abc", *FAST],
         ["inspect", "{usd}", "-o", "{out}/info.json"],
-        ["prepare", "{usd}", "--prim", "/World/mesh", "--ghost-vertices", "20", "--energy", "ghost", "-o", "{out}/asset.npz"],
+        [
+            "prepare",
+            "{usd}",
+            "--prim",
+            "/World/mesh",
+            "--ghost-vertices",
+            "20",
+            "--energy",
+            "ghost",
+            "-o",
+            "{out}/asset.npz",
+        ],
         ["geodesic", "{usd}", "--from", "1", "--to", "12", "--shapes", "3", "--full-order", "-o", "{out}/geo.usda"],
     ],
     ids=["clean-usda", "clean-usdc", "clean-abc", "inspect", "prepare", "geodesic"],

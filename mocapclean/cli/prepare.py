@@ -14,6 +14,7 @@ import click
 import numpy as np
 
 from mocapclean.cli import FILE
+from mocapclean.config import DEFAULT_GHOST_VERTICES, DEFAULT_SUBSPACE_RANGE
 from mocapclean.errors import InputError
 
 
@@ -40,7 +41,7 @@ class PrepareConfig:
     inputs: tuple[Path, ...]
     prim: str
     output: Path
-    ghost_vertices: int = 1250
+    ghost_vertices: int = DEFAULT_GHOST_VERTICES
     basis_size: int | None = None
     energy: str = "cubature"
 
@@ -49,19 +50,37 @@ class PrepareConfig:
 @click.argument("inputs", nargs=-1, required=True, type=FILE)
 @click.option("--prim", required=True, metavar="PATH", help="The animated mesh (same prim path in every input).")
 @click.option("-o", "--output", required=True, type=FILE, help="Asset file to write (.npz).")
-@click.option("--ghost-vertices", type=click.IntRange(min=4), default=1250, show_default=True, help="Target size of the ghost mesh.")
-@click.option("--basis-size", type=click.IntRange(min=1), default=None, help="Shared basis size (default: from explained variance, 10..30).")
-@click.option("--energy", type=click.Choice(["cubature", "ghost"]), default="cubature", show_default=True,
-              help="Evaluate the reduced energy on fitted cubature elements of the ghost mesh, or on the whole ghost mesh.")
+@click.option(
+    "--ghost-vertices",
+    type=click.IntRange(min=4),
+    default=DEFAULT_GHOST_VERTICES,
+    show_default=True,
+    help="Target size of the ghost mesh.",
+)
+@click.option(
+    "--basis-size",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Shared basis size (default: from explained variance, "
+    f"{DEFAULT_SUBSPACE_RANGE[0]}..{DEFAULT_SUBSPACE_RANGE[1]}).",
+)
+@click.option(
+    "--energy",
+    type=click.Choice(["cubature", "ghost"]),
+    default="cubature",
+    show_default=True,
+    help="Evaluate the reduced energy on fitted cubature elements of the ghost mesh, or on the whole ghost mesh.",
+)
 def command(inputs, prim, output, ghost_vertices, basis_size, energy) -> None:
     """Derive the PCA subspace and ghost mesh of an asset from INPUT captures of it, into an asset file."""
     model = run(PrepareConfig(tuple(inputs), prim, output, ghost_vertices, basis_size, energy))
     elements, vertices = model.evaluation
     click.echo(
-        f"{output}: {model.parameters['frames']} frames of {model.topology.n_vertices} vertices; basis {model.subspace.dim} "
+        f"{output}: {model.parameters['frames']} frames of {model.topology.n_vertices} vertices; basis "
+        f"{model.subspace.dim} "
         f"({100 * model.subspace.explained:.3f}% of the displacements); ghost {model.ghost.n_vertices} vertices; "
-        f"energy on {len(elements.edges) + len(elements.faces) + len(elements.hinges)} elements over {len(vertices)} vertices "
-        f"({energy}); topology {model.topology.fingerprint()}"
+        f"energy on {len(elements.edges) + len(elements.faces) + len(elements.hinges)} elements over {len(vertices)} "
+        f"vertices ({energy}); topology {model.topology.fingerprint()}"
     )
 
 
@@ -96,7 +115,14 @@ def run(config: PrepareConfig):
                 f"vs {topology.fingerprint()}): an asset file is prepared from captures of one mesh"
             )
         frames.append(read_points(path, config.prim))
-    model = ReducedModel.from_curve(np.concatenate(frames), topology, ghost_vertices=config.ghost_vertices,
-                                    basis_size=config.basis_size, energy=config.energy)
+    if topology is None:
+        raise InputError("prepare: no capture given")
+    model = ReducedModel.from_curve(
+        np.concatenate(frames),
+        topology,
+        ghost_vertices=config.ghost_vertices,
+        basis_size=config.basis_size,
+        energy=config.energy,
+    )
     model.save_asset(config.output)
     return model

@@ -47,7 +47,6 @@ _HESSIAN_TINY = 1e-100
 _HESSIAN_CHUNK = 2048
 
 
-
 def angle_difference(theta: np.ndarray, target: np.ndarray) -> np.ndarray:
     """``theta - target`` wrapped to ``[-pi, pi)``.
 
@@ -63,6 +62,7 @@ def angle_difference(theta: np.ndarray, target: np.ndarray) -> np.ndarray:
     if outside.any():
         difference[outside] = np.remainder(difference[outside] + np.pi, 2.0 * np.pi) - np.pi
     return difference
+
 
 def _coordinates(X: np.ndarray) -> np.ndarray:
     """Components-first copy ``(3, ..., n)`` of positions ``(..., n, 3)``.
@@ -305,13 +305,13 @@ class _Dual:
         self.v = v
         self.d = d
 
-    def __sub__(self, other: "_Dual") -> "_Dual":
+    def __sub__(self, other: _Dual) -> _Dual:
         return _Dual(_sub(self.v, other.v), _sub(self.d, other.d))
 
-    def __add__(self, other: "_Dual") -> "_Dual":
+    def __add__(self, other: _Dual) -> _Dual:
         return _Dual(tuple(a + b for a, b in zip(self.v, other.v)), tuple(a + b for a, b in zip(self.d, other.d)))
 
-    def __neg__(self) -> "_Dual":
+    def __neg__(self) -> _Dual:
         return _Dual(tuple(-a for a in self.v), tuple(-a for a in self.d))
 
 

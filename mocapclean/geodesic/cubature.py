@@ -28,6 +28,7 @@ from mocapclean.energy import geometry as geo
 from mocapclean.geodesic.blend import blend_path
 from mocapclean.geodesic.subspace import GeodesicSubspace
 from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
+from mocapclean.reduce.model import DEFAULT_CUBATURE_MAX_ELEMENTS, DEFAULT_CUBATURE_TOLERANCE
 
 __all__ = ["geodesic_cubature", "blend_path"]
 
@@ -42,8 +43,8 @@ def geodesic_cubature(
     samples: int = 32,
     offset: float = 0.1,
     jitter: float = 0.01,
-    tolerance: float = 3e-3,
-    max_elements: int = 400,
+    tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
+    max_elements: int = DEFAULT_CUBATURE_MAX_ELEMENTS,
     batch: int = 50,
     seed: int = 0,
     material: ShellsMaterial = DEFAULT_MATERIAL,
@@ -97,15 +98,20 @@ def geodesic_cubature(
         q_deformed, q_rest = q[: h.size] + shift + wobble, q[h.size :] + shift
         deformed.append(q_deformed)
         rests.append(q_rest)
-    decode = lambda q: reference + (q @ U.T).reshape(len(q), n, 3)  # noqa: E731 - reduced to full coordinates
+
+    def decode(q):
+        """Reduced to full coordinates."""
+        return reference + (q @ U.T).reshape(len(q), n, 3)
+
     rests, deformed = np.concatenate(rests), np.concatenate(deformed)
     columns = reduced_force_columns(decode(rests), decode(deformed), topology.elements, U, material=material)
     # Rows are (sample, coordinate): scale every sample's rows to unit total force.
     S = len(rests)
     norms = np.linalg.norm(sum(c.sum(axis=1) for c in columns.values()).reshape(S, d), axis=1)
     scale = np.repeat(1.0 / np.where(norms > 0.0, norms, 1.0), d)[:, None]
-    return fit_cubature({kind: scale * c for kind, c in columns.items()}, tolerance=tolerance, max_elements=max_elements,
-                        batch=batch)
+    return fit_cubature(
+        {kind: scale * c for kind, c in columns.items()}, tolerance=tolerance, max_elements=max_elements, batch=batch
+    )
 
 
 def _directions(rng: np.random.Generator, count: int, d: int) -> np.ndarray:

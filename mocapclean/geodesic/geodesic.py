@@ -1,4 +1,6 @@
-r"""Discrete geodesics in shape space, the limits of the smoothing flow, coarse to fine in time (Brandt et al. 2016, sections 5-6).
+r"""Discrete geodesics in shape space, the limits of the smoothing flow, coarse to fine in time.
+
+Brandt et al. 2016, sections 5-6.
 
 A discrete geodesic :math:`(x_0, \dots, x_m)` between fixed ends minimizes the energy (4),
 :math:`\sum_i E(x_{i-1}, x_i) + E(x_i, x_{i-1})`; its interior shapes are stationary points of the
@@ -37,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import (
     DEFAULT_MATERIAL,
     MeshTopology,
@@ -50,15 +53,21 @@ from mocapclean.energy import (
 )
 from mocapclean.errors import InputError
 from mocapclean.parallel import thread_map
-from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES
 
 #: Energies a reduced solve can be evaluated on (see :func:`geodesics`).
 ENERGIES = ("auto", "full", "ghost", "cubature")
 #: With ``energy='auto'``, meshes of more vertices are solved on a ghost mesh.
 GHOST_ABOVE = 5000
 
-__all__ = ["GeodesicResult", "geodesic", "geodesics", "refinement_levels", "resolved_energy", "curve_length",
-           "registered_error"]
+__all__ = [
+    "GeodesicResult",
+    "geodesic",
+    "geodesics",
+    "refinement_levels",
+    "resolved_energy",
+    "curve_length",
+    "registered_error",
+]
 
 
 @dataclass(frozen=True)
@@ -225,7 +234,9 @@ def _residuals(positions, interior, elements, material, symmetric):
     targets = combine_targets(rest_targets(positions[neighbours], elements, material), np.ones(neighbours.shape))
     grad = targets_gradient(positions[interior], elements, targets)
     if symmetric:
-        grad = grad + shells_rest_gradient(positions[interior][:, None], positions[neighbours], elements, material).sum(1)
+        grad = grad + shells_rest_gradient(positions[interior][:, None], positions[neighbours], elements, material).sum(
+            1
+        )
     return grad
 
 
@@ -326,7 +337,9 @@ def geodesics(
     if not 0.0 < tau <= 1.0:
         raise InputError(f"tau must lie in (0, 1], got {tau}")
     if newton_iterations < 1 or max_iterations < 1:
-        raise InputError(f"newton_iterations and max_iterations must be at least 1, got {newton_iterations} and {max_iterations}")
+        raise InputError(
+            f"newton_iterations and max_iterations must be at least 1, got {newton_iterations} and {max_iterations}"
+        )
     if tolerance <= 0 or max_steps < 1:
         raise InputError(f"tolerance must be positive and max_steps at least 1, got {tolerance} and {max_steps}")
     splits = refinement_levels(shapes, insert=insert)
@@ -346,11 +359,11 @@ def geodesics(
         basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, averaging=averaging, material=material)
     if full_order:
         states = np.stack([firsts, lasts], axis=1).reshape(G, 2, -1)
-        decode = lambda s: s.reshape(len(s), n, 3)  # noqa: E731 - states are the flattened coordinates
+        decode, _ = _coordinates(None, n)
         dim = 3 * n
     else:
         ends = (np.concatenate([firsts, lasts]) - basis.reference).reshape(2 * G, -1) @ basis.basis
-        decode = lambda s: basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)  # noqa: E731
+        decode, _ = _coordinates(basis, n)
         miss = np.linalg.norm(decode(ends) - np.concatenate([firsts, lasts]), axis=(1, 2))
         scale = np.linalg.norm(np.ptp(basis.reference, axis=0)) * np.sqrt(n)
         if miss.max() > 1e-8 * scale:
@@ -372,23 +385,70 @@ def geodesics(
         elements, vertices = cubature.elements(topology.elements)
     run = _newton_levels if method == "newton" else _flow_levels
     states, converged, levels, steps, energy_history, residual_history = run(
-        states, splits, elements=elements, vertices=vertices, basis=None if full_order else basis, averaging=averaging,
-        tolerance=tolerance, max_iterations=max_iterations, tau=tau, max_steps=max_steps,
-        newton_iterations=newton_iterations, topology=topology, material=material)
+        states,
+        splits,
+        elements=elements,
+        vertices=vertices,
+        basis=None if full_order else basis,
+        averaging=averaging,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        tau=tau,
+        max_steps=max_steps,
+        newton_iterations=newton_iterations,
+        topology=topology,
+        material=material,
+    )
     points = decode(states.reshape((-1,) + states.shape[2:])).reshape(G, -1, n, 3)
     # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
     points[:, 0], points[:, -1] = firsts, lasts
     energy, length = curve_length(points, topology, material=material)
-    return GeodesicResult(points, energy, length, tuple(levels), tuple(steps), energy_history, residual_history, converged, dim,
-                          cubature, ghost)
+    return GeodesicResult(
+        points,
+        energy,
+        length,
+        tuple(levels),
+        tuple(steps),
+        energy_history,
+        residual_history,
+        converged,
+        dim,
+        cubature,
+        ghost,
+    )
 
 
 #: Most edge-vector coordinates (shapes x 3 x edge vectors) of a reduced solve on the fast path.
 FAST_PATH_VALUES = 60_000_000
 
 
+def _coordinates(basis, n: int):
+    """``(decode, encode)`` between curve states and positions ``(k, n, 3)``.
+
+    Without a basis the states are the flattened coordinates; with one, its coefficients.
+    """
+    if basis is None:
+
+        def decode(s):
+            return s.reshape(len(s), n, 3)
+
+        def encode(X):
+            return X.reshape(len(X), -1)
+
+    else:
+
+        def decode(s):
+            return basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)
+
+        def encode(X):
+            return (X - basis.reference).reshape(len(X), -1) @ basis.basis
+
+    return decode, encode
+
+
 def _blend_refine(states, split, decode, encode, masses):
-    """:func:`_refine` with the rotation-aware blend of each segment's ends (:func:`~mocapclean.geodesic.blend.blend_path`).
+    """:func:`_refine` with the rotation-aware blend of each segment's ends
+    (:func:`~mocapclean.geodesic.blend.blend_path`).
 
     A bending motion rotates the shapes: the chord between two of them shrinks the shape in
     between (its membrane far from rest, a residual of the order of 1e4 per degree of freedom on
@@ -416,8 +476,9 @@ def _blend_refine(states, split, decode, encode, masses):
     return np.stack(out)
 
 
-def _newton_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material,
-                   **_):
+def _newton_levels(
+    states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material, **_
+):
     """Coarse to fine, each level solved by :func:`~mocapclean.geodesic.newton.solve_curves`."""
     from mocapclean.energy import geometry as geo
     from mocapclean.geodesic.newton import CurveSpace, solve_curves
@@ -433,14 +494,14 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
 
         space = ReducedCurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
     else:
-        space = CurveSpace(elements, vertices, np.zeros((n, 3)) if basis is None else basis.reference,
-                           None if basis is None else basis.basis, material=material)
-    if basis is None:
-        decode = lambda s: s.reshape(len(s), n, 3)  # noqa: E731
-        encode = lambda X: X.reshape(len(X), -1)  # noqa: E731
-    else:
-        decode = lambda s: basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)  # noqa: E731
-        encode = lambda X: (X - basis.reference).reshape(len(X), -1) @ basis.basis  # noqa: E731
+        space = CurveSpace(
+            elements,
+            vertices,
+            np.zeros((n, 3)) if basis is None else basis.reference,
+            None if basis is None else basis.basis,
+            material=material,
+        )
+    decode, encode = _coordinates(basis, n)
     # Each curve's own (first shape's) masses: a curve's start does not depend on its batch.
     masses = geo.vertex_masses(decode(states[:, 0]), topology.faces)
     converged = np.ones(len(states), dtype=bool)
@@ -451,33 +512,44 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
         states, done, energy, ratio = result.states, result.converged, result.energy, result.ratio
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
         if not done.all() and not isinstance(space, CurveSpace):
-            # The guarded Jacobian stalls at other minima of |F|^2 on some curves (of a Bezier
-            # level, the finger's 22- and 64-shape levels). An asymmetric curve is then solved
-            # again from the level's start through the symmetric geodesic: (4) is minimized (a
-            # descent on the energy, not on |F|^2) and its minimizer, about 1e-3 away,
-            # starts the asymmetric solve (one iteration on a Bezier curve that stalled at 3e-5 per
-            # degree of freedom; 20 on the finger's 22- and 64-shape levels, 2.6x faster than
-            # exact Newton steps from the start and the stall, which this replaces). Curves still
-            # stalled go on with Newton's steps on the exact Jacobian (each a descent direction of
-            # |F|^2) from where they stalled. A curve keeps whichever state has the smaller residual.
-            for origin in ((None,) if symmetric else (initial, None)):
+            # The guarded Jacobian stalls at other minima of |F|^2 on some curves. An asymmetric
+            # curve is then solved again from the level's start through the symmetric geodesic:
+            # (4) is minimized (a descent on the energy, not on |F|^2, whose spurious minima are
+            # the trap) and its minimizer, close to the asymmetric one, starts the asymmetric
+            # solve (docs/method.md has the iterations this saves). Curves still stalled go on
+            # with Newton's steps on the exact Jacobian (each a descent direction of |F|^2) from
+            # where they stalled. A curve keeps whichever state has the smaller residual.
+            for origin in (None,) if symmetric else (initial, None):
                 stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
                 if stalled.size == 0:
                     break
                 if origin is None:
-                    rescue = solve_curves(space, states[stalled], symmetric=symmetric, tolerance=tolerance,
-                                          max_iterations=max_iterations, definite=False, handover=0.0)
+                    rescue = solve_curves(
+                        space,
+                        states[stalled],
+                        symmetric=symmetric,
+                        tolerance=tolerance,
+                        max_iterations=max_iterations,
+                        definite=False,
+                        handover=0.0,
+                    )
                 else:
-                    through = solve_curves(space, origin[stalled], symmetric=True, tolerance=tolerance,
-                                           max_iterations=max_iterations)
+                    through = solve_curves(
+                        space, origin[stalled], symmetric=True, tolerance=tolerance, max_iterations=max_iterations
+                    )
                     iterations += through.iterations
-                    rescue = solve_curves(space, through.states, symmetric=False, tolerance=tolerance,
-                                          max_iterations=max_iterations)
+                    rescue = solve_curves(
+                        space, through.states, symmetric=False, tolerance=tolerance, max_iterations=max_iterations
+                    )
                 # The level's histories go on over all curves; the converged ones' terms stay fixed.
                 kept_energy, kept_ratio = energy[kept].sum(), ratio[kept].max(initial=0.0)
                 better = rescue.converged | (rescue.ratio < ratio[stalled])
                 chosen = stalled[better]
-                states[chosen], energy[chosen], ratio[chosen] = rescue.states[better], rescue.energy[better], rescue.ratio[better]
+                states[chosen], energy[chosen], ratio[chosen] = (
+                    rescue.states[better],
+                    rescue.energy[better],
+                    rescue.ratio[better],
+                )
                 done[stalled] = rescue.converged
                 iterations += rescue.iterations
                 energies.append(rescue.energy_history + kept_energy)
@@ -490,8 +562,22 @@ def _newton_levels(states, splits, *, elements, vertices, topology, basis, avera
     return states, converged, levels, steps, energy_history, residual_history
 
 
-def _flow_levels(states, splits, *, elements, vertices, topology, basis, averaging, tolerance, tau, max_steps,
-                 newton_iterations, material, **_):
+def _flow_levels(
+    states,
+    splits,
+    *,
+    elements,
+    vertices,
+    topology,
+    basis,
+    averaging,
+    tolerance,
+    tau,
+    max_steps,
+    newton_iterations,
+    material,
+    **_,
+):
     """Coarse to fine, each level by the smoothing flow on the concatenated curves (see the module docstring)."""
     from mocapclean.flow.flow import smoothing_flow
 
@@ -500,17 +586,26 @@ def _flow_levels(states, splits, *, elements, vertices, topology, basis, averagi
         from mocapclean.flow.averaging import FullOrderSolver
 
         solver = FullOrderSolver(topology, material=material, max_iterations=newton_iterations)
-        project = lambda grad: grad.reshape(len(grad), -1)  # noqa: E731 - the identity on flattened gradients
+
+        def project(grad):
+            """The identity on flattened gradients."""
+            return grad.reshape(len(grad), -1)
+
         dim = 3 * n
         states = states.reshape(G, states.shape[1], n, 3)
     else:
         from mocapclean.reduce.solver import ReducedSolver
 
-        solver = ReducedSolver(elements, vertices, basis.reference, basis.basis, None, material=material,
-                               max_iterations=newton_iterations)
+        solver = ReducedSolver(
+            elements, vertices, basis.reference, basis.basis, None, material=material, max_iterations=newton_iterations
+        )
         # The basis on the evaluation vertices (all, or the cubature's) projects their gradients.
         U = basis.basis.reshape(n, 3, -1)[vertices].reshape(-1, basis.dim)
-        project = lambda grad: grad.reshape(len(grad), -1) @ U  # noqa: E731 - reduced gradient
+
+        def project(grad):
+            """The reduced gradient."""
+            return grad.reshape(len(grad), -1) @ U
+
         dim = basis.dim
     symmetric = averaging == "symmetric"
     converged = np.ones(G, dtype=bool)
@@ -538,8 +633,13 @@ def _flow_levels(states, splits, *, elements, vertices, topology, basis, averagi
             restore[:, [0, -1]] = 1.0
             restore[done] = 1.0
             result = smoothing_flow(
-                solver.decode(flat_states), topology=topology, steps=1, solver=solver, tau=tau,
-                restore=restore.ravel(), averaging=averaging,
+                solver.decode(flat_states),
+                topology=topology,
+                steps=1,
+                solver=solver,
+                tau=tau,
+                restore=restore.ravel(),
+                averaging=averaging,
             )
             if step == 0:
                 level_energy.append(result.history["geodesic_energy"][0])

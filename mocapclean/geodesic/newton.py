@@ -30,8 +30,8 @@ symmetric residual (the gradient of (4)) the Hessian is approximated by :math:`J
 that Jacobian: the gradient adds :math:`\partial_1 E(x_i, x_j)` to :math:`\partial_2 E(x_j, x_i)`,
 and the two agree to first order in :math:`x_i - x_j` (:math:`\partial_1 E(x, y) = -\partial_2
 E(x, y)` to that order, and :math:`\partial_2\partial_2 E(x, x) = \partial_1\partial_1 E(x, x)`).
-On the finger this takes 34 iterations instead of the 70 of a "second difference times metric"
-matrix, which misses the rotation between neighbours. A Levenberg-Marquardt shift of the
+It converges in fewer iterations than a "second difference times metric" matrix, which misses
+the rotation between neighbours (docs/method.md). A Levenberg-Marquardt shift of the
 diagonal blocks, adapted per curve (less after a full step, more after a cut one), keeps the
 steps out of the reduced space's flat directions. With one interior shape the asymmetric
 residual is the gradient of that shape's averaging energy, which its line search then descends.
@@ -46,6 +46,7 @@ elements).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,10 +78,8 @@ _REFRESH, _REFRESH_GAIN = 4, 1e-2
 
 #: Levenberg-Marquardt damping of a curve's preconditioner, relative to its mean diagonal entry:
 #: the first (of the guarded asymmetric iteration), and the range in which each descent step
-#: adapts it (halved after a full step, tripled after a cut one). Measured: a fixed 1e-10 of the
-#: largest entry let the iteration chase the reduced space's flat directions (the Bezier curve:
-#: 45 s, not converged); 1e-5 of the largest, fixed, stalled the finger's geodesics, 1e-6 the
-#: Bezier curve.
+#: adapts it (halved after a full step, tripled after a cut one): too little lets the iteration
+#: chase the reduced space's flat directions, and no fixed amount suited every curve (docs/method.md).
 _DAMPING_START, _DAMPING = 1e-5, (1e-10, 1e-2)
 
 #: Curves whose first residual ratio is below this many times the tolerance skip the globalized phase.
@@ -94,12 +93,17 @@ _FEATURES = (
     ("faces", geo.triangle_area_gradients, "area"),
     ("hinges", geo.dihedral_angle_gradients, "bend"),
 )
-_HESSIANS = {"edges": geo.edge_length_hessians, "faces": geo.triangle_area_hessians, "hinges": geo.dihedral_angle_hessians}
+_HESSIANS = {
+    "edges": geo.edge_length_hessians,
+    "faces": geo.triangle_area_hessians,
+    "hinges": geo.dihedral_angle_hessians,
+}
 _WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}
 
 
 def _one_average(T: int) -> bool:
-    """Whether curves of ``T`` shapes have one interior shape, whose asymmetric residual is the gradient of its averaging energy."""
+    """Whether curves of ``T`` shapes have one interior shape (whose asymmetric residual is the
+    gradient of its averaging energy)."""
     return T == 3
 
 
@@ -115,7 +119,9 @@ def _strided(elements: ElementSet, budget: int) -> ElementSet:
         picks.append(pick)
         # Weighted so that the subset's sum estimates the whole set's.
         weights.append(getattr(elements, _WEIGHTS[kind])[pick] * (count / len(pick)))
-    return elements.subset(picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2])
+    return elements.subset(
+        picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2]
+    )
 
 
 def _positive(values: np.ndarray) -> np.ndarray:
@@ -140,8 +146,15 @@ class CurveSpace:
     material : ShellsMaterial, optional
     """
 
-    def __init__(self, elements: ElementSet, vertices: np.ndarray, reference: np.ndarray, basis: np.ndarray | None,
-                 *, material: ShellsMaterial = DEFAULT_MATERIAL):
+    def __init__(
+        self,
+        elements: ElementSet,
+        vertices: np.ndarray,
+        reference: np.ndarray,
+        basis: np.ndarray | None,
+        *,
+        material: ShellsMaterial = DEFAULT_MATERIAL,
+    ):
         self.elements = elements
         self.material = material
         self.full_order = basis is None
@@ -157,8 +170,10 @@ class CurveSpace:
         self._basis = U.reshape(-1, d)
         self.metric_elements = _strided(elements, METRIC_ELEMENTS)
         # Element Jacobians of the metric elements by the reduced coordinates, (k, 3p, d).
-        self._jacobian = {kind: U[getattr(self.metric_elements, kind)].reshape(len(getattr(self.metric_elements, kind)), -1, d)
-                          for kind, _, _ in _FEATURES}
+        self._jacobian = {
+            kind: U[getattr(self.metric_elements, kind)].reshape(len(getattr(self.metric_elements, kind)), -1, d)
+            for kind, _, _ in _FEATURES
+        }
 
     def positions(self, states: np.ndarray) -> np.ndarray:
         """Evaluation-mesh positions ``(..., m, 3)`` of states ``(..., r)``."""
@@ -193,7 +208,9 @@ class CurveSpace:
         X = self.positions(states)
         own = rest_targets(X, self.elements, self.material)  # batch (G, T)
         before, after = own.take((slice(None), slice(None, -1))), own.take((slice(None), slice(1, None)))
-        energy = (targets_energy(X[:, 1:], self.elements, before) + targets_energy(X[:, :-1], self.elements, after)).sum(-1)
+        energy = (
+            targets_energy(X[:, 1:], self.elements, before) + targets_energy(X[:, :-1], self.elements, after)
+        ).sum(-1)
         # sum_j d2 E(x_j, x_i) over both neighbours j: one combined energy of x_i.
         neighbours = own.take((slice(None), np.stack([np.arange(T - 2), np.arange(2, T)], axis=1)))  # (G, T - 2, 2)
         combined = combine_targets(neighbours, np.ones((G, T - 2, 2)))
@@ -271,17 +288,18 @@ class CurveSpace:
                 rows[..., [0, 1, 2], :] -= d_a1 / area_sum
                 rows[..., [1, 0, 3], :] -= d_a2 / area_sum
                 da = a[..., None] * self._reduced(rows, kind)
-                residual = lambda j: geo.angle_difference(value[i], value[j])  # noqa: E731
+                difference = geo.angle_difference  # hinge angles wrap around
             else:
                 # a = k w / L (or / A): the feature is its own rest quantity.
                 da = -(a / _positive(value))[..., None] * g
-                residual = lambda j: value[i] - value[j]  # noqa: E731
+                difference = np.subtract
             twice = 2.0 * g[i]
             weight = 0.0
             for j, block in ((i - 1, lower), (i + 1, upper)):
+                residual = difference(value[i], value[j])
                 diagonal += np.matmul((a[j][..., None] * twice).transpose(0, 2, 1), g[i])
-                block += np.matmul(twice.transpose(0, 2, 1), residual(j)[..., None] * da[j] - a[j][..., None] * g[j])
-                weight = weight + 2.0 * a[j] * residual(j)
+                block += np.matmul(twice.transpose(0, 2, 1), residual[..., None] * da[j] - a[j][..., None] * g[j])
+                weight = weight + 2.0 * a[j] * residual
             if curvature:
                 # sum_k c_k J_k^T H_k J_k, one small product per element.
                 J = self._jacobian[kind]
@@ -331,9 +349,17 @@ class SolveResult:
     ratio: np.ndarray
 
 
-def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tolerance: float = 1e-8,
-                 max_iterations: int = 60, memory: int = 8, definite: bool = True,
-                 handover: float = HANDOVER) -> SolveResult:
+def solve_curves(
+    space: CurveSpace,
+    states: np.ndarray,
+    *,
+    symmetric: bool,
+    tolerance: float = 1e-8,
+    max_iterations: int = 60,
+    memory: int = 8,
+    definite: bool = True,
+    handover: float = HANDOVER,
+) -> SolveResult:
     """Solve the fixed-point equations of the flow for curves ``(G, T, r)`` with fixed ends (module docstring).
 
     Parameters
@@ -373,8 +399,7 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     if not symmetric and _one_average(T):
         # One interior shape: its average, a minimization. Newton's steps backtracking on its
         # averaging energy converge where the accelerated iteration, which no merit guards,
-        # wandered and stalled (the finger's 3-shape geodesic: 13 iterations instead of 37 and a
-        # rescue; before the averaging energy was the merit, no convergence in 87).
+        # wanders and stalls, and where |F|^2 as the merit has other minima.
         handover = 0.0
     merit, energy, residual = space.evaluate(states, symmetric)
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
@@ -384,26 +409,43 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
     # depend on the other curves of the batch.
     count = np.zeros(G, dtype=np.int64)
     # The guarded asymmetric iteration starts damped; the symmetric one, which descends (4), and
-    # Newton's steps on the exact Jacobian (the last rescue) start undamped (on the finger the
-    # symmetric iteration started damped stalled, at 1e-5, and went astray).
+    # Newton's steps on the exact Jacobian (the last rescue) start undamped: damped, the symmetric
+    # iteration can stall and go astray.
     damping = np.full(G, _DAMPING_START if definite and not symmetric else _DAMPING[0])
     # A curve that starts close to the solution (a fine level refined from a converged coarser
     # one) goes straight to the accelerated iteration: one matrix, where a globalized step and the
-    # hand-over built two (a Bezier curve's auxiliary geodesics of 32 shapes, 30.3 -> 24.9 s).
+    # hand-over would build two.
     close = ~done & (ratio < _CLOSE * tolerance) if handover > 0.0 else np.zeros(G, dtype=bool)
-    stuck = _descend(space, states, merit, energy, residual, done, count, damping, symmetric=symmetric, dofs=dofs,
-                     tolerance=tolerance, max_iterations=max_iterations, definite=definite, handover=handover,
-                     skip=close, energy_history=energy_history, residual_history=residual_history)
+    stuck = _descend(
+        space,
+        states,
+        merit,
+        energy,
+        residual,
+        done,
+        count,
+        damping,
+        symmetric=symmetric,
+        dofs=dofs,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        definite=definite,
+        handover=handover,
+        skip=close,
+        energy_history=energy_history,
+        residual_history=residual_history,
+    )
     ratio = np.einsum("gir,gir->g", residual, residual) / dofs
     todo = np.flatnonzero(~done & ~stuck & (count < max_iterations))
     if todo.size == 0:
-        return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy,
-                           ratio)
+        return SolveResult(
+            states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy, ratio
+        )
     # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
     # approximation changes little there, and a fixed one keeps the Anderson history consistent).
     matrices = [None] * G
     _refresh(matrices, space, states, todo, symmetric, definite, damping)
-    solve = lambda residual, curves: _apply(matrices, residual, curves)  # noqa: E731
+    solve = functools.partial(_apply, matrices)  # solve(residual, curves)
     x = states[:, 1:-1].reshape(G, -1)
     f = np.zeros_like(x)
     f[todo] = -solve(residual[todo], todo).reshape(todo.size, -1)
@@ -479,12 +521,31 @@ def solve_curves(space: CurveSpace, states: np.ndarray, *, symmetric: bool, tole
             since_ratio[slow], since[slow] = best_ratio[slow], count[slow]
         energy_history.append(energy.sum())
         residual_history.append(ratio.max())
-    return SolveResult(states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy,
-                       ratio)
+    return SolveResult(
+        states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy, ratio
+    )
 
 
-def _descend(space, states, merit, energy, residual, done, count, damping, *, symmetric, dofs, tolerance, max_iterations,
-             definite, handover, skip, energy_history, residual_history) -> np.ndarray:
+def _descend(
+    space,
+    states,
+    merit,
+    energy,
+    residual,
+    done,
+    count,
+    damping,
+    *,
+    symmetric,
+    dofs,
+    tolerance,
+    max_iterations,
+    definite,
+    handover,
+    skip,
+    energy_history,
+    residual_history,
+) -> np.ndarray:
     """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
 
     Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
@@ -505,11 +566,8 @@ def _descend(space, states, merit, energy, residual, done, count, damping, *, sy
     while searching.any():
         active = np.flatnonzero(searching)
         qa = states[active]
-        # A new matrix every step: reusing one for a chord step after a full step that cut |F|^2
-        # 4x cost more than it saved (its step was cut to a quarter; without it the finger's
-        # 8-shape geodesic takes the same seven Jacobians and fewer evaluations, finger1 ->
-        # finger0 15 iterations instead of 41, the 64-shape one 3.5 s instead of 4.2, the Bezier
-        # curve 10.3 s instead of 12.4).
+        # A new matrix every step: reusing one for a chord step after a full step costs more than
+        # it saves, as the reused step gets cut back (docs/method.md).
         direction = _matrix(space, qa, symmetric, definite, damping[active])(-residual[active], np.arange(len(active)))
         # The derivative of a potential along the direction, or of |F|^2 along a Newton step: -2 |F|^2.
         slope = np.einsum("gir,gir->g", residual[active], direction) if potential else -2.0 * merit[active]
@@ -561,9 +619,17 @@ def _shift(D: np.ndarray, damping: np.ndarray) -> np.ndarray:
     return D + shift[..., :, None] * np.eye(D.shape[-1])
 
 
-def _refresh(matrices: list, space: CurveSpace, states: np.ndarray, curves: np.ndarray, symmetric: bool, definite: bool,
-             damping: np.ndarray):
-    """Each curve of ``curves`` gets its entry ``(solve, index)`` in ``matrices``: one matrix built at their ``states``."""
+def _refresh(
+    matrices: list,
+    space: CurveSpace,
+    states: np.ndarray,
+    curves: np.ndarray,
+    symmetric: bool,
+    definite: bool,
+    damping: np.ndarray,
+):
+    """Each curve of ``curves`` gets its entry ``(solve, index)`` in ``matrices``: one matrix built at
+    their ``states``."""
     solve = _matrix(space, states[curves], symmetric, definite, damping[curves])
     for k, c in enumerate(curves):
         matrices[c] = (solve, k)
@@ -591,7 +657,8 @@ def _matrix(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bo
 
 
 def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, damping: np.ndarray, definite: bool = True):
-    """``solve(residual, curves)``: the block-tridiagonal approximate Jacobian at ``states`` ``(G, T, r)`` applied inverse.
+    """``solve(residual, curves)``: the inverse of the block-tridiagonal approximate Jacobian at
+    ``states`` ``(G, T, r)``.
 
     The asymmetric residual's Jacobian ``J`` is :meth:`CurveSpace.jacobian`; the symmetric one's
     (the Hessian of (4)) is approximated by ``J + J^T`` (module docstring).
@@ -602,11 +669,14 @@ def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, damp
         coupling = upper[:, :-1] + np.swapaxes(lower[:, 1:], -1, -2)
         return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], coupling[curves], residual)
     diagonal = _shift(diagonal, damping)
-    return lambda residual, curves: block_tridiagonal_solve(diagonal[curves], upper[curves, :-1], residual,
-                                                            lower=lower[curves, 1:])
+    return lambda residual, curves: block_tridiagonal_solve(
+        diagonal[curves], upper[curves, :-1], residual, lower=lower[curves, 1:]
+    )
 
 
-def block_tridiagonal_solve(diagonal: np.ndarray, upper: np.ndarray, rhs: np.ndarray, *, lower: np.ndarray | None = None) -> np.ndarray:
+def block_tridiagonal_solve(
+    diagonal: np.ndarray, upper: np.ndarray, rhs: np.ndarray, *, lower: np.ndarray | None = None
+) -> np.ndarray:
     """Solve block-tridiagonal systems by block elimination (block Thomas), batched.
 
     Parameters
@@ -655,7 +725,9 @@ def _sparse_preconditioner(space: CurveSpace, states: np.ndarray, symmetric: boo
         H = (step.T @ K2 @ step) * (1.0 if symmetric else 0.5)
         diagonal = H.diagonal()
         H = H + sp.diags(1e-8 * diagonal + 1e-10 * diagonal.max() + np.finfo(float).tiny)
-        factors.append(spla.splu(H.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}))
+        factors.append(
+            spla.splu(H.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        )
 
     def solve(residual, curves):
         return np.stack([factors[g].solve(res.ravel()).reshape(T - 2, dof) for g, res in zip(curves, residual)])

@@ -2,9 +2,8 @@ r"""Rigid placement of a geodesic's in-between shapes.
 
 Discrete Shells is invariant under a rigid motion of either of its arguments, so (4), the
 averagings (1) and (10) and their fixed points leave every in-between's rigid placement free: a
-solver's is whatever its iteration drifted to. On the finger's geodesic the base, which the two
-poses share (its vertices move 0.03 between them), swings by up to 0.27 (5% of the finger) in the
-in-betweens, and two solves of a Bezier curve differ by several degrees.
+solver's is whatever its iteration drifted to: a part that the two poses share (a finger's base)
+swings in the in-betweens, and two solves of a Bezier curve differ by degrees (docs/method.md).
 
 :func:`placed_inbetweens` fixes the placement without changing any shape: each in-between is
 moved by its best rigid fit onto the rotation-aware blend of the two ends
@@ -41,14 +40,18 @@ __all__ = ["placed_curve", "placed_inbetweens"]
 _STEPS, _SETTLED = 100, 1e-10
 
 #: The generators of rotations ``e_k^`` (``e_k^ v = e_k x v``) and their symmetrized products.
-_GENERATORS = np.array([[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]],
-                        [[0, -1, 0], [1, 0, 0], [0, 0, 0]]], dtype=np.float64)
-_PRODUCTS = 0.5 * (np.einsum("kab,lbc->klac", _GENERATORS, _GENERATORS)
-                   + np.einsum("lab,kbc->klac", _GENERATORS, _GENERATORS))
+_GENERATORS = np.array(
+    [[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]], [[0, -1, 0], [1, 0, 0], [0, 0, 0]]],
+    dtype=np.float64,
+)
+_PRODUCTS = 0.5 * (
+    np.einsum("kab,lbc->klac", _GENERATORS, _GENERATORS) + np.einsum("lab,kbc->klac", _GENERATORS, _GENERATORS)
+)
 
 
 def _weights(masses: np.ndarray, poses: np.ndarray):
-    """``m_v / (s_v^2 + eps^2)`` ``(n,)``, ``s_v`` the largest distance of vertex ``v`` from its mean over ``poses``; None if nothing moves."""
+    """``m_v / (s_v^2 + eps^2)`` ``(n,)``, ``s_v`` the largest distance of vertex ``v`` from its mean
+    over ``poses``; None if nothing moves."""
     spread = np.linalg.norm(poses - poses.mean(axis=0), axis=-1).max(axis=0)
     floor = max(0.1 * np.median(spread), 1e-12 * np.linalg.norm(np.ptp(poses[0], axis=0)))
     return None if floor == 0.0 else masses / (spread**2 + floor**2)
@@ -115,7 +118,8 @@ def placed_curve(points: np.ndarray, masses: np.ndarray, controls: np.ndarray) -
 
 
 def _least_kinetic_rotations(X: np.ndarray) -> np.ndarray:
-    """Rotations ``(N, 3, 3)``, the ends the identity, maximizing ``sum_i tr(R_{i+1}^T R_i X_i)`` for ``X`` ``(N - 1, 3, 3)``.
+    """Rotations ``(N, 3, 3)``, the ends the identity, maximizing ``sum_i tr(R_{i+1}^T R_i X_i)`` for
+    ``X`` ``(N - 1, 3, 3)``.
 
     With ``A_i = R_{i+1}^T R_i`` a term is ``h = tr(exp(-b^) A exp(a^) X)`` for the steps ``a`` of
     ``R_i`` and ``b`` of ``R_{i+1}``; at zero its derivatives are ``tr(E_k X A)``, ``-tr(E_k A X)``,
@@ -153,7 +157,8 @@ def _kinetic_energy(R: np.ndarray, X: np.ndarray) -> float:
 
 
 def _kinetic_derivatives(R: np.ndarray, X: np.ndarray):
-    """Gradient ``(N - 2, 3)``, diagonal ``(N - 2, 3, 3)`` and upper ``(N - 3, 3, 3)`` Hessian blocks of :func:`_kinetic_energy`.
+    """Gradient ``(N - 2, 3)``, diagonal ``(N - 2, 3, 3)`` and upper ``(N - 3, 3, 3)`` Hessian blocks
+    of :func:`_kinetic_energy`.
 
     By the steps ``R_j <- R_j exp(delta_j^)`` of the interior rotations, at zero (shape ``j`` is
     the ``a`` of term ``j`` and the ``b`` of term ``j - 1``; see :func:`_least_kinetic_rotations`).

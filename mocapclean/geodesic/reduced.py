@@ -20,12 +20,14 @@ with :math:`c_{ik} = \sum_j 2 a_k(x_j) (f_k(x_i) - f_k(x_j))` (``a`` the rest sh
 * :math:`\partial F_i / \partial q_i = \sum_k A_{ik} g_k g_k^T + c_{ik} H_k` with
   :math:`A_{ik} = \sum_j 2 a_k(x_j)`, ``g_k`` the reduced feature gradient and ``H_k`` the
   reduced feature Hessian at :math:`x_i`;
-* :math:`\partial F_i / \partial q_j = \sum_k g_k(x_i) [2 (f_k(x_i) - f_k(x_j)) \nabla a_k(x_j) - 2 a_k(x_j) g_k(x_j)]^T`.
+* :math:`\partial F_i / \partial q_j = \sum_k g_k(x_i)
+  [2 (f_k(x_i) - f_k(x_j)) \nabla a_k(x_j) - 2 a_k(x_j) g_k(x_j)]^T`.
 
 The symmetric residual (averaging (1)) is the reduced gradient of (4),
 :math:`E = \sum_t \sum_k (a_k(x_t) + a_k(x_{t+1})) (f_k(x_{t+1}) - f_k(x_t))^2`:
 :math:`\sum_k c_{ik} \nabla_q f_k(x_i) + s_{ik} \nabla_q a_k(x_i)` with
-:math:`c_{ik} = 2 (a_k(x_{i-1}) + a_k(x_i)) (f_k(x_i) - f_k(x_{i-1})) - 2 (a_k(x_i) + a_k(x_{i+1})) (f_k(x_{i+1}) - f_k(x_i))`
+:math:`c_{ik} = 2 (a_k(x_{i-1}) + a_k(x_i)) (f_k(x_i) - f_k(x_{i-1}))
+- 2 (a_k(x_i) + a_k(x_{i+1})) (f_k(x_{i+1}) - f_k(x_i))`
 and :math:`s_{ik} = (f_k(x_i) - f_k(x_{i-1}))^2 + (f_k(x_{i+1}) - f_k(x_i))^2`; a stiffness
 depends on its divisor (length, area, a hinge's area sum; floored ones through the mean of their
 set) and, for a hinge, on its edge's length. Its Hessian is approximated by ``J + J^T``
@@ -62,26 +64,61 @@ from __future__ import annotations
 import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
-from mocapclean.energy.geometry import _cross, _dot, angle_difference
+from mocapclean.energy.geometry import _TINY, _cross, _dot, angle_difference
 from mocapclean.energy.shells import _divisor_derivative, _floored
 from mocapclean.geodesic.newton import _one_average, _strided
 from mocapclean.parallel import thread_map
 
 __all__ = ["ReducedCurveSpace"]
 
-_TINY = 1e-300
 #: Elements per kind on which the Jacobian is evaluated (a strided, reweighted subset beyond).
 JACOBIAN_ELEMENTS = 1 << 14
 _GROUPS = ("edge", "side1", "side2", "hinge", "opposite2", "opposite3")
 #: Element kind of each geometry entry and edge-vector group.
-_KIND_OF = dict(edge="edges", side1="faces", side2="faces", hinge="hinges", opposite2="hinges", opposite3="hinges",
-                L="edges", aL="edges", L_div="edges", L_low="edges", n="faces", nn="faces", A="faces", aA="faces",
-                A_div="faces", A_low="faces", **{key: "hinges" for key in (
-                    "theta", "aB", "n1", "n2", "l", "ll", "m1", "m2", "r1", "r2", "S_div", "S_low", "s2", "s3", "t2",
-                    "t3", "b2", "b3", "inv_ll")})
-#: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian (in
-#: single precision twice as many fit the same cache as in double: the finger's 8-shape Jacobian
-#: 45 -> 42 ms against 1 << 16, the same for a Bezier level's 60 curves).
+_KIND_OF = dict(
+    edge="edges",
+    side1="faces",
+    side2="faces",
+    hinge="hinges",
+    opposite2="hinges",
+    opposite3="hinges",
+    L="edges",
+    aL="edges",
+    L_div="edges",
+    L_low="edges",
+    n="faces",
+    nn="faces",
+    A="faces",
+    aA="faces",
+    A_div="faces",
+    A_low="faces",
+    **{
+        key: "hinges"
+        for key in (
+            "theta",
+            "aB",
+            "n1",
+            "n2",
+            "l",
+            "ll",
+            "m1",
+            "m2",
+            "r1",
+            "r2",
+            "S_div",
+            "S_low",
+            "s2",
+            "s3",
+            "t2",
+            "t3",
+            "b2",
+            "b3",
+            "inv_ll",
+        )
+    },
+)
+#: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian: in
+#: single precision twice as many fit the same cache as in double.
 _JACOBIAN_CHUNK = 1 << 17
 #: Fewest elements per chunk of the Jacobian (many curves: per-chunk overhead would win).
 _CHUNK_ELEMENTS = 256
@@ -97,9 +134,19 @@ class _Kernel:
         self.d = d = U.shape[-1]
         E, F, H = elements.edges, elements.faces, elements.hinges
         self.counts = {"edges": len(E), "faces": len(F), "hinges": len(H)}
-        self.weights = {"edges": elements.edge_weights, "faces": elements.face_weights, "hinges": elements.hinge_weights}
-        pairs = [(E[:, 0], E[:, 1]), (F[:, 0], F[:, 1]), (F[:, 0], F[:, 2]), (H[:, 0], H[:, 1]), (H[:, 0], H[:, 2]),
-                 (H[:, 0], H[:, 3])]
+        self.weights = {
+            "edges": elements.edge_weights,
+            "faces": elements.face_weights,
+            "hinges": elements.hinge_weights,
+        }
+        pairs = [
+            (E[:, 0], E[:, 1]),
+            (F[:, 0], F[:, 1]),
+            (F[:, 0], F[:, 2]),
+            (H[:, 0], H[:, 1]),
+            (H[:, 0], H[:, 2]),
+            (H[:, 0], H[:, 3]),
+        ]
         self.D = {}
         blocks, bases = [], []
         self.slices = {}
@@ -125,8 +172,10 @@ class _Kernel:
         """Edge vectors ``(3, B, k)`` (components first) of every group for states ``q`` ``(B, r)``."""
         V = q @ self.MT
         V += self.base
-        return {name: V[:, start : start + 3 * k].reshape(len(q), 3, k).transpose(1, 0, 2)
-                for name, (start, k) in self.slices.items()}
+        return {
+            name: V[:, start : start + 3 * k].reshape(len(q), 3, k).transpose(1, 0, 2)
+            for name, (start, k) in self.slices.items()
+        }
 
     def geometry(self, q: np.ndarray) -> dict:
         """Features (lengths, areas, angles), stiffnesses and derivative ingredients of states ``(B, r)``.
@@ -180,7 +229,8 @@ class _Kernel:
         return g
 
     def forces(self, geometry: dict, take, c: dict, stiffness: dict | None = None) -> np.ndarray:
-        r"""Reduced forces :math:`\sum_k c_k \nabla_q f_k + s_k \nabla_q a_k` ``(b, r)`` of shapes ``take`` of a geometry.
+        r"""Reduced forces :math:`\sum_k c_k \nabla_q f_k + s_k \nabla_q a_k` ``(b, r)`` of shapes
+        ``take`` of a geometry.
 
         ``c`` ``(b, k)`` per kind weights the features' gradients; ``stiffness`` (optional, the
         same shapes) the stiffnesses' gradients, through their divisors (floored ones by the mean
@@ -258,8 +308,15 @@ class _Kernel:
 
             D = self.D
             # Largest first, so the threads finish together.
-            tasks = [(cross, "hinge", "opposite2"), (cross, "hinge", "opposite3"), (cross, "side1", "side2"),
-                     (gram, "edge", "edge"), (gram, "side1", "side1"), (gram, "side2", "side2"), (gram, "side1", "side2")]
+            tasks = [
+                (cross, "hinge", "opposite2"),
+                (cross, "hinge", "opposite3"),
+                (cross, "side1", "side2"),
+                (gram, "edge", "edge"),
+                (gram, "side1", "side1"),
+                (gram, "side2", "side2"),
+                (gram, "side1", "side2"),
+            ]
             values = thread_map(lambda task: task[0](D[task[1]], D[task[2]]), tasks, threads=threads)
             hinge2, hinge3, face_cross, edge, side1, side2, sides = values
             self._constants = {
@@ -275,17 +332,23 @@ def _single(values: dict) -> dict:
     """``values`` (nested one level) in single precision: the Jacobian's inputs.
 
     The Jacobian is the Newton matrix, not the residual (evaluated in double precision, so the
-    stopping rule and the solution are untouched): its entries to about 1e-7 (1.2e-7 against central
-    differences; 7e-7 of the largest from the double-precision one on the finger) change no
-    iteration count, and its element arrays, which memory bandwidth bounds, take half the time
-    (the finger's 8-shape Jacobian 0.12-0.16 -> 0.07-0.09 s on one thread).
+    stopping rule and the solution are untouched): entries to about 1e-7 (tested against central
+    differences) cost no iterations, and its element arrays, which memory bandwidth bounds, take
+    about half the time (docs/method.md).
     """
-    return {key: _single(value) if isinstance(value, dict) else value.astype(np.float32, copy=False)
-            if value.dtype == np.float64 else value for key, value in values.items()}
+    return {
+        key: _single(value)
+        if isinstance(value, dict)
+        else value.astype(np.float32, copy=False)
+        if value.dtype == np.float64
+        else value
+        for key, value in values.items()
+    }
 
 
 def _reduced(D: np.ndarray, vectors: list) -> list:
-    """Per-element reduced vectors ``D_v^T u`` ``(k, B, r)`` for constant ``D`` ``(k, 3, r)`` and vectors ``u`` ``(3, B, k)``.
+    """Per-element reduced vectors ``D_v^T u`` ``(k, B, r)`` for constant ``D`` ``(k, 3, r)`` and
+    vectors ``u`` ``(3, B, k)``.
 
     Element-major, so that the products with ``D`` are one batched ``(m B, 3) x (3, r)`` product
     per element and every result is a contiguous ``(B, r)`` block per element.
@@ -317,7 +380,8 @@ def _outer_sum(left: list, right: list) -> np.ndarray:
 
 
 class ReducedCurveSpace:
-    """Curves ``(G, T, r)`` of reduced states on an element set: energy (4), both residuals, the asymmetric one's exact Jacobian.
+    """Curves ``(G, T, r)`` of reduced states on an element set: energy (4), both residuals, the
+    asymmetric one's exact Jacobian.
 
     Parameters
     ----------
@@ -339,9 +403,17 @@ class ReducedCurveSpace:
 
     full_order = False
 
-    def __init__(self, elements: ElementSet, vertices: np.ndarray, reference: np.ndarray, basis: np.ndarray, *,
-                 material: ShellsMaterial = DEFAULT_MATERIAL, jacobian_elements: int = JACOBIAN_ELEMENTS,
-                 threads: int | None = None):
+    def __init__(
+        self,
+        elements: ElementSet,
+        vertices: np.ndarray,
+        reference: np.ndarray,
+        basis: np.ndarray,
+        *,
+        material: ShellsMaterial = DEFAULT_MATERIAL,
+        jacobian_elements: int = JACOBIAN_ELEMENTS,
+        threads: int | None = None,
+    ):
         n, d = reference.shape[0], basis.shape[1]
         vertices = np.asarray(vertices, dtype=np.int64)
         U = basis.reshape(n, 3, d)[vertices]
@@ -355,8 +427,9 @@ class ReducedCurveSpace:
     # -- residual -------------------------------------------------------------------------
 
     def _curve_terms(self, geometry: dict, G: int, T: int, symmetric: bool = False):
-        """Energy (4) per curve, the residual's feature weights ``c`` and (symmetric) stiffness weights of the interior shapes,
-        and (asymmetric, one interior shape) its averaging energy ``E(x_0, x_1) + E(x_2, x_1)`` per curve (else zeros)."""
+        """Energy (4) per curve, the residual's feature weights ``c`` and (symmetric) stiffness weights
+        of the interior shapes, and (asymmetric, one interior shape) its averaging energy
+        ``E(x_0, x_1) + E(x_2, x_1)`` per curve (else zeros)."""
         energy, averaging = np.zeros(G), np.zeros(G)
         weights, stiffness = {}, {}
         for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
@@ -390,8 +463,11 @@ class ReducedCurveSpace:
         # Many curves: groups of them on threads, each group's temporaries in cache.
         per_group = max(1, _EVALUATION_CHUNK // (T * max(self.kernel.counts.values(), default=1)))
         if G > per_group:
-            parts = thread_map(lambda g: self._evaluate(states[g : g + per_group], symmetric), range(0, G, per_group),
-                               threads=self.threads)
+            parts = thread_map(
+                lambda g: self._evaluate(states[g : g + per_group], symmetric),
+                range(0, G, per_group),
+                threads=self.threads,
+            )
             energy, F, averaging = (np.concatenate([part[k] for part in parts]) for k in range(3))
         else:
             energy, F, averaging = self._evaluate(states, symmetric)
@@ -402,7 +478,8 @@ class ReducedCurveSpace:
         return merit, energy, F
 
     def _evaluate(self, states, symmetric):
-        """Energy (4) ``(G,)``, residual ``(G, T - 2, r)`` and averaging energy ``(G,)`` (see ``_curve_terms``) of one group of curves."""
+        """Energy (4) ``(G,)``, residual ``(G, T - 2, r)`` and averaging energy ``(G,)`` (see
+        ``_curve_terms``) of one group of curves."""
         G, T, r = states.shape
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             geometry = self.kernel.geometry(states.reshape(G * T, r))
@@ -417,8 +494,8 @@ class ReducedCurveSpace:
 
         ``lower[:, 0]`` and ``upper[:, -1]``, the derivatives by the fixed ends, are zero.
 
-        Exact (to single precision) with ``curvature`` and ``definite=False``. ``definite=True`` keeps a diagonal block's
-        curvature terms only where the block stays positive definite with them (far from the
+        Exact (to single precision) with ``curvature`` and ``definite=False``. ``definite=True``
+        keeps a diagonal block's curvature terms only where the block stays positive definite with them (far from the
         solution an indefinite block steers the iteration toward other zeros of ``|F|^2``);
         ``curvature=False`` leaves them out (Gauss-Newton diagonal blocks).
         """
@@ -442,19 +519,26 @@ class ReducedCurveSpace:
 
         def part(task):
             (g0, g1), chunk = task
-            parts = {kind: slice(chunk * count // chunks, (chunk + 1) * count // chunks) for kind, count in K.counts.items()}
+            parts = {
+                kind: slice(chunk * count // chunks, (chunk + 1) * count // chunks) for kind, count in K.counts.items()
+            }
             rows, inner = slice(g0 * T, g1 * T), slice(g0 * (T - 2), g1 * (T - 2))
             geo = {key: value[..., rows, parts[_KIND_OF[key]]] for key, value in geometry.items() if key != "V"}
             geo["V"] = {name: value[..., rows, parts[_KIND_OF[name]]] for name, value in geometry["V"].items()}
             c = {kind: value[inner, parts[kind]] for kind, value in weights.items()}
             D = {name: K.D[name][parts[_KIND_OF[name]]] for name in _GROUPS}
-            constants = {"edge_gram": C["edge_gram"][parts["edges"]], "face_grams": C["face_grams"][:, parts["faces"]],
-                         "face_cross": C["face_cross"][:, parts["faces"]],
-                         "hinge_cross": C["hinge_cross"][:, :, parts["hinges"]]}
+            constants = {
+                "edge_gram": C["edge_gram"][parts["edges"]],
+                "face_grams": C["face_grams"][:, parts["faces"]],
+                "face_cross": C["face_cross"][:, parts["faces"]],
+                "hinge_cross": C["hinge_cross"][:, :, parts["hinges"]],
+            }
             out = self._jacobian_part(_single(geo), _single(c), D, constants, g1 - g0, T, r, use_curvature)
             return tuple(x.astype(np.float64) if np.ndim(x) else x for x in out)
 
-        results = thread_map(part, [(group, chunk) for group in groups for chunk in range(chunks)], threads=self.threads)
+        results = thread_map(
+            part, [(group, chunk) for group in groups for chunk in range(chunks)], threads=self.threads
+        )
         sums = []
         for g in range(len(groups)):
             total = results[g * chunks]
@@ -491,8 +575,11 @@ class ReducedCurveSpace:
         # Scalars are (B, k), vectors (3, B, k).
         geo = {key: value[:, i] if value.ndim == 3 else value[i] for key, value in full.items() if key != "V"}
         V = {name: value[:, i] for name, value in full["V"].items()}
-        # Per-element scalars of the interior shapes, element-major (k, b, 1), against the reduced vectors.
-        x = lambda name: geo[name].T[:, :, None]  # noqa: E731
+
+        def x(name):
+            """Per-element scalars of the interior shapes, element-major (k, b, 1), against the reduced vectors."""
+            return geo[name].T[:, :, None]
+
         e = V["edge"]
         L = np.maximum(geo["L"], tiny)
         (gL,) = _reduced(Dm["edge"], [e / L])  # (k, b, r)
@@ -503,7 +590,8 @@ class ReducedCurveSpace:
         gA = 0.5 * (a1 + a2)
         he, d2, d3, n1, n2 = V["hinge"], V["opposite2"], V["opposite3"], geo["n1"], geo["n2"]
         En1, En2, Ee, Ed2, Ed3, Ed2n1, En2d3 = _reduced(
-            Dm["hinge"], [n1, n2, he, d2, d3, np.stack(_cross(d2, n1)), np.stack(_cross(n2, d3))])
+            Dm["hinge"], [n1, n2, he, d2, d3, np.stack(_cross(d2, n1)), np.stack(_cross(n2, d3))]
+        )
         Dn1, De2, Dn1e = _reduced(Dm["opposite2"], [n1, he, np.stack(_cross(n1, he))])
         Fn2, De3, Fen2 = _reduced(Dm["opposite3"], [n2, he, np.stack(_cross(he, n2))])
         gB = x("b2") * En1 + x("s2") * Dn1 + x("b3") * En2 + x("s3") * Fn2
@@ -519,7 +607,9 @@ class ReducedCurveSpace:
         inv_r1 = (1.0 / np.maximum(geo["r1"], tiny)).T[:, :, None]
         inv_r2 = (1.0 / np.maximum(geo["r2"], tiny)).T[:, :, None]
         aB = x("aB")
-        daB = (2.0 * aB / l) * dl - (0.25 * aB / np.maximum(geo["S_div"], tiny).T[:, :, None]) * (dm1 * inv_r1 + dm2 * inv_r2)
+        daB = (2.0 * aB / l) * dl - (0.25 * aB / np.maximum(geo["S_div"], tiny).T[:, :, None]) * (
+            dm1 * inv_r1 + dm2 * inv_r2
+        )
         for da, low in ((daL, "L_low"), (daA, "A_low"), (daB, "S_low")):
             if geo[low].any():
                 da[geo[low].T] = 0.0
@@ -527,14 +617,26 @@ class ReducedCurveSpace:
         # views of the interior shapes: neighbours are slices, not gathers. Shape j of a curve is
         # interior position j - 1; `before`/`after` pair interior shapes with their interior
         # predecessors/successors.
-        k_of = lambda a: a.reshape((a.shape[0], G, T - 2) + a.shape[2:])  # noqa: E731 - element-major, by curve
-        col = lambda a, part: a.reshape(G, T, a.shape[-1])[:, part].transpose(2, 0, 1)[..., None]  # noqa: E731 - scalars
-        # Explicit sizes: a chunk may hold no element of a kind.
-        flat4 = lambda a: a.reshape(a.shape[0], int(np.prod(a.shape[1:-1])), a.shape[-1])  # noqa: E731
+
+        def k_of(a):
+            """Element-major, by curve."""
+            return a.reshape((a.shape[0], G, T - 2) + a.shape[2:])
+
+        def col(a, part):
+            """Scalars of shapes ``part`` of each curve, element-major."""
+            return a.reshape(G, T, a.shape[-1])[:, part].transpose(2, 0, 1)[..., None]
+
+        def flat4(a):
+            # Explicit sizes: a chunk may hold no element of a kind.
+            return a.reshape(a.shape[0], int(np.prod(a.shape[1:-1])), a.shape[-1])
+
         left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
         later, earlier = slice(2, -1), slice(1, -2)  # shapes 2..T-2 and 1..T-3
-        for g, da, f, a, wrap in ((gL, daL, "L", "aL", False), (gA, daA, "A", "aA", False),
-                                  (gB, daB, "theta", "aB", True)):
+        for g, da, f, a, wrap in (
+            (gL, daL, "L", "aL", False),
+            (gA, daA, "A", "aA", False),
+            (gB, daB, "theta", "aB", True),
+        ):
             f, a = full[f], full[a]
             g4, da4 = k_of(g), k_of(da)
             left.append(flat4((2.0 * (col(a, slice(None, -2)) + col(a, slice(2, None)))) * g4))
@@ -561,7 +663,11 @@ class ReducedCurveSpace:
         coefficients = np.concatenate([beta * _dot(e2, e2), beta * _dot(e1, e1), -beta * _dot(e1, e2)], axis=1)
         P = C["edge_gram"].shape[-1]
         packed += _rows(coefficients, C["face_grams"].reshape(-1, P))
-        flat = lambda v: v.transpose(1, 0, 2).reshape(len(i), 3 * v.shape[-1])  # noqa: E731 - (3, b, k) -> (b, 3k)
+
+        def flat(v):
+            """``(3, b, k)`` to ``(b, 3k)``."""
+            return v.transpose(1, 0, 2).reshape(len(i), 3 * v.shape[-1])
+
         packed += _rows(flat(cf * nhat), C["face_cross"].reshape(-1, P))
         w2 = -(geo["b2"] * he + geo["s2"] * d2)
         w3 = geo["b3"] * he + geo["s3"] * d3
@@ -579,9 +685,20 @@ class ReducedCurveSpace:
         cl = (ce / L).T[:, :, None]
         chh = ch.T[:, :, None]
         curvature = _outer_sum(
-            [-cl * gL, -bf * p2, -bf * p3, bf * p1, bf * p4, (-4.0 * bf) * gA,
-             chh * En1, chh * En2, chh * Dn1, chh * Fn2],
-            [gL, p2, p3, p4, p1, gA, db2, db3, ds2, ds3])
+            [
+                -cl * gL,
+                -bf * p2,
+                -bf * p3,
+                bf * p1,
+                bf * p4,
+                (-4.0 * bf) * gA,
+                chh * En1,
+                chh * En2,
+                chh * Dn1,
+                chh * Fn2,
+            ],
+            [gL, p2, p3, p4, p1, gA, db2, db3, ds2, ds3],
+        )
         rows, cols = np.triu_indices(r)
         curvature[:, rows, cols] += packed
         curvature[:, cols, rows] += np.where(rows == cols, 0.0, packed)

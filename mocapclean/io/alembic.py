@@ -29,6 +29,7 @@ from alembic3d.AbcGeom import (
 )
 
 from mocapclean import __version__
+from mocapclean.config import DEFAULT_FPS  # when neither the archive (dccFPS) nor its sampling gives one
 from mocapclean.errors import InputError, OutputError
 from mocapclean.io import checks
 from mocapclean.io.atomic import atomic_output, require_space
@@ -36,8 +37,6 @@ from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as Alembic.
 EXTENSIONS = (".abc",)
-#: Playback rate assumed when neither the archive (dccFPS) nor a uniform sampling gives one.
-DEFAULT_FPS = 24.0
 #: Two sample times closer than this (seconds) are the same sample.
 _TIME_TOLERANCE = 1e-6
 #: Bytes of an archive beyond its samples (headers, object and property descriptions, indices).
@@ -221,7 +220,9 @@ def write_cleaned(
     output = Path(output_path)
     checks.refuse_overwrite(output, [source])
     if output.suffix.lower() not in EXTENSIONS:
-        raise OutputError(f"{output}: a cleaned Alembic cache is written as .abc, not {output.suffix or 'no extension'}")
+        raise OutputError(
+            f"{output}: a cleaned Alembic cache is written as .abc, not {output.suffix or 'no extension'}"
+        )
     info = read_info(source)
     counts = {m.prim: m.n_vertices for m in info.meshes}
     requests = checks.check_write_request(meshes, counts, path=str(source))
@@ -231,14 +232,26 @@ def write_cleaned(
                 "version": __version__,
                 "parameters": provenance,
                 "source": {"path": str(source.resolve()), "sha256": info.fingerprint},
-                "meshes": {prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size), **(frame_status or {}).get(prim, {})}
-                           for prim, (t, _) in requests.items()},
+                "meshes": {
+                    prim: {
+                        "first": float(t[0]),
+                        "last": float(t[-1]),
+                        "samples": int(t.size),
+                        **(frame_status or {}).get(prim, {}),
+                    }
+                    for prim, (t, _) in requests.items()
+                },
             }
         },
         default=str,
     )
     # The archive holds at most the source's samples and the new positions (float32).
-    estimate = source.stat().st_size + sum(12 * t.size * counts[prim] for prim, (t, _) in requests.items()) + len(description) + _SLACK
+    estimate = (
+        source.stat().st_size
+        + sum(12 * t.size * counts[prim] for prim, (t, _) in requests.items())
+        + len(description)
+        + _SLACK
+    )
     with atomic_output(output) as tmp:
         require_space(tmp, estimate)
         _write_archive(tmp, source, requests, info.frames_per_second, description)
@@ -300,8 +313,14 @@ def _mesh_info(name: str, schema, fps: float) -> MeshInfo:
     first = np.asarray(positions.getValue(0), dtype=np.float64)
     n_last = len(positions.getValue(len(times) - 1))
     return checks.mesh_info(
-        name, counts, indices, times, first=first, n_last=n_last,
-        topology_changed_at=_topology_change(counts_prop, indices_prop, counts, indices, times), topology_names="face counts/indices",
+        name,
+        counts,
+        indices,
+        times,
+        first=first,
+        n_last=n_last,
+        topology_changed_at=_topology_change(counts_prop, indices_prop, counts, indices, times),
+        topology_names="face counts/indices",
     )
 
 
@@ -333,12 +352,15 @@ def _sample_indices(schema, fps: float, times: np.ndarray | None, *, where: str)
         return np.arange(samples.size)
     wanted = np.atleast_1d(np.asarray(times, dtype=np.float64))
     nearest = np.clip(np.searchsorted(samples, wanted), 1, max(samples.size - 1, 1))
-    left_closer = np.abs(samples[nearest - 1] - wanted) <= np.abs(samples[np.minimum(nearest, samples.size - 1)] - wanted)
+    left_closer = np.abs(samples[nearest - 1] - wanted) <= np.abs(
+        samples[np.minimum(nearest, samples.size - 1)] - wanted
+    )
     index = np.where(left_closer, nearest - 1, nearest)
     missing = np.abs(samples[index] - wanted) > _TIME_TOLERANCE * fps
     if missing.any():
         raise InputError(
-            f"{where}: time {wanted[missing][0]:g} is not a sample time (samples {samples[0]:g}..{samples[-1]:g}, {samples.size} of them)"
+            f"{where}: time {wanted[missing][0]:g} is not a sample time (samples {samples[0]:g}..{samples[-1]:g}, "
+            f"{samples.size} of them)"
         )
     return index
 
@@ -346,14 +368,14 @@ def _sample_indices(schema, fps: float, times: np.ndarray | None, *, where: str)
 def _read_positions(schema, indices: np.ndarray, fps: float, n_vertices: int | None, *, where: str) -> np.ndarray:
     positions = schema.getPositionsProperty()
     times = _time_codes(schema, fps)
-    out = None
+    out = np.empty((0, n_vertices or 0, 3), dtype=np.float64)
     for row, index in enumerate(indices):
         # np.array copies: the buffer belongs to Alembic's sample cache.
         sample = np.array(positions.getValue(int(index)), dtype=np.float64)
-        if out is None:
+        if row == 0:
             n_vertices = sample.shape[0] if n_vertices is None else n_vertices
             out = np.empty((indices.size, n_vertices, 3), dtype=np.float64)
-        checks.check_points(sample, n_vertices, where=f"{where}: time {times[index]:g}")
+        checks.check_points(sample, out.shape[1], where=f"{where}: time {times[index]:g}")
         out[row] = sample
     return out
 

@@ -15,14 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import MeshTopology
 from mocapclean.errors import MeshError
 
 __all__ = ["GhostMesh", "ghost_mesh"]
 
-#: The paper's ghost size (Table 1).
-DEFAULT_GHOST_VERTICES = 1250
-#: A ghost triangle below this fraction of the mean area is a sliver (the demo cow's smallest: 0.038).
+#: A ghost triangle below this fraction of the mean area is a sliver (well below a scanned mesh's smallest).
 _SLIVER = 1e-3
 
 
@@ -46,7 +45,9 @@ class GhostMesh:
         return len(self.vertices)
 
 
-def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices: int = DEFAULT_GHOST_VERTICES) -> GhostMesh:
+def ghost_mesh(
+    reference: np.ndarray, topology: MeshTopology, *, target_vertices: int = DEFAULT_GHOST_VERTICES
+) -> GhostMesh:
     """Coarsen a mesh by quadric edge collapse, keeping coarse vertices on fine vertices.
 
     Parameters
@@ -78,12 +79,10 @@ def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices
         return GhostMesh(np.arange(topology.n_vertices), topology)
     fine_index, coordinates, faces = _collapse(reference, topology, target_vertices, planar=False)
     if _sliver_ratio(reference[fine_index], faces) < _SLIVER:
-        # Flat regions have zero quadric error for any collapse and can end as slivers (a bent
-        # box's ghost: a triangle of 1e-4 times the mean area, on which no geodesic converges):
-        # collapse again with pymeshlab's planar term and a higher quality threshold (0.5: the
-        # bent box's 256-shape geodesic then takes 4, 5, 5, 6, 2 and 0 iterations per level
-        # instead of 7, 21, 14, 6, 6 and 1, 16 s instead of 24). Only then: elsewhere it moves
-        # the ghost vertices and changed the demo's result (RMS 0.00413 -> 0.00463).
+        # Flat regions have zero quadric error for any collapse and can end as slivers, on which
+        # geodesics do not converge: collapse again with pymeshlab's planar term and a higher
+        # quality threshold. Only then: elsewhere the planar term moves the ghost vertices and
+        # makes the cleaning worse (docs/method.md).
         fine_index, coordinates, faces = _collapse(reference, topology, target_vertices, planar=True)
     if (
         fine_index.min() < 0
@@ -99,7 +98,10 @@ def ghost_mesh(reference: np.ndarray, topology: MeshTopology, *, target_vertices
     faces = rank[faces]
     ghost = MeshTopology.from_triangles(faces, len(order))
     if len(ghost.nonmanifold_edges) > len(topology.nonmanifold_edges):
-        raise MeshError(f"the ghost mesh has {len(ghost.nonmanifold_edges)} non-manifold edges (fine mesh: {len(topology.nonmanifold_edges)})")
+        raise MeshError(
+            f"the ghost mesh has {len(ghost.nonmanifold_edges)} non-manifold edges (fine mesh: "
+            f"{len(topology.nonmanifold_edges)})"
+        )
     return GhostMesh(fine_index[order], ghost)
 
 
@@ -125,8 +127,8 @@ def _collapse(reference: np.ndarray, topology: MeshTopology, target_vertices: in
         targetfacenum=max(4, int(round(target_vertices * faces_per_vertex))),
         optimalplacement=False,
         planarquadric=planar,
-        # With the planar term, a higher quality threshold than pymeshlab's default 0.3: measured
-        # on the bent box (see ghost_mesh), not derived.
+        # With the planar term, a higher quality threshold than pymeshlab's default 0.3: chosen on
+        # the bent box (docs/method.md), not derived.
         qualitythr=0.5 if planar else 0.3,
         preservetopology=True,
         preserveboundary=True,
@@ -134,8 +136,11 @@ def _collapse(reference: np.ndarray, topology: MeshTopology, target_vertices: in
     )
     ms.meshing_remove_unreferenced_vertices()
     coarse = ms.current_mesh()
-    return (np.rint(coarse.vertex_scalar_array()).astype(np.int64), np.array(coarse.vertex_matrix(), dtype=np.float64),
-            np.array(coarse.face_matrix(), dtype=np.int64))
+    return (
+        np.rint(coarse.vertex_scalar_array()).astype(np.int64),
+        np.array(coarse.vertex_matrix(), dtype=np.float64),
+        np.array(coarse.face_matrix(), dtype=np.int64),
+    )
 
 
 def _sliver_ratio(X: np.ndarray, faces: np.ndarray) -> float:

@@ -12,31 +12,33 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import zipfile
 import os
+import zipfile
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
 from mocapclean.errors import InputError
-from mocapclean.flow.solver import unit_length
+from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, unit_length
 from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
-from mocapclean.reduce.ghost import DEFAULT_GHOST_VERTICES, GhostMesh, ghost_mesh
+from mocapclean.reduce.ghost import GhostMesh, ghost_mesh
 from mocapclean.reduce.solver import ReducedSolver
-from mocapclean.reduce.subspace import Subspace, augmentation, flow_tangents, pca_subspace
+from mocapclean.reduce.subspace import DEFAULT_VARIANCE, Subspace, augmentation, flow_tangents, pca_subspace
 
 __all__ = ["ReducedModel", "ASSET_FORMAT"]
 
 #: Version of the asset file layout.
 ASSET_FORMAT = 1
 
-#: Relative training-force residual of the cubature fit, and its number of training energies:
-#: on the bending block, the scanned cow and the Centaur-sized bunny the cubature flow is as close
-#: to the full-order flow as the ghost's (the subspace limits both) from 1e-3 to 4e-3, with 20-35%
-#: fewer elements at the larger tolerance; 32 training energies fit as well as 48 in 2/3 of the time.
+#: Relative training-force residual of the cubature fit, and its number of training energies: the
+#: loosest tolerance and fewest samples at which the cubature flow stays as close to the full-order
+#: flow as the whole ghost's (docs/method.md).
 DEFAULT_CUBATURE_TOLERANCE = 3e-3
 DEFAULT_CUBATURE_SAMPLES = 32
+#: Cap on the cubature elements chosen per element kind.
+DEFAULT_CUBATURE_MAX_ELEMENTS = 400
 
 #: Curves with fewer frames than this get the flow tangents (9) in their basis (paper, section 6).
 COARSE_CURVE = 20
@@ -87,16 +89,16 @@ class ReducedModel:
         *,
         ghost_vertices: int = DEFAULT_GHOST_VERTICES,
         basis_size: int | None = None,
-        variance: float = 0.9999,
+        variance: float = DEFAULT_VARIANCE,
         energy: str = "cubature",
         augment: bool = True,
         closed: bool = False,
         cubature_tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
-        cubature_max_elements: int = 400,
+        cubature_max_elements: int = DEFAULT_CUBATURE_MAX_ELEMENTS,
         cubature_samples: int = DEFAULT_CUBATURE_SAMPLES,
         seed: int = 0,
         material: ShellsMaterial = DEFAULT_MATERIAL,
-    ) -> "ReducedModel":
+    ) -> ReducedModel:
         """Build the model of an asset from one or several of its captures (frames stacked).
 
         Parameters
@@ -107,13 +109,13 @@ class ReducedModel:
         ghost_vertices : int
             Target size of the ghost mesh (meshes not larger are used as they are).
         basis_size : int, optional
-            Shared basis size ``d``; default from ``variance``, clamped to [10, 30].
+            Shared basis size ``d``; default from ``variance``, clamped to ``DEFAULT_SUBSPACE_RANGE``.
         variance : float
             Explained fraction of the squared displacements for the automatic size.
         energy : {'cubature', 'ghost'}
             Evaluate the reduced energy on cubature elements of the ghost mesh fitted to the
-            ghost's reduced forces (default: as accurate against full order, and 10x faster per
-            step) or on the whole ghost mesh (the paper).
+            ghost's reduced forces (default: as accurate against full order, and much faster per
+            step; docs/method.md) or on the whole ghost mesh (the paper).
         augment : bool
             Per-frame augmentation of the basis (off for curves whose frames change, e.g. geodesics).
         closed : bool
@@ -135,19 +137,40 @@ class ReducedModel:
             raise InputError(f"frames of shape {points.shape} do not match a mesh of {topology.n_vertices} vertices")
         if energy not in ("ghost", "cubature"):
             raise InputError(f"energy must be 'ghost' or 'cubature', not {energy!r}")
-        extra = flow_tangents(points, topology, closed=closed, material=material) if len(points) < COARSE_CURVE else None
+        extra = (
+            flow_tangents(points, topology, closed=closed, material=material) if len(points) < COARSE_CURVE else None
+        )
         subspace = pca_subspace(points, basis_size=basis_size, variance=variance, extra=extra)
         ghost = ghost_mesh(subspace.reference, topology, target_vertices=ghost_vertices)
-        parameters = dict(ghost_vertices=int(ghost_vertices), basis_size=basis_size, variance=float(variance),
-                          energy="ghost", augment=bool(augment), closed=bool(closed), frames=int(len(points)))
+        parameters = dict(
+            ghost_vertices=int(ghost_vertices),
+            basis_size=basis_size,
+            variance=float(variance),
+            energy="ghost",
+            augment=bool(augment),
+            closed=bool(closed),
+            frames=int(len(points)),
+        )
         model = cls(topology, subspace, ghost, None, bool(augment), parameters, material)
         if energy == "cubature":
-            model = model.with_cubature(points, tolerance=cubature_tolerance, max_elements=cubature_max_elements,
-                                        samples=cubature_samples, seed=seed)
+            model = model.with_cubature(
+                points,
+                tolerance=cubature_tolerance,
+                max_elements=cubature_max_elements,
+                samples=cubature_samples,
+                seed=seed,
+            )
         return model
 
-    def with_cubature(self, points: np.ndarray, *, tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
-                      max_elements: int = 400, samples: int = DEFAULT_CUBATURE_SAMPLES, seed: int = 0) -> "ReducedModel":
+    def with_cubature(
+        self,
+        points: np.ndarray,
+        *,
+        tolerance: float = DEFAULT_CUBATURE_TOLERANCE,
+        max_elements: int = DEFAULT_CUBATURE_MAX_ELEMENTS,
+        samples: int = DEFAULT_CUBATURE_SAMPLES,
+        seed: int = 0,
+    ) -> ReducedModel:
         """This model with cubature elements of its ghost fitted to frames ``(T, n, 3)`` of the asset.
 
         Parameters
@@ -167,11 +190,28 @@ class ReducedModel:
         """
         points = np.ascontiguousarray(points, dtype=np.float64)
         if points.ndim != 3 or points.shape[1:] != (self.topology.n_vertices, 3):
-            raise InputError(f"frames of shape {points.shape} do not match a mesh of {self.topology.n_vertices} vertices")
-        cubature = _fit(points, self.subspace, self.ghost, augment=self.augment, samples=samples, seed=seed,
-                        tolerance=tolerance, max_elements=max_elements, material=self.material)
-        parameters = dict(self.parameters, energy="cubature", cubature_tolerance=float(tolerance),
-                          cubature_max_elements=int(max_elements), cubature_samples=int(samples), seed=int(seed))
+            raise InputError(
+                f"frames of shape {points.shape} do not match a mesh of {self.topology.n_vertices} vertices"
+            )
+        cubature = _fit(
+            points,
+            self.subspace,
+            self.ghost,
+            augment=self.augment,
+            samples=samples,
+            seed=seed,
+            tolerance=tolerance,
+            max_elements=max_elements,
+            material=self.material,
+        )
+        parameters = dict(
+            self.parameters,
+            energy="cubature",
+            cubature_tolerance=float(tolerance),
+            cubature_max_elements=int(max_elements),
+            cubature_samples=int(samples),
+            seed=int(seed),
+        )
         return dataclasses.replace(self, cubature=cubature, parameters=parameters)
 
     @property
@@ -183,18 +223,36 @@ class ReducedModel:
         subset, used = self.cubature.elements(elements)
         return subset, self.ghost.vertices[used]
 
-    def solver_for(self, points: np.ndarray, *, method: str = "newton", tolerance: float = 1e-7,
-                   max_iterations: int = 30) -> ReducedSolver:
+    def solver_for(
+        self,
+        points: np.ndarray,
+        *,
+        method: str = "newton",
+        tolerance: float = DEFAULT_TOLERANCE,
+        max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    ) -> ReducedSolver:
         """The solver of a window of frames ``(T, n, 3)`` (each frame exactly representable with augmentation)."""
         points = np.ascontiguousarray(points, dtype=np.float64)
         if points.ndim != 3 or points.shape[1:] != (self.topology.n_vertices, 3):
-            raise InputError(f"frames of shape {points.shape} do not match the asset's mesh of {self.topology.n_vertices} vertices")
+            raise InputError(
+                f"frames of shape {points.shape} do not match the asset's mesh of {self.topology.n_vertices} vertices"
+            )
         elements, vertices = self.evaluation
         aug = augmentation(self.subspace, points) if self.augment else None
         loose = self.topology.unreferenced
-        return ReducedSolver(elements, vertices, self.subspace.reference, self.subspace.basis, aug,
-                             material=self.material, method=method, tolerance=tolerance, max_iterations=max_iterations,
-                             unit=unit_length(self.subspace.reference), held=(loose, points[:, loose]) if loose.size else None)
+        return ReducedSolver(
+            elements,
+            vertices,
+            self.subspace.reference,
+            self.subspace.basis,
+            aug,
+            material=self.material,
+            method=method,
+            tolerance=tolerance,
+            max_iterations=max_iterations,
+            unit=unit_length(self.subspace.reference),
+            held=(loose, points[:, loose]) if loose.size else None,
+        )
 
     # -- asset files --------------------------------------------------------------------------
 
@@ -202,11 +260,21 @@ class ReducedModel:
         """Write the model to an ``.npz`` asset file, atomically."""
         from mocapclean.io.atomic import atomic_output
 
-        meta = dict(format=ASSET_FORMAT, fingerprint=self.topology.fingerprint(), n_vertices=self.topology.n_vertices,
-                    version=_tool_version(), parameters=self.parameters, explained=self.subspace.explained,
-                    material=dict(k_length=self.material.k_length, k_area=self.material.k_area,
-                                  k_bending=self.material.k_bending, floor=self.material.floor),
-                    cubature_errors=None if self.cubature is None else self.cubature.errors)
+        meta = dict(
+            format=ASSET_FORMAT,
+            fingerprint=self.topology.fingerprint(),
+            n_vertices=self.topology.n_vertices,
+            version=_tool_version(),
+            parameters=self.parameters,
+            explained=self.subspace.explained,
+            material=dict(
+                k_length=self.material.k_length,
+                k_area=self.material.k_area,
+                k_bending=self.material.k_bending,
+                floor=self.material.floor,
+            ),
+            cubature_errors=None if self.cubature is None else self.cubature.errors,
+        )
         arrays = dict(
             meta=np.array(json.dumps(meta)),
             reference=self.subspace.reference,
@@ -223,7 +291,7 @@ class ReducedModel:
                 np.savez(handle, **arrays)
 
     @classmethod
-    def load_asset(cls, path: str | os.PathLike, topology: MeshTopology) -> "ReducedModel":
+    def load_asset(cls, path: str | os.PathLike, topology: MeshTopology) -> ReducedModel:
         """Read an asset file (a path, or a binary file object already read) for a cache of mesh ``topology``.
 
         Raises
@@ -236,7 +304,9 @@ class ReducedModel:
         if isinstance(path, (str, os.PathLike)):
             require_input_file(path)
         if not zipfile.is_zipfile(path):
-            raise InputError(f"{path}: not a readable mocapclean asset file (not a .npz archive written by mocapclean prepare)")
+            raise InputError(
+                f"{path}: not a readable mocapclean asset file (not a .npz archive written by mocapclean prepare)"
+            )
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {name: data[name] for name in data.files}
@@ -258,11 +328,17 @@ class ReducedModel:
         ghost = GhostMesh(ghost_vertices, MeshTopology.from_triangles(arrays["ghost_faces"], len(ghost_vertices)))
         cubature = None
         if "cubature_edges" in arrays:
-            cubature = Cubature(*(arrays[f"cubature_{name}"] for name in
-                                  ("edges", "faces", "hinges", "edge_weights", "face_weights", "hinge_weights")),
-                                errors=meta["cubature_errors"])
+            cubature = Cubature(
+                *(
+                    arrays[f"cubature_{name}"]
+                    for name in ("edges", "faces", "hinges", "edge_weights", "face_weights", "hinge_weights")
+                ),
+                errors=meta["cubature_errors"],
+            )
         params = meta["parameters"]
-        return cls(topology, subspace, ghost, cubature, bool(params["augment"]), params, ShellsMaterial(**meta["material"]))
+        return cls(
+            topology, subspace, ghost, cubature, bool(params["augment"]), params, ShellsMaterial(**meta["material"])
+        )
 
 
 def _fit(points, subspace, ghost, *, augment, samples, seed, tolerance, max_elements, material) -> Cubature:
