@@ -239,6 +239,8 @@ def test_smooth_rigid_share_blends_the_kernel_with_the_identity():
     # Translations are linear in the kernel: exactly halfway (to rounding).
     np.testing.assert_allclose(half_t, 0.5 * (full_t + translations), atol=1e-12)
     # Rotations are a weighted mean on SO(3): close to halfway for small angles.
-    assert np.all(np.linalg.norm(half_r - rotations, axis=(1, 2)) < np.linalg.norm(full_r - rotations, axis=(1, 2)) + 1e-12)
+    assert np.all(
+        np.linalg.norm(half_r - rotations, axis=(1, 2)) < np.linalg.norm(full_r - rotations, axis=(1, 2)) + 1e-12
+    )
     with pytest.raises(ValueError):
         smooth_rigid(rotations, translations, strength=1.5, share=1.5)

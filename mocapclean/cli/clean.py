@@ -481,8 +481,10 @@ def _chosen(choices: dict, times: np.ndarray) -> dict:
     """What was measured and chosen from the data, frame lists by time code, for the report."""
     from mocapclean.clean import FRAME_LISTS
 
-    return {**choices, **{name: [float(times[k]) for k in choices.get(name, []) if k < len(times)]
-                          for name in FRAME_LISTS}}
+    return {
+        **choices,
+        **{name: [float(times[k]) for k in choices.get(name, []) if k < len(times)] for name in FRAME_LISTS},
+    }
 
 
 def _read_range(mesh, config: CleanConfig, handles: tuple[int, int] | None, path: Path):
