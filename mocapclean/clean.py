@@ -882,6 +882,10 @@ def clean_frames(
             if not np.ptp(reference, axis=0).any():
                 raise InputError(f"{prefix}the mesh has no extent (all points coincide) at its first frame")
             masses = vertex_masses(reference, topology.faces)
+            if not (np.all(np.isfinite(masses)) and masses.sum() > 0):
+                # Triangles without area (float32 rounding of a tiny mesh far from the origin):
+                # the rigid fit weighs the vertices alike.
+                masses = np.ones(n)
         split = rigid.split_rigid(frames, masses=masses, reference=reference)
         first_shape = split.shapes[0] if first_shape is None else first_shape
         deformation = max(deformation, float(np.abs(split.shapes - first_shape).max()))

@@ -160,3 +160,14 @@ def test_qa_none_measures_only_displacement_and_convergence():
     np.testing.assert_array_equal(none.displacement_max, full.displacement_max)
     assert np.isnan(none.metrics_in.energy).all() and np.isnan(none.metrics_out.jitter).all()
     assert np.isfinite(full.metrics_out.jitter[1:-1]).all() and (full.frame_diagonals > 0).all()
+
+
+def test_a_mesh_whose_triangles_have_no_area_is_cleaned():
+    # Four points on a line far from the origin (what float32 leaves of a tiny quad at 1e4):
+    # every triangle has zero area, so the rigid fit cannot weigh the vertices by area.
+    line = np.array([[1e4, 1e4, 1e4], [1e4, 1e4, 1e4], [1e4 + 1e-3, 1e4, 1e4], [1e4 + 1e-3, 1e4, 1e4]])
+    points = np.repeat(line[None], 6, axis=0)
+    points[3, 2, 0] += 1e-3
+    topology = MeshTopology.from_triangles(np.array([[0, 1, 2], [0, 2, 3]]), 4)
+    result = clean_curve(points, topology, CleanConfig(steps=2, restore=0.5), solver="full", qa="none")
+    assert np.all(np.isfinite(result.points)) and result.points.shape == points.shape
