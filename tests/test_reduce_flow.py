@@ -288,3 +288,49 @@ def test_reduced_hessian_takes_the_hinge_term_per_frame_and_hinge(block):
     grad_at = lambda s: solver._derivatives(s, frames, bent, None, hessian=False)[2]  # noqa: E731
     columns = np.stack([(grad_at(states + h * e) - grad_at(states - h * e)) / (2 * h) for e in np.eye(solver.dim)], axis=2)
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
+
+
+def test_closed_form_angle_hessians_match_forward_mode():
+    """The reduced solver's 9 x 9 hinge Hessians (by the edge vectors) are the geometry module's
+    12 x 12 forward-mode Hessians, to rounding; a hinge with a degenerate edge gets zeros."""
+    from mocapclean.energy import geometry as geo
+    from mocapclean.reduce.solver import _angle_hessians
+
+    rng = np.random.default_rng(3)
+    # Folded, flat-ish and strongly bent hinges alike: random corners around a unit hinge.
+    X = np.array([[0.0, 0, 0], [1, 0, 0], [0.4, 1, 0], [0.6, -1, 0]]) + 0.4 * rng.standard_normal((200, 4, 3))
+    X[0, 1] = X[0, 0]
+    reference = geo.dihedral_angle_hessians(X, np.arange(4)[None, :])[:, 0]  # (200, 12, 12)
+    corners = [tuple(X[None, :, a, c] for c in range(3)) for a in range(4)]  # (k=1, b=200)
+    closed = _angle_hessians(corners)[0].transpose(2, 0, 1)  # (200, 9, 9)
+    # x -> (x1 - x0, x2 - x0, x3 - x0), so the 12 x 12 Hessian is P^T H P.
+    P = np.kron(np.hstack([-np.ones((3, 1)), np.eye(3)]), np.eye(3))
+    mapped = P.T @ closed @ P
+    assert np.all(closed[0] == 0.0)
+    scale = np.abs(reference[1:]).max(axis=(1, 2))
+    assert np.all(np.abs(mapped[1:] - reference[1:]).max(axis=(1, 2)) < 1e-12 * scale)
+
+
+def test_reduced_hinge_term_is_the_projected_element_hessians(block):
+    """The hinge term of the reduced Hessian, shared and augmentation coordinates alike, is
+    ``sum_k c_k J_k^T (d2 theta_k) J_k`` of the geometry module's element Hessians, to rounding."""
+    from mocapclean.energy import geometry as geo
+    from mocapclean.reduce import solver as reduced
+
+    points, topology = block
+    solver = ReducedModel.from_curve(points, topology, energy="cubature").solver_for(points)
+    frames = np.arange(1, len(points) - 1)
+    states = solver.encode(points)[frames]
+    rng = np.random.default_rng(4)
+    residual = 0.05 * rng.standard_normal((frames.size, len(solver.elements.hinges)))
+    residual[rng.random(residual.shape) < 0.5] = 0.0  # half the pairs below the threshold
+    coefficient = rng.standard_normal(residual.shape)
+    corners = solver._corners(states, frames)["hinges"]
+    term = solver._hinge_curvature(corners, frames, coefficient, residual)
+    X = solver.positions(states, frames)
+    hessians = geo.dihedral_angle_hessians(X, solver.elements.hinges)  # (B, k, 12, 12)
+    weight = np.where(np.abs(residual) > reduced._CURVATURE_RESIDUAL, coefficient, 0.0)
+    J = np.concatenate([np.broadcast_to(solver._jacobian["hinges"], (frames.size,) + solver._jacobian["hinges"].shape),
+                        solver._aug_jacobian["hinges"][:, frames].transpose(1, 0, 2)[..., None]], axis=3)  # (B, k, 12, r)
+    expected = np.einsum("bk,bkir,bkij,bkjs->brs", weight, J, hessians, J)
+    assert np.abs(term - expected).max() < 1e-11 * np.abs(expected).max()

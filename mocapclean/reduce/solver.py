@@ -50,12 +50,12 @@ _VALUES = {"edges": geo._lengths, "faces": geo._areas, "hinges": geo._angles}
 _TRIALS = 40
 #: Initial (and least after a rejection) Levenberg-Marquardt parameter, relative to the largest curvature.
 _DAMPING_START = 1e-6
-#: Hinges times frames per chunk of the hinge Hessians (about 80 MB of 12 x 12 blocks).
 #: Angle residual (radians) above which a hinge's second-order term enters the reduced Hessian.
 _CURVATURE_RESIDUAL = 0.01
-_HINGE_CHUNK = 1 << 16
-#: One hinge's four corners, in order: the index of a hinge gathered on its own.
-_HINGE_SLOTS = np.arange(4)[None, :]
+#: Hinges times frames per chunk of the hinge Hessians (about 10 MB of 9 x 9 blocks).
+_HINGE_CHUNK = 1 << 14
+#: Squared lengths (edge, twice the areas) below which a hinge is degenerate: no second-order term.
+_DEGENERATE = 1e-100
 
 
 
@@ -134,6 +134,9 @@ class ReducedSolver:
         self._eval_augmentation = None if augmentation is None else augmentation[:, vertices]
         # Element Jacobians by the shared coordinates, (k, 3p, d), and by the augmentation, (k, T, 3p).
         self._jacobian = {kind: U[getattr(elements, kind)].reshape(len(getattr(elements, kind)), -1, d) for kind in _KINDS}
+        # The hinges' Jacobians by their edge vectors from the first corner, (k, 9, d).
+        hinge = self._jacobian["hinges"]
+        self._hinge_jacobian = hinge[:, 3:] - np.tile(hinge[:, :3], (1, 3, 1))
         self._aug_jacobian = {
             kind: None
             if augmentation is None
@@ -291,7 +294,7 @@ class ReducedSolver:
         if hessian:
             H = np.matmul((G * curvature.T[..., None]).transpose(0, 2, 1), G)
             if strong is not None:
-                H += self._hinge_curvature(states, frames, strong[1].T, strong[0].T)
+                H += self._hinge_curvature(corners["hinges"], frames, strong[1].T, strong[0].T)
         if symmetric is not None:
             X = self.positions(states, frames)
             energy += self._symmetric_energy(X, symmetric)
@@ -307,45 +310,59 @@ class ReducedSolver:
         rounding = 64.0 * np.finfo(float).eps * (np.sqrt(energy * magnitude) + np.abs(energy))
         return energy, rounding, grad, H
 
-    def _hinge_curvature(self, states, frames, coefficient, residual):
-        """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)``, in chunks of frames (bounded memory).
+    def _hinge_curvature(self, corners, frames, coefficient, residual):
+        """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)`` of the hinges, in chunks of frames (bounded memory).
 
         Only (frame, hinge) pairs whose angle residual exceeds :data:`_CURVATURE_RESIDUAL` take
         part: relative to the Gauss-Newton term the dropped one is of the order of the residual,
-        so elsewhere it changes nothing but the cost (on smooth motion no hinge qualifies).
+        so elsewhere it changes nothing but the cost (on smooth motion no hinge qualifies). The
+        angle is translation invariant, so its Hessian is taken by the hinge's three edge vectors
+        from its first corner (:func:`_angle_hessians`, closed form, 9 x 9) and projected with
+        their precomputed reduced Jacobians: per chunk one batched product by the Jacobians and one
+        matrix product for the sum over hinges of all frames.
+
+        Parameters
+        ----------
+        corners : list of 4 tuples of three (k, B) float64 arrays
+            The hinges' corners (see :meth:`_corners`).
+        frames : (B,) int array
+        coefficient, residual : (B, k) float64 arrays
+            ``c_k = 2 a_k (theta_k - theta^*_k)`` and the wrapped angle residual of every pair.
         """
         bent = np.abs(residual) > _CURVATURE_RESIDUAL  # (B, k) pairs of frame and hinge
         strong = np.flatnonzero(bent.any(axis=0))
-        B, k, r = len(states), strong.size, self.dim
+        B, k, r = len(coefficient), strong.size, self.dim
         out = np.zeros((B, r, r))
         if k == 0:
             return out
-        X = self.positions(states, frames)
-        index, coefficient, bent = self.elements.hinges[strong], coefficient[:, strong], bent[:, strong]
-        J = self._jacobian["hinges"][strong]  # (k, 12, d)
+        weight = np.where(bent[:, strong], coefficient[:, strong], 0.0).T  # (k, B), zero where not bent
+        J = self._hinge_jacobian[strong]  # (k, 9, d)
         d = J.shape[-1]
+        stacked = J.reshape(9 * k, d)
+        aug = None
+        if self._augmentation is not None:
+            full = self._aug_jacobian["hinges"][strong][:, frames]  # (k, B, 12)
+            aug = (full[..., 3:] - np.tile(full[..., :3], 3)).transpose(0, 2, 1)  # (k, 9, B), by the edge vectors
+        points = [tuple(c[strong] for c in corner) for corner in corners]
         size = max(1, _HINGE_CHUNK // k)
         for start in range(0, B, size):
             part = slice(start, start + size)
-            # Element Hessians (the costly part) only of the pairs that qualify, each from its
-            # hinge's four corners; the others' blocks stay zero.
-            pair_frame, pair_hinge = np.nonzero(bent[part])
-            corners = X[part][pair_frame[:, None], index[pair_hinge]]  # (P, 4, 3)
-            b = len(X[part])
-            hess = np.zeros((b, k, 12, 12))
-            hess[pair_frame, pair_hinge] = geo.dihedral_angle_hessians(corners, _HINGE_SLOTS)[:, 0]
-            hess *= coefficient[part, :, None, None]
-            # Per hinge (b * 12, 12) @ (12, d), then per frame (d, 12 k) @ (12 k, d): two BLAS products.
-            HJ = np.matmul(hess.transpose(1, 0, 2, 3).reshape(k, b * 12, 12), J)
-            HJ = HJ.reshape(k, b, 12, d).transpose(1, 0, 2, 3).reshape(b, k * 12, d)
-            out[part, :d, :d] = np.matmul(J.reshape(k * 12, d).T, HJ)
-            if self._augmentation is not None:
-                a = self._aug_jacobian["hinges"][strong][:, frames[part]].transpose(1, 0, 2)  # (b, k, 12)
-                Ha = np.matmul(hess, a[..., None])[..., 0]
-                cross = np.matmul(Ha.reshape(b, 1, k * 12), J.reshape(k * 12, d))[:, 0]
-                out[part, :d, -1] = cross
-                out[part, -1, :d] = cross
-                out[part, -1, -1] = np.einsum("bkc,bkc->b", a, Ha)
+            hess = _angle_hessians([tuple(c[:, part] for c in corner) for corner in points])  # (k, 9, 9, b)
+            b = hess.shape[-1]
+            hess *= weight[:, None, None, part]
+            # Per hinge and slot (d, 9) @ (9, b), then for all frames at once (d, 9k) @ (9k, d b).
+            HJ = np.matmul(J.transpose(0, 2, 1)[:, None], hess)  # (k, 9, d, b)
+            out[part, :d, :d] = (stacked.T @ HJ.reshape(9 * k, d * b)).reshape(d, d, b).transpose(2, 0, 1)
+            if aug is not None:
+                a = aug[:, :, part]  # (k, 9, b)
+                Ha = np.einsum("kijb,kjb->kib", hess, a)
+                cross = (stacked.T @ Ha.reshape(9 * k, b)).T
+                out[part, :d, d] = cross
+                out[part, d, :d] = cross
+                out[part, d, d] = np.einsum("kib,kib->b", Ha, a)
+        # The exact Hessian is symmetric: what is not is rounding.
+        out += out.transpose(0, 2, 1)
+        out *= 0.5
         return out
 
     # -- minimization -------------------------------------------------------------------------
@@ -470,6 +487,73 @@ def _residual(kind: str, value: np.ndarray, target: np.ndarray) -> np.ndarray:
     capture, frame 1021). The wrapped residual is the same energy away from it, and continuous.
     """
     return geo.angle_difference(value, target) if kind == "hinges" else value - target
+
+
+def _angle_hessians(corners) -> np.ndarray:
+    """Hessians of dihedral angles by the edge vectors ``(x1 - x0, x2 - x0, x3 - x0)``, ``(k, 9, 9, b)``.
+
+    ``corners`` are a hinge's four corners (:mod:`~mocapclean.energy.geometry`'s order: the edge
+    ``x0 x1``, then the opposite corners of its two triangles) as tuples of three ``(k, b)``
+    arrays. Closed form, by differentiating the gradient of
+    :func:`~mocapclean.energy.geometry.dihedral_angle_gradients`: with ``e = x1 - x0``,
+    ``a_f = x_f - x0`` and normals ``n_2 = e x a_2``, ``n_3 = a_3 x e``, the angle's gradient is
+    ``g_f = -|e| n_f / |n_f|^2`` by ``a_f`` and ``-(t_2 g_2 + t_3 g_3)`` by ``e``, where
+    ``t_f = a_f . e / |e|^2``. Rows and columns are (vector, coordinate); the last axis runs over
+    the pairs' second index (frames), so that every entry is contiguous. Hinges with a degenerate
+    edge or triangle get zeros.
+    """
+    x0, x1, x2, x3 = (np.stack(c, axis=1) for c in corners)  # (k, 3, b)
+    e, a2, a3 = x1 - x0, x2 - x0, x3 - x0
+    n2, n3 = _vector_cross(e, a2), _vector_cross(a3, e)
+    ee, m2, m3 = (np.einsum("kcb,kcb->kb", v, v) for v in (e, n2, n3))
+    ok = (ee > _DEGENERATE) & (m2 > _DEGENERATE) & (m3 > _DEGENERATE)
+    ee, m2, m3 = (np.where(ok, v, 1.0) for v in (ee, m2, m3))
+    length = np.sqrt(ee)
+    t2 = (np.einsum("kcb,kcb->kb", a2, e) / ee)[:, None]
+    t3 = (np.einsum("kcb,kcb->kb", a3, e) / ee)[:, None]
+    s2, s3 = np.where(ok, length / m2, 0.0)[:, None], np.where(ok, length / m3, 0.0)[:, None]
+    g2, g3 = -s2 * n2, -s3 * n3
+    # Gradients of s_f = |e| / |n_f|^2 by e and by a_f.
+    q2, q3 = (2.0 * length / m2**2)[:, None], (2.0 * length / m3**2)[:, None]
+    ds2_e = e / (length * m2)[:, None] - q2 * _vector_cross(a2, n2)
+    ds3_e = e / (length * m3)[:, None] + q3 * _vector_cross(a3, n3)
+    ds2_a, ds3_a = q2 * _vector_cross(e, n2), -q3 * _vector_cross(e, n3)
+    k, b = ee.shape
+    H = np.zeros((k, 3, 3, 3, 3, b))  # (hinge, row vector, coordinate, column vector, coordinate, pair)
+    s2, s3 = s2[:, None], s3[:, None]
+    H[:, 1, :, 0] = s2 * _cross_matrix(a2) - _outer(n2, ds2_e)
+    H[:, 1, :, 1] = -s2 * _cross_matrix(e) - _outer(n2, ds2_a)
+    H[:, 2, :, 0] = -s3 * _cross_matrix(a3) - _outer(n3, ds3_e)
+    H[:, 2, :, 2] = s3 * _cross_matrix(e) - _outer(n3, ds3_a)
+    # The gradient by e is -(t_2 g_2 + t_3 g_3): product rule with the gradients of t_f.
+    np.multiply(t2[:, :, None, None], H[:, 1], out=H[:, 0])
+    H[:, 0] += t3[:, :, None, None] * H[:, 2]
+    H[:, 0, :, 0] += _outer(g2, (a2 - 2.0 * t2 * e) / ee[:, None]) + _outer(g3, (a3 - 2.0 * t3 * e) / ee[:, None])
+    H[:, 0, :, 1] += _outer(g2, e / ee[:, None])
+    H[:, 0, :, 2] += _outer(g3, e / ee[:, None])
+    H[:, 0] *= -1.0
+    return H.reshape(k, 9, 9, b)
+
+
+def _vector_cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Cross products of vectors ``(k, 3, b)`` (coordinates on axis 1)."""
+    return np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1], u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                     u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], axis=1)
+
+
+def _outer(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Outer products ``(k, 3, 3, b)`` of vectors ``(k, 3, b)``."""
+    return u[:, :, None] * v[:, None]
+
+
+def _cross_matrix(v: np.ndarray) -> np.ndarray:
+    """Matrices ``(k, 3, 3, b)`` of ``w -> v x w`` of vectors ``(k, 3, b)``."""
+    out = np.zeros((v.shape[0], 3, 3, v.shape[2]))
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    out[:, 0, 1], out[:, 0, 2] = -z, y
+    out[:, 1, 0], out[:, 1, 2] = z, -x
+    out[:, 2, 0], out[:, 2, 1] = -y, x
+    return out
 
 
 class _LocalModel:
