@@ -73,7 +73,8 @@ def main(argv=None):
     for name in rows:
         if name != "smooth":
             print(
-                f"{name} / smooth: prepare {rows[name][0] / rows['smooth'][0]:.2f}x, step {rows[name][1] / rows['smooth'][1]:.2f}x"
+                f"{name} / smooth: prepare {rows[name][0] / rows['smooth'][0]:.2f}x, "
+                f"step {rows[name][1] / rows['smooth'][1]:.2f}x"
                 + (" (targets: step <= 100 ms, prepare <= 3 s)" if name == "noisy" else "")
             )
 
