@@ -361,7 +361,12 @@ def test_reduced_hinge_term_is_the_projected_element_hessians(block):
     X = solver.positions(states, frames)
     hessians = geo.dihedral_angle_hessians(X, solver.elements.hinges)  # (B, k, 12, 12)
     weight = np.where(np.abs(residual) > reduced._CURVATURE_RESIDUAL, coefficient, 0.0)
-    J = np.concatenate([np.broadcast_to(solver._jacobian["hinges"], (frames.size,) + solver._jacobian["hinges"].shape),
-                        solver._aug_jacobian["hinges"][:, frames].transpose(1, 0, 2)[..., None]], axis=3)  # (B, k, 12, r)
+    J = np.concatenate(
+        [
+            np.broadcast_to(solver._jacobian["hinges"], (frames.size,) + solver._jacobian["hinges"].shape),
+            solver._aug_jacobian["hinges"][:, frames].transpose(1, 0, 2)[..., None],
+        ],
+        axis=3,
+    )  # (B, k, 12, r)
     expected = np.einsum("bk,bkir,bkij,bkjs->brs", weight, J, hessians, J)
     assert np.abs(term - expected).max() < 1e-11 * np.abs(expected).max()
