@@ -109,12 +109,12 @@ class ElasticTargets:
     def batch_shape(self) -> tuple:
         return self.constant.shape
 
-    def take(self, index) -> "ElasticTargets":
+    def take(self, index) -> ElasticTargets:
         """Select along the leading batch axis (e.g. a subset of frames); ``index`` may be any integer array."""
         return ElasticTargets(*(getattr(self, name)[index] for name in _FIELDS))
 
     @staticmethod
-    def concatenate(parts: "list[ElasticTargets]", *, axis: int) -> "ElasticTargets":
+    def concatenate(parts: list[ElasticTargets], *, axis: int) -> ElasticTargets:
         """Join energies along a batch axis (e.g. neighbours' and originals' targets of each frame)."""
         return ElasticTargets(*(np.concatenate([getattr(p, name) for p in parts], axis=axis) for name in _FIELDS))
 
@@ -161,7 +161,7 @@ def _part(array: np.ndarray, ndim: int, chunk: slice) -> np.ndarray:
     return array[chunk] if array.ndim == ndim and array.shape[0] > 1 else array
 
 
-def _targets_part(targets: "ElasticTargets", batch_ndim: int, chunk: slice) -> "ElasticTargets":
+def _targets_part(targets: ElasticTargets, batch_ndim: int, chunk: slice) -> ElasticTargets:
     return ElasticTargets(
         *(_part(getattr(targets, name), batch_ndim + 1, chunk) for name in _FIELDS[:6]),
         _part(targets.constant, batch_ndim, chunk),
@@ -258,7 +258,7 @@ def _feature_rows(X: np.ndarray, elements: ElementSet):
     )
 
 
-def _by_chunks(evaluate, X: np.ndarray, elements: ElementSet, targets: "ElasticTargets"):
+def _by_chunks(evaluate, X: np.ndarray, elements: ElementSet, targets: ElasticTargets):
     """``evaluate(X, targets)`` over chunks of the batch (see :data:`_CHUNK_ELEMENTS`), concatenated."""
     batch = np.broadcast_shapes(X.shape[:-2], targets.batch_shape)
     chunks = _chunks(elements, batch)
@@ -279,7 +279,9 @@ def _energy(L, A, theta, targets: ElasticTargets) -> np.ndarray:
     )
 
 
-def targets_energy(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, constant: bool = True) -> np.ndarray:
+def targets_energy(
+    X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, constant: bool = True
+) -> np.ndarray:
     """Energy ``(...)`` of shapes ``X`` ``(..., n, 3)`` under ``targets`` of the same batch shape.
 
     ``constant=False`` leaves out the constant: differences of energies (line searches) are then
@@ -358,8 +360,9 @@ def _outer(g: np.ndarray) -> np.ndarray:
     return flat[..., :, None] * flat[..., None, :]
 
 
-def targets_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, gauss_newton: bool = False,
-                    projected: bool = False) -> sp.csr_matrix:
+def targets_hessian(
+    X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, gauss_newton: bool = False, projected: bool = False
+) -> sp.csr_matrix:
     """Sparse Hessian of :func:`targets_energy` by the shape, for shapes ``(..., n, 3)``.
 
     Returns a ``(3 n B, 3 n B)`` CSR matrix for ``B`` shapes in the batch (block diagonal, blocks
@@ -405,8 +408,7 @@ def _gauss_newton_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticT
 
     ``J`` holds the feature gradients, one sparse row per element and shape (columns offset by
     the shape's block): one sparse product per kind, several times faster than scattering the
-    ``3p x 3p`` outer products into the pattern (measured 0.07 s against 0.57 s on the
-    2,046-vertex finger).
+    ``3p x 3p`` outer products into the pattern.
     """
     batch = np.broadcast_shapes(X.shape[:-2], targets.batch_shape)
     B, size = int(np.prod(batch)), 3 * X.shape[-2]
@@ -421,24 +423,42 @@ def _gauss_newton_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticT
             continue
         local = np.broadcast_to(geo._stack(rows), batch + (k, p, 3)).reshape(B * k, 3 * p)
         columns = (3 * index[:, :, None] + np.arange(3)).reshape(1, k, 3 * p) + (size * np.arange(B))[:, None, None]
-        J = sp.csr_matrix((local.ravel(), columns.ravel(), np.arange(0, B * k * 3 * p + 1, 3 * p)), shape=(B * k, B * size))
+        J = sp.csr_matrix(
+            (local.ravel(), columns.ravel(), np.arange(0, B * k * 3 * p + 1, 3 * p)), shape=(B * k, B * size)
+        )
         total = total + J.T @ sp.diags(np.broadcast_to(2.0 * stiffness, batch + (k,)).ravel()) @ J
     return total.tocsr()
 
 
-def shells_energy(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+def shells_energy(
+    rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL
+) -> np.ndarray:
     """Discrete Shells energy ``E(rest, deformed)`` ``(...)`` for shapes ``(..., n, 3)`` (broadcast)."""
     return targets_energy(np.asarray(deformed, dtype=np.float64), elements, rest_targets(rest, elements, material))
 
 
-def shells_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+def shells_gradient(
+    rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL
+) -> np.ndarray:
     """Gradient ``d2 E(rest, deformed)`` ``(..., n, 3)`` by the deformed shape."""
     return targets_gradient(np.asarray(deformed, dtype=np.float64), elements, rest_targets(rest, elements, material))
 
 
-def shells_hessian(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL, *, gauss_newton: bool = False) -> sp.csr_matrix:
+def shells_hessian(
+    rest: np.ndarray,
+    deformed: np.ndarray,
+    elements: ElementSet,
+    material: ShellsMaterial = DEFAULT_MATERIAL,
+    *,
+    gauss_newton: bool = False,
+) -> sp.csr_matrix:
     """Sparse Hessian ``d2 d2 E(rest, deformed)`` (block diagonal over a batch), see :func:`targets_hessian`."""
-    return targets_hessian(np.asarray(deformed, dtype=np.float64), elements, rest_targets(rest, elements, material), gauss_newton=gauss_newton)
+    return targets_hessian(
+        np.asarray(deformed, dtype=np.float64),
+        elements,
+        rest_targets(rest, elements, material),
+        gauss_newton=gauss_newton,
+    )
 
 
 def _divisor_derivative(low: np.ndarray, dE_ddivisor: np.ndarray, floor: float) -> np.ndarray:
@@ -451,7 +471,9 @@ def _divisor_derivative(low: np.ndarray, dE_ddivisor: np.ndarray, floor: float) 
     return np.where(low, 0.0, dE_ddivisor) + through_mean
 
 
-def shells_rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+def shells_rest_gradient(
+    rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, material: ShellsMaterial = DEFAULT_MATERIAL
+) -> np.ndarray:
     """Gradient ``d1 E(rest, deformed)`` ``(..., n, 3)`` by the rest shape (needed by the symmetric average (1)).
 
     A floored divisor is ``floor`` times the mean of its rest quantities, so it depends on every

@@ -213,7 +213,7 @@ class LowRankFrames:
         return int(self.basis.shape[1])
 
     @classmethod
-    def fit(cls, frames: np.ndarray, sigma: float, *, max_rank: int) -> "LowRankFrames":
+    def fit(cls, frames: np.ndarray, sigma: float, *, max_rank: int) -> LowRankFrames:
         """Principal components of ``frames`` ``(S, n, 3)`` above the noise ``sigma``, at most ``max_rank``."""
         frames = np.asarray(frames, dtype=np.float64)
         S, n = frames.shape[:2]
@@ -333,8 +333,9 @@ def _sure(series_runs, sigmas, transfers) -> float:
     return risk
 
 
-def choose_restore(series_runs, *, steps: int, tau: float, scale: float, noise_share: float = 1.0,
-                   candidates=RESTORE_CANDIDATES) -> tuple[float, np.ndarray]:
+def choose_restore(
+    series_runs, *, steps: int, tau: float, scale: float, noise_share: float = 1.0, candidates=RESTORE_CANDIDATES
+) -> tuple[float, np.ndarray]:
     """The restoring force of least estimated risk for the flow's linearization on coordinate series.
 
     Parameters
@@ -365,15 +366,23 @@ def choose_restore(series_runs, *, steps: int, tau: float, scale: float, noise_s
     sigmas = noise_share * np.array([noise_level([r[:, j] for r in runs]) for j in range(runs[0].shape[1])])
     if np.all(sigmas <= NOISE_FLOOR * scale):
         return 1.0, np.zeros(len(candidates))
-    risks = np.array([
-        _sure(runs, sigmas, [flow_transfer(len(r), steps=steps, tau=tau, restore=rho) for r in runs])
-        for rho in candidates
-    ])
+    risks = np.array(
+        [
+            _sure(runs, sigmas, [flow_transfer(len(r), steps=steps, tau=tau, restore=rho) for r in runs])
+            for rho in candidates
+        ]
+    )
     return float(candidates[int(np.argmin(risks))]), risks
 
 
-def choose_rigid_strength(rotations: np.ndarray, translations: np.ndarray, *, radius: float,
-                          candidates=RIGID_CANDIDATES, degree: int = RIGID_DEGREE) -> tuple[float, np.ndarray]:
+def choose_rigid_strength(
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    *,
+    radius: float,
+    candidates=RIGID_CANDIDATES,
+    degree: int = RIGID_DEGREE,
+) -> tuple[float, np.ndarray]:
     """The Gaussian width (frames) of least estimated risk for the rigid trajectory.
 
     The rotations' matrix entries (times the body's ``radius``, so that they are lengths) and the

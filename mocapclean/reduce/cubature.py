@@ -27,8 +27,11 @@ _NEGLIGIBLE_COLUMN = 1e-8
 #: Weight of the constant-integration row of the fit, relative to the training forces.
 _CONSTANT_ROW = 0.1
 
-_KINDS = (("edges", geo.edge_length_gradients, "length"), ("faces", geo.triangle_area_gradients, "area"),
-          ("hinges", geo.dihedral_angle_gradients, "bend"))
+_KINDS = (
+    ("edges", geo.edge_length_gradients, "length"),
+    ("faces", geo.triangle_area_gradients, "area"),
+    ("hinges", geo.dihedral_angle_gradients, "bend"),
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,18 +64,37 @@ class Cubature:
         used : (u,) int64 array
             Vertex of ``elements`` behind every vertex of ``subset``.
         """
-        chosen = elements.subset(self.edges, self.faces, self.hinges, edge_weights=self.edge_weights,
-                                 face_weights=self.face_weights, hinge_weights=self.hinge_weights)
+        chosen = elements.subset(
+            self.edges,
+            self.faces,
+            self.hinges,
+            edge_weights=self.edge_weights,
+            face_weights=self.face_weights,
+            hinge_weights=self.hinge_weights,
+        )
         used = np.unique(np.concatenate([chosen.edges.ravel(), chosen.faces.ravel(), chosen.hinges.ravel()]))
         local = np.full(elements.n_vertices, -1, dtype=np.int64)
         local[used] = np.arange(len(used))
-        subset = ElementSet.create(len(used), local[chosen.edges], local[chosen.faces], local[chosen.hinges],
-                                   chosen.edge_weights, chosen.face_weights, chosen.hinge_weights)
+        subset = ElementSet.create(
+            len(used),
+            local[chosen.edges],
+            local[chosen.faces],
+            local[chosen.hinges],
+            chosen.edge_weights,
+            chosen.face_weights,
+            chosen.hinge_weights,
+        )
         return subset, used
 
 
-def reduced_force_columns(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, basis: np.ndarray,
-                          augmentation: np.ndarray | None = None, material: ShellsMaterial = DEFAULT_MATERIAL) -> dict:
+def reduced_force_columns(
+    rest: np.ndarray,
+    deformed: np.ndarray,
+    elements: ElementSet,
+    basis: np.ndarray,
+    augmentation: np.ndarray | None = None,
+    material: ShellsMaterial = DEFAULT_MATERIAL,
+) -> dict:
     """Per-element reduced forces of the energies ``E(rest_s, deformed_s)``.
 
     Parameters
@@ -199,5 +221,12 @@ def fit_cubature(columns: dict, *, tolerance: float = 1e-3, max_elements: int = 
     for kind, _, _ in _KINDS:
         fitted[kind] = _greedy_nnls(columns[kind], tolerance=tolerance, max_elements=max_elements, batch=batch)
         errors[kind] = fitted[kind][2]
-    return Cubature(fitted["edges"][0], fitted["faces"][0], fitted["hinges"][0],
-                    fitted["edges"][1], fitted["faces"][1], fitted["hinges"][1], errors)
+    return Cubature(
+        fitted["edges"][0],
+        fitted["faces"][0],
+        fitted["hinges"][0],
+        fitted["edges"][1],
+        fitted["faces"][1],
+        fitted["hinges"][1],
+        errors,
+    )

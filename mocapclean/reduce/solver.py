@@ -58,7 +58,6 @@ _HINGE_CHUNK = 1 << 14
 _DEGENERATE = 1e-100
 
 
-
 class ReducedSolver:
     """Batched Newton (or BFGS) in reduced coordinates for the frames of one curve (window).
 
@@ -133,15 +132,20 @@ class ReducedSolver:
         self._eval_basis = U.reshape(-1, d)
         self._eval_augmentation = None if augmentation is None else augmentation[:, vertices]
         # Element Jacobians by the shared coordinates, (k, 3p, d), and by the augmentation, (k, T, 3p).
-        self._jacobian = {kind: U[getattr(elements, kind)].reshape(len(getattr(elements, kind)), -1, d) for kind in _KINDS}
+        self._jacobian = {
+            kind: U[getattr(elements, kind)].reshape(len(getattr(elements, kind)), -1, d) for kind in _KINDS
+        }
         # The hinges' Jacobians by their edge vectors from the first corner, (k, 9, d).
         hinge = self._jacobian["hinges"]
         self._hinge_jacobian = hinge[:, 3:] - np.tile(hinge[:, :3], (1, 3, 1))
         self._aug_jacobian = {
             kind: None
             if augmentation is None
-            else np.ascontiguousarray(self._eval_augmentation[:, getattr(elements, kind)].reshape(
-                len(augmentation), len(getattr(elements, kind)), -1).transpose(1, 0, 2))
+            else np.ascontiguousarray(
+                self._eval_augmentation[:, getattr(elements, kind)]
+                .reshape(len(augmentation), len(getattr(elements, kind)), -1)
+                .transpose(1, 0, 2)
+            )
             for kind in _KINDS
         }
         # Components-first copies of the evaluation mesh's reference (3m,), basis (3m, d) and
@@ -150,13 +154,19 @@ class ReducedSolver:
         m = len(vertices)
         self._cf_reference = np.ascontiguousarray(reference[vertices].T).reshape(-1)
         self._cf_basis = np.ascontiguousarray(U.transpose(1, 0, 2)).reshape(3 * m, d)
-        self._cf_augmentation = (None if augmentation is None
-                                 else np.ascontiguousarray(self._eval_augmentation.transpose(2, 1, 0)).reshape(3 * m, -1))
+        self._cf_augmentation = (
+            None
+            if augmentation is None
+            else np.ascontiguousarray(self._eval_augmentation.transpose(2, 1, 0)).reshape(3 * m, -1)
+        )
 
     # -- states -------------------------------------------------------------------------------
 
     def encode(self, points: np.ndarray) -> np.ndarray:
-        """Reduced coordinates ``(T, r)``, in :attr:`unit`, of frames ``(T, n, 3)`` (orthogonal projection; exact for the curve's frames)."""
+        """Reduced coordinates ``(T, r)``, in :attr:`unit`, of frames ``(T, n, 3)``.
+
+        The orthogonal projection: exact for the curve's own frames.
+        """
         points = np.ascontiguousarray(points, dtype=np.float64) / self.unit
         D = (points - self._reference).reshape(len(points), -1)
         q = D @ self._basis
@@ -182,7 +192,10 @@ class ReducedSolver:
         return points
 
     def positions(self, states: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
-        """Positions ``(T, m, 3)`` on the evaluation mesh, in :attr:`unit`; ``frames`` picks the augmentation rows (default all)."""
+        """Positions ``(T, m, 3)`` on the evaluation mesh, in :attr:`unit`.
+
+        ``frames`` picks the augmentation rows (default all).
+        """
         states = np.asarray(states, dtype=np.float64)
         if frames is None:
             if self._augmentation is not None:
@@ -204,7 +217,10 @@ class ReducedSolver:
         return P.reshape(3, self.elements.n_vertices, len(states))
 
     def _corners(self, states: np.ndarray, frames) -> dict:
-        """Per kind, the elements' corners: ``p`` tuples of three ``(k, B)`` arrays (see :mod:`~mocapclean.energy.geometry`)."""
+        """Per kind, the elements' corners: ``p`` tuples of three ``(k, B)`` arrays.
+
+        See :mod:`~mocapclean.energy.geometry`.
+        """
         P = self._components_first(states, frames)
         corners = {}
         for kind in _KINDS:
@@ -230,7 +246,9 @@ class ReducedSolver:
 
     def _symmetric_energy(self, X, symmetric):
         own = rest_targets(X, self.elements, self.material)
-        broadcast = ElasticTargets(*(None if v is None else v[:, None] for v in (getattr(own, f) for f in _TARGET_FIELDS)))
+        broadcast = ElasticTargets(
+            *(None if v is None else v[:, None] for v in (getattr(own, f) for f in _TARGET_FIELDS))
+        )
         return (symmetric.weights * targets_energy(symmetric.positions, self.elements, broadcast)).sum(axis=1)
 
     def _project(self, vertex_gradient, frames):
@@ -248,8 +266,7 @@ class ReducedSolver:
 
         The Hessian is Gauss-Newton for edges and triangles and exact for hinges: on noisy frames
         the angle residuals reach radians, where the dropped term ``r_k J^T (d2 theta_k) J``
-        is as large as the Gauss-Newton one and Gauss-Newton converges only linearly (measured on
-        the demo capture: rate 0.76 per iteration, 30 iterations short of 1e-5).
+        is as large as the Gauss-Newton one and Gauss-Newton converges only linearly.
         """
         B, r = len(states), self.dim
         d = self._basis.shape[1]
@@ -421,13 +438,17 @@ class ReducedSolver:
             if active.size == 0:
                 break
             sub_targets = targets.take(active)
-            sub_sym = None if symmetric is None else SymmetricTerms(symmetric.positions[active], symmetric.weights[active])
+            sub_sym = (
+                None if symmetric is None else SymmetricTerms(symmetric.positions[active], symmetric.weights[active])
+            )
             sub_frames = frames[active]
             qa = q[active]
             exact = self.method == "newton" or iteration == 0
             energy, rounding, grad, H = self._derivatives(qa, sub_frames, sub_targets, sub_sym, hessian=exact)
             if self.method == "bfgs":
-                model[active] = H if exact else _bfgs_update(model[active], step_taken[active], grad - previous_grad[active])
+                model[active] = (
+                    H if exact else _bfgs_update(model[active], step_taken[active], grad - previous_grad[active])
+                )
                 H = model[active]
             local = _LocalModel(H, grad)
             newton, predicted = local.step(slice(None), local.floor)
@@ -448,7 +469,9 @@ class ReducedSolver:
                     ratio = decrease / np.maximum(predicted, np.finfo(float).tiny)
                 # Where the model predicts a change below the rounding level, any step that does not
                 # raise the energy beyond it is as good as the model can tell.
-                ok = np.isfinite(decrease) & ((ratio > 1e-4) | ((predicted <= 8.0 * rounding[todo]) & (decrease >= -rounding[todo])))
+                ok = np.isfinite(decrease) & (
+                    (ratio > 1e-4) | ((predicted <= 8.0 * rounding[todo]) & (decrease >= -rounding[todo]))
+                )
                 good, bad = rows[ok], rows[~ok]
                 q[good] = trial[ok]
                 step_taken[good] = step[ok]
@@ -537,8 +560,14 @@ def _angle_hessians(corners) -> np.ndarray:
 
 def _vector_cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Cross products of vectors ``(k, 3, b)`` (coordinates on axis 1)."""
-    return np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1], u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
-                     u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], axis=1)
+    return np.stack(
+        [
+            u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
+            u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+            u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0],
+        ],
+        axis=1,
+    )
 
 
 def _outer(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -605,4 +634,6 @@ def _bfgs_update(hessian: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarra
     ok = (sy > 1e-12 * np.linalg.norm(s, axis=1) * np.linalg.norm(y, axis=1)) & (sHs > 0)
     a = np.where(ok, 1.0 / np.where(ok, sy, 1.0), 0.0)
     b = np.where(ok, 1.0 / np.where(ok, sHs, 1.0), 0.0)
-    return hessian + a[:, None, None] * y[:, :, None] * y[:, None, :] - b[:, None, None] * Hs[:, :, None] * Hs[:, None, :]
+    return (
+        hessian + a[:, None, None] * y[:, :, None] * y[:, None, :] - b[:, None, None] * Hs[:, :, None] * Hs[:, None, :]
+    )
