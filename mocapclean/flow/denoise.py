@@ -140,7 +140,9 @@ def _marchenko_pastur_median(beta: float) -> float:
     """Median of the Marchenko-Pastur law of aspect ratio ``beta`` in (0, 1] (unit variance)."""
     low, high = (1 - np.sqrt(beta)) ** 2, (1 + np.sqrt(beta)) ** 2
     x = np.linspace(low, high, 4097)
-    density = np.sqrt(np.maximum((high - x) * (x - low), 0.0)) / (2 * np.pi * beta * np.maximum(x, 1e-300))
+    density = np.sqrt(np.maximum((high - x) * (x - low), 0.0)) / (
+        2 * np.pi * beta * np.maximum(x, np.finfo(float).tiny)
+    )
     cumulative = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(x))])
     return float(np.interp(0.5 * cumulative[-1], cumulative, x))
 

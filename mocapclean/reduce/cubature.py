@@ -20,6 +20,9 @@ from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial, rest
 from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
 
+#: Cap on the cubature elements chosen per element kind.
+DEFAULT_CUBATURE_MAX_ELEMENTS = 400
+
 __all__ = ["Cubature", "reduced_force_columns", "fit_cubature"]
 
 #: Force columns below this fraction of the largest are noise, never chosen.
@@ -195,7 +198,9 @@ def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: i
     return selected, weights, error
 
 
-def fit_cubature(columns: dict, *, tolerance: float = 1e-3, max_elements: int = 400, batch: int = 20) -> Cubature:
+def fit_cubature(
+    columns: dict, *, tolerance: float = 1e-3, max_elements: int = DEFAULT_CUBATURE_MAX_ELEMENTS, batch: int = 20
+) -> Cubature:
     """Fit non-negative cubature weights per element kind to training force columns.
 
     Parameters

@@ -22,7 +22,7 @@ from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
 from mocapclean.errors import InputError
 from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, unit_length
-from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
+from mocapclean.reduce.cubature import DEFAULT_CUBATURE_MAX_ELEMENTS, Cubature, fit_cubature, reduced_force_columns
 from mocapclean.reduce.ghost import GhostMesh, ghost_mesh
 from mocapclean.reduce.solver import ReducedSolver
 from mocapclean.reduce.subspace import DEFAULT_VARIANCE, Subspace, augmentation, flow_tangents, pca_subspace
@@ -37,8 +37,6 @@ ASSET_FORMAT = 1
 #: flow as the whole ghost's (docs/method.md).
 DEFAULT_CUBATURE_TOLERANCE = 3e-3
 DEFAULT_CUBATURE_SAMPLES = 32
-#: Cap on the cubature elements chosen per element kind.
-DEFAULT_CUBATURE_MAX_ELEMENTS = 400
 
 #: Curves with fewer frames than this get the flow tangents (9) in their basis (paper, section 6).
 COARSE_CURVE = 20

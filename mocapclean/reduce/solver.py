@@ -37,7 +37,7 @@ from mocapclean.energy import DEFAULT_MATERIAL, ElasticTargets, ElementSet, Shel
 from mocapclean.energy import geometry as geo
 from mocapclean.energy.shells import shells_rest_gradient
 from mocapclean.errors import InputError
-from mocapclean.flow.solver import AverageResult, SymmetricTerms
+from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
 
 __all__ = ["ReducedSolver"]
 
@@ -99,8 +99,8 @@ class ReducedSolver:
         *,
         material: ShellsMaterial = DEFAULT_MATERIAL,
         method: str = "newton",
-        tolerance: float = 1e-7,
-        max_iterations: int = 30,
+        tolerance: float = DEFAULT_TOLERANCE,
+        max_iterations: int = DEFAULT_MAX_ITERATIONS,
         unit: float = 1.0,
         held: tuple[np.ndarray, np.ndarray] | None = None,
     ):
