@@ -27,8 +27,7 @@ from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
 from mocapclean.energy import geometry as geo
 from mocapclean.geodesic.blend import blend_path
 from mocapclean.geodesic.subspace import GeodesicSubspace
-from mocapclean.reduce.cubature import Cubature, fit_cubature, reduced_force_columns
-from mocapclean.reduce.cubature import DEFAULT_CUBATURE_MAX_ELEMENTS
+from mocapclean.reduce.cubature import DEFAULT_CUBATURE_MAX_ELEMENTS, Cubature, fit_cubature, reduced_force_columns
 from mocapclean.reduce.model import DEFAULT_CUBATURE_TOLERANCE
 
 __all__ = ["geodesic_cubature", "blend_path"]
