@@ -101,6 +101,19 @@ def test_energy_and_gradients_match_the_reference(name, seed):
     assert relative_error(shells_rest_gradient(rest, deformed, elements), reference_rest_gradient(rest, deformed, F)) < 1e-10
 
 
+def test_triangles_without_hinges_match_the_reference():
+    """A mesh with no interior edge (two loose triangles) has no hinge: its gradients still scatter."""
+    F = np.array([[0, 1, 2], [3, 4, 5]])
+    rng = np.random.default_rng(7)
+    rest = rng.standard_normal((6, 3))
+    deformed = rest + 0.1 * rng.standard_normal((6, 3))
+    elements = MeshTopology.from_triangles(F, 6).elements
+    assert len(elements.hinges) == 0
+    _, grad = reference_gradient(rest, deformed, F)
+    assert relative_error(shells_gradient(rest, deformed, elements), grad) < 1e-10
+    assert relative_error(shells_rest_gradient(rest, deformed, elements), reference_rest_gradient(rest, deformed, F)) < 1e-10
+
+
 def test_hessian_matches_the_reference():
     rest, deformed, F, elements = setup("sphere")
     H = shells_hessian(rest, deformed, elements)

@@ -145,6 +145,9 @@ class ElementSet:
         """Sum local gradients ``(..., k, p, 3)`` of elements of ``kind`` into ``(..., n, 3)``."""
         k_p = local.shape[-3] * local.shape[-2]
         batch = local.shape[:-3]
+        if k_p == 0:
+            # No element of this kind (a mesh without interior edges has no hinges).
+            return np.zeros(batch + (self.n_vertices, 3))
         flat = local.reshape((-1, k_p, 3))
         out = np.empty((flat.shape[0], self.n_vertices, 3))
         matrix = self.scatter_matrix(kind)
