@@ -240,7 +240,7 @@ class _Stencil:
     face_edges: tuple       # edges of x_b - x_a and x_c - x_a
     hinge_edges: tuple      # edges of x_k - x_i and x_l - x_i (x_j - x_i is edge h of hinge h)
     angle_sign: np.ndarray  # sign of the sine and cosine of a hinge's angle from its unsigned edge vectors
-    incidence: object       # (nf, nh) CSR: the two triangles of each hinge
+    incidence: object       # (nf, nh) CSC: the two triangles of each hinge
     onto_edges: object      # (ne, 2 nf + 2 nh) CSC: per-element gradient vectors, as edge vectors
     onto_vertices: object   # (n, ne) CSC: an edge vector's + at its second vertex, - at its first
     length_weight: np.ndarray
@@ -276,16 +276,17 @@ def _edge_lookup(edges: np.ndarray, n: int):
 
 
 def _build_stencil(topology: MeshTopology, material: ShellsMaterial) -> _Stencil:
-    from scipy.sparse import csc_matrix, csr_matrix
+    from scipy.sparse import csc_matrix
 
     elements = topology.elements
     n = elements.n_vertices
     faces, hinges = elements.faces, elements.hinges
     i, j, k, l = hinges.T
     own, _ = _edge_lookup(elements.edges, n)(i, j)
-    if np.unique(own).size != own.size:
+    uses = np.bincount(own, minlength=len(elements.edges))
+    if uses.size and uses.max() > 1:
         raise ValueError("curve_metrics needs one hinge per interior edge (a MeshTopology's elements)")
-    rest = np.setdiff1d(np.arange(len(elements.edges)), own)
+    rest = np.flatnonzero(uses == 0)
     edges = np.concatenate([hinges[:, :2], elements.edges[rest]])
     edge_weights = np.concatenate([elements.edge_weights[own], elements.edge_weights[rest]])
     edge_of = _edge_lookup(edges, n)
@@ -293,15 +294,17 @@ def _build_stencil(topology: MeshTopology, material: ShellsMaterial) -> _Stencil
     (ik, s_ik), (il, s_il) = edge_of(i, k), edge_of(i, l)
     ne, nf, nh = len(edges), len(faces), len(hinges)
     hinge_faces = _hinge_faces(topology)
-    incidence = csr_matrix((np.ones(2 * nh), (hinge_faces.ravel(), np.repeat(np.arange(nh), 2))), shape=(nf, nh))
+    # Sparse matrices of fixed entries per column, built as such (no sorting of coordinates).
+    incidence = csc_matrix((np.ones(2 * nh), hinge_faces.ravel(), np.arange(0, 2 * nh + 1, 2)), shape=(nf, nh))
     # The gradients of a triangle's area and of a hinge's angle are sums of edge vectors (a vector
     # added at one end of an edge and subtracted at the other): per triangle two, onto the edges
     # ac and ab, per hinge three, onto ik, il and its own (added directly; see _gradient_norm).
     targets = np.concatenate([ac, ab, ik, il])
     signs = np.concatenate([np.ones(nf), -np.ones(nf), -np.ones(2 * nh)])
-    onto_edges = csc_matrix((signs, (targets, np.arange(targets.size))), shape=(ne, targets.size))
-    e0, e1 = edges[:, 0], edges[:, 1]
-    onto_vertices = csc_matrix((np.tile([1.0, -1.0], ne), (np.stack([e1, e0], axis=1).ravel(), np.repeat(np.arange(ne), 2))),
+    onto_edges = csc_matrix((signs, targets, np.arange(targets.size + 1)), shape=(ne, targets.size))
+    # Contiguous: a strided index array is copied by every take.
+    e0, e1 = np.ascontiguousarray(edges[:, 0]), np.ascontiguousarray(edges[:, 1])
+    onto_vertices = csc_matrix((np.tile([1.0, -1.0], ne), np.stack([e1, e0], axis=1).ravel(), np.arange(0, 2 * ne + 1, 2)),
                                shape=(n, ne))
     return _Stencil(
         edges=(e0, e1),
@@ -337,9 +340,9 @@ def _cross(a, b, out, tmp):
     return out
 
 
-def _pick(D, index):
+def _pick(D, index, out=None):
     # mode='clip' (the indices are valid) writes into ``out`` directly; 'raise' would write a copy first.
-    out = np.empty((3, len(index)))
+    out = np.empty((3, len(index))) if out is None else out
     for c in range(3):
         np.take(D[c], index, out=out[c], mode="clip")
     return out
@@ -352,6 +355,7 @@ class _Scratch:
         ne, nf, nh = len(st.edges[0]), len(st.face_edges[0]), len(st.hinge_edges[0])
         self.edge, self.face, self.hinge, self.hinge2 = np.empty(ne), np.empty(nf), np.empty(nh), np.empty(nh)
         self.face_vector, self.vector, self.vector2 = np.empty((3, nf)), np.empty((3, nh)), np.empty((3, nh))
+        self.spoke_k, self.spoke_l = np.empty((3, nh)), np.empty((3, nh))
         self.rows = np.empty((3, 2 * nf + 2 * nh))
 
 
@@ -364,8 +368,8 @@ class _Frame:
 class _Geometry:
     """Edge vectors, normals and per-element factors of a frame whose gradient is measured."""
 
-    __slots__ = ("D", "ab", "ac", "normal", "N1", "N2", "inv_length", "half_inv_twice", "inv_n1", "inv_n2",
-                 "t2", "t3", "ell", "length_rate", "area_rate", "inv_area_sum", "low")
+    __slots__ = ("D", "ab", "ac", "normal", "N1", "N2", "length", "area", "n1n1", "n2n2", "t2", "t3", "ell", "divisors",
+                 "low")
 
 
 def _divisor(values: np.ndarray, floor: float):
@@ -374,16 +378,16 @@ def _divisor(values: np.ndarray, floor: float):
     if values.size == 0:
         return values, None
     limit = floor * values.mean()
-    low = values < limit
-    if not low.any():
+    if not values.min() < limit:
         return values, None
+    low = values < limit
     return np.where(low, limit, values), low
 
 
-def _inverse(values: np.ndarray, scale: float = 1.0) -> np.ndarray:
-    """``scale / max(values, _TINY)`` (the guard of mocapclean.energy.geometry)."""
-    out = np.maximum(values, _TINY)
-    return np.divide(scale, out, out=out)
+def _guarded(values: np.ndarray) -> np.ndarray:
+    """``max(values, _TINY)``, the divisor guard of mocapclean.energy.geometry (the values themselves
+    when none is that small)."""
+    return values if not values.size or values.min() > _TINY else np.maximum(values, _TINY)
 
 
 def _frame_features(x: np.ndarray, st: _Stencil, scratch: _Scratch, *, geometry: bool) -> _Frame:
@@ -405,10 +409,10 @@ def _frame_features(x: np.ndarray, st: _Stencil, scratch: _Scratch, *, geometry:
     A = 0.5 * twice
     nh = len(th)
     De, ell = D[:, :nh], L[:nh]
-    Dik, Dil = _pick(D, st.hinge_edges[0]), _pick(D, st.hinge_edges[1])
+    Dik, Dil = _pick(D, st.hinge_edges[0], scratch.spoke_k), _pick(D, st.hinge_edges[1], scratch.spoke_l)
     N1, N2 = _cross(De, Dik, np.empty(Dik.shape), th), _cross(Dil, De, np.empty(Dik.shape), th)
     sine = _dot(_cross(N1, N2, scratch.vector, th), De, np.empty(nh), th)
-    sine /= np.maximum(ell, _TINY, out=th)
+    sine /= _guarded(ell)
     sine *= st.angle_sign
     cosine = _dot(N1, N2, np.empty(nh), th)
     cosine *= st.angle_sign
@@ -428,19 +432,16 @@ def _frame_features(x: np.ndarray, st: _Stencil, scratch: _Scratch, *, geometry:
     if geometry:
         g = frame.geometry = _Geometry()
         g.D, g.ab, g.ac, g.normal, g.N1, g.N2, g.ell = D, ab, ac, normal, N1, N2, ell
-        g.inv_length = _inverse(L)
-        g.half_inv_twice = _inverse(twice, 0.5)
-        g.inv_n1, g.inv_n2 = _inverse(n1n1), _inverse(n2n2)
-        inv_ee = _inverse(LL[:nh])
-        g.length_rate = frame.length_stiffness / L_div
-        g.area_rate = frame.area_stiffness / A_div
-        g.inv_area_sum = 1.0 / S_div
+        g.length, g.n1n1, g.n2n2 = _guarded(L), _guarded(n1n1), _guarded(n2n2)
+        g.area = A if not A.size or A.min() > 0.5 * _TINY else np.maximum(A, 0.5 * _TINY)
+        g.divisors = (L_div, A_div, S_div if S_div is not S else S.copy())
         g.low = (L_low, A_low, S_low)
         # Where x_k and x_l project onto the hinge's edge (unsigned: the signs cancel against the normals').
-        g.t2 = _dot(Dik, De, np.empty(nh), th2)
-        g.t2 *= inv_ee
-        g.t3 = _dot(Dil, De, np.empty(nh), th2)
-        g.t3 *= inv_ee
+        ee = _guarded(LL[:nh])
+        g.t2 = _dot(Dik, De, np.empty(nh), th)
+        g.t2 /= ee
+        g.t3 = _dot(Dil, De, np.empty(nh), th)
+        g.t3 /= ee
     return frame
 
 
@@ -531,11 +532,14 @@ def _gradient_norm(frame: _Frame, before: _Segment, after: _Segment, st: _Stenci
     g_length = np.subtract(after.length_moment, before.length_moment)
     g_length *= 2.0
     by = np.add(before.length_sq, after.length_sq, out=te)
-    _through_divisor(g_length, np.multiply(by, g.length_rate, out=by), L_low, floor)
+    L_div, A_div, S_div = g.divisors
+    by *= frame.length_stiffness
+    _through_divisor(g_length, np.divide(by, L_div, out=by), L_low, floor)
     g_area = np.subtract(after.area_moment, before.area_moment)
     g_area *= 2.0
     by = np.add(before.area_sq, after.area_sq, out=tf)
-    _through_divisor(g_area, np.multiply(by, g.area_rate, out=by), A_low, floor)
+    by *= frame.area_stiffness
+    _through_divisor(g_area, np.divide(by, A_div, out=by), A_low, floor)
     if before.angle_back_moment is None:
         g_bend = np.subtract(after.angle_moment, before.angle_moment)
     else:
@@ -553,27 +557,31 @@ def _gradient_norm(frame: _Frame, before: _Segment, after: _Segment, st: _Stenci
         np.divide(through_length, ell, out=through_length, where=ell > 0)
         through_length[ell <= 0] = 0.0
     g_length[:nh] += through_length
-    by_area_sum = np.zeros(bend.shape)
-    _through_divisor(by_area_sum, np.multiply(bend, g.inv_area_sum, out=bend), S_low, floor)
-    g_area += st.incidence @ by_area_sum
+    # Through the hinges' area sums (as _through_divisor), onto both triangles of each hinge.
+    by_area_sum = np.divide(bend, S_div, out=bend)
+    if S_low is not None:
+        through_mean = floor * by_area_sum[S_low].sum() / by_area_sum.size
+        by_area_sum[S_low] = 0.0
+        by_area_sum += through_mean
+    g_area -= st.incidence @ by_area_sum
 
     # Per-element gradient vectors, as edge vectors (see _build_stencil for where each goes).
     rows = scratch.rows
-    g_length *= g.inv_length
-    g_area *= g.half_inv_twice
+    g_length /= g.length
+    # Half the unit normal: 0.5 / |n| = 0.25 / A.
+    g_area *= 0.25
+    g_area /= g.area
     h = np.multiply(g.normal, g_area, out=scratch.face_vector)
     _cross(h, g.ab, rows[:, :nf], tf)
     _cross(h, g.ac, rows[:, nf : 2 * nf], tf)
     p1 = np.multiply(g_bend, ell, out=g_bend)
-    p2 = np.multiply(p1, g.inv_n2)
-    p1 *= g.inv_n1
-    q1, q2 = np.multiply(p1, g.t2), np.multiply(p2, g.t3)
-    N1, N2 = g.N1, g.N2
+    p2 = np.divide(p1, g.n2n2)
+    p1 /= g.n1n1
     P, Q = (rows[:, 2 * nf + k * nh : 2 * nf + (k + 1) * nh] for k in range(2))
-    np.multiply(N1, p1, out=P)
-    np.multiply(N2, p2, out=Q)
-    R = np.multiply(N1, q1, out=scratch.vector)
-    R += np.multiply(N2, q2, out=scratch.vector2)
+    np.multiply(g.N1, p1, out=P)
+    np.multiply(g.N2, p2, out=Q)
+    R = np.multiply(P, g.t2, out=scratch.vector)
+    R += np.multiply(Q, g.t3, out=scratch.vector2)
     total = 0.0
     for c in range(3):
         edge = st.onto_edges @ rows[c]
