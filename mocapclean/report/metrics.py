@@ -241,7 +241,7 @@ class _Stencil:
     hinge_edges: tuple      # edges of x_k - x_i and x_l - x_i (x_j - x_i is edge h of hinge h)
     angle_sign: np.ndarray  # sign of the sine and cosine of a hinge's angle from its unsigned edge vectors
     incidence: object       # (nf, nh) CSC: the two triangles of each hinge
-    onto_edges: object      # (ne, 2 nf + 2 nh) CSC: per-element gradient vectors, as edge vectors
+    onto_edges: np.ndarray  # (2 nf + 2 nh,) the edge each per-element gradient vector is summed onto
     onto_vertices: object   # (n, ne) CSC: an edge vector's + at its second vertex, - at its first
     length_weight: np.ndarray
     area_weight: np.ndarray
@@ -299,9 +299,7 @@ def _build_stencil(topology: MeshTopology, material: ShellsMaterial) -> _Stencil
     # The gradients of a triangle's area and of a hinge's angle are sums of edge vectors (a vector
     # added at one end of an edge and subtracted at the other): per triangle two, onto the edges
     # ac and ab, per hinge three, onto ik, il and its own (added directly; see _gradient_norm).
-    targets = np.concatenate([ac, ab, ik, il])
-    signs = np.concatenate([np.ones(nf), -np.ones(nf), -np.ones(2 * nh)])
-    onto_edges = csc_matrix((signs, targets, np.arange(targets.size + 1)), shape=(ne, targets.size))
+    onto_edges = np.concatenate([ac, ab, ik, il])
     # Contiguous: a strided index array is copied by every take.
     e0, e1 = np.ascontiguousarray(edges[:, 0]), np.ascontiguousarray(edges[:, 1])
     onto_vertices = csc_matrix((np.tile([1.0, -1.0], ne), np.stack([e1, e0], axis=1).ravel(), np.arange(0, 2 * ne + 1, 2)),
@@ -544,7 +542,8 @@ def _gradient_norm(frame: _Frame, before: _Segment, after: _Segment, st: _Stenci
         g_bend = np.subtract(after.angle_moment, before.angle_moment)
     else:
         g_bend = np.add(after.angle_moment, before.angle_back_moment)
-    g_bend *= 2.0
+    # Negated: the hinges' vectors onto their spokes are subtracted (see below).
+    g_bend *= -2.0
     # Bending stiffness k w 3 l^2 / S: l is the hinge's edge length, S its two triangles' areas.
     nf, nh = len(g_area), len(g_bend)
     bend = np.add(before.angle_back_sq, after.angle_sq, out=th)
@@ -572,8 +571,12 @@ def _gradient_norm(frame: _Frame, before: _Segment, after: _Segment, st: _Stenci
     g_area *= 0.25
     g_area /= g.area
     h = np.multiply(g.normal, g_area, out=scratch.face_vector)
+    # Each row is added onto one edge (one bincount; an edge's vector is added at its second vertex
+    # and subtracted at its first): h x ab onto ac, ac x h onto ab, a hinge's vectors along n1 and n2
+    # onto ik and il (k and l take them with a minus: the coefficients are negated above), and
+    # those scaled by t2 and t3, subtracted from its own edge.
     _cross(h, g.ab, rows[:, :nf], tf)
-    _cross(h, g.ac, rows[:, nf : 2 * nf], tf)
+    _cross(g.ac, h, rows[:, nf : 2 * nf], tf)
     p1 = np.multiply(g_bend, ell, out=g_bend)
     p2 = np.divide(p1, g.n2n2)
     p1 /= g.n1n1
@@ -584,9 +587,9 @@ def _gradient_norm(frame: _Frame, before: _Segment, after: _Segment, st: _Stenci
     R += np.multiply(Q, g.t3, out=scratch.vector2)
     total = 0.0
     for c in range(3):
-        edge = st.onto_edges @ rows[c]
+        edge = np.bincount(st.onto_edges, weights=rows[c], minlength=len(te))
         edge += np.multiply(g_length, g.D[c], out=te)
-        edge[:nh] += R[c]
+        edge[:nh] -= R[c]
         G = st.onto_vertices @ edge
         total += _sum_product(G, G)
     return float(np.sqrt(total))
