@@ -15,9 +15,10 @@ geometry, and the gradient of (4) at :math:`x_i` is a sum of per-element coeffic
 features of :math:`x_{i-1}, x_i, x_{i+1}`) times the gradients of the features at :math:`x_i`,
 whose ingredients (edge vectors, normals) are those the features of :math:`x_i` were computed
 from, kept until :math:`x_{i+1}` is known. The per-element gradient vectors are summed onto the
-edges and then the vertices by two sparse products. A frame costs about one full-order energy
-and gradient evaluation; the blocks of rest targets and the gradient evaluation of an equivalent
-energy this replaced (see ``tests/test_qa_metrics.py``) cost three to four times as much.
+edges (a bincount) and then the vertices (a sparse product). A frame costs about a third of one
+full-order energy and gradient evaluation (:func:`rest_targets` and :func:`targets_gradient`);
+the blocks of rest targets and the gradient evaluation of an equivalent energy this replaced
+(kept in ``tests/test_qa_metrics.py``) cost 3.5-4x as much (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -564,7 +565,7 @@ def _gradient_norm(frame: _Frame, before: _Segment, after: _Segment, st: _Stenci
         by_area_sum += through_mean
     g_area -= st.incidence @ by_area_sum
 
-    # Per-element gradient vectors, as edge vectors (see _build_stencil for where each goes).
+    # Per-element gradient vectors, as edge vectors (see _build_stencil and below for where each goes).
     rows = scratch.rows
     g_length /= g.length
     # Half the unit normal: 0.5 / |n| = 0.25 / A.
