@@ -3,8 +3,8 @@
     .venv/bin/python bench/bench_qa_metrics.py [--frames 175] [--repeat 3] [--reference] [--clean] [--synthetic]
 
 The capture is the real Vlasic samba (175 frames, 9,971 vertices) from ``../shared/data/raw`` when
-present (and not ``--synthetic``), else a synthetic one of the same size (a 100 x 100 quad grid of 10,201 vertices with a
-travelling wave and noise, 175 frames). ``clean`` measures every frame twice, the input and the
+present (and not ``--synthetic``), else a synthetic one of the same size (a 100 x 100 quad grid of
+10,201 vertices with a travelling wave and noise, 175 frames). ``clean`` measures every frame twice, the input and the
 output; here the output is the input smoothed by a [1, 2, 1] / 4 filter in time (its cost does not
 depend on the values). Printed, each the best of ``--repeat`` runs in this process, CPU and wall
 seconds:
@@ -111,10 +111,12 @@ def main():
     one = best_of(args.repeat, lambda: qa(curve_metrics, points))
     both = best_of(args.repeat, lambda: (qa(curve_metrics, points), qa(curve_metrics, output)))
     print(
-        f"baseline, one full-order energy + gradient of all {T - 1} segments: {baseline[0]:.2f} s CPU ({baseline[1]:.2f} s wall)"
+        f"baseline, one full-order energy + gradient of all {T - 1} segments: {baseline[0]:.2f} s CPU "
+        f"({baseline[1]:.2f} s wall)"
     )
     print(
-        f"QA, curve_metrics of all frames: input {one[0]:.2f} s CPU ({one[1]:.2f} s wall) = {one[0] / baseline[0]:.2f} x baseline; "
+        f"QA, curve_metrics of all frames: input {one[0]:.2f} s CPU ({one[1]:.2f} s wall) = "
+        f"{one[0] / baseline[0]:.2f} x baseline; "
         f"input + output {both[0]:.2f} s CPU ({both[1]:.2f} s wall)",
         flush=True,
     )
@@ -146,7 +148,8 @@ def main():
                 clean.curve_metrics = new
             timings = ", ".join(f"{key} {value:.2f}" for key, value in result.timings.items())
             print(
-                f"clean_curve (mocap_denoise.toml, {result.n_windows} window(s)), {label}: qa_s {result.timings['qa_s']:.2f} s "
+                f"clean_curve (mocap_denoise.toml, {result.n_windows} window(s)), {label}: "
+                f"qa_s {result.timings['qa_s']:.2f} s "
                 f"wall of {time.perf_counter() - start:.1f} s ({timings})",
                 flush=True,
             )

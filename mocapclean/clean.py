@@ -50,20 +50,14 @@ import numpy as np
 
 from mocapclean.config import CleanConfig
 from mocapclean.energy import (
-    DEFAULT_MATERIAL,
-    ElasticTargets,
     MeshTopology,
-    ShellsMaterial,
-    features_energy,
-    rest_targets,
-    targets_gradient,
 )
-from mocapclean.energy.geometry import angle_difference, vertex_masses
+from mocapclean.energy.geometry import vertex_masses
 from mocapclean.errors import InputError
 from mocapclean.flow import denoise, rigid, windows
 from mocapclean.flow.flow import smoothing_flow
 from mocapclean.parallel import die_with_parent
-from mocapclean.report.metrics import MAX_REGIONS, SPATIAL_CLUSTERS, FrameMetrics, curve_metrics, jitter, mesh_regions
+from mocapclean.report.metrics import FrameMetrics, curve_metrics, jitter, mesh_regions
 
 __all__ = [
     "QA_MODES",
@@ -167,8 +161,12 @@ class CleanModel:
             from mocapclean.flow.averaging import FullOrderSolver
             from mocapclean.flow.solver import unit_length
 
-            return FullOrderSolver(self.topology, tolerance=self.tolerance, max_iterations=self.max_iterations,
-                                   unit=unit_length(self.reference))
+            return FullOrderSolver(
+                self.topology,
+                tolerance=self.tolerance,
+                max_iterations=self.max_iterations,
+                unit=unit_length(self.reference),
+            )
         # Augmentation vectors are per frame (each frame's own residual outside the shared
         # basis), so a window's solver equals the rows of a whole-capture solver.
         return self.reduced.solver_for(shapes, tolerance=self.tolerance, max_iterations=self.max_iterations)
@@ -266,9 +264,17 @@ def restore_per_frame(times: np.ndarray, config: CleanConfig, *, restore: float 
     return np.where(pinned, config.pin_restore, base)
 
 
-def build_model(sample_shapes: np.ndarray | None, topology: MeshTopology, config: CleanConfig, *,
-                reference: np.ndarray | None = None, masses: np.ndarray | None = None, solver: str = "reduced",
-                asset=None, label: str = "") -> CleanModel:
+def build_model(
+    sample_shapes: np.ndarray | None,
+    topology: MeshTopology,
+    config: CleanConfig,
+    *,
+    reference: np.ndarray | None = None,
+    masses: np.ndarray | None = None,
+    solver: str = "reduced",
+    asset=None,
+    label: str = "",
+) -> CleanModel:
     """The model all windows share: from registered shapes sampled over the capture, or an asset file.
 
     Parameters
@@ -306,7 +312,9 @@ def build_model(sample_shapes: np.ndarray | None, topology: MeshTopology, config
         raise InputError(f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
     prefix = f"{label}: " if label else ""
     if asset is not None and solver != "reduced":
-        raise InputError(f"{prefix}{asset}: an asset file holds a reduced model; it cannot be used with the {solver} solver")
+        raise InputError(
+            f"{prefix}{asset}: an asset file holds a reduced model; it cannot be used with the {solver} solver"
+        )
     if asset is None and (reference is None or masses is None):
         raise ValueError("reference and masses are required without an asset")
     common = dict(topology=topology, solver=solver, tolerance=config.solver_tol, max_iterations=config.solver_max_iter)
@@ -320,8 +328,10 @@ def build_model(sample_shapes: np.ndarray | None, topology: MeshTopology, config
         except InputError as error:
             raise InputError(f"{prefix}{error}") from None
         if not reduced.augment:
-            raise InputError(f"{prefix}{asset}: prepared without per-frame augmentation, which cleaning needs so that "
-                             "every frame stays exactly representable")
+            raise InputError(
+                f"{prefix}{asset}: prepared without per-frame augmentation, which cleaning needs so that "
+                "every frame stays exactly representable"
+            )
         reference = reduced.subspace.reference
         masses = vertex_masses(reference, topology.faces)
         reduced = dataclasses.replace(reduced, subspace=_without_rigid_modes(reduced.subspace, masses))
@@ -333,8 +343,13 @@ def build_model(sample_shapes: np.ndarray | None, topology: MeshTopology, config
         sample_shapes, variance=config.subspace_variance, size_range=(config.subspace_min, config.subspace_max)
     )
     ghost = ghost_mesh(subspace.reference, topology, target_vertices=config.ghost_vertices)
-    parameters = dict(ghost_vertices=config.ghost_vertices, variance=config.subspace_variance, energy="ghost", augment=True,
-                      frames=int(len(sample_shapes)))
+    parameters = dict(
+        ghost_vertices=config.ghost_vertices,
+        variance=config.subspace_variance,
+        energy="ghost",
+        augment=True,
+        frames=int(len(sample_shapes)),
+    )
     reduced = ReducedModel(topology, subspace, ghost, None, augment=True, parameters=parameters)
     if config.reduced_energy == "cubature":
         reduced = reduced.with_cubature(sample_shapes)
@@ -353,8 +368,13 @@ def _without_rigid_modes(subspace, masses: np.ndarray):
 
     centred = subspace.reference - masses @ subspace.reference / masses.sum()
     axes = np.eye(3)
-    rigid_modes = np.concatenate([np.broadcast_to(axes[:, None, :], (3, *centred.shape)),
-                                  np.cross(axes[:, None, :], centred[None])]).reshape(6, -1).T
+    rigid_modes = (
+        np.concatenate(
+            [np.broadcast_to(axes[:, None, :], (3, *centred.shape)), np.cross(axes[:, None, :], centred[None])]
+        )
+        .reshape(6, -1)
+        .T
+    )
     modes, _ = np.linalg.qr(rigid_modes)
     U = subspace.basis - modes @ (modes.T @ subspace.basis)
     Q, strength, W = np.linalg.svd(U, full_matrices=False)
@@ -409,9 +429,19 @@ def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
     converged = np.ones(len(shapes), dtype=bool)
     rescued = np.zeros(0, dtype=np.int64)
     if config.steps > 0 and np.any(restore < 1.0):
+
         def flow(solver):
-            return smoothing_flow(shapes, topology=model.topology, steps=config.steps, solver=solver, tau=config.tau,
-                                  restore=restore, averaging=config.averaging, weights=config.weights, free_ends=True)
+            return smoothing_flow(
+                shapes,
+                topology=model.topology,
+                steps=config.steps,
+                solver=solver,
+                tau=config.tau,
+                restore=restore,
+                averaging=config.averaging,
+                weights=config.weights,
+                free_ends=True,
+            )
 
         result = flow(model.window_solver(shapes))
         fallback = None if result.converged.all() else model.fallback_solver(shapes)
@@ -467,7 +497,9 @@ def _sample(n_frames: int):
         return np.arange(n_frames), [slice(0, n_frames)]
     length = SUBSPACE_SAMPLES // SAMPLE_RUNS
     starts = np.linspace(0, n_frames - length, SAMPLE_RUNS).round().astype(np.int64)
-    return (starts[:, None] + np.arange(length)).ravel(), [slice(k * length, (k + 1) * length) for k in range(SAMPLE_RUNS)]
+    return (starts[:, None] + np.arange(length)).ravel(), [
+        slice(k * length, (k + 1) * length) for k in range(SAMPLE_RUNS)
+    ]
 
 
 def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
@@ -495,9 +527,13 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
     denoised = [lowrank.denoise(part)[0] for part in parts]
     restore = config.restore
     if restore == "auto":
-        restore, _ = denoise.choose_restore([lowrank.coordinates(part) for part in denoised], steps=config.steps,
-                                            tau=config.tau, scale=scale,
-                                            noise_share=sigma / temporal if temporal > 0 else 1.0)
+        restore, _ = denoise.choose_restore(
+            [lowrank.coordinates(part) for part in denoised],
+            steps=config.steps,
+            tau=config.tau,
+            scale=scale,
+            noise_share=sigma / temporal if temporal > 0 else 1.0,
+        )
     choices = dict(noise_level=sigma, denoise_rank=lowrank.rank if active else None, restore=restore)
     if not active:
         return None, sample_shapes, choices
@@ -567,7 +603,9 @@ def clean_frames(
         clock = time.perf_counter()
         frames = np.asarray(read(start, stop), dtype=np.float64)
         if frames.shape != (stop - start, n, 3):
-            raise InputError(f"{prefix}frames {start}..{stop - 1}: expected shape {(stop - start, n, 3)}, got {frames.shape}")
+            raise InputError(
+                f"{prefix}frames {start}..{stop - 1}: expected shape {(stop - start, n, 3)}, got {frames.shape}"
+            )
         timings["read_s"] += time.perf_counter() - clock
         return frames
 
@@ -619,8 +657,9 @@ def clean_frames(
         rigid_strength, risks = denoise.choose_rigid_strength(rotations, translations, radius=radius)
         degree, share = denoise.RIGID_DEGREE, denoise.smoothing_share(risks)
     if config.rigid == "smooth":
-        smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=rigid_strength, degree=degree,
-                                                share=share)
+        smooth_r, smooth_t = rigid.smooth_rigid(
+            rotations, translations, strength=rigid_strength, degree=degree, share=share
+        )
     else:
         smooth_r, smooth_t = rotations.copy(), translations.copy()
     restore = restore_per_frame(times, config, restore=choices["restore"])
@@ -645,16 +684,25 @@ def clean_frames(
     if model is None:
         model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
     model = dataclasses.replace(model, denoiser=denoiser)
-    choices = {**choices, "noise_level": choices["noise_level"] / diagonal,
-               "rigid_strength": rigid_strength if config.rigid == "smooth" else None,
-               "rigid_share": share if config.rigid == "smooth" else None}
+    choices = {
+        **choices,
+        "noise_level": choices["noise_level"] / diagonal,
+        "rigid_strength": rigid_strength if config.rigid == "smooth" else None,
+        "rigid_share": share if config.rigid == "smooth" else None,
+    }
     regions, region_names = mesh_regions(topology, reference)
     timings["prepare_s"] += time.perf_counter() - clock
     if progress is not None:
-        progress.log(f"{prefix}{T} frames, {len(plan)} window{'s' if len(plan) != 1 else ''}, {solver} solver"
-                     + (f" ({model.n_ghost_vertices} ghost vertices, "
-                        + (f"{model.n_cubature_elements} cubature elements, " if model.n_cubature_elements else "")
-                        + f"subspace {model.subspace_size})" if model.ghost else ""))
+        progress.log(
+            f"{prefix}{T} frames, {len(plan)} window{'s' if len(plan) != 1 else ''}, {solver} solver"
+            + (
+                f" ({model.n_ghost_vertices} ghost vertices, "
+                + (f"{model.n_cubature_elements} cubature elements, " if model.n_cubature_elements else "")
+                + f"subspace {model.subspace_size})"
+                if model.ghost
+                else ""
+            )
+        )
 
     # Pass 2: flow per window; stitch the final (emitted) frames as soon as they are complete.
     out = np.empty((T, n, 3), dtype=out_dtype)
@@ -694,13 +742,26 @@ def clean_frames(
         stitched[:, loose] = source[:, loose]
         out[a:b] = stitched
         clock = time.perf_counter()
-        delta = np.linalg.norm(out[a:b] - source, axis=2)
+        moved = out[a:b] - source
+        # einsum: norm over a trailing axis of 3 is many times slower for a whole window.
+        delta = np.sqrt(np.einsum("tnc,tnc->tn", moved, moved))
         disp_rms[a:b], disp_max[a:b] = np.sqrt(np.mean(delta**2, axis=1)), delta.max(axis=1)
         frame_diagonals[a:b] = np.linalg.norm(source.max(axis=1) - source.min(axis=1), axis=1)
         if qa != "none":
             lo, hi = max(a - 1, 0), min(b + 1, T)
-            _store(metrics_in, a, curve_metrics(frames[lo - w.read[0] : hi - w.read[0]], topology, first=a, stop=b,
-                                                n_frames=T, regions=regions, stride=stride))
+            _store(
+                metrics_in,
+                a,
+                curve_metrics(
+                    frames[lo - w.read[0] : hi - w.read[0]],
+                    topology,
+                    first=a,
+                    stop=b,
+                    n_frames=T,
+                    regions=regions,
+                    stride=stride,
+                ),
+            )
         timings["qa_s"] += time.perf_counter() - clock
         # Windows that no later emitted frame reads are no longer needed.
         for k in [k for k in pending if plan[k].read[1] <= b]:
@@ -712,9 +773,11 @@ def clean_frames(
     def report(w):
         if progress is not None:
             now = time.perf_counter()
-            progress.advance(w.emit[1] - w.emit[0],
-                             f"{prefix}window {w.index + 1}/{len(plan)} frames {times[w.read[0]]:g}-{times[w.read[1] - 1]:g}",
-                             seconds=now - flow_clock["t"])
+            progress.advance(
+                w.emit[1] - w.emit[0],
+                f"{prefix}window {w.index + 1}/{len(plan)} frames {times[w.read[0]]:g}-{times[w.read[1] - 1]:g}",
+                seconds=now - flow_clock["t"],
+            )
             flow_clock["t"] = now
 
     if jobs <= 1 or len(plan) == 1:
@@ -723,8 +786,9 @@ def clean_frames(
             finish(w, frames, _flow_window(task_for(w, frames), model, config))
             report(w)
     else:
-        with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, initializer=_init_worker,
-                                                    initargs=(model, config, os.getpid())) as pool:
+        with concurrent.futures.ProcessPoolExecutor(
+            max_workers=jobs, initializer=_init_worker, initargs=(model, config, os.getpid())
+        ) as pool:
             inflight = []
             for w in plan:
                 frames = timed_read(*w.read)
@@ -744,12 +808,17 @@ def clean_frames(
     for k, w in enumerate(emitting):
         a, b = w.emit
         lo, hi = max(a - 1, 0), min(b + 1, T)
-        _store(metrics_out, a, curve_metrics(out[lo:hi], topology, first=a, stop=b, n_frames=T, regions=regions,
-                                             stride=stride))
+        _store(
+            metrics_out,
+            a,
+            curve_metrics(out[lo:hi], topology, first=a, stop=b, n_frames=T, regions=regions, stride=stride),
+        )
         if progress is not None:
             elapsed = time.perf_counter() - clock
-            progress.log(f"{prefix}QA output metrics ({qa}): frames {times[a]:g}-{times[b - 1]:g}, window {k + 1}/"
-                         f"{len(emitting)} in {elapsed:.1f}s, ETA {elapsed / (k + 1) * (len(emitting) - k - 1):.0f}s")
+            progress.log(
+                f"{prefix}QA output metrics ({qa}): frames {times[a]:g}-{times[b - 1]:g}, window {k + 1}/"
+                f"{len(emitting)} in {elapsed:.1f}s, ETA {elapsed / (k + 1) * (len(emitting) - k - 1):.0f}s"
+            )
     timings["qa_s"] += time.perf_counter() - clock
     return CleanResult(
         points=out,
@@ -766,8 +835,11 @@ def clean_frames(
         model=model,
         n_windows=len(plan),
         timings=timings,
-        choices={**choices, "pops": np.flatnonzero(popped).tolist(),
-                 "fallback_frames": np.flatnonzero(solved_again).tolist()},
+        choices={
+            **choices,
+            "pops": np.flatnonzero(popped).tolist(),
+            "fallback_frames": np.flatnonzero(solved_again).tolist(),
+        },
     )
 
 
@@ -777,8 +849,18 @@ def _store(metrics: FrameMetrics, start: int, part: FrameMetrics) -> None:
         getattr(metrics, name)[start : start + len(part.energy)] = getattr(part, name)
 
 
-def clean_curve(points: np.ndarray, topology: MeshTopology, config: CleanConfig, *, times: np.ndarray | None = None,
-                solver: str = "reduced", jobs: int | None = None, progress=None, asset=None, qa: str = "full") -> CleanResult:
+def clean_curve(
+    points: np.ndarray,
+    topology: MeshTopology,
+    config: CleanConfig,
+    *,
+    times: np.ndarray | None = None,
+    solver: str = "reduced",
+    jobs: int | None = None,
+    progress=None,
+    asset=None,
+    qa: str = "full",
+) -> CleanResult:
     """Clean a mesh animation held in memory (same computation as the CLI's windowed run).
 
     Parameters
@@ -811,5 +893,14 @@ def clean_curve(points: np.ndarray, topology: MeshTopology, config: CleanConfig,
     times = np.arange(points.shape[0], dtype=np.float64) if times is None else np.asarray(times, dtype=np.float64)
     if times.shape != points.shape[:1]:
         raise InputError(f"times must have shape ({points.shape[0]},), got {times.shape}")
-    return clean_frames(lambda a, b: points[a:b], times, topology, config, solver=solver, jobs=jobs, progress=progress,
-                        asset=asset, qa=qa)
+    return clean_frames(
+        lambda a, b: points[a:b],
+        times,
+        topology,
+        config,
+        solver=solver,
+        jobs=jobs,
+        progress=progress,
+        asset=asset,
+        qa=qa,
+    )

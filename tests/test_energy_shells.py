@@ -114,7 +114,8 @@ def test_triangles_without_hinges_match_the_reference():
     assert len(elements.hinges) == 0
     _, grad = reference_gradient(rest, deformed, F)
     assert relative_error(shells_gradient(rest, deformed, elements), grad) < 1e-10
-    assert relative_error(shells_rest_gradient(rest, deformed, elements), reference_rest_gradient(rest, deformed, F)) < 1e-10
+    expected = reference_rest_gradient(rest, deformed, F)
+    assert relative_error(shells_rest_gradient(rest, deformed, elements), expected) < 1e-10
 
 
 def test_hessian_matches_the_reference():

@@ -57,8 +57,17 @@ class FrameMetrics:
 
 # ---- the reference (verbatim but for names) ----------------------------------------------------
 
-def reference_curve_metrics(points: np.ndarray, topology: MeshTopology, *, first: int, stop: int, n_frames: int,
-                  regions: np.ndarray | None = None, stride: int = 1) -> FrameMetrics:
+
+def reference_curve_metrics(
+    points: np.ndarray,
+    topology: MeshTopology,
+    *,
+    first: int,
+    stop: int,
+    n_frames: int,
+    regions: np.ndarray | None = None,
+    stride: int = 1,
+) -> FrameMetrics:
     """Per-frame metrics of frames ``first .. stop - 1`` of a curve, from a chunk with context.
 
     The rest targets (:func:`mocapclean.energy.rest_targets`) of every frame are computed once; the
@@ -89,7 +98,9 @@ def reference_curve_metrics(points: np.ndarray, topology: MeshTopology, *, first
     points = np.asarray(points, dtype=np.float64)
     lo, hi = max(first - 1, 0), min(stop + 1, n_frames)
     if not 0 <= first < stop <= n_frames or points.shape[:1] != (hi - lo,):
-        raise ValueError(f"need frames {lo}..{hi - 1} ({hi - lo}) for frames {first}..{stop - 1}, got {points.shape[0]}")
+        raise ValueError(
+            f"need frames {lo}..{hi - 1} ({hi - lo}) for frames {first}..{stop - 1}, got {points.shape[0]}"
+        )
     regions = np.zeros(points.shape[1], dtype=np.int64) if regions is None else np.asarray(regions)
     n_regions = int(regions.max()) + 1
     metrics = FrameMetrics.unmeasured(stop - first, n_regions)
@@ -115,7 +126,8 @@ def reference_curve_metrics(points: np.ndarray, topology: MeshTopology, *, first
         inner = block[(block > 0) & (block < n_frames - 1)]
         if inner.size:
             metrics.gradient_norm[inner - first] = _reference_gradient_norms(
-                points[inner - lo], targets, *(_reference_positions(needed, inner + k) for k in (-1, 0, 1)), topology)
+                points[inner - lo], targets, *(_reference_positions(needed, inner + k) for k in (-1, 0, 1)), topology
+            )
     return metrics
 
 
@@ -127,8 +139,9 @@ def _reference_positions(sorted_frames: np.ndarray, frames: np.ndarray):
     return positions
 
 
-def _reference_gradient_norms(shapes, targets, previous, current, following, topology: MeshTopology,
-                    material: ShellsMaterial = DEFAULT_MATERIAL) -> np.ndarray:
+def _reference_gradient_norms(
+    shapes, targets, previous, current, following, topology: MeshTopology, material: ShellsMaterial = DEFAULT_MATERIAL
+) -> np.ndarray:
     r"""Norms of the gradient of (4) at frames ``shapes`` ``(B, n, 3)``, in one gradient evaluation.
 
     Every term of the left-hand side of (3) at :math:`x_i` is a sum of per-element coefficients
@@ -159,20 +172,26 @@ def _reference_gradient_norms(shapes, targets, previous, current, following, top
 
     hinge_faces = _reference_hinge_faces(topology)
     n_hinges = len(hinge_faces)
-    incidence = csr_matrix((np.ones(2 * n_hinges), (np.repeat(np.arange(n_hinges), 2), hinge_faces.ravel())),
-                           shape=(n_hinges, len(topology.faces))).T.tocsr()
+    incidence = csr_matrix(
+        (np.ones(2 * n_hinges), (np.repeat(np.arange(n_hinges), 2), hinge_faces.ravel())),
+        shape=(n_hinges, len(topology.faces)),
+    ).T.tocsr()
     index = np.arange(len(targets.constant))
     p, j, q = index[previous], index[current], index[following]
     # The coefficients of a few frames at a time: their temporaries stay in cache.
     step = max(1, _COEFFICIENT_VALUES // (len(topology.edges) + len(topology.faces) + n_hinges))
-    parts = [_reference_linear_targets(targets, p[c], j[c], q[c], topology, hinge_faces, incidence, material)
-             for c in (slice(start, start + step) for start in range(0, len(j), step))]
+    parts = [
+        _reference_linear_targets(targets, p[c], j[c], q[c], topology, hinge_faces, incidence, material)
+        for c in (slice(start, start + step) for start in range(0, len(j), step))
+    ]
     linear = parts[0] if len(parts) == 1 else ElasticTargets.concatenate(parts, axis=0)
     gradient = targets_gradient(shapes, topology.elements, linear)
     return np.sqrt(np.einsum("bnc,bnc->b", gradient, gradient))
 
 
-def _reference_linear_targets(targets, p, j, q, topology: MeshTopology, hinge_faces, incidence, material) -> ElasticTargets:
+def _reference_linear_targets(
+    targets, p, j, q, topology: MeshTopology, hinge_faces, incidence, material
+) -> ElasticTargets:
     """The energy whose gradient at frames ``j`` is the gradient of (4) there (see :func:`_gradient_norms`)."""
     kinds = (
         (targets.length_stiffness, targets.length_target, np.subtract),
@@ -231,8 +250,6 @@ def _reference_hinge_faces(topology: MeshTopology) -> np.ndarray:
     hinges = topology.hinges
     found = [order[np.searchsorted(face_keys[order], keys(hinges[:, corners]))] for corners in ([0, 1, 2], [1, 0, 3])]
     return np.stack(found, axis=1)
-
-
 
 
 # ---- the comparisons ---------------------------------------------------------------------------

@@ -307,7 +307,7 @@ def _build_stencil(topology: MeshTopology, material: ShellsMaterial) -> _Stencil
     edges = np.concatenate([hinges[:, :2], elements.edges[rest]])
     edge_weights = np.concatenate([elements.edge_weights[own], elements.edge_weights[rest]])
     edge_of = _edge_lookup(edges, n)
-    (ab, s_ab), (ac, s_ac) = edge_of(faces[:, 0], faces[:, 1]), edge_of(faces[:, 0], faces[:, 2])
+    (ab, _), (ac, _) = edge_of(faces[:, 0], faces[:, 1]), edge_of(faces[:, 0], faces[:, 2])
     (ik, s_ik), (il, s_il) = edge_of(i, k), edge_of(i, l)
     ne, nf, nh = len(edges), len(faces), len(hinges)
     hinge_faces = _hinge_faces(topology)
