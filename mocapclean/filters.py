@@ -73,9 +73,8 @@ def gaussian_filter(points: np.ndarray, *, sigma: float) -> np.ndarray:
         A bad shape, NaN/inf points, or a sigma that is not a positive finite number.
     """
     points = _frames(points)
-    if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not math.isfinite(sigma) or sigma <= 0:
-        raise ValueError(f"sigma must be a positive finite number (frames), got {sigma!r}")
-    return scipy.ndimage.gaussian_filter1d(points, float(sigma), axis=0, mode="nearest")
+    sigma = _number("sigma", sigma, "frames")
+    return scipy.ndimage.gaussian_filter1d(points, sigma, axis=0, mode="nearest")
 
 
 def savitzky_golay_filter(points: np.ndarray, *, window: int, order: int) -> np.ndarray:
@@ -106,15 +105,20 @@ def savitzky_golay_filter(points: np.ndarray, *, window: int, order: int) -> np.
         A bad shape, NaN/inf points, an even window, ``order >= window``, or fewer frames
         than the window.
     """
-    for name, value in (("window", window), ("order", order)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise ValueError(f"{name} must be an integer, got {value!r}")
+    window, order = _integer("window", window), _integer("order", order)
     if order < 0:
         raise ValueError(f"order must be >= 0, got {order}")
     if window % 2 == 0 or window <= order:
         raise ValueError(f"window must be odd and greater than order = {order}, got {window}")
-    points = _frames(points, minimum=int(window))
-    return scipy.signal.savgol_filter(points, int(window), int(order), axis=0, mode="interp")
+    points = _frames(points, minimum=window)
+    return scipy.signal.savgol_filter(points, window, order, axis=0, mode="interp")
+
+
+def _integer(name, value):
+    """``value`` as an int, or a ValueError naming ``name`` (a bool or a float is no integer here)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    return int(value)
 
 
 def _number(name, value, unit, *, zero=False, infinite=False):
@@ -172,8 +176,7 @@ def butterworth_filter(points: np.ndarray, *, order: int, cutoff: float) -> np.n
         A bad shape, NaN/inf points, an order that is not an integer in ``[1, 12]``, or a cutoff
         outside ``(0, 0.5)``.
     """
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
-        raise ValueError(f"order must be an integer, got {order!r}")
+    order = _integer("order", order)
     if not 1 <= order <= 12:
         raise ValueError(f"order must be between 1 and 12, got {order}")
     cutoff = _number("cutoff", cutoff, "cycles per frame")
@@ -182,9 +185,9 @@ def butterworth_filter(points: np.ndarray, *, order: int, cutoff: float) -> np.n
     points = _frames(points)
     if len(points) == 1:
         return points.copy()
-    sos = scipy.signal.butter(int(order), 2.0 * cutoff, btype="low", output="sos")
-    decay = 1.0 / (2.0 * math.pi * cutoff * math.sin(math.pi / (2.0 * int(order))))
-    padlen = min(max(3 * (int(order) + 1), math.ceil(8.0 * decay)), len(points) - 1)
+    sos = scipy.signal.butter(order, 2.0 * cutoff, btype="low", output="sos")
+    decay = 1.0 / (2.0 * math.pi * cutoff * math.sin(math.pi / (2.0 * order)))
+    padlen = min(max(3 * (order + 1), math.ceil(8.0 * decay)), len(points) - 1)
     return scipy.signal.sosfiltfilt(sos, points, axis=0, padtype="odd", padlen=padlen)
 
 
