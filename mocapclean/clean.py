@@ -333,7 +333,7 @@ def build_model(
                 "every frame stays exactly representable"
             )
         reference = reduced.subspace.reference
-        masses = vertex_masses(reference, topology.faces)
+        masses = _registration_masses(reference, topology)
         reduced = dataclasses.replace(reduced, subspace=_without_rigid_modes(reduced.subspace, masses))
         return CleanModel(**common, masses=masses, reference=reference, reduced=reduced)
     from mocapclean.reduce.ghost import ghost_mesh
@@ -354,6 +354,15 @@ def build_model(
     if config.reduced_energy == "cubature":
         reduced = reduced.with_cubature(sample_shapes)
     return CleanModel(**common, masses=masses, reference=reference, reduced=reduced)
+
+
+def _registration_masses(reference: np.ndarray, topology: MeshTopology) -> np.ndarray:
+    """Vertex weights ``(n,)`` of the rigid fit and the model: lumped areas, or uniform where the
+    triangles have no area (float32 rounding of a tiny mesh far from the origin)."""
+    masses = vertex_masses(reference, topology.faces)
+    if np.all(np.isfinite(masses)) and masses.sum() > 0:
+        return masses
+    return np.ones(topology.n_vertices)
 
 
 def _without_rigid_modes(subspace, masses: np.ndarray):
@@ -630,11 +639,7 @@ def clean_frames(
             # Checked before the masses, which coincident points make infinite.
             if not np.ptp(reference, axis=0).any():
                 raise InputError(f"{prefix}the mesh has no extent (all points coincide) at its first frame")
-            masses = vertex_masses(reference, topology.faces)
-            if not (np.all(np.isfinite(masses)) and masses.sum() > 0):
-                # Triangles without area (float32 rounding of a tiny mesh far from the origin):
-                # the rigid fit weighs the vertices alike.
-                masses = np.ones(n)
+            masses = _registration_masses(reference, topology)
         split = rigid.split_rigid(frames, masses=masses, reference=reference)
         first_shape = split.shapes[0] if first_shape is None else first_shape
         deformation = max(deformation, float(np.abs(split.shapes - first_shape).max()))
