@@ -162,6 +162,7 @@ def test_qa_none_measures_only_displacement_and_convergence():
     assert np.isfinite(full.metrics_out.jitter[1:-1]).all() and (full.frame_diagonals > 0).all()
 
 
+@pytest.mark.filterwarnings("error")
 def test_a_mesh_whose_triangles_have_no_area_is_cleaned():
     # Four points on a line far from the origin (what float32 leaves of a tiny quad at 1e4):
     # every triangle has zero area, so the rigid fit cannot weigh the vertices by area.

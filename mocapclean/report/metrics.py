@@ -136,8 +136,10 @@ def mesh_regions(topology: MeshTopology, reference: np.ndarray) -> tuple[np.ndar
         if count > MAX_REGIONS:
             names[-1] = "other components"
         return labels, tuple(names)
-    k = min(SPATIAL_CLUSTERS, n)
-    _, labels = kmeans2(np.asarray(reference, dtype=np.float64), k, seed=0, minit="++")
+    reference = np.asarray(reference, dtype=np.float64)
+    # No more clusters than distinct points: k-means++ cannot seed more, and warns.
+    k = min(SPATIAL_CLUSTERS, len(np.unique(reference, axis=0)))
+    _, labels = kmeans2(reference, k, seed=0, minit="++")
     # Empty clusters are dropped and the rest renumbered, so every region has vertices.
     used, labels = np.unique(labels, return_inverse=True)
     return labels.astype(np.int64), tuple(f"cluster {k + 1}" for k in range(used.size))
