@@ -26,9 +26,9 @@ import numpy as np
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
 from mocapclean.energy import geometry as geo
 from mocapclean.geodesic.blend import blend_path
-from mocapclean.geodesic.subspace import GeodesicSubspace
 from mocapclean.reduce.cubature import DEFAULT_CUBATURE_MAX_ELEMENTS, Cubature, fit_cubature, reduced_force_columns
 from mocapclean.reduce.model import DEFAULT_CUBATURE_TOLERANCE
+from mocapclean.reduce.subspace import Subspace
 
 __all__ = ["geodesic_cubature", "blend_path"]
 
@@ -36,7 +36,7 @@ __all__ = ["geodesic_cubature", "blend_path"]
 def geodesic_cubature(
     firsts: np.ndarray,
     lasts: np.ndarray,
-    basis: GeodesicSubspace,
+    basis: Subspace,
     topology: MeshTopology,
     *,
     spacings: np.ndarray,
@@ -55,7 +55,7 @@ def geodesic_cubature(
     ----------
     firsts, lasts : (G, n, 3) float64 arrays
         End shapes of the geodesics, in the reduced space of ``basis``.
-    basis : GeodesicSubspace
+    basis : Subspace
     topology : MeshTopology
     spacings : (L,) float64 array
         Segment lengths (fractions of the parameter range) of the refinement levels.
@@ -80,8 +80,7 @@ def geodesic_cubature(
         Positions in ``topology.elements`` and weights.
     """
     rng = np.random.default_rng(seed)
-    U, reference = basis.basis, basis.reference
-    n, d = reference.shape[0], basis.dim
+    U, d = basis.basis, basis.dim
     spacings = np.asarray(spacings, dtype=np.float64)
     rests, deformed = [], []
     for first, last in zip(np.asarray(firsts, dtype=np.float64), np.asarray(lasts, dtype=np.float64)):
@@ -91,7 +90,7 @@ def geodesic_cubature(
         side = np.where(centre - h < 0.0, 1.0, np.where(centre + h > 1.0, -1.0, rng.choice([-1.0, 1.0], h.size)))
         masses = geo.vertex_masses(first, topology.faces)
         path = blend_path(first, last, np.concatenate([centre, centre + side * h]), masses)
-        q = (path - reference).reshape(len(path), -1) @ U
+        q = basis.encode(path)
         chord = np.linalg.norm((last - first).reshape(-1) @ U)
         shift = _directions(rng, h.size, d) * (offset * chord * rng.uniform(0.0, 1.0, h.size))[:, None]
         wobble = _directions(rng, h.size, d) * (jitter * chord * h)[:, None]
@@ -99,12 +98,10 @@ def geodesic_cubature(
         deformed.append(q_deformed)
         rests.append(q_rest)
 
-    def decode(q):
-        """Reduced to full coordinates."""
-        return reference + (q @ U.T).reshape(len(q), n, 3)
-
     rests, deformed = np.concatenate(rests), np.concatenate(deformed)
-    columns = reduced_force_columns(decode(rests), decode(deformed), topology.elements, U, material=material)
+    columns = reduced_force_columns(
+        basis.decode(rests), basis.decode(deformed), topology.elements, U, material=material
+    )
     # Rows are (sample, coordinate): scale every sample's rows to unit total force.
     S = len(rests)
     norms = np.linalg.norm(sum(c.sum(axis=1) for c in columns.values()).reshape(S, d), axis=1)

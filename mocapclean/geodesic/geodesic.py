@@ -271,7 +271,7 @@ def geodesics(
     topology : MeshTopology
     shapes : int
         Shapes per geodesic, ends included (at least 2).
-    basis : GeodesicSubspace, optional
+    basis : Subspace, optional
         Shared reduced space; every end shape must lie in it (default: built from ``firsts[0]``
         and ``lasts[0]`` when G is 1). Ignored with ``full_order``.
     full_order : bool
@@ -357,13 +357,12 @@ def geodesics(
         from mocapclean.geodesic.subspace import geodesic_subspace
 
         basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, averaging=averaging, material=material)
+    decode, _ = _coordinates(None if full_order else basis, n)
     if full_order:
         states = np.stack([firsts, lasts], axis=1).reshape(G, 2, -1)
-        decode, _ = _coordinates(None, n)
         dim = 3 * n
     else:
-        ends = (np.concatenate([firsts, lasts]) - basis.reference).reshape(2 * G, -1) @ basis.basis
-        decode, _ = _coordinates(basis, n)
+        ends = basis.encode(np.concatenate([firsts, lasts]))
         miss = np.linalg.norm(decode(ends) - np.concatenate([firsts, lasts]), axis=(1, 2))
         scale = np.linalg.norm(np.ptp(basis.reference, axis=0)) * np.sqrt(n)
         if miss.max() > 1e-8 * scale:
@@ -423,27 +422,11 @@ FAST_PATH_VALUES = 60_000_000
 
 
 def _coordinates(basis, n: int):
-    """``(decode, encode)`` between curve states and positions ``(k, n, 3)``.
-
-    Without a basis the states are the flattened coordinates; with one, its coefficients.
-    """
-    if basis is None:
-
-        def decode(s):
-            return s.reshape(len(s), n, 3)
-
-        def encode(X):
-            return X.reshape(len(X), -1)
-
-    else:
-
-        def decode(s):
-            return basis.reference + (s @ basis.basis.T).reshape(len(s), n, 3)
-
-        def encode(X):
-            return (X - basis.reference).reshape(len(X), -1) @ basis.basis
-
-    return decode, encode
+    """``(decode, encode)`` between curve states and positions ``(k, n, 3)``: the subspace's own
+    methods, or (no basis: full order, states the flattened coordinates) reshapes."""
+    if basis is not None:
+        return basis.decode, basis.encode
+    return (lambda s: s.reshape(len(s), n, 3)), (lambda X: X.reshape(len(X), -1))
 
 
 def _blend_refine(states, split, decode, encode, masses):

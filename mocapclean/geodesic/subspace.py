@@ -40,8 +40,6 @@ mesh size in practice.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from mocapclean.energy import (
@@ -56,34 +54,12 @@ from mocapclean.energy import (
 from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
 from mocapclean.parallel import thread_map
+from mocapclean.reduce.subspace import Subspace
 
-__all__ = ["GeodesicSubspace", "geodesic_subspace", "nearest_rotation", "rigid_fit", "rotation_vector"]
+__all__ = ["geodesic_subspace", "nearest_rotation", "rigid_fit", "rotation_vector"]
 
 #: Columns whose residual after orthogonalization is below this fraction of their norm are dropped.
 _DEPENDENT = 1e-8
-
-
-@dataclass(frozen=True, eq=False)
-class GeodesicSubspace:
-    """Reference shape and orthonormal basis of the reduced space of one geodesic.
-
-    Attributes
-    ----------
-    reference : (n, 3) float64 array
-        ``x_sigma = x_0``.
-    basis : (3n, d) float64 array
-        Orthonormal columns (coordinates flattened ``x0, y0, z0, x1, ...``).
-    sources : tuple of str
-        What each column was built from: ``'span'``, ``'rotation'``, ``'linearized'``, ``'krylov'``.
-    """
-
-    reference: np.ndarray
-    basis: np.ndarray
-    sources: tuple
-
-    @property
-    def dim(self) -> int:
-        return self.basis.shape[1]
 
 
 def rigid_fit(source: np.ndarray, target: np.ndarray, masses: np.ndarray):
@@ -205,7 +181,7 @@ def geodesic_subspace(
     size: int = 14,
     averaging: str = "asymmetric",
     material: ShellsMaterial = DEFAULT_MATERIAL,
-) -> GeodesicSubspace:
+) -> Subspace:
     """The reduced space of the geodesics between successive shapes (see the module docstring).
 
     For two shapes this is the construction of the module docstring; for more (the control poses
@@ -226,7 +202,9 @@ def geodesic_subspace(
 
     Returns
     -------
-    GeodesicSubspace
+    Subspace
+        Reference ``shapes[0]``; ``sources`` says what each column was built from (``'span'``,
+        ``'rotation'``, ``'linearized'``, ``'krylov'``); no singular values (zeros).
     """
     shapes = np.asarray(shapes, dtype=np.float64)
     n = topology.n_vertices
@@ -298,4 +276,13 @@ def geodesic_subspace(
                     break
                 orthogonal = True
     U = np.stack(basis[:size], axis=1)
-    return GeodesicSubspace(reference=shapes[0].copy(), basis=U, sources=tuple(kept[:size]))
+    displacements = (shapes - shapes[0]).reshape(K, -1)
+    total = float(np.einsum("ki,ki->", displacements, displacements))
+    captured = float(np.einsum("kd,kd->", displacements @ U, displacements @ U))
+    return Subspace(
+        reference=shapes[0].copy(),
+        basis=U,
+        singular_values=np.zeros(U.shape[1]),
+        explained=captured / total if total > 0.0 else 1.0,
+        sources=tuple(kept[:size]),
+    )

@@ -35,7 +35,10 @@ DEFAULT_VARIANCE = 0.9999
 
 @dataclass(frozen=True, eq=False)
 class Subspace:
-    """A reference shape and an orthonormal basis of displacements from it.
+    """A reference shape and an orthonormal basis of displacements from it: shapes ``x_sigma + U q``.
+
+    The one reduced space of mocapclean: a capture's principal components (:func:`pca_subspace`)
+    and a geodesic's space (:func:`~mocapclean.geodesic.subspace.geodesic_subspace`).
 
     Attributes
     ----------
@@ -44,19 +47,34 @@ class Subspace:
     basis : (3n, d) float64 array
         Orthonormal columns ``U``.
     singular_values : (d,) float64 array
-        Of the displacement matrix, per column of ``basis`` (zero for added tangent directions).
+        Of the displacement matrix, per column of ``basis`` (zero for directions not from its
+        principal components: added tangents, a geodesic's constructed columns).
     explained : float
         Fraction of the squared norm of all displacements captured by ``basis``.
+    sources : tuple of str
+        What each column was built from, where recorded (a geodesic's space: ``'span'``,
+        ``'rotation'``, ``'linearized'``, ``'krylov'``); empty otherwise.
     """
 
     reference: np.ndarray
     basis: np.ndarray
     singular_values: np.ndarray
     explained: float
+    sources: tuple = ()
 
     @property
     def dim(self) -> int:
         return self.basis.shape[1]
+
+    def decode(self, states: np.ndarray) -> np.ndarray:
+        """Shapes ``(..., n, 3)`` of reduced states ``(..., d)``."""
+        flat = states.reshape(-1, self.dim)
+        return self.reference + (flat @ self.basis.T).reshape(states.shape[:-1] + self.reference.shape)
+
+    def encode(self, points: np.ndarray) -> np.ndarray:
+        """Reduced states ``(..., d)`` of shapes ``(..., n, 3)``: the orthogonal projection onto the space."""
+        flat = (points - self.reference).reshape(-1, self.basis.shape[0])
+        return (flat @ self.basis).reshape(points.shape[:-2] + (self.dim,))
 
 
 def _check_points(points: np.ndarray) -> np.ndarray:
