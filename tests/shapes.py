@@ -12,7 +12,15 @@ import numpy as np
 
 from mocapclean.energy import MeshTopology
 
-__all__ = ["box_mesh", "bend", "bending_block", "twisting_block", "bent_mesh_sequence", "sample_mesh"]
+__all__ = [
+    "box_mesh",
+    "bend",
+    "bending_block",
+    "twisting_block",
+    "bent_mesh_sequence",
+    "sample_mesh",
+    "ProjectedCurves",
+]
 
 
 def box_mesh(segments=(5, 5, 20), size=(1.0, 1.0, 4.0)):
@@ -183,3 +191,31 @@ def sample_mesh(name="cow.obj"):
     ms.load_new_mesh(os.path.join(os.path.dirname(pymeshlab.__file__), "tests", "sample_meshes", name))
     mesh = ms.current_mesh()
     return np.array(mesh.vertex_matrix(), dtype=np.float64), np.array(mesh.face_matrix(), dtype=np.int64)
+
+
+class ProjectedCurves:
+    """Reduced curves ``(G, T, r)`` evaluated at full order and projected onto a subspace's basis.
+
+    The oracle of the reduced curve space (:class:`~mocapclean.geodesic.reduced.ReducedCurveSpace`):
+    its energy (4), and its residuals as ``U^T`` times the full-order ones
+    (:class:`~mocapclean.geodesic.newton.CurveSpace`); the merit as
+    :meth:`~mocapclean.geodesic.newton.CurveSpace.evaluate` defines it, in reduced coordinates.
+    """
+
+    def __init__(self, elements, subspace, *, material=None):
+        from mocapclean.energy import DEFAULT_MATERIAL
+        from mocapclean.geodesic.newton import CurveSpace
+
+        self.subspace = subspace
+        self.full = CurveSpace(elements, material=DEFAULT_MATERIAL if material is None else material)
+
+    def positions(self, states):
+        return self.subspace.decode(states)
+
+    def evaluate(self, states, symmetric=False):
+        G, T = states.shape[:2]
+        merit, energy, gradient = self.full.evaluate(self.positions(states).reshape(G, T, -1), symmetric)
+        residual = gradient @ self.subspace.basis
+        if not (symmetric or T == 3):
+            merit = np.einsum("gir,gir->g", residual, residual)
+        return merit, energy, residual

@@ -145,12 +145,12 @@ def test_three_shapes_are_the_elastic_average_of_the_ends(block):
 
 
 def test_jacobian_of_the_asymmetric_residual_matches_finite_differences(block, block_geodesics):
-    from mocapclean.geodesic.newton import CurveSpace
+    from mocapclean.geodesic.reduced import ReducedCurveSpace
 
     poses, topology, _ = block
     basis = geodesic_subspace(poses, topology, size=14)
     n, d = topology.n_vertices, basis.dim
-    space = CurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
+    space = ReducedCurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
     q = (block_geodesics["asymmetric"].points[0] - basis.reference).reshape(5, -1) @ basis.basis
     rng = np.random.default_rng(0)
     q[1:-1] += 1e-3 * rng.normal(size=(3, d))  # off the solution
@@ -236,7 +236,7 @@ def test_symmetric_geodesic_is_a_critical_point_of_the_energy():
     # 9 shapes on a 66-vertex block: the "second difference times metric" preconditioner that the
     # symmetric iteration had before stalled here after 64 iterations (J + J^T: 19 iterations
     # with the earlier linearized deformations, 9 with those of (1)).
-    from mocapclean.geodesic.newton import CurveSpace
+    from tests.shapes import ProjectedCurves
 
     V, F = box_mesh(segments=(2, 2, 7), size=(1.0, 1.0, 4.0))
     poses = bend(V, [np.pi / 3, 0.0], direction=0)
@@ -244,8 +244,8 @@ def test_symmetric_geodesic_is_a_critical_point_of_the_energy():
     basis = geodesic_subspace(poses, topology, size=14, averaging="symmetric")
     result = geodesic(poses[0], poses[1], topology=topology, shapes=9, basis=basis, averaging="symmetric")
     assert result.converged.all() and sum(result.steps) <= 30
-    # The general evaluation agrees: the reduced gradient of (4) is at the stopping rule.
-    space = CurveSpace(topology.elements, np.arange(len(V)), basis.reference, basis.basis)
+    # The full-order evaluation, projected, agrees: the reduced gradient of (4) is at the stopping rule.
+    space = ProjectedCurves(topology.elements, basis)
     q = (result.points - basis.reference).reshape(1, 9, -1) @ basis.basis
     _, _, gradient = space.evaluate(q, True)
     assert (gradient**2).sum() < 1e-8 * gradient.size

@@ -1,5 +1,5 @@
-"""The fast reduced-coordinate curve evaluation: residual against the general one, exact Jacobian
-against finite differences."""
+"""The reduced-coordinate curve evaluation: residual against the full-order one projected onto the
+basis, exact Jacobian against finite differences."""
 
 import dataclasses
 
@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, rest_targets
-from mocapclean.geodesic.newton import CurveSpace
 from mocapclean.geodesic.reduced import ReducedCurveSpace
 from mocapclean.geodesic.subspace import geodesic_subspace
-from tests.shapes import bend, box_mesh
+from tests.shapes import ProjectedCurves, bend, box_mesh
 
 
 @pytest.fixture(scope="module")
@@ -31,11 +30,11 @@ def curves(block):
     q = np.stack([q, q + 1e-3 * rng.normal(size=q.shape)])  # two curves in one batch
     n = topology.n_vertices
     fast = ReducedCurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
-    general = CurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
+    general = ProjectedCurves(topology.elements, basis)
     return q, fast, general
 
 
-def test_energy_and_residual_match_the_general_evaluation(curves):
+def test_energy_and_residual_match_the_projected_full_order_evaluation(curves):
     q, fast, general = curves
     _, e_general, F_general = general.evaluate(q, False)
     merit, e_fast, F_fast = fast.evaluate(q)
@@ -45,7 +44,7 @@ def test_energy_and_residual_match_the_general_evaluation(curves):
 
 
 @pytest.mark.parametrize("floor", [1e-3, 0.9])
-def test_symmetric_residual_matches_the_general_evaluation(block, curves, floor):
+def test_symmetric_residual_matches_the_projected_full_order_evaluation(block, curves, floor):
     # floor 0.9 floors the rest quantities below 0.9 of their mean: their divisors then depend
     # on every element through the mean.
     _, topology, basis = block
@@ -53,7 +52,7 @@ def test_symmetric_residual_matches_the_general_evaluation(block, curves, floor)
     material = dataclasses.replace(DEFAULT_MATERIAL, floor=floor)
     vertices = np.arange(topology.n_vertices)
     fast = ReducedCurveSpace(topology.elements, vertices, basis.reference, basis.basis, material=material)
-    general = CurveSpace(topology.elements, vertices, basis.reference, basis.basis, material=material)
+    general = ProjectedCurves(topology.elements, basis, material=material)
     floored = rest_targets(general.positions(q), topology.elements, material).floored
     assert (floored > 0).all() if floor > 0.5 else (floored == 0).all()
     m_general, e_general, g_general = general.evaluate(q, True)
@@ -123,8 +122,7 @@ def test_jacobian_is_exact(curves):
                 blocks.append((numeric[i - 1], upper[g, i - 1]))
             for expected, exact in blocks:
                 # Measured 1.2e-7: the blocks are summed in single precision (reduced._single; 1e-10
-                # in double, the central differences' own error); the general Jacobian's diagonal is
-                # 1-2% off.
+                # in double, the central differences' own error).
                 assert np.linalg.norm(exact - expected) < 1e-6 * np.linalg.norm(expected)
 
 

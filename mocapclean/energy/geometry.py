@@ -23,6 +23,9 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "TINY",
+    "dot",
+    "cross",
     "angle_difference",
     "edge_lengths",
     "triangle_areas",
@@ -39,8 +42,9 @@ __all__ = [
 # Squared norms below this (relative to nothing: they are squared lengths of cross products) are
 # treated as a degenerate triangle, whose normal and angle derivatives are taken to be zero rather
 # than inf/NaN; the line searches of the solvers step back from such configurations.
-_TINY = 1e-300
-# Hessians take inverse powers up to 3/2 of squared norms, which overflow long before _TINY: below
+#: Floor of the squared norms and lengths that divide (degenerate below it).
+TINY = 1e-300
+# Hessians take inverse powers up to 3/2 of squared norms, which overflow long before TINY: below
 # this a squared norm counts as degenerate there, and its terms of the Hessian are zero.
 _HESSIAN_TINY = 1e-100
 # Elements per chunk of the forward-mode Hessians, whose dual temporaries hold 3p values per element.
@@ -104,30 +108,32 @@ def _scale(s, a):
     return (s * a[0], s * a[1], s * a[2])
 
 
-def _dot(a, b):
+def dot(a, b):
+    """Dot products of component-first vectors ``(3, ...)`` (or 3-tuples of arrays)."""
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _cross(a, b):
+def cross(a, b):
+    """Cross products, a 3-tuple of arrays, of component-first vectors ``(3, ...)``."""
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
 def _normal(x0, x1, x2):
     """Normal of a triangle, of length twice its area."""
-    return _cross(_sub(x1, x0), _sub(x2, x0))
+    return cross(_sub(x1, x0), _sub(x2, x0))
 
 
 def _hinge_frame(corners):
     x0, x1, x2, x3 = corners
     e = _sub(x1, x0)
-    n1 = _cross(e, _sub(x2, x0))
-    n2 = _cross(_sub(x3, x0), e)
+    n1 = cross(e, _sub(x2, x0))
+    n2 = cross(_sub(x3, x0), e)
     return x0, x2, x3, e, n1, n2
 
 
 def _angle(e, n1, n2, length: np.ndarray) -> np.ndarray:
-    sine = _dot(_cross(n1, n2), e) / np.maximum(length, _TINY)
-    return np.arctan2(sine, _dot(n1, n2))
+    sine = dot(cross(n1, n2), e) / np.maximum(length, TINY)
+    return np.arctan2(sine, dot(n1, n2))
 
 
 def edge_lengths(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -168,25 +174,25 @@ def dihedral_angles(X: np.ndarray, hinges: np.ndarray) -> np.ndarray:
 def _lengths(corners) -> np.ndarray:
     x0, x1 = corners
     d = _sub(x1, x0)
-    return np.sqrt(_dot(d, d))
+    return np.sqrt(dot(d, d))
 
 
 def _areas(corners) -> np.ndarray:
     n = _normal(*corners)
-    return 0.5 * np.sqrt(_dot(n, n))
+    return 0.5 * np.sqrt(dot(n, n))
 
 
 def _angles(corners) -> np.ndarray:
     _, _, _, e, n1, n2 = _hinge_frame(corners)
-    return _angle(e, n1, n2, np.sqrt(_dot(e, e)))
+    return _angle(e, n1, n2, np.sqrt(dot(e, e)))
 
 
 def _hinge_rest(corners):
     """Angles, edge lengths and sums of the two triangle areas of hinges, from one gather."""
     _, _, _, e, n1, n2 = _hinge_frame(corners)
-    length = np.sqrt(_dot(e, e))
+    length = np.sqrt(dot(e, e))
     # The hinge normals are the triangles' normals, of lengths twice their areas.
-    area_sum = 0.5 * (np.sqrt(_dot(n1, n1)) + np.sqrt(_dot(n2, n2)))
+    area_sum = 0.5 * (np.sqrt(dot(n1, n1)) + np.sqrt(dot(n2, n2)))
     return _angle(e, n1, n2, length), length, area_sum
 
 
@@ -194,8 +200,8 @@ def _edge_length_rows(corners):
     """Lengths and their gradients as coordinate tuples per vertex slot (see :func:`_stack`)."""
     x0, x1 = corners
     d = _sub(x1, x0)
-    L = np.sqrt(_dot(d, d))
-    unit = _scale(1.0 / np.maximum(L, _TINY), d)
+    L = np.sqrt(dot(d, d))
+    unit = _scale(1.0 / np.maximum(L, TINY), d)
     return L, [(-unit[0], -unit[1], -unit[2]), unit]
 
 
@@ -203,10 +209,10 @@ def _triangle_area_rows(corners):
     """Areas and their gradients as coordinate tuples per vertex slot (see :func:`_stack`)."""
     x0, x1, x2 = corners
     n = _normal(x0, x1, x2)
-    twice_area = np.sqrt(_dot(n, n))
+    twice_area = np.sqrt(dot(n, n))
     # The half of dA = 0.5 * nhat x (opposite edge) is folded into the normal.
-    half_nhat = _scale(0.5 / np.maximum(twice_area, _TINY), n)
-    rows = [_cross(half_nhat, _sub(x2, x1)), _cross(half_nhat, _sub(x0, x2)), _cross(half_nhat, _sub(x1, x0))]
+    half_nhat = _scale(0.5 / np.maximum(twice_area, TINY), n)
+    rows = [cross(half_nhat, _sub(x2, x1)), cross(half_nhat, _sub(x0, x2)), cross(half_nhat, _sub(x1, x0))]
     return 0.5 * twice_area, rows
 
 
@@ -214,15 +220,15 @@ def _dihedral_angle_rows(corners):
     """Angles and their closed-form gradients (Wardetzky et al. 2007; Tamstorf & Grinspun 2013)
     as coordinate tuples per vertex slot (see :func:`_stack`)."""
     x0, x2, x3, e, n1, n2 = _hinge_frame(corners)
-    ee = _dot(e, e)
+    ee = dot(e, e)
     length = np.sqrt(ee)
     theta = _angle(e, n1, n2, length)
-    inv_ee = 1.0 / np.maximum(ee, _TINY)
-    s2 = -length / np.maximum(_dot(n1, n1), _TINY)
-    s3 = -length / np.maximum(_dot(n2, n2), _TINY)
+    inv_ee = 1.0 / np.maximum(ee, TINY)
+    s2 = -length / np.maximum(dot(n1, n1), TINY)
+    s3 = -length / np.maximum(dot(n2, n2), TINY)
     # Each opposite vertex's gradient is shared between the edge's ends by where it projects onto the edge.
-    t2 = _dot(_sub(x2, x0), e) * inv_ee
-    t3 = _dot(_sub(x3, x0), e) * inv_ee
+    t2 = dot(_sub(x2, x0), e) * inv_ee
+    t3 = dot(_sub(x3, x0), e) * inv_ee
     a2, a3 = (t2 - 1.0) * s2, (t3 - 1.0) * s3
     b2, b3 = -t2 * s2, -t3 * s3
     rows = [
@@ -277,7 +283,7 @@ def edge_length_hessians(X: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Hessians ``(..., k, 6, 6)`` of edge lengths by the edges' two vertices (``[x_i, x_j]`` order)."""
     x0, x1 = _element_corners(X, edges)
     d = _sub(x1, x0)
-    dd = _dot(d, d)
+    dd = dot(d, d)
     degenerate = dd < _HESSIAN_TINY
     inv_L = np.where(degenerate, 0.0, 1.0 / np.sqrt(np.where(degenerate, 1.0, dd)))
     unit = _scale(inv_L, d)
@@ -322,11 +328,11 @@ def _seed(points: list[tuple]) -> list[_Dual]:
 
 
 def _vcross(a: _Dual, b: _Dual) -> _Dual:
-    return _Dual(_cross(a.v, b.v), tuple(u + w for u, w in zip(_cross(a.d, b.v), _cross(a.v, b.d))))
+    return _Dual(cross(a.v, b.v), tuple(u + w for u, w in zip(cross(a.d, b.v), cross(a.v, b.d))))
 
 
 def _vdot(a: _Dual, b: _Dual) -> _Dual:
-    return _Dual(_dot(a.v, b.v), _dot(a.d, b.v) + _dot(a.v, b.d))
+    return _Dual(dot(a.v, b.v), dot(a.d, b.v) + dot(a.v, b.d))
 
 
 def _smul(s: _Dual, a: _Dual) -> _Dual:

@@ -55,6 +55,8 @@ __all__ = [
     "shells_gradient",
     "shells_rest_gradient",
     "shells_hessian",
+    "floored_divisors",
+    "divisor_derivative",
 ]
 
 
@@ -131,7 +133,7 @@ _FIELDS = (
 )
 
 
-def _floored(values: np.ndarray, floor: float):
+def floored_divisors(values: np.ndarray, floor: float):
     """``max(values, floor * mean)`` per batch entry, and the mask of raised entries."""
     if values.shape[-1] == 0:
         return values, np.zeros(values.shape, dtype=bool)
@@ -197,9 +199,9 @@ def _rest_targets(rest: np.ndarray, elements: ElementSet, material: ShellsMateri
     areas = geo._areas(geo._corners(C, elements.faces))
     theta, hinge_length, area_sum = geo._hinge_rest(geo._corners(C, elements.hinges))
     # Targets are the rest quantities as they are; only the divisors are floored.
-    L_div, low_L = _floored(lengths, material.floor)
-    A_div, low_A = _floored(areas, material.floor)
-    area_sum, low_S = _floored(area_sum, material.floor)
+    L_div, low_L = floored_divisors(lengths, material.floor)
+    A_div, low_A = floored_divisors(areas, material.floor)
+    area_sum, low_S = floored_divisors(area_sum, material.floor)
     floored = low_L.sum(-1) + low_A.sum(-1) + low_S.sum(-1)
     return ElasticTargets(
         length_stiffness=material.k_length * elements.edge_weights / L_div,
@@ -461,7 +463,7 @@ def shells_hessian(
     )
 
 
-def _divisor_derivative(low: np.ndarray, dE_ddivisor: np.ndarray, floor: float) -> np.ndarray:
+def divisor_derivative(low: np.ndarray, dE_ddivisor: np.ndarray, floor: float) -> np.ndarray:
     """Derivative of the energy by each rest quantity through the (floored) divisors.
 
     An unfloored divisor is the quantity itself; a floored one is ``floor * mean``, whose
@@ -496,19 +498,19 @@ def _rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet,
     x0, x1, x2, x3 = geo._corners(C, elements.hinges)
     theta, dtheta = geo._dihedral_angle_rows([x0, x1, x2, x3])
 
-    L_div, low_L = _floored(L, m.floor)
+    L_div, low_L = floored_divisors(L, m.floor)
     r = L_def - L
     # d/dL~ of k w (L - L~)^2 / max(L~, floor)
     dE_ddiv = -m.k_length * elements.edge_weights * r**2 / L_div**2
-    dE_dL = -2.0 * m.k_length * elements.edge_weights * r / L_div + _divisor_derivative(low_L, dE_ddiv, m.floor)
+    dE_dL = -2.0 * m.k_length * elements.edge_weights * r / L_div + divisor_derivative(low_L, dE_ddiv, m.floor)
     local = geo._stack(dL)
     local *= dE_dL[..., None, None]
     grad = elements.scatter("edges", local)
 
-    A_div, low_A = _floored(A, m.floor)
+    A_div, low_A = floored_divisors(A, m.floor)
     r = A_def - A
     dE_ddiv = -m.k_area * elements.face_weights * r**2 / A_div**2
-    dE_dA = -2.0 * m.k_area * elements.face_weights * r / A_div + _divisor_derivative(low_A, dE_ddiv, m.floor)
+    dE_dA = -2.0 * m.k_area * elements.face_weights * r / A_div + divisor_derivative(low_A, dE_ddiv, m.floor)
     local = geo._stack(dA)
     local *= dE_dA[..., None, None]
     grad += elements.scatter("faces", local)
@@ -517,12 +519,12 @@ def _rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet,
     hl, dhl = geo._edge_length_rows([x0, x1])
     a1, da1 = geo._triangle_area_rows([x0, x1, x2])
     a2, da2 = geo._triangle_area_rows([x1, x0, x3])
-    S_div, low_S = _floored(a1 + a2, m.floor)
+    S_div, low_S = floored_divisors(a1 + a2, m.floor)
     r = geo.angle_difference(theta_def, theta)
     kw = m.k_bending * elements.hinge_weights * 3.0
     dE_dtheta = -2.0 * kw * hl**2 / S_div * r
     dE_dl = 2.0 * kw * hl / S_div * r**2
-    dE_dS = _divisor_derivative(low_S, -kw * hl**2 / S_div**2 * r**2, m.floor)
+    dE_dS = divisor_derivative(low_S, -kw * hl**2 / S_div**2 * r**2, m.floor)
     rows = [list(geo._scale(dE_dtheta, row)) for row in dtheta]
     # Rows of the hinge's vertices (i, j, k, l) that the edge (i, j) and the triangles (i, j, k) and (j, i, l) move.
     for slots, part, coefficient in (((0, 1), dhl, dE_dl), ((0, 1, 2), da1, dE_dS), ((1, 0, 3), da2, dE_dS)):

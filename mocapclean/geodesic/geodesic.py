@@ -417,10 +417,6 @@ def geodesics(
     )
 
 
-#: Most edge-vector coordinates (shapes x 3 x edge vectors) of a reduced solve on the fast path.
-FAST_PATH_VALUES = 60_000_000
-
-
 def _coordinates(basis, n: int):
     """``(decode, encode)`` between curve states and positions ``(k, n, 3)``: the subspace's own
     methods, or (no basis: full order, states the flattened coordinates) reshapes."""
@@ -459,31 +455,27 @@ def _blend_refine(states, split, decode, encode, masses):
     return np.stack(out)
 
 
+def _curve_space(elements, vertices, basis, material):
+    """The space the Newton iteration solves in: all coordinates without a basis, else its reduced coordinates."""
+    if basis is None:
+        from mocapclean.geodesic.newton import CurveSpace
+
+        return CurveSpace(elements, material=material)
+    from mocapclean.geodesic.reduced import ReducedCurveSpace
+
+    return ReducedCurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
+
+
 def _newton_levels(
     states, splits, *, elements, vertices, topology, basis, averaging, tolerance, max_iterations, material, **_
 ):
     """Coarse to fine, each level solved by :func:`~mocapclean.geodesic.newton.solve_curves`."""
     from mocapclean.energy import geometry as geo
-    from mocapclean.geodesic.newton import CurveSpace, solve_curves
+    from mocapclean.geodesic.newton import solve_curves
 
     n = topology.n_vertices
     symmetric = averaging == "symmetric"
-    # The fast path holds every shape's edge vectors at once (no chunking over shapes): beyond
-    # FAST_PATH_VALUES of them the general evaluation, chunked over shapes, takes over.
-    shapes = len(states) * (1 + (int(splits[-1].sum()) if splits else 1))
-    values = 3 * shapes * (len(elements.edges) + 2 * len(elements.faces) + 3 * len(elements.hinges))
-    if basis is not None and values <= FAST_PATH_VALUES:
-        from mocapclean.geodesic.reduced import ReducedCurveSpace
-
-        space = ReducedCurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
-    else:
-        space = CurveSpace(
-            elements,
-            vertices,
-            np.zeros((n, 3)) if basis is None else basis.reference,
-            None if basis is None else basis.basis,
-            material=material,
-        )
+    space = _curve_space(elements, vertices, basis, material)
     decode, encode = _coordinates(basis, n)
     # Each curve's own (first shape's) masses: a curve's start does not depend on its batch.
     masses = geo.vertex_masses(decode(states[:, 0]), topology.faces)
@@ -494,7 +486,7 @@ def _newton_levels(
         result = solve_curves(space, initial, symmetric=symmetric, tolerance=tolerance, max_iterations=max_iterations)
         states, done, energy, ratio = result.states, result.converged, result.energy, result.ratio
         iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
-        if not done.all() and not isinstance(space, CurveSpace):
+        if not done.all() and not space.full_order:
             # The guarded Jacobian stalls at other minima of |F|^2 on some curves. An asymmetric
             # curve is then solved again from the level's start through the symmetric geodesic:
             # (4) is minimized (a descent on the energy, not on |F|^2, whose spurious minima are

@@ -20,7 +20,8 @@ equations, one per averaging of the flow:
   gradient ``F`` then is).
 
 Jacobians. For the asymmetric residual ``F`` the block-tridiagonal Jacobian is computed in the
-reduced coordinates, per element (:meth:`CurveSpace.jacobian`): exact off-diagonal blocks (they
+reduced coordinates, per element
+(:meth:`~mocapclean.geodesic.reduced.ReducedCurveSpace.jacobian`): exact off-diagonal blocks (they
 pair feature gradients at neighbouring shapes, which differ by the curve's rotation, and include
 the derivatives of the rest shape's stiffnesses) and diagonal blocks with the residual-weighted
 feature curvatures where those blocks stay positive definite. Near the solution of a bending
@@ -38,16 +39,17 @@ residual is the gradient of that shape's averaging energy, which its line search
 At full order that metric matrix (Gauss-Newton Hessians :math:`\partial_2\partial_2 E(x_s, x_s)`
 of the segments, times second differences) is assembled sparse and factorized by LU.
 
-Jacobians and metrics only precondition: on large meshes they are evaluated on a strided subset
-of at most :data:`METRIC_ELEMENTS` elements of each kind, weighted by the stride, while energies
-and residuals use all elements of the evaluation mesh (the fine mesh, a ghost mesh or cubature
-elements).
+Jacobians only precondition: on large meshes they are evaluated on a strided subset of at most
+:data:`~mocapclean.geodesic.reduced.JACOBIAN_ELEMENTS` elements of each kind, weighted by the
+stride, while energies and residuals use all elements of the evaluation mesh (the fine mesh, a
+ghost mesh or cubature elements).
 """
 
 from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -62,9 +64,8 @@ from mocapclean.energy import (
     targets_gradient,
     targets_hessian,
 )
-from mocapclean.energy import geometry as geo
 
-__all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
+__all__ = ["CurveEvaluation", "CurveSpace", "SolveResult", "solve_curves", "one_average"]
 
 #: The accelerated iteration takes over once the residual ratio is below this fraction of the level's first.
 HANDOVER = 1e-2
@@ -85,113 +86,54 @@ _DAMPING_START, _DAMPING = 1e-5, (1e-10, 1e-2)
 #: Curves whose first residual ratio is below this many times the tolerance skip the globalized phase.
 _CLOSE = 1e4
 
-#: Most elements of each kind on which the metric (the preconditioner) is evaluated.
-METRIC_ELEMENTS = 1 << 14
 
-_FEATURES = (
-    ("edges", geo.edge_length_gradients, "length"),
-    ("faces", geo.triangle_area_gradients, "area"),
-    ("hinges", geo.dihedral_angle_gradients, "bend"),
-)
-_HESSIANS = {
-    "edges": geo.edge_length_hessians,
-    "faces": geo.triangle_area_hessians,
-    "hinges": geo.dihedral_angle_hessians,
-}
-_WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}
-
-
-def _one_average(T: int) -> bool:
+def one_average(T: int) -> bool:
     """Whether curves of ``T`` shapes have one interior shape (whose asymmetric residual is the
     gradient of its averaging energy)."""
     return T == 3
 
 
-def _strided(elements: ElementSet, budget: int) -> ElementSet:
-    """At most ``budget`` elements of each kind, every ``s``-th, weighted by ``s`` (the mesh itself when small)."""
-    counts = [len(getattr(elements, kind)) for kind, _, _ in _FEATURES]
-    if max(counts) <= budget:
-        return elements
-    picks, weights = [], []
-    for (kind, _, _), count in zip(_FEATURES, counts):
-        step = -(-count // budget)
-        pick = np.arange(0, count, step)
-        picks.append(pick)
-        # Weighted so that the subset's sum estimates the whole set's.
-        weights.append(getattr(elements, _WEIGHTS[kind])[pick] * (count / len(pick)))
-    return elements.subset(
-        picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2]
-    )
+class CurveEvaluation(Protocol):
+    """What :func:`solve_curves` needs of a space of curves ``(G, T, r)``.
 
+    :class:`CurveSpace` (full order) and
+    :class:`~mocapclean.geodesic.reduced.ReducedCurveSpace` (reduced coordinates) are the two;
+    ``full_order`` picks the preconditioner: :meth:`CurveSpace.sparse_metrics` factorized, or the
+    block-tridiagonal :meth:`~mocapclean.geodesic.reduced.ReducedCurveSpace.jacobian`.
+    """
 
-def _positive(values: np.ndarray) -> np.ndarray:
-    """``values`` with non-positive entries (degenerate elements) replaced by inf, as divisors."""
-    return np.where(values > 0.0, values, np.inf)
+    full_order: bool
+
+    def evaluate(self, states: np.ndarray, symmetric: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(merit, energy, residual)`` of curves ``(G, T, r)``: see :meth:`CurveSpace.evaluate`."""
+        ...
 
 
 class CurveSpace:
-    """Shapes of curves as reduced coordinates (or all coordinates), evaluated on a mesh's elements.
+    """Shapes of curves as all their vertex coordinates (full order), evaluated on a mesh's elements.
+
+    States are the ``3 n`` flattened coordinates; the reduced space is
+    :class:`~mocapclean.geodesic.reduced.ReducedCurveSpace`.
 
     Parameters
     ----------
     elements : ElementSet
-        Elements of the evaluation mesh over ``m`` vertices (the fine mesh or a ghost mesh).
-    vertices : (m,) int array
-        Fine index of every evaluation vertex.
-    reference : (n, 3) float64 array
-        ``x_sigma`` on the fine mesh (unused at full order).
-    basis : (3n, r) float64 array or None
-        Orthonormal basis ``U``; None for full order (states are the ``3 n`` coordinates, and the
-        evaluation mesh must be the fine mesh).
+        Elements of the mesh.
     material : ShellsMaterial, optional
     """
 
-    def __init__(
-        self,
-        elements: ElementSet,
-        vertices: np.ndarray,
-        reference: np.ndarray,
-        basis: np.ndarray | None,
-        *,
-        material: ShellsMaterial = DEFAULT_MATERIAL,
-    ):
+    full_order = True
+
+    def __init__(self, elements: ElementSet, *, material: ShellsMaterial = DEFAULT_MATERIAL):
         self.elements = elements
         self.material = material
-        self.full_order = basis is None
-        n = reference.shape[0]
-        vertices = np.asarray(vertices, dtype=np.int64)
-        self.dim = 3 * n if basis is None else basis.shape[1]
-        self.scale = float(np.linalg.norm(np.ptp(reference, axis=0)))
-        if basis is None:
-            return
-        d = basis.shape[1]
-        U = basis.reshape(n, 3, d)[vertices]  # (m, 3, d)
-        self._reference = reference[vertices]
-        self._basis = U.reshape(-1, d)
-        self.metric_elements = _strided(elements, METRIC_ELEMENTS)
-        # Element Jacobians of the metric elements by the reduced coordinates, (k, 3p, d).
-        self._jacobian = {
-            kind: U[getattr(self.metric_elements, kind)].reshape(len(getattr(self.metric_elements, kind)), -1, d)
-            for kind, _, _ in _FEATURES
-        }
 
     def positions(self, states: np.ndarray) -> np.ndarray:
-        """Evaluation-mesh positions ``(..., m, 3)`` of states ``(..., r)``."""
-        if self.full_order:
-            return states.reshape(states.shape[:-1] + (-1, 3))
-        flat = states.reshape(-1, states.shape[-1])
-        X = self._reference + (flat @ self._basis.T).reshape(len(flat), -1, 3)
-        return X.reshape(states.shape[:-1] + X.shape[1:])
-
-    def project(self, gradient: np.ndarray) -> np.ndarray:
-        """Reduced gradient ``(..., r)`` of a vertex gradient ``(..., m, 3)``."""
-        flat = gradient.reshape(gradient.shape[:-2] + (-1,))
-        return flat if self.full_order else flat @ self._basis
-
-    # -- residuals and merit --------------------------------------------------------------
+        """Positions ``(..., n, 3)`` of states ``(..., 3n)``."""
+        return states.reshape(states.shape[:-1] + (-1, 3))
 
     def evaluate(self, states: np.ndarray, symmetric: bool):
-        """Merit and residual of curves ``(G, T, r)`` (ends included, fixed).
+        """Merit and residual of curves ``(G, T, 3n)`` (ends included, fixed).
 
         Returns
         -------
@@ -200,8 +142,8 @@ class CurveSpace:
             shape (``T = 3``) the asymmetric ``F`` is the gradient of that shape's averaging energy
             ``E(x_0, x_1) + E(x_2, x_1)``, the merit then.
         energy : (G,) float64 array
-            The energy (4) on the evaluation mesh.
-        residual : (G, T - 2, r) float64 array
+            The energy (4).
+        residual : (G, T - 2, 3n) float64 array
             ``g`` (symmetric) or ``F`` (asymmetric) of the module docstring.
         """
         G, T = states.shape[:2]
@@ -217,104 +159,19 @@ class CurveSpace:
         interior = X[:, 1:-1]
         grad = targets_gradient(interior, self.elements, combined)
         if symmetric:
-            pair = np.stack([X[:, :-2], X[:, 2:]], axis=2)  # (G, T - 2, 2, m, 3)
+            pair = np.stack([X[:, :-2], X[:, 2:]], axis=2)  # (G, T - 2, 2, n, 3)
             grad = grad + shells_rest_gradient(interior[:, :, None], pair, self.elements, self.material).sum(2)
-        residual = self.project(grad)
+        residual = grad.reshape(grad.shape[:-2] + (-1,))
         if symmetric:
             merit = energy
-        elif _one_average(T):
+        elif one_average(T):
             merit = targets_energy(interior, self.elements, combined)[:, 0]
         else:
             merit = np.einsum("gir,gir->g", residual, residual)
         return merit, energy, residual
 
-    # -- approximate Jacobian -------------------------------------------------------------
-
-    def _reduced(self, local: np.ndarray, kind: str) -> np.ndarray:
-        """Reduced gradients ``(B, k, r)`` of local element gradients ``(B, k, p, 3)`` of the metric elements."""
-        B, k = local.shape[:2]
-        return np.matmul(local.reshape(B, k, -1).transpose(1, 0, 2), self._jacobian[kind]).transpose(1, 0, 2)
-
-    def jacobian(self, states: np.ndarray, *, curvature: bool = True, definite: bool = True):
-        r"""Blocks of the Jacobian of the asymmetric residual ``F`` of curves ``(G, T, r)`` at their interior shapes.
-
-        With :math:`E(\tilde x, x) = \sum_k a_k(\tilde x) (f_k(x) - f_k(\tilde x))^2` and ``g_k``
-        the reduced feature gradients, :math:`F_i = \sum_{j = i \pm 1} \sum_k 2 a_k(x_j)
-        (f_k(x_i) - f_k(x_j)) g_k(x_i)`, so
-
-        * :math:`\partial F_i / \partial q_i = \sum_j \sum_k 2 a_k(x_j) [g_k(x_i) g_k(x_i)^T +
-          (f_k(x_i) - f_k(x_j)) U^T \nabla^2 f_k(x_i) U]`. The curvature terms, weighted by the
-          residuals of the features, nearly cancel between the two neighbours, but not along the
-          rotations of single shapes, where the Gauss-Newton part is nearly singular (without them
-          steps along those directions overshoot several times and the iteration stalls).
-          By default they are kept only where a block stays positive definite with them;
-          ``definite=False`` keeps them everywhere, ``curvature=False`` nowhere (positive
-          semi-definite diagonal blocks);
-        * :math:`\partial F_i / \partial q_j = \sum_k 2 g_k(x_i) [(f_k(x_i) - f_k(x_j)) \nabla a_k(x_j)
-          - a_k(x_j) g_k(x_j)]^T` exactly (up to floored rest quantities, taken as constants).
-
-        The neighbour blocks pair gradients at *different* shapes: along a large rotation of the
-        curve they differ by the rotation, which the metric of one shape misses. On the metric
-        elements (all of a small mesh's).
-
-        Returns
-        -------
-        diagonal, lower, upper : (G, T - 2, r, r) float64 arrays
-            :math:`\partial F_i / \partial q_i`, :math:`\partial F_i / \partial q_{i-1}` and
-            :math:`\partial F_i / \partial q_{i+1}`.
-        """
-        G, T, r = states.shape
-        X = self.positions(states.reshape(-1, r))
-        elements = self.metric_elements
-        targets = rest_targets(X, elements, self.material)
-        i = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
-        diagonal = np.zeros((len(i), r, r))
-        lower, upper, bent = np.zeros_like(diagonal), np.zeros_like(diagonal), np.zeros_like(diagonal)
-        for kind, features, name in _FEATURES:
-            index = getattr(elements, kind)
-            if len(index) == 0:
-                continue
-            value, local = features(X, index)
-            g = self._reduced(local, kind)  # (B, k, r)
-            a = getattr(targets, f"{name}_stiffness")
-            if kind == "hinges":
-                # a = 3 k w l^2 / S: by the hinge edge's length l and its triangles' area sum S.
-                length, d_length = geo.edge_length_gradients(X, index[:, :2])
-                a1, d_a1 = geo.triangle_area_gradients(X, index[:, [0, 1, 2]])
-                a2, d_a2 = geo.triangle_area_gradients(X, index[:, [1, 0, 3]])
-                rows = np.zeros(local.shape)
-                rows[..., [0, 1], :] += 2.0 * d_length / _positive(length)[..., None, None]
-                area_sum = _positive(a1 + a2)[..., None, None]
-                rows[..., [0, 1, 2], :] -= d_a1 / area_sum
-                rows[..., [1, 0, 3], :] -= d_a2 / area_sum
-                da = a[..., None] * self._reduced(rows, kind)
-                difference = geo.angle_difference  # hinge angles wrap around
-            else:
-                # a = k w / L (or / A): the feature is its own rest quantity.
-                da = -(a / _positive(value))[..., None] * g
-                difference = np.subtract
-            twice = 2.0 * g[i]
-            weight = 0.0
-            for j, block in ((i - 1, lower), (i + 1, upper)):
-                residual = difference(value[i], value[j])
-                diagonal += np.matmul((a[j][..., None] * twice).transpose(0, 2, 1), g[i])
-                block += np.matmul(twice.transpose(0, 2, 1), residual[..., None] * da[j] - a[j][..., None] * g[j])
-                weight = weight + 2.0 * a[j] * residual
-            if curvature:
-                # sum_k c_k J_k^T H_k J_k, one small product per element.
-                J = self._jacobian[kind]
-                HJ = np.matmul(_HESSIANS[kind](X[i], index) * weight[..., None, None], J)  # (b, k, 3p, r)
-                bent = bent + np.matmul(np.swapaxes(J, 1, 2)[None], HJ).sum(axis=1)
-        if curvature:
-            # With `definite`, only where the blocks stay positive definite: an indefinite block
-            # (far from the solution) steers the iteration toward other zeros of F.
-            keep = np.linalg.eigvalsh(diagonal + bent)[:, 0] > 0.0 if definite else np.ones(len(bent), dtype=bool)
-            diagonal = diagonal + np.where(keep[:, None, None], bent, 0.0)
-        shape = (G, T - 2, r, r)
-        return diagonal.reshape(shape), lower.reshape(shape), upper.reshape(shape)
-
     def sparse_metrics(self, states: np.ndarray):
-        """Full order: the block-diagonal sparse Gauss-Newton Hessians ``d2 d2 E(x_t, x_t)`` of states ``(T, 3n)``."""
+        """The block-diagonal sparse Gauss-Newton Hessians ``d2 d2 E(x_t, x_t)`` of states ``(T, 3n)``."""
         X = self.positions(states)
         return targets_hessian(X, self.elements, rest_targets(X, self.elements, self.material), gauss_newton=True)
 
@@ -350,7 +207,7 @@ class SolveResult:
 
 
 def solve_curves(
-    space: CurveSpace,
+    space: CurveEvaluation,
     states: np.ndarray,
     *,
     symmetric: bool,
@@ -364,7 +221,8 @@ def solve_curves(
 
     Parameters
     ----------
-    space : CurveSpace
+    space : CurveEvaluation
+        :class:`CurveSpace` or :class:`~mocapclean.geodesic.reduced.ReducedCurveSpace`.
     states : (G, T, r) float64 array
         Initial curves; the first and last states of each stay as they are.
     symmetric : bool
@@ -396,7 +254,7 @@ def solve_curves(
     dofs = r * max(T - 2, 1)
     if T <= 2:
         return SolveResult(states, np.ones(G, dtype=bool), 0, np.zeros(1), np.zeros(1), np.full(G, np.nan), np.zeros(G))
-    if not symmetric and _one_average(T):
+    if not symmetric and one_average(T):
         # One interior shape: its average, a minimization. Newton's steps backtracking on its
         # averaging energy converge where the accelerated iteration, which no merit guards,
         # wanders and stalls, and where |F|^2 as the merit has other minima.
@@ -550,7 +408,7 @@ def _descend(
 
     Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
     accelerated iteration can wander; here each step of the approximate Jacobian, recomputed at
-    every iterate, is cut back until the merit (:meth:`CurveSpace.evaluate`) decreases: a
+    every iterate, is cut back until the merit (``space.evaluate``) decreases: a
     potential whose gradient the residual is (a descent direction: the matrix is positive
     definite), or ``|F|^2`` for the asymmetric residual of more than one interior shape (a descent
     direction as far as the matrix approximates the Jacobian of ``F``). Updates ``states``,
@@ -558,7 +416,7 @@ def _descend(
     returns the curves that stalled here (their residual did not halve in ``_STALL`` iterations).
     Curves in ``skip`` are left to the accelerated iteration.
     """
-    potential = symmetric or _one_average(states.shape[1])
+    potential = symmetric or one_average(states.shape[1])
     searching = ~done & ~skip & (count < max_iterations)
     start = np.einsum("gir,gir->g", residual, residual) / dofs
     # Curves whose residual has not halved in _STALL iterations stop searching (the rescue's turn).
@@ -621,7 +479,7 @@ def _shift(D: np.ndarray, damping: np.ndarray) -> np.ndarray:
 
 def _refresh(
     matrices: list,
-    space: CurveSpace,
+    space: CurveEvaluation,
     states: np.ndarray,
     curves: np.ndarray,
     symmetric: bool,
@@ -649,18 +507,18 @@ def _apply(matrices: list, residual: np.ndarray, curves) -> np.ndarray:
     return out
 
 
-def _matrix(space: CurveSpace, states: np.ndarray, symmetric: bool, definite: bool, damping: np.ndarray):
+def _matrix(space, states: np.ndarray, symmetric: bool, definite: bool, damping: np.ndarray):
     """The preconditioner of the space: sparse at full order, block tridiagonal reduced (``damping`` per curve)."""
     if space.full_order:
         return _sparse_preconditioner(space, states, symmetric)
     return _preconditioner(space, states, symmetric, damping, definite=definite)
 
 
-def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, damping: np.ndarray, definite: bool = True):
+def _preconditioner(space, states: np.ndarray, symmetric: bool, damping: np.ndarray, definite: bool = True):
     """``solve(residual, curves)``: the inverse of the block-tridiagonal approximate Jacobian at
     ``states`` ``(G, T, r)``.
 
-    The asymmetric residual's Jacobian ``J`` is :meth:`CurveSpace.jacobian`; the symmetric one's
+    The asymmetric residual's Jacobian ``J`` is the reduced space's ``jacobian``; the symmetric one's
     (the Hessian of (4)) is approximated by ``J + J^T`` (module docstring).
     """
     diagonal, lower, upper = space.jacobian(states, definite=definite)

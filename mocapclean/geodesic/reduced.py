@@ -64,12 +64,12 @@ from __future__ import annotations
 import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
-from mocapclean.energy.geometry import _TINY, _cross, _dot, angle_difference
-from mocapclean.energy.shells import _divisor_derivative, _floored
-from mocapclean.geodesic.newton import _one_average, _strided
+from mocapclean.energy.geometry import TINY, angle_difference, cross, dot
+from mocapclean.energy.shells import divisor_derivative, floored_divisors
+from mocapclean.geodesic.newton import one_average
 from mocapclean.parallel import thread_map
 
-__all__ = ["ReducedCurveSpace"]
+__all__ = ["ReducedCurveSpace", "JACOBIAN_ELEMENTS"]
 
 #: Elements per kind on which the Jacobian is evaluated (a strided, reweighted subset beyond).
 JACOBIAN_ELEMENTS = 1 << 14
@@ -117,6 +117,26 @@ _KIND_OF = dict(
         )
     },
 )
+_WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}
+
+
+def _strided(elements: ElementSet, budget: int) -> ElementSet:
+    """At most ``budget`` elements of each kind, every ``s``-th, weighted by ``s`` (the mesh itself when small)."""
+    counts = [len(getattr(elements, kind)) for kind in _WEIGHTS]
+    if max(counts) <= budget:
+        return elements
+    picks, weights = [], []
+    for kind, count in zip(_WEIGHTS, counts):
+        step = -(-count // budget)
+        pick = np.arange(0, count, step)
+        picks.append(pick)
+        # Weighted so that the subset's sum estimates the whole set's.
+        weights.append(getattr(elements, _WEIGHTS[kind])[pick] * (count / len(pick)))
+    return elements.subset(
+        picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2]
+    )
+
+
 #: Element evaluations (elements x shapes x reduced coordinates) per chunk of the Jacobian: in
 #: single precision twice as many fit the same cache as in double.
 _JACOBIAN_CHUNK = 1 << 17
@@ -195,36 +215,36 @@ class _Kernel:
         V = self.vectors(q)
         g = {"V": V}
         e = V["edge"]
-        L = np.sqrt(_dot(e, e))
+        L = np.sqrt(dot(e, e))
         g["L"] = L
-        L_div, low = _floored(L, m.floor)
+        L_div, low = floored_divisors(L, m.floor)
         g["aL"], g["L_div"], g["L_low"] = m.k_length * self.weights["edges"] / L_div, L_div, low
         e1, e2 = V["side1"], V["side2"]
-        n = np.stack(_cross(e1, e2))
-        nn = np.sqrt(_dot(n, n))
+        n = np.stack(cross(e1, e2))
+        nn = np.sqrt(dot(n, n))
         g["n"], g["nn"] = n, nn
         A = 0.5 * nn
         g["A"] = A
-        A_div, low = _floored(A, m.floor)
+        A_div, low = floored_divisors(A, m.floor)
         g["aA"], g["A_div"], g["A_low"] = m.k_area * self.weights["faces"] / A_div, A_div, low
         he, d2, d3 = V["hinge"], V["opposite2"], V["opposite3"]
-        n1 = np.stack(_cross(he, d2))
-        n2 = np.stack(_cross(d3, he))
-        ll = _dot(he, he)
+        n1 = np.stack(cross(he, d2))
+        n2 = np.stack(cross(d3, he))
+        ll = dot(he, he)
         l = np.sqrt(ll)
-        m1, m2 = _dot(n1, n1), _dot(n2, n2)
-        sine = _dot(_cross(n1, n2), he) / np.maximum(l, _TINY)
-        g["theta"] = np.arctan2(sine, _dot(n1, n2))
+        m1, m2 = dot(n1, n1), dot(n2, n2)
+        sine = dot(cross(n1, n2), he) / np.maximum(l, TINY)
+        g["theta"] = np.arctan2(sine, dot(n1, n2))
         r1, r2 = np.sqrt(m1), np.sqrt(m2)
         S = 0.5 * (r1 + r2)
-        S_div, low = _floored(S, m.floor)
+        S_div, low = floored_divisors(S, m.floor)
         g["aB"] = m.k_bending * self.weights["hinges"] * 3.0 * ll / S_div
         g.update(n1=n1, n2=n2, l=l, ll=ll, m1=m1, m2=m2, r1=r1, r2=r2, S_div=S_div, S_low=low)
-        inv_ll = 1.0 / np.maximum(ll, _TINY)
-        s2 = -l / np.maximum(m1, _TINY)
-        s3 = -l / np.maximum(m2, _TINY)
-        t2 = _dot(d2, he) * inv_ll
-        t3 = _dot(d3, he) * inv_ll
+        inv_ll = 1.0 / np.maximum(ll, TINY)
+        s2 = -l / np.maximum(m1, TINY)
+        s3 = -l / np.maximum(m2, TINY)
+        t2 = dot(d2, he) * inv_ll
+        t3 = dot(d3, he) * inv_ll
         g.update(s2=s2, s3=s3, t2=t2, t3=t3, b2=-t2 * s2, b3=-t3 * s3, inv_ll=inv_ll)
         return g
 
@@ -245,11 +265,11 @@ class _Kernel:
             for kind, a, divisor, low in (("edges", "aL", "L_div", "L_low"), ("faces", "aA", "A_div", "A_low")):
                 # a = k w / divisor
                 through = -stiffness[kind] * geometry[a][take] / geometry[divisor][take]
-                c[kind] = c[kind] + _divisor_derivative(geometry[low][take], through, m.floor)
+                c[kind] = c[kind] + divisor_derivative(geometry[low][take], through, m.floor)
             # a = 3 k w l^2 / S, S the hinge's area sum (floored)
             aB, S_div = geometry["aB"][take], geometry["S_div"][take]
-            hinge_length = 2.0 * stiffness["hinges"] * aB / np.maximum(geometry["l"][take], _TINY)
-            hinge_area = _divisor_derivative(geometry["S_low"][take], -stiffness["hinges"] * aB / S_div, m.floor)
+            hinge_length = 2.0 * stiffness["hinges"] * aB / np.maximum(geometry["l"][take], TINY)
+            hinge_area = divisor_derivative(geometry["S_low"][take], -stiffness["hinges"] * aB / S_div, m.floor)
         b = len(c["edges"])
         W = np.empty((b, self.M.shape[0]))
 
@@ -258,12 +278,12 @@ class _Kernel:
             W[:, start : start + 3 * k].reshape(b, 3, k)[...] = value.transpose(1, 0, 2)
 
         L = geometry["L"][take]
-        put("edge", V["edge"][:, take] * (c["edges"] / np.maximum(L, _TINY)))
+        put("edge", V["edge"][:, take] * (c["edges"] / np.maximum(L, TINY)))
         # dA = (e2 x nhat) . de1 / 2 + (nhat x e1) . de2 / 2
         n = geometry["n"][:, take]
-        nh = n * (0.5 * c["faces"] / np.maximum(geometry["nn"][take], _TINY))
-        put("side1", np.stack(_cross(V["side2"][:, take], nh)))
-        put("side2", np.stack(_cross(nh, V["side1"][:, take])))
+        nh = n * (0.5 * c["faces"] / np.maximum(geometry["nn"][take], TINY))
+        put("side1", np.stack(cross(V["side2"][:, take], nh)))
+        put("side2", np.stack(cross(nh, V["side1"][:, take])))
         ch = c["hinges"]
         n1, n2 = geometry["n1"][:, take], geometry["n2"][:, take]
         hinge = (ch * geometry["b2"][take]) * n1 + (ch * geometry["b3"][take]) * n2
@@ -273,12 +293,12 @@ class _Kernel:
             # dl = e . de / l; S = (|n1| + |n2|) / 2 with n1 = e x d2, n2 = d3 x e:
             # d|n1| = (d2 x n1^) . de + (n1^ x e) . dd2, d|n2| = (e x n2^) . dd3 + (n2^ x d3) . de
             he, d2, d3 = V["hinge"][:, take], V["opposite2"][:, take], V["opposite3"][:, take]
-            u1 = n1 * (0.5 * hinge_area / np.maximum(geometry["r1"][take], _TINY))
-            u2 = n2 * (0.5 * hinge_area / np.maximum(geometry["r2"][take], _TINY))
-            hinge += he * (hinge_length / np.maximum(geometry["l"][take], _TINY))
-            hinge += np.stack(_cross(d2, u1)) + np.stack(_cross(u2, d3))
-            opposite2 += np.stack(_cross(u1, he))
-            opposite3 += np.stack(_cross(he, u2))
+            u1 = n1 * (0.5 * hinge_area / np.maximum(geometry["r1"][take], TINY))
+            u2 = n2 * (0.5 * hinge_area / np.maximum(geometry["r2"][take], TINY))
+            hinge += he * (hinge_length / np.maximum(geometry["l"][take], TINY))
+            hinge += np.stack(cross(d2, u1)) + np.stack(cross(u2, d3))
+            opposite2 += np.stack(cross(u1, he))
+            opposite3 += np.stack(cross(he, u2))
         put("hinge", hinge)
         put("opposite2", opposite2)
         put("opposite3", opposite3)
@@ -297,7 +317,7 @@ class _Kernel:
                 G = np.matmul(A.transpose(0, 2, 1), B).reshape(len(A), d * d)
                 return G[:, upper] if A is B else 0.5 * (G[:, upper] + G[:, lower])
 
-            def cross(A, B):  # sym(A_a x B_b) packed, components first: (3, k, P)
+            def crossed(A, B):  # sym(A_a x B_b) packed, components first: (3, k, P)
                 out = np.empty((3, len(A), len(upper)), dtype=A.dtype)
                 for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
                     # (A_a x B_b)_c = A_a[i] B_b[j] - A_a[j] B_b[i], all pairs (a, b) as outer products
@@ -309,9 +329,9 @@ class _Kernel:
             D = self.D
             # Largest first, so the threads finish together.
             tasks = [
-                (cross, "hinge", "opposite2"),
-                (cross, "hinge", "opposite3"),
-                (cross, "side1", "side2"),
+                (crossed, "hinge", "opposite2"),
+                (crossed, "hinge", "opposite3"),
+                (crossed, "side1", "side2"),
                 (gram, "edge", "edge"),
                 (gram, "side1", "side1"),
                 (gram, "side2", "side2"),
@@ -474,7 +494,7 @@ class ReducedCurveSpace:
         if symmetric:
             merit = energy.copy()
         else:
-            merit = averaging if _one_average(T) else np.einsum("gir,gir->g", F, F)
+            merit = averaging if one_average(T) else np.einsum("gir,gir->g", F, F)
         return merit, energy, F
 
     def _evaluate(self, states, symmetric):
@@ -585,15 +605,15 @@ class ReducedCurveSpace:
         (gL,) = _reduced(Dm["edge"], [e / L])  # (k, b, r)
         e1, e2, n, nn = V["side1"], V["side2"], geo["n"], np.maximum(geo["nn"], tiny)
         nhat = n / nn
-        a1, p1, p2 = _reduced(Dm["side1"], [np.stack(_cross(e2, nhat)), e1, e2])
-        a2, p3, p4 = _reduced(Dm["side2"], [np.stack(_cross(nhat, e1)), e1, e2])
+        a1, p1, p2 = _reduced(Dm["side1"], [np.stack(cross(e2, nhat)), e1, e2])
+        a2, p3, p4 = _reduced(Dm["side2"], [np.stack(cross(nhat, e1)), e1, e2])
         gA = 0.5 * (a1 + a2)
         he, d2, d3, n1, n2 = V["hinge"], V["opposite2"], V["opposite3"], geo["n1"], geo["n2"]
         En1, En2, Ee, Ed2, Ed3, Ed2n1, En2d3 = _reduced(
-            Dm["hinge"], [n1, n2, he, d2, d3, np.stack(_cross(d2, n1)), np.stack(_cross(n2, d3))]
+            Dm["hinge"], [n1, n2, he, d2, d3, np.stack(cross(d2, n1)), np.stack(cross(n2, d3))]
         )
-        Dn1, De2, Dn1e = _reduced(Dm["opposite2"], [n1, he, np.stack(_cross(n1, he))])
-        Fn2, De3, Fen2 = _reduced(Dm["opposite3"], [n2, he, np.stack(_cross(he, n2))])
+        Dn1, De2, Dn1e = _reduced(Dm["opposite2"], [n1, he, np.stack(cross(n1, he))])
+        Fn2, De3, Fen2 = _reduced(Dm["opposite3"], [n2, he, np.stack(cross(he, n2))])
         gB = x("b2") * En1 + x("s2") * Dn1 + x("b3") * En2 + x("s3") * Fn2
         l = np.maximum(geo["l"], tiny).T[:, :, None]
         m1 = np.maximum(geo["m1"], tiny).T[:, :, None]
@@ -660,7 +680,7 @@ class ReducedCurveSpace:
         ce, cf, ch = c["edges"], c["faces"], c["hinges"]
         packed = _rows(ce / L, C["edge_gram"])
         beta = cf / (2.0 * nn)
-        coefficients = np.concatenate([beta * _dot(e2, e2), beta * _dot(e1, e1), -beta * _dot(e1, e2)], axis=1)
+        coefficients = np.concatenate([beta * dot(e2, e2), beta * dot(e1, e1), -beta * dot(e1, e2)], axis=1)
         P = C["edge_gram"].shape[-1]
         packed += _rows(coefficients, C["face_grams"].reshape(-1, P))
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
-from mocapclean.energy.geometry import _TINY, angle_difference
+from mocapclean.energy.geometry import TINY, angle_difference
 
 __all__ = ["MAX_REGIONS", "SPATIAL_CLUSTERS", "FrameMetrics", "curve_metrics", "jitter", "mesh_regions"]
 
@@ -418,9 +418,9 @@ def _divisor(values: np.ndarray, floor: float):
 
 
 def _guarded(values: np.ndarray) -> np.ndarray:
-    """``max(values, _TINY)``, the divisor guard of mocapclean.energy.geometry (the values themselves
+    """``max(values, TINY)``, the divisor guard of mocapclean.energy.geometry (the values themselves
     when none is that small)."""
-    return values if not values.size or values.min() > _TINY else np.maximum(values, _TINY)
+    return values if not values.size or values.min() > TINY else np.maximum(values, TINY)
 
 
 def _frame_features(x: np.ndarray, st: _Stencil, scratch: _Scratch, *, geometry: bool) -> _Frame:
@@ -466,7 +466,7 @@ def _frame_features(x: np.ndarray, st: _Stencil, scratch: _Scratch, *, geometry:
         g = frame.geometry = _Geometry()
         g.D, g.ab, g.ac, g.normal, g.N1, g.N2, g.ell = D, ab, ac, normal, N1, N2, ell
         g.length, g.n1n1, g.n2n2 = _guarded(L), _guarded(n1n1), _guarded(n2n2)
-        g.area = A if not A.size or A.min() > 0.5 * _TINY else np.maximum(A, 0.5 * _TINY)
+        g.area = A if not A.size or A.min() > 0.5 * TINY else np.maximum(A, 0.5 * TINY)
         g.divisors = (L_div, A_div, S_div if S_div is not S else S.copy())
         g.low = (L_low, A_low, S_low)
         # Where x_k and x_l project onto the hinge's edge (unsigned: the signs cancel against the normals').
