@@ -240,6 +240,61 @@ def _residuals(positions, interior, elements, material, symmetric):
     return grad
 
 
+def _checked_ends(firsts, lasts, n: int):
+    """End shapes ``(G, n, 3)`` as float64 arrays, checked."""
+    firsts = np.asarray(firsts, dtype=np.float64)
+    lasts = np.asarray(lasts, dtype=np.float64)
+    if firsts.ndim != 3 or firsts.shape[1:] != (n, 3) or lasts.shape != firsts.shape:
+        raise InputError(f"end shapes must be (G, {n}, 3) arrays of equal shape, got {firsts.shape} and {lasts.shape}")
+    if not (np.isfinite(firsts).all() and np.isfinite(lasts).all()):
+        raise InputError("end shapes contain NaN or infinite coordinates")
+    return firsts, lasts
+
+
+def _check_options(averaging, method, ghost_vertices, tau, newton_iterations, max_iterations, tolerance, max_steps):
+    """Refuse options of :func:`geodesics` out of their ranges."""
+    if averaging not in ("asymmetric", "symmetric"):
+        raise InputError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
+    if method not in ("newton", "flow"):
+        raise InputError(f"method must be 'newton' or 'flow', not {method!r}")
+    if ghost_vertices < 4:
+        raise InputError(f"a ghost mesh needs at least 4 vertices, got {ghost_vertices}")
+    if not 0.0 < tau <= 1.0:
+        raise InputError(f"tau must lie in (0, 1], got {tau}")
+    if newton_iterations < 1 or max_iterations < 1:
+        raise InputError(
+            f"newton_iterations and max_iterations must be at least 1, got {newton_iterations} and {max_iterations}"
+        )
+    if tolerance <= 0 or max_steps < 1:
+        raise InputError(f"tolerance must be positive and max_steps at least 1, got {tolerance} and {max_steps}")
+
+
+def _end_states(firsts, lasts, basis) -> np.ndarray:
+    """States ``(G, 2, d)`` of the end shapes: their coordinates (no basis) or reduced coordinates,
+    which must reproduce them."""
+    G = len(firsts)
+    if basis is None:
+        return np.stack([firsts, lasts], axis=1).reshape(G, 2, -1)
+    ends = np.concatenate([firsts, lasts])
+    states = basis.encode(ends)
+    miss = np.linalg.norm(basis.decode(states) - ends, axis=(1, 2))
+    scale = np.linalg.norm(np.ptp(basis.reference, axis=0)) * np.sqrt(firsts.shape[1])
+    if miss.max() > 1e-8 * scale:
+        raise InputError(f"an end shape lies outside the reduced space (distance {miss.max():.3g})")
+    return np.stack([states[:G], states[G:]], axis=1)
+
+
+def _ghost(energy: str, ghost, reference: np.ndarray, topology: MeshTopology, ghost_vertices: int):
+    """The ghost mesh a solve evaluates (``ghost``, or one built on ``reference``), or None."""
+    if energy != "ghost":
+        return None
+    if ghost is None:
+        from mocapclean.reduce.ghost import ghost_mesh
+
+        ghost = ghost_mesh(reference, topology, target_vertices=ghost_vertices)
+    return ghost
+
+
 def geodesics(
     firsts: np.ndarray,
     lasts: np.ndarray,
@@ -321,74 +376,44 @@ def geodesics(
     -------
     GeodesicResult
     """
-    firsts = np.asarray(firsts, dtype=np.float64)
-    lasts = np.asarray(lasts, dtype=np.float64)
-    n = topology.n_vertices
-    if firsts.ndim != 3 or firsts.shape[1:] != (n, 3) or lasts.shape != firsts.shape:
-        raise InputError(f"end shapes must be (G, {n}, 3) arrays of equal shape, got {firsts.shape} and {lasts.shape}")
-    if not (np.isfinite(firsts).all() and np.isfinite(lasts).all()):
-        raise InputError("end shapes contain NaN or infinite coordinates")
-    if averaging not in ("asymmetric", "symmetric"):
-        raise InputError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
-    if method not in ("newton", "flow"):
-        raise InputError(f"method must be 'newton' or 'flow', not {method!r}")
-    if ghost_vertices < 4:
-        raise InputError(f"a ghost mesh needs at least 4 vertices, got {ghost_vertices}")
-    if not 0.0 < tau <= 1.0:
-        raise InputError(f"tau must lie in (0, 1], got {tau}")
-    if newton_iterations < 1 or max_iterations < 1:
-        raise InputError(
-            f"newton_iterations and max_iterations must be at least 1, got {newton_iterations} and {max_iterations}"
-        )
-    if tolerance <= 0 or max_steps < 1:
-        raise InputError(f"tolerance must be positive and max_steps at least 1, got {tolerance} and {max_steps}")
+    firsts, lasts = _checked_ends(firsts, lasts, topology.n_vertices)
+    _check_options(averaging, method, ghost_vertices, tau, newton_iterations, max_iterations, tolerance, max_steps)
+    n, G = topology.n_vertices, len(firsts)
     splits = refinement_levels(shapes, insert=insert)
-    G = len(firsts)
     energy = resolved_energy(energy, n)
-    if full_order or energy != "ghost":
-        ghost = None
-    elif ghost is None:
-        from mocapclean.reduce.ghost import ghost_mesh
-
-        ghost = ghost_mesh(firsts[0] if basis is None else basis.reference, topology, target_vertices=ghost_vertices)
-    if not full_order and basis is None:
+    if full_order:
+        # All coordinates on all elements, whatever ``basis`` and ``energy`` say.
+        basis, energy = None, "full"
+    elif basis is None:
         if G != 1:
             raise InputError("several geodesics need a shared basis that holds all their end shapes")
         from mocapclean.geodesic.subspace import geodesic_subspace
 
         basis = geodesic_subspace(np.stack([firsts[0], lasts[0]]), topology, averaging=averaging, material=material)
-    decode, _ = _coordinates(None if full_order else basis, n)
-    if full_order:
-        states = np.stack([firsts, lasts], axis=1).reshape(G, 2, -1)
-        dim = 3 * n
-    else:
-        ends = basis.encode(np.concatenate([firsts, lasts]))
-        miss = np.linalg.norm(decode(ends) - np.concatenate([firsts, lasts]), axis=(1, 2))
-        scale = np.linalg.norm(np.ptp(basis.reference, axis=0)) * np.sqrt(n)
-        if miss.max() > 1e-8 * scale:
-            raise InputError(f"an end shape lies outside the reduced space (distance {miss.max():.3g})")
-        states = np.stack([ends[:G], ends[G:]], axis=1)
-        dim = basis.dim
-    elements, vertices = topology.elements, np.arange(n)
-    if full_order or energy in ("full", "ghost"):
+    states = _end_states(firsts, lasts, basis)
+    dim = 3 * n if basis is None else basis.dim
+    ghost = _ghost(energy, ghost, firsts[0] if basis is None else basis.reference, topology, ghost_vertices)
+    if energy == "cubature" and cubature is None:
+        from mocapclean.geodesic.cubature import geodesic_cubature
+
+        # Segments of every level, as fractions of the curve.
+        spacings = 1.0 / np.array([split.sum() for split in splits], dtype=np.float64)
+        cubature = geodesic_cubature(firsts, lasts, basis, topology, spacings=spacings, material=material)
+    elif energy != "cubature":
         cubature = None
     if ghost is not None:
         elements, vertices = ghost.topology.elements, ghost.vertices
-    elif not full_order and energy == "cubature":
-        if cubature is None:
-            from mocapclean.geodesic.cubature import geodesic_cubature
-
-            # Segments of every level, as fractions of the curve.
-            spacings = 1.0 / np.array([split.sum() for split in splits], dtype=np.float64)
-            cubature = geodesic_cubature(firsts, lasts, basis, topology, spacings=spacings, material=material)
+    elif cubature is not None:
         elements, vertices = cubature.elements(topology.elements)
+    else:
+        elements, vertices = topology.elements, np.arange(n)
     run = _newton_levels if method == "newton" else _flow_levels
     states, converged, levels, steps, energy_history, residual_history = run(
         states,
         splits,
         elements=elements,
         vertices=vertices,
-        basis=None if full_order else basis,
+        basis=basis,
         averaging=averaging,
         tolerance=tolerance,
         max_iterations=max_iterations,
@@ -398,6 +423,7 @@ def geodesics(
         topology=topology,
         material=material,
     )
+    decode, _ = _coordinates(basis, n)
     points = decode(states.reshape((-1,) + states.shape[2:])).reshape(G, -1, n, 3)
     # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
     points[:, 0], points[:, -1] = firsts, lasts
@@ -481,60 +507,58 @@ def _newton_levels(
     masses = geo.vertex_masses(decode(states[:, 0]), topology.faces)
     converged = np.ones(len(states), dtype=bool)
     levels, steps, energy_history, residual_history = [], [], [], []
+    options = dict(symmetric=symmetric, tolerance=tolerance, max_iterations=max_iterations)
     for split in splits:
         initial = _blend_refine(states, split, decode, encode, masses)
-        result = solve_curves(space, initial, symmetric=symmetric, tolerance=tolerance, max_iterations=max_iterations)
-        states, done, energy, ratio = result.states, result.converged, result.energy, result.ratio
-        iterations, energies, residuals = result.iterations, [result.energy_history], [result.residual_history]
-        if not done.all() and not space.full_order:
-            # The guarded Jacobian stalls at other minima of |F|^2 on some curves. An asymmetric
-            # curve is then solved again from the level's start through the symmetric geodesic:
-            # (4) is minimized (a descent on the energy, not on |F|^2, whose spurious minima are
-            # the trap) and its minimizer, close to the asymmetric one, starts the asymmetric
-            # solve (docs/method.md has the iterations this saves). Curves still stalled go on
-            # with Newton's steps on the exact Jacobian (each a descent direction of |F|^2) from
-            # where they stalled. A curve keeps whichever state has the smaller residual.
-            for origin in (None,) if symmetric else (initial, None):
-                stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
-                if stalled.size == 0:
-                    break
-                if origin is None:
-                    rescue = solve_curves(
-                        space,
-                        states[stalled],
-                        symmetric=symmetric,
-                        tolerance=tolerance,
-                        max_iterations=max_iterations,
-                        definite=False,
-                        handover=0.0,
-                    )
-                else:
-                    through = solve_curves(
-                        space, origin[stalled], symmetric=True, tolerance=tolerance, max_iterations=max_iterations
-                    )
-                    iterations += through.iterations
-                    rescue = solve_curves(
-                        space, through.states, symmetric=False, tolerance=tolerance, max_iterations=max_iterations
-                    )
-                # The level's histories go on over all curves; the converged ones' terms stay fixed.
-                kept_energy, kept_ratio = energy[kept].sum(), ratio[kept].max(initial=0.0)
-                better = rescue.converged | (rescue.ratio < ratio[stalled])
-                chosen = stalled[better]
-                states[chosen], energy[chosen], ratio[chosen] = (
-                    rescue.states[better],
-                    rescue.energy[better],
-                    rescue.ratio[better],
-                )
-                done[stalled] = rescue.converged
-                iterations += rescue.iterations
-                energies.append(rescue.energy_history + kept_energy)
-                residuals.append(np.maximum(rescue.residual_history, kept_ratio))
-        converged &= done
+        level = solve_curves(space, initial, **options)
+        if not level.converged.all() and not space.full_order:
+            level = _rescued(space, level, initial, **options)
+        states = level.states
+        converged &= level.converged
         levels.append(states.shape[1])
-        steps.append(iterations)
-        energy_history.append(np.concatenate(energies))
-        residual_history.append(np.concatenate(residuals))
+        steps.append(level.iterations)
+        energy_history.append(level.energy_history)
+        residual_history.append(level.residual_history)
     return states, converged, levels, steps, energy_history, residual_history
+
+
+def _rescued(space, level, initial, *, symmetric, tolerance, max_iterations):
+    """The level's :class:`~mocapclean.geodesic.newton.SolveResult` with its stalled curves solved again.
+
+    The guarded Jacobian stalls at other minima of ``|F|^2`` on some curves. An asymmetric curve is
+    then solved again from the level's start ``initial`` through the symmetric geodesic: (4) is
+    minimized (a descent on the energy, not on ``|F|^2``, whose spurious minima are the trap) and
+    its minimizer, close to the asymmetric one, starts the asymmetric solve (docs/method.md has the
+    iterations this saves). Curves still stalled go on with Newton's steps on the exact Jacobian
+    (each a descent direction of ``|F|^2``) from where they stalled. A curve keeps whichever state
+    has the smaller residual; the level's histories go on over all curves, the converged ones'
+    terms fixed.
+    """
+    from mocapclean.geodesic.newton import SolveResult, solve_curves
+
+    options = dict(tolerance=tolerance, max_iterations=max_iterations)
+    states, done, energy, ratio = level.states, level.converged, level.energy, level.ratio
+    iterations, energies, residuals = level.iterations, [level.energy_history], [level.residual_history]
+    for origin in (None,) if symmetric else (initial, None):
+        stalled, kept = np.flatnonzero(~done), np.flatnonzero(done)
+        if stalled.size == 0:
+            break
+        if origin is None:
+            rescue = solve_curves(space, states[stalled], symmetric=symmetric, definite=False, handover=0.0, **options)
+        else:
+            through = solve_curves(space, origin[stalled], symmetric=True, **options)
+            iterations += through.iterations
+            rescue = solve_curves(space, through.states, symmetric=False, **options)
+        kept_energy, kept_ratio = energy[kept].sum(), ratio[kept].max(initial=0.0)
+        better = rescue.converged | (rescue.ratio < ratio[stalled])
+        chosen = stalled[better]
+        states[chosen], energy[chosen] = rescue.states[better], rescue.energy[better]
+        ratio[chosen] = rescue.ratio[better]
+        done[stalled] = rescue.converged
+        iterations += rescue.iterations
+        energies.append(rescue.energy_history + kept_energy)
+        residuals.append(np.maximum(rescue.residual_history, kept_ratio))
+    return SolveResult(states, done, iterations, np.concatenate(energies), np.concatenate(residuals), energy, ratio)
 
 
 def _flow_levels(

@@ -251,7 +251,6 @@ def solve_curves(
     """
     states = np.array(states, dtype=np.float64)
     G, T, r = states.shape
-    dofs = r * max(T - 2, 1)
     if T <= 2:
         return SolveResult(states, np.ones(G, dtype=bool), 0, np.zeros(1), np.zeros(1), np.full(G, np.nan), np.zeros(G))
     if not symmetric and one_average(T):
@@ -259,50 +258,114 @@ def solve_curves(
         # averaging energy converge where the accelerated iteration, which no merit guards,
         # wanders and stalls, and where |F|^2 as the merit has other minima.
         handover = 0.0
-    merit, energy, residual = space.evaluate(states, symmetric)
-    ratio = np.einsum("gir,gir->g", residual, residual) / dofs
-    done = ratio < tolerance
-    energy_history, residual_history = [energy.sum()], [ratio.max()]
-    # Iterations per curve: every decision below is a curve's own, so a curve's result does not
-    # depend on the other curves of the batch.
-    count = np.zeros(G, dtype=np.int64)
-    # The guarded asymmetric iteration starts damped; the symmetric one, which descends (4), and
-    # Newton's steps on the exact Jacobian (the last rescue) start undamped: damped, the symmetric
-    # iteration can stall and go astray.
-    damping = np.full(G, _DAMPING_START if definite and not symmetric else _DAMPING[0])
+    rule = _Rule(symmetric, tolerance, max_iterations, definite, handover, memory)
+    curves = _Curves.start(space, states, rule)
     # A curve that starts close to the solution (a fine level refined from a converged coarser
     # one) goes straight to the accelerated iteration: one matrix, where a globalized step and the
     # hand-over would build two.
-    close = ~done & (ratio < _CLOSE * tolerance) if handover > 0.0 else np.zeros(G, dtype=bool)
-    stuck = _descend(
-        space,
-        states,
-        merit,
-        energy,
-        residual,
-        done,
-        count,
-        damping,
-        symmetric=symmetric,
-        dofs=dofs,
-        tolerance=tolerance,
-        max_iterations=max_iterations,
-        definite=definite,
-        handover=handover,
-        skip=close,
-        energy_history=energy_history,
-        residual_history=residual_history,
-    )
-    ratio = np.einsum("gir,gir->g", residual, residual) / dofs
-    todo = np.flatnonzero(~done & ~stuck & (count < max_iterations))
-    if todo.size == 0:
-        return SolveResult(
-            states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy, ratio
+    ratio = curves.ratio()
+    close = ~curves.done & (ratio < _CLOSE * tolerance) if handover > 0.0 else np.zeros(G, dtype=bool)
+    stuck = _descend(space, curves, rule, skip=close)
+    todo = np.flatnonzero(~curves.done & ~stuck & (curves.count < max_iterations))
+    if todo.size:
+        _accelerate(space, curves, rule, todo)
+    return curves.result()
+
+
+@dataclass(frozen=True)
+class _Rule:
+    """The options of :func:`solve_curves` that both of its phases follow."""
+
+    symmetric: bool
+    tolerance: float
+    max_iterations: int
+    definite: bool
+    handover: float
+    memory: int
+
+
+@dataclass(eq=False)
+class _Curves:
+    """The curves of :func:`solve_curves` as its two phases update them in place, per curve ``(G, ...)``.
+
+    ``count`` holds each curve's iterations: every decision is a curve's own, so a curve's result
+    does not depend on the other curves of the batch. The histories get one entry per iteration.
+    """
+
+    states: np.ndarray  # (G, T, r)
+    merit: np.ndarray
+    energy: np.ndarray
+    residual: np.ndarray  # (G, T - 2, r)
+    done: np.ndarray
+    count: np.ndarray
+    damping: np.ndarray
+    dofs: int
+    energy_history: list
+    residual_history: list
+
+    @classmethod
+    def start(cls, space, states: np.ndarray, rule: _Rule) -> _Curves:
+        G, T, r = states.shape
+        dofs = r * max(T - 2, 1)
+        merit, energy, residual = space.evaluate(states, rule.symmetric)
+        ratio = _ratio(residual, dofs)
+        # The guarded asymmetric iteration starts damped; the symmetric one, which descends (4), and
+        # Newton's steps on the exact Jacobian (the last rescue) start undamped: damped, the symmetric
+        # iteration can stall and go astray.
+        damping = np.full(G, _DAMPING_START if rule.definite and not rule.symmetric else _DAMPING[0])
+        return cls(
+            states,
+            merit,
+            energy,
+            residual,
+            ratio < rule.tolerance,
+            np.zeros(G, dtype=np.int64),
+            damping,
+            dofs,
+            [energy.sum()],
+            [ratio.max()],
         )
-    # Near the solution the problem is nearly linear: a fixed preconditioner (the Jacobian's
-    # approximation changes little there, and a fixed one keeps the Anderson history consistent).
+
+    def ratio(self) -> np.ndarray:
+        """Each curve's ratio ``(G,)`` of its squared residual norm to its degrees of freedom."""
+        return _ratio(self.residual, self.dofs)
+
+    def record(self, ratio: np.ndarray) -> None:
+        """One entry of both histories: the summed energy and the largest ``ratio``."""
+        self.energy_history.append(self.energy.sum())
+        self.residual_history.append(ratio.max())
+
+    def result(self) -> SolveResult:
+        return SolveResult(
+            self.states,
+            self.done,
+            int(self.count.max()),
+            np.asarray(self.energy_history),
+            np.asarray(self.residual_history),
+            self.energy,
+            self.ratio(),
+        )
+
+
+def _ratio(residual: np.ndarray, dofs: int) -> np.ndarray:
+    """Squared norms ``(G,)`` of residuals ``(G, T - 2, r)`` over the degrees of freedom."""
+    return np.einsum("gir,gir->g", residual, residual) / dofs
+
+
+def _accelerate(space, curves: _Curves, rule: _Rule, todo: np.ndarray) -> None:
+    """Near the solution: Anderson-accelerated steps of a fixed preconditioner for curves ``todo``.
+
+    The problem is nearly linear there: the Jacobian's approximation changes little, and a fixed
+    one keeps the Anderson history consistent. A curve stops when it converges, when its best
+    residual has not halved in ``_STALL`` iterations (not converged) or at ``max_iterations``; it
+    gets a new matrix at its best state when its best residual has not dropped ``_REFRESH_GAIN``
+    times in ``_REFRESH`` iterations.
+    """
+    states, residual, count, memory = curves.states, curves.residual, curves.count, rule.memory
+    G, T, r = states.shape
+    ratio = curves.ratio()
     matrices = [None] * G
-    _refresh(matrices, space, states, todo, symmetric, definite, damping)
+    _refresh(matrices, space, states, todo, rule.symmetric, rule.definite, curves.damping)
     solve = functools.partial(_apply, matrices)  # solve(residual, curves)
     x = states[:, 1:-1].reshape(G, -1)
     f = np.zeros_like(x)
@@ -319,19 +382,12 @@ def solve_curves(
     slot = 0  # every curve here starts its history now
     while not stopped.all():
         active = np.flatnonzero(~stopped)
-        # Anderson (type II) over the preconditioned residual: the step mixes the last steps so as
-        # to minimize the linearized next residual, a GMRES-like acceleration of x <- x + f.
-        A = dF[active]
-        normal = A @ A.transpose(0, 2, 1)
-        normal += (1e-10 * np.einsum("gii->g", normal)[:, None, None] + np.finfo(float).tiny) * np.eye(memory)
-        gamma = np.linalg.solve(normal, (A @ f[active][..., None]))[..., 0]
-        step = f[active] - np.einsum("gm,gmd->gd", gamma, dX[active] + A)
         trial = states[active].copy()
-        trial[:, 1:-1] = (x[active] + step).reshape(len(active), T - 2, r)
+        trial[:, 1:-1] = (x[active] + _anderson_step(dX[active], dF[active], f[active])).reshape(len(active), T - 2, r)
         renew = active[:0]
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            _, e_t, r_t = space.evaluate(trial, symmetric)
-        ratio_t = np.einsum("gir,gir->g", r_t, r_t) / dofs
+            _, e_t, r_t = space.evaluate(trial, rule.symmetric)
+        ratio_t = _ratio(r_t, curves.dofs)
         # A step into a degenerate shape or far uphill restarts the history from the best curve.
         bad = ~np.isfinite(ratio_t) | (ratio_t > 1e2 * best_ratio[active])
         if bad.any():
@@ -343,24 +399,24 @@ def solve_curves(
             renew = plain[~at_best[plain]]
             dX[back], dF[back] = 0.0, 0.0
             trial[bad, 1:-1] = best_x[back].reshape(len(back), T - 2, r)
-            _, e_t[bad], r_t[bad] = space.evaluate(trial[bad], symmetric)
-            ratio_t[bad] = np.einsum("gir,gir->g", r_t[bad], r_t[bad]) / dofs
+            _, e_t[bad], r_t[bad] = space.evaluate(trial[bad], rule.symmetric)
+            ratio_t[bad] = _ratio(r_t[bad], curves.dofs)
         f_t = -solve(r_t, active).reshape(len(active), -1)
         x_t = trial[:, 1:-1].reshape(len(active), -1)
         dX[active, slot] = np.where(bad[:, None], 0.0, x_t - x[active])
         dF[active, slot] = np.where(bad[:, None], 0.0, f_t - f[active])
         slot = (slot + 1) % memory
         states[active], x[active], f[active] = trial, x_t, f_t
-        energy[active], residual[active], ratio[active] = e_t, r_t, ratio_t
+        curves.energy[active], residual[active], ratio[active] = e_t, r_t, ratio_t
         better = active[ratio_t < best_ratio[active]]
         best_x[better], best_ratio[better] = x[better], ratio[better]
         at_best[better] = False
-        done |= ratio < tolerance
+        curves.done |= ratio < rule.tolerance
         count[active] += 1
         halved = best_ratio < 0.5 * mark
         mark[halved], last[halved] = best_ratio[halved], count[halved]
         stalled |= count - last >= _STALL
-        stopped |= done | stalled | (count >= max_iterations)
+        stopped |= curves.done | stalled | (count >= rule.max_iterations)
         # A curve whose best residual has not dropped _REFRESH_GAIN times in _REFRESH iterations
         # has left the region where its matrix is good: a new one at its best state, and a new history.
         fast = best_ratio < _REFRESH_GAIN * since_ratio
@@ -369,41 +425,28 @@ def solve_curves(
         slow = np.union1d(slow, renew[~stopped[renew]])
         if slow.size:
             states[slow, 1:-1] = best_x[slow].reshape(len(slow), T - 2, r)
-            _, energy[slow], residual[slow] = space.evaluate(states[slow], symmetric)
-            ratio[slow] = np.einsum("gir,gir->g", residual[slow], residual[slow]) / dofs
+            _, curves.energy[slow], residual[slow] = space.evaluate(states[slow], rule.symmetric)
+            ratio[slow] = _ratio(residual[slow], curves.dofs)
             x[slow] = best_x[slow]
-            _refresh(matrices, space, states, slow, symmetric, definite, damping)
+            _refresh(matrices, space, states, slow, rule.symmetric, rule.definite, curves.damping)
             at_best[slow] = True
             f[slow] = -solve(residual[slow], slow).reshape(len(slow), -1)
             dX[slow], dF[slow] = 0.0, 0.0
             since_ratio[slow], since[slow] = best_ratio[slow], count[slow]
-        energy_history.append(energy.sum())
-        residual_history.append(ratio.max())
-    return SolveResult(
-        states, done, int(count.max()), np.asarray(energy_history), np.asarray(residual_history), energy, ratio
-    )
+        curves.record(ratio)
 
 
-def _descend(
-    space,
-    states,
-    merit,
-    energy,
-    residual,
-    done,
-    count,
-    damping,
-    *,
-    symmetric,
-    dofs,
-    tolerance,
-    max_iterations,
-    definite,
-    handover,
-    skip,
-    energy_history,
-    residual_history,
-) -> np.ndarray:
+def _anderson_step(dX: np.ndarray, dF: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Anderson (type II) step ``(G, d)`` from the last steps ``dX`` and changes of the
+    preconditioned residual ``dF`` ``(G, memory, d)`` and the current one ``f``: it mixes the last
+    steps so as to minimize the linearized next residual, a GMRES-like acceleration of ``x <- x + f``."""
+    normal = dF @ dF.transpose(0, 2, 1)
+    normal += (1e-10 * np.einsum("gii->g", normal)[:, None, None] + np.finfo(float).tiny) * np.eye(dF.shape[1])
+    gamma = np.linalg.solve(normal, (dF @ f[..., None]))[..., 0]
+    return f - np.einsum("gm,gmd->gd", gamma, dX + dF)
+
+
+def _descend(space, curves: _Curves, rule: _Rule, *, skip: np.ndarray) -> np.ndarray:
     """Globalization: Gauss-Newton steps with backtracking, until the local model is good.
 
     Far from the solution (an interpolated curve is shrunk and far from the geodesic) the
@@ -411,61 +454,77 @@ def _descend(
     every iterate, is cut back until the merit (``space.evaluate``) decreases: a
     potential whose gradient the residual is (a descent direction: the matrix is positive
     definite), or ``|F|^2`` for the asymmetric residual of more than one interior shape (a descent
-    direction as far as the matrix approximates the Jacobian of ``F``). Updates ``states``,
-    ``merit``, ``energy``, ``residual``, ``done`` and the iteration counts ``count`` in place;
-    returns the curves that stalled here (their residual did not halve in ``_STALL`` iterations).
-    Curves in ``skip`` are left to the accelerated iteration.
+    direction as far as the matrix approximates the Jacobian of ``F``). Updates ``curves`` in
+    place; returns the curves that stalled here (their residual did not halve in ``_STALL``
+    iterations). Curves in ``skip`` are left to the accelerated iteration.
     """
-    potential = symmetric or one_average(states.shape[1])
-    searching = ~done & ~skip & (count < max_iterations)
-    start = np.einsum("gir,gir->g", residual, residual) / dofs
+    searching = ~curves.done & ~skip & (curves.count < rule.max_iterations)
+    start = curves.ratio()
     # Curves whose residual has not halved in _STALL iterations stop searching (the rescue's turn).
-    mark, last, stuck = start.copy(), count.copy(), np.zeros(len(states), dtype=bool)
+    mark, last, stuck = start.copy(), curves.count.copy(), np.zeros(len(start), dtype=bool)
     while searching.any():
         active = np.flatnonzero(searching)
-        qa = states[active]
-        # A new matrix every step: reusing one for a chord step after a full step costs more than
-        # it saves, as the reused step gets cut back (docs/method.md).
-        direction = _matrix(space, qa, symmetric, definite, damping[active])(-residual[active], np.arange(len(active)))
-        # The derivative of a potential along the direction, or of |F|^2 along a Newton step: -2 |F|^2.
-        slope = np.einsum("gir,gir->g", residual[active], direction) if potential else -2.0 * merit[active]
-        slack = 1e-12 * np.abs(merit[active])
-        alpha = np.ones(len(active))
-        accepted = np.zeros(len(active), dtype=bool)
-        for _ in range(30):
-            todo = np.flatnonzero(~accepted)
-            if todo.size == 0:
-                break
-            trial = qa[todo].copy()
-            trial[:, 1:-1] += alpha[todo, None, None] * direction[todo]
-            with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-                m_t, e_t, r_t = space.evaluate(trial, symmetric)
-                ok = np.isfinite(m_t) & np.isfinite(r_t).all(axis=(1, 2))
-                ok &= m_t <= merit[active[todo]] + 1e-4 * alpha[todo] * np.minimum(slope[todo], 0.0) + slack[todo]
-            take = active[todo[ok]]
-            states[take], merit[take], energy[take], residual[take] = trial[ok], m_t[ok], e_t[ok], r_t[ok]
-            accepted[todo[ok]] = True
-            alpha[todo[~ok]] *= 0.5
-        count[active] += 1
+        alpha, accepted = _line_search(space, curves, rule, active)
+        curves.count[active] += 1
         # Levenberg-Marquardt: less damping after a full step, more after a cut one.
-        damping[active] = np.clip(np.where(alpha == 1.0, damping[active] / 2.0, damping[active] * 3.0), *_DAMPING)
-        ratio = np.einsum("gir,gir->g", residual, residual) / dofs
-        done |= ratio < tolerance
+        damping = curves.damping[active]
+        curves.damping[active] = np.clip(np.where(alpha == 1.0, damping / 2.0, damping * 3.0), *_DAMPING)
+        ratio = curves.ratio()
+        curves.done |= ratio < rule.tolerance
         # Full steps and a residual well below the level's first show the local model is good:
         # hand over to the accelerated iteration.
-        near = (alpha == 1.0) & (ratio[active] < handover * start[active])
+        near = (alpha == 1.0) & (ratio[active] < rule.handover * start[active])
         halved = active[ratio[active] < 0.5 * mark[active]]
-        mark[halved], last[halved] = ratio[halved], count[halved]
+        mark[halved], last[halved] = ratio[halved], curves.count[halved]
         searching[active[near | ~accepted]] = False
-        if handover > 0.0:
+        if rule.handover > 0.0:
             # Stalled before the hand-over: at another minimum of |F|^2, where neither this nor
             # the accelerated iteration gets on (Newton's steps to the end, handover 0, go on).
-            stuck |= searching & (count - last >= _STALL)
+            stuck |= searching & (curves.count - last >= _STALL)
         searching &= ~stuck
-        searching &= ~done & (count < max_iterations)
-        energy_history.append(energy.sum())
-        residual_history.append(ratio.max())
+        searching &= ~curves.done & (curves.count < rule.max_iterations)
+        curves.record(ratio)
     return stuck
+
+
+def _line_search(space, curves: _Curves, rule: _Rule, active: np.ndarray):
+    """One backtracked step of curves ``active``: their step lengths ``alpha`` and whether one was accepted.
+
+    Accepted trials replace the curves' states, merits, energies and residuals.
+    """
+    qa, merit = curves.states[active], curves.merit[active]
+    residual = curves.residual[active]
+    # A new matrix every step: reusing one for a chord step after a full step costs more than
+    # it saves, as the reused step gets cut back (docs/method.md).
+    direction = _matrix(space, qa, rule.symmetric, rule.definite, curves.damping[active])(
+        -residual, np.arange(len(active))
+    )
+    # The derivative of a potential along the direction, or of |F|^2 along a Newton step: -2 |F|^2.
+    potential = rule.symmetric or one_average(qa.shape[1])
+    slope = np.einsum("gir,gir->g", residual, direction) if potential else -2.0 * merit
+    slack = 1e-12 * np.abs(merit)
+    alpha = np.ones(len(active))
+    accepted = np.zeros(len(active), dtype=bool)
+    for _ in range(30):
+        todo = np.flatnonzero(~accepted)
+        if todo.size == 0:
+            break
+        trial = qa[todo].copy()
+        trial[:, 1:-1] += alpha[todo, None, None] * direction[todo]
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            m_t, e_t, r_t = space.evaluate(trial, rule.symmetric)
+            ok = np.isfinite(m_t) & np.isfinite(r_t).all(axis=(1, 2))
+            ok &= m_t <= merit[todo] + 1e-4 * alpha[todo] * np.minimum(slope[todo], 0.0) + slack[todo]
+        take = active[todo[ok]]
+        curves.states[take], curves.merit[take], curves.energy[take], curves.residual[take] = (
+            trial[ok],
+            m_t[ok],
+            e_t[ok],
+            r_t[ok],
+        )
+        accepted[todo[ok]] = True
+        alpha[todo[~ok]] *= 0.5
+    return alpha, accepted
 
 
 def _shift(D: np.ndarray, damping: np.ndarray) -> np.ndarray:
