@@ -155,6 +155,9 @@ def run(config: BezierConfig):
         averaging=config.averaging,
         energy=config.energy,
         ghost_vertices=config.ghost_vertices,
+        # The averagings leave each shape's rigid placement free: least kinetic energy, what the
+        # controls share weighing most.
+        placed=True,
     )
     provenance = {
         "command": "bezier",
@@ -168,15 +171,9 @@ def run(config: BezierConfig):
         "geodesics": result.geodesics,
         "converged": result.converged,
     }
-    from mocapclean.energy.geometry import vertex_masses
-    from mocapclean.geodesic.placement import placed_curve
-
-    # The averagings leave each shape's rigid placement free: least kinetic energy, what the
-    # controls share weighing most.
-    points = placed_curve(result.points, vertex_masses(controls[0], topology.faces), controls)
     write(
         config.output,
-        points,
+        result.points,
         polygons,
         provenance=provenance,
         fps=config.fps,

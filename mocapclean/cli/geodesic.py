@@ -268,6 +268,8 @@ def run(config: GeodesicConfig):
         insert=config.insert,
         energy=config.energy,
         ghost_vertices=config.ghost_vertices,
+        # The averagings leave each in-between's rigid placement free: what the poses share stays put.
+        placed=True,
     )
     provenance = {
         "command": "geodesic",
@@ -286,14 +288,9 @@ def run(config: GeodesicConfig):
         "length": float(result.length[0]),
         "converged": bool(result.converged[0]),
     }
-    from mocapclean.energy.geometry import vertex_masses
-    from mocapclean.geodesic.placement import placed_inbetweens
-
-    # The averagings leave each in-between's rigid placement free: what the poses share stays put.
-    points = placed_inbetweens(result.points[0], vertex_masses(first, topology.faces))
     write(
         config.output,
-        points,
+        result.points[0],
         polygons,
         provenance=provenance,
         fps=config.fps,

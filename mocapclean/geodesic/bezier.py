@@ -37,7 +37,8 @@ class BezierResult:
     Attributes
     ----------
     points : (N, n, 3) float64 array
-        The curve; its first and last shapes are the first and last control shapes.
+        The curve; its first and last shapes are the first and last control shapes (its interior
+        shapes rigidly placed if asked, ``placed``).
     geodesics : int
         Number of geodesics computed.
     converged : bool
@@ -69,6 +70,7 @@ def bezier_curve(
     shapes: int,
     auxiliary_shapes: int | None = None,
     size: int = 20,
+    placed: bool = False,
     material: ShellsMaterial = DEFAULT_MATERIAL,
     **options,
 ) -> BezierResult:
@@ -85,6 +87,12 @@ def bezier_curve(
         Shapes of every geodesic computed (default ``shapes``, as in the paper); fewer is faster.
     size : int
         Dimension of the shared reduced space.
+    placed : bool
+        Move every interior shape of the curve by a rigid motion of least kinetic energy, weighted by
+        how little each vertex moves over the controls
+        (:func:`~mocapclean.geodesic.placement.placed_curve`, with the first control's vertex
+        masses; what ``mocapclean bezier`` writes). The averagings leave each shape's rigid
+        placement free: unplaced (default), it is wherever the solvers' iterations drifted.
     material : ShellsMaterial, optional
     **options
         Passed to :func:`~mocapclean.geodesic.geodesic.geodesics` (``averaging``, ``insert``,
@@ -138,4 +146,9 @@ def bezier_curve(
         converged &= bool(result.converged.all())
         points = _at(result.points, np.tile(t, a)).reshape((a, len(t)) + points.shape[2:])
     curve = np.concatenate([controls[:1], points[0], controls[-1:]])
+    if placed:
+        from mocapclean.energy.geometry import vertex_masses
+        from mocapclean.geodesic.placement import placed_curve
+
+        curve = placed_curve(curve, vertex_masses(controls[0], topology.faces), controls)
     return BezierResult(curve, count, converged, basis.dim)

@@ -77,7 +77,8 @@ class GeodesicResult:
     Attributes
     ----------
     points : (G, N, n, 3) float64 array
-        The geodesics, N shapes each (end shapes exactly the inputs).
+        The geodesics, N shapes each (end shapes exactly the inputs), the in-betweens rigidly
+        placed if asked (``placed``).
     energy : (G,) float64 array
         Energy (4) of each geodesic on the full mesh.
     length : (G,) float64 array
@@ -315,6 +316,7 @@ def geodesics(
     cubature=None,
     ghost=None,
     ghost_vertices: int = DEFAULT_GHOST_VERTICES,
+    placed: bool = False,
     material: ShellsMaterial = DEFAULT_MATERIAL,
 ) -> GeodesicResult:
     """Discrete geodesics from ``firsts[g]`` to ``lasts[g]``, all with ``shapes`` shapes.
@@ -370,6 +372,12 @@ def geodesics(
         With the ghost mesh, one built before instead of one of ``ghost_vertices`` vertices.
     ghost_vertices : int
         With the ghost mesh, its wanted number of vertices (the paper's 1,250 by default).
+    placed : bool
+        Move every in-between by a rigid motion so that what the two end shapes share stays put
+        (:func:`~mocapclean.geodesic.placement.placed_inbetweens`, each curve weighted by its first
+        shape's vertex masses; what ``mocapclean geodesic`` writes). The averagings leave each
+        in-between's rigid placement free: unplaced (default), it is wherever the solver's
+        iteration drifted. The energy and length are the same either way.
     material : ShellsMaterial, optional
 
     Returns
@@ -428,6 +436,11 @@ def geodesics(
     # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
     points[:, 0], points[:, -1] = firsts, lasts
     energy, length = curve_length(points, topology, material=material)
+    if placed:
+        from mocapclean.energy.geometry import vertex_masses
+        from mocapclean.geodesic.placement import placed_inbetweens
+
+        points = np.stack([placed_inbetweens(p, vertex_masses(f, topology.faces)) for p, f in zip(points, firsts)])
     return GeodesicResult(
         points,
         energy,
