@@ -150,7 +150,7 @@ def test_jacobian_of_the_asymmetric_residual_matches_finite_differences(block, b
     poses, topology, _ = block
     basis = geodesic_subspace(poses, topology, size=14)
     n, d = topology.n_vertices, basis.dim
-    space = ReducedCurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
+    space = ReducedCurveSpace(topology.elements, np.arange(n), basis)
     q = (block_geodesics["asymmetric"].points[0] - basis.reference).reshape(5, -1) @ basis.basis
     rng = np.random.default_rng(0)
     q[1:-1] += 1e-3 * rng.normal(size=(3, d))  # off the solution
@@ -354,7 +354,7 @@ def test_exact_newton_steps_reach_the_same_geodesic(block, block_geodesics):
 
     poses, topology, _ = block
     basis = geodesic_subspace(poses, topology, size=14)
-    space = ReducedCurveSpace(topology.elements, np.arange(topology.n_vertices), basis.reference, basis.basis)
+    space = ReducedCurveSpace(topology.elements, np.arange(topology.n_vertices), basis)
     solved = (block_geodesics["asymmetric"].points[0] - basis.reference).reshape(5, -1) @ basis.basis
     t = np.linspace(0.0, 1.0, 5)[:, None]
     chord = (1.0 - t) * solved[0] + t * solved[-1]

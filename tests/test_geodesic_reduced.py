@@ -29,7 +29,7 @@ def curves(block):
     q[1:-1] += 1e-2 * rng.normal(size=(2, basis.dim))  # off the chord and off any solution
     q = np.stack([q, q + 1e-3 * rng.normal(size=q.shape)])  # two curves in one batch
     n = topology.n_vertices
-    fast = ReducedCurveSpace(topology.elements, np.arange(n), basis.reference, basis.basis)
+    fast = ReducedCurveSpace(topology.elements, np.arange(n), basis)
     general = ProjectedCurves(topology.elements, basis)
     return q, fast, general
 
@@ -51,7 +51,7 @@ def test_symmetric_residual_matches_the_projected_full_order_evaluation(block, c
     q = curves[0]
     material = dataclasses.replace(DEFAULT_MATERIAL, floor=floor)
     vertices = np.arange(topology.n_vertices)
-    fast = ReducedCurveSpace(topology.elements, vertices, basis.reference, basis.basis, material=material)
+    fast = ReducedCurveSpace(topology.elements, vertices, basis, material=material)
     general = ProjectedCurves(topology.elements, basis, material=material)
     floored = rest_targets(general.positions(q), topology.elements, material).floored
     assert (floored > 0).all() if floor > 0.5 else (floored == 0).all()

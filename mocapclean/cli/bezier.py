@@ -12,7 +12,18 @@ from pathlib import Path
 import click
 
 from mocapclean.cli import FILE
-from mocapclean.cli.geodesic import energy_option, ghost_option
+from mocapclean.cli.shapes import (
+    MESH_FILES,
+    averaging_option,
+    check_paths,
+    energy_option,
+    ghost_option,
+    load_pose,
+    output_option,
+    prim_option,
+    topology_of,
+    write,
+)
 from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.errors import InputError, QualityWarning
 
@@ -84,9 +95,9 @@ def _frames(ctx, param, value: str) -> tuple:
     default=None,
     help="Shapes of every auxiliary geodesic (default --shapes; fewer is faster).",
 )
-@click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
-@click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
-@click.option("--averaging", type=click.Choice(["asymmetric", "symmetric"]), default="asymmetric", show_default=True)
+@output_option
+@prim_option
+@averaging_option
 @click.option(
     "--basis-size",
     type=click.IntRange(min=1),
@@ -102,42 +113,20 @@ def _frames(ctx, param, value: str) -> tuple:
     help="Write a layer over the source's frames first..last control instead of a new animation.",
 )
 @click.option("--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's).")
-def command(
-    input, controls, shapes, auxiliary_shapes, output, prim, averaging, basis_size, energy, ghost_vertices, layer, fps
-) -> None:
+def command(**options) -> None:
     """Compute the Bezier curve in shape space of the control poses of INPUT and write it.
 
     Exits 3 (after writing) when a geodesic did not meet its stopping rule.
     """
-    run(
-        BezierConfig(
-            input=input,
-            output=output,
-            controls=controls,
-            shapes=shapes,
-            auxiliary_shapes=auxiliary_shapes,
-            prim=prim,
-            averaging=averaging,
-            basis_size=basis_size,
-            energy=energy,
-            ghost_vertices=ghost_vertices,
-            layer=layer,
-            fps=fps,
-        )
-    )
+    run(BezierConfig(**options))
 
 
 def run(config: BezierConfig):
     """Compute and write the curve of ``config``; return the :class:`BezierResult`."""
     import numpy as np
 
-    from mocapclean import io
-    from mocapclean.cli.geodesic import check_output, load_pose, topology_of, write
-    from mocapclean.io import checks
-
-    check_output(config.output, config.input if config.layer else None)
-    checks.check_outputs([config.output], io.files_read(config.input))
-    if Path(config.input).suffix.lower() in (".ply", ".obj", ".off"):
+    check_paths(config.output, [config.input], config.input if config.layer else None)
+    if Path(config.input).suffix.lower() in MESH_FILES:
         raise InputError(f"{config.input}: control poses are frames of a cache")
     poses = [load_pose(config.input, frame, config.prim) for frame in config.controls]
     polygons, prim = poses[0][1], poses[0][2]

@@ -17,10 +17,20 @@ from pathlib import Path
 import click
 
 from mocapclean.cli import FILE
+from mocapclean.cli.shapes import (
+    averaging_option,
+    check_paths,
+    energy_option,
+    ghost_option,
+    load_pose,
+    output_option,
+    prim_option,
+    same_mesh,
+    topology_of,
+    write,
+)
 from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.errors import InputError, QualityWarning
-
-_MESH_FILES = (".ply", ".obj", ".off")
 
 
 @dataclass(frozen=True)
@@ -78,81 +88,15 @@ class GeodesicConfig:
     fps: float | None = None
 
 
-def load_pose(path: Path, frame: float | None, prim: str | None):
-    """One pose ``(n, 3)`` and its polygons ``(counts, indices)`` from a mesh file or a cache frame."""
-    import numpy as np
-
-    if path.suffix.lower() in _MESH_FILES:
-        if frame is not None:
-            raise InputError(f"{path}: a mesh file holds one pose; --from/--to pick frames of a cache")
-        from mocapclean.io.mesh_files import read_mesh_file
-
-        points, faces = read_mesh_file(path)
-        return points, (np.full(len(faces), 3, dtype=np.int64), faces.reshape(-1)), None
-    from mocapclean import io
-
-    if frame is None:
-        raise InputError(f"{path}: a cache needs a frame (--from / --to)")
-    info = io.read_info(path)
-    mesh = info.mesh(prim) if prim else _only_mesh(info)
-    points = io.read_points(path, mesh.prim, np.array([frame], dtype=np.float64), n_vertices=mesh.n_vertices)[0]
-    return points, (mesh.face_vertex_counts, mesh.face_vertex_indices), mesh.prim
-
-
-def _only_mesh(info):
-    meshes = info.cleanable_meshes()
-    if len(meshes) != 1:
-        raise InputError(f"{info.path}: {len(meshes)} cleanable meshes; choose one with --prim")
-    return meshes[0]
-
-
-def topology_of(polygons, n_vertices: int):
-    from mocapclean.energy import MeshTopology
-
-    counts, indices = polygons
-    return MeshTopology.from_polygons(counts, indices, n_vertices)
-
-
-def same_mesh(polygons, other, n_a: int, n_b: int, where: str) -> None:
-    import numpy as np
-
-    if n_a != n_b or not (np.array_equal(polygons[0], other[0]) and np.array_equal(polygons[1], other[1])):
-        raise InputError(f"{where}: the poses do not share one mesh ({n_a} and {n_b} vertices, or other polygons)")
-
-
-#: The elements the reduced solves evaluate (shared with ``mocapclean bezier``).
-energy_option = click.option(
-    "--energy",
-    type=click.Choice(["auto", "full", "ghost", "cubature"]),
-    default="auto",
-    show_default=True,
-    help="Reduced solves on all mesh elements, a ghost mesh, or cubature elements fitted to the geodesic "
-    "(approximate); auto: the ghost mesh above 5,000 vertices.",
-)
-ghost_option = click.option(
-    "--ghost-vertices",
-    type=click.IntRange(min=4),
-    default=DEFAULT_GHOST_VERTICES,
-    show_default=True,
-    help="Wanted vertices of the ghost mesh.",
-)
-
-
 @click.command(name="geodesic")
 @click.argument("input", type=FILE)
 @click.option("--from", "start", type=float, default=None, help="Time code of the first pose in a cache.")
 @click.option("--to", "end", type=float, default=None, help="Time code of the second pose (in INPUT, or in --to-file).")
 @click.option("--to-file", type=FILE, default=None, help="Mesh file or cache of the second pose.")
 @click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the geodesic, ends included.")
-@click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
-@click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
-@click.option(
-    "--averaging",
-    type=click.Choice(["asymmetric", "symmetric"]),
-    default="asymmetric",
-    show_default=True,
-    help="Elastic averaging (10) or (1) of the flow.",
-)
+@output_option
+@prim_option
+@averaging_option
 @click.option(
     "--basis-size", type=click.IntRange(min=1), default=14, show_default=True, help="Dimension of the reduced space."
 )
@@ -179,60 +123,20 @@ ghost_option = click.option(
 @click.option(
     "--fps", type=float, default=None, help="Frame rate of a new animation (default: the cache's; 24 for mesh files)."
 )
-def command(
-    input,
-    start,
-    end,
-    to_file,
-    shapes,
-    output,
-    prim,
-    averaging,
-    basis_size,
-    insert,
-    full_order,
-    method,
-    energy,
-    ghost_vertices,
-    layer,
-    fps,
-) -> None:
+def command(**options) -> None:
     """Compute the discrete geodesic with SHAPES shapes from one pose of INPUT to another and write it.
 
     Exits 3 (after writing) when the flow did not meet its stopping rule.
     """
-    run(
-        GeodesicConfig(
-            input=input,
-            output=output,
-            shapes=shapes,
-            start=start,
-            end=end,
-            to_file=to_file,
-            prim=prim,
-            averaging=averaging,
-            basis_size=basis_size,
-            insert=insert,
-            full_order=full_order,
-            method=method,
-            energy=energy,
-            ghost_vertices=ghost_vertices,
-            layer=layer,
-            fps=fps,
-        )
-    )
+    run(GeodesicConfig(**options))
 
 
 def run(config: GeodesicConfig):
     """Compute and write the geodesic of ``config``; return the :class:`GeodesicResult`."""
     import numpy as np
 
-    from mocapclean import io
-    from mocapclean.io import checks
-
-    check_output(config.output, config.input if config.layer else None)
     inputs = [config.input] + ([config.to_file] if config.to_file else [])
-    checks.check_outputs([config.output], [file for path in inputs for file in io.files_read(path)])
+    check_paths(config.output, inputs, config.input if config.layer else None)
     first, polygons, prim = load_pose(config.input, config.start, config.prim)
     if config.to_file is not None:
         last, other, _ = load_pose(config.to_file, config.end, config.prim)
@@ -305,51 +209,3 @@ def run(config: GeodesicConfig):
     if not result.converged.all():
         raise QualityWarning(f"{config.output}: written, but the geodesic did not meet its stopping rule")
     return result
-
-
-def check_output(output: Path, layer_source: Path | None) -> None:
-    """Refuse an output extension that cannot be written (before computing): USD, or the source's format for a layer."""
-    from mocapclean import io
-    from mocapclean.errors import OutputError
-
-    if layer_source is not None:
-        io.check_cleaned_output(layer_source, output)
-    elif output.suffix.lower() not in (".usda", ".usdc", ".usd"):
-        raise OutputError(
-            f"{output}: a curve of shapes is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
-        )
-
-
-def write(output: Path, points, polygons, *, provenance: dict, fps: float | None, source=None, layer=None) -> None:
-    """Write a curve as a new animated mesh, or (``layer = (source, prim, start, end)``) over a cache's frames.
-
-    ``source``: the ``(cache, prim)`` of the poses, or None (mesh files). A new animation from a USD
-    cache keeps the prim's path, units and primvars; ``fps`` None takes the cache's rate.
-    """
-    import numpy as np
-
-    if layer is None:
-        from mocapclean import io
-        from mocapclean.io.usd import EXTENSIONS, write_animation
-
-        usd_source = source if source is not None and Path(source[0]).suffix.lower() in EXTENSIONS else None
-        if source is not None and usd_source is None:
-            fps = io.read_info(source[0]).frames_per_second if fps is None else fps
-        write_animation(
-            output,
-            points,
-            polygons[0],
-            polygons[1],
-            fps=fps,
-            provenance=provenance,
-            source=usd_source,
-            **({} if source is None else {"prim": source[1]}),
-        )
-        return
-    from mocapclean import io
-
-    source, prim, start, end = layer
-    times = np.linspace(start, end, len(points))
-    # The source's samples outside the range, or the composed shot would hold the end poses there.
-    fill = {"fill_from_source": True} if io.read_info(source).format == "usd" else {}
-    io.write_cleaned(source, output, {prim: (times, points)}, provenance=provenance, **fill)

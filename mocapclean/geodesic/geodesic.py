@@ -502,7 +502,7 @@ def _curve_space(elements, vertices, basis, material):
         return CurveSpace(elements, material=material)
     from mocapclean.geodesic.reduced import ReducedCurveSpace
 
-    return ReducedCurveSpace(elements, vertices, basis.reference, basis.basis, material=material)
+    return ReducedCurveSpace(elements, vertices, basis, material=material)
 
 
 def _newton_levels(

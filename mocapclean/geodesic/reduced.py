@@ -68,6 +68,7 @@ from mocapclean.energy.geometry import TINY, angle_difference, cross, dot
 from mocapclean.energy.shells import divisor_derivative, floored_divisors
 from mocapclean.geodesic.newton import one_average
 from mocapclean.parallel import thread_map
+from mocapclean.reduce.subspace import Subspace
 
 __all__ = ["ReducedCurveSpace", "JACOBIAN_ELEMENTS"]
 
@@ -409,10 +410,8 @@ class ReducedCurveSpace:
         Elements over ``m`` evaluation vertices (all of a mesh's, or a cubature subset).
     vertices : (m,) int array
         Fine index of every evaluation vertex.
-    reference : (n, 3) float64 array
-        ``x_sigma``.
-    basis : (3n, r) float64 array
-        The basis ``U`` (columns need not be orthonormal).
+    subspace : Subspace
+        The states' space: shapes ``x_sigma + U q`` on the fine mesh.
     material : ShellsMaterial, optional
     jacobian_elements : int
         Most elements per kind for the Jacobian (a strided subset, reweighted, beyond; the
@@ -427,17 +426,16 @@ class ReducedCurveSpace:
         self,
         elements: ElementSet,
         vertices: np.ndarray,
-        reference: np.ndarray,
-        basis: np.ndarray,
+        subspace: Subspace,
         *,
         material: ShellsMaterial = DEFAULT_MATERIAL,
         jacobian_elements: int = JACOBIAN_ELEMENTS,
         threads: int | None = None,
     ):
-        n, d = reference.shape[0], basis.shape[1]
+        n, d = subspace.reference.shape[0], subspace.dim
         vertices = np.asarray(vertices, dtype=np.int64)
-        U = basis.reshape(n, 3, d)[vertices]
-        X0 = reference[vertices]
+        U = subspace.basis.reshape(n, 3, d)[vertices]
+        X0 = subspace.reference[vertices]
         self.dim = d
         self.kernel = _Kernel(elements, U, X0, material)
         self.threads = threads
