@@ -5,7 +5,13 @@ import pytest
 
 from mocapclean.energy import MeshTopology
 from mocapclean.energy import geometry as geo
-from mocapclean.geodesic.geodesic import curve_length, geodesic, geodesics, refinement_levels, registered_error
+from mocapclean.geodesic.geodesic import (
+    geodesic,
+    geodesics,
+    path_energy_and_length,
+    refinement_levels,
+    registered_error,
+)
 from mocapclean.geodesic.subspace import geodesic_subspace
 from tests.shapes import bend, box_mesh
 
@@ -84,7 +90,7 @@ def test_rigid_copy_has_zero_energy(block):
     moved = poses[0] @ _rotation([1.0, 2.0, 0.5], 1.2).T + [0.3, -2.0, 1.0]
     result = geodesic(poses[0], moved, topology=topology, shapes=6)
     chord = np.linspace(0, 1, 6)[:, None, None]
-    interpolation, _ = curve_length((1 - chord) * poses[0] + chord * moved, topology)
+    interpolation, _ = path_energy_and_length((1 - chord) * poses[0] + chord * moved, topology)
     assert result.converged.all()
     assert result.energy[0] < 1e-6 * interpolation  # the stopping rule, not rounding, sets the level
 
@@ -112,7 +118,7 @@ def block_geodesics(block):
 def test_bending_geodesic_beats_interpolation_and_decreases(block, block_geodesics):
     poses, topology, _ = block
     chord = np.linspace(0, 1, 5)[:, None, None]
-    interpolation, _ = curve_length((1 - chord) * poses[0] + chord * poses[1], topology)
+    interpolation, _ = path_energy_and_length((1 - chord) * poses[0] + chord * poses[1], topology)
     for name, result in block_geodesics.items():
         assert result.converged.all(), name
         assert result.energy[0] < 0.9 * interpolation, name

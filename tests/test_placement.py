@@ -6,7 +6,7 @@ import pytest
 from mocapclean.energy import MeshTopology
 from mocapclean.energy import geometry as geo
 from mocapclean.geodesic.blend import blend_path
-from mocapclean.geodesic.geodesic import curve_length, geodesic, registered_error
+from mocapclean.geodesic.geodesic import geodesic, path_energy_and_length, registered_error
 from mocapclean.geodesic.placement import placed_inbetweens
 from mocapclean.geodesic.subspace import geodesic_subspace
 from tests.shapes import bend, box_mesh
@@ -29,7 +29,9 @@ def test_placement_moves_each_shape_rigidly_and_keeps_the_energy(bent):
     placed = placed_inbetweens(raw, geo.vertex_masses(poses[0], F))
     assert np.array_equal(placed[[0, -1]], raw[[0, -1]])
     assert registered_error(placed, raw, geo.vertex_masses(poses[0], F)) < 1e-12
-    assert np.allclose(curve_length(placed[None], topology)[1], curve_length(raw[None], topology)[1], rtol=1e-12)
+    assert np.allclose(
+        path_energy_and_length(placed[None], topology)[1], path_energy_and_length(raw[None], topology)[1], rtol=1e-12
+    )
 
 
 def test_what_the_poses_share_stays_in_place(bent):

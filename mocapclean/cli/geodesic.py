@@ -202,7 +202,7 @@ def run(config: GeodesicConfig):
         layer=(config.input, prim, config.start, config.end) if config.layer else None,
     )
     click.echo(
-        f"{config.output}: geodesic of {config.shapes} shapes, energy (4) {result.energy[0]:.6g}, "
+        f"{config.output}: geodesic of {config.shapes} shapes, path energy {result.energy[0]:.6g}, "
         f"length {result.length[0]:.6g}, {sum(result.steps)} "
         f"{'flow steps' if config.method == 'flow' else 'iterations'}, reduced dimension {result.dim}"
     )

@@ -65,7 +65,7 @@ __all__ = [
     "geodesics",
     "refinement_levels",
     "resolved_energy",
-    "curve_length",
+    "path_energy_and_length",
     "registered_error",
 ]
 
@@ -82,7 +82,7 @@ class GeodesicResult:
     energy : (G,) float64 array
         Energy (4) of each geodesic on the full mesh.
     length : (G,) float64 array
-        Length :math:`\sum_i \sqrt{E(x_{i-1}, x_i) + E(x_i, x_{i-1})}` (:func:`curve_length`).
+        Length :math:`\sum_i \sqrt{E(x_{i-1}, x_i) + E(x_i, x_{i-1})}` (:func:`path_energy_and_length`).
     levels : tuple of int
         Shapes per curve at each refinement level (the last is N).
     steps : tuple of int
@@ -166,7 +166,7 @@ def _refine(states: np.ndarray, split: np.ndarray) -> np.ndarray:
     return np.concatenate([inner, states[:, -1:]], axis=1)
 
 
-#: Vertex positions per chunk of :func:`curve_length`.
+#: Vertex positions per chunk of :func:`path_energy_and_length`.
 _LENGTH_CHUNK = 1 << 20
 
 
@@ -179,8 +179,8 @@ def resolved_energy(energy: str, n_vertices: int) -> str:
     return energy
 
 
-def curve_length(points: np.ndarray, topology: MeshTopology, *, material: ShellsMaterial = DEFAULT_MATERIAL):
-    r"""Energy (4) and length of curves ``(..., N, n, 3)``.
+def path_energy_and_length(points: np.ndarray, topology: MeshTopology, *, material: ShellsMaterial = DEFAULT_MATERIAL):
+    r"""Path energy (4), :math:`\sum_i E(x_{i-1}, x_i) + E(x_i, x_{i-1})`, and length of curves ``(..., N, n, 3)``.
 
     The length is :math:`\sum_i \sqrt{E(x_{i-1}, x_i) + E(x_i, x_{i-1})}`: ``E(x, y)`` is a
     second-order approximation of half the squared Riemannian distance, so the summands
@@ -435,7 +435,7 @@ def geodesics(
     points = decode(states.reshape((-1,) + states.shape[2:])).reshape(G, -1, n, 3)
     # The ends are the inputs themselves, not their (equal up to rounding) reduced images.
     points[:, 0], points[:, -1] = firsts, lasts
-    energy, length = curve_length(points, topology, material=material)
+    energy, length = path_energy_and_length(points, topology, material=material)
     if placed:
         from mocapclean.energy.geometry import vertex_masses
         from mocapclean.geodesic.placement import placed_inbetweens
