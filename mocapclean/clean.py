@@ -40,6 +40,7 @@ displacement, bounding boxes and convergence only).
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import os
 import time
@@ -595,45 +596,135 @@ def clean_frames(
     CleanResult
     """
     times = np.asarray(times, dtype=np.float64)
-    T, n = times.size, topology.n_vertices
-    if times.ndim != 1 or T < 3:
-        raise InputError(f"{label or 'mesh'}: cleaning needs at least 3 frames, got {T}")
+    n_frames = times.size
+    if times.ndim != 1 or n_frames < 3:
+        raise InputError(f"{label or 'mesh'}: cleaning needs at least 3 frames, got {n_frames}")
     if solver not in SOLVERS:
         raise InputError(f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
     if qa not in QA_MODES:
         raise InputError(f"qa must be one of {', '.join(QA_MODES)}, not {qa!r}")
-    stride = FAST_STRIDE if qa == "fast" else 1
     jobs = config.jobs if jobs is None else int(jobs)
-    plan = _plan(T, config)
+    plan = _plan(n_frames, config)
     prefix = f"{label} " if label else ""
-    timings = dict(read_s=0.0, prepare_s=0.0, flow_s=0.0, qa_s=0.0)
+    reader = _TimedReader(read, n_vertices=topology.n_vertices, prefix=prefix)
 
-    def timed_read(start, stop):
+    clock = time.perf_counter()
+    # An asset is checked against the mesh before the capture is read, and fixes the reference.
+    model = None if asset is None else build_model(None, topology, config, solver=solver, asset=asset, label=label)
+    registration = _rigid_pass(reader, plan, n_frames, topology, model=model, prefix=prefix)
+    prepared = _model_pass(
+        registration, times, topology, config, model=model, solver=solver, progress=progress, prefix=prefix
+    )
+    prepare_s = time.perf_counter() - clock - reader.seconds
+    if progress is not None:
+        progress.log(_model_message(prefix, n_frames, len(plan), prepared.solver, prepared.model))
+
+    clock = time.perf_counter()
+    output = _FlowOutput(
+        plan, n_frames, topology, prepared.regions, len(prepared.region_names), out_dtype=out_dtype, qa=qa
+    )
+    _flow_pass(reader, plan, registration, prepared, output, jobs=jobs, times=times, progress=progress, prefix=prefix)
+    flow_s = time.perf_counter() - clock - output.qa_seconds
+
+    clock = time.perf_counter()
+    metrics_out = _output_metrics(
+        output.points,
+        plan,
+        times,
+        topology,
+        prepared.regions,
+        len(prepared.region_names),
+        qa=qa,
+        progress=progress,
+        prefix=prefix,
+    )
+    qa_s = output.qa_seconds + time.perf_counter() - clock
+    return CleanResult(
+        points=output.points,
+        converged=output.converged,
+        metrics_in=output.metrics_in,
+        metrics_out=metrics_out,
+        displacement_rms=output.displacement_rms,
+        displacement_max=output.displacement_max,
+        bbox_diagonal=registration.diagonal,
+        frame_diagonals=output.frame_diagonals,
+        regions=prepared.regions,
+        region_names=prepared.region_names,
+        qa=qa,
+        model=prepared.model,
+        n_windows=len(plan),
+        timings=dict(read_s=reader.seconds, prepare_s=prepare_s, flow_s=flow_s, qa_s=qa_s),
+        choices={
+            **prepared.choices,
+            "pops": np.flatnonzero(output.popped).tolist(),
+            "fallback_frames": np.flatnonzero(output.solved_again).tolist(),
+        },
+    )
+
+
+class _TimedReader:
+    """``read(start, stop)`` checked for its shape ``(stop - start, n, 3)``; ``seconds`` adds up its time."""
+
+    def __init__(self, read: Callable[[int, int], np.ndarray], *, n_vertices: int, prefix: str):
+        self._read, self._n_vertices, self._prefix = read, n_vertices, prefix
+        self.seconds = 0.0
+
+    def __call__(self, start: int, stop: int) -> np.ndarray:
         clock = time.perf_counter()
-        frames = np.asarray(read(start, stop), dtype=np.float64)
-        if frames.shape != (stop - start, n, 3):
-            raise InputError(
-                f"{prefix}frames {start}..{stop - 1}: expected shape {(stop - start, n, 3)}, got {frames.shape}"
-            )
-        timings["read_s"] += time.perf_counter() - clock
+        frames = np.asarray(self._read(start, stop), dtype=np.float64)
+        expected = (stop - start, self._n_vertices, 3)
+        if frames.shape != expected:
+            raise InputError(f"{self._prefix}frames {start}..{stop - 1}: expected shape {expected}, got {frames.shape}")
+        self.seconds += time.perf_counter() - clock
         return frames
 
-    # An asset is checked against the mesh before the capture is read, and fixes the reference.
-    clock = time.perf_counter()
-    model = None if asset is None else build_model(None, topology, config, solver=solver, asset=asset, label=label)
-    timings["prepare_s"] += time.perf_counter() - clock
 
-    # Pass 1: rigid trajectory and subspace sample over the whole capture, window by window.
-    sample, runs = _sample(T)
-    rotations, translations = np.empty((T, 3, 3)), np.empty((T, 3))
-    sample_shapes = np.empty((sample.size, n, 3))
+@dataclass(frozen=True, eq=False)
+class _Registration:
+    """What the rigid pass measures over the whole capture.
+
+    Attributes
+    ----------
+    rotations : (T, 3, 3) float64
+    translations : (T, 3) float64
+        Each frame's best-fit rigid transform onto ``reference``.
+    reference : (n, 3) float64
+    masses : (n,) float64
+        Vertex weights of the fit.
+    sample_shapes : (S, n, 3) float64
+        Registered shapes of the frames :func:`_sample` picks.
+    runs : list of slice
+        The runs of consecutive frames in ``sample_shapes``.
+    diagonal : float
+        Bounding-box diagonal of the input over all frames.
+    static : bool
+        Whether the registered shapes differ by no more than :data:`STATIC_TOLERANCE` or the
+        float32 rounding of the coordinates.
+    kept : (T, n, 3) float64 or None
+        The frames where they fit one window (a capture that fits one window is read once).
+    """
+
+    rotations: np.ndarray
+    translations: np.ndarray
+    reference: np.ndarray
+    masses: np.ndarray
+    sample_shapes: np.ndarray
+    runs: list
+    diagonal: float
+    static: bool
+    kept: np.ndarray | None
+
+
+def _rigid_pass(reader, plan, n_frames: int, topology: MeshTopology, *, model, prefix: str) -> _Registration:
+    """Register every frame onto the reference (``model``'s, or the first frame), window by window."""
+    sample, runs = _sample(n_frames)
+    rotations, translations = np.empty((n_frames, 3, 3)), np.empty((n_frames, 3))
+    sample_shapes = np.empty((sample.size, topology.n_vertices, 3))
     low, high = np.full(3, np.inf), np.full(3, -np.inf)
     deformation, magnitude, first_shape = 0.0, 0.0, None
-    kept = None
     reference, masses = (None, None) if model is None else (model.reference, model.masses)
     for w in plan:
-        frames = timed_read(*w.read)
-        clock = time.perf_counter()
+        frames = reader(*w.read)
         if reference is None:
             reference = frames[0]
             # Checked before the masses, which coincident points make infinite.
@@ -648,204 +739,295 @@ def clean_frames(
         inside = (sample >= w.read[0]) & (sample < w.read[1])
         sample_shapes[inside] = split.shapes[sample[inside] - w.read[0]]
         low, high = np.minimum(low, frames.min(axis=(0, 1))), np.maximum(high, frames.max(axis=(0, 1)))
-        # A capture that fits one window is read once.
-        kept = frames if len(plan) == 1 else None
-        timings["prepare_s"] += time.perf_counter() - clock
-    clock = time.perf_counter()
     diagonal = float(np.linalg.norm(high - low))
     if not diagonal > 0:
         raise InputError(f"{prefix}the mesh has no extent (all points coincide)")
-    denoiser, sample_shapes, choices = _denoiser(sample_shapes, runs, config)
-    rigid_strength, degree, share = config.rigid_strength, 1, 1.0
-    if config.rigid == "smooth" and rigid_strength == "auto":
-        radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
-        rigid_strength, risks = denoise.choose_rigid_strength(rotations, translations, radius=radius)
-        degree, share = denoise.RIGID_DEGREE, denoise.smoothing_share(risks)
-    if config.rigid == "smooth":
-        smooth_r, smooth_t = rigid.smooth_rigid(
-            rotations, translations, strength=rigid_strength, degree=degree, share=share
-        )
-    else:
-        smooth_r, smooth_t = rotations.copy(), translations.copy()
-    restore = restore_per_frame(times, config, restore=choices["restore"])
-    # The capture's ends have one neighbour: a free end lags toward it. Denoised ends are held at
-    # their denoised frames; otherwise an end is free where its restoring force is positive.
-    ends = restore[[0, -1]]
-    restore[[0, -1]] = np.where((ends > 0.0) & (denoiser is None), ends, 1.0)
-    # Pinned keys, frames of a restoring force of 1 asked for, and ends fixed by a restoring force
-    # of 0 are kept exactly as they are (a restoring force of 1 chosen from the data is no pin).
-    asked = 0.0 if config.restore == "auto" else config.restore
-    exact = restore_per_frame(times, config, restore=asked) >= 1.0
-    exact[[0, -1]] |= ends == 0.0
-    # Frames held exactly (restoring force 1 asked for: pinned keys) keep their rigid placement too.
-    held = restore_per_frame(times, config, restore=asked) >= 1.0
-    smooth_r[held], smooth_t[held] = rotations[held], translations[held]
-    if deformation <= max(STATIC_TOLERANCE * diagonal, 8 * np.finfo(np.float32).eps * magnitude):
+    return _Registration(
+        rotations=rotations,
+        translations=translations,
+        reference=reference,
+        masses=masses,
+        sample_shapes=sample_shapes,
+        runs=runs,
+        diagonal=diagonal,
+        static=deformation <= max(STATIC_TOLERANCE * diagonal, 8 * np.finfo(np.float32).eps * magnitude),
+        kept=frames if len(plan) == 1 else None,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _Preparation:
+    """What the flow pass needs beyond the frames.
+
+    Attributes
+    ----------
+    model : CleanModel
+    config : CleanConfig
+        The configuration the windows flow with (``steps = 0`` where the shapes do not deform).
+    solver : {'reduced', 'full'}
+        The solver asked for, or 'full' where the shapes do not deform.
+    rotations, translations : (T, 3, 3), (T, 3) float64
+        The smoothed rigid trajectory the flowed shapes are recombined with.
+    restore : (T,) float64
+        Restoring force of every frame, the capture's ends included.
+    exact : (T,) bool
+        Frames kept exactly as they are (pinned keys, ends fixed by a restoring force of 0).
+    regions : (n,) int64
+    region_names : tuple of str
+    choices : dict
+        What was measured and chosen from the data (:attr:`CleanResult.choices` but the frame lists).
+    """
+
+    model: CleanModel
+    config: CleanConfig
+    solver: str
+    rotations: np.ndarray
+    translations: np.ndarray
+    restore: np.ndarray
+    exact: np.ndarray
+    regions: np.ndarray
+    region_names: tuple
+    choices: dict
+
+
+def _model_pass(
+    registration: _Registration,
+    times: np.ndarray,
+    topology: MeshTopology,
+    config: CleanConfig,
+    *,
+    model: CleanModel | None,
+    solver: str,
+    progress,
+    prefix: str,
+) -> _Preparation:
+    """Denoiser, rigid channel, restoring forces and the shared model, from the rigid pass."""
+    denoiser, sample_shapes, choices = _denoiser(registration.sample_shapes, registration.runs, config)
+    restore, exact, held = _restoring_forces(times, config, chosen=choices["restore"], denoised=denoiser is not None)
+    rotations, translations, rigid_choices = _rigid_channel(registration, config, held=held)
+    if registration.static:
         # The shapes differ by rounding of the cache's float32 points only: there is no deformation
         # to smooth (and no subspace to build); the rigid channel is still smoothed.
         config, solver = dataclasses.replace(config, steps=0), "full"
         if progress is not None:
             progress.log(f"{prefix}the shapes do not deform beyond rounding: only the rigid motion is cleaned")
     if model is None:
-        model = build_model(sample_shapes, topology, config, reference=reference, masses=masses, solver=solver)
-    model = dataclasses.replace(model, denoiser=denoiser)
-    choices = {
-        **choices,
-        "noise_level": choices["noise_level"] / diagonal,
-        "rigid_strength": rigid_strength if config.rigid == "smooth" else None,
-        "rigid_share": share if config.rigid == "smooth" else None,
-    }
-    regions, region_names = mesh_regions(topology, reference)
-    timings["prepare_s"] += time.perf_counter() - clock
-    if progress is not None:
-        progress.log(
-            f"{prefix}{T} frames, {len(plan)} window{'s' if len(plan) != 1 else ''}, {solver} solver"
-            + (
-                f" ({model.n_ghost_vertices} ghost vertices, "
-                + (f"{model.n_cubature_elements} cubature elements, " if model.n_cubature_elements else "")
-                + f"subspace {model.subspace_size})"
-                if model.ghost
-                else ""
-            )
+        model = build_model(
+            sample_shapes, topology, config, reference=registration.reference, masses=registration.masses, solver=solver
         )
+    regions, region_names = mesh_regions(topology, registration.reference)
+    return _Preparation(
+        model=dataclasses.replace(model, denoiser=denoiser),
+        config=config,
+        solver=solver,
+        rotations=rotations,
+        translations=translations,
+        restore=restore,
+        exact=exact,
+        regions=regions,
+        region_names=region_names,
+        choices={**choices, "noise_level": choices["noise_level"] / registration.diagonal, **rigid_choices},
+    )
 
-    # Pass 2: flow per window; stitch the final (emitted) frames as soon as they are complete.
-    out = np.empty((T, n, 3), dtype=out_dtype)
-    converged = np.ones(T, dtype=bool)
-    disp_rms, disp_max, frame_diagonals = np.empty(T), np.empty(T), np.empty(T)
-    metrics_in = FrameMetrics.unmeasured(T, len(region_names))
-    pending: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # window index -> (input, output)
-    loose = topology.unreferenced
 
-    def task_for(w, frames):
-        s = w.read_slice
-        shapes = (frames - translations[s][:, None, :]) @ rotations[s]
-        fixed = restore[s].copy()
-        # Interior window borders are held at the input (border rule of flow.windows).
-        if w.read[0] > 0:
-            fixed[0] = 1.0
-        if w.read[1] < T:
-            fixed[-1] = 1.0
-        return _WindowTask(w.index, shapes, fixed, smooth_r[s], smooth_t[s], exact[s])
+def _restoring_forces(times: np.ndarray, config: CleanConfig, *, chosen: float, denoised: bool):
+    """Restoring force of every frame ``(T,)``, the frames kept exactly and those holding their rigid placement.
 
-    popped, solved_again = np.zeros(T, dtype=bool), np.zeros(T, dtype=bool)
+    ``chosen`` is the restoring force of unpinned frames (``config.restore`` or the value chosen
+    from the data); ``denoised`` whether the flow averages denoised frames.
+    """
+    restore = restore_per_frame(times, config, restore=chosen)
+    # The capture's ends have one neighbour: a free end lags toward it. Denoised ends are held at
+    # their denoised frames; otherwise an end is free where its restoring force is positive.
+    ends = restore[[0, -1]]
+    restore[[0, -1]] = np.where((ends > 0.0) & (not denoised), ends, 1.0)
+    # Pinned keys and frames of a restoring force of 1 asked for (a restoring force of 1 chosen
+    # from the data is no pin) keep their rigid placement and are kept exactly as they are, as are
+    # ends fixed by a restoring force of 0.
+    asked = 0.0 if config.restore == "auto" else config.restore
+    held = restore_per_frame(times, config, restore=asked) >= 1.0
+    exact = held.copy()
+    exact[[0, -1]] |= ends == 0.0
+    return restore, exact, held
 
-    def finish(w, frames, result):
+
+def _rigid_channel(registration: _Registration, config: CleanConfig, *, held: np.ndarray):
+    """The rigid trajectory of the output: smoothed (``config.rigid='smooth'``) or kept, and ``held`` frames kept.
+
+    Returns rotations ``(T, 3, 3)``, translations ``(T, 3)`` and the choices ``rigid_strength`` and
+    ``rigid_share`` (None where the trajectory is kept).
+    """
+    rotations, translations = registration.rotations, registration.translations
+    if config.rigid != "smooth":
+        return rotations, translations, dict(rigid_strength=None, rigid_share=None)
+    strength, degree, share = config.rigid_strength, 1, 1.0
+    if strength == "auto":
+        reference, masses = registration.reference, registration.masses
+        radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
+        strength, risks = denoise.choose_rigid_strength(rotations, translations, radius=radius)
+        degree, share = denoise.RIGID_DEGREE, denoise.smoothing_share(risks)
+    smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=strength, degree=degree, share=share)
+    smooth_r[held], smooth_t[held] = rotations[held], translations[held]
+    return smooth_r, smooth_t, dict(rigid_strength=strength, rigid_share=share)
+
+
+def _model_message(prefix: str, n_frames: int, n_windows: int, solver: str, model: CleanModel) -> str:
+    """The progress line that says how the capture is cleaned."""
+    message = f"{prefix}{n_frames} frames, {n_windows} window{'s' if n_windows != 1 else ''}, {solver} solver"
+    if not model.ghost:
+        return message
+    cubature = f"{model.n_cubature_elements} cubature elements, " if model.n_cubature_elements else ""
+    return f"{message} ({model.n_ghost_vertices} ghost vertices, {cubature}subspace {model.subspace_size})"
+
+
+def _window_task(window, frames: np.ndarray, registration: _Registration, prepared: _Preparation) -> _WindowTask:
+    """The flow inputs of one window of read frames ``(T_w, n, 3)``."""
+    s = window.read_slice
+    shapes = (frames - registration.translations[s][:, None, :]) @ registration.rotations[s]
+    restore = prepared.restore[s].copy()
+    # Interior window borders are held at the input (border rule of flow.windows).
+    if window.read[0] > 0:
+        restore[0] = 1.0
+    if window.read[1] < len(prepared.restore):
+        restore[-1] = 1.0
+    return _WindowTask(
+        window.index, shapes, restore, prepared.rotations[s], prepared.translations[s], prepared.exact[s]
+    )
+
+
+def _flowed_windows(reader, plan, registration: _Registration, prepared: _Preparation, *, jobs: int):
+    """Yield ``(window, frames, result)`` of every window in plan order, flowed serially or by ``jobs`` workers."""
+    model, config = prepared.model, prepared.config
+    if jobs <= 1 or len(plan) == 1:
+        for w in plan:
+            frames = registration.kept if registration.kept is not None else reader(*w.read)
+            yield w, frames, _flow_window(_window_task(w, frames, registration, prepared), model, config)
+        return
+    with concurrent.futures.ProcessPoolExecutor(
+        max_workers=jobs, initializer=_init_worker, initargs=(model, config, os.getpid())
+    ) as pool:
+        inflight = []
+        for w in plan:
+            frames = reader(*w.read)
+            inflight.append((w, frames, pool.submit(_worker_flow, _window_task(w, frames, registration, prepared))))
+            # At most ``jobs`` windows in flight plus the one being read: bounded memory, and
+            # results are taken in window order, so stitching is the same as serial.
+            while len(inflight) > jobs or (w is plan[-1] and inflight):
+                done_w, done_frames, future = inflight.pop(0)
+                yield done_w, done_frames, future.result()
+
+
+def _flow_pass(reader, plan, registration, prepared, output: _FlowOutput, *, jobs: int, times, progress, prefix: str):
+    """Flow every window into ``output``, reporting each window's frames to ``progress``."""
+    last = time.perf_counter()
+    # Closed on an error too, so that the worker pool shuts down before the error propagates.
+    with contextlib.closing(_flowed_windows(reader, plan, registration, prepared, jobs=jobs)) as flowed:
+        for w, frames, result in flowed:
+            output.add(w, frames, result)
+            if progress is not None:
+                now = time.perf_counter()
+                progress.advance(
+                    w.emit[1] - w.emit[0],
+                    f"{prefix}window {w.index + 1}/{len(plan)} frames {times[w.read[0]]:g}-{times[w.read[1] - 1]:g}",
+                    seconds=now - last,
+                )
+                last = now
+
+
+class _FlowOutput:
+    """The flow pass's output, stitched and measured frame range by frame range as windows come in.
+
+    Attributes
+    ----------
+    points : (T, n, 3) array of ``out_dtype``
+    converged, popped, solved_again : (T,) bool
+        Per frame: every contributing window converged; a contributing window replaced it as a
+        pop; the fallback solver of a contributing window solved it.
+    displacement_rms, displacement_max, frame_diagonals : (T,) float64
+    metrics_in : FrameMetrics
+    qa_seconds : float
+        Time spent measuring.
+    """
+
+    def __init__(self, plan, n_frames: int, topology: MeshTopology, regions, n_regions: int, *, out_dtype, qa: str):
+        self._plan, self._topology, self._regions, self._qa = plan, topology, regions, qa
+        self._pending: dict[int, np.ndarray] = {}  # window index -> its flowed points
+        self.points = np.empty((n_frames, topology.n_vertices, 3), dtype=out_dtype)
+        self.converged = np.ones(n_frames, dtype=bool)
+        self.popped, self.solved_again = np.zeros(n_frames, dtype=bool), np.zeros(n_frames, dtype=bool)
+        self.displacement_rms, self.displacement_max = np.empty(n_frames), np.empty(n_frames)
+        self.frame_diagonals = np.empty(n_frames)
+        self.metrics_in = FrameMetrics.unmeasured(n_frames, n_regions)
+        self.qa_seconds = 0.0
+
+    def add(self, w, frames: np.ndarray, result) -> None:
+        """Take window ``w``'s result (:func:`_flow_window`) on its read ``frames``; stitch what is final."""
         points, ok, pops, rescued = result
-        pending[w.index] = (frames, points)
+        self._pending[w.index] = points
         contributes = w.weights > 0
-        converged[w.read[0] : w.read[1]][contributes] &= ok[contributes]
-        popped[w.read[0] + pops[contributes[pops]]] = True
-        solved_again[w.read[0] + rescued[contributes[rescued]]] = True
+        self.converged[w.read_slice][contributes] &= ok[contributes]
+        self.popped[w.read[0] + pops[contributes[pops]]] = True
+        self.solved_again[w.read[0] + rescued[contributes[rescued]]] = True
         a, b = w.emit
         if a == b:
             return
-        done = [plan[k] for k in sorted(pending)]
-        stitched = windows.stitch(done, [pending[k][1] for k in sorted(pending)], frames=(a, b))
+        done = sorted(self._pending)
+        stitched = windows.stitch([self._plan[k] for k in done], [self._pending[k] for k in done], frames=(a, b))
         source = frames[a - w.read[0] : b - w.read[0]]
         # Vertices of no face carry no energy: they stay exactly as read, rigid motion included.
+        loose = self._topology.unreferenced
         stitched[:, loose] = source[:, loose]
-        out[a:b] = stitched
+        self.points[a:b] = stitched
         clock = time.perf_counter()
-        moved = out[a:b] - source
+        self._measure(w, frames, source)
+        self.qa_seconds += time.perf_counter() - clock
+        # Windows that no later emitted frame reads are no longer needed.
+        for k in [k for k in self._pending if self._plan[k].read[1] <= b]:
+            del self._pending[k]
+
+    def _measure(self, w, frames: np.ndarray, source: np.ndarray) -> None:
+        a, b = w.emit
+        moved = self.points[a:b] - source
         # einsum: norm over a trailing axis of 3 is many times slower for a whole window.
         delta = np.sqrt(np.einsum("tnc,tnc->tn", moved, moved))
-        disp_rms[a:b], disp_max[a:b] = np.sqrt(np.mean(delta**2, axis=1)), delta.max(axis=1)
-        frame_diagonals[a:b] = np.linalg.norm(source.max(axis=1) - source.min(axis=1), axis=1)
-        if qa != "none":
-            lo, hi = max(a - 1, 0), min(b + 1, T)
-            _store(
-                metrics_in,
-                a,
-                curve_metrics(
-                    frames[lo - w.read[0] : hi - w.read[0]],
-                    topology,
-                    first=a,
-                    stop=b,
-                    n_frames=T,
-                    regions=regions,
-                    stride=stride,
-                ),
-            )
-        timings["qa_s"] += time.perf_counter() - clock
-        # Windows that no later emitted frame reads are no longer needed.
-        for k in [k for k in pending if plan[k].read[1] <= b]:
-            del pending[k]
+        self.displacement_rms[a:b], self.displacement_max[a:b] = np.sqrt(np.mean(delta**2, axis=1)), delta.max(axis=1)
+        self.frame_diagonals[a:b] = np.linalg.norm(source.max(axis=1) - source.min(axis=1), axis=1)
+        if self._qa != "none":
+            n_frames = len(self.points)
+            part = _emitted_metrics(frames, w, n_frames, self._topology, self._regions, offset=w.read[0], qa=self._qa)
+            _store(self.metrics_in, a, part)
 
-    start = time.perf_counter()
-    flow_clock = {"t": start}
 
-    def report(w):
-        if progress is not None:
-            now = time.perf_counter()
-            progress.advance(
-                w.emit[1] - w.emit[0],
-                f"{prefix}window {w.index + 1}/{len(plan)} frames {times[w.read[0]]:g}-{times[w.read[1] - 1]:g}",
-                seconds=now - flow_clock["t"],
-            )
-            flow_clock["t"] = now
+def _emitted_metrics(points, window, n_frames: int, topology, regions, *, offset: int, qa: str) -> FrameMetrics:
+    """The metrics of ``window``'s emitted frames, from ``points`` holding the capture's frames from ``offset`` on."""
+    a, b = window.emit
+    lo, hi = max(a - 1, 0), min(b + 1, n_frames)
+    return curve_metrics(
+        points[lo - offset : hi - offset],
+        topology,
+        first=a,
+        stop=b,
+        n_frames=n_frames,
+        regions=regions,
+        stride=FAST_STRIDE if qa == "fast" else 1,
+    )
 
-    if jobs <= 1 or len(plan) == 1:
-        for w in plan:
-            frames = kept if kept is not None else timed_read(*w.read)
-            finish(w, frames, _flow_window(task_for(w, frames), model, config))
-            report(w)
-    else:
-        with concurrent.futures.ProcessPoolExecutor(
-            max_workers=jobs, initializer=_init_worker, initargs=(model, config, os.getpid())
-        ) as pool:
-            inflight = []
-            for w in plan:
-                frames = timed_read(*w.read)
-                inflight.append((w, frames, pool.submit(_worker_flow, task_for(w, frames))))
-                # At most ``jobs`` windows in flight plus the one being read: bounded memory, and
-                # results are taken in window order, so stitching is the same as serial.
-                while len(inflight) > jobs or (w is plan[-1] and inflight):
-                    done_w, done_frames, future = inflight.pop(0)
-                    finish(done_w, done_frames, future.result())
-                    report(done_w)
-    timings["flow_s"] = time.perf_counter() - start - timings["qa_s"]
 
-    # Output metrics need each frame's neighbours, which are final only now; batched by window.
-    clock = time.perf_counter()
-    metrics_out = FrameMetrics.unmeasured(T, len(region_names))
+def _output_metrics(points, plan, times, topology, regions, n_regions: int, *, qa: str, progress, prefix: str):
+    """The output's :class:`FrameMetrics`, batched by window (each frame's neighbours are final only now)."""
+    metrics = FrameMetrics.unmeasured(len(times), n_regions)
     emitting = [w for w in plan if w.emit[0] < w.emit[1]] if qa != "none" else []
+    clock = time.perf_counter()
     for k, w in enumerate(emitting):
-        a, b = w.emit
-        lo, hi = max(a - 1, 0), min(b + 1, T)
-        _store(
-            metrics_out,
-            a,
-            curve_metrics(out[lo:hi], topology, first=a, stop=b, n_frames=T, regions=regions, stride=stride),
-        )
+        _store(metrics, w.emit[0], _emitted_metrics(points, w, len(times), topology, regions, offset=0, qa=qa))
         if progress is not None:
+            a, b = w.emit
             elapsed = time.perf_counter() - clock
             progress.log(
                 f"{prefix}QA output metrics ({qa}): frames {times[a]:g}-{times[b - 1]:g}, window {k + 1}/"
                 f"{len(emitting)} in {elapsed:.1f}s, ETA {elapsed / (k + 1) * (len(emitting) - k - 1):.0f}s"
             )
-    timings["qa_s"] += time.perf_counter() - clock
-    return CleanResult(
-        points=out,
-        converged=converged,
-        metrics_in=metrics_in,
-        metrics_out=metrics_out,
-        displacement_rms=disp_rms,
-        displacement_max=disp_max,
-        bbox_diagonal=diagonal,
-        frame_diagonals=frame_diagonals,
-        regions=regions,
-        region_names=region_names,
-        qa=qa,
-        model=model,
-        n_windows=len(plan),
-        timings=timings,
-        choices={
-            **choices,
-            "pops": np.flatnonzero(popped).tolist(),
-            "fallback_frames": np.flatnonzero(solved_again).tolist(),
-        },
-    )
+    return metrics
 
 
 def _store(metrics: FrameMetrics, start: int, part: FrameMetrics) -> None:
