@@ -68,8 +68,7 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
     """
     file = checks.require_input_file(path)
     archive = _open(file)
-    meshes, skipped = [], []
-    found = []
+    skipped, found = [], []
     for obj in _walk(archive.getTop()):
         kind = _kind(obj)
         if kind == "subd":
@@ -83,10 +82,8 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
             else:
                 found.append((obj.getFullName(), schema))
     fps = _frames_per_second(archive, [schema for _, schema in found])
-    for name, schema in found:
-        meshes.append(_mesh_info(name, schema, fps))
-    times = [info.times for info in meshes]
-    start, end = (min(t[0] for t in times), max(t[-1] for t in times)) if times else (0.0, 0.0)
+    meshes = tuple(_mesh_info(name, schema, fps) for name, schema in found)
+    start, end = checks.sample_span(meshes) or (0.0, 0.0)
     return CacheInfo(
         path=str(path),
         format="alembic",
@@ -97,17 +94,13 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
         end_time=float(end),
         up_axis=None,
         meters_per_unit=None,
-        meshes=tuple(meshes),
+        meshes=meshes,
         skipped=tuple(skipped),
     )
 
 
 def read_points(
-    path: str | os.PathLike,
-    prim: str,
-    times: np.ndarray | None = None,
-    *,
-    n_vertices: int | None = None,
+    path: str | os.PathLike, prim: str, times: np.ndarray | None = None, *, n_vertices: int | None = None
 ) -> np.ndarray:
     """Read the ``P`` samples of one PolyMesh at some of its sample times.
 
@@ -328,10 +321,12 @@ def _topology_change(counts_prop, indices_prop, counts, indices, times) -> float
     if counts_prop.isConstant() and indices_prop.isConstant():
         return None
     for prop, first in ((counts_prop, counts), (indices_prop, indices)):
-        for i in range(1, prop.getNumSamples()):
-            value = np.asarray(prop.getValue(i))
-            if value.shape != first.shape or not np.array_equal(value, first):
-                return float(times[min(i, len(times) - 1)])
+        samples = range(1, prop.getNumSamples())
+        change = checks.first_change(
+            first, ((times[min(i, len(times) - 1)], np.asarray(prop.getValue(i))) for i in samples)
+        )
+        if change is not None:
+            return change
     return None
 
 
@@ -368,16 +363,9 @@ def _sample_indices(schema, fps: float, times: np.ndarray | None, *, where: str)
 def _read_positions(schema, indices: np.ndarray, fps: float, n_vertices: int | None, *, where: str) -> np.ndarray:
     positions = schema.getPositionsProperty()
     times = _time_codes(schema, fps)
-    out = np.empty((0, n_vertices or 0, 3), dtype=np.float64)
-    for row, index in enumerate(indices):
-        # np.array copies: the buffer belongs to Alembic's sample cache.
-        sample = np.array(positions.getValue(int(index)), dtype=np.float64)
-        if row == 0:
-            n_vertices = sample.shape[0] if n_vertices is None else n_vertices
-            out = np.empty((indices.size, n_vertices, 3), dtype=np.float64)
-        checks.check_points(sample, out.shape[1], where=f"{where}: time {times[index]:g}")
-        out[row] = sample
-    return out
+    # np.array copies: the buffer belongs to Alembic's sample cache.
+    samples = ((times[i], np.array(positions.getValue(int(i)), dtype=np.float64)) for i in indices)
+    return checks.stacked_points(samples, indices.size, n_vertices, where=where)
 
 
 def _write_archive(tmp: Path, source: Path, requests: dict, fps: float, description: str) -> None:

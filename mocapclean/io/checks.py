@@ -240,6 +240,49 @@ def check_points(points: np.ndarray, n_vertices: int, *, where: str) -> None:
         raise MeshError(f"{where}: {bad.size} points are NaN or infinite (first: vertex {bad[0]})")
 
 
+def stacked_points(samples: Iterable[tuple[float, np.ndarray]], count: int, n_vertices: int | None, *, where: str):
+    """Stack point samples into one array, each checked with :func:`check_points` as it is taken.
+
+    Parameters
+    ----------
+    samples : iterable of (float, numpy.ndarray)
+        The time code and the points (float, shape (n, 3)) of each sample, ``count`` of them.
+    count : int
+    n_vertices : int, optional
+        Expected vertex count; default the count of the first sample.
+    where : str
+        ``"FILE: PRIM"``, the start of messages.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64, shape (count, n, 3); (0, n_vertices or 0, 3) without samples.
+    """
+    out = np.empty((0, n_vertices or 0, 3), dtype=np.float64)
+    for row, (time, points) in enumerate(samples):
+        points = np.asarray(points)
+        if row == 0:
+            out = np.empty((count, len(points) if n_vertices is None else n_vertices, 3), dtype=np.float64)
+        check_points(points, out.shape[1], where=f"{where}: time {time:g}")
+        out[row] = points
+    return out
+
+
+def first_change(first: np.ndarray, samples: Iterable[tuple[float, np.ndarray]]) -> float | None:
+    """The time of the first of ``samples`` (time, array) that differs from ``first`` in shape or values, or None."""
+    for time, value in samples:
+        if value.shape != first.shape or not np.array_equal(value, first):
+            return float(time)
+    return None
+
+
+def sample_span(meshes: Sequence[MeshInfo]) -> tuple[float, float] | None:
+    """The first and last time sample over ``meshes``, or None without meshes."""
+    if not meshes:
+        return None
+    return min(float(mesh.times[0]) for mesh in meshes), max(float(mesh.times[-1]) for mesh in meshes)
+
+
 def check_write_request(
     meshes: Mapping[str, tuple[np.ndarray, np.ndarray | Iterable[np.ndarray]]],
     vertex_counts: Mapping[str, int],

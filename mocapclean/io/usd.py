@@ -80,11 +80,8 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
             skipped.append(f"{prim.GetPath()}: static ({len(samples)} time samples of points), nothing to clean")
             continue
         meshes.append(_mesh_info(UsdGeom.Mesh(prim), np.asarray(samples, dtype=np.float64)))
-    times = [info.times for info in meshes]
-    if stage.HasAuthoredTimeCodeRange() or not times:
-        start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
-    else:
-        start, end = min(t[0] for t in times), max(t[-1] for t in times)
+    span = None if stage.HasAuthoredTimeCodeRange() else checks.sample_span(meshes)
+    start, end = span or (stage.GetStartTimeCode(), stage.GetEndTimeCode())
     return CacheInfo(
         path=str(path),
         format="usd",
@@ -101,11 +98,7 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
 
 
 def read_points(
-    path: str | os.PathLike,
-    prim: str,
-    times: np.ndarray | None = None,
-    *,
-    n_vertices: int | None = None,
+    path: str | os.PathLike, prim: str, times: np.ndarray | None = None, *, n_vertices: int | None = None
 ) -> np.ndarray:
     """Read the points of one mesh at some of its time samples.
 
@@ -328,17 +321,16 @@ def read_cleaned_points(path: str | os.PathLike, prim: str, times: np.ndarray) -
     points_path = Sdf.Path(prim).AppendProperty(UsdGeom.Tokens.points)
     if layer.GetAttributeAtPath(points_path) is None:
         raise InputError(f"{file}: {prim}: the layer holds no cleaned points for this mesh")
-    out = None
-    for i, t in enumerate(np.asarray(times, dtype=np.float64)):
-        value = layer.QueryTimeSample(points_path, float(t))
-        if value is None:
-            raise InputError(f"{file}: {prim}: time {t:g}: the layer has no points sample")
-        sample = np.asarray(value, dtype=np.float64)
-        if out is None:
-            out = np.empty((len(times), len(sample), 3))
-        checks.check_points(sample, out.shape[1], where=f"{file}: {prim}: time {t:g}")
-        out[i] = sample
-    return np.empty((0, 0, 3)) if out is None else out
+    times = np.asarray(times, dtype=np.float64)
+
+    def samples():
+        for t in times:
+            value = layer.QueryTimeSample(points_path, float(t))
+            if value is None:
+                raise InputError(f"{file}: {prim}: time {t:g}: the layer has no points sample")
+            yield t, value
+
+    return checks.stacked_points(samples(), times.size, None, where=f"{file}: {prim}")
 
 
 def write_qa_layer(
@@ -862,10 +854,11 @@ def _mesh_info(mesh: UsdGeom.Mesh, times: np.ndarray) -> MeshInfo:
 def _topology_change(counts_attr, indices_attr, counts: np.ndarray, indices: np.ndarray) -> float | None:
     """The first time code at which faceVertexCounts or faceVertexIndices differ, or None."""
     for attr, first in ((counts_attr, counts), (indices_attr, indices)):
-        for t in attr.GetTimeSamples():
-            value = np.asarray(attr.Get(t), dtype=np.int32)
-            if value.shape != first.shape or not np.array_equal(value, first):
-                return float(t)
+        change = checks.first_change(
+            first, ((t, np.asarray(attr.Get(t), dtype=np.int32)) for t in attr.GetTimeSamples())
+        )
+        if change is not None:
+            return change
     return None
 
 
@@ -911,15 +904,7 @@ def _span(samples: np.ndarray) -> str:
 
 
 def _read_samples(attr: Usd.Attribute, times: np.ndarray, n_vertices: int | None, *, where: str) -> np.ndarray:
-    out = np.empty((0, n_vertices or 0, 3), dtype=np.float64)
-    for i, t in enumerate(times):
-        sample = np.asarray(attr.Get(t))
-        if i == 0:
-            n_vertices = sample.shape[0] if n_vertices is None else n_vertices
-            out = np.empty((times.size, n_vertices, 3), dtype=np.float64)
-        checks.check_points(sample, out.shape[1], where=f"{where}: time {t:g}")
-        out[i] = sample
-    return out
+    return checks.stacked_points(((t, attr.Get(t)) for t in times), times.size, n_vertices, where=where)
 
 
 def _copy_layer_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
