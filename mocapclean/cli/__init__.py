@@ -11,19 +11,17 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import os
-import pathlib
 import signal
 import sys
 
 import click
 
 from mocapclean import __version__
+from mocapclean.cli.options import FILE
 from mocapclean.errors import MocapCleanError
 from mocapclean.io import atomic
 
-#: The type of every file argument: the commands check files themselves, so that a missing,
-#: unreadable or directory path is one line and exit 1 (click's own check exits 2).
-FILE = click.Path(path_type=pathlib.Path, readable=False)
+__all__ = ["COMMANDS", "FILE", "LazyGroup", "cli", "exit_code_for", "main"]
 
 #: command name -> (module, one-line help shown by ``mocapclean --help``)
 COMMANDS = {

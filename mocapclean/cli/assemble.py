@@ -15,24 +15,16 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli.options import NOT_A_DIRECTORY
+
 __all__ = ["command", "run"]
 
 
 @click.command(name="assemble")
-@click.argument("chunks", nargs=-1, required=True, type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("chunks", nargs=-1, required=True, type=NOT_A_DIRECTORY)
+@click.option("-o", "--output", required=True, type=NOT_A_DIRECTORY, help="The assembled layer (.usda/.usdc/.usd).")
 @click.option(
-    "-o",
-    "--output",
-    required=True,
-    type=click.Path(path_type=Path, dir_okay=False),
-    help="The assembled layer (.usda/.usdc/.usd).",
-)
-@click.option(
-    "--report",
-    "report_path",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=None,
-    help="The merged JSON report; default OUTPUT with .report.json.",
+    "--report", "report_path", type=NOT_A_DIRECTORY, help="The merged JSON report; default OUTPUT with .report.json."
 )
 def command(chunks, output, report_path) -> None:
     """Merge the CHUNK layers of one shot (clean --handles) into one cleaned layer OUTPUT."""

@@ -13,26 +13,24 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli.options import manifest_argument, quiet_option
+
 __all__ = ["command", "run"]
 
 
 @click.command(name="batch")
-@click.argument("manifest_path", metavar="MANIFEST", type=click.Path(path_type=Path, dir_okay=False))
+@manifest_argument
 @click.option(
-    "--scheduler",
-    default=None,
-    metavar="ADDRESS",
-    help="A running Dask scheduler (e.g. tcp://host:8786); default a local cluster.",
+    "--scheduler", metavar="ADDRESS", help="A running Dask scheduler (e.g. tcp://host:8786); default a local cluster."
 )
 @click.option(
     "--workers",
     type=click.IntRange(min=1),
-    default=None,
     metavar="N",
     help="Worker processes of the local cluster (default: the CPU count).",
 )
 @click.option("--resume", is_flag=True, help="Skip shots whose outputs exist with matching fingerprints.")
-@click.option("--quiet", is_flag=True, help="No progress on stderr.")
+@quiet_option
 def command(manifest_path, scheduler, workers, resume, quiet) -> None:
     """Clean every shot of the batch MANIFEST (TOML) in chunks on Dask; write a layer and report per shot."""
     if scheduler is not None and workers is not None:

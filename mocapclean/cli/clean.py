@@ -18,7 +18,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from mocapclean.cli import FILE
+from mocapclean.cli.options import DIRECTORY, FILE, NOT_A_DIRECTORY, quiet_option
 from mocapclean.config import CleanConfig, load_config, resolve_config
 
 __all__ = ["CleanCommand", "command", "run"]
@@ -111,21 +111,11 @@ class _RestoreType(click.ParamType):
     "--prim", "prims", multiple=True, metavar="PATH", help="Only this mesh (repeatable); default all animated meshes."
 )
 @click.option(
-    "--config",
-    "config_path",
-    type=FILE,
-    default=None,
-    help="TOML config (see sample_configs/); options given here override it.",
+    "--config", "config_path", type=FILE, help="TOML config (see sample_configs/); options given here override it."
 )
-@click.option(
-    "--frames",
-    default=None,
-    metavar="START:END",
-    help="Clean only time codes START..END (inclusive; an end may be open).",
-)
+@click.option("--frames", metavar="START:END", help="Clean only time codes START..END (inclusive; an end may be open).")
 @click.option(
     "--handles",
-    default=None,
     metavar="N|BEFORE:AFTER",
     help="Read N extra samples each side of --frames as context and write only the range (a chunk for assemble); "
     "'default' for the flow's reach.",
@@ -135,16 +125,11 @@ class _RestoreType(click.ParamType):
 @click.option(
     "--restore",
     type=_RestoreType(),
-    default=None,
     metavar="RHO|auto",
     help="Restoring force in [0, 1] (1 = no change), or auto: chosen from the capture's noise.",
 )
 @click.option(
-    "--pin-frames",
-    "pin_frames",
-    default=None,
-    metavar="LIST",
-    help="Keyframes held with pin_restore, e.g. 1001,1040-1045.",
+    "--pin-frames", "pin_frames", metavar="LIST", help="Keyframes held with pin_restore, e.g. 1001,1040-1045."
 )
 @click.option("--window", type=int, default=None, metavar="W", help="Frames per processing window (bounds memory).")
 @click.option("--overlap", type=int, default=None, metavar="O", help="Frames shared by consecutive windows.")
@@ -153,9 +138,7 @@ class _RestoreType(click.ParamType):
 )
 @click.option(
     "--ghost-vertices",
-    "ghost_vertices",
     type=int,
-    default=None,
     metavar="N",
     help="Vertices of the coarse mesh the reduced solver evaluates the energy on.",
 )
@@ -168,17 +151,12 @@ class _RestoreType(click.ParamType):
 )
 @click.option(
     "--asset",
-    "asset",
     type=FILE,
-    default=None,
     help="Reuse the subspace and ghost mesh of this asset file (mocapclean prepare) instead of deriving them.",
 )
-@click.option(
-    "--report", "report_path", type=FILE, default=None, help="JSON QA report; default OUTPUT with .report.json."
-)
+@click.option("--report", "report_path", type=FILE, help="JSON QA report; default OUTPUT with .report.json.")
 @click.option(
     "--sublayer-source",
-    "sublayer_source",
     is_flag=True,
     default=None,
     help="Sublayer the source in the output, so that it opens on its own.",
@@ -187,14 +165,12 @@ class _RestoreType(click.ParamType):
 @click.option(
     "--qa",
     "qa_directory",
-    type=click.Path(path_type=Path, file_okay=False),
-    default=None,
+    type=DIRECTORY,
     metavar="DIR",
     help="Also render the QA pages, plots and EXR heat maps into DIR (as mocapclean report).",
 )
 @click.option(
     "--qa-level",
-    "qa_level",
     type=click.Choice(["full", "fast", "none"]),
     default="full",
     show_default=True,
@@ -202,13 +178,11 @@ class _RestoreType(click.ParamType):
 )
 @click.option(
     "--qa-layer",
-    "qa_layer",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=None,
+    type=NOT_A_DIRECTORY,
     metavar="PATH",
     help="Also write a USD layer of per-vertex displacement primvars and heat-map displayColor.",
 )
-@click.option("--quiet", is_flag=True, help="No progress on stderr.")
+@quiet_option
 def command(
     input_path: Path,
     output: Path,

@@ -13,19 +13,14 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli.options import manifest_argument, output_directory_option
+
 __all__ = ["command", "run"]
 
 
 @click.command(name="farm-template")
-@click.argument("manifest_path", metavar="MANIFEST", type=click.Path(path_type=Path, dir_okay=False))
-@click.option(
-    "-o",
-    "--output",
-    "directory",
-    required=True,
-    type=click.Path(path_type=Path, file_okay=False),
-    help="The job bundle directory to write.",
-)
+@manifest_argument
+@output_directory_option("The job bundle directory to write.")
 def command(manifest_path, directory) -> None:
     """Write the Open Job Description job bundle of the batch MANIFEST (TOML) into DIRECTORY."""
     template = run(manifest_path, directory)

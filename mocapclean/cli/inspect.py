@@ -15,7 +15,7 @@ import click
 import numpy as np
 
 from mocapclean import __version__
-from mocapclean.cli import FILE
+from mocapclean.cli.options import FILE
 from mocapclean.errors import MeshError
 
 #: Samples read at once by ``--verify`` (bounds memory on long captures).

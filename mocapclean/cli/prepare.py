@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from mocapclean.cli import FILE
+from mocapclean.cli.options import FILE
 from mocapclean.config import DEFAULT_GHOST_VERTICES, DEFAULT_SUBSPACE_RANGE
 from mocapclean.errors import InputError
 

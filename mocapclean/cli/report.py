@@ -16,6 +16,8 @@ from pathlib import Path
 import click
 import numpy as np
 
+from mocapclean.cli.options import NOT_A_DIRECTORY, output_directory_option, quiet_option
+
 __all__ = [
     "command",
     "render_reports",
@@ -29,18 +31,9 @@ __all__ = [
 
 
 @click.command(name="report")
-@click.argument(
-    "reports", metavar="REPORT.json...", nargs=-1, required=True, type=click.Path(path_type=Path, dir_okay=False)
-)
-@click.option(
-    "-o",
-    "--output",
-    "directory",
-    required=True,
-    type=click.Path(path_type=Path, file_okay=False),
-    help="Directory for the pages, plots and heat maps (created if missing).",
-)
-@click.option("--quiet", is_flag=True, help="No progress on stderr.")
+@click.argument("reports", metavar="REPORT.json...", nargs=-1, required=True, type=NOT_A_DIRECTORY)
+@output_directory_option("Directory for the pages, plots and heat maps (created if missing).")
+@quiet_option
 def command(reports, directory: Path, quiet: bool) -> None:
     """Render QA pages, plots and EXR heat maps of the JSON reports of `mocapclean clean`.
 

@@ -1,0 +1,27 @@
+"""Click parameter types and options that several commands share, so that they check and read alike."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+__all__ = ["DIRECTORY", "FILE", "NOT_A_DIRECTORY", "manifest_argument", "output_directory_option", "quiet_option"]
+
+#: The type of every file argument the command checks itself, so that a missing, unreadable or
+#: directory path is one line and exit 1 (click's own check exits 2).
+FILE = click.Path(path_type=Path, readable=False)
+#: A file path that click refuses when it names a directory (exit 2).
+NOT_A_DIRECTORY = click.Path(path_type=Path, dir_okay=False)
+#: A directory path that click refuses when it names a file (exit 2).
+DIRECTORY = click.Path(path_type=Path, file_okay=False)
+
+#: ``--quiet``: no progress lines.
+quiet_option = click.option("--quiet", is_flag=True, help="No progress on stderr.")
+#: The batch manifest (TOML) of ``batch`` and ``farm-template``.
+manifest_argument = click.argument("manifest_path", metavar="MANIFEST", type=NOT_A_DIRECTORY)
+
+
+def output_directory_option(help: str):
+    """The required ``-o/--output`` directory a command writes into, passed as ``directory``."""
+    return click.option("-o", "--output", "directory", required=True, type=DIRECTORY, help=help)
