@@ -11,7 +11,7 @@ peak RSS (``ru_maxrss``) and wall time:
   memory): what ``clean`` does with its output array;
 - ``stream``: the same frames as a generator of ``--window``-frame windows, made as they are taken,
   so no copy of the capture exists (once per ``--flush-mib``); its time leaves out making the frames;
-- ``clean``: ``mocapclean clean --solver full --steps 0`` end to end on ``--clean-frames`` frames
+- ``clean``: ``mocapclean clean --solver full-order --steps 0`` end to end on ``--clean-frames`` frames
   (read, rigid channel, QA metrics, write; the flow's compute stays out, the QA metrics' do not,
   which is why it runs on fewer frames).
 
@@ -129,7 +129,7 @@ def measure(
         from mocapclean.cli import cli
 
         cli.main(
-            ["clean", str(source), "-o", str(output), "--solver", "full", "--steps", "0", "--quiet"],
+            ["clean", str(source), "-o", str(output), "--solver", "full-order", "--steps", "0", "--quiet"],
             standalone_mode=False,
         )
         seconds = time.perf_counter() - start

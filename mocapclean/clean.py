@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocapclean.config import CleanConfig
+from mocapclean.config import SOLVER_ALIASES, SOLVERS, CleanConfig
 from mocapclean.energy import (
     MeshTopology,
 )
@@ -75,8 +75,6 @@ __all__ = [
     "restore_per_frame",
 ]
 
-#: ``--solver`` choices: the reduced-order solver of section 6 (default) or full order.
-SOLVERS = ("reduced", "full")
 #: ``--qa`` choices: every frame's energies and gradient, those of every :data:`FAST_STRIDE`-th
 #: frame, or only displacement and convergence.
 QA_MODES = ("full", "fast", "none")
@@ -107,7 +105,7 @@ class CleanModel:
         Lumped vertex masses of the reference (weights of the rigid split).
     reference : (n, 3) float64
         The rigid reference shape (first frame).
-    solver : {'reduced', 'full'}
+    solver : {'reduced', 'full-order'}
     reduced : mocapclean.reduce.model.ReducedModel or None
         Shared PCA basis of the registered shapes and evaluation (ghost) mesh of the reduced
         solver, built from the capture or read from an asset file; None at full order.
@@ -158,7 +156,7 @@ class CleanModel:
 
     def window_solver(self, shapes: np.ndarray):
         """The averaging solver of one window of registered shapes ``(T_w, n, 3)``."""
-        if self.solver == "full":
+        if self.solver == "full-order":
             from mocapclean.flow.averaging import FullOrderSolver
             from mocapclean.flow.solver import unit_length
 
@@ -178,7 +176,7 @@ class CleanModel:
         The energy on the whole ghost mesh instead of its cubature elements; there is none beyond
         the whole ghost mesh (full order costs as much per frame as the fine mesh is larger).
         """
-        if self.solver == "full" or self.reduced.cubature is None:
+        if self.solver == "full-order" or self.reduced.cubature is None:
             return None
         whole = dataclasses.replace(self.reduced, cubature=None)
         return whole.solver_for(shapes, tolerance=self.tolerance, max_iterations=self.max_iterations)
@@ -290,7 +288,7 @@ def build_model(
         Rigid reference shape (required without ``asset``).
     masses : (n,) float array, optional
         Lumped vertex masses of ``reference`` (required without ``asset``).
-    solver : {'reduced', 'full'}
+    solver : {'reduced', 'full-order'}
     asset : path-like, optional
         An asset file written by ``mocapclean prepare`` for this mesh: its subspace and ghost mesh
         are reused (the sample and the config's subspace and ghost sizes are not). Its reference
@@ -309,17 +307,16 @@ def build_model(
         An unknown solver; an asset with the full-order solver, unreadable, prepared for another
         mesh (topology fingerprint) or without per-frame augmentation.
     """
-    if solver not in SOLVERS:
-        raise InputError(f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
+    solver = _solver(solver)
     prefix = f"{label}: " if label else ""
     if asset is not None and solver != "reduced":
         raise InputError(
-            f"{prefix}{asset}: an asset file holds a reduced model; it cannot be used with the {solver} solver"
+            f"{prefix}{asset}: an asset file holds a reduced model; it cannot be used with the full solver ({solver!r})"
         )
     if asset is None and (reference is None or masses is None):
         raise ValueError("reference and masses are required without an asset")
     common = dict(topology=topology, solver=solver, tolerance=config.solver_tol, max_iterations=config.solver_max_iter)
-    if solver == "full":
+    if solver == "full-order":
         return CleanModel(**common, masses=masses, reference=reference)
     from mocapclean.reduce.model import ReducedModel
 
@@ -355,6 +352,14 @@ def build_model(
     if config.reduced_energy == "cubature":
         reduced = reduced.with_cubature(sample_shapes)
     return CleanModel(**common, masses=masses, reference=reference, reduced=reduced)
+
+
+def _solver(solver: str) -> str:
+    """The solver ``solver`` names (:data:`~mocapclean.config.SOLVERS`, or an alias of one); InputError otherwise."""
+    solver = SOLVER_ALIASES.get(solver, solver)
+    if solver not in SOLVERS:
+        raise InputError(f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
+    return solver
 
 
 def _registration_masses(reference: np.ndarray, topology: MeshTopology) -> np.ndarray:
@@ -575,7 +580,7 @@ def clean_frames(
         Time codes of the frames (for pinned frames), strictly ascending, ``T >= 3``.
     topology : MeshTopology
     config : CleanConfig
-    solver : {'reduced', 'full'}
+    solver : {'reduced', 'full-order'}
     jobs : int, optional
         Worker processes for the windows; default ``config.jobs``. Results equal the serial run.
     out_dtype : numpy dtype
@@ -599,8 +604,7 @@ def clean_frames(
     n_frames = times.size
     if times.ndim != 1 or n_frames < 3:
         raise InputError(f"{label or 'mesh'}: cleaning needs at least 3 frames, got {n_frames}")
-    if solver not in SOLVERS:
-        raise InputError(f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
+    solver = _solver(solver)
     if qa not in QA_MODES:
         raise InputError(f"qa must be one of {', '.join(QA_MODES)}, not {qa!r}")
     jobs = config.jobs if jobs is None else int(jobs)
@@ -764,8 +768,8 @@ class _Preparation:
     model : CleanModel
     config : CleanConfig
         The configuration the windows flow with (``steps = 0`` where the shapes do not deform).
-    solver : {'reduced', 'full'}
-        The solver asked for, or 'full' where the shapes do not deform.
+    solver : {'reduced', 'full-order'}
+        The solver asked for, or 'full-order' where the shapes do not deform.
     rotations, translations : (T, 3, 3), (T, 3) float64
         The smoothed rigid trajectory the flowed shapes are recombined with.
     restore : (T,) float64
@@ -808,7 +812,7 @@ def _model_pass(
     if registration.static:
         # The shapes differ by rounding of the cache's float32 points only: there is no deformation
         # to smooth (and no subspace to build); the rigid channel is still smoothed.
-        config, solver = dataclasses.replace(config, steps=0), "full"
+        config, solver = dataclasses.replace(config, steps=0), "full-order"
         if progress is not None:
             progress.log(f"{prefix}the shapes do not deform beyond rounding: only the rigid motion is cleaned")
     if model is None:
@@ -1058,7 +1062,7 @@ def clean_curve(
     config : CleanConfig
     times : (T,) float64, optional
         Time codes (for ``pin_frames``); default ``0 .. T - 1``.
-    solver : {'reduced', 'full'}
+    solver : {'reduced', 'full-order'}
     jobs : int, optional
         Worker processes; default ``config.jobs``.
     progress : object, optional

@@ -30,6 +30,8 @@ __all__ = [
     "DEFAULT_OVERLAP",
     "DEFAULT_SUBSPACE_RANGE",
     "DEFAULT_FPS",
+    "SOLVERS",
+    "SOLVER_ALIASES",
 ]
 
 # Defaults that the commands' options and the library's keyword arguments share with CleanConfig:
@@ -43,6 +45,11 @@ DEFAULT_OVERLAP = 64
 DEFAULT_SUBSPACE_RANGE = (10, 30)
 #: Playback rate (frames per second) assumed where neither a file nor the caller gives one.
 DEFAULT_FPS = 24.0
+#: Solvers of ``clean`` (``--solver``, a batch shot's ``solver``): the reduced-order solver of
+#: section 6 (the default), or the full-order Newton solver on every vertex coordinate.
+SOLVERS = ("reduced", "full-order")
+#: Earlier spellings of the solvers, still accepted ("full" also names QA levels and energies).
+SOLVER_ALIASES = {"full": "full-order"}
 
 
 @dataclass(frozen=True)

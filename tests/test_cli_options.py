@@ -81,3 +81,14 @@ def test_the_overlap_matters_only_when_there_are_several_windows(tmp_path):
     lines = several.stderr.strip().splitlines()
     assert several.returncode == 1 and len(lines) == 1 and "overlap = 0 frames is too short" in lines[0], several.stderr
     assert not (tmp_path / "two.usda").exists()
+
+
+def test_solver_full_is_the_earlier_name_of_full_order_and_not_offered():
+    import click
+
+    from mocapclean.cli.clean import command
+
+    (option,) = [param for param in command.params if param.name == "solver"]
+    assert list(option.type.choices) == ["reduced", "full-order"]
+    assert option.type.convert("full", option, None) == "full-order"
+    assert option.get_help_record(click.Context(command))[0] == "--solver [reduced|full-order]"

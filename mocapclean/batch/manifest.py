@@ -42,7 +42,7 @@ import tomllib
 from pathlib import Path
 
 from mocapclean.cli.prepare import PrepareConfig
-from mocapclean.config import DEFAULT_GHOST_VERTICES, CleanConfig, load_config, resolve_config
+from mocapclean.config import DEFAULT_GHOST_VERTICES, SOLVER_ALIASES, SOLVERS, CleanConfig, load_config, resolve_config
 from mocapclean.errors import ConfigError
 
 __all__ = ["Asset", "Manifest", "Shot", "load_manifest"]
@@ -55,7 +55,6 @@ _KEYS = {
     "asset": ("captures", "prim", "ghost_vertices", "basis_size", "energy", "output"),
     "shot": ("name", "input", "prims", "asset", "output", "frames", "config", "solver", "parameters"),
 }
-_SOLVERS = ("reduced", "full")
 #: Shot and asset names: they name files and Open Job Description steps (at most 64 characters).
 _NAME = re.compile(r"[A-Za-z0-9_.-]{1,48}")
 _ENERGIES = ("cubature", "ghost")
@@ -115,7 +114,7 @@ class Shot:
         The assembled layer; its report is ``output`` with ``.report.json``.
     config : CleanConfig
         Effective parameters, ``frames`` included.
-    solver : {'reduced', 'full'}
+    solver : {'reduced', 'full-order'}
     """
 
     name: str
@@ -257,15 +256,16 @@ def _shot(index: int, table: dict, defaults: dict, assets: dict, base: Path, man
     if not isinstance(prims, list) or not all(isinstance(p, str) and p.startswith("/") for p in prims):
         raise ConfigError(f"{label}: prims must be a list of absolute prim paths")
     solver = table.get("solver", defaults.get("solver", "reduced"))
-    if solver not in _SOLVERS:
-        raise ConfigError(f"{label}: solver = {solver!r} is not allowed: choose one of {', '.join(_SOLVERS)}")
+    solver = SOLVER_ALIASES.get(solver, solver) if isinstance(solver, str) else solver
+    if solver not in SOLVERS:
+        raise ConfigError(f"{label}: solver = {solver!r} is not allowed: choose one of {', '.join(SOLVERS)}")
     asset = table.get("asset")
     if asset is not None and asset not in assets:
         raise ConfigError(f"{label}: asset {asset!r} is not in [assets] ({', '.join(assets) or 'none'})")
     if solver == "reduced" and asset is None:
         raise ConfigError(f"{label}: the reduced solver needs an asset, so that all chunks of the shot share one model")
-    if solver == "full" and asset is not None:
-        raise ConfigError(f"{label}: an asset holds a reduced model; it cannot be used with the full solver")
+    if solver == "full-order" and asset is not None:
+        raise ConfigError(f"{label}: an asset holds a reduced model; it cannot be used with the full-order solver")
     config_text = table.get("config", defaults.get("config"))
     config_path = None if config_text is None else _path(base, config_text, f"{label} config")
     parameters = {**_table(defaults, "parameters", f"{manifest}: [defaults]"), **_table(table, "parameters", label)}

@@ -18,8 +18,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-from mocapclean.cli.options import DIRECTORY, FILE, NOT_A_DIRECTORY, quiet_option
-from mocapclean.config import CleanConfig, load_config, resolve_config
+from mocapclean.cli.options import DIRECTORY, FILE, NOT_A_DIRECTORY, ChoiceWithAliases, quiet_option
+from mocapclean.config import SOLVER_ALIASES, SOLVERS, CleanConfig, load_config, resolve_config
 
 __all__ = ["CleanCommand", "command", "run"]
 
@@ -40,7 +40,7 @@ class CleanCommand:
         Meshes to clean; default every cleanable animated mesh.
     report : pathlib.Path or None
         The JSON report; default next to the output (``OUTPUT`` with ``.report.json``).
-    solver : {'reduced', 'full'}
+    solver : {'reduced', 'full-order'}
     asset : pathlib.Path or None
         Asset file of ``mocapclean prepare`` whose reduced model every mesh uses (its topology
         must match each cleaned mesh's: name the mesh with ``prims`` in a cache of several).
@@ -144,7 +144,7 @@ class _RestoreType(click.ParamType):
 )
 @click.option(
     "--solver",
-    type=click.Choice(["reduced", "full"]),
+    type=ChoiceWithAliases(SOLVERS, SOLVER_ALIASES),
     default="reduced",
     show_default=True,
     help="Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).",

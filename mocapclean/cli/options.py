@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import click
 
-__all__ = ["DIRECTORY", "FILE", "NOT_A_DIRECTORY", "manifest_argument", "output_directory_option", "quiet_option"]
+__all__ = [
+    "DIRECTORY",
+    "FILE",
+    "NOT_A_DIRECTORY",
+    "ChoiceWithAliases",
+    "manifest_argument",
+    "output_directory_option",
+    "quiet_option",
+]
 
 #: The type of every file argument the command checks itself, so that a missing, unreadable or
 #: directory path is one line and exit 1 (click's own check exits 2).
@@ -20,6 +29,17 @@ DIRECTORY = click.Path(path_type=Path, file_okay=False)
 quiet_option = click.option("--quiet", is_flag=True, help="No progress on stderr.")
 #: The batch manifest (TOML) of ``batch`` and ``farm-template``.
 manifest_argument = click.argument("manifest_path", metavar="MANIFEST", type=NOT_A_DIRECTORY)
+
+
+class ChoiceWithAliases(click.Choice):
+    """A :class:`click.Choice` that also takes earlier spellings of its choices, given as the choice, not in help."""
+
+    def __init__(self, choices: Sequence[str], aliases: Mapping[str, str]):
+        super().__init__(choices)
+        self.aliases = dict(aliases)
+
+    def convert(self, value, param, ctx):
+        return super().convert(self.aliases.get(value, value), param, ctx)
 
 
 def output_directory_option(help: str):
