@@ -291,20 +291,64 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
     QualityWarning
         After writing, when frames did not converge or QA thresholds were exceeded (exit 3).
     """
-    from mocapclean import chunks, io
-    from mocapclean.clean import clean_frames
+    from mocapclean import chunks
     from mocapclean.cli import report as qa
     from mocapclean.cli.progress import Progress
-    from mocapclean.energy import MeshTopology
-    from mocapclean.errors import InputError, MeshError, OutputError, QualityWarning
-    from mocapclean.io import atomic, checks
+    from mocapclean.errors import QualityWarning
     from mocapclean.report import json as report_json
 
-    config = job.config
-    report_path = job.report_path
+    info, selected = _checked_job(job)
+    thresholds = job.config.qa_thresholds()
+    with Progress(sum(r.read[1] - r.read[0] for _, r in selected), stream=progress_stream, quiet=job.quiet) as progress:
+        results = {mesh.prim: (span, *_clean_mesh(job, mesh, span, progress, asset_file)) for mesh, span in selected}
+        parameters = _parameters(job)
+        # What the report covers: a chunk's own frames, not its handles.
+        kept = {}
+        for prim, (span, times, result) in results.items():
+            a, b = span.keep[0] - span.read[0], span.keep[1] - span.read[0]
+            kept[prim] = (times[a:b], chunks.crop(result, a, b))
+        # The report comes first: the layers record each mesh's failed frames and verdict.
+        report = _report(job, info, kept, parameters, thresholds)
+        values = {}
+        if job.qa_layer is not None or job.qa_directory is not None:
+            energies = job.qa_directory is not None and job.qa_level != "none"
+            values = {
+                mesh["prim"]: qa.mesh_values(
+                    (job.input, job.output, info),
+                    mesh,
+                    energies=energies,
+                    progress=progress,
+                    cleaned_points=kept[mesh["prim"]][1].points,
+                )
+                for mesh in report["meshes"]
+            }
+        points = {prim: (times, result.points) for prim, (_, times, result) in results.items()}
+        _write_outputs(job, info, report, points, values, _write_options(job, info, selected), progress=progress)
+        if job.qa_directory is not None:
+            job.qa_directory.mkdir(parents=True, exist_ok=True)
+            shot = qa.shot_name(job.report_path)
+            qa.render_shot(report, job.report_path, shot, job.qa_directory, values, progress=progress)
+    violations = report_json.summarize_quality(report, thresholds)
+    if violations:
+        written = (job.output, job.report_path, job.qa_layer, job.qa_directory)
+        outputs = ", ".join(str(p) for p in written if p is not None)
+        raise QualityWarning(f"outputs written ({outputs}), but: " + "; ".join(violations))
+    return report
+
+
+def _checked_job(job: CleanCommand):
+    """The input's :class:`~mocapclean.io.CacheInfo` and each mesh to clean with its read range.
+
+    Everything that can be checked before computing is: the outputs against the inputs, the
+    output formats, the meshes and their frame ranges.
+    """
+    from mocapclean import io
+    from mocapclean.errors import InputError, OutputError
+    from mocapclean.io import checks
+
     io.check_cleaned_output(job.input, job.output)
     reads = io.files_read(job.input) + [path for path in (job.config_path, job.asset) if path is not None]
-    checks.check_outputs([path for path in (job.output, report_path, job.qa_layer) if path is not None], reads)
+    checks.check_outputs([path for path in (job.output, job.report_path, job.qa_layer) if path is not None], reads)
     info = io.read_info(job.input)
     if job.qa_layer is not None and info.format != "usd":
         raise OutputError(f"{job.qa_layer}: a QA layer composes over a USD source only, not {job.input}")
@@ -314,134 +358,126 @@ def run(job: CleanCommand, *, progress_stream=None, asset_file=None) -> dict:
     for mesh in meshes:
         if not mesh.cleanable:
             raise InputError(f"{job.input}: {mesh.prim}: cannot be cleaned: {mesh.problems[0]}")
-    selected = [(mesh, _read_range(mesh, config, job.handles, job.input)) for mesh in meshes]
+    return info, [(mesh, _read_range(mesh, job.config, job.handles, job.input)) for mesh in meshes]
 
-    results = {}
-    with Progress(sum(r.read[1] - r.read[0] for _, r in selected), stream=progress_stream, quiet=job.quiet) as progress:
-        for mesh, span in selected:
-            topology = MeshTopology.from_polygons(mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.n_vertices)
-            times = mesh.times[span.read[0] : span.read[1]]
 
-            def read(start, stop, mesh=mesh, times=times):
-                return io.read_points(job.input, mesh.prim, times[start:stop], n_vertices=mesh.n_vertices)
+def _clean_mesh(job: CleanCommand, mesh, span, progress, asset_file):
+    """Clean the read range ``span`` of ``mesh``, blended into the source where it ends inside it.
 
-            if asset_file is not None:
-                # Each mesh reads the asset from its start.
-                asset_file.seek(0)
-            try:
-                result = clean_frames(
-                    read,
-                    times,
-                    topology,
-                    config,
-                    solver=job.solver,
-                    asset=asset_file if asset_file is not None else job.asset,
-                    out_dtype=np.float32,
-                    progress=progress,
-                    label=mesh.prim,
-                    qa=job.qa_level,
-                )
-            except InputError as error:
-                # Messages of the computation name the prim; the file is named here.
-                if str(error).startswith(str(job.input)):
-                    raise
-                raise type(error)(f"{job.input}: {error}") from None
-            except (ValueError, np.linalg.LinAlgError) as error:
-                # A degenerate mesh or motion that the checks above let through: still one line.
-                raise MeshError(
-                    f"{job.input}: {mesh.prim}: cannot be cleaned (degenerate mesh or motion): "
-                    f"{' '.join(str(error).split())}"
-                ) from None
-            # Ends inside the capture meet the source there: cross-fade into it over the flow's reach.
-            weights = chunks.blend_weights(
-                times.size, chunks.reach(config), at_start=span.blend_start, at_end=span.blend_end
-            )
-            result = chunks.blend_into_source(result, read, topology, weights)
-            results[mesh.prim] = (span, times, result)
-        parameters = _parameters(job)
-        thresholds = config.qa_thresholds()
-        # What the report covers: a chunk's own frames, not its handles.
-        kept = {}
-        for prim, (span, times, result) in results.items():
-            a, b = span.keep[0] - span.read[0], span.keep[1] - span.read[0]
-            kept[prim] = (times[a:b], chunks.crop(result, a, b))
-        # The report comes first: the layers record each mesh's failed frames and verdict.
-        mesh_reports = [
+    Returns the time codes read ``(T,)`` and the :class:`~mocapclean.clean.CleanResult`.
+    """
+    from mocapclean import chunks, io
+    from mocapclean.clean import clean_frames
+    from mocapclean.energy import MeshTopology
+    from mocapclean.errors import InputError, MeshError
+
+    topology = MeshTopology.from_polygons(mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.n_vertices)
+    times = mesh.times[span.read[0] : span.read[1]]
+
+    def read(start, stop):
+        return io.read_points(job.input, mesh.prim, times[start:stop], n_vertices=mesh.n_vertices)
+
+    if asset_file is not None:
+        # Each mesh reads the asset from its start.
+        asset_file.seek(0)
+    try:
+        result = clean_frames(
+            read,
+            times,
+            topology,
+            job.config,
+            solver=job.solver,
+            asset=asset_file if asset_file is not None else job.asset,
+            out_dtype=np.float32,
+            progress=progress,
+            label=mesh.prim,
+            qa=job.qa_level,
+        )
+    except InputError as error:
+        # Messages of the computation name the prim; the file is named here.
+        if str(error).startswith(str(job.input)):
+            raise
+        raise type(error)(f"{job.input}: {error}") from None
+    except (ValueError, np.linalg.LinAlgError) as error:
+        # A degenerate mesh or motion that the checks above let through: still one line.
+        raise MeshError(
+            f"{job.input}: {mesh.prim}: cannot be cleaned (degenerate mesh or motion): {' '.join(str(error).split())}"
+        ) from None
+    # Ends inside the capture meet the source there: cross-fade into it over the flow's reach.
+    reach = chunks.reach(job.config)
+    weights = chunks.blend_weights(times.size, reach, at_start=span.blend_start, at_end=span.blend_end)
+    return times, chunks.blend_into_source(result, read, topology, weights)
+
+
+def _report(job: CleanCommand, info, kept: dict, parameters: dict, thresholds: dict) -> dict:
+    """The JSON report of the kept frames of every mesh (prim -> (times, result))."""
+    from mocapclean.report import json as report_json
+
+    return report_json.build_report(
+        meshes=[
             _mesh_report(prim, times, result, parameters, thresholds, job.qa_level)
             for prim, (times, result) in kept.items()
-        ]
-        report = report_json.build_report(
-            meshes=mesh_reports,
-            command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
-            input_path=job.input,
-            input_fingerprint=info.fingerprint,
-            output_path=job.output,
-            parameters=parameters,
-            frames_per_second=info.frames_per_second,
-            qa_layer_path=job.qa_layer,
+        ],
+        command_line=list(job.command_line) or ["mocapclean", "clean", str(job.input), "-o", str(job.output)],
+        input_path=job.input,
+        input_fingerprint=info.fingerprint,
+        output_path=job.output,
+        parameters=parameters,
+        frames_per_second=info.frames_per_second,
+        qa_layer_path=job.qa_layer,
+    )
+
+
+def _write_options(job: CleanCommand, info, selected) -> dict:
+    """The adapter's options of the cleaned layer: a chunk's kept range, or the source outside ``--frames``."""
+    if job.handles is not None:
+        # A chunk holds its own frames; the handles stay as context of the velocities at its ends.
+        return {
+            "keep": {
+                mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1]))
+                for mesh, span in selected
+            }
+        }
+    return {"fill_from_source": True} if job.config.frames is not None and info.format == "usd" else {}
+
+
+def _write_outputs(job: CleanCommand, info, report: dict, points: dict, values: dict, options: dict, *, progress):
+    """Write the layer, the QA layer and the report, which appear together or not at all.
+
+    ``points``: prim -> (times, points) of the layer; ``values``: the per-vertex QA values of
+    :func:`mocapclean.cli.report.mesh_values`; ``options`` go to :func:`mocapclean.io.write_cleaned`.
+    """
+    from mocapclean import io
+    from mocapclean.cli import report as qa
+    from mocapclean.io import atomic
+    from mocapclean.report import json as report_json
+
+    status = qa.frame_status(report)
+    parameters = _parameters(job)
+    progress.log(f"writing {job.output}")
+    with atomic.transaction():
+        clock = time.perf_counter()
+        dropped = io.write_cleaned(
+            job.input,
+            job.output,
+            points,
+            provenance=parameters,
+            sublayer_source=job.config.sublayer_source,
+            frame_status=status,
+            **options,
         )
-        status = qa.frame_status(report)
-        if job.handles is not None:
-            # A chunk holds its own frames; the handles stay as context of the velocities at its ends.
-            options: dict[str, object] = {
-                "keep": {
-                    mesh.prim: (float(mesh.times[span.keep[0]]), float(mesh.times[span.keep[1] - 1]))
-                    for mesh, span in selected
-                }
-            }
-        else:
-            options = {"fill_from_source": True} if config.frames is not None and info.format == "usd" else {}
-        values = {}
-        if job.qa_layer is not None or job.qa_directory is not None:
-            energies = job.qa_directory is not None and job.qa_level != "none"
-            sources = (job.input, job.output, info)
-            values = {
-                mesh["prim"]: qa.mesh_values(
-                    sources, mesh, energies=energies, progress=progress, cleaned_points=kept[mesh["prim"]][1].points
-                )
-                for mesh in report["meshes"]
-            }
-        # The layer, the QA layer and the report appear together or not at all.
-        progress.log(f"writing {job.output}")
-        with atomic.transaction():
-            clock = time.perf_counter()
-            dropped = io.write_cleaned(
-                job.input,
-                job.output,
-                {prim: (times, r.points) for prim, (_, times, r) in results.items()},
-                provenance=parameters,
-                sublayer_source=config.sublayer_source,
-                frame_status=status,
-                **options,
-            )
-            write_s = time.perf_counter() - clock
-            for mesh in report["meshes"]:
-                mesh["summary"]["timings"]["write_s"] = write_s / len(results)
-            if job.qa_layer is not None:
-                io.write_qa_layer(
-                    job.input,
-                    job.qa_layer,
-                    qa.qa_layer_meshes(report, values),
-                    provenance=parameters,
-                    frame_status=status,
-                )
-            report_json.write_report(report_path, report)
-        progress.log(f"wrote {job.output} and {report_path} in {write_s:.1f}s")
-        for prim, names in dropped.items():
-            if names:
-                progress.log(
-                    f"{prim}: {', '.join(names)} "
-                    f"{'blocked at the cleaned times' if info.format == 'usd' else 'not copied'} (they "
-                    "follow the points)"
-                )
-        if job.qa_directory is not None:
-            job.qa_directory.mkdir(parents=True, exist_ok=True)
-            qa.render_shot(report, report_path, qa.shot_name(report_path), job.qa_directory, values, progress=progress)
-    violations = report_json.summarize_quality(report, thresholds)
-    if violations:
-        outputs = ", ".join(str(p) for p in (job.output, report_path, job.qa_layer, job.qa_directory) if p is not None)
-        raise QualityWarning(f"outputs written ({outputs}), but: " + "; ".join(violations))
-    return report
+        write_s = time.perf_counter() - clock
+        for mesh in report["meshes"]:
+            mesh["summary"]["timings"]["write_s"] = write_s / len(points)
+        if job.qa_layer is not None:
+            layer_meshes = qa.qa_layer_meshes(report, values)
+            io.write_qa_layer(job.input, job.qa_layer, layer_meshes, provenance=parameters, frame_status=status)
+        report_json.write_report(job.report_path, report)
+    progress.log(f"wrote {job.output} and {job.report_path} in {write_s:.1f}s")
+    for prim, names in dropped.items():
+        if names:
+            how = "blocked at the cleaned times" if info.format == "usd" else "not copied"
+            progress.log(f"{prim}: {', '.join(names)} {how} (they follow the points)")
 
 
 def _parameters(job: CleanCommand) -> dict:
