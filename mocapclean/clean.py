@@ -100,11 +100,11 @@ class CleanModel:
     Attributes
     ----------
     topology : MeshTopology
-        The fine mesh.
+        The mesh cleaned, every vertex of it.
     masses : (n,) float64
-        Lumped vertex masses of the reference (weights of the rigid split).
+        Vertex weights of the rigid split (:func:`_registration_masses` of the reference).
     reference : (n, 3) float64
-        The rigid reference shape (first frame).
+        The rigid reference shape (the first frame, or the asset's reference shape).
     solver : {'reduced', 'full-order'}
     reduced : mocapclean.reduce.model.ReducedModel or None
         Shared PCA basis of the registered shapes and evaluation (ghost) mesh of the reduced

@@ -3,8 +3,9 @@
 Each chunk is a layer of ``mocapclean clean SRC --frames A:B --handles N -o CHUNK`` and its
 report (``CHUNK`` with ``.report.json``). The chunks must be of one source, one set of meshes and
 one set of parameters, and cover a range of the source's samples without gaps or overlaps. The
-time samples are copied into one layer (measured against value clips in ``docs/benchmarks.md``),
-which composes over the source like ``clean``'s layer; see :func:`mocapclean.io.assemble_chunks`.
+time samples are copied into one layer, which stands alone (the chunks can be deleted) and composes
+over the source like ``clean``'s layer, where value clips would leave several files and hold the
+first and last clip's values outside the range; see :func:`mocapclean.io.assemble_chunks`.
 """
 
 from __future__ import annotations

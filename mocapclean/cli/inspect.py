@@ -29,7 +29,7 @@ class InspectConfig:
     Attributes
     ----------
     path : pathlib.Path
-        The USD or Alembic cache.
+        The cache to list (USD or Alembic).
     as_json : bool
         Print a JSON document instead of the human listing.
     verify : bool
