@@ -47,64 +47,22 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
 
     from mocapclean.io import records
 
-    # Keys of this run only: a cluster that still holds a finished result under a key would hand
-    # it back instead of running the task (a batch of the same inputs into another directory).
-    run = uuid.uuid4().hex[:12]
     clock = time.perf_counter()
-    shots, assets, futures = {}, {}, {}
-    asset_plans, asset_futures = {}, {}
-
-    def prepare(name):
-        if name not in asset_futures:
-            plan = asset_plans[name]
-            asset_futures[name] = client.submit(tasks.prepare_asset, plan, resume, key=f"prepare-{name}-{run}")
-            futures[asset_futures[name]] = ("asset", name)
-        return asset_futures[name]
-
+    assets, asset_plans = {}, {}
     for name, asset in manifest.assets.items():
         try:
             asset_plans[name] = plan_asset(asset)
         except MocapCleanError as error:
             assets[name] = {"status": "failed", "error": str(error)}
-    for shot in manifest.shots:
-        entry = shots[shot.name] = {
-            "status": "pending",
-            "output": str(shot.output),
-            "report": str(shot.report),
-            "input": str(shot.input),
-            "asset": shot.asset,
-        }
-        if shot.asset is not None and shot.asset not in asset_plans:
-            entry.update(status="failed", error=f"asset {shot.asset}: {assets[shot.asset]['error']}")
-            continue
-        asset_plan = asset_plans.get(shot.asset)
-        try:
-            plan = plan_shot(manifest, shot, asset_plan)
-        except MocapCleanError as error:
-            entry.update(status="failed", error=str(error))
-            continue
-        entry.update(fingerprint=plan.fingerprint, frames=plan.n_frames, chunks=len(plan.chunks))
-        if resume and tasks.shot_done(plan):
-            entry["status"] = "skipped"
-            continue
-        asset_future = None if asset_plan is None else prepare(shot.asset)
-        chunk_futures = []
-        for chunk in plan.chunks:
-            future = client.submit(
-                tasks.clean_chunk, plan, chunk, asset_future, key=f"clean-{shot.name}-{chunk.index}-{run}"
-            )
-            futures[future] = ("chunk", shot.name)
-            chunk_futures.append(future)
-        assembled = client.submit(tasks.assemble_shot, plan, chunk_futures, key=f"assemble-{shot.name}-{run}")
-        futures[assembled] = ("shot", shot.name)
-        entry.update(status="running", started=time.perf_counter(), done_chunks=0, asset_loads=[])
-        log(f"{shot.name}: {len(plan.chunks)} chunks, {plan.n_frames} frames")
+    submitted = _Submitted(client, asset_plans, resume=resume)
+    shots = {
+        shot.name: _submit_shot(manifest, shot, submitted, assets, resume=resume, log=log) for shot in manifest.shots
+    }
     # Every asset of the manifest is prepared, whether a shot of this batch uses it or not.
     for name in asset_plans:
-        prepare(name)
-
-    for future in as_completed(list(futures)):
-        kind, name = futures[future]
+        submitted.asset(name)
+    for future in as_completed(list(submitted.futures)):
+        kind, name = submitted.futures[future]
         error = future.exception() if future.status == "error" else None
         if kind == "asset":
             assets[name] = (
@@ -113,31 +71,110 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
                 else {"status": "prepared" if future.result()["prepared"] else "kept"}
             )
             log(f"asset {name}: {assets[name]['status']}" + (f": {error}" if error else ""))
-            continue
-        entry = shots[name]
-        if kind == "chunk":
-            if error is None:
-                result = future.result()
-                entry["done_chunks"] += 1
-                if entry["asset"] is not None:
-                    entry["asset_loads"].append({"pid": result["pid"], "cached": result["asset_cached"]})
-                log(f"{name}: chunk {entry['done_chunks']}/{entry['chunks']} done")
-            continue
-        seconds = time.perf_counter() - entry.pop("started")
-        if error is not None:
-            entry.update(status="failed", error=_one_line(error), seconds=seconds)
-            log(f"{name}: failed: {entry['error']}")
+        elif kind == "chunk":
+            _chunk_done(shots[name], name, future, error, log=log)
         else:
-            result = future.result()
-            entry.update(status="warning" if result["warning"] else "ok", seconds=seconds)
-            if result["warning"]:
-                entry["warning"] = result["warning"]
-            log(f"{name}: {entry['status']} in {seconds:.1f}s -> {entry['output']}")
+            _shot_done(shots[name], name, future, error, log=log)
     for entry in shots.values():
         entry.pop("started", None)
-    wall = time.perf_counter() - clock
+    summary = _summary(manifest, client, assets, shots, seconds=time.perf_counter() - clock)
+    records.make_parent(manifest.summary)
+    records.write_json(manifest.summary, summary)
+    return summary
+
+
+class _Submitted:
+    """The futures of one batch run, each with what it computes: ``("asset" | "chunk" | "shot", name)``.
+
+    ``asset_plans`` are the assets that could be planned (name -> :class:`~mocapclean.batch.plan.AssetPlan`).
+    """
+
+    def __init__(self, client, asset_plans: dict, *, resume: bool):
+        self._client, self.asset_plans, self._resume = client, asset_plans, resume
+        # Keys of this run only: a cluster that still holds a finished result under a key would hand
+        # it back instead of running the task (a batch of the same inputs into another directory).
+        self._run = uuid.uuid4().hex[:12]
+        self._assets: dict = {}
+        self.futures: dict = {}
+
+    def asset(self, name: str):
+        """The future preparing asset ``name``, submitted on first use."""
+        if name not in self._assets:
+            key = f"prepare-{name}-{self._run}"
+            self._assets[name] = self._client.submit(tasks.prepare_asset, self.asset_plans[name], self._resume, key=key)
+            self.futures[self._assets[name]] = ("asset", name)
+        return self._assets[name]
+
+    def shot(self, plan, asset_future) -> None:
+        """Submit a shot's chunks and the assembly that depends on them."""
+        name = plan.shot.name
+        chunk_futures = []
+        for chunk in plan.chunks:
+            key = f"clean-{name}-{chunk.index}-{self._run}"
+            future = self._client.submit(tasks.clean_chunk, plan, chunk, asset_future, key=key)
+            self.futures[future] = ("chunk", name)
+            chunk_futures.append(future)
+        assembled = self._client.submit(tasks.assemble_shot, plan, chunk_futures, key=f"assemble-{name}-{self._run}")
+        self.futures[assembled] = ("shot", name)
+
+
+def _submit_shot(manifest: Manifest, shot, submitted: _Submitted, assets: dict, *, resume: bool, log) -> dict:
+    """Plan a shot and submit its tasks; return its summary entry (``failed``, ``skipped`` or ``running``)."""
+    entry = {
+        "status": "pending",
+        "output": str(shot.output),
+        "report": str(shot.report),
+        "input": str(shot.input),
+        "asset": shot.asset,
+    }
+    if shot.asset is not None and shot.asset not in submitted.asset_plans:
+        entry.update(status="failed", error=f"asset {shot.asset}: {assets[shot.asset]['error']}")
+        return entry
+    asset_plan = submitted.asset_plans.get(shot.asset)
+    try:
+        plan = plan_shot(manifest, shot, asset_plan)
+    except MocapCleanError as error:
+        entry.update(status="failed", error=str(error))
+        return entry
+    entry.update(fingerprint=plan.fingerprint, frames=plan.n_frames, chunks=len(plan.chunks))
+    if resume and tasks.shot_done(plan):
+        entry["status"] = "skipped"
+        return entry
+    submitted.shot(plan, None if asset_plan is None else submitted.asset(shot.asset))
+    entry.update(status="running", started=time.perf_counter(), done_chunks=0, asset_loads=[])
+    log(f"{shot.name}: {len(plan.chunks)} chunks, {plan.n_frames} frames")
+    return entry
+
+
+def _chunk_done(entry: dict, name: str, future, error, *, log) -> None:
+    """Count a shot's finished chunk and the asset load it reports (a failed chunk fails its assembly)."""
+    if error is not None:
+        return
+    result = future.result()
+    entry["done_chunks"] += 1
+    if entry["asset"] is not None:
+        entry["asset_loads"].append({"pid": result["pid"], "cached": result["asset_cached"]})
+    log(f"{name}: chunk {entry['done_chunks']}/{entry['chunks']} done")
+
+
+def _shot_done(entry: dict, name: str, future, error, *, log) -> None:
+    """Record a shot's assembly: ``ok``, ``warning`` or ``failed``, and its seconds."""
+    seconds = time.perf_counter() - entry.pop("started")
+    if error is not None:
+        entry.update(status="failed", error=_one_line(error), seconds=seconds)
+        log(f"{name}: failed: {entry['error']}")
+        return
+    result = future.result()
+    entry.update(status="warning" if result["warning"] else "ok", seconds=seconds)
+    if result["warning"]:
+        entry["warning"] = result["warning"]
+    log(f"{name}: {entry['status']} in {seconds:.1f}s -> {entry['output']}")
+
+
+def _summary(manifest: Manifest, client, assets: dict, shots: dict, *, seconds: float) -> dict:
+    """The batch's summary document (see :func:`run_batch`)."""
     cleaned = sum(e.get("frames", 0) for e in shots.values() if e["status"] in ("ok", "warning"))
-    summary = {
+    return {
         "tool_version": __version__,
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "manifest": str(manifest.path),
@@ -145,12 +182,9 @@ def run_batch(manifest: Manifest, client, *, resume: bool = False, log: Callable
         "assets": assets,
         "shots": shots,
         "frames_cleaned": cleaned,
-        "seconds": wall,
-        "frames_per_second": cleaned / wall if wall > 0 else None,
+        "seconds": seconds,
+        "frames_per_second": cleaned / seconds if seconds > 0 else None,
     }
-    records.make_parent(manifest.summary)
-    records.write_json(manifest.summary, summary)
-    return summary
 
 
 def _one_line(error: BaseException) -> str:
