@@ -249,11 +249,7 @@ def write_cleaned(
     output = Path(output_path)
     stage = _stage(source)
     checks.refuse_overwrite(output, files_read(source))
-    fmt = _WRITE_FORMATS.get(output.suffix.lower())
-    if fmt is None:
-        raise OutputError(
-            f"{output}: a cleaned USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
-        )
+    fmt = _write_format(output, "a cleaned USD layer")
     attrs = {prim: _points_attr(stage, source, prim) for prim in meshes}
     counts = {prim: _vertex_count(attr, source, prim) for prim, attr in attrs.items()}
     requests = checks.check_write_request(meshes, counts, path=str(source))
@@ -375,10 +371,7 @@ def write_qa_layer(
     output = Path(output_path)
     stage = _stage(source)
     checks.refuse_overwrite(output, files_read(source))
-    if output.suffix.lower() not in _WRITE_FORMATS:
-        raise OutputError(
-            f"{output}: a QA layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
-        )
+    fmt = _write_format(output, "a QA layer")
     counts = {prim: _vertex_count(_points_attr(stage, source, prim), source, prim) for prim in meshes}
     for prim, (times, displacement, colors) in meshes.items():
         expected = (len(times), counts[prim])
@@ -388,7 +381,6 @@ def write_qa_layer(
                 f"expected {expected} and {(*expected, 3)}"
             )
     requests = {prim: (np.asarray(times, dtype=np.float64), None) for prim, (times, _, _) in meshes.items()}
-    fmt = _WRITE_FORMATS[output.suffix.lower()]
     with atomic_output(output) as tmp:
         layer = _new_layer(tmp, output, fmt, sum(len(t) * counts[prim] for prim, (t, _) in requests.items()))
         _copy_layer_metadata(stage, layer)
@@ -406,8 +398,7 @@ def write_qa_layer(
                         data = np.ascontiguousarray(frame, dtype=np.float32)
                         layer.SetTimeSample(attribute.path, float(t), array.FromNumpy(data))
                         flusher.authored(data.nbytes)
-        if not layer.Save():
-            raise OutputError(f"{output}: saving the USD layer failed")
+        _save(layer, output)
         del layer
 
 
@@ -501,12 +492,7 @@ def assemble_chunks(
         output,
         [source, *(c["path"] for c in chunks)] + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath],
     )
-    fmt = _WRITE_FORMATS.get(output.suffix.lower())
-    if fmt is None:
-        raise OutputError(
-            f"{output}: an assembled USD layer is written as .usda, .usdc or .usd, not "
-            f"{output.suffix or 'no extension'}"
-        )
+    fmt = _write_format(output, "an assembled USD layer")
     covered = {
         prim: _check_cover(chunks, prim, _sample_times(_points_attr(stage, source, prim), source, prim, None))
         for prim in first["prims"]
@@ -535,8 +521,7 @@ def assemble_chunks(
         if metadata is not None:
             data["batch"] = _dictionary(metadata)
         layer.customLayerData = {"mocapclean": data}
-        if not layer.Save():
-            raise OutputError(f"{output}: saving the USD layer failed")
+        _save(layer, output)
         del layer
     return {
         "source": str(source),
@@ -655,11 +640,7 @@ def write_animation(
         Bad shapes, NaN points, bad polygons or times.
     """
     output = Path(path)
-    fmt = _WRITE_FORMATS.get(output.suffix.lower())
-    if fmt is None:
-        raise OutputError(
-            f"{output}: an animation is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
-        )
+    fmt = _write_format(output, "an animation")
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 3 or points.shape[-1] != 3 or len(points) == 0:
         raise InputError(f"{output}: points must have shape (T >= 1, n, 3), got {points.shape}")
@@ -697,28 +678,7 @@ def write_animation(
         layer.defaultPrim = mesh_path.GetPrefixes()[0].name
         layer.customLayerData = {"mocapclean": {"version": __version__, "parameters": _dictionary(provenance)}}
         with Sdf.ChangeBlock():
-            for parent in mesh_path.GetPrefixes()[:-1]:
-                Sdf.CreatePrimInLayer(layer, parent).specifier = Sdf.SpecifierDef
-                layer.GetPrimAtPath(parent).typeName = "Xform"
-            spec = Sdf.CreatePrimInLayer(layer, mesh_path)
-            spec.specifier = Sdf.SpecifierDef
-            spec.typeName = "Mesh"
-            for name, type_name, value in (
-                (
-                    UsdGeom.Tokens.faceVertexCounts,
-                    Sdf.ValueTypeNames.IntArray,
-                    Vt.IntArray.FromNumpy(counts.astype(np.int32)),
-                ),
-                (
-                    UsdGeom.Tokens.faceVertexIndices,
-                    Sdf.ValueTypeNames.IntArray,
-                    Vt.IntArray.FromNumpy(indices.astype(np.int32)),
-                ),
-            ):
-                Sdf.AttributeSpec(spec, name, type_name).default = value
-            Sdf.AttributeSpec(
-                spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform
-            ).default = UsdGeom.Tokens.none
+            spec = _define_mesh(layer, mesh_path, counts, indices)
             if source_prim is not None:
                 _copy_primvars(source_prim, spec)
             points_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
@@ -729,6 +689,23 @@ def write_animation(
                 layer.SetTimeSample(extent_spec.path, float(t), UsdGeom.PointBased.ComputeExtent(value))
         _save(layer, output)
         del layer
+
+
+def _define_mesh(layer: Sdf.Layer, path: Sdf.Path, counts: np.ndarray, indices: np.ndarray) -> Sdf.PrimSpec:
+    """Define a polygonal (unsubdivided) Mesh of these polygons at ``path``, under Xforms."""
+    for parent in path.GetPrefixes()[:-1]:
+        Sdf.CreatePrimInLayer(layer, parent).specifier = Sdf.SpecifierDef
+        layer.GetPrimAtPath(parent).typeName = "Xform"
+    spec = Sdf.CreatePrimInLayer(layer, path)
+    spec.specifier = Sdf.SpecifierDef
+    spec.typeName = "Mesh"
+    for name, polygons in ((UsdGeom.Tokens.faceVertexCounts, counts), (UsdGeom.Tokens.faceVertexIndices, indices)):
+        attribute = Sdf.AttributeSpec(spec, name, Sdf.ValueTypeNames.IntArray)
+        attribute.default = Vt.IntArray.FromNumpy(polygons.astype(np.int32))
+    Sdf.AttributeSpec(
+        spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform
+    ).default = UsdGeom.Tokens.none
+    return spec
 
 
 def _copy_primvars(mesh: UsdGeom.Mesh, spec: Sdf.PrimSpec) -> None:
@@ -745,6 +722,14 @@ def _copy_primvars(mesh: UsdGeom.Mesh, spec: Sdf.PrimSpec) -> None:
             for key in (UsdGeom.Tokens.interpolation, UsdGeom.Tokens.elementSize):
                 if attr.HasMetadata(key):
                     copied.SetInfo(key, attr.GetMetadata(key))
+
+
+def _write_format(output: Path, what: str) -> str:
+    """The Sdf file format ``output`` is written in; OutputError naming ``what`` for another extension."""
+    fmt = _WRITE_FORMATS.get(output.suffix.lower())
+    if fmt is None:
+        raise OutputError(f"{output}: {what} is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+    return fmt
 
 
 def _new_layer(tmp: Path, output: Path, fmt: str, n_points: int) -> Sdf.Layer:
