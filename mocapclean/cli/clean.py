@@ -538,18 +538,19 @@ def _mesh_report(prim: str, times: np.ndarray, result, parameters: dict, thresho
         for side, frame_metrics in (("in", result.metrics_in), ("out", result.metrics_out))
         for name in ("energy", "gradient_norm", "jitter", "region_jitter", "curve_length")
     }
+    # The per-frame measurements the report takes as the result holds them.
+    measured = {
+        name: getattr(result, name)
+        for name in ("displacement_rms", "displacement_max", "converged", "bbox_diagonal", "frame_diagonals")
+    }
     return build_mesh_report(
         prim,
         times=times,
         **metrics,
+        **measured,
         regions=list(
             zip(result.region_names, np.bincount(result.regions, minlength=len(result.region_names)).tolist())
         ),
-        displacement_rms=result.displacement_rms,
-        displacement_max=result.displacement_max,
-        converged=result.converged,
-        bbox_diagonal=result.bbox_diagonal,
-        frame_diagonals=result.frame_diagonals,
         n_vertices=result.points.shape[1],
         n_ghost_vertices=result.model.n_ghost_vertices,
         subspace_size=result.model.subspace_size,
