@@ -19,7 +19,10 @@ write_heatmap(path, channels, metadata)   (OpenEXR, :mod:`mocapclean.io.exr`)
 assemble_chunks(chunk_paths, output_path, *, metadata=None) -> dict  (USD chunk layers of ``clean --handles``)
 layer_metadata(path) -> dict or None  (what mocapclean stored in a USD layer)
 
-:mod:`mocapclean.io.records` holds a batch's JSON records and per-process asset cache.
+What the adapters share is in one place each: :mod:`mocapclean.io.checks` (the checks of files,
+topology, points and write requests), :mod:`mocapclean.io.provenance` (what every written file
+records), :mod:`mocapclean.io.atomic` (atomic outputs). :mod:`mocapclean.io.records` holds a
+batch's JSON records and per-process asset cache.
 """
 
 from __future__ import annotations

@@ -33,6 +33,7 @@ from mocapclean.config import DEFAULT_FPS  # when neither the archive (dccFPS) n
 from mocapclean.errors import InputError, OutputError
 from mocapclean.io import checks
 from mocapclean.io.atomic import atomic_output, require_space
+from mocapclean.io.provenance import frames_record, provenance_record
 from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as Alembic.
@@ -219,24 +220,10 @@ def write_cleaned(
     info = read_info(source)
     counts = {m.prim: m.n_vertices for m in info.meshes}
     requests = checks.check_write_request(meshes, counts, path=str(source))
+    status = frame_status or {}
+    meshes_record = {prim: {**frames_record(t), **status.get(prim, {})} for prim, (t, _) in requests.items()}
     description = json.dumps(
-        {
-            "mocapclean": {
-                "version": __version__,
-                "parameters": provenance,
-                "source": {"path": str(source.resolve()), "sha256": info.fingerprint},
-                "meshes": {
-                    prim: {
-                        "first": float(t[0]),
-                        "last": float(t[-1]),
-                        "samples": int(t.size),
-                        **(frame_status or {}).get(prim, {}),
-                    }
-                    for prim, (t, _) in requests.items()
-                },
-            }
-        },
-        default=str,
+        {"mocapclean": provenance_record(provenance, source, info.fingerprint, meshes_record)}, default=str
     )
     # The archive holds at most the source's samples and the new positions (float32).
     estimate = (

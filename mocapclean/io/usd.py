@@ -28,6 +28,7 @@ from mocapclean.config import DEFAULT_FPS
 from mocapclean.errors import InputError, MeshError, OutputError
 from mocapclean.io import checks
 from mocapclean.io.atomic import atomic_output, require_space
+from mocapclean.io.provenance import frames_record, provenance_record
 from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as USD.
@@ -414,17 +415,11 @@ def _provenance(
     blocked attributes."""
     status, keep = frame_status or {}, keep or {}
     dropped = {prim: {"blocked": _dictionary(names)} for prim, names in (blocked or {}).items()}
-    return {
-        "mocapclean": {
-            "version": __version__,
-            "parameters": _dictionary(provenance),
-            "source": {"path": str(source.resolve()), "sha256": checks.fingerprint(source)},
-            "meshes": {
-                prim: {**_span_record(t, keep.get(prim)), **dropped.get(prim, {}), **_status(status.get(prim, {}))}
-                for prim, (t, _) in requests.items()
-            },
-        }
+    meshes = {
+        prim: {**frames_record(t, keep.get(prim)), **dropped.get(prim, {}), **_status(status.get(prim, {}))}
+        for prim, (t, _) in requests.items()
     }
+    return {"mocapclean": provenance_record(_dictionary(provenance), source, checks.fingerprint(source), meshes)}
 
 
 def _status(status: Mapping) -> dict:
@@ -513,10 +508,7 @@ def assemble_chunks(
                     )
         data = dict(first["layer"].customLayerData["mocapclean"])
         data["parameters"] = _dictionary(first["parameters"])
-        data["meshes"] = {
-            prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)}
-            for prim, (t, _) in covered.items()
-        }
+        data["meshes"] = {prim: frames_record(t) for prim, (t, _) in covered.items()}
         data["chunks"] = Vt.StringArray([str(c["path"].resolve()) for c in sorted(chunks, key=lambda c: c["start"])])
         if metadata is not None:
             data["batch"] = _dictionary(metadata)
@@ -1046,12 +1038,6 @@ def _fill_from_source(
         if flusher is not None:
             # About: every copied attribute counted at the points' size.
             flusher.authored(len(source_points) * 12 * len(copied))
-
-
-def _span_record(times: np.ndarray, keep: tuple[float, float] | None) -> dict:
-    """The first and last authored time and the number of samples (``customLayerData``)."""
-    kept = times if keep is None else times[(times >= keep[0]) & (times <= keep[1])]
-    return {"first": float(kept[0]), "last": float(kept[-1]), "samples": int(kept.size)}
 
 
 def _blocked_attributes(prim: Usd.Prim) -> list[Usd.Attribute]:
