@@ -318,23 +318,37 @@ def build_model(
     common = dict(topology=topology, solver=solver, tolerance=config.solver_tol, max_iterations=config.solver_max_iter)
     if solver == "full-order":
         return CleanModel(**common, masses=masses, reference=reference)
-    from mocapclean.reduce.model import ReducedModel
-
     if asset is not None:
-        try:
-            reduced = ReducedModel.load_asset(asset, topology)
-        except InputError as error:
-            raise InputError(f"{prefix}{error}") from None
-        if not reduced.augment:
-            raise InputError(
-                f"{prefix}{asset}: prepared without per-frame augmentation, which cleaning needs so that "
-                "every frame stays exactly representable"
-            )
+        reduced = _asset_model(asset, topology, prefix=prefix)
         reference = reduced.subspace.reference
         masses = _registration_masses(reference, topology)
         reduced = dataclasses.replace(reduced, subspace=_without_rigid_modes(reduced.subspace, masses))
         return CleanModel(**common, masses=masses, reference=reference, reduced=reduced)
+    return CleanModel(
+        **common, masses=masses, reference=reference, reduced=_capture_model(sample_shapes, topology, config)
+    )
+
+
+def _asset_model(asset, topology: MeshTopology, *, prefix: str):
+    """The :class:`~mocapclean.reduce.model.ReducedModel` of an asset file, checked for cleaning."""
+    from mocapclean.reduce.model import ReducedModel
+
+    try:
+        reduced = ReducedModel.load_asset(asset, topology)
+    except InputError as error:
+        raise InputError(f"{prefix}{error}") from None
+    if not reduced.augment:
+        raise InputError(
+            f"{prefix}{asset}: prepared without per-frame augmentation, which cleaning needs so that "
+            "every frame stays exactly representable"
+        )
+    return reduced
+
+
+def _capture_model(sample_shapes: np.ndarray, topology: MeshTopology, config: CleanConfig):
+    """The :class:`~mocapclean.reduce.model.ReducedModel` of registered shapes ``(S, n, 3)`` sampled from a capture."""
     from mocapclean.reduce.ghost import ghost_mesh
+    from mocapclean.reduce.model import ReducedModel
     from mocapclean.reduce.subspace import pca_subspace
 
     subspace = pca_subspace(
@@ -349,9 +363,7 @@ def build_model(
         frames=int(len(sample_shapes)),
     )
     reduced = ReducedModel(topology, subspace, ghost, None, augment=True, parameters=parameters)
-    if config.reduced_energy == "cubature":
-        reduced = reduced.with_cubature(sample_shapes)
-    return CleanModel(**common, masses=masses, reference=reference, reduced=reduced)
+    return reduced.with_cubature(sample_shapes) if config.reduced_energy == "cubature" else reduced
 
 
 def _solver(solver: str) -> str:
