@@ -3,8 +3,9 @@
 Each chunk is a layer of ``mocapclean clean SRC --frames A:B --handles N -o CHUNK`` and its
 report (``CHUNK`` with ``.report.json``). The chunks must be of one source, one set of meshes and
 one set of parameters, and cover a range of the source's samples without gaps or overlaps. The
-time samples are copied into one layer (measured against value clips in ``docs/benchmarks.md``),
-which composes over the source like ``clean``'s layer; see :func:`mocapclean.io.assemble_chunks`.
+time samples are copied into one layer, which stands alone (the chunks can be deleted) and composes
+over the source like ``clean``'s layer, where value clips would leave several files and hold the
+first and last clip's values outside the range; see :func:`mocapclean.io.assemble_chunks`.
 """
 
 from __future__ import annotations
@@ -15,24 +16,16 @@ from pathlib import Path
 
 import click
 
+from mocapclean.cli.options import NOT_A_DIRECTORY
+
 __all__ = ["command", "run"]
 
 
 @click.command(name="assemble")
-@click.argument("chunks", nargs=-1, required=True, type=click.Path(path_type=Path, dir_okay=False))
+@click.argument("chunks", nargs=-1, required=True, type=NOT_A_DIRECTORY)
+@click.option("-o", "--output", required=True, type=NOT_A_DIRECTORY, help="The assembled layer (.usda/.usdc/.usd).")
 @click.option(
-    "-o",
-    "--output",
-    required=True,
-    type=click.Path(path_type=Path, dir_okay=False),
-    help="The assembled layer (.usda/.usdc/.usd).",
-)
-@click.option(
-    "--report",
-    "report_path",
-    type=click.Path(path_type=Path, dir_okay=False),
-    default=None,
-    help="The merged JSON report; default OUTPUT with .report.json.",
+    "--report", "report_path", type=NOT_A_DIRECTORY, help="The merged JSON report; default OUTPUT with .report.json."
 )
 def command(chunks, output, report_path) -> None:
     """Merge the CHUNK layers of one shot (clean --handles) into one cleaned layer OUTPUT."""

@@ -15,7 +15,7 @@ import click
 import numpy as np
 
 from mocapclean import __version__
-from mocapclean.cli import FILE
+from mocapclean.cli.options import FILE
 from mocapclean.errors import MeshError
 
 #: Samples read at once by ``--verify`` (bounds memory on long captures).
@@ -29,7 +29,7 @@ class InspectConfig:
     Attributes
     ----------
     path : pathlib.Path
-        The USD or Alembic cache.
+        The cache to list (USD or Alembic).
     as_json : bool
         Print a JSON document instead of the human listing.
     verify : bool

@@ -28,6 +28,7 @@ from mocapclean.config import DEFAULT_FPS
 from mocapclean.errors import InputError, MeshError, OutputError
 from mocapclean.io import checks
 from mocapclean.io.atomic import atomic_output, require_space
+from mocapclean.io.provenance import frames_record, provenance_record
 from mocapclean.io.types import CacheInfo, MeshInfo
 
 #: Extensions read as USD.
@@ -80,11 +81,8 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
             skipped.append(f"{prim.GetPath()}: static ({len(samples)} time samples of points), nothing to clean")
             continue
         meshes.append(_mesh_info(UsdGeom.Mesh(prim), np.asarray(samples, dtype=np.float64)))
-    times = [info.times for info in meshes]
-    if stage.HasAuthoredTimeCodeRange() or not times:
-        start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
-    else:
-        start, end = min(t[0] for t in times), max(t[-1] for t in times)
+    span = None if stage.HasAuthoredTimeCodeRange() else checks.sample_span(meshes)
+    start, end = span or (stage.GetStartTimeCode(), stage.GetEndTimeCode())
     return CacheInfo(
         path=str(path),
         format="usd",
@@ -101,11 +99,7 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
 
 
 def read_points(
-    path: str | os.PathLike,
-    prim: str,
-    times: np.ndarray | None = None,
-    *,
-    n_vertices: int | None = None,
+    path: str | os.PathLike, prim: str, times: np.ndarray | None = None, *, n_vertices: int | None = None
 ) -> np.ndarray:
     """Read the points of one mesh at some of its time samples.
 
@@ -256,11 +250,7 @@ def write_cleaned(
     output = Path(output_path)
     stage = _stage(source)
     checks.refuse_overwrite(output, files_read(source))
-    fmt = _WRITE_FORMATS.get(output.suffix.lower())
-    if fmt is None:
-        raise OutputError(
-            f"{output}: a cleaned USD layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
-        )
+    fmt = _write_format(output, "a cleaned USD layer")
     attrs = {prim: _points_attr(stage, source, prim) for prim in meshes}
     counts = {prim: _vertex_count(attr, source, prim) for prim, attr in attrs.items()}
     requests = checks.check_write_request(meshes, counts, path=str(source))
@@ -328,17 +318,16 @@ def read_cleaned_points(path: str | os.PathLike, prim: str, times: np.ndarray) -
     points_path = Sdf.Path(prim).AppendProperty(UsdGeom.Tokens.points)
     if layer.GetAttributeAtPath(points_path) is None:
         raise InputError(f"{file}: {prim}: the layer holds no cleaned points for this mesh")
-    out = None
-    for i, t in enumerate(np.asarray(times, dtype=np.float64)):
-        value = layer.QueryTimeSample(points_path, float(t))
-        if value is None:
-            raise InputError(f"{file}: {prim}: time {t:g}: the layer has no points sample")
-        sample = np.asarray(value, dtype=np.float64)
-        if out is None:
-            out = np.empty((len(times), len(sample), 3))
-        checks.check_points(sample, out.shape[1], where=f"{file}: {prim}: time {t:g}")
-        out[i] = sample
-    return np.empty((0, 0, 3)) if out is None else out
+    times = np.asarray(times, dtype=np.float64)
+
+    def samples():
+        for t in times:
+            value = layer.QueryTimeSample(points_path, float(t))
+            if value is None:
+                raise InputError(f"{file}: {prim}: time {t:g}: the layer has no points sample")
+            yield t, value
+
+    return checks.stacked_points(samples(), times.size, None, where=f"{file}: {prim}")
 
 
 def write_qa_layer(
@@ -383,10 +372,7 @@ def write_qa_layer(
     output = Path(output_path)
     stage = _stage(source)
     checks.refuse_overwrite(output, files_read(source))
-    if output.suffix.lower() not in _WRITE_FORMATS:
-        raise OutputError(
-            f"{output}: a QA layer is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
-        )
+    fmt = _write_format(output, "a QA layer")
     counts = {prim: _vertex_count(_points_attr(stage, source, prim), source, prim) for prim in meshes}
     for prim, (times, displacement, colors) in meshes.items():
         expected = (len(times), counts[prim])
@@ -396,7 +382,6 @@ def write_qa_layer(
                 f"expected {expected} and {(*expected, 3)}"
             )
     requests = {prim: (np.asarray(times, dtype=np.float64), None) for prim, (times, _, _) in meshes.items()}
-    fmt = _WRITE_FORMATS[output.suffix.lower()]
     with atomic_output(output) as tmp:
         layer = _new_layer(tmp, output, fmt, sum(len(t) * counts[prim] for prim, (t, _) in requests.items()))
         _copy_layer_metadata(stage, layer)
@@ -414,8 +399,7 @@ def write_qa_layer(
                         data = np.ascontiguousarray(frame, dtype=np.float32)
                         layer.SetTimeSample(attribute.path, float(t), array.FromNumpy(data))
                         flusher.authored(data.nbytes)
-        if not layer.Save():
-            raise OutputError(f"{output}: saving the USD layer failed")
+        _save(layer, output)
         del layer
 
 
@@ -431,17 +415,11 @@ def _provenance(
     blocked attributes."""
     status, keep = frame_status or {}, keep or {}
     dropped = {prim: {"blocked": _dictionary(names)} for prim, names in (blocked or {}).items()}
-    return {
-        "mocapclean": {
-            "version": __version__,
-            "parameters": _dictionary(provenance),
-            "source": {"path": str(source.resolve()), "sha256": checks.fingerprint(source)},
-            "meshes": {
-                prim: {**_span_record(t, keep.get(prim)), **dropped.get(prim, {}), **_status(status.get(prim, {}))}
-                for prim, (t, _) in requests.items()
-            },
-        }
+    meshes = {
+        prim: {**frames_record(t, keep.get(prim)), **dropped.get(prim, {}), **_status(status.get(prim, {}))}
+        for prim, (t, _) in requests.items()
     }
+    return {"mocapclean": provenance_record(_dictionary(provenance), source, checks.fingerprint(source), meshes)}
 
 
 def _status(status: Mapping) -> dict:
@@ -509,12 +487,7 @@ def assemble_chunks(
         output,
         [source, *(c["path"] for c in chunks)] + [layer.realPath for layer in stage.GetUsedLayers() if layer.realPath],
     )
-    fmt = _WRITE_FORMATS.get(output.suffix.lower())
-    if fmt is None:
-        raise OutputError(
-            f"{output}: an assembled USD layer is written as .usda, .usdc or .usd, not "
-            f"{output.suffix or 'no extension'}"
-        )
+    fmt = _write_format(output, "an assembled USD layer")
     covered = {
         prim: _check_cover(chunks, prim, _sample_times(_points_attr(stage, source, prim), source, prim, None))
         for prim in first["prims"]
@@ -535,16 +508,12 @@ def assemble_chunks(
                     )
         data = dict(first["layer"].customLayerData["mocapclean"])
         data["parameters"] = _dictionary(first["parameters"])
-        data["meshes"] = {
-            prim: {"first": float(t[0]), "last": float(t[-1]), "samples": int(t.size)}
-            for prim, (t, _) in covered.items()
-        }
+        data["meshes"] = {prim: frames_record(t) for prim, (t, _) in covered.items()}
         data["chunks"] = Vt.StringArray([str(c["path"].resolve()) for c in sorted(chunks, key=lambda c: c["start"])])
         if metadata is not None:
             data["batch"] = _dictionary(metadata)
         layer.customLayerData = {"mocapclean": data}
-        if not layer.Save():
-            raise OutputError(f"{output}: saving the USD layer failed")
+        _save(layer, output)
         del layer
     return {
         "source": str(source),
@@ -663,11 +632,7 @@ def write_animation(
         Bad shapes, NaN points, bad polygons or times.
     """
     output = Path(path)
-    fmt = _WRITE_FORMATS.get(output.suffix.lower())
-    if fmt is None:
-        raise OutputError(
-            f"{output}: an animation is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}"
-        )
+    fmt = _write_format(output, "an animation")
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 3 or points.shape[-1] != 3 or len(points) == 0:
         raise InputError(f"{output}: points must have shape (T >= 1, n, 3), got {points.shape}")
@@ -705,28 +670,7 @@ def write_animation(
         layer.defaultPrim = mesh_path.GetPrefixes()[0].name
         layer.customLayerData = {"mocapclean": {"version": __version__, "parameters": _dictionary(provenance)}}
         with Sdf.ChangeBlock():
-            for parent in mesh_path.GetPrefixes()[:-1]:
-                Sdf.CreatePrimInLayer(layer, parent).specifier = Sdf.SpecifierDef
-                layer.GetPrimAtPath(parent).typeName = "Xform"
-            spec = Sdf.CreatePrimInLayer(layer, mesh_path)
-            spec.specifier = Sdf.SpecifierDef
-            spec.typeName = "Mesh"
-            for name, type_name, value in (
-                (
-                    UsdGeom.Tokens.faceVertexCounts,
-                    Sdf.ValueTypeNames.IntArray,
-                    Vt.IntArray.FromNumpy(counts.astype(np.int32)),
-                ),
-                (
-                    UsdGeom.Tokens.faceVertexIndices,
-                    Sdf.ValueTypeNames.IntArray,
-                    Vt.IntArray.FromNumpy(indices.astype(np.int32)),
-                ),
-            ):
-                Sdf.AttributeSpec(spec, name, type_name).default = value
-            Sdf.AttributeSpec(
-                spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform
-            ).default = UsdGeom.Tokens.none
+            spec = _define_mesh(layer, mesh_path, counts, indices)
             if source_prim is not None:
                 _copy_primvars(source_prim, spec)
             points_spec = Sdf.AttributeSpec(spec, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
@@ -737,6 +681,23 @@ def write_animation(
                 layer.SetTimeSample(extent_spec.path, float(t), UsdGeom.PointBased.ComputeExtent(value))
         _save(layer, output)
         del layer
+
+
+def _define_mesh(layer: Sdf.Layer, path: Sdf.Path, counts: np.ndarray, indices: np.ndarray) -> Sdf.PrimSpec:
+    """Define a polygonal (unsubdivided) Mesh of these polygons at ``path``, under Xforms."""
+    for parent in path.GetPrefixes()[:-1]:
+        Sdf.CreatePrimInLayer(layer, parent).specifier = Sdf.SpecifierDef
+        layer.GetPrimAtPath(parent).typeName = "Xform"
+    spec = Sdf.CreatePrimInLayer(layer, path)
+    spec.specifier = Sdf.SpecifierDef
+    spec.typeName = "Mesh"
+    for name, polygons in ((UsdGeom.Tokens.faceVertexCounts, counts), (UsdGeom.Tokens.faceVertexIndices, indices)):
+        attribute = Sdf.AttributeSpec(spec, name, Sdf.ValueTypeNames.IntArray)
+        attribute.default = Vt.IntArray.FromNumpy(polygons.astype(np.int32))
+    Sdf.AttributeSpec(
+        spec, UsdGeom.Tokens.subdivisionScheme, Sdf.ValueTypeNames.Token, variability=Sdf.VariabilityUniform
+    ).default = UsdGeom.Tokens.none
+    return spec
 
 
 def _copy_primvars(mesh: UsdGeom.Mesh, spec: Sdf.PrimSpec) -> None:
@@ -753,6 +714,14 @@ def _copy_primvars(mesh: UsdGeom.Mesh, spec: Sdf.PrimSpec) -> None:
             for key in (UsdGeom.Tokens.interpolation, UsdGeom.Tokens.elementSize):
                 if attr.HasMetadata(key):
                     copied.SetInfo(key, attr.GetMetadata(key))
+
+
+def _write_format(output: Path, what: str) -> str:
+    """The Sdf file format ``output`` is written in; OutputError naming ``what`` for another extension."""
+    fmt = _WRITE_FORMATS.get(output.suffix.lower())
+    if fmt is None:
+        raise OutputError(f"{output}: {what} is written as .usda, .usdc or .usd, not {output.suffix or 'no extension'}")
+    return fmt
 
 
 def _new_layer(tmp: Path, output: Path, fmt: str, n_points: int) -> Sdf.Layer:
@@ -862,10 +831,11 @@ def _mesh_info(mesh: UsdGeom.Mesh, times: np.ndarray) -> MeshInfo:
 def _topology_change(counts_attr, indices_attr, counts: np.ndarray, indices: np.ndarray) -> float | None:
     """The first time code at which faceVertexCounts or faceVertexIndices differ, or None."""
     for attr, first in ((counts_attr, counts), (indices_attr, indices)):
-        for t in attr.GetTimeSamples():
-            value = np.asarray(attr.Get(t), dtype=np.int32)
-            if value.shape != first.shape or not np.array_equal(value, first):
-                return float(t)
+        change = checks.first_change(
+            first, ((t, np.asarray(attr.Get(t), dtype=np.int32)) for t in attr.GetTimeSamples())
+        )
+        if change is not None:
+            return change
     return None
 
 
@@ -911,15 +881,7 @@ def _span(samples: np.ndarray) -> str:
 
 
 def _read_samples(attr: Usd.Attribute, times: np.ndarray, n_vertices: int | None, *, where: str) -> np.ndarray:
-    out = np.empty((0, n_vertices or 0, 3), dtype=np.float64)
-    for i, t in enumerate(times):
-        sample = np.asarray(attr.Get(t))
-        if i == 0:
-            n_vertices = sample.shape[0] if n_vertices is None else n_vertices
-            out = np.empty((times.size, n_vertices, 3), dtype=np.float64)
-        checks.check_points(sample, out.shape[1], where=f"{where}: time {t:g}")
-        out[i] = sample
-    return out
+    return checks.stacked_points(((t, attr.Get(t)) for t in times), times.size, n_vertices, where=where)
 
 
 def _copy_layer_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
@@ -1076,12 +1038,6 @@ def _fill_from_source(
         if flusher is not None:
             # About: every copied attribute counted at the points' size.
             flusher.authored(len(source_points) * 12 * len(copied))
-
-
-def _span_record(times: np.ndarray, keep: tuple[float, float] | None) -> dict:
-    """The first and last authored time and the number of samples (``customLayerData``)."""
-    kept = times if keep is None else times[(times >= keep[0]) & (times <= keep[1])]
-    return {"first": float(kept[0]), "last": float(kept[-1]), "samples": int(kept.size)}
 
 
 def _blocked_attributes(prim: Usd.Prim) -> list[Usd.Attribute]:
