@@ -511,15 +511,27 @@ def _sample(n_frames: int):
     ]
 
 
-def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
-    """The capture's low-rank denoiser, its denoised sample, and what was measured and chosen.
+def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig, topology: MeshTopology):
+    """The capture's low-rank denoiser, its denoised sample, what was measured and chosen, and the
+    share of the rigid trajectory's temporal differences that is noise (below 1 where the shapes'
+    are mostly fast motion).
 
     Pops of the sample are replaced by their neighbours' mean before the principal components are
     fitted; the flow's restoring force, where ``'auto'``, is chosen on the denoised runs. A capture
     whose noise is below :data:`~mocapclean.flow.denoise.NOISE_FLOOR` of its size is not denoised.
     """
     temporal = denoise.noise_level([sample_shapes[r] for r in runs])
-    sigma = min(temporal, denoise.spectral_noise_level(sample_shapes))
+    spectral = denoise.spectral_noise_level(sample_shapes)
+    sigma = min(temporal, spectral)
+    # Fast motion of many dimensions in few frames reads as noise to both estimates; only noise
+    # rough in space is trusted where they disagree, spread evenly over the principal coordinates.
+    trust = denoise.estimates_agree(temporal, spectral)
+    rough = denoise.spatial_noise_level([sample_shapes[r] for r in runs], topology.edges, topology.n_vertices)
+    sigma = trust * sigma + (1.0 - trust) * min(sigma, denoise.rough_noise(rough, temporal))
+    cap = sigma / (1.0 - trust) if trust < 1.0 else np.inf
+    share = sigma / temporal if temporal > 0 else 1.0
+    # ... and so do the rigid trajectory's fourth differences.
+    rigid_share = share if denoise.motion_fills_frames(sample_shapes, min(temporal, spectral)) else 1.0
     scale = float(np.linalg.norm(np.ptp(sample_shapes.reshape(-1, 3), axis=0)))
     sample = sample_shapes.copy()
     parts = [sample[r] for r in runs]
@@ -531,7 +543,7 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
     # A clean cache with broken frames is repaired too: its pops, and nothing else, are replaced.
     active = config.denoise == "auto" and (sigma > denoise.NOISE_FLOOR * scale or popped)
     if not active and config.restore != "auto":
-        return None, sample_shapes, dict(noise_level=sigma, denoise_rank=None, restore=config.restore)
+        return None, sample_shapes, dict(noise_level=sigma, denoise_rank=None, restore=config.restore), rigid_share
     lowrank = denoise.LowRankFrames.fit(sample, sigma, max_rank=config.subspace_max)
     denoised = [lowrank.denoise(part)[0] for part in parts]
     restore = config.restore
@@ -541,12 +553,13 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
             steps=config.steps,
             tau=config.tau,
             scale=scale,
-            noise_share=sigma / temporal if temporal > 0 else 1.0,
+            noise_share=share,
+            noise_cap=cap,
         )
     choices = dict(noise_level=sigma, denoise_rank=lowrank.rank if active else None, restore=restore)
     if not active:
-        return None, sample_shapes, choices
-    return lowrank, np.concatenate(denoised), choices
+        return None, sample_shapes, choices, rigid_share
+    return lowrank, np.concatenate(denoised), choices, rigid_share
 
 
 def clean_frames(
@@ -655,11 +668,13 @@ def clean_frames(
     diagonal = float(np.linalg.norm(high - low))
     if not diagonal > 0:
         raise InputError(f"{prefix}the mesh has no extent (all points coincide)")
-    denoiser, sample_shapes, choices = _denoiser(sample_shapes, runs, config)
+    denoiser, sample_shapes, choices, rigid_noise = _denoiser(sample_shapes, runs, config, topology)
     rigid_strength, degree, share = config.rigid_strength, 1, 1.0
     if config.rigid == "smooth" and rigid_strength == "auto":
         radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
-        rigid_strength, risks = denoise.choose_rigid_strength(rotations, translations, radius=radius)
+        rigid_strength, risks = denoise.choose_rigid_strength(
+            rotations, translations, radius=radius, noise_share=rigid_noise
+        )
         degree, share = denoise.RIGID_DEGREE, denoise.smoothing_share(risks)
     if config.rigid == "smooth":
         smooth_r, smooth_t = rigid.smooth_rigid(

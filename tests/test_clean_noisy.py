@@ -159,3 +159,32 @@ def test_frames_the_reduced_solve_leaves_are_solved_again_on_the_whole_ghost_mes
     assert len(result.choices["fallback_frames"]) > 0
     # The fallback is the same flow on the whole ghost mesh: the same computation as asking for it.
     np.testing.assert_allclose(result.points, on_ghost.points, rtol=0, atol=1e-9 * result.bbox_diagonal)
+
+
+def _busy_motion(n_frames=24, modes=20, seed=11):
+    """Fast motion of many modes in few frames (a gallop's kind): smooth bends of the rest shape,
+    each at its own 0.15-0.45 cycles a frame, of 1 % of the diagonal."""
+    rest, faces, diagonal = _rest()
+    rng = np.random.default_rng(seed)
+    centred = (rest - rest.mean(axis=0)) / diagonal
+    waves = rng.normal(size=(modes, 3)) * 0.75
+    directions = rng.normal(size=(modes, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    spatial = np.sin(2 * np.pi * centred @ waves.T + rng.uniform(0, 2 * np.pi, modes))  # (n, modes)
+    t = np.arange(n_frames)[:, None]
+    temporal = np.sin(2 * np.pi * rng.uniform(0.15, 0.45, modes) * t + rng.uniform(0, 2 * np.pi, modes))
+    motion = 0.01 * diagonal * np.einsum("tk,nk,kc->tnc", temporal, spatial, directions)
+    return rest + motion, faces, diagonal
+
+
+def test_fast_motion_of_many_modes_in_a_short_clip_is_kept():
+    # 20 modes in 24 frames: the frames' spectrum is all motion and so are their fourth
+    # differences; only noise rough in space can be told apart, and this motion has none.
+    busy, faces, diagonal = _busy_motion()
+    topology = MeshTopology.from_triangles(faces, busy.shape[1])
+    result = clean_curve(busy, topology, _config(), qa="none")
+    assert np.max(np.linalg.norm(result.points - busy, axis=2)) < 1e-3 * diagonal
+    # With noise on every vertex, no frame gets worse than it came in.
+    noisy = demo_data.corrupt(busy, faces, "white", LEVEL, seed=4)
+    out = clean_curve(noisy, topology, _config(), qa="none").points
+    assert np.all(_frame_error(out, busy) <= _frame_error(noisy, busy))

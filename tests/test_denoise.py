@@ -174,3 +174,50 @@ def test_components_near_the_noise_are_shrunk_not_cut():
     denoised, _ = lowrank.denoise(frames)
     err = np.linalg.norm(denoised.reshape(S, -1) - clean) / np.linalg.norm(frames.reshape(S, -1) - clean)
     assert err < 0.5
+
+
+def _grid_mesh(side=24):
+    """A flat ``side x side`` grid of unit spacing: points ``(side^2, 3)`` and its edges ``(e, 2)``."""
+    i, j = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    points = np.stack([i.ravel(), j.ravel(), np.zeros(side * side)], axis=1).astype(np.float64)
+    index = i * side + j
+    edges = np.concatenate(
+        [
+            np.stack([index[:-1].ravel(), index[1:].ravel()], axis=1),
+            np.stack([index[:, :-1].ravel(), index[:, 1:].ravel()], axis=1),
+        ]
+    )
+    return points, edges
+
+
+def test_spatial_noise_level_sees_rough_noise_and_not_fast_smooth_motion():
+    points, edges = _grid_mesh()
+    rng = np.random.default_rng(4)
+    T = 24
+    # Fast motion smooth in space: waves over the grid whose phases move by 0.4 cycles a frame.
+    t = np.arange(T)[:, None, None]
+    phase = 2 * np.pi * (0.4 * t + points[None, :, :1] / 24.0 + np.array([0.0, 0.3, 0.6]))
+    moving = points + 0.05 * np.sin(phase)
+    sigma = 0.01
+    # Fourth differences read the motion as noise; their one-ring Laplacian keeps (1 - cos k) / 2
+    # of a wave of k = 2 pi / 24 a grid step: 1.7 %.
+    assert denoise.noise_level([moving]) > 5 * sigma
+    assert denoise.spatial_noise_level([moving], edges, len(points)) < 0.03 * denoise.noise_level([moving])
+    noisy = moving + rng.normal(scale=sigma, size=moving.shape)
+    # Noise independent between vertices is measured whole (the motion's roughness, 12 % of the
+    # noise's, adds under 1 % in quadrature), within the sampling error of a median of 60 values a vertex.
+    rough = denoise.spatial_noise_level([noisy], edges, len(points))
+    assert rough == pytest.approx(sigma, rel=0.1)
+    # What is left after the motion's own roughness at most: never more than measured, never negative.
+    assert 0.0 <= denoise.rough_noise(rough, denoise.noise_level([noisy])) <= rough
+    assert denoise.rough_noise(0.01, 1.0) == 0.0
+
+
+def test_motion_fills_frames_tells_high_rank_motion_from_noise():
+    clean = _low_rank_motion(n_frames=24, rank=3)
+    rng = np.random.default_rng(5)
+    noisy = clean + rng.normal(scale=0.01, size=clean.shape)
+    assert not denoise.motion_fills_frames(noisy, 0.01)
+    busy = _low_rank_motion(n_frames=24, rank=20)
+    assert denoise.motion_fills_frames(busy + rng.normal(scale=0.01, size=busy.shape), 0.01)
+    assert not denoise.motion_fills_frames(busy, 0.0)

@@ -12,7 +12,10 @@ noise that the capture's own principal components can tell apart taken out:
    registered frames (variance :math:`70 \sigma^2` for noise independent between frames, nearly
    nothing for slow motion; their median absolute value is robust to pops), and the median
    singular value of the frames against the Marchenko-Pastur law (blind to the motion's speed,
-   where its rank stays below half the frames).
+   where its rank stays below half the frames). Where the two disagree (fast motion of many
+   dimensions in few frames, a galloping horse's short clip: both read it as noise), only the
+   noise that is rough in space is trusted: the one-ring Laplacian of the fourth differences,
+   which motion (moving neighbouring vertices together) nearly cancels.
 2. **Low-rank frames.** The principal components of the frames about their mean whose singular
    values stand above the noise's bulk carry the motion, each shrunk by the optimal shrinker of
    Gavish & Donoho (2017) for a ``T x 3n`` matrix with noise :math:`\sigma` (continuous in the
@@ -35,6 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 __all__ = [
     "LowRankFrames",
@@ -47,7 +51,11 @@ __all__ = [
     "noise_level",
     "periodogram_noise_level",
     "smoothing_share",
+    "rough_noise",
+    "spatial_noise_level",
     "spectral_noise_level",
+    "estimates_agree",
+    "motion_fills_frames",
 ]
 
 #: Variance of the fourth difference x_{t-2} - 4 x_{t-1} + 6 x_t - 4 x_{t+1} + x_{t+2} of white noise.
@@ -73,6 +81,12 @@ _POP_NEIGHBOUR_FACTOR = 2.0
 _POP_MOTION_FACTOR = 10.0
 
 
+#: Share of a motion's fourth differences that their one-ring Laplacian keeps on a coarse mesh
+#: (0.03 for the galloping horse): spatial roughness below it may be the motion's own.
+_MOTION_ROUGHNESS = 0.1
+#: Ratios of the temporal and spectral noise estimates below which they agree, above which the
+#: lesser is not trusted (:func:`estimates_agree`).
+_AGREEMENT = (1.25, 1.5)
 #: Quantile over vertices of their own noise estimates: a part that moves fast (a galloping leg)
 #: reads its motion as noise, the rest of the body does not; capture noise is on every vertex.
 _VERTEX_QUANTILE = 0.5
@@ -165,6 +179,84 @@ def spectral_noise_level(frames: np.ndarray) -> float:
     w = np.sort(np.maximum(np.linalg.eigvalsh(C @ C.T), 0.0))[1:]
     beta = min(S - 1, m) / max(S - 1, m)
     return float(np.sqrt(np.median(w) / (max(S - 1, m) * _marchenko_pastur_median(beta))))
+
+
+def spatial_noise_level(runs, edges: np.ndarray, n_vertices: int) -> float:
+    """Noise per coordinate that is rough in space: the fourth temporal differences' one-ring Laplacian.
+
+    Motion (even fast motion, which :func:`noise_level` reads as noise) moves neighbouring
+    vertices together, so the uniform Laplacian ``x_i - mean of its neighbours`` of its temporal
+    differences nearly vanishes, while noise independent between vertices keeps a variance of
+    ``70 sigma^2 (1 + 1 / deg_i)``. Noise smooth in space (regional jitter, shake) is not seen:
+    this estimate can only read noise as motion, never motion as noise.
+
+    Parameters
+    ----------
+    runs : sequence of (T_r, n, 3) float arrays
+    edges : (e, 2) int array
+        The mesh's edges.
+    n_vertices : int
+
+    Returns
+    -------
+    float
+        The median over vertices with neighbours of their median absolute normalized value.
+    """
+    parts = _fourth_differences(runs)
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    if not parts or edges.size == 0:
+        return 0.0
+    adjacency = sp.coo_matrix(
+        (np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n_vertices, n_vertices)
+    ).tocsr()
+    adjacency.data[:] = 1.0  # an edge listed twice is one neighbour
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    inside = degree > 0
+    values = []
+    for d4 in parts:
+        columns = d4.transpose(1, 0, 2).reshape(n_vertices, -1)  # (n, T 3)
+        laplacian = columns[inside] - (adjacency @ columns)[inside] / degree[inside, None]
+        values.append(np.abs(laplacian))
+    spread = np.median(np.concatenate(values, axis=1), axis=1) / np.sqrt(1.0 + 1.0 / degree[inside])
+    return float(np.median(spread) / (_MAD_NORMAL * np.sqrt(_FOURTH_DIFFERENCE_VARIANCE)))
+
+
+def rough_noise(rough: float, temporal: float) -> float:
+    """The noise in a :func:`spatial_noise_level` ``rough`` beyond what motion of a :func:`noise_level`
+    ``temporal`` leaves in it (:data:`_MOTION_ROUGHNESS`), in quadrature."""
+    return float(np.sqrt(max(rough**2 - (_MOTION_ROUGHNESS * temporal) ** 2, 0.0)))
+
+
+def estimates_agree(temporal: float, spectral: float) -> float:
+    """Trust in ``[0, 1]`` of the lesser of :func:`noise_level` and :func:`spectral_noise_level`.
+
+    Both measure the same noise where there is noise to measure (white and regional noise,
+    3 % apart on the benchmark's meshes); each reads a different kind of motion as noise (fast
+    motion, motion of many dimensions), and where they disagree by more than
+    :data:`_AGREEMENT` the lesser may be motion too. Between the two bounds the trust falls
+    linearly, so that shots sampled differently do not jump between the two readings.
+    """
+    low, high = _AGREEMENT
+    if not (temporal > 0 and spectral > 0):
+        return 0.0
+    ratio = max(temporal, spectral) / min(temporal, spectral)
+    return float(np.clip((high - ratio) / (high - low), 0.0, 1.0))
+
+
+def motion_fills_frames(frames: np.ndarray, sigma: float) -> bool:
+    """Whether more than half of the frames' singular values stand above the bulk of noise ``sigma``.
+
+    Then :func:`spectral_noise_level` (the bulk's median) measures motion, not noise.
+    """
+    frames = np.asarray(frames, dtype=np.float64)
+    S = len(frames)
+    if S < 3 or not sigma > 0:
+        return False
+    C = (frames - frames.mean(axis=0)).reshape(S, -1)
+    large = max(S - 1, C.shape[1])
+    singular = np.sqrt(np.sort(np.maximum(np.linalg.eigvalsh(C @ C.T), 0.0))[1:])
+    edge = (1.0 + np.sqrt(min(S - 1, C.shape[1]) / large)) * sigma * np.sqrt(large)
+    return int(np.sum(singular > edge)) > (S - 1) / 2
 
 
 def _shrinkage(singular: np.ndarray, sigma: float, shape: tuple[int, int]) -> np.ndarray:
@@ -336,7 +428,14 @@ def _sure(series_runs, sigmas, transfers) -> float:
 
 
 def choose_restore(
-    series_runs, *, steps: int, tau: float, scale: float, noise_share: float = 1.0, candidates=RESTORE_CANDIDATES
+    series_runs,
+    *,
+    steps: int,
+    tau: float,
+    scale: float,
+    noise_share: float = 1.0,
+    noise_cap: float = np.inf,
+    candidates=RESTORE_CANDIDATES,
 ) -> tuple[float, np.ndarray]:
     """The restoring force of least estimated risk for the flow's linearization on coordinate series.
 
@@ -353,6 +452,9 @@ def choose_restore(
         read fast motion as noise, so where the frames' spectrum shows less noise than their
         temporal differences (a clean galloping horse), each coordinate's estimate is scaled by
         their ratio (:func:`spectral_noise_level` over :func:`noise_level`).
+    noise_cap : float
+        Largest noise per coordinate: where only noise rough in space could be measured
+        (:func:`spatial_noise_level`), each coordinate carries at most that noise's share.
     candidates : sequence of float in (0, 1]
 
     Returns
@@ -366,6 +468,7 @@ def choose_restore(
     if not runs or runs[0].shape[1] == 0 or steps == 0:
         return 1.0, np.zeros(len(candidates))
     sigmas = noise_share * np.array([noise_level([r[:, j] for r in runs]) for j in range(runs[0].shape[1])])
+    sigmas = np.minimum(sigmas, noise_cap)
     if np.all(sigmas <= NOISE_FLOOR * scale):
         return 1.0, np.zeros(len(candidates))
     risks = np.array(
@@ -382,6 +485,7 @@ def choose_rigid_strength(
     translations: np.ndarray,
     *,
     radius: float,
+    noise_share: float = 1.0,
     candidates=RIGID_CANDIDATES,
     degree: int = RIGID_DEGREE,
 ) -> tuple[float, np.ndarray]:
@@ -391,7 +495,8 @@ def choose_rigid_strength(
     translations are filtered by the local-polynomial Gaussian kernel of
     :func:`mocapclean.flow.rigid.smooth_rigid` of ``degree``; SURE is exact for that linear smoother.
     Each series' noise is its :func:`noise_level`, or its :func:`periodogram_noise_level` where
-    that is less than half of it (a periodic motion).
+    that is less than half of it (a periodic motion), times ``noise_share`` (as in :func:`choose_restore`:
+    where the shapes' temporal differences are mostly fast motion, so are the rigid trajectory's).
 
     Returns
     -------
@@ -409,7 +514,7 @@ def choose_rigid_strength(
     spectral = np.array([periodogram_noise_level(series[:, j]) for j in range(series.shape[1])])
     # A periodogram far below the fourth differences is a line spectrum: periodic motion, not noise
     # (the periodogram's median is a noisier estimate, so it is used only where it differs that much).
-    sigmas = np.where(spectral < _LINE_SPECTRUM * temporal, spectral, temporal)
+    sigmas = noise_share * np.where(spectral < _LINE_SPECTRUM * temporal, spectral, temporal)
     if np.all(sigmas <= NOISE_FLOOR * radius):
         return 0.0, np.zeros(len(candidates))
     variance = float(np.sum(sigmas**2))
