@@ -529,15 +529,27 @@ def _sample(n_frames: int):
     ]
 
 
-def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
-    """The capture's low-rank denoiser, its denoised sample, and what was measured and chosen.
+def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig, topology: MeshTopology):
+    """The capture's low-rank denoiser, its denoised sample, what was measured and chosen, and the
+    share of the rigid trajectory's temporal differences that is noise (below 1 where the shapes'
+    are mostly fast motion).
 
     Pops of the sample are replaced by their neighbours' mean before the principal components are
     fitted; the flow's restoring force, where ``'auto'``, is chosen on the denoised runs. A capture
     whose noise is below :data:`~mocapclean.flow.denoise.NOISE_FLOOR` of its size is not denoised.
     """
     temporal = denoise.noise_level([sample_shapes[r] for r in runs])
-    sigma = min(temporal, denoise.spectral_noise_level(sample_shapes))
+    spectral = denoise.spectral_noise_level(sample_shapes)
+    sigma = min(temporal, spectral)
+    # Fast motion of many dimensions in few frames reads as noise to both estimates; only noise
+    # rough in space is trusted where they disagree, spread evenly over the principal coordinates.
+    trust = denoise.estimates_agree(temporal, spectral)
+    rough = denoise.spatial_noise_level([sample_shapes[r] for r in runs], topology.edges, topology.n_vertices)
+    sigma = trust * sigma + (1.0 - trust) * min(sigma, denoise.rough_noise(rough, temporal))
+    cap = sigma / (1.0 - trust) if trust < 1.0 else np.inf
+    share = sigma / temporal if temporal > 0 else 1.0
+    # ... and so do the rigid trajectory's fourth differences.
+    rigid_share = share if denoise.motion_fills_frames(sample_shapes, min(temporal, spectral)) else 1.0
     scale = float(np.linalg.norm(np.ptp(sample_shapes.reshape(-1, 3), axis=0)))
     sample = sample_shapes.copy()
     parts = [sample[r] for r in runs]
@@ -549,7 +561,7 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
     # A clean cache with broken frames is repaired too: its pops, and nothing else, are replaced.
     active = config.denoise == "auto" and (sigma > denoise.NOISE_FLOOR * scale or popped)
     if not active and config.restore != "auto":
-        return None, sample_shapes, dict(noise_level=sigma, denoise_rank=None, restore=config.restore)
+        return None, sample_shapes, dict(noise_level=sigma, denoise_rank=None, restore=config.restore), rigid_share
     lowrank = denoise.LowRankFrames.fit(sample, sigma, max_rank=config.subspace_max)
     denoised = [lowrank.denoise(part)[0] for part in parts]
     restore = config.restore
@@ -559,12 +571,13 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig):
             steps=config.steps,
             tau=config.tau,
             scale=scale,
-            noise_share=sigma / temporal if temporal > 0 else 1.0,
+            noise_share=share,
+            noise_cap=cap,
         )
     choices = dict(noise_level=sigma, denoise_rank=lowrank.rank if active else None, restore=restore)
     if not active:
-        return None, sample_shapes, choices
-    return lowrank, np.concatenate(denoised), choices
+        return None, sample_shapes, choices, rigid_share
+    return lowrank, np.concatenate(denoised), choices, rigid_share
 
 
 def clean_frames(
@@ -818,9 +831,11 @@ def _model_pass(
     prefix: str,
 ) -> _Preparation:
     """Denoiser, rigid channel, restoring forces and the shared model, from the rigid pass."""
-    denoiser, sample_shapes, choices = _denoiser(registration.sample_shapes, registration.runs, config)
+    denoiser, sample_shapes, choices, rigid_noise = _denoiser(
+        registration.sample_shapes, registration.runs, config, topology
+    )
     restore, exact, held = _restoring_forces(times, config, chosen=choices["restore"], denoised=denoiser is not None)
-    rotations, translations, rigid_choices = _rigid_channel(registration, config, held=held)
+    rotations, translations, rigid_choices = _rigid_channel(registration, config, held=held, noise_share=rigid_noise)
     if registration.static:
         # The shapes differ by rounding of the cache's float32 points only: there is no deformation
         # to smooth (and no subspace to build); the rigid channel is still smoothed.
@@ -867,8 +882,10 @@ def _restoring_forces(times: np.ndarray, config: CleanConfig, *, chosen: float, 
     return restore, exact, held
 
 
-def _rigid_channel(registration: _Registration, config: CleanConfig, *, held: np.ndarray):
+def _rigid_channel(registration: _Registration, config: CleanConfig, *, held: np.ndarray, noise_share: float):
     """The rigid trajectory of the output: smoothed (``config.rigid='smooth'``) or kept, and ``held`` frames kept.
+
+    ``noise_share`` scales the trajectory's noise estimates (:func:`_denoiser`).
 
     Returns rotations ``(T, 3, 3)``, translations ``(T, 3)`` and the choices ``rigid_strength`` and
     ``rigid_share`` (None where the trajectory is kept).
@@ -880,7 +897,7 @@ def _rigid_channel(registration: _Registration, config: CleanConfig, *, held: np
     if strength == "auto":
         reference, masses = registration.reference, registration.masses
         radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
-        strength, risks = denoise.choose_rigid_strength(rotations, translations, radius=radius)
+        strength, risks = denoise.choose_rigid_strength(rotations, translations, radius=radius, noise_share=noise_share)
         degree, share = denoise.RIGID_DEGREE, denoise.smoothing_share(risks)
     smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=strength, degree=degree, share=share)
     smooth_r[held], smooth_t[held] = rotations[held], translations[held]
