@@ -4,6 +4,7 @@ See :mod:`mocapclean.energy.shells` for the energy and its feature form, and
 :mod:`mocapclean.energy.reference` for the slow per-element oracle the tests compare against.
 """
 
+from mocapclean.energy.kinds import KINDS, ElementKind
 from mocapclean.energy.shells import (
     DEFAULT_MATERIAL,
     ElasticTargets,
@@ -24,7 +25,9 @@ from mocapclean.energy.topology import ElementSet, MeshTopology, triangulate_pol
 __all__ = [
     "DEFAULT_MATERIAL",
     "ElasticTargets",
+    "ElementKind",
     "ElementSet",
+    "KINDS",
     "MeshTopology",
     "ShellsMaterial",
     "combine_targets",

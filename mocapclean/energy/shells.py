@@ -40,6 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mocapclean.energy import geometry as geo
+from mocapclean.energy.kinds import KINDS
 from mocapclean.energy.topology import ElementSet
 
 __all__ = [
@@ -241,21 +242,13 @@ def combine_targets(targets: ElasticTargets, weights: np.ndarray) -> ElasticTarg
 def _features(X: np.ndarray, elements: ElementSet):
     """Lengths, areas and angles of shapes ``(..., n, 3)``, from one components-first copy."""
     C = geo._coordinates(X)
-    return (
-        geo._lengths(geo._corners(C, elements.edges)),
-        geo._areas(geo._corners(C, elements.faces)),
-        geo._angles(geo._corners(C, elements.hinges)),
-    )
+    return tuple(kind.values(geo._corners(C, kind.index(elements))) for kind in KINDS)
 
 
 def _feature_rows(X: np.ndarray, elements: ElementSet):
     """``(value, rows)`` of lengths, areas and angles (see :func:`geometry._stack`), from one copy."""
     C = geo._coordinates(X)
-    return (
-        geo._edge_length_rows(geo._corners(C, elements.edges)),
-        geo._triangle_area_rows(geo._corners(C, elements.faces)),
-        geo._dihedral_angle_rows(geo._corners(C, elements.hinges)),
-    )
+    return tuple(kind.rows(geo._corners(C, kind.index(elements))) for kind in KINDS)
 
 
 def _by_chunks(evaluate, X: np.ndarray, elements: ElementSet, targets: ElasticTargets):
@@ -271,11 +264,11 @@ def _by_chunks(evaluate, X: np.ndarray, elements: ElementSet, targets: ElasticTa
     return np.concatenate(parts, axis=0)
 
 
-def _energy(L, A, theta, targets: ElasticTargets) -> np.ndarray:
-    return (
-        (targets.length_stiffness * (L - targets.length_target) ** 2).sum(-1)
-        + (targets.area_stiffness * (A - targets.area_target) ** 2).sum(-1)
-        + (targets.bend_stiffness * geo.angle_difference(theta, targets.bend_target) ** 2).sum(-1)
+def _energy(values, targets: ElasticTargets) -> np.ndarray:
+    """Energy without its constant of the features ``values`` (one array per kind of :data:`KINDS`)."""
+    return sum(
+        (kind.stiffness(targets) * kind.residual(value, kind.target(targets)) ** 2).sum(-1)
+        for kind, value in zip(KINDS, values)
     )
 
 
@@ -288,7 +281,7 @@ def targets_energy(
     free of the cancellation between a large constant and the varying part.
     """
     X = np.asarray(X, dtype=np.float64)
-    value = _by_chunks(lambda x, t: _energy(*_features(x, elements), t), X, elements, targets)
+    value = _by_chunks(lambda x, t: _energy(_features(x, elements), t), X, elements, targets)
     return value + targets.constant if constant else value
 
 
@@ -298,7 +291,7 @@ def features_energy(targets: ElasticTargets, shapes: ElasticTargets) -> np.ndarr
     A shape's rest targets hold its own lengths, areas and angles, so the energy between two
     frames whose rest targets are known needs no geometry (the flow's curve energy (4), every step).
     """
-    return _energy(shapes.length_target, shapes.area_target, shapes.bend_target, targets) + targets.constant
+    return _energy([kind.target(shapes) for kind in KINDS], targets) + targets.constant
 
 
 def targets_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, with_energy: bool = False):
@@ -312,18 +305,13 @@ def _energy_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTarget
     """Energy without its constant, and gradient, of one chunk."""
     energy = 0.0
     grad = None
-    for kind, (value, rows), stiffness, target in zip(
-        ("edges", "faces", "hinges"),
-        _feature_rows(X, elements),
-        (targets.length_stiffness, targets.area_stiffness, targets.bend_stiffness),
-        (targets.length_target, targets.area_target, targets.bend_target),
-    ):
-        residual = geo.angle_difference(value, target) if kind == "hinges" else value - target
-        weighted = stiffness * residual
+    for kind, (value, rows) in zip(KINDS, _feature_rows(X, elements)):
+        residual = kind.residual(value, kind.target(targets))
+        weighted = kind.stiffness(targets) * residual
         energy = energy + (weighted * residual).sum(-1)
         local = geo._stack(rows)
         local *= (2.0 * weighted)[..., None, None]
-        part = elements.scatter(kind, local)
+        part = elements.scatter(kind.name, local)
         grad = part if grad is None else grad + part
     return energy, grad
 
@@ -342,7 +330,7 @@ def _hessian_pattern(elements: ElementSet) -> _HessianPattern:
     cache = elements._scatter
     if "hessian" not in cache:
         rows, cols = [], []
-        for index in (elements.edges, elements.faces, elements.hinges):
+        for index in (kind.index(elements) for kind in KINDS):
             p = index.shape[1]
             dof = (3 * index[:, :, None] + np.arange(3)).reshape(len(index), 3 * p)
             rows.append(np.repeat(dof, 3 * p, axis=1).ravel())
@@ -376,15 +364,9 @@ def targets_hessian(
         return _gauss_newton_hessian(X, elements, targets)
     pattern = _hessian_pattern(elements)
     parts = []
-    for stiffness, (value, rows), target, second, index in zip(
-        (targets.length_stiffness, targets.area_stiffness, targets.bend_stiffness),
-        _feature_rows(X, elements),
-        (targets.length_target, targets.area_target, targets.bend_target),
-        (geo.edge_length_hessians, geo.triangle_area_hessians, geo.dihedral_angle_hessians),
-        (elements.edges, elements.faces, elements.hinges),
-    ):
-        residual = geo.angle_difference(value, target) if index is elements.hinges else value - target
-        local = _outer(geo._stack(rows)) + residual[..., None, None] * second(X, index)
+    for kind, (value, rows) in zip(KINDS, _feature_rows(X, elements)):
+        stiffness, residual = kind.stiffness(targets), kind.residual(value, kind.target(targets))
+        local = _outer(geo._stack(rows)) + residual[..., None, None] * kind.hessians(X, kind.index(elements))
         if projected:
             eigenvalues, vectors = np.linalg.eigh(local)
             local = (vectors * np.maximum(eigenvalues, 0.0)[..., None, :]) @ np.swapaxes(vectors, -1, -2)
@@ -413,11 +395,8 @@ def _gauss_newton_hessian(X: np.ndarray, elements: ElementSet, targets: ElasticT
     batch = np.broadcast_shapes(X.shape[:-2], targets.batch_shape)
     B, size = int(np.prod(batch)), 3 * X.shape[-2]
     total = sp.csr_matrix((size * B, size * B))
-    for stiffness, (_, rows), index in zip(
-        (targets.length_stiffness, targets.area_stiffness, targets.bend_stiffness),
-        _feature_rows(X, elements),
-        (elements.edges, elements.faces, elements.hinges),
-    ):
+    for kind, (_, rows) in zip(KINDS, _feature_rows(X, elements)):
+        stiffness, index = kind.stiffness(targets), kind.index(elements)
         k, p = index.shape
         if k == 0:
             continue

@@ -53,6 +53,7 @@ import numpy as np
 
 from mocapclean.energy import (
     DEFAULT_MATERIAL,
+    KINDS,
     ElementSet,
     ShellsMaterial,
     combine_targets,
@@ -63,6 +64,7 @@ from mocapclean.energy import (
     targets_hessian,
 )
 from mocapclean.energy import geometry as geo
+from mocapclean.energy.kinds import HINGES
 
 __all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
 
@@ -88,18 +90,6 @@ _CLOSE = 1e4
 #: Most elements of each kind on which the metric (the preconditioner) is evaluated.
 METRIC_ELEMENTS = 1 << 14
 
-_FEATURES = (
-    ("edges", geo.edge_length_gradients, "length"),
-    ("faces", geo.triangle_area_gradients, "area"),
-    ("hinges", geo.dihedral_angle_gradients, "bend"),
-)
-_HESSIANS = {
-    "edges": geo.edge_length_hessians,
-    "faces": geo.triangle_area_hessians,
-    "hinges": geo.dihedral_angle_hessians,
-}
-_WEIGHTS = {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}
-
 
 def _one_average(T: int) -> bool:
     """Whether curves of ``T`` shapes have one interior shape (whose asymmetric residual is the
@@ -109,16 +99,16 @@ def _one_average(T: int) -> bool:
 
 def _strided(elements: ElementSet, budget: int) -> ElementSet:
     """At most ``budget`` elements of each kind, every ``s``-th, weighted by ``s`` (the mesh itself when small)."""
-    counts = [len(getattr(elements, kind)) for kind, _, _ in _FEATURES]
+    counts = [len(kind.index(elements)) for kind in KINDS]
     if max(counts) <= budget:
         return elements
     picks, weights = [], []
-    for (kind, _, _), count in zip(_FEATURES, counts):
+    for kind, count in zip(KINDS, counts):
         step = -(-count // budget)
         pick = np.arange(0, count, step)
         picks.append(pick)
         # Weighted so that the subset's sum estimates the whole set's.
-        weights.append(getattr(elements, _WEIGHTS[kind])[pick] * (count / len(pick)))
+        weights.append(kind.element_weights(elements)[pick] * (count / len(pick)))
     return elements.subset(
         picks[0], picks[1], picks[2], edge_weights=weights[0], face_weights=weights[1], hinge_weights=weights[2]
     )
@@ -171,8 +161,8 @@ class CurveSpace:
         self.metric_elements = _strided(elements, METRIC_ELEMENTS)
         # Element Jacobians of the metric elements by the reduced coordinates, (k, 3p, d).
         self._jacobian = {
-            kind: U[getattr(self.metric_elements, kind)].reshape(len(getattr(self.metric_elements, kind)), -1, d)
-            for kind, _, _ in _FEATURES
+            kind.name: U[kind.index(self.metric_elements)].reshape(len(kind.index(self.metric_elements)), -1, d)
+            for kind in KINDS
         }
 
     def positions(self, states: np.ndarray) -> np.ndarray:
@@ -270,14 +260,14 @@ class CurveSpace:
         i = (np.arange(G)[:, None] * T + np.arange(1, T - 1)).ravel()
         diagonal = np.zeros((len(i), r, r))
         lower, upper, bent = np.zeros_like(diagonal), np.zeros_like(diagonal), np.zeros_like(diagonal)
-        for kind, features, name in _FEATURES:
-            index = getattr(elements, kind)
+        for kind in KINDS:
+            index = kind.index(elements)
             if len(index) == 0:
                 continue
-            value, local = features(X, index)
-            g = self._reduced(local, kind)  # (B, k, r)
-            a = getattr(targets, f"{name}_stiffness")
-            if kind == "hinges":
+            value, local = kind.gradients(X, index)
+            g = self._reduced(local, kind.name)  # (B, k, r)
+            a = kind.stiffness(targets)
+            if kind is HINGES:
                 # a = 3 k w l^2 / S: by the hinge edge's length l and its triangles' area sum S.
                 length, d_length = geo.edge_length_gradients(X, index[:, :2])
                 a1, d_a1 = geo.triangle_area_gradients(X, index[:, [0, 1, 2]])
@@ -287,23 +277,21 @@ class CurveSpace:
                 area_sum = _positive(a1 + a2)[..., None, None]
                 rows[..., [0, 1, 2], :] -= d_a1 / area_sum
                 rows[..., [1, 0, 3], :] -= d_a2 / area_sum
-                da = a[..., None] * self._reduced(rows, kind)
-                difference = geo.angle_difference  # hinge angles wrap around
+                da = a[..., None] * self._reduced(rows, kind.name)
             else:
                 # a = k w / L (or / A): the feature is its own rest quantity.
                 da = -(a / _positive(value))[..., None] * g
-                difference = np.subtract
             twice = 2.0 * g[i]
             weight = 0.0
             for j, block in ((i - 1, lower), (i + 1, upper)):
-                residual = difference(value[i], value[j])
+                residual = kind.residual(value[i], value[j])
                 diagonal += np.matmul((a[j][..., None] * twice).transpose(0, 2, 1), g[i])
                 block += np.matmul(twice.transpose(0, 2, 1), residual[..., None] * da[j] - a[j][..., None] * g[j])
                 weight = weight + 2.0 * a[j] * residual
             if curvature:
                 # sum_k c_k J_k^T H_k J_k, one small product per element.
-                J = self._jacobian[kind]
-                HJ = np.matmul(_HESSIANS[kind](X[i], index) * weight[..., None, None], J)  # (b, k, 3p, r)
+                J = self._jacobian[kind.name]
+                HJ = np.matmul(kind.hessians(X[i], index) * weight[..., None, None], J)  # (b, k, 3p, r)
                 bent = bent + np.matmul(np.swapaxes(J, 1, 2)[None], HJ).sum(axis=1)
         if curvature:
             # With `definite`, only where the blocks stay positive definite: an indefinite block

@@ -63,8 +63,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial
-from mocapclean.energy.geometry import _TINY, _cross, _dot, angle_difference
+from mocapclean.energy import DEFAULT_MATERIAL, KINDS, ElementSet, ShellsMaterial
+from mocapclean.energy.geometry import _TINY, _cross, _dot
 from mocapclean.energy.shells import _divisor_derivative, _floored
 from mocapclean.geodesic.newton import _one_average, _strided
 from mocapclean.parallel import thread_map
@@ -133,12 +133,8 @@ class _Kernel:
         self.material = material
         self.d = d = U.shape[-1]
         E, F, H = elements.edges, elements.faces, elements.hinges
-        self.counts = {"edges": len(E), "faces": len(F), "hinges": len(H)}
-        self.weights = {
-            "edges": elements.edge_weights,
-            "faces": elements.face_weights,
-            "hinges": elements.hinge_weights,
-        }
+        self.counts = {kind.name: len(kind.index(elements)) for kind in KINDS}
+        self.weights = {kind.name: kind.element_weights(elements) for kind in KINDS}
         pairs = [
             (E[:, 0], E[:, 1]),
             (F[:, 0], F[:, 1]),
@@ -432,10 +428,10 @@ class ReducedCurveSpace:
         ``E(x_0, x_1) + E(x_2, x_1)`` per curve (else zeros)."""
         energy, averaging = np.zeros(G), np.zeros(G)
         weights, stiffness = {}, {}
-        for kind, f, a in (("edges", "L", "aL"), ("faces", "A", "aA"), ("hinges", "theta", "aB")):
+        for kind, f, a in zip(KINDS, ("L", "A", "theta"), ("aL", "aA", "aB")):
             value = geometry[f].reshape(G, T, geometry[f].shape[-1])
             stiff = geometry[a].reshape(G, T, geometry[a].shape[-1])
-            step = angle_difference(value[:, 1:], value[:, :-1]) if kind == "hinges" else np.diff(value, axis=1)
+            step = kind.residual(value[:, 1:], value[:, :-1])
             # E(x_t, x_{t+1}) + E(x_{t+1}, x_t) = (a_t + a_{t+1}) (f_{t+1} - f_t)^2
             energy += ((stiff[:, :-1] + stiff[:, 1:]) * step**2).sum(axis=(1, 2))
             before, after = step[:, :-1], step[:, 1:]
@@ -443,13 +439,13 @@ class ReducedCurveSpace:
                 # The gradient of (4) by x_i: c_i = 2 (a_{i-1} + a_i) (f_i - f_{i-1}) - 2 (a_i + a_{i+1})
                 # (f_{i+1} - f_i) on the feature, (f_i - f_{i-1})^2 + (f_{i+1} - f_i)^2 on a_i.
                 c = 2.0 * ((stiff[:, :-2] + stiff[:, 1:-1]) * before - (stiff[:, 1:-1] + stiff[:, 2:]) * after)
-                stiffness[kind] = (before**2 + after**2).reshape(G * (T - 2), value.shape[-1])
+                stiffness[kind.name] = (before**2 + after**2).reshape(G * (T - 2), value.shape[-1])
             else:
                 # c_i = 2 a_{i-1} (f_i - f_{i-1}) - 2 a_{i+1} (f_{i+1} - f_i)
                 c = 2.0 * (stiff[:, :-2] * before - stiff[:, 2:] * after)
                 if T == 3:  # the merit only then (ReducedCurveSpace.evaluate)
                     averaging += (stiff[:, :-2] * before**2 + stiff[:, 2:] * after**2).sum(axis=(1, 2))
-            weights[kind] = c.reshape(G * (T - 2), value.shape[-1])
+            weights[kind.name] = c.reshape(G * (T - 2), value.shape[-1])
         return energy, weights, stiffness or None, averaging
 
     def evaluate(self, states: np.ndarray, symmetric: bool = False):
@@ -632,11 +628,7 @@ class ReducedCurveSpace:
 
         left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
         later, earlier = slice(2, -1), slice(1, -2)  # shapes 2..T-2 and 1..T-3
-        for g, da, f, a, wrap in (
-            (gL, daL, "L", "aL", False),
-            (gA, daA, "A", "aA", False),
-            (gB, daB, "theta", "aB", True),
-        ):
+        for kind, g, da, f, a in zip(KINDS, (gL, gA, gB), (daL, daA, daB), ("L", "A", "theta"), ("aL", "aA", "aB")):
             f, a = full[f], full[a]
             g4, da4 = k_of(g), k_of(da)
             left.append(flat4((2.0 * (col(a, slice(None, -2)) + col(a, slice(2, None)))) * g4))
@@ -644,7 +636,7 @@ class ReducedCurveSpace:
             if T < 4:
                 continue
             fv = f.reshape(G, T, f.shape[-1])
-            step = angle_difference(fv[:, later], fv[:, earlier]) if wrap else fv[:, later] - fv[:, earlier]
+            step = kind.residual(fv[:, later], fv[:, earlier])
             twice = (2.0 * step).transpose(2, 0, 1)[..., None]
             # dF_i / dq_{i-1} (i = 2..T-2) and dF_i / dq_{i+1} (i = 1..T-3).
             lower_l.append(flat4(g4[:, :, 1:]))

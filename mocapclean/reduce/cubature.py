@@ -16,8 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
-from mocapclean.energy import DEFAULT_MATERIAL, ElementSet, ShellsMaterial, rest_targets
-from mocapclean.energy import geometry as geo
+from mocapclean.energy import DEFAULT_MATERIAL, KINDS, ElementSet, ShellsMaterial, rest_targets
 from mocapclean.errors import InputError
 
 #: Cap on the cubature elements chosen per element kind.
@@ -29,12 +28,6 @@ __all__ = ["Cubature", "reduced_force_columns", "fit_cubature"]
 _NEGLIGIBLE_COLUMN = 1e-8
 #: Weight of the constant-integration row of the fit, relative to the training forces.
 _CONSTANT_ROW = 0.1
-
-_KINDS = (
-    ("edges", geo.edge_length_gradients, "length"),
-    ("faces", geo.triangle_area_gradients, "area"),
-    ("hinges", geo.dihedral_angle_gradients, "bend"),
-)
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,14 +113,13 @@ def reduced_force_columns(
     S, m = deformed.shape[:2]
     U = basis.reshape(m, 3, -1)
     columns = {}
-    for kind, features, name in _KINDS:
-        index = getattr(elements, kind)
-        value, local = features(deformed, index)
-        weights = getattr(elements, {"edges": "edge_weights", "faces": "face_weights", "hinges": "hinge_weights"}[kind])
+    for kind in KINDS:
+        index = kind.index(elements)
+        value, local = kind.gradients(deformed, index)
+        weights = kind.element_weights(elements)
         # Unit element weights: divide out the weights already folded into the stiffness.
-        stiffness = getattr(targets, f"{name}_stiffness") / np.where(weights > 0, weights, 1.0)
-        target = getattr(targets, f"{name}_target")
-        residual = geo.angle_difference(value, target) if kind == "hinges" else value - target
+        stiffness = kind.stiffness(targets) / np.where(weights > 0, weights, 1.0)
+        residual = kind.residual(value, kind.target(targets))
         coefficient = 2.0 * stiffness * residual  # (S, k)
         force = (coefficient[..., None, None] * local).reshape(S, len(index), -1)  # (S, k, 3p)
         J = U[index].reshape(len(index), -1, U.shape[-1])  # (k, 3p, d)
@@ -135,7 +127,7 @@ def reduced_force_columns(
         if augmentation is not None:
             aug = np.einsum("skc,skc->sk", force, augmentation[:, index].reshape(S, len(index), -1))
             reduced = np.concatenate([reduced, aug[:, None, :]], axis=1)
-        columns[kind] = reduced.reshape(-1, len(index))
+        columns[kind.name] = reduced.reshape(-1, len(index))
     return columns
 
 
@@ -223,15 +215,8 @@ def fit_cubature(
     if max_elements < 1 or batch < 1:
         raise InputError("cubature sizes must be positive")
     fitted, errors = {}, {}
-    for kind, _, _ in _KINDS:
-        fitted[kind] = _greedy_nnls(columns[kind], tolerance=tolerance, max_elements=max_elements, batch=batch)
-        errors[kind] = fitted[kind][2]
-    return Cubature(
-        fitted["edges"][0],
-        fitted["faces"][0],
-        fitted["hinges"][0],
-        fitted["edges"][1],
-        fitted["faces"][1],
-        fitted["hinges"][1],
-        errors,
-    )
+    for kind in KINDS:
+        fit = _greedy_nnls(columns[kind.name], tolerance=tolerance, max_elements=max_elements, batch=batch)
+        fitted[kind.name], errors[kind.name] = fit, fit[2]
+    # The fields of Cubature: the kinds' positions, then their weights.
+    return Cubature(*(fitted[kind.name][0] for kind in KINDS), *(fitted[kind.name][1] for kind in KINDS), errors)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mocapclean.config import DEFAULT_GHOST_VERTICES
-from mocapclean.energy import DEFAULT_MATERIAL, MeshTopology, ShellsMaterial
+from mocapclean.energy import DEFAULT_MATERIAL, KINDS, MeshTopology, ShellsMaterial
 from mocapclean.errors import InputError
 from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, unit_length
 from mocapclean.reduce.cubature import DEFAULT_CUBATURE_MAX_ELEMENTS, Cubature, fit_cubature, reduced_force_columns
@@ -31,6 +31,8 @@ __all__ = ["ReducedModel", "ASSET_FORMAT"]
 
 #: Version of the asset file layout.
 ASSET_FORMAT = 1
+#: The cubature's arrays in an asset file (``cubature_{name}``), in the order of :class:`Cubature`'s fields.
+_CUBATURE_FIELDS = tuple(kind.name for kind in KINDS) + tuple(kind.weights for kind in KINDS)
 
 #: Relative training-force residual of the cubature fit, and its number of training energies: the
 #: loosest tolerance and fewest samples at which the cubature flow stays as close to the full-order
@@ -282,7 +284,7 @@ class ReducedModel:
             ghost_faces=self.ghost.topology.faces,
         )
         if self.cubature is not None:
-            for name in ("edges", "faces", "hinges", "edge_weights", "face_weights", "hinge_weights"):
+            for name in _CUBATURE_FIELDS:
                 arrays[f"cubature_{name}"] = getattr(self.cubature, name)
         with atomic_output(path) as tmp:
             with open(tmp, "wb") as handle:
@@ -327,10 +329,7 @@ class ReducedModel:
         cubature = None
         if "cubature_edges" in arrays:
             cubature = Cubature(
-                *(
-                    arrays[f"cubature_{name}"]
-                    for name in ("edges", "faces", "hinges", "edge_weights", "face_weights", "hinge_weights")
-                ),
+                *(arrays[f"cubature_{name}"] for name in _CUBATURE_FIELDS),
                 errors=meta["cubature_errors"],
             )
         params = meta["parameters"]

@@ -33,19 +33,22 @@ import dataclasses
 
 import numpy as np
 
-from mocapclean.energy import DEFAULT_MATERIAL, ElasticTargets, ElementSet, ShellsMaterial, rest_targets, targets_energy
-from mocapclean.energy import geometry as geo
+from mocapclean.energy import (
+    DEFAULT_MATERIAL,
+    KINDS,
+    ElasticTargets,
+    ElementSet,
+    ShellsMaterial,
+    rest_targets,
+    targets_energy,
+)
+from mocapclean.energy.kinds import HINGES
 from mocapclean.energy.shells import shells_rest_gradient
 from mocapclean.errors import InputError
 from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
 
 __all__ = ["ReducedSolver"]
 
-_KINDS = ("edges", "faces", "hinges")
-#: Name of each kind's feature in :class:`ElasticTargets` (``{name}_stiffness``, ``{name}_target``).
-_NAMES = {"edges": "length", "faces": "area", "hinges": "bend"}
-_ROWS = {"edges": geo._edge_length_rows, "faces": geo._triangle_area_rows, "hinges": geo._dihedral_angle_rows}
-_VALUES = {"edges": geo._lengths, "faces": geo._areas, "hinges": geo._angles}
 #: Trial steps per iteration before a frame is reported as stalled.
 _TRIALS = 40
 #: Initial (and least after a rejection) Levenberg-Marquardt parameter, relative to the largest curvature.
@@ -133,20 +136,20 @@ class ReducedSolver:
         self._eval_augmentation = None if augmentation is None else augmentation[:, vertices]
         # Element Jacobians by the shared coordinates, (k, 3p, d), and by the augmentation, (k, T, 3p).
         self._jacobian = {
-            kind: U[getattr(elements, kind)].reshape(len(getattr(elements, kind)), -1, d) for kind in _KINDS
+            kind.name: U[kind.index(elements)].reshape(len(kind.index(elements)), -1, d) for kind in KINDS
         }
         # The hinges' Jacobians by their edge vectors from the first corner, (k, 9, d).
         hinge = self._jacobian["hinges"]
         self._hinge_jacobian = hinge[:, 3:] - np.tile(hinge[:, :3], (1, 3, 1))
         self._aug_jacobian = {
-            kind: None
+            kind.name: None
             if augmentation is None
             else np.ascontiguousarray(
-                self._eval_augmentation[:, getattr(elements, kind)]
-                .reshape(len(augmentation), len(getattr(elements, kind)), -1)
+                self._eval_augmentation[:, kind.index(elements)]
+                .reshape(len(augmentation), len(kind.index(elements)), -1)
                 .transpose(1, 0, 2)
             )
-            for kind in _KINDS
+            for kind in KINDS
         }
         # Components-first copies of the evaluation mesh's reference (3m,), basis (3m, d) and
         # augmentation (3m, T), rows (coordinate, vertex): positions of all frames are then one
@@ -223,9 +226,9 @@ class ReducedSolver:
         """
         P = self._components_first(states, frames)
         corners = {}
-        for kind in _KINDS:
-            index = getattr(self.elements, kind)
-            corners[kind] = [tuple(P[c][index[:, a]] for c in range(3)) for a in range(index.shape[1])]
+        for kind in KINDS:
+            index = kind.index(self.elements)
+            corners[kind.name] = [tuple(P[c][index[:, a]] for c in range(3)) for a in range(index.shape[1])]
         return corners
 
     # -- energy -------------------------------------------------------------------------------
@@ -234,12 +237,11 @@ class ReducedSolver:
         """Objective ``(B,)`` without the targets' constant (for the step tests)."""
         corners = self._corners(states, _as_slice(frames))
         energy = np.zeros(len(states))
-        for kind in _KINDS:
-            if len(getattr(self.elements, kind)) == 0:
+        for kind in KINDS:
+            if len(kind.index(self.elements)) == 0:
                 continue
-            name = _NAMES[kind]
-            residual = _residual(kind, _VALUES[kind](corners[kind]), getattr(targets, f"{name}_target").T)
-            energy += np.einsum("kb,kb->b", getattr(targets, f"{name}_stiffness").T * residual, residual)
+            residual = kind.residual(kind.values(corners[kind.name]), kind.target(targets).T)
+            energy += np.einsum("kb,kb->b", kind.stiffness(targets).T * residual, residual)
         if symmetric is not None:
             energy = energy + self._symmetric_energy(self.positions(states, frames), symmetric)
         return energy
@@ -274,34 +276,32 @@ class ReducedSolver:
         corners = self._corners(states, rows_of_frames)
         energy = np.zeros(B)
         magnitude = np.zeros(B)
-        total = sum(len(getattr(self.elements, kind)) for kind in _KINDS)
+        total = sum(len(kind.index(self.elements)) for kind in KINDS)
         # Reduced feature gradients J^T grad f of all elements, (K, B, r), and their coefficients.
         G = np.empty((total, B, r))
         coefficient = np.empty((total, B))
         curvature = np.empty((total, B))
         start = 0
         strong = None
-        for kind in _KINDS:
-            index = getattr(self.elements, kind)
-            k = len(index)
+        for kind in KINDS:
+            k = len(kind.index(self.elements))
             if k == 0:
                 continue
-            name = _NAMES[kind]
-            value, rows = _ROWS[kind](corners[kind])  # (k, B)
-            stiffness = getattr(targets, f"{name}_stiffness").T
-            residual = _residual(kind, value, getattr(targets, f"{name}_target").T)
+            value, rows = kind.rows(corners[kind.name])  # (k, B)
+            stiffness = kind.stiffness(targets).T
+            residual = kind.residual(value, kind.target(targets).T)
             weighted = stiffness * residual
             energy += np.einsum("kb,kb->b", weighted, residual)
             magnitude += np.einsum("kb,kb->b", stiffness * value, value)
             local = np.stack([c for row in rows for c in row], axis=-1)  # (k, B, 3p)
             part = slice(start, start + k)
             # (k, B, 3p) @ (k, 3p, d): one small product per element, batched over frames.
-            np.matmul(local, self._jacobian[kind], out=G[part, :, :d])
+            np.matmul(local, self._jacobian[kind.name], out=G[part, :, :d])
             if self._augmentation is not None:
-                G[part, :, d] = np.einsum("kbc,kbc->kb", local, self._aug_jacobian[kind][:, rows_of_frames])
+                G[part, :, d] = np.einsum("kbc,kbc->kb", local, self._aug_jacobian[kind.name][:, rows_of_frames])
             coefficient[part] = 2.0 * weighted
             curvature[part] = 2.0 * stiffness
-            if kind == "hinges" and hessian:
+            if kind is HINGES and hessian:
                 strong = (residual, coefficient[part])
             start += k
         # Frame-major for the per-frame sums: g = sum_k c_k G_k, H = sum_k 2 a_k G_k G_k^T.
@@ -499,17 +499,6 @@ def _as_slice(frames: np.ndarray):
     if last - first + 1 == len(frames) and np.all(np.diff(frames) == 1):
         return slice(first, last + 1)
     return frames
-
-
-def _residual(kind: str, value: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Feature residuals; angle residuals wrapped into ``[-pi, pi)``.
-
-    A dihedral angle lives on the circle (``arctan2`` jumps by ``2 pi`` where a hinge folds flat
-    onto itself), so the plain difference makes the energy discontinuous there; on noisy frames
-    Newton is drawn onto that jump and stalls in its line search with a large gradient (demo
-    capture, frame 1021). The wrapped residual is the same energy away from it, and continuous.
-    """
-    return geo.angle_difference(value, target) if kind == "hinges" else value - target
 
 
 def _angle_hessians(corners) -> np.ndarray:

@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from mocapclean.energy import MeshTopology, rest_targets
-from mocapclean.energy.geometry import angle_difference
+from mocapclean.energy import KINDS, MeshTopology, rest_targets
 
 __all__ = ["VertexValues", "vertex_values", "local_energies", "heat_colors"]
 
@@ -57,12 +56,9 @@ def local_energies(points: np.ndarray, topology: MeshTopology) -> np.ndarray:
     elements = topology.elements
     targets = rest_targets(np.asarray(points, dtype=np.float64), elements)
     terms = []
-    for stiffness, feature, difference in (
-        (targets.length_stiffness, targets.length_target, np.subtract),
-        (targets.area_stiffness, targets.area_target, np.subtract),
-        (targets.bend_stiffness, targets.bend_target, angle_difference),
-    ):
-        terms.append(stiffness[:-1] * difference(feature[1:], feature[:-1]) ** 2)
+    for kind in KINDS:
+        feature = kind.target(targets)
+        terms.append(kind.stiffness(targets)[:-1] * kind.residual(feature[1:], feature[:-1]) ** 2)
     return (_share_matrix(topology) @ np.concatenate(terms, axis=1).T).T
 
 
@@ -70,7 +66,7 @@ def _share_matrix(topology: MeshTopology) -> sp.csr_matrix:
     """``(n, elements)`` matrix giving each vertex an equal share of the terms of its elements."""
     elements = topology.elements
     rows, columns, shares, offset = [], [], [], 0
-    for index in (elements.edges, elements.faces, elements.hinges):
+    for index in (kind.index(elements) for kind in KINDS):
         k, p = index.shape
         rows.append(index.ravel())
         columns.append(np.repeat(np.arange(offset, offset + k), p))
