@@ -159,7 +159,7 @@ class CleanModel:
         """The averaging solver of one window of registered shapes ``(T_w, n, 3)``."""
         if self.solver == "full":
             from mocapclean.flow.averaging import FullOrderSolver
-            from mocapclean.flow.solver import unit_length
+            from mocapclean.reduce.problem import unit_length
 
             return FullOrderSolver(
                 self.topology,

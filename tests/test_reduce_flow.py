@@ -11,9 +11,9 @@ from mocapclean.energy import MeshTopology, combine_targets, rest_targets
 from mocapclean.errors import InputError
 from mocapclean.flow.curve import segment_energies
 from mocapclean.flow.flow import smoothing_flow
-from mocapclean.flow.solver import SymmetricTerms
 from mocapclean.reduce.ghost import ghost_mesh
 from mocapclean.reduce.model import ReducedModel
+from mocapclean.reduce.problem import SymmetricTerms
 from mocapclean.reduce.subspace import augmentation, pca_subspace
 from shapes import bending_block, bent_mesh_sequence, sample_mesh
 

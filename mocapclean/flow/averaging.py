@@ -41,7 +41,7 @@ from mocapclean.energy import (
     targets_gradient,
     targets_hessian,
 )
-from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
+from mocapclean.reduce.problem import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
 
 __all__ = ["FullOrderSolver", "elastic_average"]
 
@@ -58,7 +58,7 @@ class FullOrderSolver:
         times the bounding-box diagonal of its initial shape.
     max_iterations : int, optional
     unit : float, optional
-        Length that the states measure positions in (:func:`~mocapclean.flow.solver.unit_length` of
+        Length that the states measure positions in (:func:`~mocapclean.reduce.problem.unit_length` of
         a reference shape makes the problems the same whatever the mesh's units); default the
         points' own units.
     """

@@ -24,7 +24,7 @@ read indices modulo the number of frames. For small enough :math:`\tau` every st
 geodesic energy (4) (Lemma 2), and the limits are discrete geodesics.
 
 All averages of a step are independent (each uses the previous iterate), so a solver
-(:mod:`mocapclean.flow.solver`) solves them together.
+(:mod:`mocapclean.reduce.problem`) solves them together.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mocapclean.energy import ElasticTargets, MeshTopology, combine_targets, features_energy, rest_targets
-from mocapclean.flow.solver import AveragingSolver, SymmetricTerms
+from mocapclean.reduce.problem import AveragingSolver, SymmetricTerms
 
 __all__ = ["FlowResult", "smoothing_flow", "flow_weights"]
 

@@ -21,9 +21,9 @@ import numpy as np
 from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.energy import DEFAULT_MATERIAL, KINDS, MeshTopology, ShellsMaterial
 from mocapclean.errors import InputError
-from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, unit_length
 from mocapclean.reduce.cubature import DEFAULT_CUBATURE_MAX_ELEMENTS, Cubature, fit_cubature, reduced_force_columns
 from mocapclean.reduce.ghost import GhostMesh, ghost_mesh
+from mocapclean.reduce.problem import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, unit_length
 from mocapclean.reduce.solver import ReducedSolver
 from mocapclean.reduce.subspace import DEFAULT_VARIANCE, Subspace, augmentation, flow_tangents, pca_subspace
 

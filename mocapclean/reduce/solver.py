@@ -45,7 +45,7 @@ from mocapclean.energy import (
 from mocapclean.energy.kinds import HINGES
 from mocapclean.energy.shells import shells_rest_gradient
 from mocapclean.errors import InputError
-from mocapclean.flow.solver import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
+from mocapclean.reduce.problem import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
 
 __all__ = ["ReducedSolver"]
 
@@ -84,7 +84,7 @@ class ReducedSolver:
         bounding-box diagonal of the reference (the basis is orthonormal, so ``|dx| = |dq|``).
     max_iterations : int
     unit : float, optional
-        Length that the states measure positions in (:func:`~mocapclean.flow.solver.unit_length` of
+        Length that the states measure positions in (:func:`~mocapclean.reduce.problem.unit_length` of
         the reference makes the problems the same whatever the mesh's units); default the
         reference's own units.
     held : tuple of a (k,) int array and a (T, k, 3) float64 array, optional

@@ -15,6 +15,9 @@ frame's reduced coordinates) and evaluates the energy on its own *evaluation mes
 or a ghost mesh, or cubature elements of it), described by :attr:`AveragingSolver.elements`, on
 positions given by :meth:`AveragingSolver.positions`. Frames are independent problems within a
 step, so every method works on all frames of the curve at once.
+
+The contract lives in ``reduce`` so that both of its solvers, the reduced one here and the
+full-order one in :mod:`mocapclean.flow.averaging`, import it downward.
 """
 
 from __future__ import annotations
