@@ -294,11 +294,16 @@ def features_energy(targets: ElasticTargets, shapes: ElasticTargets) -> np.ndarr
     return _energy([kind.target(shapes) for kind in KINDS], targets) + targets.constant
 
 
-def targets_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, with_energy: bool = False):
-    """Gradient ``(..., n, 3)`` of :func:`targets_energy` by the shape (and the energy, if asked)."""
+def targets_gradient(
+    X: np.ndarray, elements: ElementSet, targets: ElasticTargets, *, with_energy: bool = False, constant: bool = True
+):
+    """Gradient ``(..., n, 3)`` of :func:`targets_energy` by the shape (and the energy, if asked;
+    ``constant`` as there)."""
     X = np.asarray(X, dtype=np.float64)
     energy, grad = _by_chunks(lambda x, t: _energy_gradient(x, elements, t), X, elements, targets)
-    return (energy + targets.constant, grad) if with_energy else grad
+    if not with_energy:
+        return grad
+    return (energy + targets.constant if constant else energy), grad
 
 
 def _energy_gradient(X: np.ndarray, elements: ElementSet, targets: ElasticTargets):

@@ -11,18 +11,21 @@ or, symmetrically, :math:`\operatorname{argmin}_y \sum_j w_j (E(y_j, y) + E(y, y
 :class:`~mocapclean.energy.ElasticTargets` energy (:func:`~mocapclean.energy.combine_targets`).
 
 :class:`FullOrderSolver` minimizes a batch of such problems (all frames of a flow step) at once:
-Newton steps on the block-diagonal sparse Hessian, a backtracking line search per problem that
-treats non-finite energies (steps into inverted or collapsed triangles) as too long, and a small
-Levenberg-Marquardt shift that removes the six rigid motions, along which the objective is flat
-(the gradient has no rigid component, so the shift only makes the system definite). Far from the
-minimum (noisy examples, large deformations) the exact Hessian is indefinite, so every element's
-Hessian is clamped to its positive semi-definite part ("projected Newton"): the direction is always
-one of descent and of sensible length, and near the minimum it is Newton's. For
-the symmetric terms, whose unknown is the rest shape, the Hessian is approximated by that of the
-asymmetric terms (they agree where the examples meet, see the proof of Lemma 2).
+the batched Levenberg-Marquardt of the reduced solver (:mod:`mocapclean.reduce.levenberg`), each
+damped step one sparse solve of the block-diagonal Hessian of the frames; a trial energy that is
+not finite (a step into an inverted or collapsed triangle) rejects the step. The six rigid
+motions, along which the objective is flat, have no curvature and the gradient no component along
+them, so the least shift only makes the system definite. Far from the minimum (noisy examples,
+large deformations) the exact Hessian is indefinite, so every element's Hessian is clamped to its
+positive semi-definite part ("projected Newton"): the step is always one of descent, and near the
+minimum it is Newton's. For the symmetric terms, whose unknown is the rest shape, the Hessian is
+approximated by that of the asymmetric terms (they agree where the examples meet, see the proof
+of Lemma 2).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import scipy.sparse as sp
@@ -30,6 +33,7 @@ import scipy.sparse.linalg as spla
 
 from mocapclean.energy import (
     DEFAULT_MATERIAL,
+    KINDS,
     ElasticTargets,
     MeshTopology,
     ShellsMaterial,
@@ -41,21 +45,27 @@ from mocapclean.energy import (
     targets_gradient,
     targets_hessian,
 )
+from mocapclean.reduce.levenberg import levenberg_marquardt, rounding_level
 from mocapclean.reduce.problem import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
 
 __all__ = ["FullOrderSolver", "elastic_average"]
 
+#: Initial (and least after a rejection) damping, relative to the largest curvature: the fine
+#: mesh's membrane curvature is orders above its bending curvature, which a damping of the
+#: reduced solver's (1e-6) would slow to linear convergence.
+_DAMPING_START = 1e-10
+
 
 class FullOrderSolver:
-    """Batched Newton solver of averaging problems on the full mesh (the oracle of the reduced solver).
+    """Batched projected-Newton solver of averaging problems on the full mesh (the oracle of the reduced solver).
 
     Parameters
     ----------
     topology : MeshTopology
     material : ShellsMaterial, optional
     tolerance : float, optional
-        A problem has converged when a full Newton step moves no vertex further than ``tolerance``
-        times the bounding-box diagonal of its initial shape.
+        A problem has converged when its Newton step moves the mesh (2-norm over all vertices) by
+        less than ``tolerance`` times the bounding-box diagonal of its initial shape.
     max_iterations : int, optional
     unit : float, optional
         Length that the states measure positions in (:func:`~mocapclean.reduce.problem.unit_length` of
@@ -92,10 +102,11 @@ class FullOrderSolver:
         return np.asarray(states)
 
     def _objective(self, Y, targets, symmetric, *, gradient):
+        """Objective ``(B,)`` without the targets' constant, and its gradient ``(B, n, 3)`` if asked."""
         if gradient:
-            energy, grad = targets_gradient(Y, self.elements, targets, with_energy=True)
+            energy, grad = targets_gradient(Y, self.elements, targets, with_energy=True, constant=False)
         else:
-            energy, grad = targets_energy(Y, self.elements, targets), None
+            energy, grad = targets_energy(Y, self.elements, targets, constant=False), None
         if symmetric is not None:
             rest = Y[:, None]
             energy = energy + (
@@ -118,62 +129,69 @@ class FullOrderSolver:
         symmetric: SymmetricTerms | None = None,
     ) -> AverageResult:
         """Minimize every problem of the batch from ``init`` ``(B, n, 3)``; see :class:`AveragingSolver`."""
-        Y = np.array(init, dtype=np.float64)
-        batch = Y.shape[0]
-        scale = np.linalg.norm(Y.max(axis=1) - Y.min(axis=1), axis=-1)
-        converged = np.zeros(batch, dtype=bool)
-        stalled = np.zeros(batch, dtype=bool)
-        iterations = np.zeros(batch, dtype=np.int64)
+        init = np.asarray(init, dtype=np.float64)
+        scale = np.linalg.norm(init.max(axis=1) - init.min(axis=1), axis=-1)
         hessian_factor = 2.0 if symmetric is not None else 1.0
-        damping = np.full(batch, 1e-8)
-        for _ in range(self.max_iterations):
-            active = np.flatnonzero(~converged & ~stalled)
-            if active.size == 0:
-                break
-            sub_targets = targets.take(active)
-            sub_sym = (
-                None if symmetric is None else SymmetricTerms(symmetric.positions[active], symmetric.weights[active])
-            )
-            Ya = Y[active]
-            energy, grad = self._objective(Ya, sub_targets, sub_sym, gradient=True)
-            step = self._newton_step(Ya, sub_targets, grad, hessian_factor, damping[active])
-            # A step never moves a vertex by more than a tenth of the shape's size: beyond that the
-            # quadratic model says nothing (noisy examples have nearly flat directions).
-            longest = np.abs(step).max(axis=(1, 2))
-            step *= np.minimum(1.0, 0.1 * scale[active] / np.maximum(longest, np.finfo(float).tiny))[:, None, None]
-            slope = np.einsum("bnc,bnc->b", grad, step)
-            alpha = np.ones(active.size)
-            accepted = np.zeros(active.size, dtype=bool)
-            for _ in range(40):
-                trial = Ya + alpha[:, None, None] * step
-                trial_energy, _ = self._objective(trial, sub_targets, sub_sym, gradient=False)
-                ok = np.isfinite(trial_energy) & (
-                    trial_energy <= energy + 1e-4 * alpha * slope + 1e-14 * np.abs(energy)
-                )
-                newly = ok & ~accepted
-                Y[active[newly]] = trial[newly]
-                accepted |= ok
-                if accepted.all():
-                    break
-                alpha = np.where(accepted, alpha, 0.5 * alpha)
-            iterations[active] += 1
-            # Levenberg-Marquardt: more damping after a shortened step, less after a full one.
-            damping[active] = np.clip(np.where(alpha < 1.0, damping[active] * 10.0, damping[active] * 0.1), 1e-10, 1e2)
-            moved = np.abs(step).max(axis=(1, 2)) <= self.tolerance * scale[active]
-            # A problem whose full Newton step is below tolerance has converged; one whose line search
-            # failed cannot improve further and is left as not converged.
-            converged[active] = moved & accepted | (np.abs(grad).max(axis=(1, 2)) == 0.0)
-            stalled[active] = ~accepted & ~converged[active]
-        return AverageResult(Y, converged, iterations)
 
-    def _newton_step(self, Y, targets, grad, hessian_factor, damping):
-        """Projected-Newton directions ``(B, n, 3)``: element Hessians clamped to be positive semi-definite,
-        the diagonal shifted by ``damping`` ``(B,)`` times its mean."""
-        batch = Y.shape[0]
-        H = hessian_factor * targets_hessian(Y, self.elements, targets, projected=True)
-        shift = damping * np.abs(H.diagonal()).reshape(batch, -1).mean(axis=1)
-        H = H + sp.diags(np.repeat(shift, Y.shape[1] * 3))
-        return spla.spsolve(H.tocsc(), -grad.reshape(-1)).reshape(Y.shape)
+        def derivatives(rows, Y, *, hessian):
+            sub = targets.take(rows)
+            energy, grad = self._objective(Y, sub, None if symmetric is None else symmetric.take(rows), gradient=True)
+            H = hessian_factor * targets_hessian(Y, self.elements, sub, projected=True)
+            return energy, rounding_level(energy, _feature_magnitude(Y, self.elements, sub)), grad, H
+
+        def energy(rows, Y):
+            sym = None if symmetric is None else symmetric.take(rows)
+            return self._objective(Y, targets.take(rows), sym, gradient=False)[0]
+
+        states, converged, iterations = levenberg_marquardt(
+            derivatives,
+            energy,
+            _SparseModel,
+            init,
+            tolerance=self.tolerance * scale,
+            max_iterations=self.max_iterations,
+            damping=_DAMPING_START,
+        )
+        return AverageResult(states, converged, iterations)
+
+
+def _feature_magnitude(Y: np.ndarray, elements, targets: ElasticTargets) -> np.ndarray:
+    """``sum_k a_k f_k^2`` ``(B,)`` of shapes ``(B, n, 3)``: the scale of the objective's rounding level."""
+    zero = {f"{kind.feature}_target": np.zeros_like(kind.target(targets)) for kind in KINDS}
+    return targets_energy(Y, elements, dataclasses.replace(targets, **zero), constant=False)
+
+
+class _SparseModel:
+    """The quadratic models of a batch of frames on their block-diagonal sparse Hessian, and their damped steps.
+
+    ``top`` is the largest diagonal entry of each frame's block; the projected-Newton Hessian is
+    positive semi-definite, so any positive ``floor`` makes ``H + floor I`` definite.
+    """
+
+    def __init__(self, H: sp.spmatrix, grad: np.ndarray):
+        self.H, self.grad = H.tocsr(), grad
+        self.size = grad[0].size
+        tiny = np.finfo(float).tiny
+        self.top = np.maximum(self.H.diagonal().reshape(len(grad), -1).max(axis=1), tiny)
+        self.floor = 1e-10 * self.top + tiny
+
+    def step(self, rows, shift: np.ndarray):
+        """Steps ``-(H + shift I)^{-1} g`` ``(b, n, 3)`` of frames ``rows`` and their model decreases ``(b,)``."""
+        index = np.arange(len(self.grad))[rows]
+        H = self.H if len(index) == len(self.grad) else _diagonal_blocks(self.H, index, self.size)
+        g = self.grad[index].reshape(-1)
+        d = spla.spsolve((H + sp.diags(np.repeat(shift, self.size))).tocsc(), -g)
+        predicted = -(d * (g + 0.5 * (H @ d))).reshape(len(index), -1).sum(axis=1)
+        return d.reshape((len(index),) + self.grad.shape[1:]), predicted
+
+
+def _diagonal_blocks(H: sp.csr_matrix, index: np.ndarray, size: int) -> sp.csr_matrix:
+    """The block-diagonal matrix of the diagonal blocks ``index`` ``(b,)`` (each ``size x size``) of ``H``."""
+    rows = H[(index[:, None] * size + np.arange(size)).ravel()]
+    position = np.zeros(H.shape[0] // size, dtype=np.int64)
+    position[index] = np.arange(len(index))
+    columns = position[rows.indices // size] * size + rows.indices % size
+    return sp.csr_matrix((rows.data, columns, rows.indptr), shape=(len(index) * size,) * 2)
 
 
 def elastic_average(

@@ -71,6 +71,10 @@ class SymmetricTerms:
     positions: np.ndarray
     weights: np.ndarray
 
+    def take(self, index) -> SymmetricTerms:
+        """The terms of frames ``index`` (any integer array)."""
+        return SymmetricTerms(self.positions[index], self.weights[index])
+
 
 @dataclass(frozen=True)
 class AverageResult:

@@ -45,14 +45,11 @@ from mocapclean.energy import (
 from mocapclean.energy.kinds import HINGES
 from mocapclean.energy.shells import shells_rest_gradient
 from mocapclean.errors import InputError
+from mocapclean.reduce.levenberg import levenberg_marquardt, rounding_level
 from mocapclean.reduce.problem import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
 
 __all__ = ["ReducedSolver"]
 
-#: Trial steps per iteration before a frame is reported as stalled.
-_TRIALS = 40
-#: Initial (and least after a rejection) Levenberg-Marquardt parameter, relative to the largest curvature.
-_DAMPING_START = 1e-6
 #: Angle residual (radians) above which a hinge's second-order term enters the reduced Hessian.
 _CURVATURE_RESIDUAL = 0.01
 #: Hinges times frames per chunk of the hinge Hessians (about 10 MB of 9 x 9 blocks).
@@ -321,11 +318,7 @@ class ReducedSolver:
                 # d1d1 E(y, y_j) ~ d2d2 E(y_j, y) where y ~ y_j (proof of Lemma 2): the symmetric
                 # terms double the Hessian of the asymmetric ones, whose examples they share.
                 H *= 2.0
-        # Every feature carries a relative rounding error ~eps, so the objective is known to about
-        # eps * sum 2 a |r| |f| <= 2 eps sqrt(E * sum a f^2) (Cauchy-Schwarz); a factor for the
-        # several operations behind each feature.
-        rounding = 64.0 * np.finfo(float).eps * (np.sqrt(energy * magnitude) + np.abs(energy))
-        return energy, rounding, grad, H
+        return energy, rounding_level(energy, magnitude), grad, H
 
     def _hinge_curvature(self, corners, frames, coefficient, residual):
         """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)`` of the hinges, in chunks of frames (bounded memory).
@@ -394,15 +387,9 @@ class ReducedSolver:
     ) -> AverageResult:
         """Minimize the energy ``targets[b]`` (+ symmetric terms) of frame ``frames[b]`` from ``init[b]``.
 
-        Levenberg-Marquardt on the model Hessian (Newton: :meth:`_derivatives`; BFGS: Gauss-Newton
-        at the start, then BFGS updates), per frame: the step solves ``(H + mu I) d = -g`` through
-        one batched solve (see :class:`_LocalModel`), with ``mu`` at least the shift that makes
-        ``H + mu I`` positive definite. A trial is accepted
-        when the energy falls by a fraction of the model's prediction; ``mu`` follows Nielsen's
-        rule (down on good agreement, doubling factors on rejection). A frame has converged when
-        its Newton step is below the tolerance or its predicted decrease is below the objective's
-        rounding level (the iterate is optimal to working precision); a frame whose trials all
-        fail, or that runs out of iterations, is reported as not converged.
+        Batched Levenberg-Marquardt (:func:`~mocapclean.reduce.levenberg.levenberg_marquardt`) on
+        the model Hessian (Newton: :meth:`_derivatives`; BFGS: Gauss-Newton at the start, then BFGS
+        updates), each frame's damped step one small dense solve of a batch (see :class:`_LocalModel`).
 
         Parameters
         ----------
@@ -418,73 +405,31 @@ class ReducedSolver:
         -------
         AverageResult
         """
-        q = np.array(init, dtype=np.float64)
-        B, r = len(q), self.dim
-        if q.shape != (B, r):
-            raise InputError(f"initial states must have shape (B, {r}), got {q.shape}")
-        if frames is None:
-            frames = np.arange(B)
-        frames = np.asarray(frames, dtype=np.int64)
-        converged = np.zeros(B, dtype=bool)
-        stalled = np.zeros(B, dtype=bool)
-        iterations = np.zeros(B, dtype=np.int64)
-        damping = np.full(B, _DAMPING_START)  # mu relative to the largest curvature
-        growth = np.full(B, 2.0)
-        model = np.zeros((B, r, r))  # BFGS Hessians
-        previous_grad = np.zeros((B, r))
-        step_taken = np.zeros((B, r))
-        for iteration in range(self.max_iterations):
-            active = np.flatnonzero(~converged & ~stalled)
-            if active.size == 0:
-                break
-            sub_targets = targets.take(active)
-            sub_sym = (
-                None if symmetric is None else SymmetricTerms(symmetric.positions[active], symmetric.weights[active])
+        init = np.asarray(init, dtype=np.float64)
+        r = self.dim
+        if init.ndim != 2 or init.shape[1] != r:
+            raise InputError(f"initial states must have shape (B, {r}), got {init.shape}")
+        frames = np.arange(len(init)) if frames is None else np.asarray(frames, dtype=np.int64)
+
+        def derivatives(rows, states, *, hessian):
+            sym = None if symmetric is None else symmetric.take(rows)
+            return self._derivatives(states, frames[rows], targets.take(rows), sym, hessian=hessian)
+
+        def energy(rows, states):
+            return self._energy(
+                states, frames[rows], targets.take(rows), None if symmetric is None else symmetric.take(rows)
             )
-            sub_frames = frames[active]
-            qa = q[active]
-            exact = self.method == "newton" or iteration == 0
-            energy, rounding, grad, H = self._derivatives(qa, sub_frames, sub_targets, sub_sym, hessian=exact)
-            if self.method == "bfgs":
-                model[active] = (
-                    H if exact else _bfgs_update(model[active], step_taken[active], grad - previous_grad[active])
-                )
-                H = model[active]
-            local = _LocalModel(H, grad)
-            newton, predicted = local.step(slice(None), local.floor)
-            small = np.linalg.norm(newton, axis=1) <= self.tolerance * self._scale
-            q[active[small]] = qa[small] + newton[small]
-            small |= (predicted <= rounding) | ~np.any(grad != 0.0, axis=1)
-            accepted = small.copy()
-            for _ in range(_TRIALS):
-                todo = np.flatnonzero(~accepted)
-                if todo.size == 0:
-                    break
-                rows = active[todo]
-                step, predicted = local.step(todo, local.floor[todo] + damping[rows] * local.top[todo])
-                trial = qa[todo] + step
-                sym = None if sub_sym is None else SymmetricTerms(sub_sym.positions[todo], sub_sym.weights[todo])
-                with np.errstate(invalid="ignore", over="ignore"):
-                    decrease = energy[todo] - self._energy(trial, sub_frames[todo], sub_targets.take(todo), sym)
-                    ratio = decrease / np.maximum(predicted, np.finfo(float).tiny)
-                # Where the model predicts a change below the rounding level, any step that does not
-                # raise the energy beyond it is as good as the model can tell.
-                ok = np.isfinite(decrease) & (
-                    (ratio > 1e-4) | ((predicted <= 8.0 * rounding[todo]) & (decrease >= -rounding[todo]))
-                )
-                good, bad = rows[ok], rows[~ok]
-                q[good] = trial[ok]
-                step_taken[good] = step[ok]
-                damping[good] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.minimum(ratio[ok], 1.0) - 1.0) ** 3)
-                growth[good] = 2.0
-                damping[bad] = np.maximum(damping[bad], _DAMPING_START) * growth[bad]
-                growth[bad] *= 2.0
-                accepted[todo[ok]] = True
-            iterations[active] += 1
-            previous_grad[active] = grad
-            converged[active] = small
-            stalled[active] = ~accepted
-        return AverageResult(q, converged, iterations)
+
+        states, converged, iterations = levenberg_marquardt(
+            derivatives,
+            energy,
+            _LocalModel,
+            init,
+            tolerance=self.tolerance * self._scale,
+            max_iterations=self.max_iterations,
+            bfgs=self.method == "bfgs",
+        )
+        return AverageResult(states, converged, iterations)
 
 
 _TARGET_FIELDS = tuple(field.name for field in dataclasses.fields(ElasticTargets))
@@ -613,16 +558,3 @@ class _LocalModel:
         d = np.linalg.solve(H + shift[:, None, None] * np.eye(H.shape[-1]), -grad[..., None])[..., 0]
         predicted = -(np.einsum("br,br->b", grad, d) + 0.5 * np.einsum("br,brs,bs->b", d, H, d))
         return d, predicted
-
-
-def _bfgs_update(hessian: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """BFGS update of Hessians ``(B, r, r)``; skipped where the curvature ``s.y`` is not positive."""
-    sy = np.einsum("br,br->b", s, y)
-    Hs = np.matmul(hessian, s[..., None])[..., 0]
-    sHs = np.einsum("br,br->b", s, Hs)
-    ok = (sy > 1e-12 * np.linalg.norm(s, axis=1) * np.linalg.norm(y, axis=1)) & (sHs > 0)
-    a = np.where(ok, 1.0 / np.where(ok, sy, 1.0), 0.0)
-    b = np.where(ok, 1.0 / np.where(ok, sHs, 1.0), 0.0)
-    return (
-        hessian + a[:, None, None] * y[:, :, None] * y[:, None, :] - b[:, None, None] * Hs[:, :, None] * Hs[:, None, :]
-    )
