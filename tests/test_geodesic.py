@@ -310,7 +310,7 @@ def test_bad_input_is_refused(block):
 
 @pytest.mark.parametrize("symmetric", [True, False])
 def test_block_tridiagonal_solve_matches_a_dense_solve(symmetric):
-    from mocapclean.geodesic.newton import block_tridiagonal_solve
+    from mocapclean.linalg import block_tridiagonal_solve
 
     rng = np.random.default_rng(3)
     G, J, r = 2, 5, 3

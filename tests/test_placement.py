@@ -46,7 +46,8 @@ def test_what_the_poses_share_stays_in_place(bent):
 def test_a_rigid_motion_becomes_a_uniform_rotation(bent):
     # In-betweens that are rigid copies, whatever their placement, are placed on one rotation at
     # a uniform rate (about the weighted centroid, moving on a line).
-    from mocapclean.geodesic.subspace import rigid_fit, rotation_vector
+    from mocapclean.geodesic.subspace import rotation_vector
+    from mocapclean.linalg import rigid_fit
 
     V, F, _, _, _ = bent
     masses = geo.vertex_masses(V, F)

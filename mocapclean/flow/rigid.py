@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from mocapclean.linalg import nearest_rotation
+
 __all__ = ["RigidSplit", "split_rigid", "smooth_rigid", "combine_rigid"]
 
 #: Gaussian kernels are cut at this many standard deviations (weight < 1.2e-4 of the centre).
@@ -95,15 +97,8 @@ def _split_rigid(points, weights, reference):
     reference = reference - weights @ reference
     translations = np.einsum("i,tij->tj", weights, points)
     centred = points - translations[:, None, :]
-    # Cross-covariance H_t = sum_i w_i a_i b_i^T; the optimal rotation is V diag(1, 1, d) U^T.
-    covariance = np.einsum("i,ij,tik->tjk", weights, reference, centred)
-    u, _, vt = np.linalg.svd(covariance)
-    v = np.swapaxes(vt, 1, 2)
-    d = np.sign(np.linalg.det(v @ np.swapaxes(u, 1, 2)))
-    # A degenerate (planar) configuration can give det 0: any sign is optimal, keep +1.
-    d = np.where(d == 0.0, 1.0, d)
-    v[:, :, 2] *= d[:, None]
-    rotations = v @ np.swapaxes(u, 1, 2)
+    # Cross-covariance C_t = sum_i w_i b_i a_i^T of the frame's and the reference's points.
+    rotations = nearest_rotation(np.einsum("i,tij,ik->tjk", weights, centred, reference))
     shapes = centred @ rotations
     return RigidSplit(rotations=rotations, translations=translations, shapes=shapes, reference=reference)
 

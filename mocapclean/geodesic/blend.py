@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mocapclean.geodesic.subspace import rigid_fit, rotation_vector
+from mocapclean.geodesic.subspace import rotation_vector
+from mocapclean.linalg import rigid_fit
 
 __all__ = ["blend_path", "rotation_matrix"]
 

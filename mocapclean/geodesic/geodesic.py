@@ -216,7 +216,7 @@ def registered_error(points: np.ndarray, reference: np.ndarray, masses: np.ndarr
     Each shape of ``points`` is rigidly fitted (mass-weighted) to its counterpart in ``reference``;
     the result is ``|points - reference| / |reference|`` over all shapes as one vector.
     """
-    from mocapclean.geodesic.subspace import rigid_fit
+    from mocapclean.linalg import rigid_fit
 
     points = np.asarray(points, dtype=np.float64)
     reference = np.asarray(reference, dtype=np.float64)

@@ -65,6 +65,7 @@ from mocapclean.energy import (
 )
 from mocapclean.energy import geometry as geo
 from mocapclean.energy.kinds import HINGES
+from mocapclean.linalg import block_tridiagonal_solve
 
 __all__ = ["CurveSpace", "SolveResult", "solve_curves", "METRIC_ELEMENTS"]
 
@@ -660,42 +661,6 @@ def _preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool, damp
     return lambda residual, curves: block_tridiagonal_solve(
         diagonal[curves], upper[curves, :-1], residual, lower=lower[curves, 1:]
     )
-
-
-def block_tridiagonal_solve(
-    diagonal: np.ndarray, upper: np.ndarray, rhs: np.ndarray, *, lower: np.ndarray | None = None
-) -> np.ndarray:
-    """Solve block-tridiagonal systems by block elimination (block Thomas), batched.
-
-    Parameters
-    ----------
-    diagonal : (G, J, r, r) float64 array
-        Diagonal blocks (no pivoting between blocks: for positive definite or block diagonally
-        dominant systems).
-    upper : (G, J - 1, r, r) float64 array
-        Block ``(j, j + 1)``.
-    rhs : (G, J, r) float64 array
-    lower : (G, J - 1, r, r) float64 array, optional
-        Block ``(j + 1, j)``; default the transpose of ``upper`` (a symmetric system).
-
-    Returns
-    -------
-    (G, J, r) float64 array
-    """
-    J, r = diagonal.shape[1], diagonal.shape[-1]
-    S = diagonal.copy()
-    y = rhs.copy()
-    if lower is None:
-        lower = np.swapaxes(upper, -1, -2)
-    for j in range(1, J):
-        Z = np.linalg.solve(S[:, j - 1], np.concatenate([upper[:, j - 1], y[:, j - 1, :, None]], axis=-1))
-        S[:, j] -= lower[:, j - 1] @ Z[..., :r]
-        y[:, j] -= (lower[:, j - 1] @ Z[..., r:])[..., 0]
-    x = np.empty_like(y)
-    x[:, -1] = np.linalg.solve(S[:, -1], y[:, -1, :, None])[..., 0]
-    for j in range(J - 2, -1, -1):
-        x[:, j] = np.linalg.solve(S[:, j], (y[:, j] - (upper[:, j] @ x[:, j + 1, :, None])[..., 0])[..., None])[..., 0]
-    return x
 
 
 def _sparse_preconditioner(space: CurveSpace, states: np.ndarray, symmetric: bool):

@@ -31,8 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from mocapclean.geodesic.blend import blend_path, rotation_matrix
-from mocapclean.geodesic.newton import block_tridiagonal_solve
-from mocapclean.geodesic.subspace import rigid_fit
+from mocapclean.linalg import block_tridiagonal_solve, rigid_fit
 
 __all__ = ["placed_curve", "placed_inbetweens"]
 

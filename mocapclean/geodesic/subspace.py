@@ -55,9 +55,10 @@ from mocapclean.energy import (
 )
 from mocapclean.energy import geometry as geo
 from mocapclean.errors import InputError
+from mocapclean.linalg import rigid_fit
 from mocapclean.parallel import thread_map
 
-__all__ = ["GeodesicSubspace", "geodesic_subspace", "nearest_rotation", "rigid_fit", "rotation_vector"]
+__all__ = ["GeodesicSubspace", "geodesic_subspace", "rotation_vector"]
 
 #: Columns whose residual after orthogonalization is below this fraction of their norm are dropped.
 _DEPENDENT = 1e-8
@@ -84,38 +85,6 @@ class GeodesicSubspace:
     @property
     def dim(self) -> int:
         return self.basis.shape[1]
-
-
-def rigid_fit(source: np.ndarray, target: np.ndarray, masses: np.ndarray):
-    """Best mass-weighted rigid motion ``target ~ R source + t`` (Kabsch).
-
-    Parameters
-    ----------
-    source, target : (..., n, 3) float64 arrays
-    masses : (n,) float64 array
-
-    Returns
-    -------
-    R : (..., 3, 3) float64 array
-        Proper rotations.
-    t : (..., 3) float64 array
-    """
-    w = masses / masses.sum()
-    cs = np.einsum("n,...nc->...c", w, source)
-    ct = np.einsum("n,...nc->...c", w, target)
-    C = np.einsum("n,...na,...nb->...ab", w, target - ct[..., None, :], source - cs[..., None, :])
-    R = nearest_rotation(C)
-    return R, ct - np.einsum("...ab,...b->...a", R, cs)
-
-
-def nearest_rotation(C: np.ndarray) -> np.ndarray:
-    """The proper rotations ``(..., 3, 3)`` maximizing ``trace(R^T C)`` for covariances ``C``
-    ``(..., 3, 3)`` (Kabsch)."""
-    u, _, vt = np.linalg.svd(C)
-    # Flip the last axis where the best orthogonal fit is a reflection.
-    sign = np.sign(np.linalg.det(u @ vt))
-    u = u * np.concatenate([np.ones(sign.shape + (2,)), sign[..., None]], axis=-1)[..., None, :]
-    return u @ vt
 
 
 def rotation_vector(R: np.ndarray) -> np.ndarray:
