@@ -73,6 +73,8 @@ def levenberg_marquardt(
     tolerance : float or (B,) float64 array
         Length (2-norm over a state) of a Newton step below which a problem has converged.
     max_iterations : int
+    damping : float
+        Initial (and least after a rejection) damping, relative to the model's ``top``.
     bfgs : bool
         BFGS updates of dense Hessians ``(b, r, r)`` after the first iteration.
 
@@ -88,8 +90,7 @@ def levenberg_marquardt(
     converged = np.zeros(B, dtype=bool)
     stalled = np.zeros(B, dtype=bool)
     iterations = np.zeros(B, dtype=np.int64)
-    least = damping
-    damping = np.full(B, least)  # mu relative to the largest curvature
+    level = np.full(B, damping)  # each frame's damping
     growth = np.full(B, 2.0)
     if bfgs:
         model = np.zeros((B, q[0].size, q[0].size))
@@ -110,7 +111,7 @@ def levenberg_marquardt(
         local = local_model(H, grad)
         # The damped step is no longer and predicts no more decrease than the Newton step (both
         # fall with the shift), so only frames whose damped step passes a test need the Newton step.
-        first, first_predicted = local.step(slice(None), local.floor + damping[active] * local.top)
+        first, first_predicted = local.step(slice(None), local.floor + level[active] * local.top)
         done = ~np.any(grad.reshape(len(grad), -1) != 0.0, axis=1)
         candidates = np.flatnonzero(~done & ((_lengths(first) <= tolerance[active]) | (first_predicted <= rounding)))
         if candidates.size:
@@ -127,7 +128,7 @@ def levenberg_marquardt(
             if trial_number == 0:
                 step, predicted = first[todo], first_predicted[todo]
             else:
-                step, predicted = local.step(todo, local.floor[todo] + damping[rows] * local.top[todo])
+                step, predicted = local.step(todo, local.floor[todo] + level[rows] * local.top[todo])
             trial = qa[todo] + step
             with np.errstate(invalid="ignore", over="ignore"):
                 decrease = value[todo] - energy(rows, trial)
@@ -141,9 +142,9 @@ def levenberg_marquardt(
             q[good] = trial[ok]
             if bfgs:
                 step_taken[good] = step[ok]
-            damping[good] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.minimum(ratio[ok], 1.0) - 1.0) ** 3)
+            level[good] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.minimum(ratio[ok], 1.0) - 1.0) ** 3)
             growth[good] = 2.0
-            damping[bad] = np.maximum(damping[bad], least) * growth[bad]
+            level[bad] = np.maximum(level[bad], damping) * growth[bad]
             growth[bad] *= 2.0
             accepted[todo[ok]] = True
         iterations[active] += 1
