@@ -370,3 +370,27 @@ def test_reduced_hinge_term_is_the_projected_element_hessians(block):
     )  # (B, k, 12, r)
     expected = np.einsum("bk,bkir,bkij,bkjs->brs", weight, J, hessians, J)
     assert np.abs(term - expected).max() < 1e-11 * np.abs(expected).max()
+
+
+def test_levenberg_marquardt_damping_stays_finite_where_steps_fall_below_rounding():
+    # A model that predicts a decrease the objective never shows (it is flat, a little above the
+    # start after every step): trials are rejected until the damped steps fall below the rounding
+    # level and are accepted there; the damping must not overflow on the way (200 iterations).
+    import warnings
+
+    from mocapclean.reduce.levenberg import levenberg_marquardt
+    from mocapclean.reduce.solver import _LocalModel
+
+    def derivatives(rows, states, *, hessian):
+        b = len(rows)
+        return np.zeros(b), np.full(b, 1e-6), np.ones((b, 2)), np.tile(np.eye(2), (b, 1, 1))
+
+    def energy(rows, states):
+        return np.full(len(rows), 5e-7)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        states, converged, iterations = levenberg_marquardt(
+            derivatives, energy, _LocalModel, np.zeros((3, 2)), tolerance=0.0, max_iterations=200
+        )
+    assert np.isfinite(states).all() and not converged.any()

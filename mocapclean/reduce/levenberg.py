@@ -30,6 +30,8 @@ __all__ = ["levenberg_marquardt", "rounding_level"]
 TRIALS = 40
 #: Initial (and least after a rejection) damping, relative to the largest curvature.
 DAMPING_START = 1e-6
+#: Largest damping (and growth factor): beyond it a step moves a frame by rounding only.
+DAMPING_MAX = 1e16
 
 
 def rounding_level(energy: np.ndarray, magnitude: np.ndarray) -> np.ndarray:
@@ -142,10 +144,14 @@ def levenberg_marquardt(
             q[good] = trial[ok]
             if bfgs:
                 step_taken[good] = step[ok]
-            level[good] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.minimum(ratio[ok], 1.0) - 1.0) ** 3)
+            # A step accepted for being below the rounding level agrees with the model as far as
+            # can be told: counted as full agreement, so that the damping comes down instead of
+            # growing without bound on steps that no longer move the frame.
+            agreement = np.where(ratio[ok] > 1e-4, np.minimum(ratio[ok], 1.0), 1.0)
+            level[good] *= np.maximum(1.0 / 3.0, 1.0 - (2.0 * agreement - 1.0) ** 3)
             growth[good] = 2.0
-            level[bad] = np.maximum(level[bad], damping) * growth[bad]
-            growth[bad] *= 2.0
+            level[bad] = np.minimum(np.maximum(level[bad], damping) * growth[bad], DAMPING_MAX)
+            growth[bad] = np.minimum(2.0 * growth[bad], DAMPING_MAX)
             accepted[todo[ok]] = True
         iterations[active] += 1
         converged[active] = done
