@@ -538,18 +538,19 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig, topology: Me
     fitted; the flow's restoring force, where ``'auto'``, is chosen on the denoised runs. A capture
     whose noise is below :data:`~mocapclean.flow.denoise.NOISE_FLOOR` of its size is not denoised.
     """
-    temporal = denoise.noise_level([sample_shapes[r] for r in runs])
-    spectral = denoise.spectral_noise_level(sample_shapes)
+    consecutive = [sample_shapes[r] for r in runs]
+    spectrum = denoise.FrameSpectrum.of(sample_shapes)
+    temporal, spectral = denoise.noise_level(consecutive), spectrum.noise_level()
     sigma = min(temporal, spectral)
     # Fast motion of many dimensions in few frames reads as noise to both estimates; only noise
     # rough in space is trusted where they disagree, spread evenly over the principal coordinates.
     trust = denoise.estimates_agree(temporal, spectral)
-    rough = denoise.spatial_noise_level([sample_shapes[r] for r in runs], topology.edges, topology.n_vertices)
+    rough = denoise.spatial_noise_level(consecutive, topology.edges, topology.n_vertices)
     sigma = trust * sigma + (1.0 - trust) * min(sigma, denoise.rough_noise(rough, temporal))
     cap = sigma / (1.0 - trust) if trust < 1.0 else np.inf
     share = sigma / temporal if temporal > 0 else 1.0
     # ... and so do the rigid trajectory's fourth differences.
-    rigid_share = share if denoise.motion_fills_frames(sample_shapes, min(temporal, spectral)) else 1.0
+    rigid_share = share if spectrum.motion_fills(min(temporal, spectral)) else 1.0
     scale = float(np.linalg.norm(np.ptp(sample_shapes.reshape(-1, 3), axis=0)))
     sample = sample_shapes.copy()
     parts = [sample[r] for r in runs]

@@ -41,6 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 
 __all__ = [
+    "FrameSpectrum",
     "LowRankFrames",
     "RESTORE_CANDIDATES",
     "RIGID_CANDIDATES",
@@ -161,6 +162,52 @@ def _marchenko_pastur_median(beta: float) -> float:
     return float(np.interp(0.5 * cumulative[-1], cumulative, x))
 
 
+@dataclass(frozen=True, eq=False)
+class FrameSpectrum:
+    """The eigenvalues of the centred frames' Gram matrix, for the estimates that read them.
+
+    Attributes
+    ----------
+    eigenvalues : (S - 1,) float64
+        Ascending, without the one that centring removes (squared singular values of the
+        centred ``S x 3n`` frame matrix).
+    width : int
+        ``3n``, the frame matrix's other dimension.
+    """
+
+    eigenvalues: np.ndarray
+    width: int
+
+    @classmethod
+    def of(cls, frames: np.ndarray) -> FrameSpectrum:
+        """The spectrum of frames ``(S, n, 3)`` (``S >= 3`` for any estimate to read it)."""
+        frames = np.asarray(frames, dtype=np.float64)
+        S = len(frames)
+        C = (frames - frames.mean(axis=0)).reshape(S, -1)
+        w = np.sort(np.maximum(np.linalg.eigvalsh(C @ C.T), 0.0))[1:] if S >= 3 else np.zeros(0)
+        return cls(w, int(C.shape[1]))
+
+    def _shape(self) -> tuple[float, int]:
+        count = len(self.eigenvalues)
+        return min(count, self.width) / max(count, self.width), max(count, self.width)
+
+    def noise_level(self) -> float:
+        """See :func:`spectral_noise_level`."""
+        if len(self.eigenvalues) < 2:
+            return 0.0
+        # Centring removes one dimension: the noise bulk has S - 1 values of aspect (S - 1) / 3n.
+        beta, large = self._shape()
+        return float(np.sqrt(np.median(self.eigenvalues) / (large * _marchenko_pastur_median(beta))))
+
+    def motion_fills(self, sigma: float) -> bool:
+        """See :func:`motion_fills_frames`."""
+        if len(self.eigenvalues) < 2 or not sigma > 0:
+            return False
+        beta, large = self._shape()
+        edge = (1.0 + np.sqrt(beta)) * sigma * np.sqrt(large)
+        return int(np.sum(np.sqrt(self.eigenvalues) > edge)) > len(self.eigenvalues) / 2
+
+
 def spectral_noise_level(frames: np.ndarray) -> float:
     """Noise per coordinate from the bulk of the frames' singular values (Gavish & Donoho 2014).
 
@@ -169,16 +216,7 @@ def spectral_noise_level(frames: np.ndarray) -> float:
     of :func:`noise_level` reads fast motion as noise; it needs the motion's rank to stay below
     half the frames.
     """
-    frames = np.asarray(frames, dtype=np.float64)
-    S = len(frames)
-    if S < 3:
-        return 0.0
-    C = (frames - frames.mean(axis=0)).reshape(S, -1)
-    m = C.shape[1]
-    # Centring removes one dimension: the noise bulk has S - 1 values of aspect (S - 1) / m.
-    w = np.sort(np.maximum(np.linalg.eigvalsh(C @ C.T), 0.0))[1:]
-    beta = min(S - 1, m) / max(S - 1, m)
-    return float(np.sqrt(np.median(w) / (max(S - 1, m) * _marchenko_pastur_median(beta))))
+    return FrameSpectrum.of(frames).noise_level()
 
 
 def spatial_noise_level(runs, edges: np.ndarray, n_vertices: int) -> float:
@@ -248,15 +286,7 @@ def motion_fills_frames(frames: np.ndarray, sigma: float) -> bool:
 
     Then :func:`spectral_noise_level` (the bulk's median) measures motion, not noise.
     """
-    frames = np.asarray(frames, dtype=np.float64)
-    S = len(frames)
-    if S < 3 or not sigma > 0:
-        return False
-    C = (frames - frames.mean(axis=0)).reshape(S, -1)
-    large = max(S - 1, C.shape[1])
-    singular = np.sqrt(np.sort(np.maximum(np.linalg.eigvalsh(C @ C.T), 0.0))[1:])
-    edge = (1.0 + np.sqrt(min(S - 1, C.shape[1]) / large)) * sigma * np.sqrt(large)
-    return int(np.sum(singular > edge)) > (S - 1) / 2
+    return FrameSpectrum.of(frames).motion_fills(sigma)
 
 
 def _shrinkage(singular: np.ndarray, sigma: float, shape: tuple[int, int]) -> np.ndarray:
