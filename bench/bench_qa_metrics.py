@@ -143,7 +143,7 @@ def main():
             new, clean.curve_metrics = clean.curve_metrics, metrics
             try:
                 start = time.perf_counter()
-                result = clean.clean_curve(points, topology, config, qa="full")
+                result = clean.clean_curve(points, topology, config, qa="all")
             finally:
                 clean.curve_metrics = new
             timings = ", ".join(f"{key} {value:.2f}" for key, value in result.timings.items())

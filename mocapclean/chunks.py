@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from mocapclean.clean import FAST_STRIDE, FRAME_LISTS, WINDOW_TOLERANCE, CleanResult, FrameMetrics, curve_metrics
+from mocapclean.clean import FRAME_LISTS, SAMPLED_STRIDE, WINDOW_TOLERANCE, CleanResult, FrameMetrics, curve_metrics
 from mocapclean.config import CleanConfig
 from mocapclean.energy import MeshTopology
 from mocapclean.flow import rigid, windows
@@ -159,7 +159,7 @@ def blend_into_source(result: CleanResult, read, topology: MeshTopology, weights
         rms[a:b], peak[a:b] = np.sqrt(np.mean(delta**2, axis=1)), delta.max(axis=1)
     out = [getattr(result.metrics_out, name).copy() for name in _FRAME_METRICS]
     if result.qa != "none":
-        stride = FAST_STRIDE if result.qa == "fast" else 1
+        stride = SAMPLED_STRIDE if result.qa == "sampled" else 1
         # Segments and gradients touching a changed frame: the frame and its two neighbours.
         touched = np.unique(np.clip(np.concatenate([changed - 1, changed, changed + 1]), 0, T - 1))
         for a, b in _runs(touched):

@@ -33,7 +33,7 @@ Per-frame QA metrics are computed at full resolution, batched by window: the seg
 ``E(x_i, x_i+1)``, the norm of the left-hand side of eq. (3) (the paper's Figure 7), the
 positional jitter (RMS second difference) of the whole mesh and of each region, the displacement
 of the output from the input, each frame's bounding-box diagonal and the convergence flag
-(``qa='fast'``: energies and gradients of every :data:`FAST_STRIDE`-th frame; ``qa='none'``:
+(``qa='sampled'``: energies and gradients of every :data:`SAMPLED_STRIDE`-th frame; ``qa='none'``:
 displacement, bounding boxes and convergence only).
 """
 
@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocapclean.config import SOLVER_ALIASES, SOLVERS, CleanConfig
+from mocapclean.config import QA_LEVEL_ALIASES, QA_LEVELS, SOLVER_ALIASES, SOLVERS, CleanConfig, canonical_choice
 from mocapclean.energy import (
     MeshTopology,
 )
@@ -61,7 +61,7 @@ from mocapclean.parallel import die_with_parent
 from mocapclean.report.metrics import FrameMetrics, curve_metrics, jitter, mesh_regions
 
 __all__ = [
-    "QA_MODES",
+    "QA_LEVELS",
     "SOLVERS",
     "CleanModel",
     "CleanResult",
@@ -75,10 +75,8 @@ __all__ = [
     "restore_per_frame",
 ]
 
-#: ``--qa`` choices: every frame's energies and gradient, those of every :data:`FAST_STRIDE`-th
-#: frame, or only displacement and convergence.
-QA_MODES = ("full", "fast", "none")
-FAST_STRIDE = 8
+#: Frames apart of the frames whose energies and gradients ``qa='sampled'`` measures.
+SAMPLED_STRIDE = 8
 #: Frames of the capture sampled to build the shared PCA subspace: enough for the principal
 #: motions of a shot while bounding the Gram matrix and the sample's memory.
 SUBSPACE_SAMPLES = 256
@@ -201,8 +199,8 @@ class CleanResult:
     regions : (n,) int64
         Region of every vertex (:func:`mesh_regions`), for ``region_jitter``.
     region_names : tuple of str
-    qa : {'full', 'fast', 'none'}
-        Which metrics were measured (see :data:`QA_MODES`).
+    qa : {'all', 'sampled', 'none'}
+        Which metrics were measured (see :data:`~mocapclean.config.QA_LEVELS`).
     model : CleanModel
     n_windows : int
     timings : dict of str to float
@@ -307,7 +305,7 @@ def build_model(
         An unknown solver; an asset with the full-order solver, unreadable, prepared for another
         mesh (topology fingerprint) or without per-frame augmentation.
     """
-    solver = _solver(solver)
+    solver = canonical_choice("solver", solver, SOLVERS, SOLVER_ALIASES)
     prefix = f"{label}: " if label else ""
     if asset is not None and solver != "reduced":
         raise InputError(
@@ -364,14 +362,6 @@ def _capture_model(sample_shapes: np.ndarray, topology: MeshTopology, config: Cl
     )
     reduced = ReducedModel(topology, subspace, ghost, None, augment=True, parameters=parameters)
     return reduced.with_cubature(sample_shapes) if config.reduced_energy == "cubature" else reduced
-
-
-def _solver(solver: str) -> str:
-    """The solver ``solver`` names (:data:`~mocapclean.config.SOLVERS`, or an alias of one); InputError otherwise."""
-    solver = SOLVER_ALIASES.get(solver, solver)
-    if solver not in SOLVERS:
-        raise InputError(f"solver must be one of {', '.join(SOLVERS)}, not {solver!r}")
-    return solver
 
 
 def _registration_masses(reference: np.ndarray, topology: MeshTopology) -> np.ndarray:
@@ -593,7 +583,7 @@ def clean_frames(
     progress=None,
     label: str = "",
     asset=None,
-    qa: str = "full",
+    qa: str = "all",
 ) -> CleanResult:
     """Clean an animation whose frames are read by ranges, window by window.
 
@@ -619,8 +609,9 @@ def clean_frames(
     asset : path-like, optional
         Asset file of the mesh (``mocapclean prepare``): the reduced model and rigid reference are
         read from it (:func:`build_model`), before any frame is read, instead of derived from the capture.
-    qa : {'full', 'fast', 'none'}
-        QA metrics measured (:data:`QA_MODES`); displacement and convergence are always measured.
+    qa : {'all', 'sampled', 'none'}
+        QA metrics measured (:data:`~mocapclean.config.QA_LEVELS`; the earlier ``'full'`` and
+        ``'fast'`` are accepted); displacement and convergence are always measured.
 
     Returns
     -------
@@ -630,9 +621,8 @@ def clean_frames(
     n_frames = times.size
     if times.ndim != 1 or n_frames < 3:
         raise InputError(f"{label or 'mesh'}: cleaning needs at least 3 frames, got {n_frames}")
-    solver = _solver(solver)
-    if qa not in QA_MODES:
-        raise InputError(f"qa must be one of {', '.join(QA_MODES)}, not {qa!r}")
+    solver = canonical_choice("solver", solver, SOLVERS, SOLVER_ALIASES)
+    qa = canonical_choice("qa", qa, QA_LEVELS, QA_LEVEL_ALIASES)
     jobs = config.jobs if jobs is None else int(jobs)
     plan = _plan(n_frames, config)
     prefix = f"{label} " if label else ""
@@ -1043,7 +1033,7 @@ def _emitted_metrics(points, window, n_frames: int, topology, regions, *, offset
         stop=b,
         n_frames=n_frames,
         regions=regions,
-        stride=FAST_STRIDE if qa == "fast" else 1,
+        stride=SAMPLED_STRIDE if qa == "sampled" else 1,
     )
 
 
@@ -1080,7 +1070,7 @@ def clean_curve(
     jobs: int | None = None,
     progress=None,
     asset=None,
-    qa: str = "full",
+    qa: str = "all",
 ) -> CleanResult:
     """Clean a mesh animation held in memory (same computation as the CLI's windowed run).
 
@@ -1099,7 +1089,7 @@ def clean_curve(
         See :func:`clean_frames`.
     asset : path-like, optional
         See :func:`clean_frames`.
-    qa : {'full', 'fast', 'none'}
+    qa : {'all', 'sampled', 'none'}
         See :func:`clean_frames`.
 
     Returns

@@ -17,7 +17,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from mocapclean.errors import ConfigError
+from mocapclean.errors import ConfigError, InputError
 
 __all__ = [
     "CleanConfig",
@@ -32,6 +32,11 @@ __all__ = [
     "DEFAULT_FPS",
     "SOLVERS",
     "SOLVER_ALIASES",
+    "QA_LEVELS",
+    "QA_LEVEL_ALIASES",
+    "ENERGIES",
+    "ENERGY_ALIASES",
+    "canonical_choice",
 ]
 
 # Defaults that the commands' options and the library's keyword arguments share with CleanConfig:
@@ -48,8 +53,33 @@ DEFAULT_FPS = 24.0
 #: Solvers of ``clean`` (``--solver``, a batch shot's ``solver``): the reduced-order solver of
 #: section 6 (the default), or the full-order Newton solver on every vertex coordinate.
 SOLVERS = ("reduced", "full-order")
-#: Earlier spellings of the solvers, still accepted ("full" also names QA levels and energies).
+# Earlier spellings of a choice stay accepted (hidden from help) through one alias table per option.
+#: Earlier spellings of the solvers.
 SOLVER_ALIASES = {"full": "full-order"}
+#: QA levels of ``clean`` (``--qa-level``, ``clean_curve(qa=...)``): the metrics of all frames, the
+#: energies and gradients of a sample of the frames (every 8th), or only displacement and convergence.
+QA_LEVELS = ("all", "sampled", "none")
+#: Earlier spellings of the QA levels.
+QA_LEVEL_ALIASES = {"full": "all", "fast": "sampled"}
+#: Elements the reduced solves of ``geodesic`` and ``bezier`` evaluate (``--energy``): all elements
+#: of the fine mesh, a ghost mesh, or cubature elements; ``auto`` picks by the mesh's size.
+ENERGIES = ("auto", "fine", "ghost", "cubature")
+#: Earlier spellings of the energies.
+ENERGY_ALIASES = {"full": "fine"}
+
+
+def canonical_choice(name: str, value: str, choices: tuple, aliases: dict) -> str:
+    """``value``, or the choice that its earlier spelling in ``aliases`` names.
+
+    Raises
+    ------
+    InputError
+        ``value`` is neither one of ``choices`` nor an alias of one (the message names ``name``).
+    """
+    value = aliases.get(value, value)
+    if value not in choices:
+        raise InputError(f"{name} must be one of {', '.join(choices)}, not {value!r}")
+    return value
 
 
 @dataclass(frozen=True)

@@ -130,7 +130,7 @@ def test_curve_metrics_equal_the_reference_energies_and_gradient_of_4(quads):
 
 
 def test_region_jitter_is_per_component_and_fast_qa_measures_every_eighth_frame():
-    from mocapclean.clean import FAST_STRIDE, curve_metrics, mesh_regions
+    from mocapclean.clean import SAMPLED_STRIDE, curve_metrics, mesh_regions
 
     rest, faces = grid_mesh(3, 3, quads=False)
     # Two copies of the grid side by side: two components; only the second one shakes.
@@ -141,7 +141,7 @@ def test_region_jitter_is_per_component_and_fast_qa_measures_every_eighth_frame(
     points = np.repeat(two[None], 20, axis=0)
     shaking = labels == labels[-1]
     points[:, shaking, 1] += 0.01 * np.random.default_rng(0).standard_normal((20, 16))
-    metrics = curve_metrics(points, topology, first=0, stop=20, n_frames=20, regions=labels, stride=FAST_STRIDE)
+    metrics = curve_metrics(points, topology, first=0, stop=20, n_frames=20, regions=labels, stride=SAMPLED_STRIDE)
     calm, shaky = metrics.region_jitter[1:-1, labels[0]], metrics.region_jitter[1:-1, labels[-1]]
     assert np.all(calm == 0.0) and np.all(shaky > 0.0)
     np.testing.assert_allclose(metrics.jitter[1:-1] ** 2, (calm**2 + shaky**2) / 2)

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import grid_mesh, make_usd_cache, wave_motion
 
@@ -81,6 +82,37 @@ def test_the_overlap_matters_only_when_there_are_several_windows(tmp_path):
     lines = several.stderr.strip().splitlines()
     assert several.returncode == 1 and len(lines) == 1 and "overlap = 0 frames is too short" in lines[0], several.stderr
     assert not (tmp_path / "two.usda").exists()
+
+
+@pytest.mark.parametrize(
+    ("module", "name", "aliases", "help_record"),
+    [
+        ("clean", "qa_level", {"full": "all", "fast": "sampled"}, "--qa-level [all|sampled|none]"),
+        ("geodesic", "energy", {"full": "fine"}, "--energy [auto|fine|ghost|cubature]"),
+        ("bezier", "energy", {"full": "fine"}, "--energy [auto|fine|ghost|cubature]"),
+    ],
+)
+def test_earlier_names_of_qa_levels_and_energies_are_accepted_and_not_offered(module, name, aliases, help_record):
+    import importlib
+
+    import click
+
+    command = importlib.import_module(f"mocapclean.cli.{module}").command
+    (option,) = [param for param in command.params if param.name == name]
+    for old, new in aliases.items():
+        assert old not in option.type.choices and option.type.convert(old, option, None) == new
+    assert option.get_help_record(click.Context(command))[0] == help_record
+
+
+def test_the_library_takes_the_earlier_names_of_qa_levels_and_energies():
+    from mocapclean.config import QA_LEVEL_ALIASES, QA_LEVELS, canonical_choice
+    from mocapclean.errors import InputError
+    from mocapclean.geodesic.geodesic import resolved_energy
+
+    assert [canonical_choice("qa", old, QA_LEVELS, QA_LEVEL_ALIASES) for old in ("full", "fast")] == ["all", "sampled"]
+    assert resolved_energy("full", 100) == resolved_energy("fine", 100) == resolved_energy("auto", 100) == "fine"
+    with pytest.raises(InputError, match="qa must be one of all, sampled, none"):
+        canonical_choice("qa", "most", QA_LEVELS, QA_LEVEL_ALIASES)
 
 
 def test_solver_full_is_the_earlier_name_of_full_order_and_not_offered():

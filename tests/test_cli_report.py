@@ -177,7 +177,7 @@ def test_qa_levels_fast_and_none(tmp_path, monkeypatch):
         all(f["displacement_max"] is not None for f in mesh["frames"])
         and "jitter not measured" in mesh["verdict"]["line"]
     )
-    result, _, report_path = _clean(source, "--qa-level", "fast")
+    result, _, report_path = _clean(source, "--qa-level", "sampled")
     mesh = json.loads(report_path.read_text())["meshes"][0]
     frames = mesh["frames"]
     assert [i for i, f in enumerate(frames) if f["energy_in"] is not None] == [0, 8]
@@ -187,7 +187,7 @@ def test_qa_levels_fast_and_none(tmp_path, monkeypatch):
         mesh["summary"]["curve_length_in"] is None
         and "not every segment" in mesh["summary"]["notes"]["curve_length_in"]
     )
-    result, _, report_path = _clean(source, "--qa-level", "full")
+    result, _, report_path = _clean(source, "--qa-level", "all")
     summary = json.loads(report_path.read_text())["meshes"][0]["summary"]
     frames = json.loads(report_path.read_text())["meshes"][0]["frames"]
     assert summary["curve_length_in"] > sum(f["energy_in"] for f in frames[:-1]) > 0

@@ -340,7 +340,7 @@ def test_ghost_energy_gives_nearly_the_same_geodesic(ghost_vertices):
     topology = MeshTopology.from_triangles(F, len(V))
     basis = geodesic_subspace(poses, topology, size=14)
     full = geodesic(poses[0], poses[1], topology=topology, shapes=5, basis=basis)
-    assert full.evaluation == "full"  # 'auto' on a small mesh
+    assert full.evaluation == "fine"  # 'auto' on a small mesh
     ghost = geodesic(
         poses[0], poses[1], topology=topology, shapes=5, basis=basis, energy="ghost", ghost_vertices=ghost_vertices
     )

@@ -12,6 +12,7 @@ from mocapclean.report.json import (
     SCHEMA_PATH,
     build_mesh_report,
     build_report,
+    read_report,
     summarize_quality,
     validate_report,
     write_report,
@@ -43,7 +44,7 @@ def _mesh(n_frames=6, **overrides):
         n_vertices=2904,
         n_ghost_vertices=1250,
         subspace_size=20,
-        qa="full",
+        qa="all",
         thresholds=CleanConfig().qa_thresholds(),
         parameters=CleanConfig().to_dict(),
         timings={"read_s": 0.1, "prepare_s": 0.5, "flow_s": 2.0, "write_s": 0.2},
@@ -74,7 +75,7 @@ def test_schema_is_a_valid_draft_2020_12_schema():
 def test_built_report_validates_and_has_the_documented_content():
     report = _report()
     validate_report(report)
-    assert report["schema_version"] == "2.0"
+    assert report["schema_version"] == "2.1"
     assert report["command_line"] == "mocapclean clean 'in put.usd' -o out.usda"
     mesh = report["meshes"][0]
     assert [f["time"] for f in mesh["frames"]] == [1001.0 + i for i in range(6)]
@@ -139,6 +140,18 @@ def test_broken_reports_fail_validation(breakage, tmp_path):
     with pytest.raises(ValueError):
         write_report(path, report)
     assert not path.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(("old", "new"), [("full", "all"), ("fast", "sampled"), ("none", "none")])
+def test_a_schema_2_0_report_reads_with_its_qa_level_renamed(old, new, tmp_path):
+    report = copy.deepcopy(_report())
+    report["schema_version"] = "2.0"
+    report["meshes"][0]["summary"]["qa"] = old
+    path = tmp_path / "old.report.json"
+    path.write_text(json.dumps(report))
+    read = read_report(path)
+    assert read["schema_version"] == "2.1" and read["meshes"][0]["summary"]["qa"] == new
+    validate_report(read)
 
 
 def test_write_is_atomic_and_keeps_the_old_file_on_failure(tmp_path):

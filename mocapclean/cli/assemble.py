@@ -62,7 +62,7 @@ def run(
         path = chunk.with_suffix(".report.json")
         checks.require_input_file(path)
         try:
-            reports.append(json.loads(path.read_text()))
+            reports.append(report_json.upgraded_report(json.loads(path.read_text())))
         except (OSError, ValueError) as error:
             raise InputError(f"{path}: not a readable report of chunk {chunk} ({error})") from None
     checks.refuse_overwrite(report_path, [*chunks, output, *(c.with_suffix(".report.json") for c in chunks)])

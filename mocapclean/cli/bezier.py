@@ -45,7 +45,7 @@ class BezierConfig:
     prim : str or None
     averaging : {'asymmetric', 'symmetric'}
     basis_size : int
-    energy : {'auto', 'full', 'ghost', 'cubature'}
+    energy : {'auto', 'fine', 'ghost', 'cubature'}
         Elements of the reduced solves (as ``mocapclean geodesic``).
     ghost_vertices : int
     layer : bool

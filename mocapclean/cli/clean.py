@@ -19,7 +19,15 @@ import click
 import numpy as np
 
 from mocapclean.cli.options import DIRECTORY, FILE, NOT_A_DIRECTORY, ChoiceWithAliases, quiet_option
-from mocapclean.config import SOLVER_ALIASES, SOLVERS, CleanConfig, load_config, resolve_config
+from mocapclean.config import (
+    QA_LEVEL_ALIASES,
+    QA_LEVELS,
+    SOLVER_ALIASES,
+    SOLVERS,
+    CleanConfig,
+    load_config,
+    resolve_config,
+)
 
 __all__ = ["CleanCommand", "command", "run"]
 
@@ -46,8 +54,8 @@ class CleanCommand:
         must match each cleaned mesh's: name the mesh with ``prims`` in a cache of several).
     quiet : bool
         No progress on stderr.
-    qa_level : {'full', 'fast', 'none'}
-        QA metrics measured (:data:`mocapclean.clean.QA_MODES`).
+    qa_level : {'all', 'sampled', 'none'}
+        QA metrics measured (:data:`mocapclean.config.QA_LEVELS`).
     qa_directory : pathlib.Path or None
         Where to render the QA pages, plots and heat maps (``mocapclean report`` in one go).
     qa_layer : pathlib.Path or None
@@ -71,7 +79,7 @@ class CleanCommand:
     solver: str = "reduced"
     asset: Path | None = None
     quiet: bool = False
-    qa_level: str = "full"
+    qa_level: str = "all"
     qa_directory: Path | None = None
     qa_layer: Path | None = None
     command_line: tuple[str, ...] = ()
@@ -171,10 +179,10 @@ class _RestoreType(click.ParamType):
 )
 @click.option(
     "--qa-level",
-    type=click.Choice(["full", "fast", "none"]),
-    default="full",
+    type=ChoiceWithAliases(QA_LEVELS, QA_LEVEL_ALIASES),
+    default="all",
     show_default=True,
-    help="QA metrics: every frame, every 8th frame's energies and gradients, or only displacement and convergence.",
+    help="QA metrics: all frames, the energies and gradients of every 8th frame, or only displacement and convergence.",
 )
 @click.option(
     "--qa-layer",

@@ -57,8 +57,8 @@ class GeodesicConfig:
     full_order : bool
     method : {'newton', 'flow'}
         Solve each level's fixed point directly (default) or run the flow to it.
-    energy : {'auto', 'full', 'ghost', 'cubature'}
-        Evaluate the reduced solver on all elements, on a ghost mesh of ``ghost_vertices``
+    energy : {'auto', 'fine', 'ghost', 'cubature'}
+        Evaluate the reduced solver on all elements of the fine mesh, on a ghost mesh of ``ghost_vertices``
         vertices, or on cubature elements fitted to this geodesic (faster, but approximate:
         docs/method.md); ``auto`` (default): the ghost mesh above 5,000 vertices, all
         elements below.

@@ -8,25 +8,28 @@ from pathlib import Path
 import click
 
 from mocapclean.cli import FILE
-from mocapclean.config import DEFAULT_GHOST_VERTICES
+from mocapclean.cli.options import ChoiceWithAliases
+from mocapclean.config import DEFAULT_GHOST_VERTICES, ENERGIES, ENERGY_ALIASES
 from mocapclean.errors import InputError
 
 #: Suffixes of the mesh files a pose can be read from (one pose each).
 MESH_FILES = (".ply", ".obj", ".off")
 
 
-def _choice(flag: str, choices: tuple, help: str):
-    """An option of one of ``choices``, the first by default."""
-    return click.option(flag, type=click.Choice(list(choices)), default=choices[0], show_default=True, help=help)
+def _choice(flag: str, choices: tuple, help: str, aliases: dict | None = None):
+    """An option of one of ``choices`` (or an earlier spelling in ``aliases``), the first by default."""
+    kind = click.Choice(list(choices)) if aliases is None else ChoiceWithAliases(choices, aliases)
+    return click.option(flag, type=kind, default=choices[0], show_default=True, help=help)
 
 
 averaging_option = _choice("--averaging", ("asymmetric", "symmetric"), "Elastic averaging (10) or (1) of the flow.")
 #: The elements the reduced solves evaluate.
 energy_option = _choice(
     "--energy",
-    ("auto", "full", "ghost", "cubature"),
-    "Reduced solves on all mesh elements, a ghost mesh, or cubature elements fitted to the geodesic "
-    "(approximate); auto: the ghost mesh above 5,000 vertices.",
+    ENERGIES,
+    "Reduced solves on all elements of the fine mesh, a ghost mesh, or cubature elements fitted to the "
+    "geodesic (approximate); auto: the ghost mesh above 5,000 vertices.",
+    ENERGY_ALIASES,
 )
 ghost_option = click.option(
     "--ghost-vertices",

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocapclean.config import DEFAULT_GHOST_VERTICES
+from mocapclean.config import DEFAULT_GHOST_VERTICES, ENERGIES, ENERGY_ALIASES, canonical_choice
 from mocapclean.energy import (
     DEFAULT_MATERIAL,
     MeshTopology,
@@ -54,8 +54,6 @@ from mocapclean.energy import (
 from mocapclean.errors import InputError
 from mocapclean.parallel import thread_map
 
-#: Energies a reduced solve can be evaluated on (see :func:`geodesics`).
-ENERGIES = ("auto", "full", "ghost", "cubature")
 #: With ``energy='auto'``, meshes of more vertices are solved on a ghost mesh.
 GHOST_ABOVE = 5000
 
@@ -117,8 +115,8 @@ class GeodesicResult:
 
     @property
     def evaluation(self) -> str:
-        """The elements the solver evaluated: ``'full'``, ``'ghost'`` or ``'cubature'``."""
-        return "cubature" if self.cubature is not None else "ghost" if self.ghost is not None else "full"
+        """The elements the solver evaluated: ``'fine'`` (all of the mesh's), ``'ghost'`` or ``'cubature'``."""
+        return "cubature" if self.cubature is not None else "ghost" if self.ghost is not None else "fine"
 
 
 def refinement_levels(shapes: int, *, insert: int = 3) -> list:
@@ -171,11 +169,11 @@ _LENGTH_CHUNK = 1 << 20
 
 
 def resolved_energy(energy: str, n_vertices: int) -> str:
-    """``energy`` with ``'auto'`` resolved: ``'ghost'`` above :data:`GHOST_ABOVE` vertices, ``'full'`` below."""
-    if energy not in ENERGIES:
-        raise InputError(f"energy must be one of {', '.join(ENERGIES)}, not {energy!r}")
+    """``energy`` (:data:`~mocapclean.config.ENERGIES` or an earlier spelling) with ``'auto'`` resolved:
+    ``'ghost'`` above :data:`GHOST_ABOVE` vertices, ``'fine'`` below."""
+    energy = canonical_choice("energy", energy, ENERGIES, ENERGY_ALIASES)
     if energy == "auto":
-        return "ghost" if n_vertices > GHOST_ABOVE else "full"
+        return "ghost" if n_vertices > GHOST_ABOVE else "fine"
     return energy
 
 
@@ -356,9 +354,9 @@ def geodesics(
     newton_iterations : int
         ``'flow'``: most (Gauss-)Newton iterations per average and flow step. The averages need
         not be solved exactly: the flow's fixed points are the same.
-    energy : {'auto', 'full', 'ghost', 'cubature'}
+    energy : {'auto', 'fine', 'ghost', 'cubature'}
         Reduced solves: evaluate energies, residuals and Jacobians on all elements of the mesh
-        (``'full'``), on a ghost mesh of about ``ghost_vertices`` vertices
+        (``'fine'``; the earlier ``'full'`` is accepted), on a ghost mesh of about ``ghost_vertices`` vertices
         (:mod:`mocapclean.reduce.ghost`: a coarse mesh on a subset of the fine vertices, where a
         reduced state means the same coefficients; the paper's scheme for the 40k-vertex
         elephant, section 6), or on cubature elements fitted to these geodesics
@@ -391,7 +389,7 @@ def geodesics(
     energy = resolved_energy(energy, n)
     if full_order:
         # All coordinates on all elements, whatever ``basis`` and ``energy`` say.
-        basis, energy = None, "full"
+        basis, energy = None, "fine"
     elif basis is None:
         if G != 1:
             raise InputError("several geodesics need a shared basis that holds all their end shapes")

@@ -26,13 +26,16 @@ __all__ = [
     "build_mesh_report",
     "build_report",
     "read_report",
+    "upgraded_report",
     "merge_reports",
     "validate_report",
     "write_report",
     "summarize_quality",
 ]
 
-SCHEMA_VERSION = "2.0"
+SCHEMA_VERSION = "2.1"
+#: Earlier schema versions that :func:`upgraded_report` reads: 2.0 spelled the QA levels ``full`` and ``fast``.
+_UPGRADABLE = ("2.0",)
 SCHEMA_PATH = Path(__file__).with_name("schema.json")
 
 _TIMINGS = ("read_s", "prepare_s", "flow_s", "write_s")
@@ -105,8 +108,8 @@ def build_mesh_report(
         Vertices of the mesh.
     n_ghost_vertices, subspace_size : int or None
         Size of the ghost mesh and of the subspace; None where not used.
-    qa : {'full', 'fast', 'none'}
-        Which metrics were measured (``mocapclean.clean.QA_MODES``).
+    qa : {'all', 'sampled', 'none'}
+        Which metrics were measured (:data:`mocapclean.config.QA_LEVELS`).
     thresholds : Mapping
         The verdict's thresholds (``CleanConfig.qa_thresholds()``), recorded in the summary.
     parameters : Mapping
@@ -519,7 +522,7 @@ def _pass_line(summary):
 
 def _partial(length):
     """Why a curve length is NaN (unmeasured segments), or None for :func:`_json_number`'s own reason."""
-    return "not every segment measured (--qa-level fast or none)" if np.isnan(length) else None
+    return "not every segment measured (--qa-level sampled or none)" if np.isnan(length) else None
 
 
 def _rose(before, after):
@@ -587,20 +590,35 @@ def _summary_total(parts, name):
     return float(sum(np.nan if part["summary"][name] is None else part["summary"][name] for part in parts))
 
 
+def upgraded_report(report):
+    """``report`` (a dict) of an earlier schema version in this version's spelling; others as they are.
+
+    Schema 2.0 differs only in the names of the QA levels (``full``, ``fast``), renamed in place.
+    """
+    if isinstance(report, dict) and report.get("schema_version") in _UPGRADABLE:
+        from mocapclean.config import QA_LEVEL_ALIASES
+
+        for mesh in report.get("meshes", []):
+            summary = mesh.get("summary", {})
+            summary["qa"] = QA_LEVEL_ALIASES.get(summary.get("qa"), summary.get("qa"))
+        report["schema_version"] = SCHEMA_VERSION
+    return report
+
+
 def read_report(path):
-    """Read a report written by :func:`write_report` (this schema version), for ``mocapclean report``.
+    """Read a report written by :func:`write_report` (this schema version, or 2.0), for ``mocapclean report``.
 
     Raises
     ------
     InputError
-        A missing or unreadable file, not JSON, another schema version, or (when ``jsonschema`` is
+        A missing or unreadable file, not JSON, an unknown schema version, or (when ``jsonschema`` is
         installed) a report that does not follow the schema; the message names the file.
     """
     from mocapclean.errors import InputError
 
     path = Path(path)
     try:
-        report = json.loads(path.read_text(encoding="utf-8"))
+        report = upgraded_report(json.loads(path.read_text(encoding="utf-8")))
     except OSError as error:
         raise InputError(f"{path}: cannot be read: {error.strerror}") from None
     except ValueError as error:
