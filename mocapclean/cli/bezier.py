@@ -21,6 +21,7 @@ from mocapclean.cli.shapes import (
     load_pose,
     output_option,
     prim_option,
+    solver_options,
     topology_of,
     write,
 )
@@ -141,9 +142,7 @@ def run(config: BezierConfig):
         shapes=config.shapes,
         auxiliary_shapes=config.auxiliary_shapes,
         size=config.basis_size,
-        averaging=config.averaging,
-        energy=config.energy,
-        ghost_vertices=config.ghost_vertices,
+        **solver_options(config),
         # The averagings leave each shape's rigid placement free: least kinetic energy, what the
         # controls share weighing most.
         placed=True,

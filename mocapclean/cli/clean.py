@@ -18,7 +18,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from mocapclean.cli.options import DIRECTORY, FILE, NOT_A_DIRECTORY, ChoiceWithAliases, quiet_option
+from mocapclean.cli.options import DIRECTORY, FILE, NOT_A_DIRECTORY, choice_option, quiet_option
 from mocapclean.config import (
     QA_LEVEL_ALIASES,
     QA_LEVELS,
@@ -150,12 +150,11 @@ class _RestoreType(click.ParamType):
     metavar="N",
     help="Vertices of the coarse mesh the reduced solver evaluates the energy on.",
 )
-@click.option(
+@choice_option(
     "--solver",
-    type=ChoiceWithAliases(SOLVERS, SOLVER_ALIASES),
-    default="reduced",
-    show_default=True,
-    help="Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).",
+    SOLVERS,
+    "Reduced-order solver (subspace + ghost mesh), or full order (small meshes, debugging).",
+    SOLVER_ALIASES,
 )
 @click.option(
     "--asset",
@@ -177,12 +176,11 @@ class _RestoreType(click.ParamType):
     metavar="DIR",
     help="Also render the QA pages, plots and EXR heat maps into DIR (as mocapclean report).",
 )
-@click.option(
+@choice_option(
     "--qa-level",
-    type=ChoiceWithAliases(QA_LEVELS, QA_LEVEL_ALIASES),
-    default="all",
-    show_default=True,
-    help="QA metrics: all frames, the energies and gradients of every 8th frame, or only displacement and convergence.",
+    QA_LEVELS,
+    "QA metrics: all frames, the energies and gradients of every 8th frame, or only displacement and convergence.",
+    QA_LEVEL_ALIASES,
 )
 @click.option(
     "--qa-layer",

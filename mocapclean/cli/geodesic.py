@@ -17,6 +17,7 @@ from pathlib import Path
 import click
 
 from mocapclean.cli import FILE
+from mocapclean.cli.options import choice_option
 from mocapclean.cli.shapes import (
     averaging_option,
     check_paths,
@@ -26,6 +27,7 @@ from mocapclean.cli.shapes import (
     output_option,
     prim_option,
     same_mesh,
+    solver_options,
     topology_of,
     write,
 )
@@ -108,12 +110,8 @@ class GeodesicConfig:
     help="Most shapes inserted per pair and level.",
 )
 @click.option("--full-order", is_flag=True, help="Solve on all vertex coordinates (slow; the reference).")
-@click.option(
-    "--method",
-    type=click.Choice(["newton", "flow"]),
-    default="newton",
-    show_default=True,
-    help="Solve for the flow's limit directly (Gauss-Newton) or run the flow to it.",
+@choice_option(
+    "--method", ("newton", "flow"), "Solve for the flow's limit directly (Gauss-Newton) or run the flow to it."
 )
 @energy_option
 @ghost_option
@@ -168,10 +166,8 @@ def run(config: GeodesicConfig):
         basis=basis,
         full_order=config.full_order,
         method=config.method,
-        averaging=config.averaging,
         insert=config.insert,
-        energy=config.energy,
-        ghost_vertices=config.ghost_vertices,
+        **solver_options(config),
         # The averagings leave each in-between's rigid placement free: what the poses share stays put.
         placed=True,
     )

@@ -12,6 +12,7 @@ __all__ = [
     "FILE",
     "NOT_A_DIRECTORY",
     "ChoiceWithAliases",
+    "choice_option",
     "manifest_argument",
     "output_directory_option",
     "quiet_option",
@@ -40,6 +41,13 @@ class ChoiceWithAliases(click.Choice):
 
     def convert(self, value, param, ctx):
         return super().convert(self.aliases.get(value, value), param, ctx)
+
+
+def choice_option(flag: str, choices: Sequence[str], help: str, aliases: Mapping[str, str] | None = None):
+    """An option of one of ``choices``, the first by default; ``aliases``: earlier spellings still taken."""
+    return click.option(
+        flag, type=ChoiceWithAliases(choices, aliases or {}), default=choices[0], show_default=True, help=help
+    )
 
 
 def output_directory_option(help: str):

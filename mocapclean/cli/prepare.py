@@ -13,7 +13,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from mocapclean.cli.options import FILE
+from mocapclean.cli.options import FILE, choice_option
 from mocapclean.config import DEFAULT_GHOST_VERTICES, DEFAULT_SUBSPACE_RANGE
 from mocapclean.errors import InputError
 
@@ -64,12 +64,10 @@ class PrepareConfig:
     help="Shared basis size (default: from explained variance, "
     f"{DEFAULT_SUBSPACE_RANGE[0]}..{DEFAULT_SUBSPACE_RANGE[1]}).",
 )
-@click.option(
+@choice_option(
     "--energy",
-    type=click.Choice(["cubature", "ghost"]),
-    default="cubature",
-    show_default=True,
-    help="Evaluate the reduced energy on fitted cubature elements of the ghost mesh, or on the whole ghost mesh.",
+    ("cubature", "ghost"),
+    "Evaluate the reduced energy on fitted cubature elements of the ghost mesh, or on the whole ghost mesh.",
 )
 def command(inputs, prim, output, ghost_vertices, basis_size, energy) -> None:
     """Derive the PCA subspace and ghost mesh of an asset from INPUT captures of it, into an asset file."""

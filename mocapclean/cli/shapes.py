@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from mocapclean.cli import FILE
-from mocapclean.cli.options import ChoiceWithAliases
+from mocapclean.cli.options import choice_option
 from mocapclean.config import DEFAULT_GHOST_VERTICES, ENERGIES, ENERGY_ALIASES
 from mocapclean.errors import InputError
 
@@ -16,15 +16,11 @@ from mocapclean.errors import InputError
 MESH_FILES = (".ply", ".obj", ".off")
 
 
-def _choice(flag: str, choices: tuple, help: str, aliases: dict | None = None):
-    """An option of one of ``choices`` (or an earlier spelling in ``aliases``), the first by default."""
-    kind = click.Choice(list(choices)) if aliases is None else ChoiceWithAliases(choices, aliases)
-    return click.option(flag, type=kind, default=choices[0], show_default=True, help=help)
-
-
-averaging_option = _choice("--averaging", ("asymmetric", "symmetric"), "Elastic averaging (10) or (1) of the flow.")
+averaging_option = choice_option(
+    "--averaging", ("asymmetric", "symmetric"), "Elastic averaging (10) or (1) of the flow."
+)
 #: The elements the reduced solves evaluate.
-energy_option = _choice(
+energy_option = choice_option(
     "--energy",
     ENERGIES,
     "Reduced solves on all elements of the fine mesh, a ghost mesh, or cubature elements fitted to the "
@@ -40,6 +36,12 @@ ghost_option = click.option(
 )
 output_option = click.option("-o", "--output", type=FILE, required=True, help="USD file to write.")
 prim_option = click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
+
+
+def solver_options(config) -> dict:
+    """The keyword arguments of the solver options both commands take (``averaging_option``,
+    ``energy_option``, ``ghost_option``), from their config."""
+    return {"averaging": config.averaging, "energy": config.energy, "ghost_vertices": config.ghost_vertices}
 
 
 def check_paths(output: Path, inputs: list, layer_source: Path | None) -> None:

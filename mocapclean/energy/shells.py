@@ -473,6 +473,22 @@ def shells_rest_gradient(
     return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=0)
 
 
+def _stretch_rest_gradient(elements: ElementSet, kind: str, rest_values, rest_rows, deformed_values, stiffness, floor):
+    """Gradient ``(..., n, 3)`` by the rest shape of the length or area term ``k w (v - v~)^2 / max(v~, floor)``.
+
+    ``kind`` is ``'edges'`` or ``'faces'``; ``rest_values`` ``v~`` ``(..., k)`` and ``rest_rows`` their
+    derivatives by the element's corners (:func:`~mocapclean.energy.geometry._edge_length_rows`,
+    ``_triangle_area_rows``); ``stiffness`` is ``k w`` per element.
+    """
+    divisor, low = floored_divisors(rest_values, floor)
+    r = deformed_values - rest_values
+    dE_ddivisor = -stiffness * r**2 / divisor**2
+    dE_dvalue = -2.0 * stiffness * r / divisor + divisor_derivative(low, dE_ddivisor, floor)
+    local = geo._stack(rest_rows)
+    local *= dE_dvalue[..., None, None]
+    return elements.scatter(kind, local)
+
+
 def _rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet, m: ShellsMaterial) -> np.ndarray:
     """:func:`shells_rest_gradient` of one chunk."""
     L_def, A_def, theta_def = _features(deformed, elements)
@@ -482,22 +498,8 @@ def _rest_gradient(rest: np.ndarray, deformed: np.ndarray, elements: ElementSet,
     x0, x1, x2, x3 = geo._corners(C, elements.hinges)
     theta, dtheta = geo._dihedral_angle_rows([x0, x1, x2, x3])
 
-    L_div, low_L = floored_divisors(L, m.floor)
-    r = L_def - L
-    # d/dL~ of k w (L - L~)^2 / max(L~, floor)
-    dE_ddiv = -m.k_length * elements.edge_weights * r**2 / L_div**2
-    dE_dL = -2.0 * m.k_length * elements.edge_weights * r / L_div + divisor_derivative(low_L, dE_ddiv, m.floor)
-    local = geo._stack(dL)
-    local *= dE_dL[..., None, None]
-    grad = elements.scatter("edges", local)
-
-    A_div, low_A = floored_divisors(A, m.floor)
-    r = A_def - A
-    dE_ddiv = -m.k_area * elements.face_weights * r**2 / A_div**2
-    dE_dA = -2.0 * m.k_area * elements.face_weights * r / A_div + divisor_derivative(low_A, dE_ddiv, m.floor)
-    local = geo._stack(dA)
-    local *= dE_dA[..., None, None]
-    grad += elements.scatter("faces", local)
+    grad = _stretch_rest_gradient(elements, "edges", L, dL, L_def, m.k_length * elements.edge_weights, m.floor)
+    grad += _stretch_rest_gradient(elements, "faces", A, dA, A_def, m.k_area * elements.face_weights, m.floor)
 
     # The hinges' edge lengths and triangle areas, by the hinges' own corners.
     hl, dhl = geo._edge_length_rows([x0, x1])
