@@ -14,6 +14,7 @@ import click
 from mocapclean.cli import FILE
 from mocapclean.cli.shapes import (
     MESH_FILES,
+    CurveConfig,
     averaging_option,
     check_paths,
     energy_option,
@@ -25,48 +26,26 @@ from mocapclean.cli.shapes import (
     topology_of,
     write,
 )
-from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.errors import InputError, QualityWarning
 
 
-@dataclass(frozen=True)
-class BezierConfig:
-    """Options of ``mocapclean bezier``.
+@dataclass(frozen=True, kw_only=True)
+class BezierConfig(CurveConfig):
+    """Options of ``mocapclean bezier``: those of :class:`~mocapclean.cli.shapes.CurveConfig` and
 
     Attributes
     ----------
-    input : pathlib.Path
-        The cache holding the control poses.
-    output : pathlib.Path
     controls : tuple of float
-        Time codes of the control poses (at least two; four for a cubic).
-    shapes : int
+        Time codes of the control poses (at least two; four for a cubic). With ``layer``, the
+        layer spans the first to the last.
     auxiliary_shapes : int or None
         Shapes of the auxiliary geodesics (default ``shapes``).
-    prim : str or None
-    averaging : {'asymmetric', 'symmetric'}
     basis_size : int
-    energy : {'auto', 'fine', 'ghost', 'cubature'}
-        Elements of the reduced solves (as ``mocapclean geodesic``).
-    ghost_vertices : int
-    layer : bool
-        Write a layer over the source frames first..last control instead of a new animation.
-    fps : float or None
-        Of a new animation; None for the cache's.
     """
 
-    input: Path
-    output: Path
     controls: tuple
-    shapes: int
     auxiliary_shapes: int | None = None
-    prim: str | None = None
-    averaging: str = "asymmetric"
     basis_size: int = 20
-    energy: str = "auto"
-    ghost_vertices: int = DEFAULT_GHOST_VERTICES
-    layer: bool = False
-    fps: float | None = None
 
 
 def _frames(ctx, param, value: str) -> tuple:

@@ -19,6 +19,7 @@ import click
 from mocapclean.cli import FILE
 from mocapclean.cli.options import choice_option
 from mocapclean.cli.shapes import (
+    CurveConfig,
     averaging_option,
     check_paths,
     energy_option,
@@ -31,63 +32,33 @@ from mocapclean.cli.shapes import (
     topology_of,
     write,
 )
-from mocapclean.config import DEFAULT_GHOST_VERTICES
 from mocapclean.errors import InputError, QualityWarning
 
 
-@dataclass(frozen=True)
-class GeodesicConfig:
-    """Options of ``mocapclean geodesic``.
+@dataclass(frozen=True, kw_only=True)
+class GeodesicConfig(CurveConfig):
+    """Options of ``mocapclean geodesic``: those of :class:`~mocapclean.cli.shapes.CurveConfig` and
 
     Attributes
     ----------
-    input : pathlib.Path
-        A cache (with ``start``/``end`` frames) or a mesh file (the first pose).
-    output : pathlib.Path
-        ``.usda``/``.usdc``/``.usd``.
-    shapes : int
-        Shapes of the geodesic, ends included.
     start, end : float or None
-        Time codes of the two poses in a cache.
+        Time codes of the two poses in a cache. With ``layer``, the layer spans them.
     to_file : pathlib.Path or None
         Mesh file (or cache, with ``end``) of the second pose.
-    prim : str or None
-        Mesh of the cache (default: the only cleanable one).
-    averaging : {'asymmetric', 'symmetric'}
     basis_size : int
     insert : int
     full_order : bool
     method : {'newton', 'flow'}
         Solve each level's fixed point directly (default) or run the flow to it.
-    energy : {'auto', 'fine', 'ghost', 'cubature'}
-        Evaluate the reduced solver on all elements of the fine mesh, on a ghost mesh of ``ghost_vertices``
-        vertices, or on cubature elements fitted to this geodesic (faster, but approximate:
-        docs/method.md); ``auto`` (default): the ghost mesh above 5,000 vertices, all
-        elements below.
-    ghost_vertices : int
-        Wanted vertices of the ghost mesh.
-    layer : bool
-        Write a layer over the source frame range instead of a new animation.
-    fps : float or None
-        Of a new animation; None for the cache's (24 for mesh files).
     """
 
-    input: Path
-    output: Path
-    shapes: int
     start: float | None = None
     end: float | None = None
     to_file: Path | None = None
-    prim: str | None = None
-    averaging: str = "asymmetric"
     basis_size: int = 14
     insert: int = 2
     full_order: bool = False
     method: str = "newton"
-    energy: str = "auto"
-    ghost_vertices: int = DEFAULT_GHOST_VERTICES
-    layer: bool = False
-    fps: float | None = None
 
 
 @click.command(name="geodesic")

@@ -1,8 +1,9 @@
-"""What ``mocapclean geodesic`` and ``mocapclean bezier`` share: their solver options, reading
+"""What ``mocapclean geodesic`` and ``mocapclean bezier`` share: their common options, reading
 poses, checking and writing a curve of shapes."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import click
@@ -38,9 +39,47 @@ output_option = click.option("-o", "--output", type=FILE, required=True, help="U
 prim_option = click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
 
 
-def solver_options(config) -> dict:
-    """The keyword arguments of the solver options both commands take (``averaging_option``,
-    ``energy_option``, ``ghost_option``), from their config."""
+@dataclass(frozen=True, kw_only=True)
+class CurveConfig:
+    """The options ``mocapclean geodesic`` and ``mocapclean bezier`` share.
+
+    Attributes
+    ----------
+    input : pathlib.Path
+        The cache holding the poses (or, for ``geodesic``, a mesh file of the first pose).
+    output : pathlib.Path
+        ``.usda``/``.usdc``/``.usd`` (with ``layer``, the source's format).
+    shapes : int
+        Shapes of the curve, ends included.
+    prim : str or None
+        Mesh of the cache (default: the only cleanable one).
+    averaging : {'asymmetric', 'symmetric'}
+    energy : {'auto', 'fine', 'ghost', 'cubature'}
+        Evaluate the reduced solves on all elements of the fine mesh, on a ghost mesh of
+        ``ghost_vertices`` vertices, or on cubature elements fitted to the curve's geodesics (faster,
+        but approximate: docs/method.md); ``auto`` (default): the ghost mesh above 5,000 vertices,
+        the fine mesh below.
+    ghost_vertices : int
+        Wanted vertices of the ghost mesh.
+    layer : bool
+        Write a layer over the source's frames that the curve spans instead of a new animation.
+    fps : float or None
+        Of a new animation; None for the cache's (24 for mesh files).
+    """
+
+    input: Path
+    output: Path
+    shapes: int
+    prim: str | None = None
+    averaging: str = "asymmetric"
+    energy: str = "auto"
+    ghost_vertices: int = DEFAULT_GHOST_VERTICES
+    layer: bool = False
+    fps: float | None = None
+
+
+def solver_options(config: CurveConfig) -> dict:
+    """The keyword arguments of the solver options of ``config`` (averaging, energy, ghost vertices)."""
     return {"averaging": config.averaging, "energy": config.energy, "ghost_vertices": config.ghost_vertices}
 
 
