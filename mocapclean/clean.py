@@ -320,6 +320,12 @@ def build_model(
         return CleanModel(**common, masses=masses, reference=reference)
     if asset is not None:
         reduced = _asset_model(asset, topology, prefix=prefix)
+        if "reference" in reduced.derived:
+            # Derived from registered shapes, as without an asset (derive_asset).
+            reference = reduced.derived["reference"]
+            return CleanModel(
+                **common, masses=_registration_masses(reference, topology), reference=reference, reduced=reduced
+            )
         reference = reduced.subspace.reference
         masses = _registration_masses(reference, topology)
         reduced = dataclasses.replace(reduced, subspace=_without_rigid_modes(reduced.subspace, masses))
@@ -581,6 +587,118 @@ def _denoiser(sample_shapes: np.ndarray, runs, config: CleanConfig, topology: Me
     return lowrank, np.concatenate(denoised), choices, rigid_share
 
 
+@dataclass(frozen=True, eq=False)
+class _NoiseModel:
+    """What the cleaning measures and chooses from a capture's data, beside its reduced model.
+
+    Attributes
+    ----------
+    denoiser : mocapclean.flow.denoise.LowRankFrames or None
+    choices : dict
+        ``noise_level`` (in the capture's units), ``denoise_rank`` and ``restore`` (:func:`_denoiser`).
+    rigid : tuple or None
+        The rigid trajectory's smoothing (:func:`_rigid_smoothing`).
+    """
+
+    denoiser: object
+    choices: dict
+    rigid: tuple | None
+
+
+#: The config values a noise model depends on; an asset's is used only by a config that agrees on them.
+_NOISE_MODEL_CONFIG = ("denoise", "restore", "steps", "tau", "rigid", "rigid_strength", "subspace_max")
+
+
+def _noise_model(registrations, config: CleanConfig, topology: MeshTopology):
+    """The noise model of registered captures of one mesh, and their denoised sample ``(S, n, 3)``."""
+    sample = np.concatenate([r.sample_shapes for r in registrations])
+    offsets = np.cumsum([0] + [len(r.sample_shapes) for r in registrations])
+    runs = [slice(o + run.start, o + run.stop) for r, o in zip(registrations, offsets) for run in r.runs]
+    denoiser, denoised, choices, rigid_noise = _denoiser(sample, runs, config, topology)
+    return _NoiseModel(denoiser, choices, _rigid_smoothing(registrations, config, noise_share=rigid_noise)), denoised
+
+
+def _noise_model_values(noise: _NoiseModel, reference: np.ndarray, config: CleanConfig) -> dict:
+    """The noise model as :attr:`~mocapclean.reduce.model.ReducedModel.derived` values (arrays and JSON)."""
+    values = dict(
+        reference=reference,
+        choices=noise.choices,
+        rigid=None if noise.rigid is None else list(noise.rigid),
+        config={name: getattr(config, name) for name in _NOISE_MODEL_CONFIG},
+    )
+    lowrank = noise.denoiser
+    if lowrank is not None:
+        values.update(
+            denoiser_mean=lowrank.mean,
+            denoiser_basis=lowrank.basis,
+            denoiser_gains=lowrank.gains,
+            denoiser=dict(sigma=lowrank.sigma, max_rank=lowrank.max_rank),
+        )
+    return values
+
+
+def _asset_noise_model(model: CleanModel, config: CleanConfig) -> _NoiseModel | None:
+    """The noise model of ``model``'s asset, or None where it has none for ``config``'s choices."""
+    derived = {} if model.reduced is None else model.reduced.derived
+    if "choices" not in derived or derived["config"] != {name: getattr(config, name) for name in _NOISE_MODEL_CONFIG}:
+        return None
+    denoiser = None
+    if "denoiser" in derived:
+        denoiser = denoise.LowRankFrames(
+            derived["denoiser_mean"], derived["denoiser_basis"], derived["denoiser_gains"], **derived["denoiser"]
+        )
+    rigid_smoothing = None if derived["rigid"] is None else tuple(derived["rigid"])
+    return _NoiseModel(denoiser, dict(derived["choices"]), rigid_smoothing)
+
+
+def derive_asset(captures, topology: MeshTopology, config: CleanConfig, *, label: str = ""):
+    """The reduced model of captures of one mesh with all that cleaning derives from them once.
+
+    Every capture is registered onto the first one's first frame; the noise model (denoiser,
+    restoring force, rigid smoothing) and the reduced model are derived from their registered
+    sample as :func:`clean_frames` derives them from one capture without an asset. Cleaning with
+    the model's asset file (``mocapclean prepare``) then derives nothing of its own where the
+    config agrees on :data:`_NOISE_MODEL_CONFIG`: one capture's frames come out the same with the
+    asset prepared from it as without one, and the same in every shot or chunk cleaned with it.
+
+    Parameters
+    ----------
+    captures : sequence of (T_c, n, 3) float arrays
+    topology : MeshTopology
+    config : CleanConfig
+    label : str
+        Prefix of error messages (the prim).
+
+    Returns
+    -------
+    mocapclean.reduce.model.ReducedModel
+        With :attr:`~mocapclean.reduce.model.ReducedModel.derived` holding the rigid reference and the noise model.
+    """
+    prefix = f"{label} " if label else ""
+    reference = masses = None
+    registrations = []
+    for frames in captures:
+        frames = np.asarray(frames, dtype=np.float64)
+        if len(frames) < 3:
+            raise InputError(f"{prefix}a capture of {len(frames)} frames: an asset needs captures of 3 frames or more")
+        registration = _rigid_pass(
+            _TimedReader(lambda start, stop, f=frames: f[start:stop], n_vertices=topology.n_vertices, prefix=prefix),
+            _plan(len(frames), config),
+            len(frames),
+            topology,
+            reference=reference,
+            masses=masses,
+            prefix=prefix,
+        )
+        reference, masses = registration.reference, registration.masses
+        registrations.append(registration)
+    if not registrations:
+        raise InputError(f"{prefix}no capture to derive an asset from")
+    noise, sample = _noise_model(registrations, config, topology)
+    reduced = _capture_model(sample, topology, config)
+    return dataclasses.replace(reduced, derived=_noise_model_values(noise, reference, config))
+
+
 def clean_frames(
     read: Callable[[int, int], np.ndarray],
     times: np.ndarray,
@@ -641,7 +759,15 @@ def clean_frames(
     clock = time.perf_counter()
     # An asset is checked against the mesh before the capture is read, and fixes the reference.
     model = None if asset is None else build_model(None, topology, config, solver=solver, asset=asset, label=label)
-    registration = _rigid_pass(reader, plan, n_frames, topology, model=model, prefix=prefix)
+    registration = _rigid_pass(
+        reader,
+        plan,
+        n_frames,
+        topology,
+        reference=None if model is None else model.reference,
+        masses=None if model is None else model.masses,
+        prefix=prefix,
+    )
     prepared = _model_pass(
         registration, times, topology, config, model=model, solver=solver, progress=progress, prefix=prefix
     )
@@ -745,14 +871,15 @@ class _Registration:
     kept: np.ndarray | None
 
 
-def _rigid_pass(reader, plan, n_frames: int, topology: MeshTopology, *, model, prefix: str) -> _Registration:
-    """Register every frame onto the reference (``model``'s, or the first frame), window by window."""
+def _rigid_pass(
+    reader, plan, n_frames: int, topology: MeshTopology, *, reference=None, masses=None, prefix: str
+) -> _Registration:
+    """Register every frame onto ``reference`` (with its ``masses``; default the first frame), window by window."""
     sample, runs = _sample(n_frames)
     rotations, translations = np.empty((n_frames, 3, 3)), np.empty((n_frames, 3))
     sample_shapes = np.empty((sample.size, topology.n_vertices, 3))
     low, high = np.full(3, np.inf), np.full(3, -np.inf)
     deformation, magnitude, first_shape = 0.0, 0.0, None
-    reference, masses = (None, None) if model is None else (model.reference, model.masses)
     for w in plan:
         frames = reader(*w.read)
         if reference is None:
@@ -831,12 +958,21 @@ def _model_pass(
     progress,
     prefix: str,
 ) -> _Preparation:
-    """Denoiser, rigid channel, restoring forces and the shared model, from the rigid pass."""
-    denoiser, sample_shapes, choices, rigid_noise = _denoiser(
-        registration.sample_shapes, registration.runs, config, topology
-    )
+    """Denoiser, rigid channel, restoring forces and the shared model, from the rigid pass.
+
+    An asset prepared with its noise model (:func:`derive_asset`) for this config's choices gives
+    them all, so that every shot cleaned with it derives nothing of its own; otherwise they are
+    derived from the capture's registered sample.
+    """
+    noise = None if model is None else _asset_noise_model(model, config)
+    from_asset = noise is not None
+    if from_asset and progress is not None:
+        progress.log(f"{prefix}noise model, restoring force and rigid smoothing from the asset file")
+    if noise is None:
+        noise, sample_shapes = _noise_model([registration], config, topology)
+    denoiser, choices = noise.denoiser, noise.choices
     restore, exact, held = _restoring_forces(times, config, chosen=choices["restore"], denoised=denoiser is not None)
-    rotations, translations, rigid_choices = _rigid_channel(registration, config, held=held, noise_share=rigid_noise)
+    rotations, translations, rigid_choices = _rigid_channel(registration, noise.rigid, held=held)
     if registration.static:
         # The shapes differ by rounding of the cache's float32 points only: there is no deformation
         # to smooth (and no subspace to build); the rigid channel is still smoothed.
@@ -858,7 +994,12 @@ def _model_pass(
         exact=exact,
         regions=regions,
         region_names=region_names,
-        choices={**choices, "noise_level": choices["noise_level"] / registration.diagonal, **rigid_choices},
+        choices={
+            **choices,
+            "noise_level": choices["noise_level"] / registration.diagonal,
+            **rigid_choices,
+            "noise_model": "asset" if from_asset else "capture",
+        },
     )
 
 
@@ -883,23 +1024,36 @@ def _restoring_forces(times: np.ndarray, config: CleanConfig, *, chosen: float, 
     return restore, exact, held
 
 
-def _rigid_channel(registration: _Registration, config: CleanConfig, *, held: np.ndarray, noise_share: float):
-    """The rigid trajectory of the output: smoothed (``config.rigid='smooth'``) or kept, and ``held`` frames kept.
+def _rigid_smoothing(registrations, config: CleanConfig, *, noise_share: float):
+    """The rigid trajectory's smoothing ``(strength, degree, share)``, or None where it is kept (``config.rigid``).
 
-    ``noise_share`` scales the trajectory's noise estimates (:func:`_denoiser`).
+    ``'auto'`` chooses the strength of least risk summed over the trajectories of ``registrations``
+    (captures of one mesh); ``noise_share`` scales their noise estimates (:func:`_denoiser`).
+    """
+    if config.rigid != "smooth":
+        return None
+    if config.rigid_strength != "auto":
+        return float(config.rigid_strength), 1, 1.0
+    reference, masses = registrations[0].reference, registrations[0].masses
+    radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
+    risks = sum(
+        denoise.choose_rigid_strength(r.rotations, r.translations, radius=radius, noise_share=noise_share)[1]
+        for r in registrations
+    )
+    return float(denoise.RIGID_CANDIDATES[int(np.argmin(risks))]), denoise.RIGID_DEGREE, denoise.smoothing_share(risks)
+
+
+def _rigid_channel(registration: _Registration, smoothing, *, held: np.ndarray):
+    """The rigid trajectory of the output: smoothed by ``smoothing`` (:func:`_rigid_smoothing`) or kept
+    where it is None, and ``held`` frames kept.
 
     Returns rotations ``(T, 3, 3)``, translations ``(T, 3)`` and the choices ``rigid_strength`` and
     ``rigid_share`` (None where the trajectory is kept).
     """
     rotations, translations = registration.rotations, registration.translations
-    if config.rigid != "smooth":
+    if smoothing is None:
         return rotations, translations, dict(rigid_strength=None, rigid_share=None)
-    strength, degree, share = config.rigid_strength, 1, 1.0
-    if strength == "auto":
-        reference, masses = registration.reference, registration.masses
-        radius = float(np.sqrt(np.average(np.sum((reference - reference.mean(axis=0)) ** 2, axis=1), weights=masses)))
-        strength, risks = denoise.choose_rigid_strength(rotations, translations, radius=radius, noise_share=noise_share)
-        degree, share = denoise.RIGID_DEGREE, denoise.smoothing_share(risks)
+    strength, degree, share = smoothing
     smooth_r, smooth_t = rigid.smooth_rigid(rotations, translations, strength=strength, degree=degree, share=share)
     smooth_r[held], smooth_t[held] = rotations[held], translations[held]
     return smooth_r, smooth_t, dict(rigid_strength=strength, rigid_share=share)

@@ -341,21 +341,31 @@ def test_clean_with_a_prepared_asset_reuses_its_model(shot, tmp_path):
     assert jitter(cleaned, diagonal) < 0.8 * jitter(points, diagonal)
 
 
-def test_asset_keeps_every_frame_exactly_representable(shot, tmp_path):
+@pytest.mark.parametrize("made_by", ["prepare", "from_curve"])
+def test_asset_keeps_every_frame_exactly_representable(shot, tmp_path, made_by):
     from mocapclean.flow import rigid
+    from mocapclean.reduce.model import ReducedModel
 
     path, points = shot
-    asset = _prepare(path, tmp_path / "mesh.npz")
     mesh = io.read_info(path).mesh("/World/mesh")
     topology = MeshTopology.from_polygons(mesh.face_vertex_counts, mesh.face_vertex_indices, mesh.n_vertices)
+    if made_by == "prepare":
+        asset = _prepare(path, tmp_path / "mesh.npz")
+    else:
+        asset = tmp_path / "curve.npz"
+        ReducedModel.from_curve(io.read_points(path, "/World/mesh"), topology).save_asset(asset)
     model = build_model(None, topology, CleanConfig(), asset=asset)
-    # Registered onto the asset's reference shape, the frame its basis was built in.
-    np.testing.assert_array_equal(model.reference, model.subspace.reference)
-    # The flow runs on registered shapes: no basis direction translates or rotates the reference.
-    centred = model.reference - model.reference.mean(axis=0)
-    for axis in np.eye(3):
-        for motion in (np.broadcast_to(axis, centred.shape), np.cross(axis, centred)):
-            assert np.abs(model.subspace.basis.T @ motion.reshape(-1)).max() < 1e-9 * np.linalg.norm(motion)
+    if made_by == "prepare":
+        # Registered onto the capture's first frame, as without an asset; the basis is of registered shapes.
+        np.testing.assert_array_equal(model.reference, io.read_points(path, "/World/mesh")[0])
+    else:
+        # Registered onto the asset's reference shape, the frame its basis was built in.
+        np.testing.assert_array_equal(model.reference, model.subspace.reference)
+        # The flow runs on registered shapes: no basis direction translates or rotates the reference.
+        centred = model.reference - model.reference.mean(axis=0)
+        for axis in np.eye(3):
+            for motion in (np.broadcast_to(axis, centred.shape), np.cross(axis, centred)):
+                assert np.abs(model.subspace.basis.T @ motion.reshape(-1)).max() < 1e-9 * np.linalg.norm(motion)
     shapes = rigid.split_rigid(points, masses=model.masses, reference=model.reference).shapes
     solver = model.window_solver(shapes)
     np.testing.assert_allclose(solver.decode(solver.encode(shapes)), shapes, rtol=0, atol=1e-12)

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from click.testing import CliRunner
 
 from conftest import make_usd_cache
 from mocapclean.cli import cli
+from mocapclean.energy.geometry import vertex_masses
+from mocapclean.flow.rigid import split_rigid
 from mocapclean.reduce.model import ReducedModel
 from shapes import bending_block, twisting_block
+
+CONFIGS = Path(__file__).resolve().parent.parent / "sample_configs"
 
 
 def prepare(*args):
@@ -24,12 +30,16 @@ def test_prepare_from_two_captures(tmp_path):
     assert result.exit_code == 0, result.output
     assert f"30 frames of {topology.n_vertices} vertices; basis" in result.stdout
     model = ReducedModel.load_asset(asset, topology)
-    # At most the size asked for: the block's motion has 10 directions above the rounding of the
-    # Gram matrix's eigenvalues, which are all the basis keeps; they hold every frame to float32.
-    assert 10 <= model.subspace.dim <= 12 and model.parameters["frames"] == 30
     stored = points.astype(np.float32).astype(np.float64)
+    # Registered onto the first capture's first frame, as a clean of one capture registers.
+    assert np.array_equal(model.derived["reference"], stored[0]) and model.derived["choices"]["denoise_rank"] is None
+    # At most the size asked for; the block's bend has 8 directions beyond rigid motion above the
+    # rounding of the Gram matrix's eigenvalues, all the basis keeps; they hold every registered
+    # frame to float32.
+    assert 8 <= model.subspace.dim <= 12 and model.parameters["frames"] == 30
+    shapes = split_rigid(stored, masses=vertex_masses(stored[0], topology.faces), reference=stored[0]).shapes
     U = model.subspace.basis
-    D = (stored - model.subspace.reference).reshape(len(stored), -1)
+    D = (shapes - model.subspace.reference).reshape(len(stored), -1)
     assert np.abs(D - (D @ U) @ U.T).max() < 1e-6 * np.linalg.norm(np.ptp(stored[0], axis=0))
     # Frames of a capture are exactly representable with the asset's basis and their augmentation.
     solver = model.solver_for(stored[:15])
@@ -54,3 +64,47 @@ def test_prepare_refuses_bad_output_and_prim(tmp_path):
     assert result.exit_code == 1 and ".npz" in result.stderr
     result = prepare(cache, "--prim", "/World/nothing", "-o", tmp_path / "asset.npz")
     assert result.exit_code == 1 and "no animated mesh at prim /World/nothing" in result.stderr
+
+
+def test_a_shot_cleaned_with_the_asset_prepared_from_it_is_cleaned_as_without_one(tmp_path):
+    from mocapclean import demo_data, io
+
+    rest, faces, diagonal = _noisy_rest()
+    clean = demo_data._animate(rest, np.arange(40) / 24.0, diagonal)
+    cache = make_usd_cache(tmp_path, demo_data.corrupt(clean, faces, "white", 0.003, seed=3), faces, name="shot.usda")
+    config = CONFIGS / "mocap_denoise.toml"
+    asset = tmp_path / "shot.npz"
+    result = prepare(cache, "--prim", "/World/mesh", "-o", asset, "--config", config, "--ghost-vertices", "200")
+    assert result.exit_code == 0, result.output
+    outputs = []
+    for name, extra in (("alone", []), ("asset", ["--asset", asset])):
+        output = tmp_path / f"{name}.usda"
+        args = [
+            "clean",
+            cache,
+            "-o",
+            output,
+            "--config",
+            config,
+            "--ghost-vertices",
+            "200",
+            "--sublayer-source",
+            "--quiet",
+            *extra,
+        ]
+        result = CliRunner().invoke(cli, list(map(str, args)))
+        assert result.exit_code == 0, result.output
+        outputs.append(io.read_points(output, "/World/mesh"))
+    # The same computation on the same numbers, written as float32 points.
+    np.testing.assert_array_equal(outputs[0], outputs[1])
+
+
+def _noisy_rest():
+    from mocapclean import demo_data
+    from mocapclean.energy import MeshTopology
+    from mocapclean.reduce.ghost import ghost_mesh
+
+    points, faces = demo_data.sample_mesh()
+    coarse = ghost_mesh(points, MeshTopology.from_triangles(faces, len(points)), target_vertices=400)
+    rest = points[coarse.vertices]
+    return rest, coarse.topology.faces, float(np.linalg.norm(np.ptp(rest, axis=0)))

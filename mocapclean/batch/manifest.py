@@ -18,7 +18,8 @@ relative to the manifest's directory::
     captures = ["captures/hero_rom.usdc"]
     prim = "/World/hero/body"
     ghost_vertices = 1250  # optional: ghost_vertices, basis_size, energy, output
-                           # (default WORK/assets/NAME.npz)
+                           # (default WORK/assets/NAME.npz), config (default [defaults]'s:
+                           # the clean config its noise model is derived for)
 
     [[shots]]              # one table per shot
     name = "sh010"         # default the input's stem; unique
@@ -52,7 +53,7 @@ _KEYS = {
     "top": ("batch", "defaults", "assets", "shots"),
     "batch": ("work", "chunk_frames", "handles", "summary"),
     "defaults": ("config", "solver", "parameters"),
-    "asset": ("captures", "prim", "ghost_vertices", "basis_size", "energy", "output"),
+    "asset": ("captures", "prim", "ghost_vertices", "basis_size", "energy", "output", "config"),
     "shot": ("name", "input", "prims", "asset", "output", "frames", "config", "solver", "parameters"),
 }
 #: Shot and asset names: they name files and Open Job Description steps (at most 64 characters).
@@ -83,6 +84,7 @@ class Asset:
         """The arguments of ``mocapclean`` that prepare the asset."""
         p = self.prepare
         basis = [] if p.basis_size is None else ["--basis-size", str(p.basis_size)]
+        config = [] if p.config_path is None else ["--config", str(p.config_path)]
         return [
             "prepare",
             *map(str, p.inputs),
@@ -93,8 +95,9 @@ class Asset:
             "--ghost-vertices",
             str(p.ghost_vertices),
             "--energy",
-            p.energy,
+            str(p.energy),
             *basis,
+            *config,
         ]
 
 
@@ -201,7 +204,7 @@ def load_manifest(path) -> Manifest:
     _check_keys(defaults, "defaults", f"{where}: [defaults]")
     assets = {}
     for name, table in _table(data, "assets", where).items():
-        assets[name] = _asset(name, table, base, work, f"{where}: [assets.{name}]")
+        assets[name] = _asset(name, table, defaults, base, work, f"{where}: [assets.{name}]")
     shots_data = data.get("shots", [])
     if not isinstance(shots_data, list) or not shots_data or not all(isinstance(s, dict) for s in shots_data):
         raise ConfigError(f"{where}: needs at least one [[shots]] table")
@@ -210,7 +213,7 @@ def load_manifest(path) -> Manifest:
     return Manifest(path, work, chunk_frames, None if handles == "default" else handles, summary, assets, shots)
 
 
-def _asset(name: str, table, base: Path, work: Path, where: str) -> Asset:
+def _asset(name: str, table, defaults: dict, base: Path, work: Path, where: str) -> Asset:
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: must be a table")
     if not _NAME.fullmatch(name):
@@ -229,6 +232,7 @@ def _asset(name: str, table, base: Path, work: Path, where: str) -> Asset:
     output = _path(base, table["output"], f"{where} output") if "output" in table else work / "assets" / f"{name}.npz"
     if output.suffix.lower() != ".npz":
         raise ConfigError(f"{where}: output {output} must be a .npz file")
+    config_text = table.get("config", defaults.get("config"))
     return Asset(
         name,
         PrepareConfig(
@@ -238,6 +242,7 @@ def _asset(name: str, table, base: Path, work: Path, where: str) -> Asset:
             _integer(table.get("ghost_vertices", DEFAULT_GHOST_VERTICES), 4, f"{where} ghost_vertices"),
             None if basis is None else _integer(basis, 1, f"{where} basis_size"),
             energy,
+            None if config_text is None else _path(base, config_text, f"{where} config"),
         ),
     )
 

@@ -33,6 +33,8 @@ __all__ = ["ReducedModel", "ASSET_FORMAT"]
 ASSET_FORMAT = 1
 #: The cubature's arrays in an asset file (``cubature_{name}``), in the order of :class:`Cubature`'s fields.
 _CUBATURE_FIELDS = tuple(kind.name for kind in KINDS) + tuple(kind.weights for kind in KINDS)
+#: Prefix of the arrays of :attr:`ReducedModel.derived` in an asset file.
+_DERIVED = "derived_"
 
 #: Relative training-force residual of the cubature fit, and its number of training energies: the
 #: loosest tolerance and fewest samples at which the cubature flow stays as close to the full-order
@@ -71,6 +73,10 @@ class ReducedModel:
     parameters : dict
         The build parameters (stored in the asset file).
     material : ShellsMaterial
+    derived : dict
+        What the cleaning derived from the captures besides the model (rigid reference, noise
+        model, strengths chosen; :func:`mocapclean.clean.derive_asset`): arrays and JSON values,
+        opaque here and kept by the asset file; empty for a model of the subspace alone.
     """
 
     topology: MeshTopology
@@ -80,6 +86,7 @@ class ReducedModel:
     augment: bool = True
     parameters: dict = field(default_factory=dict)
     material: ShellsMaterial = DEFAULT_MATERIAL
+    derived: dict = field(default_factory=dict)
 
     @classmethod
     def from_curve(
@@ -274,6 +281,7 @@ class ReducedModel:
                 floor=self.material.floor,
             ),
             cubature_errors=None if self.cubature is None else self.cubature.errors,
+            derived={k: v for k, v in self.derived.items() if not isinstance(v, np.ndarray)},
         )
         arrays = dict(
             meta=np.array(json.dumps(meta)),
@@ -286,6 +294,7 @@ class ReducedModel:
         if self.cubature is not None:
             for name in _CUBATURE_FIELDS:
                 arrays[f"cubature_{name}"] = getattr(self.cubature, name)
+        arrays.update({f"{_DERIVED}{k}": v for k, v in self.derived.items() if isinstance(v, np.ndarray)})
         with atomic_output(path) as tmp:
             with open(tmp, "wb") as handle:
                 np.savez(handle, **arrays)
@@ -333,8 +342,19 @@ class ReducedModel:
                 errors=meta["cubature_errors"],
             )
         params = meta["parameters"]
+        derived = {
+            **meta.get("derived", {}),
+            **{name[len(_DERIVED) :]: a for name, a in arrays.items() if name.startswith(_DERIVED)},
+        }
         return cls(
-            topology, subspace, ghost, cubature, bool(params["augment"]), params, ShellsMaterial(**meta["material"])
+            topology,
+            subspace,
+            ghost,
+            cubature,
+            bool(params["augment"]),
+            params,
+            ShellsMaterial(**meta["material"]),
+            derived,
         )
 
 
