@@ -325,15 +325,15 @@ def test_closed_form_angle_hessians_match_forward_mode():
     """The reduced solver's 9 x 9 hinge Hessians (by the edge vectors) are the geometry module's
     12 x 12 forward-mode Hessians, to rounding; a hinge with a degenerate edge gets zeros."""
     from mocapclean.energy import geometry as geo
-    from mocapclean.reduce.solver import _angle_hessians
+    from mocapclean.reduce.kernel import angle_hessians
 
     rng = np.random.default_rng(3)
     # Folded, flat-ish and strongly bent hinges alike: random corners around a unit hinge.
     X = np.array([[0.0, 0, 0], [1, 0, 0], [0.4, 1, 0], [0.6, -1, 0]]) + 0.4 * rng.standard_normal((200, 4, 3))
     X[0, 1] = X[0, 0]
     reference = geo.dihedral_angle_hessians(X, np.arange(4)[None, :])[:, 0]  # (200, 12, 12)
-    corners = [tuple(X[None, :, a, c] for c in range(3)) for a in range(4)]  # (k=1, b=200)
-    closed = _angle_hessians(corners)[0].transpose(2, 0, 1)  # (200, 9, 9)
+    vectors = [(X[:, a] - X[:, 0]).T[None] for a in range(1, 4)]  # (k=1, 3, b=200)
+    closed = angle_hessians(*vectors)[0].transpose(2, 0, 1)  # (200, 9, 9)
     # x -> (x1 - x0, x2 - x0, x3 - x0), so the 12 x 12 Hessian is P^T H P.
     P = np.kron(np.hstack([-np.ones((3, 1)), np.eye(3)]), np.eye(3))
     mapped = P.T @ closed @ P
@@ -349,24 +349,25 @@ def test_reduced_hinge_term_is_the_projected_element_hessians(block):
     from mocapclean.reduce import solver as reduced
 
     points, topology = block
-    solver = ReducedModel.from_curve(points, topology, energy="cubature").solver_for(points)
+    model = ReducedModel.from_curve(points, topology, energy="cubature")
+    solver = model.solver_for(points)
     frames = np.arange(1, len(points) - 1)
     states = solver.encode(points)[frames]
     rng = np.random.default_rng(4)
     residual = 0.05 * rng.standard_normal((frames.size, len(solver.elements.hinges)))
     residual[rng.random(residual.shape) < 0.5] = 0.0  # half the pairs below the threshold
     coefficient = rng.standard_normal(residual.shape)
-    corners = solver._corners(states, frames)["hinges"]
-    term = solver._hinge_curvature(corners, frames, coefficient, residual)
+    term = solver._hinge_curvature(solver._edge_vectors(states, frames), frames, coefficient, residual)
     X = solver.positions(states, frames)
     hessians = geo.dihedral_angle_hessians(X, solver.elements.hinges)  # (B, k, 12, 12)
     weight = np.where(np.abs(residual) > reduced._CURVATURE_RESIDUAL, coefficient, 0.0)
+    # The hinges' corner Jacobians by the shared and the augmentation coordinates.
+    corners = solver.vertices[solver.elements.hinges]  # (k, 4) fine vertices
+    d = model.subspace.dim
+    shared = model.subspace.basis.reshape(-1, 3, d)[corners].reshape(len(corners), 12, d)
+    aug = augmentation(model.subspace, points)[:, corners].reshape(len(points), len(corners), 12)
     J = np.concatenate(
-        [
-            np.broadcast_to(solver._jacobian["hinges"], (frames.size,) + solver._jacobian["hinges"].shape),
-            solver._aug_jacobian["hinges"][:, frames].transpose(1, 0, 2)[..., None],
-        ],
-        axis=3,
+        [np.broadcast_to(shared, (frames.size,) + shared.shape), aug[frames][..., None]], axis=3
     )  # (B, k, 12, r)
     expected = np.einsum("bk,bkir,bkij,bkjs->brs", weight, J, hessians, J)
     assert np.abs(term - expected).max() < 1e-11 * np.abs(expected).max()

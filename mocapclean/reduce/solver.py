@@ -3,10 +3,10 @@ r"""Reduced-order solver of the averaging problems of a flow step (Brandt et al.
 Frame ``t`` lives in the affine space ``x = x_sigma + U q_U + e_t q_e`` (see
 :mod:`mocapclean.reduce.subspace`); its state is ``q = (q_U, q_e)`` of ``r = d + 1`` coordinates
 (``r = d`` without augmentation). The energy is evaluated on an *evaluation mesh*: the ghost mesh,
-or the cubature elements of it, with the basis restricted to its vertices. Per element, the
-Jacobian of the element's vertex coordinates by ``q_U`` is precomputed (``(k, 3p, d)``), so the
-reduced gradient and the Gauss-Newton reduced Hessian come from the per-element feature gradients
-``grad f`` alone:
+or the cubature elements of it, through the reduced-order core :mod:`mocapclean.reduce.kernel`:
+the elements' edge vectors are affine in ``q`` (their Jacobians ``J_k``, ``(k, 3 q, d)``, and the
+augmentation's per-frame column precomputed), so the reduced gradient and the Gauss-Newton
+reduced Hessian come from the per-element feature gradients ``grad f`` by the edge vectors alone:
 
 .. math::
 
@@ -14,9 +14,8 @@ reduced gradient and the Gauss-Newton reduced Hessian come from the per-element 
     H = \sum_k 2 a_k (J_k^T \nabla f_k)(J_k^T \nabla f_k)^T,
 
 batched over all frames of a step: a ``(T, r, r)`` stack of small dense systems (the hinges' term
-exact, see :meth:`ReducedSolver._derivatives`). The evaluation mesh's positions of all frames
-of a step are one matrix product, components first ``(3, m, B)``, so every corner coordinate of
-the elements is a row gather of a contiguous ``(k, B)`` array, element-major, ready for the
+exact, see :meth:`ReducedSolver._derivatives`). The edge vectors of all frames of a step are one
+matrix product, element-major (every coordinate a contiguous ``(k, B)`` array), ready for the
 per-element products with the Jacobians. The averaging problems of a step are independent
 (each frame is averaged from the previous iterate), so Levenberg-Marquardt runs on all frames at
 once, each with its own damping (see :meth:`ReducedSolver.minimize`); a non-finite trial energy (a
@@ -45,6 +44,7 @@ from mocapclean.energy import (
 from mocapclean.energy.kinds import HINGES
 from mocapclean.energy.shells import shells_rest_gradient
 from mocapclean.errors import InputError
+from mocapclean.reduce.kernel import KIND_GROUPS, VALUES, ElementVectors, angle_hessians, feature_gradients, features
 from mocapclean.reduce.levenberg import levenberg_marquardt, rounding_level
 from mocapclean.reduce.problem import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, AverageResult, SymmetricTerms
 
@@ -54,8 +54,6 @@ __all__ = ["ReducedSolver"]
 _CURVATURE_RESIDUAL = 0.01
 #: Hinges times frames per chunk of the hinge Hessians (about 10 MB of 9 x 9 blocks).
 _HINGE_CHUNK = 1 << 14
-#: Squared lengths (edge, twice the areas) below which a hinge is degenerate: no second-order term.
-_DEGENERATE = 1e-100
 
 
 class ReducedSolver:
@@ -131,26 +129,10 @@ class ReducedSolver:
         U = basis.reshape(n, 3, d)[vertices]  # (m, 3, d)
         self._eval_basis = U.reshape(-1, d)
         self._eval_augmentation = None if augmentation is None else augmentation[:, vertices]
-        # Element Jacobians by the shared coordinates, (k, 3p, d), and by the augmentation, (k, T, 3p).
-        self._jacobian = {
-            kind.name: U[kind.index(elements)].reshape(len(kind.index(elements)), -1, d) for kind in KINDS
-        }
-        # The hinges' Jacobians by their edge vectors from the first corner, (k, 9, d).
-        hinge = self._jacobian["hinges"]
-        self._hinge_jacobian = hinge[:, 3:] - np.tile(hinge[:, :3], (1, 3, 1))
-        self._aug_jacobian = {
-            kind.name: None
-            if augmentation is None
-            else np.ascontiguousarray(
-                self._eval_augmentation[:, kind.index(elements)]
-                .reshape(len(augmentation), len(kind.index(elements)), -1)
-                .transpose(1, 0, 2)
-            )
-            for kind in KINDS
-        }
+        # The elements' edge vectors and their Jacobians by the coordinates (the energy's only input).
+        self._vectors = ElementVectors(elements, U, reference[vertices], self._eval_augmentation)
         # Components-first copies of the evaluation mesh's reference (3m,), basis (3m, d) and
-        # augmentation (3m, T), rows (coordinate, vertex): positions of all frames are then one
-        # product (3m, B), and each element corner coordinate a row gather of (k, B).
+        # augmentation (3m, T), rows (coordinate, vertex): positions of all frames are one product (3m, B).
         m = len(vertices)
         self._cf_reference = np.ascontiguousarray(reference[vertices].T).reshape(-1)
         self._cf_basis = np.ascontiguousarray(U.transpose(1, 0, 2)).reshape(3 * m, d)
@@ -216,28 +198,20 @@ class ReducedSolver:
             P += self._cf_augmentation[:, frames] * states[:, -1]
         return P.reshape(3, self.elements.n_vertices, len(states))
 
-    def _corners(self, states: np.ndarray, frames) -> dict:
-        """Per kind, the elements' corners: ``p`` tuples of three ``(k, B)`` arrays.
-
-        See :mod:`~mocapclean.energy.geometry`.
-        """
-        P = self._components_first(states, frames)
-        corners = {}
-        for kind in KINDS:
-            index = kind.index(self.elements)
-            corners[kind.name] = [tuple(P[c][index[:, a]] for c in range(3)) for a in range(index.shape[1])]
-        return corners
+    def _edge_vectors(self, states: np.ndarray, frames) -> dict:
+        """Per group (:data:`~mocapclean.reduce.kernel.GROUPS`), the elements' edge vectors ``(3, k, B)``."""
+        return self._vectors.vectors(states, frames, by_element=True)
 
     # -- energy -------------------------------------------------------------------------------
 
     def _energy(self, states, frames, targets, symmetric):
         """Objective ``(B,)`` without the targets' constant (for the step tests)."""
-        corners = self._corners(states, _as_slice(frames))
+        values = features(self._edge_vectors(states, _as_slice(frames)), derivatives=False)
         energy = np.zeros(len(states))
         for kind in KINDS:
             if len(kind.index(self.elements)) == 0:
                 continue
-            residual = kind.residual(kind.values(corners[kind.name]), kind.target(targets).T)
+            residual = kind.residual(values[VALUES[kind.name]], kind.target(targets).T)
             energy += np.einsum("kb,kb->b", kind.stiffness(targets).T * residual, residual)
         if symmetric is not None:
             energy = energy + self._symmetric_energy(self.positions(states, frames), symmetric)
@@ -270,7 +244,9 @@ class ReducedSolver:
         B, r = len(states), self.dim
         d = self._basis.shape[1]
         rows_of_frames = _as_slice(frames)
-        corners = self._corners(states, rows_of_frames)
+        V = self._edge_vectors(states, rows_of_frames)
+        geometry = features(V)
+        gradients = feature_gradients(V, geometry)
         energy = np.zeros(B)
         magnitude = np.zeros(B)
         total = sum(len(kind.index(self.elements)) for kind in KINDS)
@@ -284,18 +260,20 @@ class ReducedSolver:
             k = len(kind.index(self.elements))
             if k == 0:
                 continue
-            value, rows = kind.rows(corners[kind.name])  # (k, B)
+            value = geometry[VALUES[kind.name]]  # (k, B)
             stiffness = kind.stiffness(targets).T
             residual = kind.residual(value, kind.target(targets).T)
             weighted = stiffness * residual
             energy += np.einsum("kb,kb->b", weighted, residual)
             magnitude += np.einsum("kb,kb->b", stiffness * value, value)
-            local = np.stack([c for row in rows for c in row], axis=-1)  # (k, B, 3p)
+            # Gradients by the edge vectors, (k, B, 3q), rows (vector, coordinate).
+            local = np.stack([g for name in KIND_GROUPS[kind.name] for g in gradients[name]], axis=-1)
             part = slice(start, start + k)
-            # (k, B, 3p) @ (k, 3p, d): one small product per element, batched over frames.
-            np.matmul(local, self._jacobian[kind.name], out=G[part, :, :d])
+            # (k, B, 3q) @ (k, 3q, d): one small product per element, batched over frames.
+            np.matmul(local, self._vectors.jacobians[kind.name], out=G[part, :, :d])
             if self._augmentation is not None:
-                G[part, :, d] = np.einsum("kbc,kbc->kb", local, self._aug_jacobian[kind.name][:, rows_of_frames])
+                aug = self._vectors.augmentation_jacobians[kind.name][:, rows_of_frames]
+                G[part, :, d] = np.einsum("kbc,kbc->kb", local, aug)
             coefficient[part] = 2.0 * weighted
             curvature[part] = 2.0 * stiffness
             if kind is HINGES and hessian:
@@ -308,7 +286,7 @@ class ReducedSolver:
         if hessian:
             H = np.matmul((G * curvature.T[..., None]).transpose(0, 2, 1), G)
             if strong is not None:
-                H += self._hinge_curvature(corners["hinges"], frames, strong[1].T, strong[0].T)
+                H += self._hinge_curvature(V, frames, strong[1].T, strong[0].T)
         if symmetric is not None:
             X = self.positions(states, frames)
             energy += self._symmetric_energy(X, symmetric)
@@ -320,21 +298,21 @@ class ReducedSolver:
                 H *= 2.0
         return energy, rounding_level(energy, magnitude), grad, H
 
-    def _hinge_curvature(self, corners, frames, coefficient, residual):
+    def _hinge_curvature(self, V, frames, coefficient, residual):
         """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)`` of the hinges, in chunks of frames (bounded memory).
 
         Only (frame, hinge) pairs whose angle residual exceeds :data:`_CURVATURE_RESIDUAL` take
         part: relative to the Gauss-Newton term the dropped one is of the order of the residual,
         so elsewhere it changes nothing but the cost (on smooth motion no hinge qualifies). The
-        angle is translation invariant, so its Hessian is taken by the hinge's three edge vectors
-        from its first corner (:func:`_angle_hessians`, closed form, 9 x 9) and projected with
+        angle's Hessian is taken by the hinge's three edge vectors
+        (:func:`~mocapclean.reduce.kernel.angle_hessians`, closed form, 9 x 9) and projected with
         their precomputed reduced Jacobians: per chunk one batched product by the Jacobians and one
         matrix product for the sum over hinges of all frames.
 
         Parameters
         ----------
-        corners : list of 4 tuples of three (k, B) float64 arrays
-            The hinges' corners (see :meth:`_corners`).
+        V : dict
+            The edge vectors ``(3, k, B)`` (see :meth:`_edge_vectors`).
         frames : (B,) int array
         coefficient, residual : (B, k) float64 arrays
             ``c_k = 2 a_k (theta_k - theta^*_k)`` and the wrapped angle residual of every pair.
@@ -346,18 +324,17 @@ class ReducedSolver:
         if k == 0:
             return out
         weight = np.where(bent[:, strong], coefficient[:, strong], 0.0).T  # (k, B), zero where not bent
-        J = self._hinge_jacobian[strong]  # (k, 9, d)
+        J = self._vectors.jacobians["hinges"][strong]  # (k, 9, d)
         d = J.shape[-1]
         stacked = J.reshape(9 * k, d)
         aug = None
         if self._augmentation is not None:
-            full = self._aug_jacobian["hinges"][strong][:, frames]  # (k, B, 12)
-            aug = (full[..., 3:] - np.tile(full[..., :3], 3)).transpose(0, 2, 1)  # (k, 9, B), by the edge vectors
-        points = [tuple(c[strong] for c in corner) for corner in corners]
+            aug = self._vectors.augmentation_jacobians["hinges"][strong][:, frames].transpose(0, 2, 1)  # (k, 9, B)
+        vectors = [V[name][:, strong].transpose(1, 0, 2) for name in KIND_GROUPS["hinges"]]  # (k, 3, B)
         size = max(1, _HINGE_CHUNK // k)
         for start in range(0, B, size):
             part = slice(start, start + size)
-            hess = _angle_hessians([tuple(c[:, part] for c in corner) for corner in points])  # (k, 9, 9, b)
+            hess = angle_hessians(*(v[..., part] for v in vectors))  # (k, 9, 9, b)
             b = hess.shape[-1]
             hess *= weight[:, None, None, part]
             # Per hinge and slot (d, 9) @ (9, b), then for all frames at once (d, 9k) @ (9k, d b).
@@ -444,79 +421,6 @@ def _as_slice(frames: np.ndarray):
     if last - first + 1 == len(frames) and np.all(np.diff(frames) == 1):
         return slice(first, last + 1)
     return frames
-
-
-def _angle_hessians(corners) -> np.ndarray:
-    """Hessians of dihedral angles by the edge vectors ``(x1 - x0, x2 - x0, x3 - x0)``, ``(k, 9, 9, b)``.
-
-    ``corners`` are a hinge's four corners (:mod:`~mocapclean.energy.geometry`'s order: the edge
-    ``x0 x1``, then the opposite corners of its two triangles) as tuples of three ``(k, b)``
-    arrays. Closed form, by differentiating the gradient of
-    :func:`~mocapclean.energy.geometry.dihedral_angle_gradients`: with ``e = x1 - x0``,
-    ``a_f = x_f - x0`` and normals ``n_2 = e x a_2``, ``n_3 = a_3 x e``, the angle's gradient is
-    ``g_f = -|e| n_f / |n_f|^2`` by ``a_f`` and ``-(t_2 g_2 + t_3 g_3)`` by ``e``, where
-    ``t_f = a_f . e / |e|^2``. Rows and columns are (vector, coordinate); the last axis runs over
-    the pairs' second index (frames), so that every entry is contiguous. Hinges with a degenerate
-    edge or triangle get zeros.
-    """
-    x0, x1, x2, x3 = (np.stack(c, axis=1) for c in corners)  # (k, 3, b)
-    e, a2, a3 = x1 - x0, x2 - x0, x3 - x0
-    n2, n3 = _vector_cross(e, a2), _vector_cross(a3, e)
-    ee, m2, m3 = (np.einsum("kcb,kcb->kb", v, v) for v in (e, n2, n3))
-    ok = (ee > _DEGENERATE) & (m2 > _DEGENERATE) & (m3 > _DEGENERATE)
-    ee, m2, m3 = (np.where(ok, v, 1.0) for v in (ee, m2, m3))
-    length = np.sqrt(ee)
-    t2 = (np.einsum("kcb,kcb->kb", a2, e) / ee)[:, None]
-    t3 = (np.einsum("kcb,kcb->kb", a3, e) / ee)[:, None]
-    s2, s3 = np.where(ok, length / m2, 0.0)[:, None], np.where(ok, length / m3, 0.0)[:, None]
-    g2, g3 = -s2 * n2, -s3 * n3
-    # Gradients of s_f = |e| / |n_f|^2 by e and by a_f.
-    q2, q3 = (2.0 * length / m2**2)[:, None], (2.0 * length / m3**2)[:, None]
-    ds2_e = e / (length * m2)[:, None] - q2 * _vector_cross(a2, n2)
-    ds3_e = e / (length * m3)[:, None] + q3 * _vector_cross(a3, n3)
-    ds2_a, ds3_a = q2 * _vector_cross(e, n2), -q3 * _vector_cross(e, n3)
-    k, b = ee.shape
-    H = np.zeros((k, 3, 3, 3, 3, b))  # (hinge, row vector, coordinate, column vector, coordinate, pair)
-    s2, s3 = s2[:, None], s3[:, None]
-    H[:, 1, :, 0] = s2 * _cross_matrix(a2) - _outer(n2, ds2_e)
-    H[:, 1, :, 1] = -s2 * _cross_matrix(e) - _outer(n2, ds2_a)
-    H[:, 2, :, 0] = -s3 * _cross_matrix(a3) - _outer(n3, ds3_e)
-    H[:, 2, :, 2] = s3 * _cross_matrix(e) - _outer(n3, ds3_a)
-    # The gradient by e is -(t_2 g_2 + t_3 g_3): product rule with the gradients of t_f.
-    np.multiply(t2[:, :, None, None], H[:, 1], out=H[:, 0])
-    H[:, 0] += t3[:, :, None, None] * H[:, 2]
-    H[:, 0, :, 0] += _outer(g2, (a2 - 2.0 * t2 * e) / ee[:, None]) + _outer(g3, (a3 - 2.0 * t3 * e) / ee[:, None])
-    H[:, 0, :, 1] += _outer(g2, e / ee[:, None])
-    H[:, 0, :, 2] += _outer(g3, e / ee[:, None])
-    H[:, 0] *= -1.0
-    return H.reshape(k, 9, 9, b)
-
-
-def _vector_cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Cross products of vectors ``(k, 3, b)`` (coordinates on axis 1)."""
-    return np.stack(
-        [
-            u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
-            u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
-            u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0],
-        ],
-        axis=1,
-    )
-
-
-def _outer(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Outer products ``(k, 3, 3, b)`` of vectors ``(k, 3, b)``."""
-    return u[:, :, None] * v[:, None]
-
-
-def _cross_matrix(v: np.ndarray) -> np.ndarray:
-    """Matrices ``(k, 3, 3, b)`` of ``w -> v x w`` of vectors ``(k, 3, b)``."""
-    out = np.zeros((v.shape[0], 3, 3, v.shape[2]))
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    out[:, 0, 1], out[:, 0, 2] = -z, y
-    out[:, 1, 0], out[:, 1, 2] = z, -x
-    out[:, 2, 0], out[:, 2, 1] = -y, x
-    return out
 
 
 class _LocalModel:
