@@ -68,13 +68,13 @@ from mocapclean.energy.geometry import TINY, cross, dot
 from mocapclean.energy.shells import divisor_derivative, floored_divisors
 from mocapclean.geodesic.newton import one_average
 from mocapclean.parallel import thread_map
+from mocapclean.reduce.kernel import GROUPS, ElementVectors, feature_gradients, features
 from mocapclean.reduce.subspace import Subspace
 
 __all__ = ["ReducedCurveSpace", "JACOBIAN_ELEMENTS"]
 
 #: Elements per kind on which the Jacobian is evaluated (a strided, reweighted subset beyond).
 JACOBIAN_ELEMENTS = 1 << 14
-_GROUPS = ("edge", "side1", "side2", "hinge", "opposite2", "opposite3")
 #: Element kind of each geometry entry and edge-vector group.
 _KIND_OF = dict(
     edge="edges",
@@ -146,52 +146,20 @@ _CHUNK_ELEMENTS = 256
 _EVALUATION_CHUNK = 1 << 15
 
 
-class _Kernel:
-    """Precomputed edge-vector maps of one element set and the per-shape geometry on it."""
+class _Kernel(ElementVectors):
+    """The edge-vector maps of one element set (:class:`~mocapclean.reduce.kernel.ElementVectors`)
+    and the per-shape geometry on it, each shape a rest shape too (its stiffnesses)."""
 
     def __init__(self, elements: ElementSet, U: np.ndarray, X0: np.ndarray, material: ShellsMaterial):
+        super().__init__(elements, U, X0)
         self.material = material
-        self.d = d = U.shape[-1]
-        E, F, H = elements.edges, elements.faces, elements.hinges
-        self.counts = {kind.name: len(kind.index(elements)) for kind in KINDS}
         self.weights = {kind.name: kind.element_weights(elements) for kind in KINDS}
-        pairs = [
-            (E[:, 0], E[:, 1]),
-            (F[:, 0], F[:, 1]),
-            (F[:, 0], F[:, 2]),
-            (H[:, 0], H[:, 1]),
-            (H[:, 0], H[:, 2]),
-            (H[:, 0], H[:, 3]),
-        ]
-        self.D = {}
-        blocks, bases = [], []
-        self.slices = {}
-        offset = 0
-        for name, (i, j) in zip(_GROUPS, pairs):
-            D = U[j] - U[i]  # (k, 3, d)
-            # Single precision: only the Jacobian reads D (see _single).
-            self.D[name] = D.astype(np.float32)
-            blocks.append(D.transpose(1, 0, 2).reshape(-1, d))
-            bases.append((X0[j] - X0[i]).T.reshape(-1))
-            self.slices[name] = (offset, len(i))
-            offset += 3 * len(i)
-        # Rows ordered (group, component, element): every group's components are contiguous.
-        self.M = np.ascontiguousarray(np.concatenate(blocks)) if blocks else np.zeros((0, d))
-        self.MT = np.ascontiguousarray(self.M.T)
-        self.base = np.concatenate(bases)
+        # Single precision: only the Jacobian reads D (see _single).
+        self.single = {name: D.astype(np.float32) for name, D in self.D.items()}
         self._constants = None
         self._last_geometry = None
 
     # -- geometry -------------------------------------------------------------------------
-
-    def vectors(self, q: np.ndarray) -> dict:
-        """Edge vectors ``(3, B, k)`` (components first) of every group for states ``q`` ``(B, r)``."""
-        V = q @ self.MT
-        V += self.base
-        return {
-            name: V[:, start : start + 3 * k].reshape(len(q), 3, k).transpose(1, 0, 2)
-            for name, (start, k) in self.slices.items()
-        }
 
     def geometry(self, q: np.ndarray) -> dict:
         """Features (lengths, areas, angles), stiffnesses and derivative ingredients of states ``(B, r)``.
@@ -209,39 +177,16 @@ class _Kernel:
     def _geometry(self, q: np.ndarray) -> dict:
         m = self.material
         V = self.vectors(q)
-        g = {"V": V}
-        e = V["edge"]
-        L = np.sqrt(dot(e, e))
-        g["L"] = L
-        L_div, low = floored_divisors(L, m.floor)
+        g = features(V)
+        g["V"] = V
+        L_div, low = floored_divisors(g["L"], m.floor)
         g["aL"], g["L_div"], g["L_low"] = m.k_length * self.weights["edges"] / L_div, L_div, low
-        e1, e2 = V["side1"], V["side2"]
-        n = np.stack(cross(e1, e2))
-        nn = np.sqrt(dot(n, n))
-        g["n"], g["nn"] = n, nn
-        A = 0.5 * nn
-        g["A"] = A
-        A_div, low = floored_divisors(A, m.floor)
+        A_div, low = floored_divisors(g["A"], m.floor)
         g["aA"], g["A_div"], g["A_low"] = m.k_area * self.weights["faces"] / A_div, A_div, low
-        he, d2, d3 = V["hinge"], V["opposite2"], V["opposite3"]
-        n1 = np.stack(cross(he, d2))
-        n2 = np.stack(cross(d3, he))
-        ll = dot(he, he)
-        l = np.sqrt(ll)
-        m1, m2 = dot(n1, n1), dot(n2, n2)
-        sine = dot(cross(n1, n2), he) / np.maximum(l, TINY)
-        g["theta"] = np.arctan2(sine, dot(n1, n2))
-        r1, r2 = np.sqrt(m1), np.sqrt(m2)
-        S = 0.5 * (r1 + r2)
-        S_div, low = floored_divisors(S, m.floor)
-        g["aB"] = m.k_bending * self.weights["hinges"] * 3.0 * ll / S_div
-        g.update(n1=n1, n2=n2, l=l, ll=ll, m1=m1, m2=m2, r1=r1, r2=r2, S_div=S_div, S_low=low)
-        inv_ll = 1.0 / np.maximum(ll, TINY)
-        s2 = -l / np.maximum(m1, TINY)
-        s3 = -l / np.maximum(m2, TINY)
-        t2 = dot(d2, he) * inv_ll
-        t3 = dot(d3, he) * inv_ll
-        g.update(s2=s2, s3=s3, t2=t2, t3=t3, b2=-t2 * s2, b3=-t3 * s3, inv_ll=inv_ll)
+        r1, r2 = np.sqrt(g["m1"]), np.sqrt(g["m2"])
+        S_div, low = floored_divisors(0.5 * (r1 + r2), m.floor)
+        g["aB"] = m.k_bending * self.weights["hinges"] * 3.0 * g["ll"] / S_div
+        g.update(r1=r1, r2=r2, S_div=S_div, S_low=low)
         return g
 
     def forces(self, geometry: dict, take, c: dict, stiffness: dict | None = None) -> np.ndarray:
@@ -267,45 +212,30 @@ class _Kernel:
             hinge_length = 2.0 * stiffness["hinges"] * aB / np.maximum(geometry["l"][take], TINY)
             hinge_area = divisor_derivative(geometry["S_low"][take], -stiffness["hinges"] * aB / S_div, m.floor)
         b = len(c["edges"])
-        W = np.empty((b, self.M.shape[0]))
-
-        def put(name, value):
-            start, k = self.slices[name]
-            W[:, start : start + 3 * k].reshape(b, 3, k)[...] = value.transpose(1, 0, 2)
-
-        L = geometry["L"][take]
-        put("edge", V["edge"][:, take] * (c["edges"] / np.maximum(L, TINY)))
-        # dA = (e2 x nhat) . de1 / 2 + (nhat x e1) . de2 / 2
-        n = geometry["n"][:, take]
-        nh = n * (0.5 * c["faces"] / np.maximum(geometry["nn"][take], TINY))
-        put("side1", np.stack(cross(V["side2"][:, take], nh)))
-        put("side2", np.stack(cross(nh, V["side1"][:, take])))
-        ch = c["hinges"]
-        n1, n2 = geometry["n1"][:, take], geometry["n2"][:, take]
-        hinge = (ch * geometry["b2"][take]) * n1 + (ch * geometry["b3"][take]) * n2
-        opposite2 = (ch * geometry["s2"][take]) * n1
-        opposite3 = (ch * geometry["s3"][take]) * n2
+        W = np.empty((b, self.matrix.shape[0]))
+        shapes = {name: V[name][:, take] for name in ("edge", "side1", "side2")}
+        picked = {key: geometry[key][..., take, :] for key in ("L", "n", "nn", "n1", "n2", "b2", "b3", "s2", "s3")}
+        gradients = feature_gradients(shapes, picked, c)
         if hinge_length is not None:
             # dl = e . de / l; S = (|n1| + |n2|) / 2 with n1 = e x d2, n2 = d3 x e:
             # d|n1| = (d2 x n1^) . de + (n1^ x e) . dd2, d|n2| = (e x n2^) . dd3 + (n2^ x d3) . de
             he, d2, d3 = V["hinge"][:, take], V["opposite2"][:, take], V["opposite3"][:, take]
-            u1 = n1 * (0.5 * hinge_area / np.maximum(geometry["r1"][take], TINY))
-            u2 = n2 * (0.5 * hinge_area / np.maximum(geometry["r2"][take], TINY))
-            hinge += he * (hinge_length / np.maximum(geometry["l"][take], TINY))
-            hinge += np.stack(cross(d2, u1)) + np.stack(cross(u2, d3))
-            opposite2 += np.stack(cross(u1, he))
-            opposite3 += np.stack(cross(he, u2))
-        put("hinge", hinge)
-        put("opposite2", opposite2)
-        put("opposite3", opposite3)
-        return W @ self.M
+            u1 = picked["n1"] * (0.5 * hinge_area / np.maximum(geometry["r1"][take], TINY))
+            u2 = picked["n2"] * (0.5 * hinge_area / np.maximum(geometry["r2"][take], TINY))
+            gradients["hinge"] += he * (hinge_length / np.maximum(geometry["l"][take], TINY))
+            gradients["hinge"] += np.stack(cross(d2, u1)) + np.stack(cross(u2, d3))
+            gradients["opposite2"] += np.stack(cross(u1, he))
+            gradients["opposite3"] += np.stack(cross(he, u2))
+        for name, (start, k) in self.slices.items():
+            W[:, start : start + 3 * k].reshape(b, 3, k)[...] = gradients[name].transpose(1, 0, 2)
+        return W @ self.matrix
 
     # -- Jacobian -------------------------------------------------------------------------
 
     def constants(self, threads: int | None = None):
         """Per-element packed symmetric matrices of the reduced Hessians (computed on first use, on ``threads``)."""
         if self._constants is None:
-            d = self.d
+            d = self.dim
             rows, cols = np.triu_indices(d)  # the packed upper triangle, as flat indices of d x d
             upper, lower = rows * d + cols, cols * d + rows
 
@@ -322,7 +252,7 @@ class _Kernel:
                     out[c] = 0.5 * (P[:, upper] + P[:, lower])
                 return out
 
-            D = self.D
+            D = self.single
             # Largest first, so the threads finish together.
             tasks = [
                 (crossed, "hinge", "opposite2"),
@@ -539,7 +469,7 @@ class ReducedCurveSpace:
             geo = {key: value[..., rows, parts[_KIND_OF[key]]] for key, value in geometry.items() if key != "V"}
             geo["V"] = {name: value[..., rows, parts[_KIND_OF[name]]] for name, value in geometry["V"].items()}
             c = {kind: value[inner, parts[kind]] for kind, value in weights.items()}
-            D = {name: K.D[name][parts[_KIND_OF[name]]] for name in _GROUPS}
+            D = {name: K.single[name][parts[_KIND_OF[name]]] for name in GROUPS}
             constants = {
                 "edge_gram": C["edge_gram"][parts["edges"]],
                 "face_grams": C["face_grams"][:, parts["faces"]],

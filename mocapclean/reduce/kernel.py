@@ -24,6 +24,8 @@ through this module: the same edge vectors, feature values and feature gradients
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from mocapclean.energy import KINDS, ElementSet
@@ -64,10 +66,6 @@ class ElementVectors:
         Elements ``k`` of each kind.
     D : dict
         Per group the constant maps ``D_v`` ``(k, 3, d)``.
-    jacobians : dict
-        Per kind the maps of its groups stacked ``(k, 3 q, d)``, rows (vector, coordinate).
-    augmentation_jacobians : dict or None
-        Per kind the augmentation's differences ``(k, T, 3 q)``.
     matrix : (3 K, d) float64 array
         All groups' maps, rows (group, coordinate, element): every group's components contiguous.
     slices : dict
@@ -103,19 +101,25 @@ class ElementVectors:
         self.matrix = np.ascontiguousarray(np.concatenate(blocks)) if blocks else np.zeros((0, d))
         self._transposed = np.ascontiguousarray(self.matrix.T)
         self.base = np.concatenate(bases)
-        self.jacobians = {
-            kind: np.concatenate([self.D[name] for name in groups], axis=1) for kind, groups in KIND_GROUPS.items()
-        }
         self._shift = None if augmentation is None else np.ascontiguousarray(np.concatenate(shifts))
-        self.augmentation_jacobians = None
-        if self._shift is not None:
-            T = self._shift.shape[1]
-            self.augmentation_jacobians = {
-                kind: np.concatenate(
-                    [self._group(self._shift, name).reshape(3, -1, T).transpose(1, 2, 0) for name in groups], axis=2
-                )
-                for kind, groups in KIND_GROUPS.items()
-            }
+
+    @functools.cached_property
+    def jacobians(self) -> dict:
+        """Per kind the maps of its groups stacked ``(k, 3 q, d)``, rows (vector, coordinate)."""
+        return {kind: np.concatenate([self.D[name] for name in groups], axis=1) for kind, groups in KIND_GROUPS.items()}
+
+    @functools.cached_property
+    def augmentation_jacobians(self) -> dict | None:
+        """Per kind the augmentation's differences ``(k, T, 3 q)`` (None without augmentation)."""
+        if self._shift is None:
+            return None
+        T = self._shift.shape[1]
+        return {
+            kind: np.concatenate(
+                [self._group(self._shift, name).reshape(3, -1, T).transpose(1, 2, 0) for name in groups], axis=2
+            )
+            for kind, groups in KIND_GROUPS.items()
+        }
 
     def _group(self, rows: np.ndarray, name: str) -> np.ndarray:
         start, k = self.slices[name]
