@@ -79,6 +79,30 @@ def test_subspace_represents_every_frame_exactly(block):
     assert shared.dim == subspace.dim
 
 
+def test_edge_vectors_are_the_decoded_frames_corner_differences(block):
+    """The core's edge vectors, element- or frame-major, with the per-frame augmentation, are the
+    differences of the decoded frames' element corners."""
+    from mocapclean.energy import KINDS
+    from mocapclean.reduce.kernel import KIND_GROUPS, ElementVectors
+
+    points, topology = block
+    subspace = pca_subspace(points)
+    aug = augmentation(subspace, points)
+    n, d = subspace.reference.shape[0], subspace.dim
+    vectors = ElementVectors(topology.elements, subspace.basis.reshape(n, 3, d), subspace.reference, aug)
+    frames = np.array([4, 1, 7])
+    states = np.random.default_rng(5).standard_normal((len(frames), d + 1))
+    X = subspace.decode(states[:, :d]) + states[:, d, None, None] * aug[frames]
+    by_element = vectors.vectors(states, frames, by_element=True)
+    by_frame = vectors.vectors(states, frames)
+    for kind in KINDS:
+        index = kind.index(topology.elements)
+        for a, name in enumerate(KIND_GROUPS[kind.name], start=1):
+            expected = (X[:, index[:, a]] - X[:, index[:, 0]]).transpose(2, 0, 1)  # (3, B, k)
+            assert np.abs(by_frame[name] - expected).max() < 1e-12
+            assert np.abs(by_element[name] - expected.transpose(0, 2, 1)).max() < 1e-12
+
+
 def test_ghost_is_a_subset_and_the_restricted_basis_matches(cow):
     points, topology = cow
     model = ReducedModel.from_curve(points, topology, ghost_vertices=1000, energy="ghost")

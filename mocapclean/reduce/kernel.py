@@ -35,8 +35,9 @@ __all__ = ["GROUPS", "KIND_GROUPS", "ElementVectors", "features", "feature_gradi
 
 #: Edge-vector groups, in the order of the rows of :attr:`ElementVectors.matrix`.
 GROUPS = ("edge", "side1", "side2", "hinge", "opposite2", "opposite3")
-#: The groups of each element kind, and the corners ``(i, j)`` of each group's vector ``x_j - x_i``.
+#: The groups of each element kind.
 KIND_GROUPS = {"edges": ("edge",), "faces": ("side1", "side2"), "hinges": ("hinge", "opposite2", "opposite3")}
+#: The corners ``(i, j)`` of each group's vector ``x_j - x_i``.
 _CORNERS = {"edge": (0, 1), "side1": (0, 1), "side2": (0, 2), "hinge": (0, 1), "opposite2": (0, 2), "opposite3": (0, 3)}
 #: The feature value of each kind in :func:`features`.
 VALUES = {"edges": "L", "faces": "A", "hinges": "theta"}
