@@ -1,9 +1,10 @@
 r"""Curves of shapes in a reduced space: both flows' residuals and the exact Jacobian of the asymmetric one, fast.
 
-Shapes are :math:`x = x_\sigma + U q` (``r`` reduced coordinates). Every feature of the Discrete
-Shells energy depends on a shape only through a few *edge vectors* of its element: an edge's
-``x_j - x_i``, a triangle's two sides from its first corner, a hinge's edge and its two
-opposite corners from the edge's first vertex. Each is affine in ``q``,
+Shapes are :math:`x = x_\sigma + U q` (``r`` reduced coordinates), evaluated through the
+reduced-order core :mod:`mocapclean.reduce.kernel`, as the flow's averaging solver is: every
+feature of the Discrete Shells energy depends on a shape only through a few *edge vectors* of its
+element (an edge's ``x_j - x_i``, a triangle's two sides from its first corner, a hinge's edge and
+its two opposite corners from the edge's first vertex), each affine in ``q``,
 :math:`v = v_\sigma + D_v q` with a constant ``3 x r`` matrix :math:`D_v` (the difference of the
 basis rows of the two vertices), so
 
