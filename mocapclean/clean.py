@@ -441,8 +441,8 @@ def _examples(shapes: np.ndarray, restore: np.ndarray, kept: np.ndarray, denoise
 def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
     """Flow one window's registered shapes and recombine them with the rigid trajectory.
 
-    Where the reduced solve leaves frames unconverged, the window is flowed again with the more
-    exact :meth:`CleanModel.fallback_solver`, whose result is taken where it converges more frames.
+    An averaging problem the reduced solve leaves unconverged is solved again, in its step, by the
+    more exact :meth:`CleanModel.fallback_solver`.
 
     Returns the window's output points ``(T_w, n, 3)`` float64, converged flags ``(T_w,)``, pops
     and frames the fallback solved (window frame indices). A frame whose averaging did not
@@ -452,27 +452,19 @@ def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
     converged = np.ones(len(shapes), dtype=bool)
     rescued = np.zeros(0, dtype=np.int64)
     if config.steps > 0 and np.any(restore < 1.0):
-
-        def flow(solver):
-            return smoothing_flow(
-                shapes,
-                topology=model.topology,
-                steps=config.steps,
-                solver=solver,
-                tau=config.tau,
-                restore=restore,
-                averaging=config.averaging,
-                weights=config.weights,
-                free_ends=True,
-            )
-
-        result = flow(model.window_solver(shapes))
-        fallback = None if result.converged.all() else model.fallback_solver(shapes)
-        if fallback is not None:
-            second = flow(fallback)
-            if second.converged.sum() > result.converged.sum():
-                rescued = np.flatnonzero(second.converged & ~result.converged)
-                result = second
+        result = smoothing_flow(
+            shapes,
+            topology=model.topology,
+            steps=config.steps,
+            solver=model.window_solver(shapes),
+            fallback=model.fallback_solver(shapes),
+            tau=config.tau,
+            restore=restore,
+            averaging=config.averaging,
+            weights=config.weights,
+            free_ends=True,
+        )
+        rescued = np.flatnonzero(result.rescued)
         converged = result.converged
         flowed = np.where(converged[:, None, None], result.points, shapes)
         # The elastic energy is blind to rigid motion, so an average may drift rigidly within its

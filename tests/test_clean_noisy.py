@@ -157,8 +157,14 @@ def test_frames_the_reduced_solve_leaves_are_solved_again_on_the_whole_ghost_mes
     result = clean_curve(noisy, topology, config, qa="none")
     assert result.converged.all() and on_ghost.converged.all()
     assert len(result.choices["fallback_frames"]) > 0
-    # The fallback is the same flow on the whole ghost mesh: the same computation as asking for it.
-    np.testing.assert_allclose(result.points, on_ghost.points, rtol=0, atol=1e-9 * result.bbox_diagonal)
+    # Each problem the starved solve leaves is solved on the whole ghost mesh in its step; those
+    # it solves in one iteration keep the cubature's answer: within the bound of the
+    # reduced solve's accuracy (1e-3 of the diagonal) of the flow on the ghost.
+    gap = np.linalg.norm(result.points - on_ghost.points, axis=2).max()
+    assert gap < 1e-3 * result.bbox_diagonal
+    # Without the fallback the starved frames are left unconverged.
+    monkeypatch.setattr(CleanModel, "fallback_solver", lambda model, shapes: None)
+    assert not clean_curve(noisy, topology, config, qa="none").converged.all()
 
 
 def _busy_motion(n_frames=24, modes=20, seed=11):

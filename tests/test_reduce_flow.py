@@ -266,6 +266,30 @@ def test_reduced_gradient_and_hessian_match_finite_differences(block, energy):
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
 
 
+def test_collapse_barrier_gradient_matches_finite_differences(block, monkeypatch):
+    from mocapclean.reduce import solver as reduced_solver
+
+    points, topology = block
+    model = ReducedModel.from_curve(points, topology, energy="ghost")
+    frames = np.arange(1, len(points) - 1)
+    solver = model.solver_for(points)
+    states = solver.encode(points)
+    X = solver.positions(states)
+    averages = rest_targets(X[frames + 1], solver.elements)
+    # The block's frames keep their triangles' areas: the barrier is not met.
+    assert not solver._collapse_barrier(solver._edge_vectors(states, slice(None)), averages, None)[0].any()
+    # A threshold above the reference's areas makes about half the triangles meet it.
+    monkeypatch.setattr(reduced_solver, "_COLLAPSE", 1.0)
+    solver = model.solver_for(points)
+    q = states[frames] + 1e-3 * np.random.default_rng(1).standard_normal((frames.size, solver.dim))
+    V = solver._edge_vectors(q, slice(1, len(points) - 1))
+    barrier = solver._collapse_barrier(V, averages, None)[0]
+    assert (barrier > 0).all()
+    _, _, gradient, _ = solver._derivatives(q, frames, averages, None, hessian=False)
+    slopes = _central_differences(lambda s: solver._energy(s, frames, averages, None), q, 1e-6, axis=1)
+    assert np.abs(slopes - gradient).max() < 1e-6 * np.abs(gradient).max()
+
+
 def test_asset_round_trip_and_topology_check(block, tmp_path):
     points, topology = block
     model = ReducedModel.from_curve(points, topology, energy="cubature")

@@ -52,6 +52,8 @@ class FlowResult:
         The solver's final states.
     converged : (T,) bool array
         Whether every averaging problem of the frame converged in every step (fixed ends: True).
+    rescued : (T,) bool array
+        Whether the fallback solver solved an averaging problem of the frame that the solver left.
     history : dict of str to array
         Per step: ``geodesic_energy`` (energy (4) on the solver's evaluation mesh in its unit, before the step
         and after the last, ``steps + 1`` values) and ``iterations`` (``(steps, T)`` solver
@@ -61,6 +63,7 @@ class FlowResult:
     points: np.ndarray
     states: np.ndarray
     converged: np.ndarray
+    rescued: np.ndarray
     history: dict = field(default_factory=dict)
 
 
@@ -165,6 +168,7 @@ def smoothing_flow(
     weights: str = "uniform",
     closed: bool = False,
     free_ends: bool = False,
+    fallback: AveragingSolver | None = None,
     callback: Callable[[int, np.ndarray], None] | None = None,
 ) -> FlowResult:
     """Run ``steps`` steps of the (restoring-force) smoothing flow on a curve of shapes.
@@ -191,6 +195,10 @@ def smoothing_flow(
         Closed curve (indices modulo T).
     free_ends : bool
         For open curves: update the end frames too (averaged with their one neighbour).
+    fallback : AveragingSolver, optional
+        A more exact solver of the same states (the same basis on more elements) for the frames
+        whose averaging problem ``solver`` leaves unconverged in a step: each such problem is
+        solved again by it, in that step, from the same start.
     callback : callable, optional
         Called as ``callback(step, states)`` after every step (progress reporting).
 
@@ -208,7 +216,11 @@ def smoothing_flow(
     states = solver.encode(points)
     original = rest_targets(solver.positions(states), elements, material)
     original_positions = solver.positions(states)
+    if fallback is not None and fallback.dim != solver.dim:
+        raise ValueError(f"a fallback solver of {fallback.dim} coordinates for a solver of {solver.dim}")
+    fallback_original = None if fallback is None else fallback.positions(states)
     converged = np.ones(T, dtype=bool)
+    rescued = np.zeros(T, dtype=bool)
     energies, iterations = [], []
 
     for step in range(steps + 1):
@@ -236,9 +248,18 @@ def smoothing_flow(
             examples = np.concatenate([positions[neighbours], original_positions[frames][:, None]], axis=1)
             symmetric = SymmetricTerms(examples, w)
         result = solver.minimize(combined, states[frames], frames=frames, symmetric=symmetric)
+        ok = result.converged.copy()
+        solved = result.states
+        if fallback is not None and not ok.all():
+            again = np.flatnonzero(~ok)
+            solved = solved.copy()
+            solved[again], ok[again] = _solve_again(
+                fallback, states, fallback_original, neighbours[again], frames[again], w[again], averaging
+            )
+            rescued[frames[again[ok[again]]]] = True
         states = states.copy()
-        states[frames] = result.states
-        converged[frames] &= result.converged
+        states[frames] = solved
+        converged[frames] &= ok
         its = np.zeros(T, dtype=np.int64)
         its[frames] = result.iterations
         iterations.append(its)
@@ -249,4 +270,21 @@ def smoothing_flow(
         "geodesic_energy": np.asarray(energies),
         "iterations": np.asarray(iterations, dtype=np.int64).reshape(steps, T),
     }
-    return FlowResult(solver.decode(states), states, converged, history)
+    return FlowResult(solver.decode(states), states, converged, rescued, history)
+
+
+def _solve_again(fallback, states, original_positions, neighbours, frames, w, averaging: str):
+    """The averaging problems of ``frames`` (rows of ``neighbours``, ``w``) solved by ``fallback``
+    from ``states``: their states ``(F, r)`` and whether each converged ``(F,)``."""
+    positions = fallback.positions(states)
+    involved = np.unique(neighbours)
+    current = rest_targets(positions[involved], fallback.elements, fallback.material)
+    original = rest_targets(original_positions[frames], fallback.elements, fallback.material)
+    local = np.searchsorted(involved, neighbours)
+    stacked = ElasticTargets.concatenate([current.take(local), original.take(np.arange(len(frames))[:, None])], axis=1)
+    symmetric = None
+    if averaging == "symmetric":
+        examples = np.concatenate([positions[neighbours], original_positions[frames][:, None]], axis=1)
+        symmetric = SymmetricTerms(examples, w)
+    result = fallback.minimize(combine_targets(stacked, w), states[frames], frames=frames, symmetric=symmetric)
+    return result.states, result.converged

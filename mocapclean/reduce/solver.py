@@ -41,6 +41,7 @@ from mocapclean.energy import (
     rest_targets,
     targets_energy,
 )
+from mocapclean.energy.geometry import cross, dot
 from mocapclean.energy.kinds import HINGES
 from mocapclean.energy.shells import shells_rest_gradient
 from mocapclean.errors import InputError
@@ -52,6 +53,8 @@ __all__ = ["ReducedSolver"]
 
 #: Angle residual (radians) above which a hinge's second-order term enters the reduced Hessian.
 _CURVATURE_RESIDUAL = 0.01
+#: Share of its area on the reference shape below which a hinge's triangle meets the collapse barrier.
+_COLLAPSE = 0.05
 #: Hinges times frames per chunk of the hinge Hessians (about 10 MB of 9 x 9 blocks).
 _HINGE_CHUNK = 1 << 14
 
@@ -131,6 +134,9 @@ class ReducedSolver:
         self._eval_augmentation = None if augmentation is None else augmentation[:, vertices]
         # The elements' edge vectors and their Jacobians by the coordinates (the energy's only input).
         self._vectors = ElementVectors(elements, U, reference[vertices], self._eval_augmentation)
+        # Squared double areas (k, 1) of the hinges' triangles below which the collapse barrier acts.
+        corners = reference[vertices][elements.hinges].transpose(2, 1, 0)  # (3, 4, k)
+        self._collapse_floor = [(_COLLAPSE**2 * dot(n, n))[:, None] for n in _hinge_normals(corners)]
         # Components-first copies of the evaluation mesh's reference (3m,), basis (3m, d) and
         # augmentation (3m, T), rows (coordinate, vertex): positions of all frames are one product (3m, B).
         m = len(vertices)
@@ -206,8 +212,9 @@ class ReducedSolver:
 
     def _energy(self, states, frames, targets, symmetric):
         """Objective ``(B,)`` without the targets' constant (for the step tests)."""
-        values = features(self._edge_vectors(states, _as_slice(frames)), derivatives=False)
-        energy = np.zeros(len(states))
+        V = self._edge_vectors(states, _as_slice(frames))
+        values = features(V, derivatives=False)
+        energy = self._collapse_barrier(V, targets, None)[0]
         for kind in KINDS:
             if len(kind.index(self.elements)) == 0:
                 continue
@@ -287,6 +294,11 @@ class ReducedSolver:
             H = np.matmul((G * curvature.T[..., None]).transpose(0, 2, 1), G)
             if strong is not None:
                 H += self._hinge_curvature(V, frames, strong[1].T, strong[0].T)
+        barrier, barrier_grad, barrier_hessian = self._collapse_barrier(V, targets, rows_of_frames, hessian=hessian)
+        energy += barrier
+        grad += barrier_grad
+        if H is not None:
+            H += barrier_hessian
         if symmetric is not None:
             X = self.positions(states, frames)
             energy += self._symmetric_energy(X, symmetric)
@@ -297,6 +309,56 @@ class ReducedSolver:
                 # terms double the Hessian of the asymmetric ones, whose examples they share.
                 H *= 2.0
         return energy, rounding_level(energy, magnitude), grad, H
+
+    def _collapse_barrier(self, V, targets, rows_of_frames, *, hessian: bool = False):
+        r"""The barrier against collapsing a hinge's triangle, its reduced gradient and Gauss-Newton Hessian.
+
+        A dihedral angle of a triangle collapsing to a line turns through any value under a tiny
+        move, so an average can sink into one and stall there with a curvature of 1e16 or more
+        (the angle's Hessian grows as the inverse squared area). Per triangle of double area
+        ``|n|`` below :data:`_COLLAPSE` of the reference's, ``|n_0|``, the barrier adds
+        :math:`a_k \psi^2`, :math:`\psi = \log(|n|^2 / |n_0|^2)` (``a_k`` the hinge's
+        stiffness): infinite at a collapse, zero with its gradient at the threshold, and never
+        met by a well-shaped frame. Returns ``(B,)``, and with ``rows_of_frames`` ``(B, r)`` and
+        ``(B, r, r)`` (None without ``hessian``); only the (triangle, frame) pairs below the
+        threshold are evaluated.
+        """
+        he, d2, d3 = V["hinge"], V["opposite2"], V["opposite3"]
+        stiffness = HINGES.stiffness(targets).T  # (k, B)
+        B = stiffness.shape[1]
+        energy = np.zeros(B)
+        r = self.dim
+        grad = None if rows_of_frames is None else np.zeros((B, r))
+        H = np.zeros((B, r, r)) if hessian and rows_of_frames is not None else None
+        for side, normal in enumerate(_hinge_normals(np.stack([np.zeros_like(he), he, d2, d3], axis=1))):
+            squared = dot(normal, normal)
+            k, b = np.nonzero(squared < self._collapse_floor[side])
+            if k.size == 0:
+                continue
+            with np.errstate(divide="ignore"):
+                psi = np.log(squared[k, b] / self._collapse_floor[side][k, 0])
+            a = stiffness[k, b]
+            energy += np.bincount(b, weights=a * psi**2, minlength=B)
+            if grad is None:
+                continue
+            n = normal[:, k, b]
+            e, o2, o3 = he[:, k, b], d2[:, k, b], d3[:, k, b]
+            # d|n|^2 by the hinge's three edge vectors: n1 = e x d2, n2 = d3 x e.
+            zero = np.zeros_like(e)
+            if side == 0:
+                parts = (2.0 * np.stack(cross(o2, n)), 2.0 * np.stack(cross(n, e)), zero)
+            else:
+                parts = (2.0 * np.stack(cross(n, o3)), zero, 2.0 * np.stack(cross(e, n)))
+            local = np.concatenate(parts).T / squared[k, b][:, None]  # d psi, (P, 9)
+            G = np.empty((k.size, r))
+            G[:, : self._basis.shape[1]] = np.einsum("pc,pcd->pd", local, self._vectors.jacobians["hinges"][k])
+            if self._augmentation is not None:
+                aug = self._vectors.augmentation_jacobians["hinges"][:, rows_of_frames][k, b]
+                G[:, -1] = np.einsum("pc,pc->p", local, aug)
+            np.add.at(grad, b, (2.0 * a * psi)[:, None] * G)
+            if H is not None:
+                np.add.at(H, b, (2.0 * a)[:, None, None] * G[:, :, None] * G[:, None, :])
+        return energy, grad, H
 
     def _hinge_curvature(self, V, frames, coefficient, residual):
         """``sum_k c_k J_k^T (d2 theta_k) J_k`` ``(B, r, r)`` of the hinges, in chunks of frames (bounded memory).
@@ -410,6 +472,13 @@ class ReducedSolver:
 
 
 _TARGET_FIELDS = tuple(field.name for field in dataclasses.fields(ElasticTargets))
+
+
+def _hinge_normals(corners):
+    """A hinge's triangles' normals ``e x d_2`` and ``d_3 x e`` ``(3, ...)`` from its corners
+    ``(3, 4, ...)`` (edge first, then the two opposite corners)."""
+    e, d2, d3 = (corners[:, j] - corners[:, 0] for j in (1, 2, 3))
+    return np.stack(cross(e, d2)), np.stack(cross(d3, e))
 
 
 def _as_slice(frames: np.ndarray):
