@@ -171,13 +171,17 @@ class CleanModel:
     def fallback_solver(self, shapes: np.ndarray):
         """A more exact solver of the same window for frames the first did not solve, or None.
 
-        The energy on the whole ghost mesh instead of its cubature elements; there is none beyond
-        the whole ghost mesh (full order costs as much per frame as the fine mesh is larger).
+        The energy on the whole ghost mesh instead of its cubature elements, with
+        :data:`FALLBACK_ITERATIONS` times the iterations (it solves only the problems left, a few
+        of a step); there is none beyond the whole ghost mesh (full order costs as much per frame
+        as the fine mesh is larger).
         """
         if self.solver == "full-order" or self.reduced.cubature is None:
             return None
         whole = dataclasses.replace(self.reduced, cubature=None)
-        return whole.solver_for(shapes, tolerance=self.tolerance, max_iterations=self.max_iterations)
+        return whole.solver_for(
+            shapes, tolerance=self.tolerance, max_iterations=FALLBACK_ITERATIONS * self.max_iterations
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -472,6 +476,9 @@ def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
         shapes = rigid.split_rigid(flowed, masses=model.masses, reference=model.reference).shapes
     return rigid.combine_rigid(shapes, task.rotations, task.translations), converged, pops, rescued
 
+
+#: How many times the solver's iterations the fallback solver may take on a problem left to it.
+FALLBACK_ITERATIONS = 4
 
 #: Entries of :attr:`CleanResult.choices` that list frames (indices; time codes in the report).
 FRAME_LISTS = ("pops", "fallback_frames")
