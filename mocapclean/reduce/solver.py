@@ -314,9 +314,9 @@ class ReducedSolver:
         r"""The barrier against collapsing a hinge's triangle, its reduced gradient and Gauss-Newton Hessian.
 
         A dihedral angle of a triangle collapsing to a line turns through any value under a tiny
-        move, so an average can sink into one and stall there with a curvature of 1e16 or more
-        (the angle's Hessian grows as the inverse squared area). Per triangle of double area
-        ``|n|`` below :data:`_COLLAPSE` of the reference's, ``|n_0|``, the barrier adds
+        move, so an average can sink into one and stall there (the angle's Hessian grows as the
+        inverse squared area). Per triangle of double area ``|n|`` below :data:`_COLLAPSE` of the
+        reference's, ``|n_0|``, the barrier adds
         :math:`a_k \psi^2`, :math:`\psi = \log(|n|^2 / |n_0|^2)` (``a_k`` the hinge's
         stiffness): infinite at a collapse, zero with its gradient at the threshold, and never
         met by a well-shaped frame. Returns ``(B,)``, and with ``rows_of_frames`` ``(B, r)`` and
