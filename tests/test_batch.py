@@ -188,6 +188,11 @@ def test_resume_after_an_interrupted_batch_redoes_only_what_is_missing(tmp_path,
     from mocapclean.cli import batch
 
     manifest = _write_batch(tmp_path)
+    # A long shot (24 chunks), still being cleaned when a short one is done however fast the machine.
+    rest, faces = grid_mesh(4, 3, quads=False)
+    make_usd_cache(tmp_path, wave_motion(rest, 240, seed=5), faces, name="sh050.usda")
+    long_shot = '\n[[shots]]\ninput = "sh050.usda"\nasset = "grid"\noutput = "out/sh050.usdc"\n'
+    manifest.write_text(manifest.read_text() + long_shot)
     lines = []
 
     def interrupt_after_the_first_shot(line):
@@ -199,9 +204,9 @@ def test_resume_after_an_interrupted_batch_redoes_only_what_is_missing(tmp_path,
     with pytest.raises(KeyboardInterrupt):
         batch.run(manifest, workers=2, log=interrupt_after_the_first_shot)
     assert lines[0].startswith("local cluster of 2 workers")
-    outputs = {shot: tmp_path / "out" / f"{shot}.usdc" for shot in ("sh010", "sh020", "sh030")}
+    outputs = {shot: tmp_path / "out" / f"{shot}.usdc" for shot in ("sh010", "sh020", "sh030", "sh050")}
     done = {shot: path.stat().st_mtime_ns for shot, path in outputs.items() if path.exists()}
-    assert 1 <= len(done) < 3
+    assert 1 <= len(done) < len(outputs) and "sh050" not in done
     result = _batch(manifest, client, "--resume")
     assert result.exit_code == 0, result.output
     summary = _summary(tmp_path)
@@ -210,7 +215,7 @@ def test_resume_after_an_interrupted_batch_redoes_only_what_is_missing(tmp_path,
     }
     assert all(outputs[shot].stat().st_mtime_ns == mtime for shot, mtime in done.items())
     # An asset whose shot was done was prepared in full; another may have been cut off mid-way.
-    used = {"sh010": "grid", "sh020": "grid", "sh030": "quads"}
+    used = {"sh010": "grid", "sh020": "grid", "sh030": "quads", "sh050": "grid"}
     assert all(summary["assets"][used[shot]]["status"] == "kept" for shot in done)
     assert {a["status"] for a in summary["assets"].values()} <= {"kept", "prepared"}
     # Another parameter for sh020 changes its fingerprint: only it is redone.
