@@ -640,6 +640,19 @@ def _asset_noise_model(model: CleanModel, config: CleanConfig) -> _NoiseModel | 
     return _NoiseModel(denoiser, dict(derived["choices"]), rigid_smoothing)
 
 
+def _asset_noise_message(prefix: str, derived: dict, config: CleanConfig, from_asset: bool) -> str:
+    """The progress line that says where a clean with an asset takes its noise model from."""
+    if from_asset:
+        return f"{prefix}noise model, restoring force and rigid smoothing from the asset file"
+    if "config" not in derived:
+        return f"{prefix}the asset file holds no noise model (prepared by an earlier version): derived from this shot"
+    differ = ", ".join(name for name in _NOISE_MODEL_CONFIG if derived["config"][name] != getattr(config, name))
+    return (
+        f"{prefix}the asset's noise model was derived for another {differ}: derived from this shot "
+        "(prepare the asset with this config for shots that agree)"
+    )
+
+
 def derive_asset(captures, topology: MeshTopology, config: CleanConfig, *, label: str = ""):
     """The reduced model of captures of one mesh with all that cleaning derives from them once.
 
@@ -955,8 +968,8 @@ def _model_pass(
     """
     noise = None if model is None else _asset_noise_model(model, config)
     from_asset = noise is not None
-    if from_asset and progress is not None:
-        progress.log(f"{prefix}noise model, restoring force and rigid smoothing from the asset file")
+    if progress is not None and model is not None and model.reduced is not None:
+        progress.log(_asset_noise_message(prefix, model.reduced.derived, config, from_asset))
     if noise is None:
         noise, sample_shapes = _noise_model([registration], config, topology)
     denoiser, choices = noise.denoiser, noise.choices

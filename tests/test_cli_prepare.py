@@ -108,3 +108,26 @@ def _noisy_rest():
     coarse = ghost_mesh(points, MeshTopology.from_triangles(faces, len(points)), target_vertices=400)
     rest = points[coarse.vertices]
     return rest, coarse.topology.faces, float(np.linalg.norm(np.ptp(rest, axis=0)))
+
+
+def test_clean_says_where_its_noise_model_comes_from(tmp_path):
+    from mocapclean import demo_data
+
+    rest, faces, diagonal = _noisy_rest()
+    clean = demo_data._animate(rest, np.arange(24) / 24.0, diagonal)
+    cache = make_usd_cache(tmp_path, demo_data.corrupt(clean, faces, "white", 0.003, seed=4), faces, name="shot.usda")
+    asset = tmp_path / "shot.npz"
+    assert prepare(cache, "--prim", "/World/mesh", "-o", asset, "--ghost-vertices", "200").exit_code == 0
+    lines = {}
+    for config in ("mocap_denoise.toml", None):
+        options = [] if config is None else ["--config", CONFIGS / config, "--steps", "3"]
+        args = ["clean", cache, "-o", tmp_path / f"{config}.usda", "--asset", asset, *options]
+        result = CliRunner().invoke(cli, list(map(str, args)))
+        assert result.exit_code == 0, result.output
+        lines[config] = result.stderr
+    # Prepared with the built-in defaults: a clean with them takes the asset's noise model, one
+    # with other steps its own, and says which of the model's keys differ.
+    assert "noise model, restoring force and rigid smoothing from the asset file" in lines[None]
+    assert (
+        "the asset's noise model was derived for another steps: derived from this shot" in lines["mocap_denoise.toml"]
+    )
