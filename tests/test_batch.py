@@ -292,3 +292,21 @@ def test_workers_with_a_scheduler_is_a_usage_error(tmp_path):
     manifest = _write_batch(tmp_path, shots=(2,))
     result = CliRunner().invoke(cli, ["batch", str(manifest), "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"])
     assert result.exit_code == 2 and "--workers sizes the local cluster" in result.output
+
+
+def test_an_assets_fingerprint_follows_the_config_its_noise_model_is_derived_for(tmp_path):
+    from mocapclean.batch.manifest import load_manifest
+    from mocapclean.batch.plan import plan_asset
+
+    manifest = _write_batch(tmp_path, shots=(2,))
+    config = tmp_path / "clean.toml"
+    text = manifest.read_text().replace("[defaults]\n", '[defaults]\nconfig = "clean.toml"\n')
+    manifest.write_text(text)
+    prints = []
+    for steps in (8, 8, 9):
+        config.write_text(f"steps = {steps}\n")
+        asset = load_manifest(manifest).assets["quads"]
+        assert asset.prepare.config_path == config and "--config" in asset.prepare_args()
+        prints.append(plan_asset(asset).fingerprint)
+    # The same config file's content gives the same asset; another is another asset, to prepare again.
+    assert prints[0] == prints[1] != prints[2]

@@ -2,7 +2,7 @@
 
 The plan holds paths, frame ranges and parameters only (it pickles small and reads as command
 lines), and the fingerprints that ``--resume`` compares: an asset's is of its captures' bytes,
-prim and preparation parameters; a shot's of its input's bytes, meshes, parameters, chunking,
+prim, preparation parameters and clean config; a shot's of its input's bytes, meshes, parameters, chunking,
 its asset's fingerprint and the tool version.
 """
 
@@ -95,6 +95,8 @@ def plan_asset(asset: Asset) -> AssetPlan:
         "ghost_vertices": prepare.ghost_vertices,
         "basis_size": prepare.basis_size,
         "energy": prepare.energy,
+        # The clean config its noise model is derived for, as resolved (a changed file changes it).
+        "config": prepare.clean_config().to_dict(),
     }
     return AssetPlan(asset, _digest(record))
 
