@@ -42,6 +42,7 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import dataclasses
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -461,7 +462,7 @@ def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
             topology=model.topology,
             steps=config.steps,
             solver=model.window_solver(shapes),
-            fallback=model.fallback_solver(shapes),
+            fallback=functools.partial(model.fallback_solver, shapes),
             tau=config.tau,
             restore=restore,
             averaging=config.averaging,
@@ -598,6 +599,11 @@ class _NoiseModel:
 _NOISE_MODEL_CONFIG = ("denoise", "restore", "steps", "tau", "rigid", "rigid_strength", "subspace_max")
 
 
+def _noise_model_config(config: CleanConfig) -> dict:
+    """``config``'s values of :data:`_NOISE_MODEL_CONFIG`."""
+    return {name: getattr(config, name) for name in _NOISE_MODEL_CONFIG}
+
+
 def _noise_model(registrations, config: CleanConfig, topology: MeshTopology):
     """The noise model of registered captures of one mesh, and their denoised sample ``(S, n, 3)``."""
     sample = np.concatenate([r.sample_shapes for r in registrations])
@@ -613,7 +619,7 @@ def _noise_model_values(noise: _NoiseModel, reference: np.ndarray, config: Clean
         reference=reference,
         choices=noise.choices,
         rigid=None if noise.rigid is None else list(noise.rigid),
-        config={name: getattr(config, name) for name in _NOISE_MODEL_CONFIG},
+        config=_noise_model_config(config),
     )
     lowrank = noise.denoiser
     if lowrank is not None:
@@ -629,7 +635,7 @@ def _noise_model_values(noise: _NoiseModel, reference: np.ndarray, config: Clean
 def _asset_noise_model(model: CleanModel, config: CleanConfig) -> _NoiseModel | None:
     """The noise model of ``model``'s asset, or None where it has none for ``config``'s choices."""
     derived = {} if model.reduced is None else model.reduced.derived
-    if "choices" not in derived or derived["config"] != {name: getattr(config, name) for name in _NOISE_MODEL_CONFIG}:
+    if "choices" not in derived or derived["config"] != _noise_model_config(config):
         return None
     denoiser = None
     if "denoiser" in derived:
@@ -646,7 +652,8 @@ def _asset_noise_message(prefix: str, derived: dict, config: CleanConfig, from_a
         return f"{prefix}noise model, restoring force and rigid smoothing from the asset file"
     if "config" not in derived:
         return f"{prefix}the asset file holds no noise model (prepared by an earlier version): derived from this shot"
-    differ = ", ".join(name for name in _NOISE_MODEL_CONFIG if derived["config"][name] != getattr(config, name))
+    ours = _noise_model_config(config)
+    differ = ", ".join(name for name, value in derived["config"].items() if value != ours[name])
     return (
         f"{prefix}the asset's noise model was derived for another {differ}: derived from this shot "
         "(prepare the asset with this config for shots that agree)"
@@ -970,6 +977,7 @@ def _model_pass(
     from_asset = noise is not None
     if progress is not None and model is not None and model.reduced is not None:
         progress.log(_asset_noise_message(prefix, model.reduced.derived, config, from_asset))
+    sample_shapes = None  # the denoised sample, which only a model built here needs
     if noise is None:
         noise, sample_shapes = _noise_model([registration], config, topology)
     denoiser, choices = noise.denoiser, noise.choices

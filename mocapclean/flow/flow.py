@@ -29,6 +29,7 @@ All averages of a step are independent (each uses the previous iterate), so a so
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -168,7 +169,7 @@ def smoothing_flow(
     weights: str = "uniform",
     closed: bool = False,
     free_ends: bool = False,
-    fallback: AveragingSolver | None = None,
+    fallback: Callable[[], AveragingSolver | None] | None = None,
     callback: Callable[[int, np.ndarray], None] | None = None,
 ) -> FlowResult:
     """Run ``steps`` steps of the (restoring-force) smoothing flow on a curve of shapes.
@@ -195,10 +196,10 @@ def smoothing_flow(
         Closed curve (indices modulo T).
     free_ends : bool
         For open curves: update the end frames too (averaged with their one neighbour).
-    fallback : AveragingSolver, optional
-        A more exact solver of the same states (the same basis on more elements) for the frames
-        whose averaging problem ``solver`` leaves unconverged in a step: each such problem is
-        solved again by it, in that step, from the same start.
+    fallback : callable, optional
+        Makes a more exact solver of the same states (the same basis on more elements), or None;
+        called once, at the first averaging problem ``solver`` leaves unconverged. Each such
+        problem is solved again by it, in its step, from the same start.
     callback : callable, optional
         Called as ``callback(step, states)`` after every step (progress reporting).
 
@@ -214,11 +215,11 @@ def smoothing_flow(
     T = points.shape[0]
     elements, material = solver.elements, solver.material
     states = solver.encode(points)
-    original = rest_targets(solver.positions(states), elements, material)
-    original_positions = solver.positions(states)
-    if fallback is not None and fallback.dim != solver.dim:
-        raise ValueError(f"a fallback solver of {fallback.dim} coordinates for a solver of {solver.dim}")
-    fallback_original = None if fallback is None else fallback.positions(states)
+    problems = _Averages.of(solver, states)
+    # Set up at the first problem left (a more exact solver costs more to set up than most flows
+    # need it), from the original states (``states`` is rebound every step).
+    initial = states
+    again = None if fallback is None else functools.cache(lambda: _Averages.of(fallback(), initial, like=solver))
     converged = np.ones(T, dtype=bool)
     rescued = np.zeros(T, dtype=bool)
     energies, iterations = [], []
@@ -241,22 +242,15 @@ def smoothing_flow(
             free_ends=free_ends,
             length_weights=weights == "length",
         )
-        stacked = ElasticTargets.concatenate([current.take(neighbours), original.take(frames[:, None])], axis=1)
-        combined = combine_targets(stacked, w)
-        symmetric = None
-        if averaging == "symmetric":
-            examples = np.concatenate([positions[neighbours], original_positions[frames][:, None]], axis=1)
-            symmetric = SymmetricTerms(examples, w)
-        result = solver.minimize(combined, states[frames], frames=frames, symmetric=symmetric)
-        ok = result.converged.copy()
-        solved = result.states
-        if fallback is not None and not ok.all():
-            again = np.flatnonzero(~ok)
+        result = problems.solve(states, frames, neighbours, w, averaging, positions=positions, current=current)
+        ok, solved = result.converged.copy(), result.states
+        exact = None if again is None or ok.all() else again()
+        if exact is not None:
+            left = np.flatnonzero(~ok)
+            second = exact.solve(states, frames[left], neighbours[left], w[left], averaging)
             solved = solved.copy()
-            solved[again], ok[again] = _solve_again(
-                fallback, states, fallback_original, neighbours[again], frames[again], w[again], averaging
-            )
-            rescued[frames[again[ok[again]]]] = True
+            solved[left], ok[left] = second.states, second.converged
+            rescued[frames[left[second.converged]]] = True
         states = states.copy()
         states[frames] = solved
         converged[frames] &= ok
@@ -273,18 +267,38 @@ def smoothing_flow(
     return FlowResult(solver.decode(states), states, converged, rescued, history)
 
 
-def _solve_again(fallback, states, original_positions, neighbours, frames, w, averaging: str):
-    """The averaging problems of ``frames`` (rows of ``neighbours``, ``w``) solved by ``fallback``
-    from ``states``: their states ``(F, r)`` and whether each converged ``(F,)``."""
-    positions = fallback.positions(states)
-    involved = np.unique(neighbours)
-    current = rest_targets(positions[involved], fallback.elements, fallback.material)
-    original = rest_targets(original_positions[frames], fallback.elements, fallback.material)
-    local = np.searchsorted(involved, neighbours)
-    stacked = ElasticTargets.concatenate([current.take(local), original.take(np.arange(len(frames))[:, None])], axis=1)
-    symmetric = None
-    if averaging == "symmetric":
-        examples = np.concatenate([positions[neighbours], original_positions[frames][:, None]], axis=1)
-        symmetric = SymmetricTerms(examples, w)
-    result = fallback.minimize(combine_targets(stacked, w), states[frames], frames=frames, symmetric=symmetric)
-    return result.states, result.converged
+@dataclass(frozen=True, eq=False)
+class _Averages:
+    """A solver's averaging problems of one flow: its targets and positions of the original frames."""
+
+    solver: AveragingSolver
+    original: ElasticTargets
+    original_positions: np.ndarray
+
+    @classmethod
+    def of(cls, solver: AveragingSolver | None, states: np.ndarray, *, like: AveragingSolver | None = None):
+        """Those of ``solver`` for the original ``states``, or None for no solver.
+
+        ``like``: a solver whose states ``solver`` must share.
+        """
+        if solver is None:
+            return None
+        if like is not None and solver.dim != like.dim:
+            raise ValueError(f"a fallback solver of {solver.dim} coordinates for a solver of {like.dim}")
+        positions = solver.positions(states)
+        return cls(solver, rest_targets(positions, solver.elements, solver.material), positions)
+
+    def solve(self, states, frames, neighbours, w, averaging: str, *, positions=None, current=None):
+        """The averages of ``frames`` (rows of ``neighbours``, ``w``: :func:`flow_weights`) from ``states``.
+
+        ``positions`` and ``current`` are the solver's positions and targets of ``states`` where known.
+        """
+        solver = self.solver
+        positions = solver.positions(states) if positions is None else positions
+        current = rest_targets(positions, solver.elements, solver.material) if current is None else current
+        stacked = ElasticTargets.concatenate([current.take(neighbours), self.original.take(frames[:, None])], axis=1)
+        symmetric = None
+        if averaging == "symmetric":
+            examples = np.concatenate([positions[neighbours], self.original_positions[frames][:, None]], axis=1)
+            symmetric = SymmetricTerms(examples, w)
+        return solver.minimize(combine_targets(stacked, w), states[frames], frames=frames, symmetric=symmetric)
