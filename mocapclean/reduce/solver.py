@@ -136,7 +136,8 @@ class ReducedSolver:
         self._vectors = ElementVectors(elements, U, reference[vertices], self._eval_augmentation)
         # Squared double areas (k, 1) of the hinges' triangles below which the collapse barrier acts.
         corners = reference[vertices][elements.hinges].transpose(2, 1, 0)  # (3, 4, k)
-        self._collapse_floor = [(_COLLAPSE**2 * dot(n, n))[:, None] for n in _hinge_normals(corners)]
+        edges = (corners[:, j] - corners[:, 0] for j in (1, 2, 3))
+        self._collapse_floor = [(_COLLAPSE**2 * dot(n, n))[:, None] for n in _hinge_normals(*edges)]
         # Components-first copies of the evaluation mesh's reference (3m,), basis (3m, d) and
         # augmentation (3m, T), rows (coordinate, vertex): positions of all frames are one product (3m, B).
         m = len(vertices)
@@ -294,7 +295,9 @@ class ReducedSolver:
             H = np.matmul((G * curvature.T[..., None]).transpose(0, 2, 1), G)
             if strong is not None:
                 H += self._hinge_curvature(V, frames, strong[1].T, strong[0].T)
-        barrier, barrier_grad, barrier_hessian = self._collapse_barrier(V, targets, rows_of_frames, hessian=hessian)
+        barrier, barrier_grad, barrier_hessian = self._collapse_barrier(
+            V, targets, rows_of_frames, hessian=hessian, normals=(geometry["n1"], geometry["n2"])
+        )
         energy += barrier
         grad += barrier_grad
         if H is not None:
@@ -310,7 +313,7 @@ class ReducedSolver:
                 H *= 2.0
         return energy, rounding_level(energy, magnitude), grad, H
 
-    def _collapse_barrier(self, V, targets, rows_of_frames, *, hessian: bool = False):
+    def _collapse_barrier(self, V, targets, rows_of_frames, *, hessian: bool = False, normals=None):
         r"""The barrier against collapsing a hinge's triangle, its reduced gradient and Gauss-Newton Hessian.
 
         A dihedral angle of a triangle collapsing to a line turns through any value under a tiny
@@ -321,7 +324,7 @@ class ReducedSolver:
         stiffness): infinite at a collapse, zero with its gradient at the threshold, and never
         met by a well-shaped frame. Returns ``(B,)``, and with ``rows_of_frames`` ``(B, r)`` and
         ``(B, r, r)`` (None without ``hessian``); only the (triangle, frame) pairs below the
-        threshold are evaluated.
+        threshold are evaluated. ``normals``: the hinges' normals where known (:func:`_hinge_normals`).
         """
         he, d2, d3 = V["hinge"], V["opposite2"], V["opposite3"]
         stiffness = HINGES.stiffness(targets).T  # (k, B)
@@ -330,7 +333,7 @@ class ReducedSolver:
         r = self.dim
         grad = None if rows_of_frames is None else np.zeros((B, r))
         H = np.zeros((B, r, r)) if hessian and rows_of_frames is not None else None
-        for side, normal in enumerate(_hinge_normals(np.stack([np.zeros_like(he), he, d2, d3], axis=1))):
+        for side, normal in enumerate(normals or _hinge_normals(he, d2, d3)):
             squared = dot(normal, normal)
             k, b = np.nonzero(squared < self._collapse_floor[side])
             if k.size == 0:
@@ -474,10 +477,9 @@ class ReducedSolver:
 _TARGET_FIELDS = tuple(field.name for field in dataclasses.fields(ElasticTargets))
 
 
-def _hinge_normals(corners):
-    """A hinge's triangles' normals ``e x d_2`` and ``d_3 x e`` ``(3, ...)`` from its corners
-    ``(3, 4, ...)`` (edge first, then the two opposite corners)."""
-    e, d2, d3 = (corners[:, j] - corners[:, 0] for j in (1, 2, 3))
+def _hinge_normals(e, d2, d3):
+    """A hinge's triangles' normals ``e x d_2`` and ``d_3 x e`` ``(3, ...)`` (as in
+    :func:`~mocapclean.reduce.kernel.features`) from its edge and opposite-corner vectors ``(3, ...)``."""
     return np.stack(cross(e, d2)), np.stack(cross(d3, e))
 
 
