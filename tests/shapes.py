@@ -219,3 +219,23 @@ class ProjectedCurves:
         if not (symmetric or T == 3):
             merit = np.einsum("gir,gir->g", residual, residual)
         return merit, energy, residual
+
+
+def coarse_sample_mesh(target_vertices):
+    """The demo's sample mesh coarsened by edge collapse to about ``target_vertices`` vertices.
+
+    Returns
+    -------
+    V : (n, 3) float64 array
+    F : (m, 3) int64 array
+    diagonal : float
+        Of ``V``'s bounding box.
+    """
+    from mocapclean import demo_data
+    from mocapclean.energy import MeshTopology
+    from mocapclean.reduce.ghost import ghost_mesh
+
+    points, faces = demo_data.sample_mesh()
+    coarse = ghost_mesh(points, MeshTopology.from_triangles(faces, len(points)), target_vertices=target_vertices)
+    rest = points[coarse.vertices]
+    return rest, coarse.topology.faces, float(np.linalg.norm(np.ptp(rest, axis=0)))

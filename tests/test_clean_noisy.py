@@ -18,7 +18,7 @@ from mocapclean import demo_data
 from mocapclean.clean import CleanModel, clean_curve
 from mocapclean.config import CleanConfig, load_config
 from mocapclean.energy import MeshTopology
-from mocapclean.reduce.ghost import ghost_mesh
+from shapes import coarse_sample_mesh
 
 CONFIG = Path(__file__).resolve().parents[1] / "sample_configs" / "mocap_denoise.toml"
 FRAMES = 32
@@ -27,10 +27,7 @@ LEVEL = 0.003
 
 @functools.lru_cache(maxsize=1)
 def _rest():
-    points, faces = demo_data.sample_mesh()
-    coarse = ghost_mesh(points, MeshTopology.from_triangles(faces, len(points)), target_vertices=600)
-    rest, faces = points[coarse.vertices], coarse.topology.faces
-    return rest, faces, float(np.linalg.norm(np.ptp(rest, axis=0)))
+    return coarse_sample_mesh(600)
 
 
 @functools.lru_cache(maxsize=1)

@@ -12,7 +12,7 @@ from mocapclean.cli import cli
 from mocapclean.energy.geometry import vertex_masses
 from mocapclean.flow.rigid import split_rigid
 from mocapclean.reduce.model import ReducedModel
-from shapes import bending_block, twisting_block
+from shapes import bending_block, coarse_sample_mesh, twisting_block
 
 CONFIGS = Path(__file__).resolve().parent.parent / "sample_configs"
 
@@ -69,7 +69,7 @@ def test_prepare_refuses_bad_output_and_prim(tmp_path):
 def test_a_shot_cleaned_with_the_asset_prepared_from_it_is_cleaned_as_without_one(tmp_path):
     from mocapclean import demo_data, io
 
-    rest, faces, diagonal = _noisy_rest()
+    rest, faces, diagonal = coarse_sample_mesh(400)
     clean = demo_data._animate(rest, np.arange(40) / 24.0, diagonal)
     cache = make_usd_cache(tmp_path, demo_data.corrupt(clean, faces, "white", 0.003, seed=3), faces, name="shot.usda")
     config = CONFIGS / "mocap_denoise.toml"
@@ -99,21 +99,10 @@ def test_a_shot_cleaned_with_the_asset_prepared_from_it_is_cleaned_as_without_on
     np.testing.assert_array_equal(outputs[0], outputs[1])
 
 
-def _noisy_rest():
-    from mocapclean import demo_data
-    from mocapclean.energy import MeshTopology
-    from mocapclean.reduce.ghost import ghost_mesh
-
-    points, faces = demo_data.sample_mesh()
-    coarse = ghost_mesh(points, MeshTopology.from_triangles(faces, len(points)), target_vertices=400)
-    rest = points[coarse.vertices]
-    return rest, coarse.topology.faces, float(np.linalg.norm(np.ptp(rest, axis=0)))
-
-
 def test_clean_says_where_its_noise_model_comes_from(tmp_path):
     from mocapclean import demo_data
 
-    rest, faces, diagonal = _noisy_rest()
+    rest, faces, diagonal = coarse_sample_mesh(400)
     clean = demo_data._animate(rest, np.arange(24) / 24.0, diagonal)
     cache = make_usd_cache(tmp_path, demo_data.corrupt(clean, faces, "white", 0.003, seed=4), faces, name="shot.usda")
     asset = tmp_path / "shot.npz"
