@@ -20,7 +20,7 @@ from mocapclean.energy.shells import (
     targets_gradient,
     targets_hessian,
 )
-from mocapclean.energy.topology import ElementSet, MeshTopology, triangulate_polygons
+from mocapclean.energy.topology import ElementSet, KindArrays, MeshTopology, triangulate_polygons
 
 __all__ = [
     "DEFAULT_MATERIAL",
@@ -28,6 +28,7 @@ __all__ = [
     "ElementKind",
     "ElementSet",
     "KINDS",
+    "KindArrays",
     "MeshTopology",
     "ShellsMaterial",
     "combine_targets",

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 
 from mocapclean.errors import MeshError
 
-__all__ = ["ElementSet", "MeshTopology", "triangulate_polygons"]
+__all__ = ["ElementSet", "MeshTopology", "KindArrays", "triangulate_polygons"]
 
 # Values (local gradient coordinates) per sparse product of ElementSet.scatter: a group's
 # transposed copy of 2 MB stays in cache.
@@ -68,7 +68,26 @@ def triangulate_polygons(face_vertex_counts: np.ndarray, face_vertex_indices: np
 
 
 @dataclass(frozen=True, eq=False)
-class ElementSet:
+class KindArrays:
+    """An array per element kind and one of weights per kind: the fields that the
+    :data:`~mocapclean.energy.KINDS` name (``kind.name``, ``kind.weights``), in their order.
+
+    Attributes
+    ----------
+    edges, faces, hinges : int64 arrays
+    edge_weights, face_weights, hinge_weights : float64 arrays
+    """
+
+    edges: np.ndarray
+    faces: np.ndarray
+    hinges: np.ndarray
+    edge_weights: np.ndarray
+    face_weights: np.ndarray
+    hinge_weights: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class ElementSet(KindArrays):
     """Elements carrying the energy, with one weight each, over a mesh of ``n_vertices`` vertices.
 
     Attributes
@@ -84,12 +103,6 @@ class ElementSet:
     """
 
     n_vertices: int
-    edges: np.ndarray
-    faces: np.ndarray
-    hinges: np.ndarray
-    edge_weights: np.ndarray
-    face_weights: np.ndarray
-    hinge_weights: np.ndarray
     _scatter: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
@@ -103,13 +116,13 @@ class ElementSet:
             return np.ones(k) if w is None else np.asarray(w, dtype=np.float64).reshape(k)
 
         return cls(
-            int(n_vertices),
             edges,
             faces,
             hinges,
             weights(edge_weights, len(edges)),
             weights(face_weights, len(faces)),
             weights(hinge_weights, len(hinges)),
+            int(n_vertices),
         )
 
     def subset(self, edges=None, faces=None, hinges=None, *, edge_weights=None, face_weights=None, hinge_weights=None):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
-from mocapclean.energy import DEFAULT_MATERIAL, KINDS, ElementSet, ShellsMaterial, rest_targets
+from mocapclean.energy import DEFAULT_MATERIAL, KINDS, ElementSet, KindArrays, ShellsMaterial, rest_targets
 from mocapclean.errors import InputError
 
 #: Cap on the cubature elements chosen per element kind.
@@ -31,7 +31,7 @@ _CONSTANT_ROW = 0.1
 
 
 @dataclass(frozen=True, eq=False)
-class Cubature:
+class Cubature(KindArrays):
     """Chosen elements (positions in a mesh's element lists) and their weights, per kind.
 
     Attributes
@@ -42,12 +42,6 @@ class Cubature:
         Relative residual of the fit (training forces) per kind.
     """
 
-    edges: np.ndarray
-    faces: np.ndarray
-    hinges: np.ndarray
-    edge_weights: np.ndarray
-    face_weights: np.ndarray
-    hinge_weights: np.ndarray
     errors: dict
 
     def elements(self, elements: ElementSet) -> tuple[ElementSet, np.ndarray]:
