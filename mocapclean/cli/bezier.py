@@ -11,26 +11,12 @@ from pathlib import Path
 
 import click
 
-from mocapclean.cli import FILE
-from mocapclean.cli.shapes import (
-    MESH_FILES,
-    CurveConfig,
-    averaging_option,
-    check_paths,
-    energy_option,
-    ghost_option,
-    load_pose,
-    output_option,
-    prim_option,
-    solver_options,
-    topology_of,
-    write,
-)
+from mocapclean.cli import FILE, shapes
 from mocapclean.errors import InputError, QualityWarning
 
 
 @dataclass(frozen=True, kw_only=True)
-class BezierConfig(CurveConfig):
+class BezierConfig(shapes.CurveConfig):
     """Options of ``mocapclean bezier``: those of :class:`~mocapclean.cli.shapes.CurveConfig` and
 
     Attributes
@@ -75,18 +61,12 @@ def _frames(ctx, param, value: str) -> tuple:
     default=None,
     help="Shapes of every auxiliary geodesic (default --shapes; fewer is faster).",
 )
-@output_option
-@prim_option
-@averaging_option
-@click.option(
-    "--basis-size",
-    type=click.IntRange(min=1),
-    default=20,
-    show_default=True,
-    help="Dimension of the shared reduced space.",
-)
-@energy_option
-@ghost_option
+@shapes.output_option
+@shapes.prim_option
+@shapes.averaging_option
+@shapes.basis_size_option(20, "Dimension of the shared reduced space.")
+@shapes.energy_option
+@shapes.ghost_option
 @click.option(
     "--layer",
     is_flag=True,
@@ -105,30 +85,23 @@ def run(config: BezierConfig):
     """Compute and write the curve of ``config``; return the :class:`BezierResult`."""
     import numpy as np
 
-    check_paths(config.output, [config.input], config.input if config.layer else None)
-    if Path(config.input).suffix.lower() in MESH_FILES:
+    shapes.check_paths(config.output, [config.input], config.input if config.layer else None)
+    if Path(config.input).suffix.lower() in shapes.MESH_FILES:
         raise InputError(f"{config.input}: control poses are frames of a cache")
-    poses = [load_pose(config.input, frame, config.prim) for frame in config.controls]
+    poses = [shapes.load_pose(config.input, frame, config.prim) for frame in config.controls]
     polygons, prim = poses[0][1], poses[0][2]
     controls = np.stack([pose[0] for pose in poses])
     from mocapclean.geodesic.bezier import bezier_curve
     from mocapclean.geodesic.geodesic import resolved_energy
 
-    topology = topology_of(polygons, controls.shape[1])
+    topology = shapes.topology_of(polygons, controls.shape[1])
     result = bezier_curve(
         controls,
-        topology=topology,
-        shapes=config.shapes,
         auxiliary_shapes=config.auxiliary_shapes,
         size=config.basis_size,
-        **solver_options(config),
-        # The averagings leave each shape's rigid placement free: least kinetic energy, what the
-        # controls share weighing most.
-        placed=True,
+        **shapes.solver_options(config, topology),
     )
-    provenance = {
-        "command": "bezier",
-        "input": str(config.input),
+    record = {
         "controls": list(config.controls),
         "shapes": config.shapes,
         "auxiliary_shapes": config.auxiliary_shapes or config.shapes,
@@ -138,15 +111,8 @@ def run(config: BezierConfig):
         "geodesics": result.geodesics,
         "converged": result.converged,
     }
-    write(
-        config.output,
-        result.points,
-        polygons,
-        provenance=provenance,
-        fps=config.fps,
-        source=(config.input, prim),
-        layer=(config.input, prim, config.controls[0], config.controls[-1]) if config.layer else None,
-    )
+    span = (config.controls[0], config.controls[-1])
+    shapes.write(config, "bezier", result.points, polygons, prim=prim, span=span, record=record)
     click.echo(
         f"{config.output}: Bezier curve of {config.shapes} shapes from {len(config.controls)} control poses, "
         f"{result.geodesics} geodesics, reduced dimension {result.dim}"

@@ -16,27 +16,13 @@ from pathlib import Path
 
 import click
 
-from mocapclean.cli import FILE
+from mocapclean.cli import FILE, shapes
 from mocapclean.cli.options import choice_option
-from mocapclean.cli.shapes import (
-    CurveConfig,
-    averaging_option,
-    check_paths,
-    energy_option,
-    ghost_option,
-    load_pose,
-    output_option,
-    prim_option,
-    same_mesh,
-    solver_options,
-    topology_of,
-    write,
-)
 from mocapclean.errors import InputError, QualityWarning
 
 
 @dataclass(frozen=True, kw_only=True)
-class GeodesicConfig(CurveConfig):
+class GeodesicConfig(shapes.CurveConfig):
     """Options of ``mocapclean geodesic``: those of :class:`~mocapclean.cli.shapes.CurveConfig` and
 
     Attributes
@@ -67,12 +53,10 @@ class GeodesicConfig(CurveConfig):
 @click.option("--to", "end", type=float, default=None, help="Time code of the second pose (in INPUT, or in --to-file).")
 @click.option("--to-file", type=FILE, default=None, help="Mesh file or cache of the second pose.")
 @click.option("--shapes", type=click.IntRange(min=2), required=True, help="Shapes of the geodesic, ends included.")
-@output_option
-@prim_option
-@averaging_option
-@click.option(
-    "--basis-size", type=click.IntRange(min=1), default=14, show_default=True, help="Dimension of the reduced space."
-)
+@shapes.output_option
+@shapes.prim_option
+@shapes.averaging_option
+@shapes.basis_size_option(14, "Dimension of the reduced space.")
 @click.option(
     "--insert",
     type=click.IntRange(min=1),
@@ -84,8 +68,8 @@ class GeodesicConfig(CurveConfig):
 @choice_option(
     "--method", ("newton", "flow"), "Solve for the flow's limit directly (Gauss-Newton) or run the flow to it."
 )
-@energy_option
-@ghost_option
+@shapes.energy_option
+@shapes.ghost_option
 @click.option(
     "--layer", is_flag=True, help="Write a layer over the source's frames --from..--to instead of a new animation."
 )
@@ -105,17 +89,17 @@ def run(config: GeodesicConfig):
     import numpy as np
 
     inputs = [config.input] + ([config.to_file] if config.to_file else [])
-    check_paths(config.output, inputs, config.input if config.layer else None)
-    first, polygons, prim = load_pose(config.input, config.start, config.prim)
+    shapes.check_paths(config.output, inputs, config.input if config.layer else None)
+    first, polygons, prim = shapes.load_pose(config.input, config.start, config.prim)
     if config.to_file is not None:
-        last, other, _ = load_pose(config.to_file, config.end, config.prim)
-        same_mesh(polygons, other, len(first), len(last), str(config.to_file))
+        last, other, _ = shapes.load_pose(config.to_file, config.end, config.prim)
+        shapes.same_mesh(polygons, other, len(first), len(last), str(config.to_file))
     elif config.end is not None and prim is not None:
         if config.end == config.start:
             raise InputError(
                 f"{config.input}: --from and --to are both {config.start:g}: a geodesic joins two different poses"
             )
-        last, _, _ = load_pose(config.input, config.end, prim)
+        last, _, _ = shapes.load_pose(config.input, config.end, prim)
     else:
         raise InputError("the second pose: give --to FRAME (a cache) or --to-file FILE")
     if config.layer and (prim is None or config.to_file is not None):
@@ -123,7 +107,7 @@ def run(config: GeodesicConfig):
     from mocapclean.geodesic.geodesic import geodesic
     from mocapclean.geodesic.subspace import geodesic_subspace
 
-    topology = topology_of(polygons, len(first))
+    topology = shapes.topology_of(polygons, len(first))
     basis = (
         None
         if config.full_order
@@ -132,19 +116,13 @@ def run(config: GeodesicConfig):
     result = geodesic(
         first,
         last,
-        topology=topology,
-        shapes=config.shapes,
         basis=basis,
         full_order=config.full_order,
         method=config.method,
         insert=config.insert,
-        **solver_options(config),
-        # The averagings leave each in-between's rigid placement free: what the poses share stays put.
-        placed=True,
+        **shapes.solver_options(config, topology),
     )
-    provenance = {
-        "command": "geodesic",
-        "input": str(config.input),
+    record = {
         "to_file": str(config.to_file or ""),
         "from": config.start,
         "to": config.end,
@@ -159,15 +137,8 @@ def run(config: GeodesicConfig):
         "length": float(result.length[0]),
         "converged": bool(result.converged[0]),
     }
-    write(
-        config.output,
-        result.points[0],
-        polygons,
-        provenance=provenance,
-        fps=config.fps,
-        source=(config.input, prim) if prim is not None else None,
-        layer=(config.input, prim, config.start, config.end) if config.layer else None,
-    )
+    span = (config.start, config.end)
+    shapes.write(config, "geodesic", result.points[0], polygons, prim=prim, span=span, record=record)
     click.echo(
         f"{config.output}: geodesic of {config.shapes} shapes, path energy {result.energy[0]:.6g}, "
         f"length {result.length[0]:.6g}, {sum(result.steps)} "

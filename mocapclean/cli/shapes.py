@@ -39,6 +39,11 @@ output_option = click.option("-o", "--output", type=FILE, required=True, help="U
 prim_option = click.option("--prim", default=None, help="Mesh of the cache (default: the only cleanable one).")
 
 
+def basis_size_option(default: int, help: str):
+    """``--basis-size``: the dimension of the command's reduced space."""
+    return click.option("--basis-size", type=click.IntRange(min=1), default=default, show_default=True, help=help)
+
+
 @dataclass(frozen=True, kw_only=True)
 class CurveConfig:
     """The options ``mocapclean geodesic`` and ``mocapclean bezier`` share.
@@ -78,9 +83,18 @@ class CurveConfig:
     fps: float | None = None
 
 
-def solver_options(config: CurveConfig) -> dict:
-    """The keyword arguments of the solver options of ``config`` (averaging, energy, ghost vertices)."""
-    return {"averaging": config.averaging, "energy": config.energy, "ghost_vertices": config.ghost_vertices}
+def solver_options(config: CurveConfig, topology) -> dict:
+    """The keyword arguments both curve solvers take: ``topology``, and the shapes and solver options of ``config``."""
+    return {
+        "topology": topology,
+        "shapes": config.shapes,
+        "averaging": config.averaging,
+        "energy": config.energy,
+        "ghost_vertices": config.ghost_vertices,
+        # The averagings leave each shape's rigid placement free: the curve is written placed so that
+        # what the poses share stays put.
+        "placed": True,
+    }
 
 
 def check_paths(output: Path, inputs: list, layer_source: Path | None) -> None:
@@ -147,36 +161,33 @@ def check_output(output: Path, layer_source: Path | None) -> None:
         )
 
 
-def write(output: Path, points, polygons, *, provenance: dict, fps: float | None, source=None, layer=None) -> None:
-    """Write a curve as a new animated mesh, or (``layer = (source, prim, start, end)``) over a cache's frames.
+def write(config: CurveConfig, command: str, points, polygons, *, prim: str | None, span: tuple, record: dict) -> None:
+    """Write the curve ``points`` of ``command`` to ``config.output``: a new animated mesh, or (``config.layer``)
+    a layer over the frames ``span = (start, end)`` of the source cache.
 
-    ``source``: the ``(cache, prim)`` of the poses, or None (mesh files). A new animation from a USD
-    cache keeps the prim's path, units and primvars; ``fps`` None takes the cache's rate.
+    ``prim``: the mesh of the cache the poses come from, or None (mesh files). A new animation from a USD
+    cache keeps the prim's path, units and primvars; ``config.fps`` None takes the cache's rate. The
+    provenance: the command, its input and ``record``.
     """
     import numpy as np
 
-    if layer is None:
-        from mocapclean import io
-        from mocapclean.io.usd import EXTENSIONS, write_animation
-
-        usd_source = source if source is not None and Path(source[0]).suffix.lower() in EXTENSIONS else None
-        if source is not None and usd_source is None:
-            fps = io.read_info(source[0]).frames_per_second if fps is None else fps
-        write_animation(
-            output,
-            points,
-            polygons[0],
-            polygons[1],
-            fps=fps,
-            provenance=provenance,
-            source=usd_source,
-            **({} if source is None else {"prim": source[1]}),
-        )
-        return
     from mocapclean import io
 
-    source, prim, start, end = layer
-    times = np.linspace(start, end, len(points))
-    # The source's samples outside the range, or the composed shot would hold the end poses there.
-    fill = {"fill_from_source": True} if io.read_info(source).format == "usd" else {}
-    io.write_cleaned(source, output, {prim: (times, points)}, provenance=provenance, **fill)
+    provenance = {"command": command, "input": str(config.input), **record}
+    if config.layer:
+        start, end = span
+        times = np.linspace(start, end, len(points))
+        # The source's samples outside the range, or the composed shot would hold the end poses there.
+        fill = {"fill_from_source": True} if io.read_info(config.input).format == "usd" else {}
+        io.write_cleaned(config.input, config.output, {prim: (times, points)}, provenance=provenance, **fill)
+        return
+    from mocapclean.io.usd import EXTENSIONS, write_animation
+
+    counts, indices = polygons
+    if prim is None:
+        write_animation(config.output, points, counts, indices, fps=config.fps, provenance=provenance)
+        return
+    usd = Path(config.input).suffix.lower() in EXTENSIONS
+    fps = io.read_info(config.input).frames_per_second if config.fps is None and not usd else config.fps
+    source = (config.input, prim) if usd else None
+    write_animation(config.output, points, counts, indices, fps=fps, provenance=provenance, prim=prim, source=source)
