@@ -245,3 +245,5 @@ def test_sample_configs_differ_as_intended():
     assert denoise.restore == "auto" and denoise.rigid == "smooth" and denoise.denoise == "auto"
     assert transition.restore == 0 and transition.rigid == "keep" and transition.denoise == "off"
     assert fairing.restore == 0 and fairing.steps > transition.steps > denoise.steps
+    # Steps above 1/2 do not damp frame-to-frame oscillation (see test_flow).
+    assert max(denoise.tau, transition.tau, fairing.tau) <= 0.5

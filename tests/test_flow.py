@@ -225,3 +225,23 @@ def test_bad_parameters_are_rejected(noisy_curve):
     bad[2, 0, 0] = np.nan
     with pytest.raises(ValueError):
         smoothing_flow(bad, topology=topology, steps=1)
+
+
+def test_frame_to_frame_oscillation_is_damped_below_half_steps_and_kept_at_full_steps(small_block):
+    """A step of (2) is ``x_i <- A((1 - tau) x_i, tau/2 x_{i-1}, tau/2 x_{i+1})``: a frame-to-frame
+    (Nyquist) oscillation between two bends keeps the factor ``1 - 2 tau``, so ``tau = 1/2``
+    removes it in one step while ``tau = 1`` only flips its sign."""
+    V, topology = small_block
+    angles = 0.4 + 0.05 * (-1.0) ** np.arange(9)
+    points = bend(V, angles, direction=0)
+
+    def oscillation(curve):
+        # An average is defined up to a rigid motion: compare registered shapes.
+        shapes = np.array([_register(points[4], s) for s in curve])
+        return np.abs(shapes[2:-2] - 0.5 * (shapes[1:-3] + shapes[3:-1])).max()
+
+    before = oscillation(points)
+    for tau in (1.0, 0.75, 0.5):
+        after = oscillation(smoothing_flow(points, topology=topology, steps=1, tau=tau).points)
+        # The elastic average of two bends is the bend of the averaged angle to about 3e-5 relative.
+        assert after == pytest.approx(abs(1.0 - 2.0 * tau) * before, abs=1e-3 * before)
