@@ -292,8 +292,9 @@ def build_model(
     masses : (n,) float array, optional
         Lumped vertex masses of ``reference`` (required without ``asset``).
     solver : {'reduced', 'full-order'}
-    asset : path-like, optional
-        An asset file written by ``mocapclean prepare`` for this mesh: its subspace and ghost mesh
+    asset : path-like, binary file, ReducedModel, optional
+        An asset file written by ``mocapclean prepare`` for this mesh (or the model
+        :func:`derive_asset` returns, not yet written): its subspace and ghost mesh
         are reused (the sample and the config's subspace and ghost sizes are not). Its reference
         shape becomes the rigid reference, so that the capture is registered into the frame its
         basis was built in; per-frame augmentation keeps every frame exactly representable.
@@ -342,6 +343,8 @@ def _asset_model(asset, topology: MeshTopology, *, prefix: str):
     """The :class:`~mocapclean.reduce.model.ReducedModel` of an asset file, checked for cleaning."""
     from mocapclean.reduce.model import ReducedModel
 
+    if isinstance(asset, ReducedModel):
+        return asset
     try:
         reduced = ReducedModel.load_asset(asset, topology)
     except InputError as error:
@@ -649,7 +652,8 @@ def _asset_noise_model(model: CleanModel, config: CleanConfig) -> _NoiseModel | 
 def _asset_noise_message(prefix: str, derived: dict, config: CleanConfig, from_asset: bool) -> str:
     """The progress line that says where a clean with an asset takes its noise model from."""
     if from_asset:
-        return f"{prefix}noise model, restoring force and rigid smoothing from the asset file"
+        where = "the whole source capture" if derived.get("origin") == "source" else "the asset file"
+        return f"{prefix}noise model, restoring force and rigid smoothing from {where}"
     if "config" not in derived:
         return f"{prefix}the asset file holds no noise model (prepared by an earlier version): derived from this shot"
     ours = _noise_model_config(config)
@@ -743,9 +747,10 @@ def clean_frames(
         :class:`mocapclean.cli.progress.Progress` over the frames of all meshes).
     label : str
         Prefix of progress and error messages (the prim).
-    asset : path-like, optional
-        Asset file of the mesh (``mocapclean prepare``): the reduced model and rigid reference are
-        read from it (:func:`build_model`), before any frame is read, instead of derived from the capture.
+    asset : path-like, binary file, ReducedModel, optional
+        Asset file of the mesh (``mocapclean prepare``), or the model of :func:`derive_asset`: the
+        reduced model and rigid reference are read from it (:func:`build_model`), before any
+        frame is read, instead of derived from the capture.
     qa : {'all', 'sampled', 'none'}
         QA metrics measured (:data:`~mocapclean.config.QA_LEVELS`; the earlier ``'full'`` and
         ``'fast'`` are accepted); displacement and convergence are always measured.
@@ -1008,7 +1013,7 @@ def _model_pass(
             **choices,
             "noise_level": choices["noise_level"] / registration.diagonal,
             **rigid_choices,
-            "noise_model": "asset" if from_asset else "capture",
+            "noise_model": model.reduced.derived.get("origin", "asset") if from_asset else "capture",
         },
     )
 
@@ -1261,7 +1266,7 @@ def clean_curve(
         Worker processes; default ``config.jobs``.
     progress : object, optional
         See :func:`clean_frames`.
-    asset : path-like, optional
+    asset : path-like, binary file, ReducedModel, optional
         See :func:`clean_frames`.
     qa : {'all', 'sampled', 'none'}
         See :func:`clean_frames`.

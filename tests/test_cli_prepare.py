@@ -120,3 +120,34 @@ def test_clean_says_where_its_noise_model_comes_from(tmp_path):
     assert (
         "the asset's noise model was derived for another steps: derived from this shot" in lines["mocap_denoise.toml"]
     )
+
+
+def test_a_frame_range_without_an_asset_takes_the_whole_sources_model(tmp_path):
+    from mocapclean import chunks, demo_data, io
+    from mocapclean.config import CleanConfig, load_config
+
+    rest, faces, diagonal = coarse_sample_mesh(400)
+    clean = demo_data._animate(rest, np.arange(48) / 24.0, diagonal)
+    times = 1001.0 + np.arange(48)
+    noisy = demo_data.corrupt(clean, faces, "white", 0.003, seed=5)
+    cache = make_usd_cache(tmp_path, noisy, faces, name="shot.usda", times=times)
+    config = CONFIGS / "mocap_denoise.toml"
+    outputs, lines = {}, {}
+    for name, extra in (("whole", []), ("range", ["--frames", "1001:1040"])):
+        output = tmp_path / f"{name}.usda"
+        args = ["clean", cache, "-o", output, "--config", config, "--ghost-vertices", "200", "--sublayer-source"]
+        args += extra
+        result = CliRunner().invoke(cli, list(map(str, args)))
+        assert result.exit_code == 0, result.output
+        outputs[name], lines[name] = io.read_points(output, "/World/mesh"), result.stderr
+    assert "rigid smoothing from the whole source capture" in lines["range"]
+    # The range's end inside the capture fades into the source over the reach; before that, the
+    # same model and the same windows give the whole shot's frames.
+    reach = chunks.reach(CleanConfig(**load_config(config)))
+    inside = slice(0, 40 - reach)
+    assert inside.stop >= 8
+    # Tolerance: the solver's (1e-5 of the diagonal), as the two flows batch different frames.
+    np.testing.assert_allclose(outputs["range"][inside], outputs["whole"][inside], rtol=0, atol=1e-5 * diagonal)
+    assert np.abs(outputs["whole"][inside] - noisy[inside]).max() > 1e-3 * diagonal
+    # Outside the range the source shows through (float32 points).
+    assert np.abs(outputs["range"][40:] - noisy[40:]).max() < 1e-6 * diagonal

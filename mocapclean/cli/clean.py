@@ -10,6 +10,7 @@ QA pages (:mod:`mocapclean.cli.report`). Frames that did not converge, or QA thr
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -30,6 +31,10 @@ from mocapclean.config import (
 )
 
 __all__ = ["CleanCommand", "command", "run"]
+
+#: Samples of a source up to which a frame range cleaned without an asset derives its model from the
+#: whole source (reading it costs about as much as preparing an asset of it).
+WHOLE_SOURCE_SAMPLES = 1000
 
 
 @dataclass(frozen=True)
@@ -121,7 +126,13 @@ class _RestoreType(click.ParamType):
 @click.option(
     "--config", "config_path", type=FILE, help="TOML config (see sample_configs/); options given here override it."
 )
-@click.option("--frames", metavar="START:END", help="Clean only time codes START..END (inclusive; an end may be open).")
+@click.option(
+    "--frames",
+    metavar="START:END",
+    help="Clean only time codes START..END (inclusive; an end may be open). Without --asset the noise and reduced "
+    f"model come from the whole source (up to {WHOLE_SOURCE_SAMPLES} samples), so a range's frames are those of "
+    "the whole shot's clean away from its ends.",
+)
 @click.option(
     "--handles",
     metavar="N|BEFORE:AFTER",
@@ -386,14 +397,17 @@ def _clean_mesh(job: CleanCommand, mesh, span, progress, asset_file):
     if asset_file is not None:
         # Each mesh reads the asset from its start.
         asset_file.seek(0)
+    asset = asset_file if asset_file is not None else job.asset
     try:
+        if asset is None:
+            asset = _source_model(job, mesh, span, topology, progress)
         result = clean_frames(
             read,
             times,
             topology,
             job.config,
             solver=job.solver,
-            asset=asset_file if asset_file is not None else job.asset,
+            asset=asset,
             out_dtype=np.float32,
             progress=progress,
             label=mesh.prim,
@@ -413,6 +427,30 @@ def _clean_mesh(job: CleanCommand, mesh, span, progress, asset_file):
     reach = chunks.reach(job.config)
     weights = chunks.blend_weights(times.size, reach, at_start=span.blend_start, at_end=span.blend_end)
     return times, chunks.blend_into_source(result, read, topology, weights)
+
+
+def _source_model(job: CleanCommand, mesh, span, topology, progress):
+    """The model of the whole source for a frame range of it, derived as a clean of the whole derives it.
+
+    Then the range's frames come out as in the whole shot's clean (and in every other range of
+    it) instead of depending on which frames the range holds. None where the range is the whole
+    source, the solver is full order, or the source is longer than :data:`WHOLE_SOURCE_SAMPLES`
+    (a ``mocapclean prepare`` asset does the same for any length).
+    """
+    from mocapclean import io
+    from mocapclean.clean import derive_asset
+
+    if span.read == (0, mesh.times.size) or job.solver != "reduced":
+        return None
+    if mesh.times.size > WHOLE_SOURCE_SAMPLES:
+        progress.log(
+            f"{mesh.prim} the noise model is derived from the frames read, not the whole source of "
+            f"{mesh.times.size} samples: prepare an asset (mocapclean prepare) for ranges that agree"
+        )
+        return None
+    points = io.read_points(job.input, mesh.prim, mesh.times, n_vertices=mesh.n_vertices)
+    model = derive_asset([points], topology, job.config, label=mesh.prim)
+    return dataclasses.replace(model, derived={**model.derived, "origin": "source"})
 
 
 def _report(job: CleanCommand, info, kept: dict, parameters: dict, thresholds: dict) -> dict:
