@@ -6,7 +6,7 @@ import pytest
 from mocapclean.energy import MeshTopology, shells_energy
 from mocapclean.flow.averaging import elastic_average
 from mocapclean.flow.curve import geodesic_energy, geodesic_gradient, gradient_norms, segment_energies
-from mocapclean.flow.flow import flow_weights, smoothing_flow
+from mocapclean.flow.flow import SPEED_SEGMENTS, flow_weights, local_speeds, smoothing_flow
 from shapes import bend, box_mesh, twisting_block
 
 
@@ -149,6 +149,21 @@ def test_length_weights_keep_the_proportions_of_segments(small_block):
 
     # The plain flow equalizes segment energies; the length weights keep their proportions.
     assert retiming(length.points) < 0.25 * retiming(uniform.points)
+
+
+def test_local_speeds_follow_the_speed_and_not_one_segment():
+    """The length weights read the speed over a few segments: a steady change of speed stays, a
+    single long segment (noise on a capture) is spread over its neighbours."""
+    ramp = 1.0 + 0.1 * np.arange(12)
+    np.testing.assert_allclose(local_speeds(ramp, closed=False), ramp)
+    np.testing.assert_allclose(local_speeds(ramp[:3], closed=False), ramp[:3])
+    spike = np.ones(12)
+    spike[6] = 6.0
+    speeds = local_speeds(spike, closed=False)
+    assert speeds.max() == pytest.approx(1.0 + 5.0 / SPEED_SEGMENTS)
+    # Closed curves wrap: every segment counts SPEED_SEGMENTS times, so the total stays.
+    closed = local_speeds(np.roll(spike, 5), closed=True)
+    assert closed.sum() == pytest.approx(spike.sum())
 
 
 def test_weights_of_a_step():

@@ -15,13 +15,15 @@ or, with the restoring force of section 7 and a per-frame strength :math:`\rho_i
                   (1-\rho_i)\tfrac{\tau}{2}, y_{i+1}^k,\; \rho_i, x_i).
 
 With ``weights='length'`` the neighbour weights are :math:`\tau l_i / (l_{i-1} + l_i)` for
-:math:`x_{i-1}` and :math:`\tau l_{i-1} / (l_{i-1} + l_i)` for :math:`x_{i+1}`,
-:math:`l_i = \sqrt{E(x_i, x_{i+1})}` (section 4), which keeps the proportions of the energy between
-frames instead of equalizing them. (Paired the other way round, as a literal reading of section 4
-suggests, they would re-time an unevenly spaced straight curve even faster than uniform weights.) Open curves keep their
-end frames fixed (or, with ``free_ends``, average them with their one neighbour); closed curves
-read indices modulo the number of frames. For small enough :math:`\tau` every step decreases the
-geodesic energy (4) (Lemma 2), and the limits are discrete geodesics.
+:math:`x_{i-1}` and :math:`\tau l_{i-1} / (l_{i-1} + l_i)` for :math:`x_{i+1}`, :math:`l_i =
+\sqrt{E(x_i, x_{i+1})}` (section 4) read as the curve's local speed over :data:`SPEED_SEGMENTS`
+segments (:func:`local_speeds`; on a capture one segment's length is mostly noise, and weights that
+follow it make the flow add jitter). They keep the proportions of the energy between frames instead
+of equalizing them. (Paired the other way round, as a literal reading of section 4 suggests, they
+would re-time an unevenly spaced straight curve even faster than uniform weights.) Open curves keep
+their end frames fixed (or, with ``free_ends``, average them with their one neighbour); closed
+curves read indices modulo the number of frames. For small enough :math:`\tau` every step decreases
+the geodesic energy (4) (Lemma 2), and the limits are discrete geodesics.
 
 All averages of a step are independent (each uses the previous iterate), so a solver
 (:mod:`mocapclean.reduce.problem`) solves them together.
@@ -38,7 +40,10 @@ import numpy as np
 from mocapclean.energy import ElasticTargets, MeshTopology, combine_targets, features_energy, rest_targets
 from mocapclean.reduce.problem import AveragingSolver, SymmetricTerms
 
-__all__ = ["FlowResult", "smoothing_flow", "flow_weights"]
+__all__ = ["FlowResult", "smoothing_flow", "flow_weights", "local_speeds"]
+
+#: Segments over which the length weights average the segment lengths.
+SPEED_SEGMENTS = 5
 
 
 @dataclass(frozen=True)
@@ -83,7 +88,8 @@ def flow_weights(
     Parameters
     ----------
     segment_lengths : (T-1,) or (T,) float64 array or None
-        ``l_i = sqrt(E(x_i, x_{i+1}))`` (needed for ``length_weights``; ``(T,)`` when closed).
+        ``l_i``, as :func:`smoothing_flow` takes them the :func:`local_speeds` of
+        ``sqrt(E(x_i, x_{i+1}))`` (needed for ``length_weights``; ``(T,)`` when closed).
     n_frames : int
     tau : float
     restore : (T,) float64 array
@@ -133,6 +139,29 @@ def flow_weights(
     keep = 1.0 - restore[frames]
     weights = np.stack([keep * tau * w_prev, keep * w_self, keep * tau * w_next, restore[frames]], axis=1)
     return np.stack([prev, frames, nxt], axis=1), weights, frames
+
+
+def local_speeds(lengths: np.ndarray, *, closed: bool) -> np.ndarray:
+    """Segment lengths ``(S,)`` read as a speed over :data:`SPEED_SEGMENTS` consecutive segments ``(S,)``.
+
+    Each segment's value is the least-squares line through the lengths of the segments nearest
+    it, at that segment: the centred mean where it has two neighbours on each side; an open curve's
+    end segments take the line through the first or last segments, so a steady change of speed
+    stays as it is up to the ends. Closed curves wrap. Never negative.
+    """
+    lengths = np.asarray(lengths, dtype=np.float64)
+    n = lengths.size
+    width = min(SPEED_SEGMENTS, n)
+    offsets = np.arange(width)
+    if closed:
+        return lengths[(np.arange(n)[:, None] + offsets - width // 2) % n].mean(axis=1)
+    start = np.clip(np.arange(n) - width // 2, 0, n - width)
+    x = start[:, None] + offsets  # (S, width) segments of each fit
+    y = lengths[x]
+    centre = x.mean(axis=1)
+    dx = x - centre[:, None]
+    slope = np.einsum("ij,ij->i", dx, y) / np.maximum(np.einsum("ij,ij->i", dx, dx), 1.0)
+    return np.maximum(y.mean(axis=1) + slope * (np.arange(n) - centre), 0.0)
 
 
 def _validate(points, tau, restore, steps, averaging, weights):
@@ -234,7 +263,7 @@ def smoothing_flow(
         if step == steps:
             break
         neighbours, w, frames = flow_weights(
-            np.sqrt(np.maximum(segments, 0.0)),
+            local_speeds(np.sqrt(np.maximum(segments, 0.0)), closed=closed) if weights == "length" else None,
             T,
             tau=tau,
             restore=restore,
