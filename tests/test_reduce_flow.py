@@ -390,7 +390,7 @@ def test_closed_form_angle_hessians_match_forward_mode():
     assert np.all(np.abs(mapped[1:] - reference[1:]).max(axis=(1, 2)) < 1e-12 * scale)
 
 
-def test_reduced_hinge_term_is_the_projected_element_hessians(block):
+def test_reduced_hinge_term_is_the_projected_element_hessians(block, monkeypatch):
     """The hinge term of the reduced Hessian, shared and augmentation coordinates alike, is
     ``sum_k c_k J_k^T (d2 theta_k) J_k`` of the geometry module's element Hessians, to rounding."""
     from mocapclean.energy import geometry as geo
@@ -419,6 +419,10 @@ def test_reduced_hinge_term_is_the_projected_element_hessians(block):
     )  # (B, k, 12, r)
     expected = np.einsum("bk,bkir,bkij,bkjs->brs", weight, J, hessians, J)
     assert np.abs(term - expected).max() < 1e-11 * np.abs(expected).max()
+    # In chunks of a few frames (the pairs of a frame are never split), the same sums.
+    monkeypatch.setattr(reduced, "_HINGE_CHUNK", 2 * int((np.abs(residual) > reduced._CURVATURE_RESIDUAL).sum(1).max()))
+    chunked = solver._hinge_curvature(solver._edge_vectors(states, frames), frames, coefficient, residual)
+    assert np.abs(chunked - expected).max() < 1e-11 * np.abs(expected).max()
 
 
 def test_levenberg_marquardt_damping_stays_finite_where_steps_fall_below_rounding():
