@@ -343,6 +343,41 @@ def test_reduced_hessian_is_exact_for_strongly_bent_hinges(block, energy):
     assert np.abs(columns - hessian).max() < 1e-5 * np.abs(hessian).max()
 
 
+def test_gauss_newton_hands_what_it_leaves_to_the_exact_hinge_term(block, monkeypatch):
+    """Pure bending with 0.05 rad residuals makes Gauss-Newton converge linearly: the problems it
+    leaves after its iterations go on with the hinges' exact term, converging in fewer iterations
+    than Gauss-Newton alone, while problems Gauss-Newton finishes never build a hinge Hessian."""
+    from mocapclean.reduce import solver as reduced
+
+    points, topology = block
+    solver = ReducedModel.from_curve(points, topology).solver_for(points, max_iterations=100)
+    frames = np.arange(1, len(points) - 1)
+    states = solver.encode(points)[frames]
+    own = rest_targets(solver.positions(states, frames), solver.elements)
+    hard = frames % 2 == 0
+    bent = dataclasses.replace(
+        own,
+        length_stiffness=0 * own.length_stiffness,
+        area_stiffness=0 * own.area_stiffness,
+        bend_target=own.bend_target + 0.05 * hard[:, None],
+    )
+    built = []
+    hinge_curvature = reduced.ReducedSolver._hinge_curvature
+    monkeypatch.setattr(
+        reduced.ReducedSolver,
+        "_hinge_curvature",
+        lambda self, V, at, *args: (built.extend(at.tolist()), hinge_curvature(self, V, at, *args))[1],
+    )
+    both = solver.minimize(bent, states, frames=frames)
+    assert both.converged.all() and set(built) <= set(frames[hard])
+    monkeypatch.setattr(reduced, "GAUSS_NEWTON_ITERATIONS", 100)
+    alone = solver.minimize(bent, states, frames=frames)
+    assert alone.converged.all()
+    assert both.iterations[hard].sum() < 0.75 * alone.iterations[hard].sum()
+    # Both reach the same minimizers (to the tolerance, 1e-8 of the diagonal by default).
+    assert np.abs(both.states - alone.states).max() < 1e-5 * _diagonal(points)
+
+
 def test_reduced_hessian_takes_the_hinge_term_per_frame_and_hinge(block):
     """Hinges bent beyond 0.01 rad in some frames only: each frame's Hessian is still exact."""
     points, topology = block

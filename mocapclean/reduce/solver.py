@@ -13,13 +13,13 @@ reduced Hessian come from the per-element feature gradients ``grad f`` by the ed
     g = \sum_k 2 a_k (f_k - f^*_k) J_k^T \nabla f_k, \qquad
     H = \sum_k 2 a_k (J_k^T \nabla f_k)(J_k^T \nabla f_k)^T,
 
-batched over all frames of a step: a ``(T, r, r)`` stack of small dense systems (the hinges' term
-exact, see :meth:`ReducedSolver._derivatives`). The edge vectors of all frames of a step are one
-matrix product, element-major (every coordinate a contiguous ``(k, B)`` array), ready for the
-per-element products with the Jacobians. The averaging problems of a step are independent
-(each frame is averaged from the previous iterate), so Levenberg-Marquardt runs on all frames at
-once, each with its own damping (see :meth:`ReducedSolver.minimize`); a non-finite trial energy (a
-step into a degenerate triangle) counts as a rejected step.
+batched over all frames of a step: a ``(T, r, r)`` stack of small dense systems (for the problems
+Gauss-Newton leaves, the hinges' term exact, see :meth:`ReducedSolver._derivatives`). The edge
+vectors of all frames of a step are one matrix product, element-major (every coordinate a contiguous
+``(k, B)`` array), ready for the per-element products with the Jacobians. The averaging problems of
+a step are independent (each frame is averaged from the previous iterate), so Levenberg-Marquardt
+runs on all frames at once, each with its own damping (see :meth:`ReducedSolver.minimize`); a
+non-finite trial energy (a step into a degenerate triangle) counts as a rejected step.
 
 ``method='bfgs'`` is the paper's scheme: BFGS on the reduced gradient, warm-started with the
 Hessian at the initial state. It needs no Hessian after the first iteration
@@ -53,6 +53,8 @@ __all__ = ["ReducedSolver"]
 
 #: Angle residual (radians) above which a hinge's second-order term enters the reduced Hessian.
 _CURVATURE_RESIDUAL = 0.01
+#: Iterations of Gauss-Newton before a problem's hinges take their exact second-order term.
+GAUSS_NEWTON_ITERATIONS = 8
 #: Share of its area on the reference shape below which a hinge's triangle meets the collapse barrier.
 _COLLAPSE = 0.05
 #: Hinges times frames per chunk of the hinge Hessians (about 10 MB of 9 x 9 blocks).
@@ -241,13 +243,13 @@ class ReducedSolver:
         aug = self._eval_augmentation[frames].reshape(len(frames), -1)
         return np.concatenate([g, np.einsum("bi,bi->b", flat, aug)[:, None]], axis=1)
 
-    def _derivatives(self, states, frames, targets, symmetric, *, hessian: bool):
+    def _derivatives(self, states, frames, targets, symmetric, *, hessian: bool, exact_hinges: bool = True):
         """Objective ``(B,)`` (no constant), its rounding level ``(B,)``, reduced gradient ``(B, r)``
         and reduced Hessian ``(B, r, r)`` (or None) at ``states`` ``(B, r)`` of ``frames``.
 
-        The Hessian is Gauss-Newton for edges and triangles and exact for hinges: on noisy frames
+        The Hessian is Gauss-Newton, with ``exact_hinges`` exact for the hinges: on noisy frames
         the angle residuals reach radians, where the dropped term ``r_k J^T (d2 theta_k) J``
-        is as large as the Gauss-Newton one and Gauss-Newton converges only linearly.
+        is as large as the Gauss-Newton one and Gauss-Newton may converge only linearly.
         """
         B, r = len(states), self.dim
         d = self._basis.shape[1]
@@ -284,7 +286,7 @@ class ReducedSolver:
                 G[part, :, d] = np.einsum("kbc,kbc->kb", local, aug)
             coefficient[part] = 2.0 * weighted
             curvature[part] = 2.0 * stiffness
-            if kind is HINGES and hessian:
+            if kind is HINGES and hessian and exact_hinges:
                 strong = (residual, coefficient[part])
             start += k
         # Frame-major for the per-frame sums: g = sum_k c_k G_k, H = sum_k 2 a_k G_k G_k^T.
@@ -430,8 +432,11 @@ class ReducedSolver:
         """Minimize the energy ``targets[b]`` (+ symmetric terms) of frame ``frames[b]`` from ``init[b]``.
 
         Batched Levenberg-Marquardt (:func:`~mocapclean.reduce.levenberg.levenberg_marquardt`) on
-        the model Hessian (Newton: :meth:`_derivatives`; BFGS: Gauss-Newton at the start, then BFGS
-        updates), each frame's damped step one small dense solve of a batch (see :class:`_LocalModel`).
+        the model Hessian (Newton: :meth:`_derivatives`, Gauss-Newton for up to
+        :data:`GAUSS_NEWTON_ITERATIONS`, then for the problems left the hinges' exact term from
+        where they are, within ``max_iterations`` in all; BFGS: the model Hessian
+        at the start, then BFGS updates), each frame's damped step one small dense solve of a batch
+        (see :class:`_LocalModel`); a problem's iterations are those of both passes.
 
         Parameters
         ----------
@@ -453,24 +458,46 @@ class ReducedSolver:
             raise InputError(f"initial states must have shape (B, {r}), got {init.shape}")
         frames = np.arange(len(init)) if frames is None else np.asarray(frames, dtype=np.int64)
 
-        def derivatives(rows, states, *, hessian):
-            sym = None if symmetric is None else symmetric.take(rows)
-            return self._derivatives(states, frames[rows], targets.take(rows), sym, hessian=hessian)
+        def solve(batch: np.ndarray, start: np.ndarray, *, exact_hinges: bool, iterations: int):
+            """Levenberg-Marquardt on the problems ``batch`` (rows of the arguments) from ``start``."""
 
-        def energy(rows, states):
-            return self._energy(
-                states, frames[rows], targets.take(rows), None if symmetric is None else symmetric.take(rows)
+            def derivatives(rows, states, *, hessian):
+                rows = batch[rows]
+                sym = None if symmetric is None else symmetric.take(rows)
+                return self._derivatives(
+                    states, frames[rows], targets.take(rows), sym, hessian=hessian, exact_hinges=exact_hinges
+                )
+
+            def energy(rows, states):
+                rows = batch[rows]
+                return self._energy(
+                    states, frames[rows], targets.take(rows), None if symmetric is None else symmetric.take(rows)
+                )
+
+            return levenberg_marquardt(
+                derivatives,
+                energy,
+                _LocalModel,
+                start,
+                tolerance=self.tolerance * self._scale,
+                max_iterations=iterations,
+                bfgs=self.method == "bfgs",
             )
 
-        states, converged, iterations = levenberg_marquardt(
-            derivatives,
-            energy,
-            _LocalModel,
-            init,
-            tolerance=self.tolerance * self._scale,
-            max_iterations=self.max_iterations,
-            bfgs=self.method == "bfgs",
-        )
+        everything = np.arange(len(init))
+        if self.method == "bfgs":
+            return AverageResult(*solve(everything, init, exact_hinges=True, iterations=self.max_iterations))
+        # Gauss-Newton first (no hinge Hessians to build, positive semi-definite models); the
+        # problems it leaves go on from where it left them with the hinges' exact term, which
+        # converges quadratically where large angle residuals make Gauss-Newton's rate linear.
+        first = min(GAUSS_NEWTON_ITERATIONS, max(1, self.max_iterations // 2))
+        states, converged, iterations = solve(everything, init, exact_hinges=False, iterations=first)
+        left = np.flatnonzero(~converged)
+        if left.size and self.max_iterations > first:
+            states[left], converged[left], more = solve(
+                left, states[left], exact_hinges=True, iterations=self.max_iterations - first
+            )
+            iterations[left] += more
         return AverageResult(states, converged, iterations)
 
 
