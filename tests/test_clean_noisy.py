@@ -191,3 +191,21 @@ def test_fast_motion_of_many_modes_in_a_short_clip_is_kept():
     noisy = demo_data.corrupt(busy, faces, "white", LEVEL, seed=4)
     out = clean_curve(noisy, topology, _config(), qa="none").points
     assert np.all(_frame_error(out, busy) <= _frame_error(noisy, busy))
+
+
+@pytest.mark.parametrize("name", ["transition_smoothing", "strong_fairing"])
+def test_the_fairing_configs_converge_and_lower_the_jitter_of_a_noisy_capture(name):
+    """The configs without a restoring force on a noisy capture: every frame converges, the jitter
+    falls well below the input's and no frame inside the range gets an acceleration above what the
+    input had nearby."""
+    clean, faces = _motion()
+    noisy = demo_data.corrupt(clean, faces, "white", LEVEL, seed=11)
+    topology = MeshTopology.from_triangles(faces, noisy.shape[1])
+    path = CONFIG.parent / f"{name}.toml"
+    config = CleanConfig(**{**load_config(path), "ghost_vertices": 200, "steps": 24})
+    result = clean_curve(noisy, topology, config, qa="none")
+    assert result.converged.all()
+    assert _acceleration(result.points).mean() < 0.5 * _acceleration(noisy).mean()
+    # The range's ends are held, so the faired motion may meet them at an angle; inside, no jump.
+    jumps = new_jumps(result.points, noisy)
+    assert np.all((jumps == 1) | (jumps == FRAMES - 2))
