@@ -32,10 +32,6 @@ from mocapclean.config import (
 
 __all__ = ["CleanCommand", "command", "run"]
 
-#: Samples of a source up to which a frame range cleaned without an asset derives its model from the
-#: whole source (reading it costs about as much as preparing an asset of it).
-WHOLE_SOURCE_SAMPLES = 1000
-
 
 @dataclass(frozen=True)
 class CleanCommand:
@@ -109,6 +105,11 @@ class _RestoreType(click.ParamType):
             return float(value)
         except ValueError:
             self.fail(f"{value!r} is neither a number nor 'auto'", param, ctx)
+
+
+#: Samples of a source up to which a frame range cleaned without an asset derives its model from the
+#: whole source (reading it costs about as much as preparing an asset of it).
+WHOLE_SOURCE_SAMPLES = 1000
 
 
 @click.command(name="clean")
