@@ -133,14 +133,22 @@ def test_a_frame_range_without_an_asset_takes_the_whole_sources_model(tmp_path):
     cache = make_usd_cache(tmp_path, noisy, faces, name="shot.usda", times=times)
     config = CONFIGS / "mocap_denoise.toml"
     outputs, lines = {}, {}
-    for name, extra in (("whole", []), ("range", ["--frames", "1001:1040"])):
+    runs = (
+        ("whole", []),
+        ("range", ["--frames", "1001:1040"]),
+        ("chunk", ["--frames", "1020:1030", "--handles", "default"]),
+    )
+    for name, extra in runs:
         output = tmp_path / f"{name}.usda"
         args = ["clean", cache, "-o", output, "--config", config, "--ghost-vertices", "200", "--sublayer-source"]
         args += extra
         result = CliRunner().invoke(cli, list(map(str, args)))
         assert result.exit_code == 0, result.output
-        outputs[name], lines[name] = io.read_points(output, "/World/mesh"), result.stderr
+        kept = times[19:30] if name == "chunk" else None
+        outputs[name], lines[name] = io.read_points(output, "/World/mesh", kept), result.stderr
     assert "rigid smoothing from the whole source capture" in lines["range"]
+    # A farm chunk (its handles as context) without an asset: the whole shot's frames.
+    np.testing.assert_allclose(outputs["chunk"], outputs["whole"][19:30], rtol=0, atol=1e-5 * diagonal)
     # The range's end inside the capture fades into the source over the reach; before that, the
     # same model and the same windows give the whole shot's frames.
     reach = chunks.reach(CleanConfig(**load_config(config)))
