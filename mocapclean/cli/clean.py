@@ -385,7 +385,7 @@ def _clean_mesh(job: CleanCommand, mesh, span, progress, asset_file):
     Returns the time codes read ``(T,)`` and the :class:`~mocapclean.clean.CleanResult`.
     """
     from mocapclean import chunks, io
-    from mocapclean.clean import clean_frames
+    from mocapclean.clean import clean_frames, derive_asset
     from mocapclean.energy import MeshTopology
     from mocapclean.errors import InputError, MeshError
 
@@ -400,8 +400,14 @@ def _clean_mesh(job: CleanCommand, mesh, span, progress, asset_file):
         asset_file.seek(0)
     asset = asset_file if asset_file is not None else job.asset
     try:
-        if asset is None:
-            asset = _source_model(job, mesh, span, topology, progress)
+        source = None if asset is not None else _whole_source(job, mesh, span, progress)
+        if source is not None:
+            # The range's frames are in the source read whole: read them there, not again.
+            def read(start, stop):
+                return source[span.read[0] + start : span.read[0] + stop].copy()
+
+            model = derive_asset([source], topology, job.config, label=mesh.prim)
+            asset = dataclasses.replace(model, derived={**model.derived, "origin": "source"})
         result = clean_frames(
             read,
             times,
@@ -430,16 +436,16 @@ def _clean_mesh(job: CleanCommand, mesh, span, progress, asset_file):
     return times, chunks.blend_into_source(result, read, topology, weights)
 
 
-def _source_model(job: CleanCommand, mesh, span, topology, progress):
-    """The model of the whole source for a frame range of it, derived as a clean of the whole derives it.
+def _whole_source(job: CleanCommand, mesh, span, progress):
+    """All samples of ``mesh`` ``(S, n, 3)`` where a frame range of it derives its model from them, else None.
 
-    Then the range's frames come out as in the whole shot's clean (and in every other range of
-    it) instead of depending on which frames the range holds. None where the range is the whole
-    source, the solver is full order, or the source is longer than :data:`WHOLE_SOURCE_SAMPLES`
-    (a ``mocapclean prepare`` asset does the same for any length).
+    A range cleaned with the model of the whole source, derived as a clean of the whole derives
+    it (:func:`~mocapclean.clean.derive_asset`), gives its frames as the whole shot's clean does (and
+    as every other range of it) instead of depending on which frames the range holds. None where
+    the range is the whole source, the solver is full order, or the source is longer than
+    :data:`WHOLE_SOURCE_SAMPLES` (a ``mocapclean prepare`` asset does the same for any length).
     """
     from mocapclean import io
-    from mocapclean.clean import derive_asset
 
     if span.read == (0, mesh.times.size) or job.solver != "reduced":
         return None
@@ -449,9 +455,7 @@ def _source_model(job: CleanCommand, mesh, span, topology, progress):
             f"{mesh.times.size} samples: prepare an asset (mocapclean prepare) for ranges that agree"
         )
         return None
-    points = io.read_points(job.input, mesh.prim, mesh.times, n_vertices=mesh.n_vertices)
-    model = derive_asset([points], topology, job.config, label=mesh.prim)
-    return dataclasses.replace(model, derived={**model.derived, "origin": "source"})
+    return io.read_points(job.input, mesh.prim, mesh.times, n_vertices=mesh.n_vertices)
 
 
 def _report(job: CleanCommand, info, kept: dict, parameters: dict, thresholds: dict) -> dict:
