@@ -268,6 +268,7 @@ def test_reduced_gradient_and_hessian_match_finite_differences(block, energy):
 
 def test_collapse_barrier_gradient_matches_finite_differences(block, monkeypatch):
     from mocapclean.reduce import solver as reduced_solver
+    from mocapclean.reduce.kernel import features
 
     points, topology = block
     model = ReducedModel.from_curve(points, topology, energy="ghost")
@@ -276,14 +277,19 @@ def test_collapse_barrier_gradient_matches_finite_differences(block, monkeypatch
     states = solver.encode(points)
     X = solver.positions(states)
     averages = rest_targets(X[frames + 1], solver.elements)
+
+    def barrier_of(V):
+        values = features(V, derivatives=False)
+        return solver._collapse_barrier(V, (values["n1"], values["n2"]), averages, None)[0]
+
     # The block's frames keep their triangles' areas: the barrier is not met.
-    assert not solver._collapse_barrier(solver._edge_vectors(states, slice(None)), averages, None)[0].any()
+    assert not barrier_of(solver._edge_vectors(states, slice(None))).any()
     # A threshold above the reference's areas makes about half the triangles meet it.
     monkeypatch.setattr(reduced_solver, "_COLLAPSE", 1.0)
     solver = model.solver_for(points)
     q = states[frames] + 1e-3 * np.random.default_rng(1).standard_normal((frames.size, solver.dim))
     V = solver._edge_vectors(q, slice(1, len(points) - 1))
-    barrier = solver._collapse_barrier(V, averages, None)[0]
+    barrier = barrier_of(V)
     assert (barrier > 0).all()
     _, _, gradient, _ = solver._derivatives(q, frames, averages, None, hessian=False)
     slopes = _central_differences(lambda s: solver._energy(s, frames, averages, None), q, 1e-6, axis=1)

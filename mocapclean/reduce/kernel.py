@@ -155,9 +155,9 @@ def features(V: dict, *, derivatives: bool = True) -> dict:
     Returns
     -------
     dict
-        ``L``, ``A``, ``theta``: edge lengths, triangle areas, dihedral angles ``(...)``; with
-        ``derivatives``, also ``n``, ``nn`` (a triangle's normal ``e_1 x e_2`` and its length),
-        ``n1``, ``n2`` (a hinge's normals ``e x d_2``, ``d_3 x e``), ``l``, ``ll``, ``m1``, ``m2``
+        ``L``, ``A``, ``theta``: edge lengths, triangle areas, dihedral angles ``(...)``, and ``n1``,
+        ``n2`` (a hinge's normals ``e x d_2``, ``d_3 x e``); with ``derivatives``, also ``n``, ``nn``
+        (a triangle's normal ``e_1 x e_2`` and its length), ``l``, ``ll``, ``m1``, ``m2``
         (the hinge edge's length and its square, the normals' squared lengths), ``inv_ll`` and the
         angle's gradient coefficients ``s2, s3, t2, t3, b2, b3`` (Wardetzky et al. 2007): its
         gradient by the opposite corners is ``s_2 n_1``, ``s_3 n_2``, by the edge
@@ -174,6 +174,7 @@ def features(V: dict, *, derivatives: bool = True) -> dict:
     l = np.sqrt(ll)
     sine = dot(cross(n1, n2), he) / np.maximum(l, TINY)
     g["theta"] = np.arctan2(sine, dot(n1, n2))
+    g.update(n1=n1, n2=n2)
     if not derivatives:
         return g
     m1, m2 = dot(n1, n1), dot(n2, n2)
@@ -182,7 +183,7 @@ def features(V: dict, *, derivatives: bool = True) -> dict:
     s3 = -l / np.maximum(m2, TINY)
     t2 = dot(d2, he) * inv_ll
     t3 = dot(d3, he) * inv_ll
-    g.update(n=n, nn=nn, n1=n1, n2=n2, l=l, ll=ll, m1=m1, m2=m2, inv_ll=inv_ll)
+    g.update(n=n, nn=nn, l=l, ll=ll, m1=m1, m2=m2, inv_ll=inv_ll)
     g.update(s2=s2, s3=s3, t2=t2, t3=t3, b2=-t2 * s2, b3=-t3 * s3)
     return g
 

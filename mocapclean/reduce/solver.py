@@ -217,7 +217,7 @@ class ReducedSolver:
         """Objective ``(B,)`` without the targets' constant (for the step tests)."""
         V = self._edge_vectors(states, _as_slice(frames))
         values = features(V, derivatives=False)
-        energy = self._collapse_barrier(V, targets, None)[0]
+        energy = self._collapse_barrier(V, (values["n1"], values["n2"]), targets, None)[0]
         for kind in KINDS:
             if len(kind.index(self.elements)) == 0:
                 continue
@@ -298,7 +298,7 @@ class ReducedSolver:
             if strong is not None:
                 H += self._hinge_curvature(V, frames, strong[1].T, strong[0].T)
         barrier, barrier_grad, barrier_hessian = self._collapse_barrier(
-            V, targets, rows_of_frames, hessian=hessian, normals=(geometry["n1"], geometry["n2"])
+            V, (geometry["n1"], geometry["n2"]), targets, rows_of_frames, hessian=hessian
         )
         energy += barrier
         grad += barrier_grad
@@ -315,7 +315,7 @@ class ReducedSolver:
                 H *= 2.0
         return energy, rounding_level(energy, magnitude), grad, H
 
-    def _collapse_barrier(self, V, targets, rows_of_frames, *, hessian: bool = False, normals=None):
+    def _collapse_barrier(self, V, normals, targets, rows_of_frames, *, hessian: bool = False):
         r"""The barrier against collapsing a hinge's triangle, its reduced gradient and Gauss-Newton Hessian.
 
         A dihedral angle of a triangle collapsing to a line turns through any value under a tiny
@@ -326,7 +326,7 @@ class ReducedSolver:
         stiffness): infinite at a collapse, zero with its gradient at the threshold, and never
         met by a well-shaped frame. Returns ``(B,)``, and with ``rows_of_frames`` ``(B, r)`` and
         ``(B, r, r)`` (None without ``hessian``); only the (triangle, frame) pairs below the
-        threshold are evaluated. ``normals``: the hinges' normals where known (:func:`_hinge_normals`).
+        threshold are evaluated. ``normals``: the hinges' two normals ``(3, k, B)`` (:func:`features`).
         """
         he, d2, d3 = V["hinge"], V["opposite2"], V["opposite3"]
         stiffness = HINGES.stiffness(targets).T  # (k, B)
@@ -335,7 +335,7 @@ class ReducedSolver:
         r = self.dim
         grad = None if rows_of_frames is None else np.zeros((B, r))
         H = np.zeros((B, r, r)) if hessian and rows_of_frames is not None else None
-        for side, normal in enumerate(normals or _hinge_normals(he, d2, d3)):
+        for side, normal in enumerate(normals):
             squared = dot(normal, normal)
             k, b = np.nonzero(squared < self._collapse_floor[side])
             if k.size == 0:
