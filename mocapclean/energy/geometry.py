@@ -240,43 +240,34 @@ def _dihedral_angle_rows(corners):
     return theta, rows
 
 
-def edge_length_gradients(X: np.ndarray, edges: np.ndarray):
-    """Lengths and their gradients with respect to the two vertices of each edge.
+def _values_and_gradients(element_rows, X: np.ndarray, index: np.ndarray):
+    """``element_rows`` of the corners of ``index`` in ``X``, with its rows stacked to ``(..., k, p, 3)``."""
+    values, rows = element_rows(_element_corners(X, index))
+    return values, _stack(rows)
 
-    Returns
-    -------
-    L : (..., k) float64 array
-    dL : (..., k, 2, 3) float64 array
-        ``dL[..., e, a, :]`` is the derivative of ``L[..., e]`` by the position of ``edges[e, a]``.
+
+def edge_length_gradients(X: np.ndarray, edges: np.ndarray):
+    """Lengths ``(..., k)`` of edges and their gradients ``(..., k, 2, 3)`` by the edges' two vertices.
+
+    ``dL[..., e, a, :]`` is the derivative of ``L[..., e]`` by the position of ``edges[e, a]``.
     """
-    L, rows = _edge_length_rows(_element_corners(X, edges))
-    return L, _stack(rows)
+    return _values_and_gradients(_edge_length_rows, X, edges)
 
 
 def triangle_area_gradients(X: np.ndarray, faces: np.ndarray):
-    """Areas and their gradients with respect to the three vertices of each triangle.
+    """Areas ``(..., k)`` of triangles and their gradients ``(..., k, 3, 3)`` by their three vertices.
 
-    Returns
-    -------
-    A : (..., k) float64 array
-    dA : (..., k, 3, 3) float64 array
-        ``dA[..., t, c, :] = 0.5 * nhat x (x_{c+2} - x_{c+1})`` (indices mod 3).
+    ``dA[..., t, c, :] = 0.5 * nhat x (x_{c+2} - x_{c+1})`` (indices mod 3).
     """
-    A, rows = _triangle_area_rows(_element_corners(X, faces))
-    return A, _stack(rows)
+    return _values_and_gradients(_triangle_area_rows, X, faces)
 
 
 def dihedral_angle_gradients(X: np.ndarray, hinges: np.ndarray):
-    """Dihedral angles and their gradients with respect to the four vertices of each hinge.
+    """Dihedral angles ``(..., k)`` and their gradients ``(..., k, 4, 3)`` by the hinges' four vertices.
 
-    Returns
-    -------
-    theta : (..., k) float64 array
-    dtheta : (..., k, 4, 3) float64 array
-        Rows in the order of the hinge's vertices ``(i, j, k, l)``.
+    Rows in the order of the hinge's vertices ``(i, j, k, l)``.
     """
-    theta, rows = _dihedral_angle_rows(_element_corners(X, hinges))
-    return theta, _stack(rows)
+    return _values_and_gradients(_dihedral_angle_rows, X, hinges)
 
 
 def edge_length_hessians(X: np.ndarray, edges: np.ndarray) -> np.ndarray:

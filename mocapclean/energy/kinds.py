@@ -37,12 +37,10 @@ class ElementKind:
         arrays (see :mod:`~mocapclean.energy.geometry`).
     rows : callable
         Values and their gradients as coordinate tuples per vertex slot, of the corners.
-    gradients : callable
-        ``(X, index) -> (values (..., k), gradients (..., k, p, 3))``.
     hessians : callable
         ``(X, index) -> (..., k, 3p, 3p)``.
     angular : bool
-        Whether the feature is an angle, whose differences wrap around the circle.
+        Whether the feature is an angle, whose differences wrap around the circle (default False).
     """
 
     name: str
@@ -50,9 +48,12 @@ class ElementKind:
     feature: str
     values: Callable
     rows: Callable
-    gradients: Callable
     hessians: Callable
-    angular: bool
+    angular: bool = False
+
+    def gradients(self, X: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Feature values ``(..., k)`` and gradients ``(..., k, p, 3)`` of elements ``index`` of positions ``X``."""
+        return geo._values_and_gradients(self.rows, X, index)
 
     def index(self, elements) -> np.ndarray:
         """The index array ``(k, p)`` of this kind in ``elements``."""
@@ -81,35 +82,10 @@ class ElementKind:
         return geo.angle_difference(value, target) if self.angular else value - target
 
 
-EDGES = ElementKind(
-    "edges",
-    "edge_weights",
-    "length",
-    geo._lengths,
-    geo._edge_length_rows,
-    geo.edge_length_gradients,
-    geo.edge_length_hessians,
-    angular=False,
-)
-FACES = ElementKind(
-    "faces",
-    "face_weights",
-    "area",
-    geo._areas,
-    geo._triangle_area_rows,
-    geo.triangle_area_gradients,
-    geo.triangle_area_hessians,
-    angular=False,
-)
+EDGES = ElementKind("edges", "edge_weights", "length", geo._lengths, geo._edge_length_rows, geo.edge_length_hessians)
+FACES = ElementKind("faces", "face_weights", "area", geo._areas, geo._triangle_area_rows, geo.triangle_area_hessians)
 HINGES = ElementKind(
-    "hinges",
-    "hinge_weights",
-    "bend",
-    geo._angles,
-    geo._dihedral_angle_rows,
-    geo.dihedral_angle_gradients,
-    geo.dihedral_angle_hessians,
-    angular=True,
+    "hinges", "hinge_weights", "bend", geo._angles, geo._dihedral_angle_rows, geo.dihedral_angle_hessians, angular=True
 )
 #: Every kind, in the order of the fields of ``ElementSet`` and ``ElasticTargets``.
 KINDS = (EDGES, FACES, HINGES)
