@@ -4,8 +4,9 @@ Each filter smooths every vertex coordinate independently along time: it takes a
 ``(T, n, 3)`` arrays (float64) and knows nothing of the mesh. They are what the shape-space flow of
 :mod:`mocapclean.clean` is measured against (``bench/bench_quality.py``), and what a user can run
 to compare. Every filter is a plain function ``name(points, *, parameters) -> points`` with its
-parameters keyword-only and checked, so that a benchmark can sweep all of them alike through
-:data:`FILTERS`:
+parameters keyword-only and checked (a ValueError, naming it, for a parameter outside the range
+its description gives, as for points of another shape or with NaN or infinite values), so that a
+benchmark can sweep all of them alike through :data:`FILTERS`:
 
 * :func:`gaussian_filter`, :func:`savitzky_golay_filter`: the "smooth" tools of DCC packages;
 * :func:`butterworth_filter`: zero-phase low-pass (forward and backward), the biomechanics and
@@ -59,18 +60,13 @@ def gaussian_filter(points: np.ndarray, *, sigma: float) -> np.ndarray:
     points : (T, n, 3) float array
         The frames, ``T >= 1``.
     sigma : float
-        Standard deviation of the kernel in frames (> 0). The kernel is truncated at 4 sigma.
+        Standard deviation of the kernel in frames (> 0, finite). The kernel is truncated at 4 sigma.
         White noise of variance ``v`` keeps variance ``v / (2 sigma sqrt(pi))`` (for sigma
         above about 1).
 
     Returns
     -------
     (T, n, 3) float64
-
-    Raises
-    ------
-    ValueError
-        A bad shape, NaN/inf points, or a sigma that is not a positive finite number.
     """
     points = _frames(points)
     sigma = _number("sigma", sigma, "frames")
@@ -98,12 +94,6 @@ def savitzky_golay_filter(points: np.ndarray, *, window: int, order: int) -> np.
     Returns
     -------
     (T, n, 3) float64
-
-    Raises
-    ------
-    ValueError
-        A bad shape, NaN/inf points, an even window, ``order >= window``, or fewer frames
-        than the window.
     """
     window, order = _integer("window", window), _integer("order", order)
     if order < 0:
@@ -169,12 +159,6 @@ def butterworth_filter(points: np.ndarray, *, order: int, cutoff: float) -> np.n
     Returns
     -------
     (T, n, 3) float64
-
-    Raises
-    ------
-    ValueError
-        A bad shape, NaN/inf points, an order that is not an integer in ``[1, 12]``, or a cutoff
-        outside ``(0, 0.5)``.
     """
     order = _integer("order", order)
     if not 1 <= order <= 12:
@@ -226,11 +210,6 @@ def one_euro_filter(
     Returns
     -------
     (T, n, 3) float64
-
-    Raises
-    ------
-    ValueError
-        A bad shape, NaN/inf points, or a parameter that is not a number in its range.
     """
     min_cutoff = _number("min_cutoff", min_cutoff, "Hz")
     beta = _number("beta", beta, "Hz per length unit per second", zero=True)
@@ -279,11 +258,6 @@ def bilateral_filter(points: np.ndarray, *, sigma_t: float, sigma_r: float) -> n
     Returns
     -------
     (T, n, 3) float64
-
-    Raises
-    ------
-    ValueError
-        A bad shape, NaN/inf points, or a sigma that is not a positive number.
     """
     sigma_t = _number("sigma_t", sigma_t, "frames")
     sigma_r = _number("sigma_r", sigma_r, "length units", infinite=True)
