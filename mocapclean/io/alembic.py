@@ -65,7 +65,7 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
     Raises
     ------
     InputError
-        A missing, unreadable or malformed file.
+        A missing file, or one that alembic3d cannot read as an Ogawa or HDF5 archive.
     """
     file = checks.require_input_file(path)
     archive = _open(file)
@@ -140,15 +140,8 @@ def read_points(
 def read_window(
     path: str | os.PathLike, prim: str, start: float, end: float, *, n_vertices: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Read the samples of one PolyMesh with ``start <= time code <= end``.
-
-    Returns
-    -------
-    times : numpy.ndarray
-        float64, shape (T,): time codes of the samples in the window.
-    points : numpy.ndarray
-        float64, shape (T, n, 3).
-    """
+    """The time codes ``(T,)`` of one PolyMesh's samples with ``start <= time code <= end``, and their points
+    ``(T, n, 3)`` (float64 both); raises as :func:`read_points` does, and for a window holding no sample."""
     file = checks.require_input_file(path)
     archive = _open(file)
     schema = _mesh_schema(archive, file, prim)

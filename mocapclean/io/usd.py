@@ -64,7 +64,7 @@ def read_info(path: str | os.PathLike) -> CacheInfo:
     Raises
     ------
     InputError
-        A missing, unreadable or malformed file.
+        A missing file, or one that USD cannot open as a stage.
     """
     file = checks.require_input_file(path)
     stage = _stage(file)
