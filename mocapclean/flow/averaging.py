@@ -128,7 +128,7 @@ class FullOrderSolver:
         frames: np.ndarray | None = None,
         symmetric: SymmetricTerms | None = None,
     ) -> AverageResult:
-        """Minimize every problem of the batch from ``init`` ``(B, n, 3)``; see :class:`AveragingSolver`."""
+        """:meth:`~mocapclean.reduce.problem.AveragingSolver.minimize` from positions ``init`` ``(B, n, 3)``."""
         init = np.asarray(init, dtype=np.float64)
         scale = np.linalg.norm(init.max(axis=1) - init.min(axis=1), axis=-1)
         hessian_factor = 2.0 if symmetric is not None else 1.0

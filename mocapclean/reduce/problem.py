@@ -122,7 +122,19 @@ class AveragingSolver(Protocol):
     ) -> AverageResult:
         """Minimize, for each frame ``frames[b]``, the energy ``targets[b]`` (+ symmetric terms) from ``init[b]``.
 
-        ``frames`` (B,) int: the positions in the solver's curve of the frames being solved (a reduced
-        solver needs them for its per-frame subspaces); ``targets`` has batch shape ``(B,)``, ``init``
-        holds the B frames' states and ``symmetric`` (if given) has B rows.
+        Parameters
+        ----------
+        targets : ElasticTargets
+            Batch shape ``(B,)``, on :attr:`elements`.
+        init : (B, ...) float64 array
+            The B frames' initial states.
+        frames : (B,) int array
+            The positions in the solver's curve of the frames being solved (a reduced solver needs
+            them for its per-frame subspaces; the solvers here default to all, ``B = T``).
+        symmetric : SymmetricTerms, optional
+            Examples ``(B, J, m, 3)`` on the evaluation mesh and weights ``(B, J)``.
+
+        Returns
+        -------
+        AverageResult
         """

@@ -429,7 +429,7 @@ class ReducedSolver:
         frames: np.ndarray | None = None,
         symmetric: SymmetricTerms | None = None,
     ) -> AverageResult:
-        """Minimize the energy ``targets[b]`` (+ symmetric terms) of frame ``frames[b]`` from ``init[b]``.
+        """:meth:`~mocapclean.reduce.problem.AveragingSolver.minimize` from reduced states ``init`` ``(B, r)``.
 
         Batched Levenberg-Marquardt (:func:`~mocapclean.reduce.levenberg.levenberg_marquardt`) on
         the model Hessian (Newton: :meth:`_derivatives`, Gauss-Newton for up to
@@ -437,20 +437,6 @@ class ReducedSolver:
         where they are, within ``max_iterations`` in all; BFGS: the model Hessian
         at the start, then BFGS updates), each frame's damped step one small dense solve of a batch
         (see :class:`_LocalModel`); a problem's iterations are those of both passes.
-
-        Parameters
-        ----------
-        targets : ElasticTargets
-            Batch shape ``(B,)``, on :attr:`elements`.
-        init : (B, r) float64 array
-        frames : (B,) int array, optional
-            Frames of the solver's curve being solved (default all, ``B = T``).
-        symmetric : SymmetricTerms, optional
-            Examples ``(B, J, m, 3)`` on the evaluation mesh and weights ``(B, J)``.
-
-        Returns
-        -------
-        AverageResult
         """
         init = np.asarray(init, dtype=np.float64)
         r = self.dim
