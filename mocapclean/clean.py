@@ -810,14 +810,9 @@ def clean_frames(
     )
     qa_s = output.qa_seconds + time.perf_counter() - clock
     return CleanResult(
-        points=output.points,
-        converged=output.converged,
-        metrics_in=output.metrics_in,
+        **{name: getattr(output, name) for name in _FLOW_OUTPUT_FIELDS},
         metrics_out=metrics_out,
-        displacement_rms=output.displacement_rms,
-        displacement_max=output.displacement_max,
         bbox_diagonal=registration.diagonal,
-        frame_diagonals=output.frame_diagonals,
         regions=prepared.regions,
         region_names=prepared.region_names,
         qa=qa,
@@ -1135,6 +1130,10 @@ def _flow_pass(reader, plan, registration, prepared, output: _FlowOutput, *, job
                     seconds=now - last,
                 )
                 last = now
+
+
+#: The fields of a :class:`CleanResult` that the flow pass fills frame by frame, as :class:`_FlowOutput` names them.
+_FLOW_OUTPUT_FIELDS = ("points", "converged", "metrics_in", "displacement_rms", "displacement_max", "frame_diagonals")
 
 
 class _FlowOutput:
