@@ -60,16 +60,7 @@ class ChunkPlan:
 
 @dataclasses.dataclass(frozen=True)
 class ShotPlan:
-    """A shot's chunks and fingerprint.
-
-    Attributes
-    ----------
-    shot : Shot
-    chunks : tuple of ChunkPlan
-    n_frames : int
-        Samples the shot keeps.
-    fingerprint : str
-    """
+    """A shot's chunks, the number of samples it keeps (``n_frames``), and its fingerprint."""
 
     shot: Shot
     chunks: tuple[ChunkPlan, ...]
