@@ -719,11 +719,11 @@ def clean_frames(
     config: CleanConfig,
     *,
     solver: str = "reduced",
+    asset=None,
     jobs: int | None = None,
     out_dtype=np.float64,
     progress=None,
     label: str = "",
-    asset=None,
     qa: str = "all",
 ) -> CleanResult:
     """Clean an animation whose frames are read by ranges, window by window.
@@ -738,6 +738,10 @@ def clean_frames(
     topology : MeshTopology
     config : CleanConfig
     solver : {'reduced', 'full-order'}
+    asset : path-like, binary file, ReducedModel, optional
+        Asset file of the mesh (``mocapclean prepare``), or the model of :func:`derive_asset`: the
+        reduced model and rigid reference are read from it (:func:`build_model`), before any
+        frame is read, instead of derived from the capture.
     jobs : int, optional
         Worker processes for the windows; default ``config.jobs``. Results equal the serial run.
     out_dtype : numpy dtype
@@ -747,10 +751,6 @@ def clean_frames(
         :class:`mocapclean.cli.progress.Progress` over the frames of all meshes).
     label : str
         Prefix of progress and error messages (the prim).
-    asset : path-like, binary file, ReducedModel, optional
-        Asset file of the mesh (``mocapclean prepare``), or the model of :func:`derive_asset`: the
-        reduced model and rigid reference are read from it (:func:`build_model`), before any
-        frame is read, instead of derived from the capture.
     qa : {'all', 'sampled', 'none'}
         QA metrics measured (:data:`~mocapclean.config.QA_LEVELS`; the earlier ``'full'`` and
         ``'fast'`` are accepted); displacement and convergence are always measured.
