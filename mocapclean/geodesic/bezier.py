@@ -67,11 +67,11 @@ def bezier_curve(
     controls: np.ndarray,
     *,
     topology: MeshTopology,
+    material: ShellsMaterial = DEFAULT_MATERIAL,
     shapes: int,
     auxiliary_shapes: int | None = None,
     size: int = 20,
     placed: bool = False,
-    material: ShellsMaterial = DEFAULT_MATERIAL,
     **options,
 ) -> BezierResult:
     """The Bezier curve in shape space of ``controls`` with ``shapes`` shapes at uniform parameters.
@@ -81,6 +81,8 @@ def bezier_curve(
     controls : (K, n, 3) float64 array, K >= 2
         Control shapes (K = 4: a cubic).
     topology : MeshTopology
+    material : ShellsMaterial, optional
+        Of the shells whose energy measures the geodesics.
     shapes : int
         Shapes of the curve (at least 2), at ``t = j / (shapes - 1)``.
     auxiliary_shapes : int, optional
@@ -93,7 +95,6 @@ def bezier_curve(
         (:func:`~mocapclean.geodesic.placement.placed_curve`, with the first control's vertex
         masses; what ``mocapclean bezier`` writes). The averagings leave each shape's rigid
         placement free: unplaced (default), it is wherever the solvers' iterations drifted.
-    material : ShellsMaterial, optional
     **options
         Passed to :func:`~mocapclean.geodesic.geodesic.geodesics` (``averaging``, ``insert``,
         ``tau``, ``tolerance``, ``max_steps``, ``newton_iterations``, ``energy``, ``ghost_vertices``).
