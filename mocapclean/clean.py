@@ -467,6 +467,7 @@ def _flow_window(task: _WindowTask, model: CleanModel, config: CleanConfig):
             solver=model.window_solver(shapes),
             fallback=functools.partial(model.fallback_solver, shapes),
             tau=config.tau,
+            fused=config.fused_steps,
             restore=restore,
             averaging=config.averaging,
             weights=config.weights,

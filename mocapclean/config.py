@@ -92,6 +92,11 @@ class CleanConfig:
         Flow iterations (>= 0); more steps smooth more.
     tau : float
         Step size of the flow in (0, 1]: the weight moved from a shape to its two neighbours.
+    fused_steps : int
+        Steps solved as one (>= 1): each frame's one elastic average takes the examples and the
+        composed weights of that many steps (:func:`mocapclean.flow.flow.fused_weights`). Fewer
+        solves for about the same smoothing with uniform weights; with length weights two fused
+        steps roughened a real capture (docs/method.md).
     restore : float or 'auto'
         Restoring force rho in [0, 1] pulling every frame toward its (denoised) input (0 = free
         flow, 1 = no change); ``'auto'`` chooses it per mesh from the capture's noise
@@ -157,6 +162,7 @@ class CleanConfig:
     # chosen from each capture's noise.
     steps: int = 8
     tau: float = 0.5
+    fused_steps: int = 1
     restore: float | str = "auto"
     pin_frames: tuple[tuple[int, int], ...] = ()
     pin_restore: float = 1.0
@@ -222,6 +228,7 @@ _RANGES = {
     # Upper bounds keep a typo (steps = 10000000000000000000) from running for ever.
     "steps": (0, True, 10_000, True, "0 <= steps <= 10000"),
     "tau": (0.0, False, 1.0, True, "0 < tau <= 1"),
+    "fused_steps": (1, True, 16, True, "1 <= fused_steps <= 16"),
     "restore": (0.0, True, 1.0, True, "0 <= restore <= 1"),
     "pin_restore": (0.0, True, 1.0, True, "0 <= pin_restore <= 1"),
     # A sanity bound: beyond 1000 frames of Gaussian the rigid placement is a straight line anyway.

@@ -6,7 +6,7 @@ import pytest
 from mocapclean.energy import MeshTopology, shells_energy
 from mocapclean.flow.averaging import elastic_average
 from mocapclean.flow.curve import geodesic_energy, geodesic_gradient, gradient_norms, segment_energies
-from mocapclean.flow.flow import SPEED_SEGMENTS, flow_weights, local_speeds, smoothing_flow
+from mocapclean.flow.flow import SPEED_SEGMENTS, flow_weights, fused_weights, local_speeds, smoothing_flow
 from shapes import bend, box_mesh, twisting_block
 
 
@@ -193,6 +193,58 @@ def test_weights_of_a_step():
         None, 4, tau=0.5, restore=np.array([0, 1.0, 0, 0]), closed=False, free_ends=False, length_weights=False
     )
     assert frames.tolist() == [2]
+
+
+@pytest.mark.parametrize(
+    "closed, free_ends, T", [(False, False, 11), (False, True, 11), (True, False, 11), (True, False, 4)]
+)
+def test_fused_weights_compose_the_steps(closed, free_ends, T):
+    """On points of a vector space (where an average is the weighted sum) one fused solve of m
+    steps is m steps: with restoring forces, a pinned frame, fixed or free ends, closed curves
+    (and one too short for the band, which then spans the whole curve)."""
+    rng = np.random.default_rng(7)
+    restore = rng.uniform(0.0, 0.6, T)
+    restore[T // 2] = 1.0
+    neighbours, weights, frames = flow_weights(
+        rng.uniform(0.5, 2.0, T if closed else T - 1),
+        T,
+        tau=0.5,
+        restore=restore,
+        closed=closed,
+        free_ends=free_ends,
+        length_weights=True,
+    )
+    original = rng.normal(size=(T, 2))
+    for m in (1, 2, 3):
+        y = rng.normal(size=(T, 2))
+        stepped = y.copy()
+        for _ in range(m):
+            stepped[frames] = np.einsum("bk,bkc->bc", weights[:, :3], stepped[neighbours]) + (
+                weights[:, 3:] * original[frames]
+            )
+        examples, current, restoring = fused_weights(neighbours, weights, frames, T, fused=m, closed=closed)
+        assert examples.shape[1] == (min(2 * m + 1, T) if closed else 2 * m + 1)
+        assert (current >= 0).all() and (restoring >= 0).all()
+        np.testing.assert_allclose(current.sum(1) + restoring.sum(1), 1.0, rtol=1e-12)
+        fused = np.einsum("bk,bkc->bc", current, y[examples]) + np.einsum("bk,bkc->bc", restoring, original[examples])
+        # The same sums in another order: rounding only.
+        np.testing.assert_allclose(fused, stepped[frames], rtol=0, atol=1e-12)
+
+
+def test_fused_flow_takes_fewer_solves_and_smooths_like_the_steps(noisy_curve):
+    """A fused flow solves ceil(steps / fused) times; its averages of nearby shapes land near the
+    steps' (an elastic average is nearly linear over a few frames of a slow bend)."""
+    points, topology = noisy_curve
+    stepped = smoothing_flow(points, topology=topology, steps=4, tau=0.5)
+    fused = smoothing_flow(points, topology=topology, steps=4, tau=0.5, fused=3)
+    assert fused.history["iterations"].shape == (2, len(points))
+    assert fused.converged.all()
+    # Averages are defined up to a rigid motion: compare registered frames.
+    apart = max(np.abs(_register(a, b) - a).max() for a, b in zip(stepped.points, fused.points))
+    move = max(np.abs(_register(a, b) - a).max() for a, b in zip(points, stepped.points))
+    assert apart < 0.05 * move  # measured 0.012
+    with pytest.raises(ValueError, match="fused"):
+        smoothing_flow(points, topology=topology, steps=1, fused=0)
 
 
 def test_twisting_block_contracts_to_a_constant_curve():

@@ -36,11 +36,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse
 
 from mocapclean.energy import ElasticTargets, MeshTopology, combine_targets, features_energy, rest_targets
 from mocapclean.reduce.problem import AveragingSolver, SymmetricTerms
 
-__all__ = ["FlowResult", "smoothing_flow", "flow_weights", "local_speeds"]
+__all__ = ["FlowResult", "smoothing_flow", "flow_weights", "fused_weights", "local_speeds"]
 
 #: Segments over which the length weights average the segment lengths.
 SPEED_SEGMENTS = 5
@@ -61,9 +62,9 @@ class FlowResult:
     rescued : (T,) bool array
         Whether the fallback solver solved an averaging problem of the frame that the solver left.
     history : dict of str to array
-        Per step: ``geodesic_energy`` (energy (4) on the solver's evaluation mesh in its unit, before the step
-        and after the last, ``steps + 1`` values) and ``iterations`` (``(steps, T)`` solver
-        iterations per frame).
+        Per solve (a step, or ``fused`` steps): ``geodesic_energy`` (energy (4) on the solver's
+        evaluation mesh in its unit, before each solve and after the last, ``solves + 1`` values)
+        and ``iterations`` (``(solves, T)`` solver iterations per frame).
     """
 
     points: np.ndarray
@@ -141,6 +142,64 @@ def flow_weights(
     return np.stack([prev, frames, nxt], axis=1), weights, frames
 
 
+def fused_weights(
+    neighbours: np.ndarray, weights: np.ndarray, frames: np.ndarray, n_frames: int, *, fused: int, closed: bool
+):
+    """Weights of ``fused`` consecutive steps of :func:`flow_weights` composed into one average per frame.
+
+    A step is linear in the weights: ``y <- A y + R x`` with ``A`` the ``(T, T)`` matrix of the
+    current frames' weights (identity rows for the frames not updated) and ``R`` the diagonal of the
+    restoring forces on the original frames ``x``. Its ``fused``-th power ``y <- A^m y + (sum_j A^j R) x``
+    is the composed step; row ``i`` reaches the frames ``i - m .. i + m``, which are the examples of
+    frame ``i``'s one elastic average.
+
+    Parameters
+    ----------
+    neighbours, weights, frames
+        One step's :func:`flow_weights`: ``(B, 3)`` int64, ``(B, 4)`` float64, ``(B,)`` int64.
+    n_frames : int
+    fused : int
+        Steps composed (>= 1).
+    closed : bool
+
+    Returns
+    -------
+    examples : (B, K) int64 array
+        Frames each updated frame averages (``K = 2 fused + 1``, fewer on a short closed curve).
+    current, original : (B, K) float64 arrays
+        Weights of the current and of the original ``examples`` (non-negative for ``tau <= 0.5``;
+        together they sum to one).
+    """
+    T = n_frames
+    kept = np.setdiff1d(np.arange(T), frames)
+    step = scipy.sparse.csr_matrix(
+        (
+            np.concatenate([weights[:, :3].ravel(), np.ones(kept.size)]),
+            (np.concatenate([np.repeat(frames, 3), kept]), np.concatenate([neighbours.ravel(), kept])),
+        ),
+        shape=(T, T),
+    )
+    restoring = scipy.sparse.csr_matrix((weights[:, 3], (frames, frames)), shape=(T, T))
+    power, sources = step, restoring
+    for _ in range(fused - 1):
+        power, sources = step @ power, step @ sources + restoring
+    if closed and 2 * fused + 1 > T:
+        examples = np.broadcast_to(np.arange(T), (frames.size, T))
+        inside = np.ones(examples.shape, dtype=bool)
+    else:
+        examples = frames[:, None] + np.arange(-fused, fused + 1)
+        inside = (examples >= 0) & (examples < T)
+        examples = examples % T if closed else np.where(inside, examples, frames[:, None])
+        inside |= closed
+    rows = np.broadcast_to(frames[:, None], examples.shape)
+
+    def entries(matrix):
+        picked = np.asarray(matrix.tocsr()[rows.ravel(), examples.ravel()]).reshape(examples.shape)
+        return np.where(inside, picked, 0.0)
+
+    return examples, entries(power), entries(sources)
+
+
 def local_speeds(lengths: np.ndarray, *, closed: bool) -> np.ndarray:
     """Segment lengths ``(S,)`` read as a speed over :data:`SPEED_SEGMENTS` consecutive segments ``(S,)``.
 
@@ -164,7 +223,7 @@ def local_speeds(lengths: np.ndarray, *, closed: bool) -> np.ndarray:
     return np.maximum(y.mean(axis=1) + slope * (np.arange(n) - centre), 0.0)
 
 
-def _validate(points, tau, restore, steps, averaging, weights):
+def _validate(points, tau, restore, steps, averaging, weights, fused):
     points = np.ascontiguousarray(points, dtype=np.float64)
     if points.ndim != 3 or points.shape[-1] != 3:
         raise ValueError(f"points must have shape (T, n, 3), got {points.shape}")
@@ -179,6 +238,8 @@ def _validate(points, tau, restore, steps, averaging, weights):
         raise ValueError("restore (rho) must lie in [0, 1] for every frame")
     if steps < 0:
         raise ValueError(f"steps must be non-negative, got {steps}")
+    if fused < 1:
+        raise ValueError(f"fused must be at least 1, got {fused}")
     if averaging not in ("asymmetric", "symmetric"):
         raise ValueError(f"averaging must be 'asymmetric' or 'symmetric', not {averaging!r}")
     if weights not in ("uniform", "length"):
@@ -198,6 +259,7 @@ def smoothing_flow(
     weights: str = "uniform",
     closed: bool = False,
     free_ends: bool = False,
+    fused: int = 1,
     fallback: Callable[[], AveragingSolver | None] | None = None,
     callback: Callable[[int, np.ndarray], None] | None = None,
 ) -> FlowResult:
@@ -225,18 +287,22 @@ def smoothing_flow(
         Closed curve (indices modulo T).
     free_ends : bool
         For open curves: update the end frames too (averaged with their one neighbour).
+    fused : int
+        Steps fused into one elastic average per frame, whose examples and weights are those of
+        the ``fused`` steps composed linearly (:func:`fused_weights`): ``steps`` steps take
+        ``ceil(steps / fused)`` solves, the last fusing what is left.
     fallback : callable, optional
         Makes a more exact solver of the same states (the same basis on more elements), or None;
         called once, at the first averaging problem ``solver`` leaves unconverged. Each such
         problem is solved again by it, in its step, from the same start.
     callback : callable, optional
-        Called as ``callback(step, states)`` after every step (progress reporting).
+        Called as ``callback(solve, states)`` after every solve (progress reporting).
 
     Returns
     -------
     FlowResult
     """
-    points, restore = _validate(points, tau, restore, steps, averaging, weights)
+    points, restore = _validate(points, tau, restore, steps, averaging, weights, fused)
     if solver is None:
         from mocapclean.flow.averaging import FullOrderSolver
 
@@ -253,14 +319,15 @@ def smoothing_flow(
     rescued = np.zeros(T, dtype=bool)
     energies, iterations = [], []
 
-    for step in range(steps + 1):
+    solves = -(-steps // fused)
+    for solve in range(solves + 1):
         positions = solver.positions(states)
         current = rest_targets(positions, elements, material)
         following = np.roll(np.arange(T), -1) if closed else np.arange(1, T)
         segments = features_energy(current.take(np.arange(following.size)), current.take(following))
         backwards = features_energy(current.take(following), current.take(np.arange(following.size)))
         energies.append(float(segments.sum() + backwards.sum()))
-        if step == steps:
+        if solve == solves:
             break
         neighbours, w, frames = flow_weights(
             local_speeds(np.sqrt(np.maximum(segments, 0.0)), closed=closed) if weights == "length" else None,
@@ -271,12 +338,17 @@ def smoothing_flow(
             free_ends=free_ends,
             length_weights=weights == "length",
         )
-        result = problems.solve(states, frames, neighbours, w, averaging, positions=positions, current=current)
+        examples, w_current, w_original = fused_weights(
+            neighbours, w, frames, T, fused=min(fused, steps - solve * fused), closed=closed
+        )
+        result = problems.solve(
+            states, frames, examples, w_current, w_original, averaging, positions=positions, current=current
+        )
         ok, solved = result.converged.copy(), result.states
         exact = None if again is None or ok.all() else again()
         if exact is not None:
             left = np.flatnonzero(~ok)
-            second = exact.solve(states, frames[left], neighbours[left], w[left], averaging)
+            second = exact.solve(states, frames[left], examples[left], w_current[left], w_original[left], averaging)
             solved = solved.copy()
             solved[left], ok[left] = second.states, second.converged
             rescued[frames[left[second.converged]]] = True
@@ -287,11 +359,11 @@ def smoothing_flow(
         its[frames] = result.iterations
         iterations.append(its)
         if callback is not None:
-            callback(step, states)
+            callback(solve, states)
 
     history = {
         "geodesic_energy": np.asarray(energies),
-        "iterations": np.asarray(iterations, dtype=np.int64).reshape(steps, T),
+        "iterations": np.asarray(iterations, dtype=np.int64).reshape(solves, T),
     }
     return FlowResult(solver.decode(states), states, converged, rescued, history)
 
@@ -317,17 +389,37 @@ class _Averages:
         positions = solver.positions(states)
         return cls(solver, rest_targets(positions, solver.elements, solver.material), positions)
 
-    def solve(self, states, frames, neighbours, w, averaging: str, *, positions=None, current=None):
-        """The averages of ``frames`` (rows of ``neighbours``, ``w``: :func:`flow_weights`) from ``states``.
+    def solve(
+        self,
+        states,
+        frames,
+        examples,
+        current_weights,
+        original_weights,
+        averaging: str,
+        *,
+        positions=None,
+        current=None,
+    ):
+        """The averages of ``frames`` from ``states``, of the current and original ``examples`` (:func:`fused_weights`).
 
         ``positions`` and ``current`` are the solver's positions and targets of ``states`` where known.
         """
         solver = self.solver
         positions = solver.positions(states) if positions is None else positions
         current = rest_targets(positions, solver.elements, solver.material) if current is None else current
-        stacked = ElasticTargets.concatenate([current.take(neighbours), self.original.take(frames[:, None])], axis=1)
+        w = np.concatenate([current_weights, original_weights], axis=1)
+        # Examples no problem weighs (the originals without a restoring force) cost nothing.
+        used = np.flatnonzero(w.any(axis=0) | (w.shape[0] == 0))
+        K = examples.shape[1]
+        on_current, on_original = used[used < K], used[used >= K] - K
+        stacked = ElasticTargets.concatenate(
+            [current.take(examples[:, on_current]), self.original.take(examples[:, on_original])], axis=1
+        )
         symmetric = None
         if averaging == "symmetric":
-            examples = np.concatenate([positions[neighbours], self.original_positions[frames][:, None]], axis=1)
-            symmetric = SymmetricTerms(examples, w)
-        return solver.minimize(combine_targets(stacked, w), states[frames], frames=frames, symmetric=symmetric)
+            shapes = np.concatenate(
+                [positions[examples[:, on_current]], self.original_positions[examples[:, on_original]]], axis=1
+            )
+            symmetric = SymmetricTerms(shapes, w[:, used])
+        return solver.minimize(combine_targets(stacked, w[:, used]), states[frames], frames=frames, symmetric=symmetric)
