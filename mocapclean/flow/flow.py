@@ -194,6 +194,8 @@ def fused_weights(
     rows = np.broadcast_to(frames[:, None], examples.shape)
 
     def entries(matrix):
+        if examples.size == 0:  # every frame held: no problem to weigh
+            return np.zeros(examples.shape)
         picked = np.asarray(matrix.tocsr()[rows.ravel(), examples.ravel()]).reshape(examples.shape)
         return np.where(inside, picked, 0.0)
 
