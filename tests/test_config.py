@@ -75,6 +75,8 @@ def test_config_errors_are_input_errors():
         ("steps", -1, "0 <= steps <= 10000"),
         ("tau", 0, "0 < tau <= 1"),
         ("tau", 1.5, "0 < tau <= 1"),
+        ("fused_steps", 0, "1 <= fused_steps <= 16"),
+        ("fused_steps", 17, "1 <= fused_steps <= 16"),
         ("restore", -0.1, "0 <= restore <= 1"),
         ("restore", 1.1, "0 <= restore <= 1"),
         ("pin_restore", 2.0, "0 <= pin_restore <= 1"),
@@ -106,6 +108,7 @@ def test_out_of_range_values_name_key_value_source_and_range(key, value, allowed
     [
         ("steps", 2.5, "must be an integer"),
         ("steps", True, "must be an integer"),
+        ("fused_steps", 1.5, "must be an integer"),
         ("tau", "fast", "must be a finite number"),
         ("tau", float("nan"), "must be a finite number"),
         ("restore", float("inf"), "must be a finite number"),
