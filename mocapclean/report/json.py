@@ -122,156 +122,54 @@ def build_mesh_report(
     dict
         ``{"prim", "regions", "frames", "summary", "verdict"}`` as in the schema.
     """
-    times = np.asarray(times, dtype=np.float64)
-    n_frames = times.shape[0] if times.ndim == 1 else 0
-    if n_frames < 1 or not np.all(np.isfinite(times)):
-        raise ValueError(f"times must be a non-empty 1-D array of finite time codes, got shape {times.shape}")
-    # Segment energies given for T - 1 segments leave the last frame without a value.
-    segments_padded = {
-        name
-        for name, values in (("energy_in", energy_in), ("energy_out", energy_out))
-        if np.size(values) == n_frames - 1
-    }
-    energy_in = _segment_values(energy_in, n_frames, "energy_in")
-    energy_out = _segment_values(energy_out, n_frames, "energy_out")
-    # Energies over the input's mean segment energy: shots of any size and stiffness compare.
-    measured_in = energy_in[np.isfinite(energy_in)]
-    energy_scale = float(measured_in.mean()) if measured_in.size and measured_in.mean() > 0 else float("nan")
-    bbox_diagonal = float(bbox_diagonal)
-    if not np.isfinite(bbox_diagonal) or bbox_diagonal <= 0.0:
-        raise ValueError(f"bbox_diagonal must be a positive number, got {bbox_diagonal}")
-    diagonals = _frame_values(frame_diagonals, n_frames, "frame_diagonals")
-    if not np.all(diagonals > 0):
-        raise ValueError("frame_diagonals must be positive")
+    times = _time_codes(times)
+    n_frames = times.shape[0]
+    energy_in, energy_out, segments_padded = _segment_energies(energy_in, energy_out, n_frames)
+    energy_scale = _energy_scale(energy_in)
+    bbox_diagonal, diagonals = _diagonals(bbox_diagonal, frame_diagonals, n_frames)
     absolute_jitter = {
         "in": _frame_values(jitter_in, n_frames, "jitter_in"),
         "out": _frame_values(jitter_out, n_frames, "jitter_out"),
     }
     regions = [(str(name), int(size)) for name, size in regions]
-    region_jitter = {}
-    for side, values in (("in", region_jitter_in), ("out", region_jitter_out)):
-        values = np.asarray(values, dtype=np.float64)
-        if values.shape != (n_frames, len(regions)):
-            raise ValueError(f"region_jitter_{side} must have shape ({n_frames}, {len(regions)}), got {values.shape}")
-        region_jitter[side] = values
-    per_frame = {
-        "energy_in": energy_in,
-        "energy_out": energy_out,
-        "energy_in_norm": energy_in / energy_scale,
-        "energy_out_norm": energy_out / energy_scale,
-        "gradient_norm_in": _frame_values(gradient_norm_in, n_frames, "gradient_norm_in"),
-        "gradient_norm_out": _frame_values(gradient_norm_out, n_frames, "gradient_norm_out"),
-        "jitter_in": absolute_jitter["in"] / diagonals,
-        "jitter_out": absolute_jitter["out"] / diagonals,
-        "displacement_rms": _frame_values(displacement_rms, n_frames, "displacement_rms"),
-        "displacement_max": _frame_values(displacement_max, n_frames, "displacement_max"),
-        "bbox_diagonal": diagonals,
-    }
-    per_frame["displacement_rms_rel"] = per_frame["displacement_rms"] / diagonals
-    per_frame["displacement_max_rel"] = per_frame["displacement_max"] / diagonals
-    converged = np.asarray(converged)
-    if converged.shape != (n_frames,) or converged.dtype != bool:
-        raise ValueError(
-            f"converged must be a boolean array of shape ({n_frames},), got {converged.dtype} {converged.shape}"
-        )
-    missing = [name for name in _TIMINGS if name not in timings]
-    if missing:
-        raise ValueError(f"timings lacks {', '.join(missing)}")
-    flags = {
-        name: _rose(per_frame[f"{quantity}_in"], per_frame[f"{quantity}_out"])
-        for name, quantity in (("jitter_rose", "jitter"), ("gradient_norm_rose", "gradient_norm"))
-    }
-
-    frames = []
-    for i in range(n_frames):
-        record, notes = {"time": float(times[i])}, {}
-        for name, values in per_frame.items():
-            last_segment = name.removesuffix("_norm") in segments_padded and i == n_frames - 1
-            record[name] = _json_number(values[i], name, notes, _NO_NEXT_FRAME if last_segment else None)
-        for side in ("in", "out"):
-            name = f"region_jitter_{side}"
-            row = region_jitter[side][i] / diagonals[i]
-            record[name] = [None if not np.isfinite(v) else float(v) for v in row]
-            if not np.isfinite(row).all():
-                notes[name] = "undefined (NaN) for some regions: not measured on this frame"
-        record["converged"] = bool(converged[i])
-        record["flags"] = [name for name, rose in flags.items() if rose[i]]
-        record["notes"] = notes
-        frames.append(record)
-
-    summary_notes = {}
-    rms = per_frame["displacement_rms"]
-    aggregate = "not finite on some frames (see their notes)"
-    unmeasured = "not measured (--qa none, or fewer than 3 frames)"
-    jitter = {side: _rms(values) / bbox_diagonal for side, values in absolute_jitter.items()}
-    region_summary = []
-    for k, (name, size) in enumerate(regions):
-        notes = {}
-        j_in, j_out = (_rms(region_jitter[side][:, k]) / bbox_diagonal for side in ("in", "out"))
-        region_summary.append(
-            {
-                "name": name,
-                "n_vertices": size,
-                "jitter_in": _json_number(j_in, "jitter_in", notes, unmeasured),
-                "jitter_out": _json_number(j_out, "jitter_out", notes, unmeasured),
-                "jitter_ratio": _json_number(_ratio(j_out, j_in), "jitter_ratio", notes, unmeasured),
-                "notes": notes,
-            }
-        )
+    region_jitter = _region_jitter(region_jitter_in, region_jitter_out, n_frames, len(regions))
+    per_frame = _per_frame(
+        n_frames,
+        energy_in=energy_in,
+        energy_out=energy_out,
+        energy_scale=energy_scale,
+        gradient_norm_in=gradient_norm_in,
+        gradient_norm_out=gradient_norm_out,
+        absolute_jitter=absolute_jitter,
+        displacement_rms=displacement_rms,
+        displacement_max=displacement_max,
+        diagonals=diagonals,
+    )
+    converged = _converged(converged, n_frames)
+    _check_timings(timings)
+    flags = _flags(per_frame)
+    frames = _frame_records(times, per_frame, region_jitter, diagonals, converged, flags, segments_padded)
+    # The summary's parts add their notes to one dict, in the order of the summary's fields.
+    notes = {}
     summary = {
-        "frame_range": [float(times[0]), float(times[-1])],
-        "n_frames": n_frames,
-        "n_vertices": int(n_vertices),
-        "n_ghost_vertices": None if n_ghost_vertices is None else int(n_ghost_vertices),
-        "subspace_size": None if subspace_size is None else int(subspace_size),
-        "qa": str(qa),
-        "bbox_diagonal": bbox_diagonal,
-        "frame_bbox_diagonal_range": [float(diagonals.min()), float(diagonals.max())],
-        "energy_scale": _json_number(
-            energy_scale,
-            "energy_scale",
-            summary_notes,
-            "no finite positive input energy (not measured, or a motionless input)",
+        **_extent_summary(
+            times,
+            diagonals,
+            bbox_diagonal=bbox_diagonal,
+            n_vertices=n_vertices,
+            n_ghost_vertices=n_ghost_vertices,
+            subspace_size=subspace_size,
+            qa=qa,
         ),
-        "curve_length_in": _json_number(curve_length_in, "curve_length_in", summary_notes, _partial(curve_length_in)),
-        "curve_length_out": _json_number(
-            curve_length_out, "curve_length_out", summary_notes, _partial(curve_length_out)
-        ),
-        "curve_length_ratio": _json_number(
-            _ratio(curve_length_out, curve_length_in),
-            "curve_length_ratio",
-            summary_notes,
-            "undefined: the input's curve length is 0 or not measured",
-        ),
-        "jitter_in": _json_number(jitter["in"], "jitter_in", summary_notes, unmeasured),
-        "jitter_out": _json_number(jitter["out"], "jitter_out", summary_notes, unmeasured),
-        "jitter_ratio": _json_number(_ratio(jitter["out"], jitter["in"]), "jitter_ratio", summary_notes, unmeasured),
-        "regions": region_summary,
-        "displacement_rms": _json_number(np.sqrt(np.mean(rms**2)), "displacement_rms", summary_notes, aggregate),
-        "displacement_max": _json_number(
-            np.max(per_frame["displacement_max"]), "displacement_max", summary_notes, aggregate
-        ),
-        "displacement_max_rel": _json_number(
-            np.max(per_frame["displacement_max_rel"]), "displacement_max_rel", summary_notes, aggregate
-        ),
-        "n_not_converged": int(np.count_nonzero(~converged)),
-        "not_converged_times": [float(t) for t in times[~converged]],
-        "flagged_times": {name: [float(t) for t in times[rose]] for name, rose in flags.items()},
-        "thresholds": {
-            name: float(thresholds[name]) if name != "max_unconverged" else int(thresholds[name])
-            for name in _THRESHOLDS
-        },
-        "parameters": dict(parameters),
-        "timings": {name: float(seconds) for name, seconds in timings.items()},
-        "notes": summary_notes,
+        **_length_summary(energy_scale, curve_length_in, curve_length_out, notes),
+        **_jitter_summary(absolute_jitter, region_jitter, regions, bbox_diagonal, notes),
+        **_displacement_summary(per_frame, notes),
+        **_frame_lists(times, converged, flags),
+        **_settings_summary(thresholds, parameters, timings),
+        "notes": notes,
     }
     mesh = {"prim": str(prim), "frames": frames, "summary": summary}
-    reasons = _violations(mesh, thresholds)
-    mesh["verdict"] = {
-        "passed": not reasons,
-        "reasons": reasons,
-        "line": f"{'PASS' if not reasons else 'FAIL'} {prim}: " + ("; ".join(reasons) or _pass_line(summary)),
-    }
+    mesh["verdict"] = _verdict(prim, mesh, thresholds)
     return mesh
 
 
@@ -518,6 +416,251 @@ def _pass_line(summary):
     jitter = "jitter not measured" if summary["jitter_ratio"] is None else f"jitter x{summary['jitter_ratio']:.2f}"
     moved = summary["displacement_max_rel"]
     return f"{jitter}, largest move {moved:.2%} of the diagonal, every frame converged" if moved is not None else jitter
+
+
+# -- the parts of build_mesh_report ----------------------------------------------------------
+
+_UNMEASURED = "not measured (--qa none, or fewer than 3 frames)"
+_NOT_FINITE_SOMEWHERE = "not finite on some frames (see their notes)"
+
+
+def _time_codes(times):
+    """``times`` as a float array, checked: 1-D, non-empty, finite."""
+    times = np.asarray(times, dtype=np.float64)
+    n_frames = times.shape[0] if times.ndim == 1 else 0
+    if n_frames < 1 or not np.all(np.isfinite(times)):
+        raise ValueError(f"times must be a non-empty 1-D array of finite time codes, got shape {times.shape}")
+    return times
+
+
+def _segment_energies(energy_in, energy_out, n_frames):
+    """The segment energies ``(T,)`` of the input and output, and the names of those given for ``T - 1`` segments
+    (their last frame, which has no segment to a next frame, gets NaN)."""
+    segments_padded = {
+        name
+        for name, values in (("energy_in", energy_in), ("energy_out", energy_out))
+        if np.size(values) == n_frames - 1
+    }
+    energy_in = _segment_values(energy_in, n_frames, "energy_in")
+    energy_out = _segment_values(energy_out, n_frames, "energy_out")
+    return energy_in, energy_out, segments_padded
+
+
+def _energy_scale(energy_in):
+    """The input's mean finite segment energy (NaN when not positive): energies over it compare across shots of any
+    size and stiffness."""
+    measured_in = energy_in[np.isfinite(energy_in)]
+    return float(measured_in.mean()) if measured_in.size and measured_in.mean() > 0 else float("nan")
+
+
+def _diagonals(bbox_diagonal, frame_diagonals, n_frames):
+    """The shot's bounding-box diagonal (float) and the frames' ``(T,)``, checked positive."""
+    bbox_diagonal = float(bbox_diagonal)
+    if not np.isfinite(bbox_diagonal) or bbox_diagonal <= 0.0:
+        raise ValueError(f"bbox_diagonal must be a positive number, got {bbox_diagonal}")
+    diagonals = _frame_values(frame_diagonals, n_frames, "frame_diagonals")
+    if not np.all(diagonals > 0):
+        raise ValueError("frame_diagonals must be positive")
+    return bbox_diagonal, diagonals
+
+
+def _region_jitter(region_jitter_in, region_jitter_out, n_frames, n_regions):
+    """``{"in", "out"}`` per-region jitter ``(T, R)`` float arrays, shapes checked."""
+    region_jitter = {}
+    for side, values in (("in", region_jitter_in), ("out", region_jitter_out)):
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (n_frames, n_regions):
+            raise ValueError(f"region_jitter_{side} must have shape ({n_frames}, {n_regions}), got {values.shape}")
+        region_jitter[side] = values
+    return region_jitter
+
+
+def _per_frame(
+    n_frames,
+    *,
+    energy_in,
+    energy_out,
+    energy_scale,
+    gradient_norm_in,
+    gradient_norm_out,
+    absolute_jitter,
+    displacement_rms,
+    displacement_max,
+    diagonals,
+):
+    """The ``(T,)`` float array of each scalar field of the frame records, in the records' order."""
+    per_frame = {
+        "energy_in": energy_in,
+        "energy_out": energy_out,
+        "energy_in_norm": energy_in / energy_scale,
+        "energy_out_norm": energy_out / energy_scale,
+        "gradient_norm_in": _frame_values(gradient_norm_in, n_frames, "gradient_norm_in"),
+        "gradient_norm_out": _frame_values(gradient_norm_out, n_frames, "gradient_norm_out"),
+        "jitter_in": absolute_jitter["in"] / diagonals,
+        "jitter_out": absolute_jitter["out"] / diagonals,
+        "displacement_rms": _frame_values(displacement_rms, n_frames, "displacement_rms"),
+        "displacement_max": _frame_values(displacement_max, n_frames, "displacement_max"),
+        "bbox_diagonal": diagonals,
+    }
+    per_frame["displacement_rms_rel"] = per_frame["displacement_rms"] / diagonals
+    per_frame["displacement_max_rel"] = per_frame["displacement_max"] / diagonals
+    return per_frame
+
+
+def _converged(converged, n_frames):
+    """``converged`` checked: a boolean array ``(T,)``."""
+    converged = np.asarray(converged)
+    if converged.shape != (n_frames,) or converged.dtype != bool:
+        raise ValueError(
+            f"converged must be a boolean array of shape ({n_frames},), got {converged.dtype} {converged.shape}"
+        )
+    return converged
+
+
+def _check_timings(timings):
+    """Refuse timings without one of the phases of :data:`_TIMINGS`."""
+    missing = [name for name in _TIMINGS if name not in timings]
+    if missing:
+        raise ValueError(f"timings lacks {', '.join(missing)}")
+
+
+def _flags(per_frame):
+    """Per flag, the frames ``(T,)`` (bool) where the output's jitter or gradient norm rose above the input's."""
+    return {
+        name: _rose(per_frame[f"{quantity}_in"], per_frame[f"{quantity}_out"])
+        for name, quantity in (("jitter_rose", "jitter"), ("gradient_norm_rose", "gradient_norm"))
+    }
+
+
+def _frame_records(times, per_frame, region_jitter, diagonals, converged, flags, segments_padded):
+    """One JSON record per frame; a null value's reason in the record's ``notes``."""
+    n_frames = times.shape[0]
+    frames = []
+    for i in range(n_frames):
+        record, notes = {"time": float(times[i])}, {}
+        for name, values in per_frame.items():
+            last_segment = name.removesuffix("_norm") in segments_padded and i == n_frames - 1
+            record[name] = _json_number(values[i], name, notes, _NO_NEXT_FRAME if last_segment else None)
+        for side in ("in", "out"):
+            name = f"region_jitter_{side}"
+            row = region_jitter[side][i] / diagonals[i]
+            record[name] = [None if not np.isfinite(v) else float(v) for v in row]
+            if not np.isfinite(row).all():
+                notes[name] = "undefined (NaN) for some regions: not measured on this frame"
+        record["converged"] = bool(converged[i])
+        record["flags"] = [name for name, rose in flags.items() if rose[i]]
+        record["notes"] = notes
+        frames.append(record)
+    return frames
+
+
+def _extent_summary(times, diagonals, *, bbox_diagonal, n_vertices, n_ghost_vertices, subspace_size, qa):
+    """The summary's fields of what was cleaned: frames, mesh sizes, QA level, bounding boxes."""
+    return {
+        "frame_range": [float(times[0]), float(times[-1])],
+        "n_frames": times.shape[0],
+        "n_vertices": int(n_vertices),
+        "n_ghost_vertices": None if n_ghost_vertices is None else int(n_ghost_vertices),
+        "subspace_size": None if subspace_size is None else int(subspace_size),
+        "qa": str(qa),
+        "bbox_diagonal": bbox_diagonal,
+        "frame_bbox_diagonal_range": [float(diagonals.min()), float(diagonals.max())],
+    }
+
+
+def _length_summary(energy_scale, curve_length_in, curve_length_out, notes):
+    """The summary's energy scale and curve lengths (4), null ones explained in ``notes``."""
+    return {
+        "energy_scale": _json_number(
+            energy_scale,
+            "energy_scale",
+            notes,
+            "no finite positive input energy (not measured, or a motionless input)",
+        ),
+        "curve_length_in": _json_number(curve_length_in, "curve_length_in", notes, _partial(curve_length_in)),
+        "curve_length_out": _json_number(curve_length_out, "curve_length_out", notes, _partial(curve_length_out)),
+        "curve_length_ratio": _json_number(
+            _ratio(curve_length_out, curve_length_in),
+            "curve_length_ratio",
+            notes,
+            "undefined: the input's curve length is 0 or not measured",
+        ),
+    }
+
+
+def _jitter_summary(absolute_jitter, region_jitter, regions, bbox_diagonal, notes):
+    """The summary's RMS jitter over the frames relative to ``bbox_diagonal``, of the mesh and of each region."""
+    jitter = {side: _rms(values) / bbox_diagonal for side, values in absolute_jitter.items()}
+    return {
+        "jitter_in": _json_number(jitter["in"], "jitter_in", notes, _UNMEASURED),
+        "jitter_out": _json_number(jitter["out"], "jitter_out", notes, _UNMEASURED),
+        "jitter_ratio": _json_number(_ratio(jitter["out"], jitter["in"]), "jitter_ratio", notes, _UNMEASURED),
+        "regions": _region_summaries(region_jitter, regions, bbox_diagonal),
+    }
+
+
+def _region_summaries(region_jitter, regions, bbox_diagonal):
+    """One summary per region: its name, size and jitter, with its own ``notes``."""
+    summaries = []
+    for k, (name, size) in enumerate(regions):
+        notes = {}
+        j_in, j_out = (_rms(region_jitter[side][:, k]) / bbox_diagonal for side in ("in", "out"))
+        summaries.append(
+            {
+                "name": name,
+                "n_vertices": size,
+                "jitter_in": _json_number(j_in, "jitter_in", notes, _UNMEASURED),
+                "jitter_out": _json_number(j_out, "jitter_out", notes, _UNMEASURED),
+                "jitter_ratio": _json_number(_ratio(j_out, j_in), "jitter_ratio", notes, _UNMEASURED),
+                "notes": notes,
+            }
+        )
+    return summaries
+
+
+def _displacement_summary(per_frame, notes):
+    """The summary's displacements over the frames: RMS, largest, largest relative to its frame's diagonal."""
+    rms = per_frame["displacement_rms"]
+    return {
+        "displacement_rms": _json_number(np.sqrt(np.mean(rms**2)), "displacement_rms", notes, _NOT_FINITE_SOMEWHERE),
+        "displacement_max": _json_number(
+            np.max(per_frame["displacement_max"]), "displacement_max", notes, _NOT_FINITE_SOMEWHERE
+        ),
+        "displacement_max_rel": _json_number(
+            np.max(per_frame["displacement_max_rel"]), "displacement_max_rel", notes, _NOT_FINITE_SOMEWHERE
+        ),
+    }
+
+
+def _frame_lists(times, converged, flags):
+    """The summary's lists of frames to look at: those that did not converge, and those of each flag."""
+    return {
+        "n_not_converged": int(np.count_nonzero(~converged)),
+        "not_converged_times": [float(t) for t in times[~converged]],
+        "flagged_times": {name: [float(t) for t in times[rose]] for name, rose in flags.items()},
+    }
+
+
+def _settings_summary(thresholds, parameters, timings):
+    """The summary's record of the run: the verdict's thresholds, the parameters, the timings."""
+    return {
+        "thresholds": {
+            name: float(thresholds[name]) if name != "max_unconverged" else int(thresholds[name])
+            for name in _THRESHOLDS
+        },
+        "parameters": dict(parameters),
+        "timings": {name: float(seconds) for name, seconds in timings.items()},
+    }
+
+
+def _verdict(prim, mesh, thresholds):
+    """Whether a mesh's report passes the thresholds, why not, and a line saying so."""
+    reasons = _violations(mesh, thresholds)
+    return {
+        "passed": not reasons,
+        "reasons": reasons,
+        "line": f"{'PASS' if not reasons else 'FAIL'} {prim}: " + ("; ".join(reasons) or _pass_line(mesh["summary"])),
+    }
 
 
 def _partial(length):
