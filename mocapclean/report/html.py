@@ -110,10 +110,38 @@ def shot_page(report: Mapping, name: str, assets: Mapping[str, Mapping]) -> str:
 
 
 def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
+    """A mesh's part of a shot page: verdict, summary, regions, the frames to look at, plots and heat map."""
     summary, frames, prim = mesh["summary"], mesh["frames"], mesh["prim"]
+    verdict = mesh["verdict"]
+    parts = [
+        f"<h2>{_e(prim)}</h2>",
+        f'<p class="{"pass" if verdict["passed"] else "fail"}">{_e(verdict["line"])}</p>',
+        _table(("summary", ""), _summary_rows(summary, fps)),
+        "<h3>Regions</h3>",
+        _regions_table(summary["regions"]),
+        "<h3>Frames that did not converge</h3>",
+        _not_converged(frames, fps),
+        "<h3>Frames that moved most</h3>",
+        _most_moved(frames, fps),
+        "<h3>Flagged frames</h3>",
+        _flagged(frames, fps),
+        "<h3>Plots</h3>",
+        _image(assets["plots"], f"QA plots of {prim}"),
+        "<h3>Displacement heat map</h3>",
+        (
+            f'<p>Rows are frames, columns vertices. Full values: <a href="{_e(assets["exr"])}">{_e(assets["exr"])}</a> '
+            "(OpenEXR, float32: displacement, energy_in, energy_out).</p>"
+        ),
+        _image(assets["heatmap"], f"displacement heat map of {prim}"),
+    ]
+    return "\n".join(parts)
+
+
+def _summary_rows(summary: Mapping, fps: float | None) -> list:
+    """The rows of a mesh's summary table: its numbers beside the thresholds they are held to."""
     thresholds = summary["thresholds"]
     ratio = summary["jitter_ratio"]
-    rows = [
+    return [
         (
             "frames",
             (
@@ -155,7 +183,11 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
         ),
         ("timings", _e(", ".join(f"{k} {v:.2f}s" for k, v in summary["timings"].items()))),
     ]
-    regions = _table(
+
+
+def _regions_table(regions: Sequence[Mapping]) -> str:
+    """The table of the regions' sizes and jitter."""
+    return _table(
         ("region", "vertices", "jitter in", "jitter out", "ratio"),
         [
             (
@@ -165,77 +197,63 @@ def _mesh_section(mesh: Mapping, assets: Mapping, fps: float | None) -> str:
                 _number(r["jitter_out"]),
                 _number(r["jitter_ratio"], "{:.3f}"),
             )
-            for r in summary["regions"]
+            for r in regions
         ],
     )
+
+
+def _not_converged(frames: Sequence[Mapping], fps: float | None) -> str:
+    """The frames that did not converge (the first :data:`LISTED_FRAMES`, the rest counted), or a line that none."""
     not_converged = [f for f in frames if not f["converged"]]
+    if not not_converged:
+        return "<p>None: every frame converged.</p>"
+    return _table(
+        ("time code", "max displacement"),
+        [
+            (timecode(f["time"], fps), _number(f["displacement_max_rel"], "{:.3%}"))
+            for f in not_converged[:LISTED_FRAMES]
+        ],
+    ) + _more(not_converged)
+
+
+def _most_moved(frames: Sequence[Mapping], fps: float | None) -> str:
+    """The :data:`MOST_MOVED` frames with the largest relative displacement, largest first."""
     moved = sorted(
         (f for f in frames if f["displacement_max_rel"] is not None), key=lambda f: -f["displacement_max_rel"]
     )
+    return _table(
+        ("time code", "max displacement", "RMS displacement", "converged"),
+        [
+            (
+                timecode(f["time"], fps),
+                _number(f["displacement_max_rel"], "{:.3%}"),
+                _number(f["displacement_rms_rel"], "{:.3%}"),
+                "yes" if f["converged"] else '<span class="fail">no</span>',
+            )
+            for f in moved[:MOST_MOVED]
+        ],
+    )
+
+
+def _flagged(frames: Sequence[Mapping], fps: float | None) -> str:
+    """The flagged frames with the numbers behind their flags (the first :data:`LISTED_FRAMES`), or a line that none."""
     flagged = [f for f in frames if f["flags"]]
-    verdict = mesh["verdict"]
-    parts = [
-        f"<h2>{_e(prim)}</h2>",
-        f'<p class="{"pass" if verdict["passed"] else "fail"}">{_e(verdict["line"])}</p>',
-        _table(("summary", ""), rows),
-        "<h3>Regions</h3>",
-        regions,
-        "<h3>Frames that did not converge</h3>",
-        (
-            _table(
-                ("time code", "max displacement"),
-                [
-                    (timecode(f["time"], fps), _number(f["displacement_max_rel"], "{:.3%}"))
-                    for f in not_converged[:LISTED_FRAMES]
-                ],
+    if not flagged:
+        return "<p>None: no frame's jitter or gradient norm rose.</p>"
+    return _table(
+        ("time code", "flags", "jitter in", "jitter out", "gradient norm in", "gradient norm out"),
+        [
+            (
+                timecode(f["time"], fps),
+                _e(", ".join(f["flags"])),
+                _number(f["jitter_in"]),
+                _number(f["jitter_out"]),
+                _number(f["gradient_norm_in"]),
+                _number(f["gradient_norm_out"]),
             )
-            + _more(not_converged)
-        )
-        if not_converged
-        else "<p>None: every frame converged.</p>",
-        "<h3>Frames that moved most</h3>",
-        _table(
-            ("time code", "max displacement", "RMS displacement", "converged"),
-            [
-                (
-                    timecode(f["time"], fps),
-                    _number(f["displacement_max_rel"], "{:.3%}"),
-                    _number(f["displacement_rms_rel"], "{:.3%}"),
-                    "yes" if f["converged"] else '<span class="fail">no</span>',
-                )
-                for f in moved[:MOST_MOVED]
-            ],
-        ),
-        "<h3>Flagged frames</h3>",
-        (
-            _table(
-                ("time code", "flags", "jitter in", "jitter out", "gradient norm in", "gradient norm out"),
-                [
-                    (
-                        timecode(f["time"], fps),
-                        _e(", ".join(f["flags"])),
-                        _number(f["jitter_in"]),
-                        _number(f["jitter_out"]),
-                        _number(f["gradient_norm_in"]),
-                        _number(f["gradient_norm_out"]),
-                    )
-                    for f in flagged[:LISTED_FRAMES]
-                ],
-            )
-            + _more(flagged)
-        )
-        if flagged
-        else "<p>None: no frame's jitter or gradient norm rose.</p>",
-        "<h3>Plots</h3>",
-        _image(assets["plots"], f"QA plots of {prim}"),
-        "<h3>Displacement heat map</h3>",
-        (
-            f'<p>Rows are frames, columns vertices. Full values: <a href="{_e(assets["exr"])}">{_e(assets["exr"])}</a> '
-            "(OpenEXR, float32: displacement, energy_in, energy_out).</p>"
-        ),
-        _image(assets["heatmap"], f"displacement heat map of {prim}"),
-    ]
-    return "\n".join(parts)
+            for f in flagged[:LISTED_FRAMES]
+        ],
+    ) + _more(flagged)
 
 
 def _more(frames: Sequence) -> str:
