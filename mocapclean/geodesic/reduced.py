@@ -326,6 +326,194 @@ def _outer_sum(left: list, right: list) -> np.ndarray:
     return total
 
 
+# -- the terms of one chunk of the Jacobian (ReducedCurveSpace._jacobian_part) ---------------
+# Per-element scalars ``(b, k)`` and vectors ``(3, b, k)`` of the ``b`` interior shapes of a chunk's
+# curves; per-element reduced vectors element-major ``(k, b, r)`` (:func:`_reduced`).
+
+
+def _columns(scalars: np.ndarray) -> np.ndarray:
+    """Per-element scalars ``(b, k)`` element-major ``(k, b, 1)``, against the reduced vectors."""
+    return scalars.T[:, :, None]
+
+
+def _flat(vectors: np.ndarray) -> np.ndarray:
+    """Per-element vectors ``(3, b, k)`` as rows ``(b, 3k)``."""
+    return vectors.transpose(1, 0, 2).reshape(vectors.shape[1], 3 * vectors.shape[-1])
+
+
+def _edge_terms(V: dict, geo: dict, Dm: dict, tiny: float) -> dict:
+    """The edges' lengths ``L`` ``(b, k)`` (floored at ``tiny``) and their reduced gradients ``g``."""
+    L = np.maximum(geo["L"], tiny)
+    (g,) = _reduced(Dm["edge"], [V["edge"] / L])
+    return {"L": L, "g": g}
+
+
+def _face_terms(V: dict, geo: dict, Dm: dict, tiny: float) -> dict:
+    r"""The faces' normal lengths ``nn`` (floored), unit normals ``nhat``, reduced area gradients ``g`` and the
+    reduced sides :math:`D_1^T e_1, D_1^T e_2, D_2^T e_1, D_2^T e_2` (``p1`` to ``p4``) of :math:`N^T N`."""
+    e1, e2, nn = V["side1"], V["side2"], np.maximum(geo["nn"], tiny)
+    nhat = geo["n"] / nn
+    a1, p1, p2 = _reduced(Dm["side1"], [np.stack(cross(e2, nhat)), e1, e2])
+    a2, p3, p4 = _reduced(Dm["side2"], [np.stack(cross(nhat, e1)), e1, e2])
+    return {"nn": nn, "nhat": nhat, "g": 0.5 * (a1 + a2), "p1": p1, "p2": p2, "p3": p3, "p4": p4}
+
+
+def _hinge_terms(V: dict, geo: dict, Dm: dict, tiny: float) -> dict:
+    r"""The hinges' reduced angle gradients ``g``, hinge-edge lengths ``l`` ``(k, b, 1)`` (floored) and the
+    reduced gradients of ``l`` and of the squared normal lengths ``m1, m2`` (``dl, dm1, dm2``), with the reduced
+    vectors the angle's derivative reads: ``D_e^T`` of ``n1, n2, d2, d3`` (``En1, En2, Ed2, Ed3``),
+    ``D_2^T`` of ``n1, e`` (``Dn1, De2``) and ``D_3^T`` of ``n2, e`` (``Fn2, De3``)."""
+    he, d2, d3, n1, n2 = V["hinge"], V["opposite2"], V["opposite3"], geo["n1"], geo["n2"]
+    En1, En2, Ee, Ed2, Ed3, Ed2n1, En2d3 = _reduced(
+        Dm["hinge"], [n1, n2, he, d2, d3, np.stack(cross(d2, n1)), np.stack(cross(n2, d3))]
+    )
+    Dn1, De2, Dn1e = _reduced(Dm["opposite2"], [n1, he, np.stack(cross(n1, he))])
+    Fn2, De3, Fen2 = _reduced(Dm["opposite3"], [n2, he, np.stack(cross(he, n2))])
+    g = _columns(geo["b2"]) * En1 + _columns(geo["s2"]) * Dn1 + _columns(geo["b3"]) * En2 + _columns(geo["s3"]) * Fn2
+    l = _columns(np.maximum(geo["l"], tiny))
+    return {
+        "g": g,
+        "l": l,
+        "dl": Ee / l,
+        "dm1": 2.0 * (Ed2n1 + Dn1e),
+        "dm2": 2.0 * (Fen2 + En2d3),
+        "En1": En1,
+        "En2": En2,
+        "Ed2": Ed2,
+        "Ed3": Ed3,
+        "Dn1": Dn1,
+        "De2": De2,
+        "Fn2": Fn2,
+        "De3": De3,
+    }
+
+
+def _stiffness_gradients(geo: dict, edges: dict, faces: dict, hinges: dict, tiny: float) -> tuple:
+    """Reduced gradients of the edges', faces' and hinges' stiffnesses (floored divisors: constant, zero gradient)."""
+    daL = -_columns(geo["aL"] / edges["L"]) * edges["g"]
+    daA = -_columns(geo["aA"] / np.maximum(geo["A_div"], tiny)) * faces["g"]
+    inv_r1 = _columns(1.0 / np.maximum(geo["r1"], tiny))
+    inv_r2 = _columns(1.0 / np.maximum(geo["r2"], tiny))
+    aB, l = _columns(geo["aB"]), hinges["l"]
+    daB = (2.0 * aB / l) * hinges["dl"] - (0.25 * aB / _columns(np.maximum(geo["S_div"], tiny))) * (
+        hinges["dm1"] * inv_r1 + hinges["dm2"] * inv_r2
+    )
+    for da, low in ((daL, "L_low"), (daA, "A_low"), (daB, "S_low")):
+        if geo[low].any():
+            da[geo[low].T] = 0.0
+    return daL, daA, daB
+
+
+def _gauss_newton_blocks(full: dict, gradients: tuple, stiffness: tuple, G: int, T: int) -> tuple:
+    """Gauss-Newton part of the diagonal blocks ``(b, r, r)`` and the neighbour blocks (0.0 when ``T < 4``).
+
+    On ``(k, G, T - 2, r)`` views of the interior shapes: neighbours are slices, not gathers. Shape
+    ``j`` of a curve is interior position ``j - 1``; ``later``/``earlier`` pair interior shapes with
+    their interior predecessors/successors. ``full`` holds the features and stiffnesses of all
+    ``G T`` shapes.
+    """
+
+    def k_of(a):
+        """Element-major, by curve."""
+        return a.reshape((a.shape[0], G, T - 2) + a.shape[2:])
+
+    def col(a, part):
+        """Scalars of shapes ``part`` of each curve, element-major."""
+        return a.reshape(G, T, a.shape[-1])[:, part].transpose(2, 0, 1)[..., None]
+
+    def flat4(a):
+        # Explicit sizes: a chunk may hold no element of a kind.
+        return a.reshape(a.shape[0], int(np.prod(a.shape[1:-1])), a.shape[-1])
+
+    left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
+    later, earlier = slice(2, -1), slice(1, -2)  # shapes 2..T-2 and 1..T-3
+    for kind, g, da, f, a in zip(KINDS, gradients, stiffness, ("L", "A", "theta"), ("aL", "aA", "aB")):
+        f, a = full[f], full[a]
+        g4, da4 = k_of(g), k_of(da)
+        left.append(flat4((2.0 * (col(a, slice(None, -2)) + col(a, slice(2, None)))) * g4))
+        right.append(flat4(g4))
+        if T < 4:
+            continue
+        fv = f.reshape(G, T, f.shape[-1])
+        step = kind.residual(fv[:, later], fv[:, earlier])
+        twice = (2.0 * step).transpose(2, 0, 1)[..., None]
+        # dF_i / dq_{i-1} (i = 2..T-2) and dF_i / dq_{i+1} (i = 1..T-3).
+        lower_l.append(flat4(g4[:, :, 1:]))
+        lower_r.append(flat4(twice * da4[:, :, :-1] - (2.0 * col(a, earlier)) * g4[:, :, :-1]))
+        upper_l.append(flat4(g4[:, :, :-1]))
+        upper_r.append(flat4(-twice * da4[:, :, 1:] - (2.0 * col(a, later)) * g4[:, :, 1:]))
+    diagonal = _outer_sum(left, right)
+    lower = _outer_sum(lower_l, lower_r) if T >= 4 else 0.0
+    upper = _outer_sum(upper_l, upper_r) if T >= 4 else 0.0
+    return diagonal, lower, upper
+
+
+def _curvature(geo: dict, V: dict, c: dict, C: dict, edges: dict, faces: dict, hinges: dict, r: int, tiny: float):
+    r"""Curvature :math:`\sum_k c_k H_k` ``(b, r, r)`` at the interior shapes, unsymmetrized: outer products of
+    reduced vectors, plus the packed terms of the constant per-element matrices on the upper triangle and,
+    mirrored, the lower."""
+    ce, cf, ch = c["edges"], c["faces"], c["hinges"]
+    L, gL, gA = edges["L"], edges["g"], faces["g"]
+    p1, p2, p3, p4 = (faces[name] for name in ("p1", "p2", "p3", "p4"))
+    beta = cf / (2.0 * faces["nn"])
+    packed = _packed_curvature(geo, V, c, C, L, beta, faces["nhat"])
+    db2, db3, ds2, ds3 = _hinge_scalar_gradients(geo, hinges, tiny)
+    bf = beta.T[:, :, None]
+    cl = (ce / L).T[:, :, None]
+    chh = ch.T[:, :, None]
+    curvature = _outer_sum(
+        [
+            -cl * gL,
+            -bf * p2,
+            -bf * p3,
+            bf * p1,
+            bf * p4,
+            (-4.0 * bf) * gA,
+            chh * hinges["En1"],
+            chh * hinges["En2"],
+            chh * hinges["Dn1"],
+            chh * hinges["Fn2"],
+        ],
+        [gL, p2, p3, p4, p1, gA, db2, db3, ds2, ds3],
+    )
+    rows, cols = np.triu_indices(r)
+    curvature[:, rows, cols] += packed
+    curvature[:, cols, rows] += np.where(rows == cols, 0.0, packed)
+    return curvature
+
+
+def _packed_curvature(geo: dict, V: dict, c: dict, C: dict, L: np.ndarray, beta: np.ndarray, nhat: np.ndarray):
+    """The curvature's terms of constant per-element matrices (Gram and cross-product ones, :meth:`_Kernel.constants`)
+    with current coefficients, as packed upper triangles ``(b, P)``."""
+    e1, e2, he, d2, d3 = V["side1"], V["side2"], V["hinge"], V["opposite2"], V["opposite3"]
+    ch = c["hinges"]
+    packed = _rows(c["edges"] / L, C["edge_gram"])
+    coefficients = np.concatenate([beta * dot(e2, e2), beta * dot(e1, e1), -beta * dot(e1, e2)], axis=1)
+    P = C["edge_gram"].shape[-1]
+    packed += _rows(coefficients, C["face_grams"].reshape(-1, P))
+    packed += _rows(_flat(c["faces"] * nhat), C["face_cross"].reshape(-1, P))
+    w2 = -(geo["b2"] * he + geo["s2"] * d2)
+    w3 = geo["b3"] * he + geo["s3"] * d3
+    packed += _rows(np.concatenate([_flat(ch * w2), _flat(ch * w3)], axis=1), C["hinge_cross"].reshape(-1, P))
+    return packed
+
+
+def _hinge_scalar_gradients(geo: dict, hinges: dict, tiny: float) -> tuple:
+    """Reduced gradients of the hinge scalars ``b2, b3, s2, s3`` of the angle's gradient (``m1, m2`` floored)."""
+    l, dl = hinges["l"], hinges["dl"]
+    m1 = _columns(np.maximum(geo["m1"], tiny))
+    m2 = _columns(np.maximum(geo["m2"], tiny))
+    ds2 = -dl / m1 + (l / m1**2) * hinges["dm1"]
+    ds3 = -dl / m2 + (l / m2**2) * hinges["dm2"]
+    inv_ll = _columns(geo["inv_ll"])
+    t2, t3, s2, s3 = (_columns(geo[name]) for name in ("t2", "t3", "s2", "s3"))
+    dt2 = (hinges["De2"] + hinges["Ed2"]) * inv_ll - (2.0 * t2 / l) * dl
+    dt3 = (hinges["De3"] + hinges["Ed3"]) * inv_ll - (2.0 * t3 / l) * dl
+    db2 = -s2 * dt2 - t2 * ds2
+    db3 = -s3 * dt3 - t3 * ds3
+    return db2, db3, ds2, ds3
+
+
 class ReducedCurveSpace:
     """Curves ``(G, T, r)`` of reduced states on an element set: energy (4), both residuals, the
     asymmetric one's exact Jacobian.
@@ -519,127 +707,11 @@ class ReducedCurveSpace:
         # Scalars are (B, k), vectors (3, B, k).
         geo = {key: value[:, i] if value.ndim == 3 else value[i] for key, value in full.items() if key != "V"}
         V = {name: value[:, i] for name, value in full["V"].items()}
-
-        def x(name):
-            """Per-element scalars of the interior shapes, element-major (k, b, 1), against the reduced vectors."""
-            return geo[name].T[:, :, None]
-
-        e = V["edge"]
-        L = np.maximum(geo["L"], tiny)
-        (gL,) = _reduced(Dm["edge"], [e / L])  # (k, b, r)
-        e1, e2, n, nn = V["side1"], V["side2"], geo["n"], np.maximum(geo["nn"], tiny)
-        nhat = n / nn
-        a1, p1, p2 = _reduced(Dm["side1"], [np.stack(cross(e2, nhat)), e1, e2])
-        a2, p3, p4 = _reduced(Dm["side2"], [np.stack(cross(nhat, e1)), e1, e2])
-        gA = 0.5 * (a1 + a2)
-        he, d2, d3, n1, n2 = V["hinge"], V["opposite2"], V["opposite3"], geo["n1"], geo["n2"]
-        En1, En2, Ee, Ed2, Ed3, Ed2n1, En2d3 = _reduced(
-            Dm["hinge"], [n1, n2, he, d2, d3, np.stack(cross(d2, n1)), np.stack(cross(n2, d3))]
-        )
-        Dn1, De2, Dn1e = _reduced(Dm["opposite2"], [n1, he, np.stack(cross(n1, he))])
-        Fn2, De3, Fen2 = _reduced(Dm["opposite3"], [n2, he, np.stack(cross(he, n2))])
-        gB = x("b2") * En1 + x("s2") * Dn1 + x("b3") * En2 + x("s3") * Fn2
-        l = np.maximum(geo["l"], tiny).T[:, :, None]
-        m1 = np.maximum(geo["m1"], tiny).T[:, :, None]
-        m2 = np.maximum(geo["m2"], tiny).T[:, :, None]
-        dl = Ee / l
-        dm1 = 2.0 * (Ed2n1 + Dn1e)
-        dm2 = 2.0 * (Fen2 + En2d3)
-        # Stiffness gradients (floored divisors: constant).
-        daL = -(geo["aL"] / L).T[:, :, None] * gL
-        daA = -(geo["aA"] / np.maximum(geo["A_div"], tiny)).T[:, :, None] * gA
-        inv_r1 = (1.0 / np.maximum(geo["r1"], tiny)).T[:, :, None]
-        inv_r2 = (1.0 / np.maximum(geo["r2"], tiny)).T[:, :, None]
-        aB = x("aB")
-        daB = (2.0 * aB / l) * dl - (0.25 * aB / np.maximum(geo["S_div"], tiny).T[:, :, None]) * (
-            dm1 * inv_r1 + dm2 * inv_r2
-        )
-        for da, low in ((daL, "L_low"), (daA, "A_low"), (daB, "S_low")):
-            if geo[low].any():
-                da[geo[low].T] = 0.0
-        # Gauss-Newton part of the diagonal blocks and the neighbour blocks, on (k, G, T - 2, r)
-        # views of the interior shapes: neighbours are slices, not gathers. Shape j of a curve is
-        # interior position j - 1; `before`/`after` pair interior shapes with their interior
-        # predecessors/successors.
-
-        def k_of(a):
-            """Element-major, by curve."""
-            return a.reshape((a.shape[0], G, T - 2) + a.shape[2:])
-
-        def col(a, part):
-            """Scalars of shapes ``part`` of each curve, element-major."""
-            return a.reshape(G, T, a.shape[-1])[:, part].transpose(2, 0, 1)[..., None]
-
-        def flat4(a):
-            # Explicit sizes: a chunk may hold no element of a kind.
-            return a.reshape(a.shape[0], int(np.prod(a.shape[1:-1])), a.shape[-1])
-
-        left, right, lower_l, lower_r, upper_l, upper_r = [], [], [], [], [], []
-        later, earlier = slice(2, -1), slice(1, -2)  # shapes 2..T-2 and 1..T-3
-        for kind, g, da, f, a in zip(KINDS, (gL, gA, gB), (daL, daA, daB), ("L", "A", "theta"), ("aL", "aA", "aB")):
-            f, a = full[f], full[a]
-            g4, da4 = k_of(g), k_of(da)
-            left.append(flat4((2.0 * (col(a, slice(None, -2)) + col(a, slice(2, None)))) * g4))
-            right.append(flat4(g4))
-            if T < 4:
-                continue
-            fv = f.reshape(G, T, f.shape[-1])
-            step = kind.residual(fv[:, later], fv[:, earlier])
-            twice = (2.0 * step).transpose(2, 0, 1)[..., None]
-            # dF_i / dq_{i-1} (i = 2..T-2) and dF_i / dq_{i+1} (i = 1..T-3).
-            lower_l.append(flat4(g4[:, :, 1:]))
-            lower_r.append(flat4(twice * da4[:, :, :-1] - (2.0 * col(a, earlier)) * g4[:, :, :-1]))
-            upper_l.append(flat4(g4[:, :, :-1]))
-            upper_r.append(flat4(-twice * da4[:, :, 1:] - (2.0 * col(a, later)) * g4[:, :, 1:]))
-        diagonal = _outer_sum(left, right)
-        lower = _outer_sum(lower_l, lower_r) if T >= 4 else 0.0
-        upper = _outer_sum(upper_l, upper_r) if T >= 4 else 0.0
+        edges = _edge_terms(V, geo, Dm, tiny)
+        faces = _face_terms(V, geo, Dm, tiny)
+        hinges = _hinge_terms(V, geo, Dm, tiny)
+        stiffness = _stiffness_gradients(geo, edges, faces, hinges, tiny)
+        diagonal, lower, upper = _gauss_newton_blocks(full, (edges["g"], faces["g"], hinges["g"]), stiffness, G, T)
         if not use_curvature:
             return diagonal, lower, upper, 0.0
-        # Curvature: sum_k c_k H_k at the interior shapes.
-        ce, cf, ch = c["edges"], c["faces"], c["hinges"]
-        packed = _rows(ce / L, C["edge_gram"])
-        beta = cf / (2.0 * nn)
-        coefficients = np.concatenate([beta * dot(e2, e2), beta * dot(e1, e1), -beta * dot(e1, e2)], axis=1)
-        P = C["edge_gram"].shape[-1]
-        packed += _rows(coefficients, C["face_grams"].reshape(-1, P))
-
-        def flat(v):
-            """``(3, b, k)`` to ``(b, 3k)``."""
-            return v.transpose(1, 0, 2).reshape(len(i), 3 * v.shape[-1])
-
-        packed += _rows(flat(cf * nhat), C["face_cross"].reshape(-1, P))
-        w2 = -(geo["b2"] * he + geo["s2"] * d2)
-        w3 = geo["b3"] * he + geo["s3"] * d3
-        packed += _rows(np.concatenate([flat(ch * w2), flat(ch * w3)], axis=1), C["hinge_cross"].reshape(-1, P))
-        # Gradients of the hinge scalars.
-        ds2 = -dl / m1 + (l / m1**2) * dm1
-        ds3 = -dl / m2 + (l / m2**2) * dm2
-        inv_ll = x("inv_ll")
-        t2, t3, s2, s3 = x("t2"), x("t3"), x("s2"), x("s3")
-        dt2 = (De2 + Ed2) * inv_ll - (2.0 * t2 / l) * dl
-        dt3 = (De3 + Ed3) * inv_ll - (2.0 * t3 / l) * dl
-        db2 = -s2 * dt2 - t2 * ds2
-        db3 = -s3 * dt3 - t3 * ds3
-        bf = beta.T[:, :, None]
-        cl = (ce / L).T[:, :, None]
-        chh = ch.T[:, :, None]
-        curvature = _outer_sum(
-            [
-                -cl * gL,
-                -bf * p2,
-                -bf * p3,
-                bf * p1,
-                bf * p4,
-                (-4.0 * bf) * gA,
-                chh * En1,
-                chh * En2,
-                chh * Dn1,
-                chh * Fn2,
-            ],
-            [gL, p2, p3, p4, p1, gA, db2, db3, ds2, ds3],
-        )
-        rows, cols = np.triu_indices(r)
-        curvature[:, rows, cols] += packed
-        curvature[:, cols, rows] += np.where(rows == cols, 0.0, packed)
-        return diagonal, lower, upper, curvature
+        return diagonal, lower, upper, _curvature(geo, V, c, C, edges, faces, hinges, r, tiny)
