@@ -190,7 +190,16 @@ def figure6():
     print("figure 6:", dict(zip(counts, np.round(lengths, 5))), "->", out / "figure6.png")
 
 
+CASES = {"finger": finger_command, "inprocess": inprocess, "bezier": bezier, "figure6": figure6, "large": large}
+
 if __name__ == "__main__":
-    chosen = sys.argv[1:] or ["finger", "inprocess", "bezier", "figure6", "large"]
-    for name in chosen:
-        globals()[{"finger": "finger_command"}.get(name, name)]()
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("cases", nargs="*", metavar="case", help=f"any of {', '.join(CASES)} (default all)")
+    cases = parser.parse_args().cases or list(CASES)
+    unknown = sorted(set(cases) - set(CASES))
+    if unknown:
+        parser.error(f"unknown case {', '.join(unknown)}; choose from {', '.join(CASES)}")
+    for name in cases:
+        CASES[name]()
