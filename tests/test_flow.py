@@ -247,6 +247,26 @@ def test_fused_flow_takes_fewer_solves_and_smooths_like_the_steps(noisy_curve):
         smoothing_flow(points, topology=topology, steps=1, fused=0)
 
 
+def test_a_fallback_solves_what_the_solver_leaves_and_its_iterations_count(noisy_curve):
+    """Problems a one-iteration solver leaves are solved again by the fallback, in their step;
+    the history counts both solvers' iterations."""
+    from mocapclean.reduce.model import ReducedModel
+
+    points, topology = noisy_curve
+    model = ReducedModel.from_curve(points, topology, energy="ghost")
+    plain = smoothing_flow(points, topology=topology, steps=2, tau=0.5, solver=model.solver_for(points))
+    starved = model.solver_for(points)
+    starved.max_iterations = 1
+    result = smoothing_flow(
+        points, topology=topology, steps=2, tau=0.5, solver=starved, fallback=lambda: model.solver_for(points)
+    )
+    assert result.converged.all() and result.rescued.any()
+    # More than the starved solver's one iteration: the fallback's are counted too.
+    assert (result.history["iterations"][:, result.rescued] > 1).any()
+    # The fallback restarts each problem from the step's start: the same flow, to its tolerance.
+    assert np.abs(result.points - plain.points).max() < 1e-4 * np.ptp(points)
+
+
 def test_twisting_block_contracts_to_a_constant_curve():
     """Figure 4: a closed curve of 6 shapes, tau = 0.6, is constant after 10 steps."""
     points, topology = twisting_block(6)

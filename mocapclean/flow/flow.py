@@ -64,7 +64,7 @@ class FlowResult:
     history : dict of str to array
         Per solve (a step, or ``fused`` steps): ``geodesic_energy`` (energy (4) on the solver's
         evaluation mesh in its unit, before each solve and after the last, ``solves + 1`` values)
-        and ``iterations`` (``(solves, T)`` solver iterations per frame).
+        and ``iterations`` (``(solves, T)`` solver iterations per frame, the fallback's included).
     """
 
     points: np.ndarray
@@ -346,19 +346,20 @@ def smoothing_flow(
         result = problems.solve(
             states, frames, examples, w_current, w_original, averaging, positions=positions, current=current
         )
-        ok, solved = result.converged.copy(), result.states
+        ok, solved, spent = result.converged.copy(), result.states, result.iterations.copy()
         exact = None if again is None or ok.all() else again()
         if exact is not None:
             left = np.flatnonzero(~ok)
             second = exact.solve(states, frames[left], examples[left], w_current[left], w_original[left], averaging)
             solved = solved.copy()
             solved[left], ok[left] = second.states, second.converged
+            spent[left] += second.iterations
             rescued[frames[left[second.converged]]] = True
         states = states.copy()
         states[frames] = solved
         converged[frames] &= ok
         its = np.zeros(T, dtype=np.int64)
-        its[frames] = result.iterations
+        its[frames] = spent
         iterations.append(its)
         if callback is not None:
             callback(solve, states)
