@@ -286,7 +286,8 @@ def build_model(
         solver without ``asset``; unused otherwise).
     topology : MeshTopology
     config : CleanConfig
-        ``subspace_variance``, ``subspace_min/max``, ``ghost_vertices``, ``solver_tol``, ``solver_max_iter``.
+        ``subspace_variance``, ``subspace_min/max``, ``ghost_vertices``, ``cubature_elements``, ``solver_tol``,
+        ``solver_max_iter``.
     reference : (n, 3) float array, optional
         Rigid reference shape (required without ``asset``).
     masses : (n,) float array, optional
@@ -375,7 +376,9 @@ def _capture_model(sample_shapes: np.ndarray, topology: MeshTopology, config: Cl
         frames=int(len(sample_shapes)),
     )
     reduced = ReducedModel(topology, subspace, ghost, None, augment=True, parameters=parameters)
-    return reduced.with_cubature(sample_shapes) if config.reduced_energy == "cubature" else reduced
+    if config.reduced_energy != "cubature":
+        return reduced
+    return reduced.with_cubature(sample_shapes, max_elements=config.cubature_elements)
 
 
 def _registration_masses(reference: np.ndarray, topology: MeshTopology) -> np.ndarray:

@@ -26,6 +26,7 @@ __all__ = [
     "parse_frames",
     "parse_pin_frames",
     "DEFAULT_GHOST_VERTICES",
+    "DEFAULT_CUBATURE_MAX_ELEMENTS",
     "DEFAULT_WINDOW",
     "DEFAULT_OVERLAP",
     "DEFAULT_SUBSPACE_RANGE",
@@ -43,6 +44,8 @@ __all__ = [
 # one definition each, imported where they are used (sample_configs/*.toml restate them for readers).
 #: Target vertices of the ghost mesh that evaluates the reduced energy (the paper's size, Table 1).
 DEFAULT_GHOST_VERTICES = 1250
+#: Cap on the cubature elements chosen per element kind.
+DEFAULT_CUBATURE_MAX_ELEMENTS = 400
 #: Frames per processing window, and frames shared by consecutive windows.
 DEFAULT_WINDOW = 240
 DEFAULT_OVERLAP = 64
@@ -130,6 +133,9 @@ class CleanConfig:
         Worker processes for windows (>= 1).
     ghost_vertices : int
         Vertices of the coarse (ghost) mesh used to evaluate the energy (>= 4).
+    cubature_elements : int
+        Most cubature elements per element kind (edges, faces, hinges; >= 1): fewer evaluate
+        faster and fit the training forces less closely.
     reduced_energy : {'cubature', 'ghost'}
         Evaluate the reduced energy on cubature elements fitted to the ghost mesh (fast) or on
         the whole ghost mesh (the paper's scheme).
@@ -175,6 +181,7 @@ class CleanConfig:
     overlap: int = DEFAULT_OVERLAP
     jobs: int = 1
     ghost_vertices: int = DEFAULT_GHOST_VERTICES
+    cubature_elements: int = DEFAULT_CUBATURE_MAX_ELEMENTS
     reduced_energy: str = "cubature"
     subspace_min: int = DEFAULT_SUBSPACE_RANGE[0]
     subspace_max: int = DEFAULT_SUBSPACE_RANGE[1]
@@ -238,6 +245,7 @@ _RANGES = {
     "overlap": (0, True, math.inf, False, "overlap >= 0"),
     "jobs": (1, True, math.inf, False, "jobs >= 1"),
     "ghost_vertices": (4, True, math.inf, False, "ghost_vertices >= 4"),
+    "cubature_elements": (1, True, math.inf, False, "cubature_elements >= 1"),
     "subspace_min": (1, True, math.inf, False, "subspace_min >= 1"),
     "subspace_max": (1, True, math.inf, False, "subspace_max >= 1"),
     "subspace_variance": (0.0, False, 1.0, True, "0 < subspace_variance <= 1"),

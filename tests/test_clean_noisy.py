@@ -209,3 +209,14 @@ def test_the_fairing_configs_converge_and_lower_the_jitter_of_a_noisy_capture(na
     # The range's ends are held, so the faired motion may meet them at an angle; inside, no jump.
     jumps = new_jumps(result.points, noisy)
     assert np.all((jumps == 1) | (jumps == FRAMES - 2))
+
+
+def test_the_cubature_takes_at_most_the_configured_elements_per_kind():
+    clean, faces = _motion()
+    noisy = demo_data.corrupt(clean, faces, "white", LEVEL, seed=5)[:12]
+    topology = MeshTopology.from_triangles(faces, clean.shape[1])
+    wide = clean_curve(noisy, topology, _config(), qa="none")
+    capped = clean_curve(noisy, topology, _config(cubature_elements=5), qa="none")
+    # Three kinds (edges, faces, hinges), at most 5 each; uncapped the fit takes more.
+    assert 3 <= capped.model.n_cubature_elements <= 15 < wide.model.n_cubature_elements
+    assert capped.converged.all()

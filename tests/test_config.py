@@ -77,6 +77,7 @@ def test_config_errors_are_input_errors():
         ("tau", 1.5, "0 < tau <= 1"),
         ("fused_steps", 0, "1 <= fused_steps <= 16"),
         ("fused_steps", 17, "1 <= fused_steps <= 16"),
+        ("cubature_elements", 0, "cubature_elements >= 1"),
         ("restore", -0.1, "0 <= restore <= 1"),
         ("restore", 1.1, "0 <= restore <= 1"),
         ("pin_restore", 2.0, "0 <= pin_restore <= 1"),

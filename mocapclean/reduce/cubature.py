@@ -16,11 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
+from mocapclean.config import DEFAULT_CUBATURE_MAX_ELEMENTS
 from mocapclean.energy import DEFAULT_MATERIAL, KINDS, ElementSet, KindArrays, ShellsMaterial, rest_targets
 from mocapclean.errors import InputError
-
-#: Cap on the cubature elements chosen per element kind.
-DEFAULT_CUBATURE_MAX_ELEMENTS = 400
 
 __all__ = ["Cubature", "reduced_force_columns", "fit_cubature"]
 
@@ -157,7 +155,7 @@ def _greedy_nnls(A: np.ndarray, *, tolerance: float, max_elements: int, batch: i
         scores = normalized.T @ residual
         scores[~usable] = -np.inf
         scores[selected] = -np.inf
-        candidates = np.argsort(scores)[::-1][:batch]
+        candidates = np.argsort(scores)[::-1][: min(batch, max_elements - selected.size)]
         candidates = candidates[scores[candidates] > 0]
         if candidates.size == 0:
             break
