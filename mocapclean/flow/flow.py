@@ -340,6 +340,12 @@ def smoothing_flow(
             free_ends=free_ends,
             length_weights=weights == "length",
         )
+        its = np.zeros(T, dtype=np.int64)
+        if frames.size == 0:  # every frame held: nothing to solve, nothing moves
+            iterations.append(its)
+            if callback is not None:
+                callback(solve, states)
+            continue
         examples, w_current, w_original = fused_weights(
             neighbours, w, frames, T, fused=min(fused, steps - solve * fused), closed=closed
         )
@@ -358,7 +364,6 @@ def smoothing_flow(
         states = states.copy()
         states[frames] = solved
         converged[frames] &= ok
-        its = np.zeros(T, dtype=np.int64)
         its[frames] = spent
         iterations.append(its)
         if callback is not None:
@@ -413,7 +418,7 @@ class _Averages:
         current = rest_targets(positions, solver.elements, solver.material) if current is None else current
         w = np.concatenate([current_weights, original_weights], axis=1)
         # Examples no problem weighs (the originals without a restoring force) cost nothing.
-        used = np.flatnonzero(w.any(axis=0) | (w.shape[0] == 0))
+        used = np.flatnonzero(w.any(axis=0))
         K = examples.shape[1]
         on_current, on_original = used[used < K], used[used >= K] - K
         stacked = ElasticTargets.concatenate(
